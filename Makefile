@@ -1,0 +1,32 @@
+# Set-up, code generation, tests. `make test` does everything from a fresh clone.
+PY      ?= python3
+VENV    ?= .venv
+VPY     := $(VENV)/bin/python
+STAMP   := $(VENV)/.installed
+
+.PHONY: venv codegen test swingup reproduce bench clean
+
+venv: $(STAMP)
+$(STAMP): pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(VPY) -m pip install --quiet --upgrade pip
+	$(VPY) -m pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+codegen: venv
+	$(VPY) -m codegen
+
+test: codegen
+	$(VPY) -m pytest -q
+
+swingup: codegen
+	$(VPY) -m ddp_runtime swingup --robot pendubot --method boxqp --out results/pendubot_boxqp
+
+reproduce: codegen
+	$(VPY) -m ddp_runtime reproduce --out results/reproduce
+
+bench: codegen
+	$(VPY) -m ddp_runtime bench --out results/bench
+
+clean:
+	rm -rf generated/*.c generated/*.h generated/*.so generated/manifest.json results

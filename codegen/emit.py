@@ -1,0 +1,131 @@
+"""Emit deterministic C for one library, compile it with checked subprocess calls, write the manifest.
+
+generated/
+  ddp2r_<robot>_<integrator>.c / .h      CasADi-generated source and header
+  libddp2r_<robot>_<integrator>_<hash>.so the compiled library, named by its hash
+  manifest.json                           per library: hash, files, sha256 of the .so, functions
+                                          with input/output names and dense shapes
+A library whose hash and .so checksum already match is not rebuilt.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import tempfile
+from pathlib import Path
+
+import casadi as ca
+
+from . import fingerprint
+from .bundle import build_functions
+from .model import NP, PARAM_NAMES, Integrator, Robot, nu_of
+
+MANIFEST = "manifest.json"
+
+
+def _shapes(fn: ca.Function, which: str):
+    n = fn.n_in() if which == "in" else fn.n_out()
+    names = fn.name_in() if which == "in" else fn.name_out()
+    sp = fn.sparsity_in if which == "in" else fn.sparsity_out
+    out = []
+    for i in range(n):
+        s = sp(i)
+        if not s.is_dense():
+            raise RuntimeError(f"{fn.name()}: {which}put {names[i]} is sparse; outputs must be densified")
+        out.append({"name": names[i], "shape": [s.size1(), s.size2()]})
+    return out
+
+
+def read_manifest(out_dir: Path) -> dict:
+    path = Path(out_dir) / MANIFEST
+    if not path.exists():
+        return {"libraries": {}}
+    return json.loads(path.read_text())
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".")
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.chmod(tmp, 0o644)
+    os.replace(tmp, path)
+
+
+def compile_library(c_file: Path, so_file: Path, compiler: str = fingerprint.COMPILER) -> None:
+    tmp = so_file.with_suffix(".so.tmp")
+    cmd = [compiler, *fingerprint.CFLAGS, str(c_file), "-o", str(tmp), "-lm"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        tmp.unlink(missing_ok=True)
+        raise fingerprint.CompilerError(
+            f"compiling {c_file.name} failed (exit {proc.returncode}): {' '.join(cmd)}\n{proc.stderr}")
+    os.replace(tmp, so_file)
+
+
+def generate_library(robot: Robot, integrator: Integrator, out_dir: Path, horizons: tuple[int, ...],
+                     compiler_id: str, force: bool = False, log=print) -> dict:
+    """Generate and build one library unless an up-to-date one exists; return its manifest entry."""
+    key = f"{robot.value}_{integrator.value}"
+    digest = fingerprint.library_hash(robot.value, integrator.value, horizons, compiler_id)
+    base = f"ddp2r_{key}"
+    so_name = f"lib{base}_{digest}.so"
+    old = read_manifest(out_dir)["libraries"].get(key)
+    so_path = out_dir / so_name
+    if (not force and old and old["hash"] == digest and so_path.exists()
+            and fingerprint.file_sha256(so_path) == old["library_sha256"]):
+        log(f"  {key}: up to date ({digest})")
+        return old
+    fns = build_functions(robot, integrator, horizons)
+    cg = ca.CodeGenerator(f"{base}.c", {"with_header": True, "casadi_real": "double",
+                                         "casadi_int": "long long int"})
+    for fn in fns:
+        cg.add(fn)
+    cwd = os.getcwd()
+    try:
+        os.chdir(out_dir)
+        cg.generate()
+    finally:
+        os.chdir(cwd)
+    for stale in out_dir.glob(f"lib{base}_*.so"):
+        if stale.name != so_name:
+            stale.unlink()
+    compile_library(out_dir / f"{base}.c", so_path)
+    entry = {
+        "hash": digest,
+        "robot": robot.value,
+        "integrator": integrator.value,
+        "nx": 4,
+        "nu": nu_of(robot),
+        "np": NP,
+        "param_names": list(PARAM_NAMES),
+        "horizons": list(horizons),
+        "source": f"{base}.c",
+        "header": f"{base}.h",
+        "library": so_name,
+        "library_sha256": fingerprint.file_sha256(so_path),
+        "functions": {fn.name(): {"inputs": _shapes(fn, "in"), "outputs": _shapes(fn, "out")} for fn in fns},
+    }
+    log(f"  {key}: built {so_name}")
+    return entry
+
+
+def generate_all(out_dir: Path, horizons: tuple[int, ...] = fingerprint.DEFAULT_HORIZONS,
+                 force: bool = False, log=print) -> dict:
+    out_dir = Path(out_dir).resolve()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    compiler_id = fingerprint.compiler_identity()
+    libs = {}
+    for robot in Robot:
+        for integrator in Integrator:
+            entry = generate_library(robot, integrator, out_dir, horizons, compiler_id, force, log)
+            libs[f"{robot.value}_{integrator.value}"] = entry
+    manifest = {
+        "generator": "codegen",
+        "casadi": fingerprint.casadi_version(),
+        "compiler": compiler_id,
+        "cflags": list(fingerprint.CFLAGS),
+        "libraries": libs,
+    }
+    _atomic_write(out_dir / MANIFEST, json.dumps(manifest, indent=1, sort_keys=True) + "\n")
+    return manifest

@@ -1,0 +1,64 @@
+"""Hash of everything that produces a generated library (no CasADi import: the runtime uses it).
+
+The hash covers the generator's source files, the generation options, the CasADi version, the
+compiler's identity and the compiler flags. The library file is named by it, and the runtime
+refuses a library whose recorded hash differs from the one computed from the current tree.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import subprocess
+from importlib import metadata
+from pathlib import Path
+
+CODEGEN_DIR = Path(__file__).resolve().parent
+SOURCE_FILES = ("model.py", "cost.py", "bundle.py", "emit.py", "fingerprint.py")
+COMPILER = "gcc"
+CFLAGS = ("-O3", "-fPIC", "-shared", "-std=c99", "-ffp-contract=off")
+DEFAULT_HORIZONS = (300,)
+
+
+class CompilerError(RuntimeError):
+    """The C compiler failed or could not be run; carries its stderr."""
+
+
+def casadi_version() -> str:
+    return metadata.version("casadi")
+
+
+def compiler_identity(compiler: str = COMPILER) -> str:
+    path = shutil.which(compiler)
+    if path is None:
+        raise CompilerError(f"C compiler {compiler!r} not found on PATH (needed by `make codegen`)")
+    proc = subprocess.run([path, "--version"], capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        raise CompilerError(f"`{compiler} --version` failed ({proc.returncode}):\n{proc.stderr}")
+    return proc.stdout.splitlines()[0].strip()
+
+
+def source_digest() -> str:
+    h = hashlib.sha256()
+    for name in SOURCE_FILES:
+        h.update(name.encode())
+        h.update((CODEGEN_DIR / name).read_bytes())
+    return h.hexdigest()
+
+
+def library_hash(robot: str, integrator: str, horizons: tuple[int, ...], compiler_id: str) -> str:
+    """16 hex digits identifying one generated library."""
+    payload = {
+        "robot": robot,
+        "integrator": integrator,
+        "horizons": list(horizons),
+        "sources": source_digest(),
+        "casadi": casadi_version(),
+        "compiler": compiler_id,
+        "cflags": list(CFLAGS),
+    }
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def file_sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()

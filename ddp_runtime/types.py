@@ -1,0 +1,200 @@
+"""Frozen dataclasses and enums that flow between the parts of the runtime.
+
+Shapes: one step x (nx,), u (nu,); trajectories X (N+1, nx), U (N, nu); gains k (N, nu),
+K (N, nu, nx). Units SI: rad, rad/s, N m, s, kg, m, kg m^2, N m s/rad.
+Everything is validated on construction; bad input raises ValueError naming the problem.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+from enum import Enum
+
+import numpy as np
+
+NX = 4
+
+
+class Robot(str, Enum):
+    PENDUBOT = "pendubot"  # shoulder actuated, nu = 1
+    ACROBOT = "acrobot"  # elbow actuated, nu = 1
+    FULL = "full"  # both joints actuated, nu = 2
+
+    @property
+    def nu(self) -> int:
+        return 2 if self is Robot.FULL else 1
+
+    @property
+    def actuation(self) -> np.ndarray:
+        """(2, nu) map from u to the joint torques."""
+        return {Robot.PENDUBOT: np.array([[1.0], [0.0]]), Robot.ACROBOT: np.array([[0.0], [1.0]]),
+                Robot.FULL: np.eye(2)}[self]
+
+
+class Integrator(str, Enum):
+    EULER = "euler"
+    RK4 = "rk4"
+
+
+class InputMode(str, Enum):
+    """How the input bounds are handled (section 3.1)."""
+
+    NONE = "none"  # unconstrained
+    CLAMP = "clamp"  # naive clamping in the forward sweep (3.1)
+    SQUASH = "squash"  # u = S(v), tanh squashing (3.2), cost on v
+    BOXQP = "boxqp"  # box-constrained QP feedforward + free-subspace gains (3.3, 3.4)
+
+
+def as_array(name: str, value, shape: tuple[int, ...], *, allow_inf: bool = False) -> np.ndarray:
+    """Float copy of ``value`` with the given shape; ValueError naming ``name`` otherwise."""
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be numeric, got {value!r}") from exc
+    if arr.shape != shape:
+        if arr.size == math.prod(shape) and arr.ndim <= 1 and len(shape) <= 1:
+            arr = arr.reshape(shape)
+        else:
+            raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
+    if np.isnan(arr).any() or (not allow_inf and np.isinf(arr).any()):
+        raise ValueError(f"{name} contains NaN or inf: {arr}")
+    arr.setflags(write=False)
+    return arr
+
+
+def _check_psd(name: str, M: np.ndarray, strict: bool) -> None:
+    if not np.allclose(M, M.T, rtol=1e-12, atol=1e-12):
+        raise ValueError(f"{name} must be symmetric")
+    ev = np.linalg.eigvalsh(M)
+    if strict and ev.min() <= 0:
+        raise ValueError(f"{name} must be positive definite (smallest eigenvalue {ev.min():.3g})")
+    if not strict and ev.min() < -1e-12 * max(1.0, abs(ev).max()):
+        raise ValueError(f"{name} must be positive semidefinite (smallest eigenvalue {ev.min():.3g})")
+
+
+@dataclass(frozen=True)
+class PhysicalParams:
+    """Physical parameters of the 2R arm (Table 4.1 defaults; damping 0: the paper gives none).
+
+    Order of ``vector()`` matches codegen.model.PARAM_NAMES.
+    """
+
+    g: float = 9.81  # m/s^2
+    m1: float = 2.0  # kg
+    m2: float = 2.0
+    l1: float = 0.5  # m
+    l2: float = 0.5
+    d1: float = 0.25  # m, joint to centre of mass
+    d2: float = 0.25
+    I1: float = 2.0 * 0.5**2 / 12  # kg m^2, about the centre of mass
+    I2: float = 2.0 * 0.5**2 / 12
+    b1: float = 0.0  # N m s / rad, viscous damping
+    b2: float = 0.0
+
+    def __post_init__(self):
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not isinstance(v, (int, float, np.floating, np.integer)) or not math.isfinite(v):
+                raise ValueError(f"physical parameter {f.name} must be a finite number, got {v!r}")
+        for name in ("m1", "m2", "l1", "l2", "I1", "I2"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"physical parameter {name} must be positive, got {getattr(self, name)}")
+        for name in ("g", "d1", "d2", "b1", "b2"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"physical parameter {name} must be non-negative, got {getattr(self, name)}")
+
+    def vector(self) -> np.ndarray:
+        return np.array([getattr(self, f.name) for f in fields(self)], dtype=float)
+
+    def scaled(self, **factors: float) -> "PhysicalParams":
+        """A copy with the named parameters multiplied by the given factors."""
+        vals = {f.name: getattr(self, f.name) for f in fields(self)}
+        for k, fac in factors.items():
+            if k not in vals:
+                raise ValueError(f"unknown physical parameter {k!r}")
+            vals[k] = vals[k] * fac
+        return PhysicalParams(**vals)
+
+
+PARAM_NAMES = tuple(f.name for f in fields(PhysicalParams))
+
+#: Upright equilibrium q_uu at rest, the swing-up target x* (section 4.3.1).
+X_UPRIGHT = np.array([math.pi, 0.0, 0.0, 0.0])
+#: Hanging at rest, q_dd, the swing-up start.
+X_HANGING = np.zeros(NX)
+
+
+@dataclass(frozen=True)
+class CostWeights:
+    """Quadratic cost of section 4.3.2 (the paper's form, no 1/2 factor).
+
+    l(x, u) = (x - x*)'P(x - x*) + u'Ru,  l_f(x) = (x - x*)'P_N(x - x*).
+    P: (nx, nx) positive semidefinite, R: (nu, nu) and P_N: (nx, nx) positive definite.
+    """
+
+    P: np.ndarray
+    R: np.ndarray
+    P_N: np.ndarray
+    x_ref: np.ndarray = field(default_factory=lambda: X_UPRIGHT.copy())
+
+    def __post_init__(self):
+        R = np.atleast_2d(np.array(self.R, dtype=float))
+        nu = R.shape[0]
+        object.__setattr__(self, "R", as_array("R", R, (nu, nu)))
+        object.__setattr__(self, "P", as_array("P", self.P, (NX, NX)))
+        object.__setattr__(self, "P_N", as_array("P_N", self.P_N, (NX, NX)))
+        object.__setattr__(self, "x_ref", as_array("x_ref", self.x_ref, (NX,)))
+        _check_psd("P", self.P, strict=False)
+        _check_psd("R", self.R, strict=True)
+        _check_psd("P_N", self.P_N, strict=True)
+
+    @property
+    def nu(self) -> int:
+        return self.R.shape[0]
+
+    @classmethod
+    def diagonal(cls, P, R, P_N, x_ref=None) -> "CostWeights":
+        return cls(np.diag(np.atleast_1d(np.asarray(P, float))), np.diag(np.atleast_1d(np.asarray(R, float))),
+                   np.diag(np.atleast_1d(np.asarray(P_N, float))),
+                   X_UPRIGHT.copy() if x_ref is None else x_ref)
+
+
+@dataclass(frozen=True)
+class Bounds:
+    """Box on the input, u_min <= u <= u_max (eq. 4.2); u_min <= 0 <= u_max as section 4.2 requires."""
+
+    u_min: np.ndarray
+    u_max: np.ndarray
+
+    def __post_init__(self):
+        lo = np.atleast_1d(np.array(self.u_min, dtype=float))
+        hi = np.atleast_1d(np.array(self.u_max, dtype=float))
+        lo = as_array("u_min", lo, lo.shape, allow_inf=True)
+        hi = as_array("u_max", hi, lo.shape, allow_inf=True)
+        if (lo > hi).any():
+            raise ValueError(f"u_min must not exceed u_max (u_min={lo}, u_max={hi})")
+        if (lo > 0).any():
+            raise ValueError(f"u_min must be non-positive (section 4.2), got {lo}")
+        if (hi < 0).any():
+            raise ValueError(f"u_max must be non-negative (section 4.2), got {hi}")
+        object.__setattr__(self, "u_min", lo)
+        object.__setattr__(self, "u_max", hi)
+
+    @classmethod
+    def symmetric(cls, limit, nu: int = 1) -> "Bounds":
+        lim = np.broadcast_to(np.asarray(limit, dtype=float), (nu,))
+        if (lim < 0).any():
+            raise ValueError(f"torque limit must be non-negative, got {limit}")
+        return cls(-lim, lim.copy())
+
+    @classmethod
+    def unbounded(cls, nu: int) -> "Bounds":
+        return cls(np.full(nu, -np.inf), np.full(nu, np.inf))
+
+    @property
+    def nu(self) -> int:
+        return self.u_min.shape[0]
+
+    @property
+    def finite(self) -> bool:
+        return bool(np.isfinite(self.u_min).all() and np.isfinite(self.u_max).all())
