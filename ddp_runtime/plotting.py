@@ -265,6 +265,7 @@ def _draw_run(axes, run: RunCurves) -> None:
                     label=None if bound_labelled else f"$u_{j + 1}$ bounds",
                 )
                 bound_labelled = True
+    ax_u.margins(y=0.12)  # keep saturated torques off the frame edge
     ax_u.set_ylabel("torque [N m]")
     ax_u.set_xlabel("t [s]")
 

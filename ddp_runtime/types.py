@@ -198,3 +198,75 @@ class Bounds:
     @property
     def finite(self) -> bool:
         return bool(np.isfinite(self.u_min).all() and np.isfinite(self.u_max).all())
+
+
+class StopReason(str, Enum):
+    """Why the DDP iterations stopped (Algorithm 3)."""
+
+    ALPHA_MIN = "alpha_min"  # line search reached alpha_min without acceptance (the paper's rule)
+    COST_CONVERGED = "cost_converged"  # relative cost change below cost_rtol
+    SMALL_FEEDFORWARD = "small_feedforward"  # feedforward k below feedforward_tol
+    MAX_ITERATIONS = "max_iterations"
+    MAX_REGULARIZATION = "max_regularization"  # mu rose above mu_max
+    TIME_BUDGET = "time_budget"  # wall-clock budget exhausted; best plan so far returned
+
+
+class LineSearchRule(str, Enum):
+    EXPECTED_REDUCTION = "expected_reduction"  # actual / expected decrease > accept_ratio (default)
+    DECREASE = "decrease"  # the paper's plain J' < J
+
+
+def _positive(name, v):
+    if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+        raise ValueError(f"{name} must be a positive finite number, got {v!r}")
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    """Options of the DDP solver, validated on construction.
+
+    Regularization (eq. 2.19) follows Tassa's schedule: mu starts at mu_init, multiplies by a
+    growing factor (>= mu_factor) on a failed Cholesky / QP / line search, shrinks by it after an
+    accepted step, and snaps to 0 below mu_min; above mu_max the solve stops.
+    """
+
+    input_mode: InputMode = InputMode.BOXQP
+    second_order: bool = True  # full DDP (True) or iLQR / Gauss-Newton (False)
+    max_iterations: int = 100
+    mu_init: float = 1.0
+    mu_factor: float = 1.6
+    mu_min: float = 1e-6
+    mu_max: float = 1e10
+    alpha_min: float = 2.0**-10  # the line search halves alpha from 1 down to this
+    line_search: LineSearchRule = LineSearchRule.EXPECTED_REDUCTION
+    accept_ratio: float = 1e-4
+    cost_rtol: float = 1e-9
+    feedforward_tol: float = 1e-7
+    stop_on_line_search_failure: bool = True  # the paper's rule; False: raise mu and retry
+    qp_eps_abs: float = 1e-10
+    time_budget_s: float | None = None
+    verbose: bool = False
+
+    def __post_init__(self):
+        if not isinstance(self.input_mode, InputMode):
+            try:
+                object.__setattr__(self, "input_mode", InputMode(self.input_mode))
+            except ValueError:
+                raise ValueError(f"unknown input mode {self.input_mode!r}; choose from "
+                                 f"{[m.value for m in InputMode]}") from None
+        if not isinstance(self.line_search, LineSearchRule):
+            object.__setattr__(self, "line_search", LineSearchRule(self.line_search))
+        if not isinstance(self.max_iterations, int) or self.max_iterations < 1:
+            raise ValueError(f"max_iterations must be an integer >= 1, got {self.max_iterations!r}")
+        for name in ("mu_init", "mu_max", "mu_min", "alpha_min", "cost_rtol", "feedforward_tol", "qp_eps_abs"):
+            _positive(name, getattr(self, name))
+        if not (self.mu_init <= self.mu_max and self.mu_min < self.mu_max):
+            raise ValueError("need mu_min < mu_max and mu_init <= mu_max")
+        if not (isinstance(self.mu_factor, (int, float)) and self.mu_factor > 1):
+            raise ValueError(f"mu_factor must be > 1, got {self.mu_factor!r}")
+        if not 0 < self.alpha_min <= 1:
+            raise ValueError(f"alpha_min must be in (0, 1], got {self.alpha_min}")
+        if not (isinstance(self.accept_ratio, (int, float)) and 0 <= self.accept_ratio < 1):
+            raise ValueError(f"accept_ratio must be in [0, 1), got {self.accept_ratio!r}")
+        if self.time_budget_s is not None:
+            _positive("time_budget_s", self.time_budget_s)

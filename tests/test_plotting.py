@@ -122,6 +122,27 @@ def test_mode_grid_bounds_drawn_only_where_finite():
         assert all(l.get_linestyle() == "--" for l in ax.get_lines() if (l.get_gid() or "").startswith("bound"))
 
 
+def test_mode_grid_target_follows_equivalent_upright_and_share_y():
+    t, X, U = _trajectory()
+    Xm = X.copy()
+    Xm[:, [0, 2]] *= -1  # swings up the other way, to q1 = -pi (same upright pose)
+    mirrored = RunCurves("mirror", t, Xm, U, [-2.0, -INF], [2.0, INF])
+    runs = [_run("up", bound=5.0), mirrored]
+    fig = build_mode_grid_figure(runs, "")
+    ys = {l.get_gid(): l.get_ydata()[0] for l in fig.mode_grid_axes[1][0].get_lines() if l.get_gid()}
+    assert ys["target_q1"] == pytest.approx(-math.pi)
+    # independent y ranges by default; shared (covering every panel's data) on request
+    assert fig.mode_grid_axes[0][0].get_ylim() != fig.mode_grid_axes[1][0].get_ylim()
+    fig = build_mode_grid_figure(runs, "", share_y=True)
+    for k in range(3):
+        lims = {p[k].get_ylim() for p in fig.mode_grid_axes}
+        assert len(lims) == 1
+    lo, hi = fig.mode_grid_axes[0][0].get_ylim()
+    assert lo < -math.pi and hi > math.pi
+    lo, hi = fig.mode_grid_axes[0][2].get_ylim()
+    assert lo < -5.0 and hi > 5.0
+
+
 def test_mode_grid_shows_only_actuated_torques():
     fig = build_mode_grid_figure([_run("pendubot", actuated=0), _run("acrobot", actuated=1)], "")
     labels = [[l.get_label() for l in p[2].get_lines() if not l.get_label().startswith("_")

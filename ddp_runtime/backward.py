@@ -1,0 +1,148 @@
+"""Backward sweep (Algorithm 1): the Q expansion (eqs. 2.7-2.11), Levenberg-Marquardt
+regularization (2.19), gains (2.13-2.14, or 3.3-3.4 for the box-QP mode) and the value update.
+
+Value update in the general form, valid for any k (also a clamped one; eqs. 2.15-2.16 hold only
+for the unconstrained minimiser):
+    V_x  = Q_x + K'Q_uu k + K'Q_u + Q_ux'k
+    V_xx = Q_xx + K'Q_uu K + K'Q_ux + Q_ux'K      (symmetrised)
+with the unregularised Q_uu. The expected cost change of a step alpha is
+    dJ(alpha) = alpha d1 + alpha^2 d2,  d1 = sum k'Q_u,  d2 = sum 1/2 k'Q_uu k.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .boxqp import BoxQPError, BoxQPSolver
+from .model import HorizonDerivatives
+from .problem import Problem
+from .types import NX, InputMode
+
+
+class BackwardFailure(Exception):
+    """Q_uu + mu I (or its free block) is not positive definite, or the box QP failed, at a knot:
+    the caller increases mu and redoes the sweep."""
+
+    def __init__(self, knot: int, why: str):
+        super().__init__(f"backward sweep failed at knot {knot}: {why}")
+        self.knot = knot
+        self.why = why
+
+
+@dataclass(frozen=True)
+class Gains:
+    """Feedforward k (N, nu) and feedback K (N, nu, nx) of the policy delta_u = k + K delta_x (2.12)."""
+
+    k: np.ndarray
+    K: np.ndarray
+
+
+@dataclass(frozen=True)
+class BackwardResult:
+    gains: Gains
+    d1: float  # sum_i k'Q_u
+    d2: float  # sum_i 1/2 k'Q_uu k
+    n_clamped: int  # knots with at least one clamped input (box-QP mode)
+    qp_solves: int  # ProxSuite solves actually run (box-QP mode; interior knots skip the QP)
+
+    def expected_reduction(self, alpha: float) -> float:
+        """Predicted decrease of J for step alpha: -(alpha d1 + alpha^2 d2)."""
+        return -(alpha * self.d1 + alpha**2 * self.d2)
+
+
+class BackwardSweep:
+    """Preallocated backward sweep for one problem and input mode."""
+
+    def __init__(self, problem: Problem, mode: InputMode, second_order: bool, qp_eps_abs: float = 1e-10):
+        self.problem = problem
+        self.mode = mode
+        self.second_order = second_order
+        self.N, self.nu = problem.N, problem.nu
+        lib = problem.model.library
+        self._hess = lib.function("knot_hess_sq" if mode is InputMode.SQUASH else "knot_hess")
+        b = self._hess.in_buffers
+        b[2][:] = problem.params.vector()
+        b[3][:] = problem.dt
+        if mode is InputMode.SQUASH:
+            b[5][:] = problem.bounds.u_min
+            b[6][:] = problem.bounds.u_max
+        self._qp = BoxQPSolver(self.nu, eps_abs=qp_eps_abs) if mode is InputMode.BOXQP else None
+        self._eye = np.eye(self.nu)
+
+    def second_order_terms(self, x, u, lam):
+        """Hessians of lam'F at (x, u): H_xx (nx, nx), H_uu (nu, nu), H_ux (nu, nx)."""
+        b = self._hess.in_buffers
+        b[0][:] = x
+        b[1][:] = u
+        b[4][:] = lam
+        self._hess.run()
+        o = self._hess.out_buffers
+        nu = self.nu
+        return (o[0].reshape(NX, NX).T, o[1].reshape(nu, nu).T, o[2].reshape(NX, nu).T)
+
+    def __call__(self, D: HorizonDerivatives, lf_x: np.ndarray, lf_xx: np.ndarray, X: np.ndarray,
+                 U: np.ndarray, mu: float) -> BackwardResult:
+        """D: derivatives at the nominal (X (N+1, nx), U (N, nu)); lf_x, lf_xx of the terminal cost
+        at X[N]; mu >= 0 the regularization of eq. 2.19. Raises BackwardFailure."""
+        N, nu = self.N, self.nu
+        k_all = np.zeros((N, nu))
+        K_all = np.zeros((N, nu, NX))
+        Vx = lf_x.copy()  # eq. 2.3
+        Vxx = lf_xx.copy()
+        d1 = d2 = 0.0
+        n_clamped = qp_solves = 0
+        boxqp = self.mode is InputMode.BOXQP
+        if boxqp:
+            lo_all = self.problem.bounds.u_min - U
+            hi_all = self.problem.bounds.u_max - U
+        k_prev = None
+        for i in range(N - 1, -1, -1):
+            Fx, Fu = D.F_x[i], D.F_u[i]
+            Qx = D.l_x[i] + Fx.T @ Vx  # (2.7)
+            Qu = D.l_u[i] + Fu.T @ Vx  # (2.8)
+            VxxFx = Vxx @ Fx
+            Qxx = D.l_xx[i] + Fx.T @ VxxFx  # (2.9)
+            Quu = D.l_uu[i] + Fu.T @ Vxx @ Fu  # (2.10)
+            Qux = D.l_ux[i] + Fu.T @ VxxFx  # (2.11), transposed
+            if self.second_order:
+                H_xx, H_uu, H_ux = self.second_order_terms(X[i], U[i], Vx)
+                Qxx = Qxx + H_xx
+                Quu = Quu + H_uu
+                Qux = Qux + H_ux
+            Quu_reg = Quu + mu * self._eye  # (2.19)
+            if boxqp:
+                try:
+                    res = self._qp.solve(Quu_reg, Qu, lo_all[i], hi_all[i], warm_start=k_prev)  # (3.3)
+                    kk = res.delta
+                    KK = self._qp.free_block_gain(Quu_reg, Qux, res.free)  # (3.4)
+                except BoxQPError as exc:  # includes NotPositiveDefiniteError
+                    raise BackwardFailure(i, str(exc)) from exc
+                qp_solves += res.used_qp
+                n_clamped += not res.free.all()
+                k_prev = kk
+            elif nu == 1:
+                q = Quu_reg[0, 0]
+                if not q > 0:  # also catches NaN
+                    raise BackwardFailure(i, f"Q_uu + mu I = {q:.3g} is not positive")
+                kk = -Qu / q  # (2.13)
+                KK = -Qux / q  # (2.14)
+            else:
+                try:
+                    L = np.linalg.cholesky(Quu_reg)
+                except np.linalg.LinAlgError as exc:
+                    raise BackwardFailure(i, "Q_uu + mu I is not positive definite") from exc
+                sol = np.linalg.solve(L.T, np.linalg.solve(L, np.column_stack([Qu, Qux])))
+                kk = -sol[:, 0]
+                KK = -sol[:, 1:]
+            QuuK = Quu @ KK
+            Vx = Qx + KK.T @ (Quu @ kk) + KK.T @ Qu + Qux.T @ kk
+            Vxx = Qxx + KK.T @ QuuK + KK.T @ Qux + Qux.T @ KK
+            Vxx = 0.5 * (Vxx + Vxx.T)
+            d1 += float(kk @ Qu)
+            d2 += 0.5 * float(kk @ Quu @ kk)
+            k_all[i] = kk
+            K_all[i] = KK
+        if not (np.isfinite(k_all).all() and np.isfinite(K_all).all()):
+            raise BackwardFailure(0, "non-finite gains")
+        return BackwardResult(Gains(k_all, K_all), d1, d2, n_clamped, qp_solves)
