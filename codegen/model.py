@@ -28,6 +28,7 @@ class Robot(str, Enum):
     PENDUBOT = "pendubot"  # torque on joint 1 (shoulder), nu = 1
     ACROBOT = "acrobot"  # torque on joint 2 (elbow), nu = 1
     FULL = "full"  # both joints, nu = 2 (exercises the general box-QP)
+    LINEAR = "linear"  # the pendubot linearised about upright (an LQ test problem), nu = 1
 
 
 class Integrator(str, Enum):
@@ -41,7 +42,7 @@ def nu_of(robot: Robot) -> int:
 
 def actuation_matrix(robot: Robot) -> ca.DM:
     """(2, nu) matrix mapping the input u to the joint torques."""
-    if robot is Robot.PENDUBOT:
+    if robot in (Robot.PENDUBOT, Robot.LINEAR):
         return ca.DM([[1.0], [0.0]])
     if robot is Robot.ACROBOT:
         return ca.DM([[0.0], [1.0]])
@@ -90,10 +91,26 @@ def energy(x, p):
     return 0.5 * ca.dot(qd, M @ qd) + pot
 
 
+X_UP = ca.DM([ca.pi, 0.0, 0.0, 0.0])
+
+
+def linearised_dynamics(x, tau, p):
+    """A (x - x_up) + B tau: f linearised about the upright equilibrium (exactly affine)."""
+    xs = ca.SX.sym("xs", NX)
+    ts = ca.SX.sym("ts", 2)
+    fx = ca.Function("f_lin", [xs, ts, p_sym := ca.SX.sym("ps", NP)],
+                     [ca.jacobian(continuous_dynamics(xs, ts, p_sym), xs),
+                      ca.jacobian(continuous_dynamics(xs, ts, p_sym), ts)])
+    A, B = fx(X_UP, ca.DM.zeros(2), p)
+    return A @ (x - X_UP) + B @ tau
+
+
 def discrete_step(x, u, p, dt, robot: Robot, integrator: Integrator):
     """x+ = F(x, u): one step of length dt (s) with u held constant."""
     tau = actuation_matrix(robot) @ u
     f = lambda xx: continuous_dynamics(xx, tau, p)  # noqa: E731
+    if robot is Robot.LINEAR:
+        f = lambda xx: linearised_dynamics(xx, tau, p)  # noqa: E731
     if integrator is Integrator.EULER:
         return x + dt * f(x)
     k1 = f(x)

@@ -6,7 +6,12 @@ for the unconstrained minimiser):
     V_x  = Q_x + K'Q_uu k + K'Q_u + Q_ux'k
     V_xx = Q_xx + K'Q_uu K + K'Q_ux + Q_ux'K      (symmetrised)
 with the unregularised Q_uu. The expected cost change of a step alpha is
-    dJ(alpha) = alpha d1 + alpha^2 d2,  d1 = sum k'Q_u,  d2 = sum 1/2 k'Q_uu k.
+    dJ(alpha) = alpha d1 + alpha^2 d2,  d1 = sum k'(l_u + F_u'lam'),  d2 = sum 1/2 k'Q_uu k,
+where lam is the first-order adjoint of the closed-loop policy, lam = l_x + F_x'lam' + K'(l_u + F_u'lam'),
+lam_N = l_f,x. This makes d1 the exact derivative dJ/dalpha at alpha = 0 of the (unclamped) forward
+sweep. Tassa's d1 = sum k'Q_u uses V_x instead of lam; the two agree when mu = 0 and nothing is
+clamped, but with mu > 0 the V_x of the general update is not the closed-loop gradient, and that
+d1 was measured 6 % off the true slope on a regularised acrobot sweep.
 """
 from __future__ import annotations
 
@@ -41,10 +46,13 @@ class Gains:
 @dataclass(frozen=True)
 class BackwardResult:
     gains: Gains
-    d1: float  # sum_i k'Q_u
+    d1: float  # dJ/dalpha at 0: sum_i k'(l_u + F_u'lam')
     d2: float  # sum_i 1/2 k'Q_uu k
     n_clamped: int  # knots with at least one clamped input (box-QP mode)
     qp_solves: int  # ProxSuite solves actually run (box-QP mode; interior knots skip the QP)
+    Q_u: np.ndarray  # (N, nu) per knot, for diagnostics and tests
+    Q_uu_reg: np.ndarray  # (N, nu, nu) Q_uu + mu I as used for the gains
+    Q_ux: np.ndarray  # (N, nu, nx)
 
     def expected_reduction(self, alpha: float) -> float:
         """Predicted decrease of J for step alpha: -(alpha d1 + alpha^2 d2)."""
@@ -88,7 +96,11 @@ class BackwardSweep:
         N, nu = self.N, self.nu
         k_all = np.zeros((N, nu))
         K_all = np.zeros((N, nu, NX))
+        Qu_all = np.zeros((N, nu))
+        Quu_all = np.zeros((N, nu, nu))
+        Qux_all = np.zeros((N, nu, NX))
         Vx = lf_x.copy()  # eq. 2.3
+        lam = lf_x.copy()
         Vxx = lf_xx.copy()
         d1 = d2 = 0.0
         n_clamped = qp_solves = 0
@@ -111,22 +123,13 @@ class BackwardSweep:
                 Quu = Quu + H_uu
                 Qux = Qux + H_ux
             Quu_reg = Quu + mu * self._eye  # (2.19)
-            if boxqp:
-                try:
-                    res = self._qp.solve(Quu_reg, Qu, lo_all[i], hi_all[i], warm_start=k_prev)  # (3.3)
-                    kk = res.delta
-                    KK = self._qp.free_block_gain(Quu_reg, Qux, res.free)  # (3.4)
-                except BoxQPError as exc:  # includes NotPositiveDefiniteError
-                    raise BackwardFailure(i, str(exc)) from exc
-                qp_solves += res.used_qp
-                n_clamped += not res.free.all()
-                k_prev = kk
-            elif nu == 1:
+            # unconstrained gains (2.13, 2.14) by Cholesky; a failure means "increase mu"
+            if nu == 1:
                 q = Quu_reg[0, 0]
                 if not q > 0:  # also catches NaN
                     raise BackwardFailure(i, f"Q_uu + mu I = {q:.3g} is not positive")
-                kk = -Qu / q  # (2.13)
-                KK = -Qux / q  # (2.14)
+                kk = -Qu / q
+                KK = -Qux / q
             else:
                 try:
                     L = np.linalg.cholesky(Quu_reg)
@@ -135,14 +138,32 @@ class BackwardSweep:
                 sol = np.linalg.solve(L.T, np.linalg.solve(L, np.column_stack([Qu, Qux])))
                 kk = -sol[:, 0]
                 KK = -sol[:, 1:]
+            if boxqp and not ((kk > lo_all[i]).all() and (kk < hi_all[i]).all()):
+                # the unconstrained minimiser leaves the box: solve the QP (3.3) with ProxSuite,
+                # warm-started from the neighbouring knot; gains on the free subspace (3.4).
+                # (Inside the box it is the QP's exact solution and nothing is clamped.)
+                try:
+                    res = self._qp.solve(Quu_reg, Qu, lo_all[i], hi_all[i], warm_start=k_prev)
+                    kk = res.delta
+                    KK = self._qp.free_block_gain(Quu_reg, Qux, res.free)
+                except BoxQPError as exc:  # includes NotPositiveDefiniteError
+                    raise BackwardFailure(i, str(exc)) from exc
+                qp_solves += res.used_qp
+                n_clamped += not res.free.all()
+            k_prev = kk
             QuuK = Quu @ KK
             Vx = Qx + KK.T @ (Quu @ kk) + KK.T @ Qu + Qux.T @ kk
             Vxx = Qxx + KK.T @ QuuK + KK.T @ Qux + Qux.T @ KK
             Vxx = 0.5 * (Vxx + Vxx.T)
-            d1 += float(kk @ Qu)
+            Qu_lin = D.l_u[i] + Fu.T @ lam
+            lam = D.l_x[i] + Fx.T @ lam + KK.T @ Qu_lin
+            d1 += float(kk @ Qu_lin)
             d2 += 0.5 * float(kk @ Quu @ kk)
             k_all[i] = kk
             K_all[i] = KK
+            Qu_all[i] = Qu
+            Quu_all[i] = Quu_reg
+            Qux_all[i] = Qux
         if not (np.isfinite(k_all).all() and np.isfinite(K_all).all()):
             raise BackwardFailure(0, "non-finite gains")
-        return BackwardResult(Gains(k_all, K_all), d1, d2, n_clamped, qp_solves)
+        return BackwardResult(Gains(k_all, K_all), d1, d2, n_clamped, qp_solves, Qu_all, Quu_all, Qux_all)

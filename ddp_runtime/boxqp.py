@@ -19,8 +19,9 @@ ProxSuite details this module relies on (checked against proxsuite 0.8.0):
 
 * One ``QP`` object is built and ``init``-ed once in the constructor with a
   dummy problem; every ``solve`` then calls ``update(...)`` followed by
-  ``solve()``.  Calling ``solve()`` twice without ``update()`` is never done
-  (it re-uses stale iterates and often hits ``max_iter``).
+  ``solve()``.  ``solve()`` is never called again without an ``update()``
+  (that re-uses stale iterates; it was measured to hit ``max_iter`` most of
+  the time).
 * Box bounds are always passed by keyword (``l_box=``, ``u_box=``); by
   position they would bind to the general-inequality arguments ``l``/``u``.
 * ``QP.solve(x, y, z)`` is positional-only in the nanobind binding (a call
@@ -47,6 +48,16 @@ ProxSuite details this module relies on (checked against proxsuite 0.8.0):
   the gap) only matters when the terms are so large that an absolute 1e-11 is
   below floating-point noise, where it prevents ``max_iter`` failures.
 
+Polishing: ProxSuite's answer is only accurate to its tolerances (and in
+near-degenerate problems, where the unconstrained minimiser is within the
+tolerance of a bound, to about ``sqrt(gap tolerance)``).  ``solve`` therefore
+takes the active set ProxSuite identified, solves the reduced linear system
+exactly and keeps that answer when it satisfies the KKT conditions exactly
+(see :meth:`BoxQPSolver.solve`).  With polishing off (``solver.polish =
+False``) the settings above alone agree with an exact active-set enumeration
+to within 3e-8 (worst measured, cond(H) <= 1e3) on well-posed random problems;
+with polishing the agreement is at rounding level (~1e-14).
+
 Multiplier sign convention (ProxSuite's, kept unchanged): the box multipliers
 ``z`` satisfy ``H d + g + z = 0`` with ``z_i > 0`` when input ``i`` is at its
 *upper* bound, ``z_i < 0`` at its *lower* bound and ``z_i = 0`` when free.
@@ -56,8 +67,6 @@ Returned multipliers are in the units of the original (unscaled) problem.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional
-
 import numpy as np
 import proxsuite
 
@@ -74,6 +83,8 @@ _proxqp = proxsuite.proxqp
 DUALITY_GAP_REL = 1e-12
 #: Duality-gap absolute tolerance as a fraction of ``eps_abs``.
 DUALITY_GAP_ABS_FACTOR = 0.1
+#: Maximum number of active sets tried by the exact polishing step.
+_POLISH_ATTEMPTS = 3
 #: Relative tolerance on ``|H - H'|`` (w.r.t. ``max(1, max|H|)``) accepted as
 #: rounding noise; ``H`` is then symmetrised.  Larger asymmetry is an error.
 SYMMETRY_RTOL = 1e-9
@@ -96,16 +107,18 @@ class BoxQPResult:
     Attributes
     ----------
     delta : np.ndarray, shape (n,)
-        The minimiser.  ProxSuite solves to a tolerance, so its answer is
-        clipped into ``[lower, upper]`` exactly, and every clamped input is
-        set exactly to the bound it is clamped at.
+        The minimiser, always inside ``[lower, upper]`` exactly, with every
+        clamped input exactly at its bound.  ProxSuite solves to a tolerance,
+        so its answer is clipped into the box and then polished (exact solve
+        on the active set, see :meth:`BoxQPSolver.solve`).
     free : np.ndarray, shape (n,), dtype bool
         ``True`` where the input is free (not clamped); see
         :meth:`BoxQPSolver.solve` for the rule.
     multipliers : np.ndarray, shape (n,)
         Box multipliers ``z`` in ProxSuite's convention ``H d + g + z = 0``:
-        ``z_i > 0`` at the upper bound, ``z_i < 0`` at the lower bound.
-        Exactly 0 for free inputs.
+        ``z_i > 0`` at the upper bound, ``z_i < 0`` at the lower bound
+        (in the units of the caller's ``H``, ``g``).  Exactly 0 for free
+        inputs.
     iterations : int
         ProxSuite iterations (0 when the interior shortcut was used).
     used_qp : bool
@@ -138,36 +151,48 @@ def _cho_solve(L: np.ndarray, B: np.ndarray) -> np.ndarray:
     return np.linalg.solve(L.T, np.linalg.solve(L, B))
 
 
-def _polish(H, g, lower, upper, d, free, at_up, at_lo):
-    """Exact solve on the active set identified by ProxSuite.
+def _polish(H, g, lower, upper, at_up, at_lo, max_attempts):
+    """Exact solve on an active set, starting from the one ProxSuite found.
 
-    Clamped inputs are fixed at their bound and the free ones solve
-    ``H_ff d_f = -(g_f + H_fc d_c)`` by Cholesky.  The result is returned,
-    with multipliers ``z = -(H d + g)`` on clamped inputs and 0 on free ones,
-    only if it satisfies the KKT conditions exactly (free inputs inside the
-    box, ``z >= 0`` at upper and ``z <= 0`` at lower bounds); otherwise
-    ``None`` (degenerate or misidentified active set: keep ProxSuite's answer).
+    For a candidate set, clamped inputs are fixed at their bound and the free
+    ones solve ``H_ff d_f = -(g_f + H_fc d_c)`` by Cholesky; multipliers are
+    ``z = -(H d + g)`` on clamped inputs and 0 on free ones.  The candidate is
+    accepted only if it satisfies the KKT conditions exactly (free inputs
+    inside ``[lower, upper]``, ``z >= 0`` at upper and ``z <= 0`` at lower
+    bounds).  If not, the set is corrected once per attempt (clamped inputs
+    with a wrong-sign multiplier are released, free inputs outside the box
+    are clamped at the violated bound) -- this only happens in near-degenerate
+    cases where ProxSuite's tolerance blurs the active set.  Returns
+    ``(d, z, at_up, at_lo)`` or ``None`` if no candidate verified.
     """
-    dp = d.copy()
-    if np.any(free):
-        c = ~free
-        rhs = -g[free] - H[np.ix_(free, c)] @ d[c]
-        try:
-            L = np.linalg.cholesky(H[np.ix_(free, free)])
-        except np.linalg.LinAlgError:
+    seen = set()
+    for _ in range(max_attempts):
+        key = (tuple(at_up.tolist()), tuple(at_lo.tolist()))
+        if key in seen:
             return None
-        dp[free] = _cho_solve(L, rhs)
-    if not np.all(np.isfinite(dp)):
-        return None
-    zp = -(H @ dp + g)
-    zp[free] = 0.0
-    ok = (
-        np.all(lower[free] <= dp[free])
-        and np.all(dp[free] <= upper[free])
-        and np.all(zp[at_up] >= 0.0)
-        and np.all(zp[at_lo] <= 0.0)
-    )
-    return (dp, zp) if ok else None
+        seen.add(key)
+        free = ~(at_up | at_lo)
+        d = np.where(at_up, upper, np.where(at_lo, lower, 0.0))
+        if np.any(free):
+            c = ~free
+            rhs = -g[free] - H[np.ix_(free, c)] @ d[c]
+            try:
+                L = np.linalg.cholesky(H[np.ix_(free, free)])
+            except np.linalg.LinAlgError:
+                return None
+            d[free] = _cho_solve(L, rhs)
+        if not np.all(np.isfinite(d)):
+            return None
+        z = -(H @ d + g)
+        z[free] = 0.0
+        over = free & (d > upper)
+        under = free & (d < lower)
+        wrong = (at_up & (z < 0.0)) | (at_lo & (z > 0.0))
+        if not (over.any() or under.any() or wrong.any()):
+            return d, z, at_up, at_lo
+        at_up = (at_up & ~wrong) | over
+        at_lo = (at_lo & ~wrong) | under
+    return None
 
 
 class BoxQPSolver:
@@ -306,16 +331,32 @@ class BoxQPSolver:
 
         Clamped-set rule
         ----------------
-        With ``s = max_i H_ii``, ``z`` ProxSuite's box multipliers (unscaled)
-        and ``d`` its primal answer clipped into the box, input ``i`` is
-        *clamped at the upper bound* iff ``z_i > active_tol * s`` and
+        With ``s = max_i H_ii``, ``z`` ProxSuite's box multipliers (in the
+        caller's units) and ``d`` its primal answer clipped into the box,
+        input ``i`` is *clamped at the upper bound* iff
+        ``z_i > active_tol * s`` and
         ``upper_i - d_i <= bound_tol * max(1, |upper_i|)``, and *clamped at
         the lower bound* iff ``z_i < -active_tol * s`` and
         ``d_i - lower_i <= bound_tol * max(1, |lower_i|)``, where
         ``bound_tol = sqrt(eps_abs / 10)`` (``~3.2e-6`` for the default
-        ``eps_abs``).  Otherwise it is free.  Clamped inputs are then set
-        exactly to their bound, and the multipliers of free inputs are set
-        to 0 (ProxSuite can leave tiny non-zero ``z`` on inactive bounds).
+        ``eps_abs``; see ``self.bound_tol``).  Otherwise it is free.  Both
+        conditions are needed: ProxSuite can leave small non-zero ``z`` on an
+        inactive bound, and can stop with an active input slightly inside
+        its bound.
+
+        Polishing (``self.polish``, on by default): with this active set the
+        clamped inputs are fixed at their bounds, the free ones solve
+        ``H_ff d_f = -(g_f + H_fc d_c)`` exactly and ``z_c = -(H d + g)_c``.
+        The result is used only if it satisfies the KKT conditions exactly
+        (free inputs inside the box, ``z >= 0`` at upper, ``z <= 0`` at lower
+        bounds).  If it does not -- near-degenerate problems where the
+        unconstrained optimum is within ProxSuite's tolerance of a bound --
+        clamped inputs with a wrong-sign multiplier are released and free
+        inputs outside the box are clamped, for at most
+        ``_POLISH_ATTEMPTS`` active sets; if none verifies, ProxSuite's
+        clipped answer (clamped inputs snapped to their bound, free
+        multipliers zeroed) is returned.  ``free`` always describes the
+        active set of the returned ``delta``.
 
         Raises
         ------
@@ -387,13 +428,13 @@ class BoxQPSolver:
         ztol = self.active_tol * s
         at_up = (z > ztol) & (upper - d <= self.bound_tol * np.maximum(1.0, np.abs(upper)))
         at_lo = (z < -ztol) & (d - lower <= self.bound_tol * np.maximum(1.0, np.abs(lower)))
+        if self.polish:
+            polished = _polish(H, g, lower, upper, at_up, at_lo, _POLISH_ATTEMPTS)
+            if polished is not None:
+                d, z, at_up, at_lo = polished
         d = np.where(at_up, upper, np.where(at_lo, lower, d))
         free = ~(at_up | at_lo)
         mult = np.where(free, 0.0, z)
-        if self.polish:
-            polished = _polish(H, g, lower, upper, d, free, at_up, at_lo)
-            if polished is not None:
-                d, mult = polished
         return BoxQPResult(
             delta=d,
             free=free,

@@ -19,6 +19,7 @@ class Robot(str, Enum):
     PENDUBOT = "pendubot"  # shoulder actuated, nu = 1
     ACROBOT = "acrobot"  # elbow actuated, nu = 1
     FULL = "full"  # both joints actuated, nu = 2
+    LINEAR = "linear"  # the pendubot linearised about upright: an LQ test problem, nu = 1
 
     @property
     def nu(self) -> int:
@@ -28,7 +29,7 @@ class Robot(str, Enum):
     def actuation(self) -> np.ndarray:
         """(2, nu) map from u to the joint torques."""
         return {Robot.PENDUBOT: np.array([[1.0], [0.0]]), Robot.ACROBOT: np.array([[0.0], [1.0]]),
-                Robot.FULL: np.eye(2)}[self]
+                Robot.FULL: np.eye(2), Robot.LINEAR: np.array([[1.0], [0.0]])}[self]
 
 
 class Integrator(str, Enum):
@@ -242,7 +243,7 @@ class SolverOptions:
     accept_ratio: float = 1e-4
     cost_rtol: float = 1e-9
     feedforward_tol: float = 1e-7
-    stop_on_line_search_failure: bool = True  # the paper's rule; False: raise mu and retry
+    stop_on_line_search_failure: bool = False  # True: the paper's rule; False: raise mu and retry (Tassa)
     qp_eps_abs: float = 1e-10
     time_budget_s: float | None = None
     verbose: bool = False

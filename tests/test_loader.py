@@ -1,0 +1,206 @@
+"""The generated-library loader refuses missing, corrupt or stale code, and codegen rebuilds
+only what is out of date. Every test works on a copy of generated/ (or a fresh build) in a
+temporary directory, so nothing here disturbs the shared generated/ tree."""
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import codegen.__main__ as codegen_main
+import codegen.emit as emit
+from codegen import fingerprint
+from codegen.model import Integrator, Robot
+from ddp_runtime import load_model
+from ddp_runtime.functions import GENERATED_DIR, GeneratedLibraryError, StaleLibraryError, load_library
+
+ROBOT, INTEGRATOR = "pendubot", "rk4"
+KEY = f"{ROBOT}_{INTEGRATOR}"
+HINT = "make codegen"
+
+
+@pytest.fixture
+def gen_copy(tmp_path) -> Path:
+    """A copy of generated/ (manifest and libraries; the loader needs nothing else)."""
+    out = tmp_path / "generated"
+    out.mkdir()
+    shutil.copy2(GENERATED_DIR / "manifest.json", out / "manifest.json")
+    for so in GENERATED_DIR.glob("*.so"):
+        shutil.copy2(so, out / so.name)
+    return out
+
+
+def _manifest(d: Path) -> dict:
+    return json.loads((d / "manifest.json").read_text())
+
+
+def _so(d: Path) -> Path:
+    return d / _manifest(d)["libraries"][KEY]["library"]
+
+
+def test_intact_copy_loads_and_agrees(gen_copy):
+    """Positive control: the untouched copy loads and computes what the original does."""
+    x, u = [0.3, -0.2, 1.0, 0.5], [1.5]
+    a = load_model(ROBOT, INTEGRATOR, generated_dir=gen_copy).step(x, u)
+    b = load_model(ROBOT, INTEGRATOR).step(x, u)
+    np.testing.assert_array_equal(a, b)
+
+
+def test_missing_library_file(gen_copy):
+    so = _so(gen_copy)
+    so.unlink()
+    with pytest.raises(GeneratedLibraryError, match=HINT) as exc:
+        load_library(ROBOT, INTEGRATOR, gen_copy)
+    assert not isinstance(exc.value, StaleLibraryError)
+    assert so.name in str(exc.value) and "missing" in str(exc.value)
+    with pytest.raises(GeneratedLibraryError, match=HINT):  # the public entry point too
+        load_model(ROBOT, INTEGRATOR, generated_dir=gen_copy)
+
+
+def test_corrupt_library_bytes(gen_copy):
+    so = _so(gen_copy)
+    data = bytearray(so.read_bytes())
+    mid = len(data) // 2
+    data[mid:mid + 64] = bytes(b ^ 0xFF for b in data[mid:mid + 64])  # same size, other bytes
+    so.write_bytes(bytes(data))
+    with pytest.raises(StaleLibraryError, match="checksum") as exc:
+        load_library(ROBOT, INTEGRATOR, gen_copy)
+    assert HINT in str(exc.value)
+
+
+def test_edited_manifest_hash(gen_copy):
+    m = _manifest(gen_copy)
+    m["libraries"][KEY]["hash"] = "0" * 16
+    (gen_copy / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(StaleLibraryError, match=HINT) as exc:
+        load_library(ROBOT, INTEGRATOR, gen_copy)
+    assert "stale" in str(exc.value)
+
+
+def test_changed_generator_sources_make_library_stale(gen_copy, monkeypatch):
+    """Editing codegen/*.py changes the source digest, hence the expected hash."""
+    monkeypatch.setattr(fingerprint, "source_digest", lambda: "edited generator sources")
+    with pytest.raises(StaleLibraryError, match=HINT):
+        load_library(ROBOT, INTEGRATOR, gen_copy)
+
+
+def test_other_compiler_makes_library_stale(gen_copy):
+    m = _manifest(gen_copy)
+    m["compiler"] = "cc (Other) 1.0"
+    (gen_copy / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(StaleLibraryError, match=HINT):
+        load_library(ROBOT, INTEGRATOR, gen_copy)
+
+
+def test_missing_manifest(gen_copy):
+    (gen_copy / "manifest.json").unlink()
+    with pytest.raises(GeneratedLibraryError, match=HINT) as exc:
+        load_library(ROBOT, INTEGRATOR, gen_copy)
+    assert not isinstance(exc.value, StaleLibraryError)
+    assert "manifest.json" in str(exc.value)
+
+
+def test_corrupt_manifest_json(gen_copy):
+    text = (gen_copy / "manifest.json").read_text()
+    (gen_copy / "manifest.json").write_text(text[: len(text) // 2])  # truncated JSON
+    with pytest.raises(GeneratedLibraryError, match="corrupt manifest") as exc:
+        load_library(ROBOT, INTEGRATOR, gen_copy)
+    assert not isinstance(exc.value, StaleLibraryError)
+    assert HINT in str(exc.value)
+
+
+def test_library_absent_from_manifest(gen_copy):
+    m = _manifest(gen_copy)
+    del m["libraries"][KEY]
+    (gen_copy / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(GeneratedLibraryError, match=HINT):
+        load_library(ROBOT, INTEGRATOR, gen_copy)
+
+
+# ---------------------------------------------------------------------------------------------
+# compiler and rebuild behaviour
+# ---------------------------------------------------------------------------------------------
+
+def test_compiler_failure_reports_stderr(tmp_path):
+    bad = tmp_path / "broken.c"
+    bad.write_text("int broken(void) { return undeclared_identifier_xyz; }\n")
+    so = tmp_path / "libbroken.so"
+    with pytest.raises(fingerprint.CompilerError) as exc:
+        emit.compile_library(bad, so)
+    msg = str(exc.value)
+    assert "undeclared_identifier_xyz" in msg and "error" in msg  # gcc's own diagnostic
+    assert "broken.c" in msg
+    assert not so.exists() and not so.with_suffix(".so.tmp").exists()
+
+
+@pytest.mark.xfail(strict=True, raises=FileNotFoundError,
+                   reason="BUG codegen/emit.py compile_library: a compiler that cannot be run raises "
+                          "FileNotFoundError from subprocess.run instead of CompilerError (documented as "
+                          "'the C compiler failed or could not be run'). generate_all() checks the default "
+                          "compiler first via compiler_identity(), so `python -m codegen` is not affected; "
+                          "direct callers of compile_library(compiler=...) are")
+def test_missing_compiler_raises_compiler_error(tmp_path):
+    c = tmp_path / "ok.c"
+    c.write_text("int ok(void) { return 0; }\n")
+    with pytest.raises(fingerprint.CompilerError):
+        emit.compile_library(c, tmp_path / "libok.so", compiler="no-such-compiler-ddp2r")
+
+
+def test_codegen_second_run_is_up_to_date(tmp_path, monkeypatch, capsys):
+    """`python -m codegen --out DIR` twice: the second run rebuilds nothing and says so. One
+    library (pendubot/euler) instead of all, by narrowing the loop of generate_all, to keep the
+    test at a few seconds; the library then loads from DIR."""
+    monkeypatch.setattr(emit, "Robot", [Robot.PENDUBOT])
+    monkeypatch.setattr(emit, "Integrator", [Integrator.EULER])
+    out = tmp_path / "gen"
+    assert codegen_main.main(["--out", str(out)]) == 0
+    first = capsys.readouterr().out
+    assert "pendubot_euler: built" in first
+    so = next(out.glob("libddp2r_pendubot_euler_*.so"))
+    stamp = (so.stat().st_mtime_ns, fingerprint.file_sha256(so))
+    c_stamp = (out / "ddp2r_pendubot_euler.c").stat().st_mtime_ns
+
+    assert codegen_main.main(["--out", str(out)]) == 0
+    second = capsys.readouterr().out
+    assert "pendubot_euler: up to date" in second and "built" not in second
+    assert (so.stat().st_mtime_ns, fingerprint.file_sha256(so)) == stamp
+    assert (out / "ddp2r_pendubot_euler.c").stat().st_mtime_ns == c_stamp
+    assert sorted(p.name for p in out.glob("*.so")) == [so.name]
+
+    m = load_model("pendubot", "euler", generated_dir=out)
+    ref = load_model("pendubot", "euler")
+    x, u = [0.1, 0.2, -0.3, 0.4], [2.0]
+    np.testing.assert_array_equal(m.step(x, u), ref.step(x, u))
+
+
+def test_codegen_cli_reports_compiler_error(tmp_path, monkeypatch, capsys):
+    """A compiler failure surfaces as exit status 1 and a 'codegen:' message with the stderr."""
+    monkeypatch.setattr(emit, "Robot", [Robot.PENDUBOT])
+    monkeypatch.setattr(emit, "Integrator", [Integrator.EULER])
+    # force-include a header that does not exist: gcc fails on any C file
+    monkeypatch.setattr(fingerprint, "CFLAGS", fingerprint.CFLAGS + ("-include", "no_such_header_ddp2r.h"))
+    assert codegen_main.main(["--out", str(tmp_path / "gen")]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("codegen: compiling ddp2r_pendubot_euler.c failed")
+    assert "no_such_header_ddp2r.h" in err and "error" in err
+    assert not list((tmp_path / "gen").glob("*.so"))
+
+
+@pytest.mark.xfail(strict=True, raises=json.JSONDecodeError,
+                   reason="BUG codegen/emit.py generate_library/read_manifest: a corrupt manifest.json in the "
+                          "output directory makes `python -m codegen` (even with --force) crash with "
+                          "JSONDecodeError, although the runtime's GeneratedLibraryError for exactly that case "
+                          "tells the user to run `make codegen`; it should be treated as 'no manifest' and rebuilt")
+@pytest.mark.parametrize("force", [False, True], ids=["plain", "force"])
+def test_codegen_recovers_from_corrupt_manifest(tmp_path, monkeypatch, capsys, force):
+    monkeypatch.setattr(emit, "Robot", [Robot.PENDUBOT])
+    monkeypatch.setattr(emit, "Integrator", [Integrator.EULER])
+    out = tmp_path / "gen"
+    out.mkdir()
+    (out / "manifest.json").write_text('{"libraries": {')  # what the runtime calls a corrupt manifest
+    assert codegen_main.main(["--out", str(out)] + (["--force"] if force else [])) == 0
+    assert "pendubot_euler: built" in capsys.readouterr().out
+    load_library("pendubot", "euler", out)
