@@ -38,10 +38,15 @@ def _shapes(fn: ca.Function, which: str):
 
 
 def read_manifest(out_dir: Path) -> dict:
+    """The manifest in out_dir; a missing or corrupt one counts as empty (everything is rebuilt)."""
     path = Path(out_dir) / MANIFEST
-    if not path.exists():
+    try:
+        data = json.loads(path.read_text())
+    except (FileNotFoundError, json.JSONDecodeError, UnicodeDecodeError):
         return {"libraries": {}}
-    return json.loads(path.read_text())
+    if not isinstance(data, dict) or not isinstance(data.get("libraries"), dict):
+        return {"libraries": {}}
+    return data
 
 
 def _atomic_write(path: Path, text: str) -> None:
@@ -55,7 +60,10 @@ def _atomic_write(path: Path, text: str) -> None:
 def compile_library(c_file: Path, so_file: Path, compiler: str = fingerprint.COMPILER) -> None:
     tmp = so_file.with_suffix(".so.tmp")
     cmd = [compiler, *fingerprint.CFLAGS, str(c_file), "-o", str(tmp), "-lm"]
-    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    except OSError as exc:  # compiler not found or not executable
+        raise fingerprint.CompilerError(f"cannot run the C compiler {compiler!r}: {exc}") from exc
     if proc.returncode != 0:
         tmp.unlink(missing_ok=True)
         raise fingerprint.CompilerError(

@@ -149,6 +149,14 @@ def read_manifest(directory: Path = GENERATED_DIR) -> dict:
 
 
 _LOADED: dict[tuple, Library] = {}
+_COMPILER_ID: list[str] = []
+
+
+def _compiler_identity() -> str:
+    """The installed compiler's identity (part of the hash), queried once per process."""
+    if not _COMPILER_ID:
+        _COMPILER_ID.append(fingerprint.compiler_identity())
+    return _COMPILER_ID[0]
 
 
 def load_library(robot: str, integrator: str, directory: Path | None = None, *, check_hash: bool = True) -> Library:
@@ -163,7 +171,11 @@ def load_library(robot: str, integrator: str, directory: Path | None = None, *, 
     if not path.exists():
         raise GeneratedLibraryError(f"generated library {path} is missing; {_HINT}")
     if check_hash:
-        expected = fingerprint.library_hash(robot, integrator, tuple(entry["horizons"]), manifest["compiler"])
+        try:
+            compiler_id = _compiler_identity()
+        except fingerprint.CompilerError:
+            compiler_id = manifest.get("compiler", "")  # no compiler here: trust the recorded one
+        expected = fingerprint.library_hash(robot, integrator, tuple(entry["horizons"]), compiler_id)
         if entry["hash"] != expected or not entry["library"].endswith(f"_{expected}.so"):
             raise StaleLibraryError(
                 f"generated library {entry['library']} is stale (built from hash {entry['hash']}, "

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .functions import CompiledFunction, Library, StaleLibraryError, load_library
-from .types import NX, PARAM_NAMES, Bounds, CostWeights, Integrator, PhysicalParams, Robot, as_array
+from .types import NX, PARAM_NAMES, Bounds, CostWeights, Integrator, PhysicalParams, Robot, as_array, check_psd
 
 
 def _knot(out) -> "KnotDerivatives":
@@ -159,7 +159,7 @@ class Model:
         With ``squash`` bounds, ``u`` is the unsquashed v and the dynamics see S(v) (eq. 3.2).
         """
         w = self._w(weights)
-        Pk = w.P if P is None else as_array("P", P, (NX, NX))
+        Pk = w.P if P is None else check_psd("P", as_array("P", P, (NX, NX)))
         args = [self._x(x), self._u(u), self._p(params), self._dt(dt), w.x_ref, Pk, w.R]
         if squash is not None:
             b = self._squash_bounds(squash)
@@ -186,12 +186,19 @@ class Model:
         """KnotDerivatives at knots 0..N-1 in one generated call (or a per-knot loop if N was
         not compiled). X (N+1, nx) or (N, nx), U (N, nu), P_seq optional (N, nx, nx)."""
         U = np.asarray(U, dtype=float)
-        N = U.shape[0] if U.ndim == 2 else -1
+        if U.ndim != 2 or U.shape[1] != self.nu:
+            raise ValueError(f"U must be 2-D with shape (N, {self.nu}), got {U.shape}")
+        N = U.shape[0]
         U = as_array("U", U, (N, self.nu))
         X = np.asarray(X, dtype=float)
         X = as_array("X", X[:N] if X.ndim == 2 and X.shape[0] == N + 1 else X, (N, NX))
         w = self._w(weights)
-        Ps = np.broadcast_to(w.P, (N, NX, NX)) if P_seq is None else as_array("P_seq", P_seq, (N, NX, NX))
+        if P_seq is None:
+            Ps = np.broadcast_to(w.P, (N, NX, NX))
+        else:
+            Ps = as_array("P_seq", P_seq, (N, NX, NX))
+            for i in range(N):
+                check_psd(f"P_seq[{i}]", Ps[i])
         p, dtv = self._p(params), self._dt(dt)
         if squash is not None:
             b = self._squash_bounds(squash)

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .model import Model, check_dt
-from .types import NX, Bounds, CostWeights, PhysicalParams, as_array
+from .types import NX, Bounds, CostWeights, PhysicalParams, as_array, check_psd
 
 
 @dataclass(frozen=True)
@@ -50,8 +50,7 @@ class Problem:
         if self.P_seq is not None:
             Ps = as_array("P_seq", self.P_seq, (self.N, NX, NX))
             for i, Pk in enumerate(Ps):
-                if not np.allclose(Pk, Pk.T) or np.linalg.eigvalsh(Pk).min() < -1e-12:
-                    raise ValueError(f"P_seq[{i}] must be symmetric positive semidefinite")
+                check_psd(f"P_seq[{i}]", Pk)
             object.__setattr__(self, "P_seq", Ps)
 
     @property

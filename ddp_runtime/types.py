@@ -63,6 +63,12 @@ def as_array(name: str, value, shape: tuple[int, ...], *, allow_inf: bool = Fals
     return arr
 
 
+def check_psd(name: str, M: np.ndarray) -> np.ndarray:
+    """M if it is symmetric positive semidefinite, else ValueError naming it."""
+    _check_psd(name, M, strict=False)
+    return M
+
+
 def _check_psd(name: str, M: np.ndarray, strict: bool) -> None:
     if not np.allclose(M, M.T, rtol=1e-12, atol=1e-12):
         raise ValueError(f"{name} must be symmetric")

@@ -203,9 +203,12 @@ def terminal_cost(x, x_ref, P_N):
 # intermediate sums (e.g. q1 + q2 before the sine) are rounded relative to |z|, which the term
 # |g_z| |z| carries through to g, and the ~10^2 roundings along one RK4 step, each <= eps/2 and of
 # random sign, accumulate to ~sqrt(100) / 2 = 5 ulps, rounded up to EVAL_ULPS = 8 (the 2x2 solve's
-# condition number, < 1e3 over the sampled parameters, is already in |g_z|). SAFETY = 10 covers
+# condition number, <= ~130 over the sampled parameters, is already in |g_z|). SAFETY = 10 covers
 # the O(H^4) remainder of the Richardson estimate and the crudeness of the round-off model. The
 # analytic (generated) side adds its own round-off, a few ulps of |g'|: ``extra_rtol``.
+# Resulting scale (relative to the largest entry): ~5e-8 for first derivatives, ~7e-5 for second
+# derivatives of the dynamics; the observed errors stay below ~7 % of these bounds (printed in
+# the terminal summary).
 
 CBRT_EPS = EPS ** (1 / 3)  # ~6.1e-6: first derivatives
 QRT_EPS = EPS ** (1 / 4)  # ~1.2e-4: second derivatives

@@ -87,10 +87,10 @@ def test_changed_generator_sources_make_library_stale(gen_copy, monkeypatch):
         load_library(ROBOT, INTEGRATOR, gen_copy)
 
 
-def test_other_compiler_makes_library_stale(gen_copy):
-    m = _manifest(gen_copy)
-    m["compiler"] = "cc (Other) 1.0"
-    (gen_copy / "manifest.json").write_text(json.dumps(m))
+def test_other_compiler_makes_library_stale(gen_copy, monkeypatch):
+    # the loader hashes with the compiler installed now, not the one recorded in the manifest
+    import ddp_runtime.functions as functions
+    monkeypatch.setattr(functions, "_COMPILER_ID", ["cc (Other) 1.0"])
     with pytest.raises(StaleLibraryError, match=HINT):
         load_library(ROBOT, INTEGRATOR, gen_copy)
 
@@ -136,12 +136,6 @@ def test_compiler_failure_reports_stderr(tmp_path):
     assert not so.exists() and not so.with_suffix(".so.tmp").exists()
 
 
-@pytest.mark.xfail(strict=True, raises=FileNotFoundError,
-                   reason="BUG codegen/emit.py compile_library: a compiler that cannot be run raises "
-                          "FileNotFoundError from subprocess.run instead of CompilerError (documented as "
-                          "'the C compiler failed or could not be run'). generate_all() checks the default "
-                          "compiler first via compiler_identity(), so `python -m codegen` is not affected; "
-                          "direct callers of compile_library(compiler=...) are")
 def test_missing_compiler_raises_compiler_error(tmp_path):
     c = tmp_path / "ok.c"
     c.write_text("int ok(void) { return 0; }\n")
@@ -189,11 +183,6 @@ def test_codegen_cli_reports_compiler_error(tmp_path, monkeypatch, capsys):
     assert not list((tmp_path / "gen").glob("*.so"))
 
 
-@pytest.mark.xfail(strict=True, raises=json.JSONDecodeError,
-                   reason="BUG codegen/emit.py generate_library/read_manifest: a corrupt manifest.json in the "
-                          "output directory makes `python -m codegen` (even with --force) crash with "
-                          "JSONDecodeError, although the runtime's GeneratedLibraryError for exactly that case "
-                          "tells the user to run `make codegen`; it should be treated as 'no manifest' and rebuilt")
 @pytest.mark.parametrize("force", [False, True], ids=["plain", "force"])
 def test_codegen_recovers_from_corrupt_manifest(tmp_path, monkeypatch, capsys, force):
     monkeypatch.setattr(emit, "Robot", [Robot.PENDUBOT])

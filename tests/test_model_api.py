@@ -90,12 +90,10 @@ def test_wrong_stage_weight_override_shape(pendubot, weights):
 def test_wrong_trajectory_shapes(pendubot, weights):
     with pytest.raises(ValueError, match=r"X must have shape \(300, 4\)"):
         pendubot.horizon(np.zeros((250, 4)), np.zeros((300, 1)), weights)
-    with pytest.raises(ValueError, match=r"U must have shape \(300, 1\)"):
+    with pytest.raises(ValueError, match=r"U must be 2-D with shape \(N, 1\)"):
         pendubot.horizon(np.zeros((301, 4)), np.zeros((300, 2)), weights)
 
 
-@pytest.mark.xfail(strict=True, reason="BUG ddp_runtime/model.py Model.horizon: a 1-D U (N,) gets N = -1 "
-                                       "and the message 'U must have shape (-1, 1), got (300,)'")
 def test_one_dimensional_control_sequence_message(pendubot, weights):
     with pytest.raises(ValueError, match=r"U must have shape \(300, 1\)|U must be 2-D"):
         pendubot.horizon(np.zeros((301, 4)), np.zeros(300), weights)

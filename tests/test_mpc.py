@@ -1,0 +1,160 @@
+"""Receding-horizon loop (issue 4): warm start, closed-loop swing-ups, saved outputs, reproduce, CLI."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from ddp_runtime import Bounds, CostWeights, load_model
+from ddp_runtime.experiments import (ConfigError, Setting, in_goal_set, judge, load_config, make_config,
+                                     run_swingup, save_run)
+from ddp_runtime.mpc import MPCOptions, RecedingHorizonController, shift_plan
+from ddp_runtime.plant import Plant, PlantConfig, PlantKind
+from ddp_runtime.problem import Problem
+from ddp_runtime.types import X_HANGING, X_UPRIGHT, InputMode, SolverOptions
+
+W = CostWeights.diagonal([0.01, 0.01, 0, 0], [1e-3], [100, 100, 10, 10])
+
+
+def test_warm_start_is_shifted_and_dynamically_consistent():
+    model = load_model("acrobot", "rk4")
+    prob = Problem(model, X_HANGING, 300, W, Bounds.symmetric(3.5))
+    ctl = RecedingHorizonController(prob, SolverOptions(), MPCOptions(first_iterations=10, step_iterations=1))
+    u0, plan, _ = ctl.control(X_HANGING)
+    Xs, Cs, Ks = shift_plan(plan)
+    assert Xs.shape == plan.X.shape and Cs.shape == plan.U.shape and Ks.shape == plan.gains.K.shape
+    np.testing.assert_array_equal(Cs[:-1], plan.U[1:])
+    np.testing.assert_array_equal(Cs[-1], plan.U[-1])  # the appended knot repeats u*,N-1
+    np.testing.assert_array_equal(Ks[-1], plan.gains.K[-1])
+    # a measured state off the plan: the warm start starts there and obeys the model exactly
+    x_meas = plan.X[1] + np.array([1e-3, -1e-3, 1e-2, 0.0])
+    warm = ctl.solver.rollout(x_meas, Xs, Cs, np.zeros_like(Cs), Ks, 0.0)
+    np.testing.assert_array_equal(warm.X[0], x_meas)
+    for i in (0, 1, 150, 299):
+        np.testing.assert_allclose(warm.X[i + 1], model.step(warm.X[i], warm.U[i]), rtol=0, atol=1e-13)
+    # the feedback gains act: the controls differ from the plain shift where K is non-zero
+    assert np.abs(warm.U - np.clip(Cs, -3.5, 3.5)).max() > 0
+    assert np.all(np.abs(warm.U) <= 3.5)
+
+
+def test_judge_success_definition():
+    t = np.arange(501) * 0.01
+    X = np.tile(X_UPRIGHT, (501, 1))
+    X[:300, 0] = 0.0
+    r = judge(t, X)
+    assert r["success"] and r["t_upright"] == pytest.approx(3.0)
+    X[470, 2] = 0.6  # a speed excursion inside the last 0.5 s
+    assert not judge(t, X)["success"]
+    X[470, 2] = 0.0
+    X[480, 0] = np.pi + 2 * np.pi + 0.05  # wrapped: one turn more is still upright
+    assert judge(t, X)["success"]
+    assert not in_goal_set(np.array([[np.pi + 0.11, 0, 0, 0]]))[0]
+
+
+@pytest.mark.parametrize("setting", [Setting.REALISTIC, Setting.PAPER])
+@pytest.mark.parametrize("robot", ["pendubot", "acrobot"])
+def test_boxqp_swingup_succeeds_from_defaults(robot, setting, tmp_path):
+    config = make_config(robot, InputMode.BOXQP, setting=setting)
+    res = run_swingup(config)
+    s = res.summary
+    print(f"{robot} {setting.value}: success {s['success']} t_upright {s['t_upright']} "
+          f"step p50 {s['step_ms']['p50']:.2f} ms p99 {s['step_ms']['p99']:.2f} ms wall {s['wall_s']:.1f} s")
+    assert s["success"], s
+    assert s["bound_violations"] == 0
+    U = res.U_full[:-1]
+    lim = config.u_max
+    actuated = 0 if robot == "pendubot" else 1
+    assert np.all(np.abs(U[:, actuated]) <= lim)
+    assert np.all(U[:, 1 - actuated] == 0.0)  # the passive joint gets exactly zero torque
+    # saved trajectory re-simulates exactly through the plant
+    save_run(res, tmp_path, figures=False)
+    data = np.load(tmp_path / "trajectory.npz")
+    plant = Plant(PlantConfig(kind=config.plant_kind, substeps=config.substeps))
+    x = data["X"][0]
+    np.testing.assert_array_equal(x, X_HANGING)
+    for i in range(len(data["t"]) - 1):
+        x = plant.step(x, data["U"][i], config.dt)
+        np.testing.assert_array_equal(x, data["X"][i + 1])
+    assert np.isnan(data["U"][-1]).all()
+    csv = np.loadtxt(tmp_path / "trajectory.csv", delimiter=",", skiprows=1)
+    np.testing.assert_array_equal(csv[:, 1:5], data["X"])
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    for key in ("robot", "method", "success", "t_upright", "final_q_error", "final_qd_error", "max_abs_u",
+                "bound_violations", "steps", "sim_s", "wall_s", "step_ms", "weights"):
+        assert key in summary
+    assert set(summary["step_ms"]) == {"mean", "p50", "p95", "p99", "max"}
+
+
+@pytest.mark.parametrize("method", ["clamp", "squash"])
+def test_constrained_modes_respect_bounds_short_run(method):
+    config = make_config("pendubot", method, duration=0.5, first_iterations=20, step_iterations=2)
+    res = run_swingup(config)
+    U = res.U_full[:-1]
+    assert np.all(np.abs(U[:, 0]) <= config.u_max) and np.all(U[:, 1] == 0.0)
+    assert res.summary["bound_violations"] == 0
+
+
+def test_reproduce_short_run_writes_everything(tmp_path):
+    from ddp_runtime.reproduce import reproduce
+    summaries = reproduce(tmp_path, overrides=dict(duration=0.05, first_iterations=3, step_iterations=1),
+                          progress=False)
+    assert len(summaries) == 2 * 2 * 4 + 2  # 8 experiments x 2 settings + Euler model vs true physics
+    for setting in ("realistic", "paper"):
+        for robot in ("pendubot", "acrobot"):
+            assert (tmp_path / f"{robot}_{setting}_modes.png").stat().st_size > 0
+            assert (tmp_path / f"{robot}_{setting}_boxqp_frames.png").stat().st_size > 0
+            for m in ("none", "clamp", "squash", "boxqp"):
+                d = tmp_path / setting / f"{robot}_{m}"
+                assert json.loads((d / "summary.json").read_text())["method"] == m
+                assert (d / "arm.gif").stat().st_size > 0
+    table = (tmp_path / "results.md").read_text()
+    assert table.count("\n| ") == 18
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "ddp_runtime", *args], capture_output=True, text=True)
+
+
+def test_cli_help_and_bad_arguments(tmp_path):
+    r = run_cli("swingup", "--help")
+    assert r.returncode == 0 and "--umax" in r.stdout and "N m" in r.stdout
+    cases = [
+        (["swingup", "--robot", "crane", "--out", str(tmp_path)], "invalid choice"),
+        (["swingup", "--method", "magic", "--out", str(tmp_path)], "invalid choice"),
+        (["swingup", "--umax", "-1", "--out", str(tmp_path)], "positive"),
+        (["swingup", "--umax", "abc", "--out", str(tmp_path)], "expected a number"),
+        (["swingup", "--dt", "0", "--out", str(tmp_path)], "positive"),
+        (["swingup", "--horizon", "0", "--out", str(tmp_path)], "positive integer"),
+        (["swingup", "--R", "-1", "--out", str(tmp_path), "--no-progress"], "R must be positive definite"),
+        (["swingup", "--out", "/proc/forbidden/x", "--no-progress"], "cannot create output directory"),
+    ]
+    bad_toml = tmp_path / "bad.toml"
+    bad_toml.write_text("[pendubot\nu_max = 5")
+    cases.append((["swingup", "--config", str(bad_toml), "--out", str(tmp_path)], "malformed TOML"))
+    unknown = tmp_path / "unknown.toml"
+    unknown.write_text("[pendubot]\nweight = 5\n")
+    cases.append((["swingup", "--config", str(unknown), "--out", str(tmp_path)], "unknown key"))
+    for args, msg in cases:
+        r = run_cli(*args)
+        assert r.returncode != 0, args
+        assert msg in r.stderr, (args, r.stderr)
+        assert "Traceback" not in r.stderr
+
+
+def test_config_merging_and_errors(tmp_path):
+    cfg = load_config()
+    assert cfg["pendubot"]["u_max"] == 5.0 and cfg["acrobot"]["u_max"] == 3.5
+    f = tmp_path / "c.toml"
+    f.write_text("[acrobot]\nu_max = 2.0\n[run]\nstep_iterations = 3\n")
+    cfg = load_config(f)
+    assert cfg["acrobot"]["u_max"] == 2.0 and cfg["run"]["step_iterations"] == 3 and cfg["pendubot"]["u_max"] == 5.0
+    with pytest.raises(ConfigError, match="unknown table"):
+        f.write_text("[crane]\nx = 1\n")
+        load_config(f)
+    with pytest.raises(ConfigError, match="u_max must be a positive"):
+        make_config("pendubot", "boxqp", u_max=-1.0)
+    with pytest.raises(ConfigError, match="unknown method"):
+        make_config("pendubot", "magic")
