@@ -104,7 +104,11 @@ def cmd_swingup(args) -> int:
     from .io import ensure_dir
     ensure_dir(args.out)  # fail before the run, not after
     result = run_swingup(config, progress=not args.no_progress)
-    save_run(result, args.out, figures=not args.no_figures)
+    save_run(result, args.out, figures=not args.no_figures and result.error is None)
+    if result.error is not None:
+        print(f"python -m ddp_runtime swingup: error: {result.error}; trajectory so far saved in {args.out}",
+              file=sys.stderr)
+        return 1
     s = result.summary
     print(f"{s['robot']} {s['method']} ({s['setting']}): success={s['success']} t_upright={s['t_upright']} "
           f"max|u|={s['max_abs_u']:.3f} violations={s['bound_violations']} step p50={s['step_ms']['p50']:.2f} ms "

@@ -21,7 +21,7 @@ import numpy as np
 
 from .io import ensure_dir, write_csv, write_json, write_npz
 from .model import check_dt, load_model
-from .mpc import ClosedLoopRun, MPCOptions, RecedingHorizonController, run_closed_loop
+from .mpc import ClosedLoopRun, MPCOptions, NonFiniteStateError, RecedingHorizonController, run_closed_loop
 from .plant import Plant, PlantConfig, PlantKind
 from .problem import Problem
 from .types import (X_HANGING, X_UPRIGHT, Bounds, CostWeights, InputMode, Integrator, PhysicalParams, Robot,
@@ -206,38 +206,56 @@ class SwingupResult:
     run: ClosedLoopRun
     summary: dict
     U_full: np.ndarray  # (S+1, 2) joint torques per row, last row NaN
+    error: str | None = None  # set when the run stopped early (non-finite measured state)
 
 
-def run_swingup(config: SwingupConfig, progress: bool = False, generated_dir=None) -> SwingupResult:
+def run_swingup(config: SwingupConfig, progress: bool = False, generated_dir=None, faults=None) -> SwingupResult:
+    """One closed-loop swing-up. ``faults`` (a ddp_runtime.faults realization: plant_params,
+    measure, disturbance, delay_steps, describe()) injects mismatch, noise, disturbances, delay.
+    A non-finite measured state ends the run early: the result then carries ``error`` and the
+    trajectory so far (the summary says success = False)."""
     model = load_model(config.robot, config.integrator, config.controller_params, config.dt, generated_dir)
     problem = Problem(model, X_HANGING, config.horizon, config.weights, config.bounds)
     sopt = SolverOptions(input_mode=config.method, second_order=config.second_order)
     mopt = MPCOptions(first_iterations=config.first_iterations, step_iterations=config.step_iterations,
                       terminal_slide=config.terminal_slide)
     controller = RecedingHorizonController(problem, sopt, mopt)
-    plant = Plant(PlantConfig(kind=config.plant_kind, substeps=config.substeps, params=config.plant_params),
+    plant_params = config.plant_params if faults is None else faults.plant_params
+    plant = Plant(PlantConfig(kind=config.plant_kind, substeps=config.substeps, params=plant_params),
                   generated_dir)
+    hooks = {} if faults is None else dict(measure=faults.measure, disturbance=faults.disturbance,
+                                           delay_steps=faults.delay_steps)
     bar = None
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=config.steps, desc=f"{config.robot.value} {config.method.value} {config.setting.value}",
                    unit="step", leave=False)
+    error = None
     try:
         run = run_closed_loop(controller, plant, X_HANGING, config.steps, config.dt,
-                              (lambda s: bar.update(1)) if bar is not None else None)
+                              (lambda s: bar.update(1)) if bar is not None else None, **hooks)
+    except NonFiniteStateError as exc:
+        run, error = exc.run, str(exc)
     finally:
         if bar is not None:
             bar.close()
-    U_full = np.full((config.steps + 1, 2), np.nan)
+    U_full = np.full((len(run.t), 2), np.nan)
     U_full[:-1] = run.U @ config.robot.actuation.T
     summary = summarize(config, run)
-    return SwingupResult(config, run, summary, U_full)
+    if error is not None:
+        summary["success"] = False
+        summary["error"] = error
+    if faults is not None:
+        summary["faults"] = faults.describe()
+    return SwingupResult(config, run, summary, U_full, error)
 
 
 def summarize(config: SwingupConfig, run: ClosedLoopRun) -> dict:
     b = config.bounds
     constrained = config.method is not InputMode.NONE
     violations = int(((run.U < b.u_min) | (run.U > b.u_max)).any(axis=1).sum())
+    if not run.steps:
+        raise ValueError("the run has no control steps")
     step_times = [r.solve_s for r in run.steps[1:]]
     iters = np.array([r.iterations for r in run.steps[1:]]) if len(run.steps) > 1 else np.zeros(1)
     out = {"robot": config.robot.value, "method": config.method.value, "setting": config.setting.value,
@@ -252,8 +270,11 @@ def summarize(config: SwingupConfig, run: ClosedLoopRun) -> dict:
         "wall_s": float(run.wall_s),
         "realtime_factor": float(run.t[-1] / run.wall_s) if run.wall_s > 0 else None,
         "first_solve_s": float(run.steps[0].solve_s),
-        "first_solve_iterations": int(run.first_solve.iterations),
-        "first_solve_stop": run.first_solve.stop_reason.value,
+        "first_solve_iterations": int(run.first_solve.iterations) if run.first_solve else 0,
+        "first_solve_stop": run.first_solve.stop_reason.value if run.first_solve and not run.steps[0].fallback
+        else "failed",
+        "fallbacks": int(sum(r.fallback for r in run.steps)),
+        "nonfinite_controls": int(sum(r.nonfinite for r in run.steps)),
         "step_ms": percentiles_ms(step_times),
         "iterations_per_step": {"mean": float(iters.mean()), "max": int(iters.max())},
         "weights": {"P": np.diag(config.weights.P).tolist(), "R": np.diag(config.weights.R).tolist(),

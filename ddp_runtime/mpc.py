@@ -15,11 +15,15 @@ Every step records state, applied control, iterations, cost, stop reason, mu and
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
+from .backward import BackwardFailure
+from .boxqp import BoxQPError
 from .ddp import DDPSolver, SolveResult
+from .functions import CallError
 from .plant import Plant
 from .problem import Problem
 from .types import NX, SolverOptions, StopReason
@@ -49,9 +53,24 @@ class StepRecord:
     u: np.ndarray  # control applied (nu,)
     iterations: int
     cost: float
-    stop_reason: StopReason
+    stop_reason: StopReason | None  # None when the step fell back to the shifted plan
     mu: float
     solve_s: float
+    fallback: bool = False  # the solve failed; the shifted previous plan was applied
+    nonfinite: bool = False  # the controller produced a non-finite control (replaced, never applied)
+
+
+class NonFiniteStateError(RuntimeError):
+    """The measured state is not finite; ``run`` holds the closed loop up to that step."""
+
+    def __init__(self, message: str, run: "ClosedLoopRun"):
+        super().__init__(message)
+        self.run = run
+
+
+#: Solver failures after which a step falls back to the shifted previous plan.
+SOLVE_FAILURES = (BackwardFailure, BoxQPError, CallError, FloatingPointError, np.linalg.LinAlgError, ValueError)
+FAILED_STOPS = (StopReason.MAX_REGULARIZATION,)
 
 
 @dataclass(frozen=True)
@@ -100,10 +119,38 @@ class RecedingHorizonController:
         Ps[past] = self.options.slide_weight * self.problem.weights.P_N
         return Ps
 
-    def control(self, x: np.ndarray) -> tuple[np.ndarray, SolveResult, float]:
-        """One step of Algorithm 4 from the measured state x (nx,). Returns (u, plan, solve_s)."""
-        o = self.options
+    def control(self, x: np.ndarray) -> tuple[np.ndarray, SolveResult | None, float, bool]:
+        """One step of Algorithm 4 from the measured state x (nx,).
+
+        Returns (u, plan, solve_s, fallback). Safe under failure: if the solve raises one of
+        SOLVE_FAILURES, ends at mu_max, or returns a non-finite plan, the shifted previous plan
+        (re-simulated from x through its feedback gains) is applied instead and ``fallback`` is
+        True; ``plan`` is then that shifted plan's rollout (None before any plan exists).
+        """
         t0 = time.perf_counter()
+        try:
+            u, plan = self._solve(x)
+            failed = plan.stop_reason in FAILED_STOPS or not (np.isfinite(plan.U).all() and np.isfinite(plan.cost))
+        except SOLVE_FAILURES:
+            failed = True
+        if not failed:
+            self.plan = plan
+            self._mu, self._dmu = plan.mu, plan.mu_factor
+            self.step_index += 1
+            return u, plan, time.perf_counter() - t0, False
+        self.step_index += 1
+        self._mu = min(max(self._mu, 1.0) * 10.0, self.solver_options.mu_max)  # be careful next step
+        if self.plan is None:
+            return np.zeros(self.problem.nu), None, time.perf_counter() - t0, True
+        Xs, Cs, Ks = shift_plan(self.plan)
+        warm = self.solver.rollout(x, Xs, Cs, np.zeros_like(Cs), Ks, 0.0)
+        if warm.finite:
+            self.plan = _as_plan(self.plan, warm, Ks)
+            return warm.U[0].copy(), self.plan, time.perf_counter() - t0, True
+        return np.zeros(self.problem.nu), self.plan, time.perf_counter() - t0, True
+
+    def _solve(self, x: np.ndarray) -> tuple[np.ndarray, SolveResult]:
+        o = self.options
         if o.terminal_slide and self.step_index > 0:
             self.solver = DDPSolver(Problem(self.problem.model, self.problem.x0, self.problem.N,
                                             self.problem.weights, self.problem.bounds, self.problem.params,
@@ -117,33 +164,65 @@ class RecedingHorizonController:
             mu = self._mu if o.carry_regularization else None
             dmu = self._dmu if o.carry_regularization else 1.0
             plan = self.solver.solve(warm.controls, x0=x, mu=mu, mu_factor=dmu, max_iterations=o.step_iterations)
-        self.plan = plan
-        self._mu, self._dmu = plan.mu, plan.mu_factor
-        self.step_index += 1
-        return plan.U[0].copy(), plan, time.perf_counter() - t0
+        return plan.U[0].copy(), plan
+
+
+def _as_plan(prev: SolveResult, roll, K: np.ndarray) -> SolveResult:
+    """The shifted previous plan as a SolveResult (used after a failed solve)."""
+    from dataclasses import replace
+    from .backward import Gains
+    return replace(prev, X=roll.X, U=roll.U, V=roll.V, cost=roll.J, gains=Gains(np.zeros_like(prev.gains.k), K),
+                   iterations=0, history=())
 
 
 def run_closed_loop(controller: RecedingHorizonController, plant: Plant, x0: np.ndarray, steps: int,
-                    dt: float, progress=None) -> ClosedLoopRun:
-    """Simulate ``steps`` control periods of length dt from x0. ``progress`` is an optional
-    callable(step) (e.g. a tqdm update)."""
-    actuation = controller.problem.model.robot.actuation
+                    dt: float, progress: Callable[[int], None] | None = None,
+                    measure: Callable[[np.ndarray, int], np.ndarray] | None = None,
+                    disturbance: Callable[[int], np.ndarray] | None = None,
+                    delay_steps: int = 0) -> ClosedLoopRun:
+    """Simulate ``steps`` control periods of length dt from x0.
+
+    measure(x, s) -> what the controller sees (default: x itself; e.g. with noise);
+    disturbance(s) -> joint torques (2,) [N m] added to the applied torque during period s;
+    delay_steps: the plant receives the control computed delay_steps periods earlier (zero
+    torque before the first one arrives). Whatever the solver does, the torque reaching the
+    plant is finite and within the problem's bounds (a non-finite control is counted and
+    replaced by zero). A non-finite measured state raises NonFiniteStateError with the run so far.
+    """
+    prob = controller.problem
+    actuation = prob.model.robot.actuation
+    lo, hi = prob.bounds.u_min, prob.bounds.u_max
     X = np.empty((steps + 1, NX))
-    U = np.empty((steps, controller.problem.nu))
+    U = np.empty((steps, prob.nu))
     X[0] = x0
-    records = []
+    records: list[StepRecord] = []
     first = None
+    queue = [np.zeros(prob.nu)] * delay_steps
     t_wall = time.perf_counter()
     for s in range(steps):
-        u, plan, solve_s = controller.control(X[s])
+        x_seen = X[s] if measure is None else measure(X[s], s)
+        if not (np.isfinite(X[s]).all() and np.isfinite(x_seen).all()):
+            partial = ClosedLoopRun(np.arange(s + 1) * dt, X[:s + 1].copy(), U[:s].copy(), tuple(records), first,
+                                    time.perf_counter() - t_wall)
+            raise NonFiniteStateError(f"measured state at step {s} (t = {s * dt:.2f} s) is not finite: {x_seen}",
+                                      partial)
+        u, plan, solve_s, fallback = controller.control(x_seen)
         if first is None:
             first = plan
-        if not np.isfinite(u).all():
-            raise RuntimeError(f"non-finite control at step {s}")
-        U[s] = u
-        X[s + 1] = plant.step(X[s], actuation @ u, dt)
-        records.append(StepRecord(s * dt, X[s].copy(), u, plan.iterations, plan.cost, plan.stop_reason,
-                                  plan.mu, solve_s))
+        nonfinite = not np.isfinite(u).all()
+        if nonfinite:
+            u = np.zeros(prob.nu)
+        u = np.clip(u, lo, hi)  # a no-op for every mode's own output; the last line of defence
+        queue.append(u)
+        u_apply = queue.pop(0)
+        U[s] = u_apply
+        tau = actuation @ u_apply
+        if disturbance is not None:
+            tau = tau + disturbance(s)
+        X[s + 1] = plant.step(X[s], tau, dt)
+        records.append(StepRecord(s * dt, X[s].copy(), u_apply, plan.iterations if plan else 0,
+                                  plan.cost if plan else float("nan"), None if fallback else plan.stop_reason,
+                                  plan.mu if plan else float("nan"), solve_s, fallback, nonfinite))
         if progress is not None:
             progress(s)
     return ClosedLoopRun(np.arange(steps + 1) * dt, X, U, tuple(records), first, time.perf_counter() - t_wall)

@@ -23,7 +23,8 @@ def test_warm_start_is_shifted_and_dynamically_consistent():
     model = load_model("acrobot", "rk4")
     prob = Problem(model, X_HANGING, 300, W, Bounds.symmetric(3.5))
     ctl = RecedingHorizonController(prob, SolverOptions(), MPCOptions(first_iterations=10, step_iterations=1))
-    u0, plan, _ = ctl.control(X_HANGING)
+    u0, plan, _, fallback = ctl.control(X_HANGING)
+    assert not fallback
     Xs, Cs, Ks = shift_plan(plan)
     assert Xs.shape == plan.X.shape and Cs.shape == plan.U.shape and Ks.shape == plan.gains.K.shape
     np.testing.assert_array_equal(Cs[:-1], plan.U[1:])
@@ -111,7 +112,7 @@ def test_reproduce_short_run_writes_everything(tmp_path):
                 assert json.loads((d / "summary.json").read_text())["method"] == m
                 assert (d / "arm.gif").stat().st_size > 0
     table = (tmp_path / "results.md").read_text()
-    assert table.count("\n| ") == 18
+    assert len([line for line in table.splitlines() if line.startswith("| ")]) == 1 + 18  # header + runs
 
 
 def run_cli(*args):
