@@ -21,6 +21,7 @@ test: codegen
 
 swingup: codegen
 	$(VPY) -m ddp_runtime swingup --robot pendubot --method boxqp --out results/pendubot_boxqp
+	$(VPY) -m ddp_runtime swingup --robot acrobot --method boxqp --out results/acrobot_boxqp
 
 reproduce: codegen
 	$(VPY) -m ddp_runtime reproduce --out results/reproduce
