@@ -1,4 +1,4 @@
-"""Command line: python -m ddp_runtime {swingup, reproduce} ... (see --help of each)."""
+"""Command line: python -m ddp_runtime {swingup, reproduce, robustness, bench} ... (see --help of each)."""
 from __future__ import annotations
 
 import argparse
@@ -66,7 +66,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m ddp_runtime",
                                  description="Input-constrained receding-horizon DDP swing-up of a pendubot / acrobot.")
     sub = ap.add_subparsers(dest="command", required=True)
-    sw = sub.add_parser("swingup", help="one closed-loop swing-up; writes summary, trajectory and figures")
+    sw = sub.add_parser("swingup", help="one closed-loop swing-up; writes summary, trajectory and figures",
+                        epilog="Negative numbers as option values are written --flag=-1 (argparse convention).")
     sw.add_argument("--robot", choices=ROBOTS, default="pendubot", help="pendubot (u on joint 1) or acrobot (joint 2)")
     sw.add_argument("--method", choices=METHODS, default="boxqp",
                     help="input-constraint handling: none, clamp (3.1), squash (3.2), boxqp (3.3-3.4)")
@@ -77,10 +78,15 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--PN", type=_floats, help="diagonal of the terminal weight P_N (4 numbers)")
     _add_run_flags(sw)
     rp = sub.add_parser("reproduce", help="the eight experiments of section 4.4 in both settings")
+    rp.epilog = "Negative numbers as option values are written --flag=-1 (argparse convention)."
     rp.add_argument("--out", type=Path, required=True, help="output directory")
     rp.add_argument("--robots", nargs="+", choices=ROBOTS, default=list(ROBOTS), help="robots to run")
     rp.add_argument("--settings", nargs="+", choices=("realistic", "paper"), default=["realistic", "paper"])
     _add_run_flags(rp)
+    from .robustness import add_robustness_parser
+    add_robustness_parser(sub)
+    from .bench import add_bench_parser
+    add_bench_parser(sub)
     return ap
 
 
@@ -110,9 +116,10 @@ def cmd_swingup(args) -> int:
               file=sys.stderr)
         return 1
     s = result.summary
+    from .reproduce import _fmt
     print(f"{s['robot']} {s['method']} ({s['setting']}): success={s['success']} t_upright={s['t_upright']} "
-          f"max|u|={s['max_abs_u']:.3f} violations={s['bound_violations']} step p50={s['step_ms']['p50']:.2f} ms "
-          f"p99={s['step_ms']['p99']:.2f} ms wall={s['wall_s']:.1f} s -> {args.out}")
+          f"max|u|={s['max_abs_u']:.3f} violations={s['bound_violations']} step p50={_fmt(s['step_ms']['p50'])} ms "
+          f"p99={_fmt(s['step_ms']['p99'])} ms wall={s['wall_s']:.1f} s -> {args.out}")
     return 0
 
 
@@ -132,6 +139,12 @@ def main(argv=None) -> int:
             return cmd_swingup(args)
         if args.command == "reproduce":
             return cmd_reproduce(args)
+        if args.command == "robustness":
+            from .robustness import cmd_robustness
+            return cmd_robustness(args)
+        if args.command == "bench":
+            from .bench import cmd_bench
+            return cmd_bench(args)
     except (ConfigError, ValueError, OutputDirError, GeneratedLibraryError) as exc:
         print(f"{parser.prog} {args.command}: error: {exc}", file=sys.stderr)
         return 2

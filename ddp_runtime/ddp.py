@@ -16,7 +16,11 @@ from .backward import BackwardFailure, BackwardResult, BackwardSweep, Gains
 from .forward import Rollout, RolloutResult
 from .model import HorizonDerivatives, blocks, stack_blocks
 from .problem import Problem
-from .types import NX, InputMode, LineSearchRule, SolverOptions, StopReason, as_array
+from .types import NX, Backend, InputMode, LineSearchRule, SolverOptions, StopReason, as_array
+
+
+class NonFiniteRolloutError(ValueError):
+    """The initial rollout (x0 with U_init) is not finite."""
 
 
 @dataclass(frozen=True)
@@ -90,7 +94,11 @@ class DDPSolver:
         else:
             lo, hi = b.u_min, b.u_max
         self.rollout = Rollout(problem, lo, hi, self.squash)
-        self.backward = BackwardSweep(problem, mode, options.second_order, options.qp_eps_abs)
+        if options.backend is Backend.COMPILED:
+            from .compiled import CompiledBackwardSweep  # loads generated/libddp_sweep_<hash>.so
+            self.backward = CompiledBackwardSweep(problem, mode, options.second_order, options.qp_eps_abs)
+        else:
+            self.backward = BackwardSweep(problem, mode, options.second_order, options.qp_eps_abs)
         lib = problem.model.library
         N = problem.N
         name = (f"horizon_sq_{N}" if self.squash else f"horizon_{N}")
@@ -176,7 +184,7 @@ class DDPSolver:
         cur = self.initial_rollout(U_init, x0)
         t_fwd = time.perf_counter() - t0
         if not cur.finite:
-            raise ValueError("the initial rollout from x0 with U_init is not finite")
+            raise NonFiniteRolloutError("the initial rollout from x0 with U_init is not finite")
         J0 = cur.J
         t_bwd = 0.0
         history: list[IterationRecord] = []

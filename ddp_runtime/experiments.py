@@ -72,9 +72,15 @@ class SwingupConfig:
             object.__setattr__(self, "method", InputMode(self.method))
         except ValueError:
             raise ConfigError(f"unknown method {self.method!r}; choose from {[m.value for m in InputMode]}") from None
-        object.__setattr__(self, "setting", Setting(self.setting))
+        try:
+            object.__setattr__(self, "setting", Setting(self.setting))
+        except ValueError:
+            raise ConfigError(f"unknown setting {self.setting!r}; choose from realistic, paper") from None
         if self.controller_integrator is not None:
-            object.__setattr__(self, "controller_integrator", Integrator(self.controller_integrator))
+            try:
+                object.__setattr__(self, "controller_integrator", Integrator(self.controller_integrator))
+            except ValueError:
+                raise ConfigError(f"unknown model {self.controller_integrator!r}; choose from euler, rk4") from None
         if not (isinstance(self.u_max, (int, float)) and math.isfinite(self.u_max) and self.u_max > 0):
             raise ConfigError(f"u_max must be a positive number of N m, got {self.u_max!r}")
         if not isinstance(self.horizon, int) or isinstance(self.horizon, bool) or self.horizon < 1:
@@ -129,8 +135,10 @@ def load_config(path: Path | None = None) -> dict:
             raise ConfigError(f"malformed TOML in {path}: {exc}") from None
         for table, values in user.items():
             allowed = {"pendubot": _ROBOT_KEYS, "acrobot": _ROBOT_KEYS, "run": _RUN_KEYS, "plant": _PLANT_KEYS}
-            if table not in allowed or not isinstance(values, dict):
+            if table not in allowed:
                 raise ConfigError(f"{path}: unknown table [{table}]; expected one of {sorted(allowed)}")
+            if not isinstance(values, dict):
+                raise ConfigError(f"{path}: {table} must be a table ([{table}]), got the value {values!r}")
             unknown = set(values) - allowed[table]
             if unknown:
                 raise ConfigError(f"{path}: unknown key(s) {sorted(unknown)} in [{table}]")
@@ -253,23 +261,21 @@ def run_swingup(config: SwingupConfig, progress: bool = False, generated_dir=Non
 def summarize(config: SwingupConfig, run: ClosedLoopRun) -> dict:
     b = config.bounds
     constrained = config.method is not InputMode.NONE
-    violations = int(((run.U < b.u_min) | (run.U > b.u_max)).any(axis=1).sum())
-    if not run.steps:
-        raise ValueError("the run has no control steps")
+    violations = int(((run.U < b.u_min) | (run.U > b.u_max)).any(axis=1).sum()) if len(run.U) else 0
     step_times = [r.solve_s for r in run.steps[1:]]
     iters = np.array([r.iterations for r in run.steps[1:]]) if len(run.steps) > 1 else np.zeros(1)
     out = {"robot": config.robot.value, "method": config.method.value, "setting": config.setting.value,
            "controller_model": config.integrator.value, "plant": config.plant_kind.value}
     out.update(judge(run.t, run.X))
     out.update({
-        "max_abs_u": float(np.abs(run.U).max()),
+        "max_abs_u": float(np.abs(run.U).max()) if len(run.U) else 0.0,
         "bound_violations": violations,
         "constrained": constrained,
         "steps": len(run.steps),
         "sim_s": float(run.t[-1]),
         "wall_s": float(run.wall_s),
         "realtime_factor": float(run.t[-1] / run.wall_s) if run.wall_s > 0 else None,
-        "first_solve_s": float(run.steps[0].solve_s),
+        "first_solve_s": float(run.steps[0].solve_s) if run.steps else None,
         "first_solve_iterations": int(run.first_solve.iterations) if run.first_solve else 0,
         "first_solve_stop": run.first_solve.stop_reason.value if run.first_solve and not run.steps[0].fallback
         else "failed",

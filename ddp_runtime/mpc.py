@@ -22,7 +22,7 @@ import numpy as np
 
 from .backward import BackwardFailure
 from .boxqp import BoxQPError
-from .ddp import DDPSolver, SolveResult
+from .ddp import DDPSolver, NonFiniteRolloutError, SolveResult
 from .functions import CallError
 from .plant import Plant
 from .problem import Problem
@@ -69,7 +69,8 @@ class NonFiniteStateError(RuntimeError):
 
 
 #: Solver failures after which a step falls back to the shifted previous plan.
-SOLVE_FAILURES = (BackwardFailure, BoxQPError, CallError, FloatingPointError, np.linalg.LinAlgError, ValueError)
+SOLVE_FAILURES = (BackwardFailure, BoxQPError, CallError, FloatingPointError, np.linalg.LinAlgError,
+                  NonFiniteRolloutError)
 FAILED_STOPS = (StopReason.MAX_REGULARIZATION,)
 
 

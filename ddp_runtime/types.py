@@ -207,6 +207,14 @@ class Bounds:
         return bool(np.isfinite(self.u_min).all() and np.isfinite(self.u_max).all())
 
 
+class Backend(str, Enum):
+    """Implementation of the backward sweep: backward.BackwardSweep (Python reference) or
+    compiled.CompiledBackwardSweep (one C++ call, same results; needs `make codegen`)."""
+
+    PYTHON = "python"
+    COMPILED = "compiled"
+
+
 class StopReason(str, Enum):
     """Why the DDP iterations stopped (Algorithm 3)."""
 
@@ -253,8 +261,15 @@ class SolverOptions:
     qp_eps_abs: float = 1e-10
     time_budget_s: float | None = None
     verbose: bool = False
+    backend: Backend = Backend.PYTHON  # backward sweep: Python reference or compiled (same results)
 
     def __post_init__(self):
+        if not isinstance(self.backend, Backend):
+            try:
+                object.__setattr__(self, "backend", Backend(self.backend))
+            except ValueError:
+                raise ValueError(f"unknown backend {self.backend!r}; choose from "
+                                 f"{[b.value for b in Backend]}") from None
         if not isinstance(self.input_mode, InputMode):
             try:
                 object.__setattr__(self, "input_mode", InputMode(self.input_mode))
@@ -262,7 +277,11 @@ class SolverOptions:
                 raise ValueError(f"unknown input mode {self.input_mode!r}; choose from "
                                  f"{[m.value for m in InputMode]}") from None
         if not isinstance(self.line_search, LineSearchRule):
-            object.__setattr__(self, "line_search", LineSearchRule(self.line_search))
+            try:
+                object.__setattr__(self, "line_search", LineSearchRule(self.line_search))
+            except ValueError:
+                raise ValueError(f"unknown line search rule {self.line_search!r}; choose from "
+                                 f"{[r.value for r in LineSearchRule]}") from None
         if not isinstance(self.max_iterations, int) or self.max_iterations < 1:
             raise ValueError(f"max_iterations must be an integer >= 1, got {self.max_iterations!r}")
         for name in ("mu_init", "mu_max", "mu_min", "alpha_min", "cost_rtol", "feedforward_tol", "qp_eps_abs"):

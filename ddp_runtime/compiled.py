@@ -1,0 +1,277 @@
+"""The compiled backward sweep: same gains, Q terms, d1/d2, counts and BackwardFailure as
+backward.BackwardSweep, from one C call (codegen/sweep/backward_sweep.cpp, built by
+``python -m codegen.sweep_build`` into generated/libddp_sweep_<hash>.so).
+
+    sweep = CompiledBackwardSweep(problem, InputMode.BOXQP, second_order=True)
+    result = sweep(D, lf_x, lf_xx, X, U, mu)      # BackwardResult, or raises BackwardFailure
+
+The library is loaded with cffi (ABI mode) and refused, with the advice to run ``make codegen``,
+when it is missing, when its recorded hash differs from the hash of the current C++ source /
+flags / ProxSuite and CasADi (Eigen) versions / compiler, or when its checksum does not match
+(GeneratedLibraryError / StaleLibraryError, as for the generated model libraries).
+
+The generated ``knot_hess`` / ``knot_hess_sq`` is called from C through its function pointer, with
+the work arrays of this instance's own CompiledFunction. All buffers are made once per instance;
+a call passes pointers to D's arrays (C-contiguous float64, no copy) and copies the five result
+arrays out, so that a returned BackwardResult is never changed by a later (possibly failing) call.
+
+Box-QP route (``qp_route``):
+  * ``"exact"`` (default): at a knot where the unconstrained k leaves the box, the exact polish of
+    boxqp.py is first tried from the active set of the violated bounds; when it satisfies the KKT
+    conditions exactly it is the QP's unique minimiser (what boxqp.py's polish of ProxSuite's active
+    set returns), and ProxSuite is not called. When it does not verify (near-degenerate QPs),
+    ProxSuite runs exactly as in the ``"proxsuite"`` route. ``qp_solves`` counts the knots that
+    needed the QP (as boxqp.py's ``used_qp``); ``last_proxsuite_solves`` those that ran ProxSuite.
+  * ``"proxsuite"``: ProxSuite at every such knot, as boxqp.py: same settings, objective scaled by
+    max diag H, no preconditioner, primal warm start from the previous knot's k, then the
+    clamped-set rule, polish and fallback. Slower (several ProxSuite iterations per clamped knot),
+    and it alone reproduces a ProxSuite failure (status not solved) of the Python sweep.
+"""
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import cffi
+import numpy as np
+
+from codegen import sweep_build
+
+from .backward import BackwardFailure, BackwardResult, Gains
+from .functions import GENERATED_DIR, GeneratedLibraryError, StaleLibraryError, _HINT
+from .model import HorizonDerivatives
+from .problem import Problem
+from .types import NX, InputMode
+
+_MODE = {InputMode.NONE: 0, InputMode.CLAMP: 1, InputMode.SQUASH: 2, InputMode.BOXQP: 3}
+_ROUTES = {"proxsuite": 0, "exact": 1}
+# proxsuite::proxqp::QPSolverOutput, in the order of proxsuite/proxqp/status.hpp
+_QP_STATUS = ("PROXQP_SOLVED", "PROXQP_MAX_ITER_REACHED", "PROXQP_PRIMAL_INFEASIBLE",
+              "PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE", "PROXQP_DUAL_INFEASIBLE", "PROXQP_NOT_RUN")
+# fail_reason codes of ddp_sweep.h
+(OK, QUU_NOT_POSITIVE, QUU_NOT_PD, QP_H_NOT_PD, QP_H_NONFINITE, QP_FREE_NOT_PD, QP_FREE_NONFINITE,
+ QP_STATUS, QP_NONFINITE, NONFINITE_GAINS, INVALID_INPUT, INTERNAL) = range(12)
+
+
+def _cdef() -> str:
+    text = (sweep_build.SWEEP_DIR / "ddp_sweep.h").read_text()
+    m = re.search(r"/\* BEGIN CDEF \*/(.*)/\* END CDEF \*/", text, re.S)
+    if m is None:
+        raise GeneratedLibraryError("codegen/sweep/ddp_sweep.h has no BEGIN/END CDEF block")
+    return m.group(1)
+
+
+class SweepLibrary:
+    """The loaded sweep library (cffi ABI mode)."""
+
+    def __init__(self, manifest: dict, path: Path):
+        self.manifest = manifest
+        self.path = path
+        self.ffi = cffi.FFI()
+        self.ffi.cdef(_cdef())
+        try:
+            self.lib = self.ffi.dlopen(str(path))
+        except OSError as exc:
+            raise GeneratedLibraryError(f"cannot load {path}: {exc}; {_HINT}") from exc
+        abi = self.lib.ddp_sweep_abi_version()
+        if abi != sweep_build.ABI_VERSION:
+            raise StaleLibraryError(f"sweep library {path.name} has ABI version {abi}, the runtime expects "
+                                    f"{sweep_build.ABI_VERSION}; {_HINT}")
+
+
+_LOADED: dict[tuple, SweepLibrary] = {}
+
+
+def load_sweep_library(directory: Path | None = None, *, check_hash: bool = True) -> SweepLibrary:
+    """Load (once per process) generated/libddp_sweep_<hash>.so, refusing a missing or stale one."""
+    directory = Path(directory or GENERATED_DIR).resolve()
+    mpath = directory / sweep_build.MANIFEST
+    if not mpath.exists():
+        raise GeneratedLibraryError(f"no compiled backward sweep: {mpath} is missing; {_HINT}")
+    try:
+        manifest = json.loads(mpath.read_text())
+        name, recorded = manifest["library"], manifest["hash"]
+    except (json.JSONDecodeError, KeyError, TypeError) as exc:
+        raise GeneratedLibraryError(f"corrupt sweep manifest {mpath}: {exc!r}; {_HINT}") from exc
+    path = directory / name
+    if not path.exists():
+        raise GeneratedLibraryError(f"compiled backward sweep {path} is missing; {_HINT}")
+    if check_hash:
+        expected = sweep_build.sweep_hash(manifest.get("compiler", ""))
+        if recorded != expected or name != f"{sweep_build.LIB_PREFIX}{expected}.so":
+            raise StaleLibraryError(
+                f"compiled backward sweep {name} is stale (built from hash {recorded}, current C++ source/"
+                f"flags/ProxSuite/CasADi/compiler give {expected}); {_HINT}")
+        from codegen import fingerprint
+        if fingerprint.file_sha256(path) != manifest.get("library_sha256"):
+            raise StaleLibraryError(f"compiled backward sweep {name} does not match its manifest checksum; {_HINT}")
+    key = (str(directory), recorded)
+    if key not in _LOADED:
+        _LOADED[key] = SweepLibrary(manifest, path)
+    return _LOADED[key]
+
+
+def _c_array(arr: np.ndarray, shape: tuple, name: str) -> np.ndarray:
+    """arr itself when it is a C-contiguous float64 array of this shape, else a converted copy."""
+    if not (isinstance(arr, np.ndarray) and arr.dtype == np.float64 and arr.flags.c_contiguous):
+        arr = np.ascontiguousarray(arr, dtype=np.float64)
+    if arr.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
+    return arr
+
+
+class CompiledBackwardSweep:
+    """Drop-in replacement of backward.BackwardSweep (same constructor and call, same result)."""
+
+    def __init__(self, problem: Problem, mode: InputMode, second_order: bool, qp_eps_abs: float = 1e-10,
+                 *, qp_route: str = "exact", qp_max_iter: int = 1000, generated_dir: Path | None = None):
+        if qp_route not in _ROUTES:
+            raise ValueError(f"qp_route must be one of {sorted(_ROUTES)}, got {qp_route!r}")
+        if not (np.isfinite(qp_eps_abs) and qp_eps_abs > 0):
+            raise ValueError(f"qp_eps_abs must be finite and > 0, got {qp_eps_abs}")
+        mode = InputMode(mode)
+        self.problem = problem
+        self.mode = mode
+        self.second_order = bool(second_order)
+        self.qp_route = qp_route
+        self.N, self.nu = N, nu = problem.N, problem.nu
+        if nu not in (1, 2):
+            raise ValueError(f"the compiled sweep supports nu = 1 or 2, got {nu}")
+        self._sl = sl = load_sweep_library(generated_dir)
+        ffi, lib = sl.ffi, sl.lib
+        self._ffi, self._lib = ffi, lib
+        err = ffi.new("char[256]")
+        h = lib.ddp_sweep_create(nu, float(qp_eps_abs), int(qp_max_iter), err, 256)
+        if h == ffi.NULL:
+            raise RuntimeError(ffi.string(err).decode())
+        self._handle = ffi.gc(h, lib.ddp_sweep_destroy)
+
+        # generated second-order terms, called from C (as BackwardSweep.second_order_terms)
+        squash = mode is InputMode.SQUASH
+        self._hess = problem.model.library.function("knot_hess_sq" if squash else "knot_hess")
+        self._p = np.ascontiguousarray(problem.params.vector(), dtype=np.float64)
+        self._u_min = np.ascontiguousarray(np.broadcast_to(problem.bounds.u_min, (nu,)), dtype=np.float64)
+        self._u_max = np.ascontiguousarray(np.broadcast_to(problem.bounds.u_max, (nu,)), dtype=np.float64)
+        hf = self._hess
+        self._hess_arg = ffi.new("const double*[]", max(len(hf._arg), 7))
+        self._hess_res = ffi.new("double*[]", max(len(hf._res), 3))
+
+        # outputs, written by C; copied out on success
+        self._k = np.zeros((N, nu))
+        self._K = np.zeros((N, nu, NX))
+        self._Qu = np.zeros((N, nu))
+        self._Quu = np.zeros((N, nu, nu))
+        self._Qux = np.zeros((N, nu, NX))
+
+        a = ffi.new("ddp_sweep_args*")
+        a.N, a.nu, a.mode = N, nu, _MODE[mode]
+        a.second_order = int(self.second_order)
+        a.qp_route = _ROUTES[qp_route]
+        a.u_min = ffi.from_buffer("double[]", self._u_min)
+        a.u_max = ffi.from_buffer("double[]", self._u_max)
+        a.p = ffi.from_buffer("double[]", self._p)
+        a.dt = float(problem.dt)
+        a.hess = ffi.cast("ddp_casadi_fn", hf._fn)  # cffi casts a function pointer across FFI instances
+        a.hess_arg = self._hess_arg
+        a.hess_res = self._hess_res
+        a.hess_iw = ffi.cast("long long*", hf._iw.ctypes.data)
+        a.hess_w = ffi.cast("double*", hf._w.ctypes.data)
+        a.k = ffi.from_buffer("double[]", self._k)
+        a.K = ffi.from_buffer("double[]", self._K)
+        a.Q_u = ffi.from_buffer("double[]", self._Qu)
+        a.Q_uu_reg = ffi.from_buffer("double[]", self._Quu)
+        a.Q_ux = ffi.from_buffer("double[]", self._Qux)
+        self._args = a
+        self._keep = (a.u_min, a.u_max, a.p, a.k, a.K, a.Q_u, a.Q_uu_reg, a.Q_ux)  # keep the buffers alive
+        self._shapes = {"F_x": (N, NX, NX), "F_u": (N, NX, nu), "l_x": (N, NX), "l_u": (N, nu),
+                        "l_xx": (N, NX, NX), "l_uu": (N, nu, nu), "l_ux": (N, nu, NX)}
+        #: ProxSuite solves / iterations of the last call (qp_solves counts the knots needing the QP)
+        self.last_proxsuite_solves = 0
+        self.last_proxsuite_iterations = 0
+        # the Python-side buffers of knot_hess, for second_order_terms (as BackwardSweep)
+        b = hf.in_buffers
+        b[2][:] = self._p
+        b[3][:] = problem.dt
+        if squash:
+            b[5][:] = self._u_min
+            b[6][:] = self._u_max
+
+    def second_order_terms(self, x, u, lam):
+        """As BackwardSweep.second_order_terms: Hessians of lam'F at (x, u): H_xx (nx, nx),
+        H_uu (nu, nu), H_ux (nu, nx) (through Python; the sweep itself calls knot_hess from C)."""
+        b = self._hess.in_buffers
+        b[0][:] = x
+        b[1][:] = u
+        b[4][:] = lam
+        self._hess.run()
+        o = self._hess.out_buffers
+        nu = self.nu
+        return (o[0].reshape(NX, NX).T, o[1].reshape(nu, nu).T, o[2].reshape(NX, nu).T)
+
+    def __call__(self, D: HorizonDerivatives, lf_x: np.ndarray, lf_xx: np.ndarray, X: np.ndarray,
+                 U: np.ndarray, mu: float) -> BackwardResult:
+        """As BackwardSweep.__call__: D at the nominal (X (N+1, nx), U (N, nu), U = V in squash mode),
+        lf_x, lf_xx of the terminal cost, mu >= 0. Raises BackwardFailure."""
+        ffi, a, N, nu = self._ffi, self._args, self.N, self.nu
+        fb = ffi.from_buffer
+        sh = self._shapes
+        arrs = [_c_array(getattr(D, f), sh[f], f) for f in ("F_x", "F_u", "l_x", "l_u", "l_xx", "l_uu", "l_ux")]
+        X = np.asarray(X)
+        if not (X.dtype == np.float64 and X.flags.c_contiguous) or X.ndim != 2 or X.shape[0] < N:
+            X = np.ascontiguousarray(X, dtype=np.float64)
+            if X.ndim != 2 or X.shape[0] < N or X.shape[1] != NX:
+                raise ValueError(f"X must have shape ({N + 1}, {NX}), got {X.shape}")
+        elif X.shape[1] != NX:
+            raise ValueError(f"X must have shape ({N + 1}, {NX}), got {X.shape}")
+        U = _c_array(U, (N, nu), "U")
+        lf_x = _c_array(lf_x, (NX,), "lf_x")
+        lf_xx = _c_array(lf_xx, (NX, NX), "lf_xx")
+        bufs = [fb("double[]", x) for x in arrs]
+        a.F_x, a.F_u, a.l_x, a.l_u, a.l_xx, a.l_uu, a.l_ux = bufs
+        a.X = bx = fb("double[]", X)
+        a.U = bu = fb("double[]", U)
+        a.lf_x = b1 = fb("double[]", lf_x)
+        a.lf_xx = b2 = fb("double[]", lf_xx)
+        a.mu = float(mu)
+        rc = self._lib.ddp_backward(self._handle, a)
+        del bufs, bx, bu, b1, b2  # the arrays stayed alive across the call
+        self.last_proxsuite_solves = a.proxsuite_solves
+        self.last_proxsuite_iterations = a.proxsuite_iterations
+        if rc != OK:
+            self._raise(rc)
+        return BackwardResult(Gains(self._k.copy(), self._K.copy()), a.d1, a.d2, a.n_clamped, a.qp_solves,
+                              self._Qu.copy(), self._Quu.copy(), self._Qux.copy())
+
+    def _raise(self, rc: int):
+        a, nu = self._args, self.nu
+        i = a.fail_knot
+        data = [a.fail_data[j] for j in range(8)]
+        msg = self._ffi.string(a.message).decode(errors="replace")
+        if rc == QUU_NOT_POSITIVE:
+            raise BackwardFailure(i, f"Q_uu + mu I = {data[0]:.3g} is not positive")
+        if rc == QUU_NOT_PD:
+            raise BackwardFailure(i, "Q_uu + mu I is not positive definite")
+        if rc in (QP_H_NOT_PD, QP_FREE_NOT_PD):
+            m = a.fail_status
+            M = np.array(data[: m * m]).reshape(m, m)
+            what = "H" if rc == QP_H_NOT_PD else "free block H_ff of H"
+            raise BackwardFailure(i, f"{what} is not positive definite (Cholesky failed; "
+                                     f"eigenvalues {np.linalg.eigvalsh(M)}); regularise Q_uu first")
+        if rc == QP_H_NONFINITE:
+            raise BackwardFailure(i, "H: Cholesky factor is not finite")
+        if rc == QP_FREE_NONFINITE:
+            raise BackwardFailure(i, "free block H_ff of H: Cholesky factor is not finite")
+        if rc == QP_STATUS:
+            s = a.fail_status
+            name = _QP_STATUS[s] if 0 <= s < len(_QP_STATUS) else f"status {s}"
+            raise BackwardFailure(i, f"ProxSuite returned {name} after {a.fail_iter} iterations "
+                                     f"(pri_res={data[0]:.3e}, dua_res={data[1]:.3e}, gap={data[2]:.3e})")
+        if rc == QP_NONFINITE:
+            raise BackwardFailure(i, f"ProxSuite returned a non-finite answer x={np.array(data[:nu])}, "
+                                     f"z={np.array(data[nu:2 * nu])}")
+        if rc == NONFINITE_GAINS:
+            raise BackwardFailure(0, "non-finite gains")
+        if rc == INVALID_INPUT:
+            raise ValueError(f"box QP at knot {i}: {msg}")
+        raise RuntimeError(f"compiled backward sweep failed at knot {i} (code {rc}): {msg}")
