@@ -30,4 +30,4 @@ bench: codegen
 	$(VPY) -m ddp_runtime bench --out results/bench
 
 clean:
-	rm -rf generated/*.c generated/*.h generated/*.so generated/manifest.json results
+	rm -rf generated/*.c generated/*.h generated/*.so generated/manifest.json generated/sweep_manifest.json results

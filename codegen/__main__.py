@@ -23,6 +23,8 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     try:
         generate_all(args.out, tuple(sorted(set(args.horizons))), force=args.force)
+        from .sweep_build import build_sweep  # the compiled backward sweep (C++, ProxSuite)
+        build_sweep(args.out, force=args.force)
     except fingerprint.CompilerError as exc:
         print(f"codegen: {exc}", file=sys.stderr)
         return 1

@@ -57,6 +57,8 @@ def _add_run_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ilqr", action="store_true", help="drop the second-order dynamics terms (iLQR)")
     p.add_argument("--terminal-slide", action="store_true",
                    help="time-varying stage weights: P_N/30 on knots past the first horizon's end")
+    p.add_argument("--backend", choices=("compiled", "python"), default=None,
+                   help="backward sweep: compiled C++ (default) or the Python reference (same results, ~100x slower)")
     p.add_argument("--substeps", type=_positive_int, help="RK4 substeps per period of the true-physics plant (10)")
     p.add_argument("--no-figures", action="store_true", help="skip figure, frames strip and GIF")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -94,7 +96,7 @@ def _overrides(args) -> dict:
     return dict(setting=args.setting, controller_integrator=args.model, horizon=args.horizon, dt=args.dt,
                 duration=args.duration, first_iterations=args.first_iters, step_iterations=args.step_iters,
                 second_order=False if args.ilqr else None, terminal_slide=True if args.terminal_slide else None,
-                substeps=args.substeps)
+                substeps=args.substeps, backend=args.backend)
 
 
 def cmd_swingup(args) -> int:

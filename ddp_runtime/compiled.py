@@ -39,11 +39,13 @@ import numpy as np
 from codegen import sweep_build
 
 from .backward import BackwardFailure, BackwardResult, Gains
-from .functions import GENERATED_DIR, GeneratedLibraryError, StaleLibraryError, _HINT
+from .functions import GENERATED_DIR, GeneratedLibraryError, StaleLibraryError
+from .functions import _HINT as _MODEL_HINT
 from .model import HorizonDerivatives
 from .problem import Problem
 from .types import NX, InputMode
 
+_HINT = f"{_MODEL_HINT}; the sweep alone: `python -m codegen.sweep_build`"
 _MODE = {InputMode.NONE: 0, InputMode.CLAMP: 1, InputMode.SQUASH: 2, InputMode.BOXQP: 3}
 _ROUTES = {"proxsuite": 0, "exact": 1}
 # proxsuite::proxqp::QPSolverOutput, in the order of proxsuite/proxqp/status.hpp

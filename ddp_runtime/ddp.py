@@ -96,7 +96,8 @@ class DDPSolver:
         self.rollout = Rollout(problem, lo, hi, self.squash)
         if options.backend is Backend.COMPILED:
             from .compiled import CompiledBackwardSweep  # loads generated/libddp_sweep_<hash>.so
-            self.backward = CompiledBackwardSweep(problem, mode, options.second_order, options.qp_eps_abs)
+            self.backward = CompiledBackwardSweep(problem, mode, options.second_order, options.qp_eps_abs,
+                                                  qp_route=options.qp_route.value)
         else:
             self.backward = BackwardSweep(problem, mode, options.second_order, options.qp_eps_abs)
         lib = problem.model.library

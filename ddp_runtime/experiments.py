@@ -24,8 +24,8 @@ from .model import check_dt, load_model
 from .mpc import ClosedLoopRun, MPCOptions, NonFiniteStateError, RecedingHorizonController, run_closed_loop
 from .plant import Plant, PlantConfig, PlantKind
 from .problem import Problem
-from .types import (X_HANGING, X_UPRIGHT, Bounds, CostWeights, InputMode, Integrator, PhysicalParams, Robot,
-                    SolverOptions)
+from .types import (X_HANGING, X_UPRIGHT, Backend, Bounds, CostWeights, InputMode, Integrator, PhysicalParams,
+                    Robot, SolverOptions)
 
 DEFAULTS_FILE = Path(__file__).resolve().parent / "defaults.toml"
 SUCCESS_WINDOW_S = 0.5
@@ -62,8 +62,13 @@ class SwingupConfig:
     substeps: int = 10
     controller_params: PhysicalParams = PhysicalParams()
     plant_params: PhysicalParams = PhysicalParams()
+    backend: Backend = Backend.COMPILED
 
     def __post_init__(self):
+        try:
+            object.__setattr__(self, "backend", Backend(self.backend))
+        except ValueError:
+            raise ConfigError(f"unknown backend {self.backend!r}; choose from compiled, python") from None
         try:
             object.__setattr__(self, "robot", Robot(self.robot))
         except ValueError:
@@ -224,7 +229,7 @@ def run_swingup(config: SwingupConfig, progress: bool = False, generated_dir=Non
     trajectory so far (the summary says success = False)."""
     model = load_model(config.robot, config.integrator, config.controller_params, config.dt, generated_dir)
     problem = Problem(model, X_HANGING, config.horizon, config.weights, config.bounds)
-    sopt = SolverOptions(input_mode=config.method, second_order=config.second_order)
+    sopt = SolverOptions(input_mode=config.method, second_order=config.second_order, backend=config.backend)
     mopt = MPCOptions(first_iterations=config.first_iterations, step_iterations=config.step_iterations,
                       terminal_slide=config.terminal_slide)
     controller = RecedingHorizonController(problem, sopt, mopt)
@@ -287,7 +292,7 @@ def summarize(config: SwingupConfig, run: ClosedLoopRun) -> dict:
                     "P_N": np.diag(config.weights.P_N).tolist()},
         "u_max": config.u_max, "horizon": config.horizon, "dt": config.dt, "duration": config.duration,
         "first_iterations": config.first_iterations, "step_iterations": config.step_iterations,
-        "second_order": config.second_order,
+        "second_order": config.second_order, "backend": config.backend.value,
     })
     return out
 

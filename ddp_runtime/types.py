@@ -215,6 +215,16 @@ class Backend(str, Enum):
     COMPILED = "compiled"
 
 
+class QPRoute(str, Enum):
+    """How the compiled backend solves a clamped knot's box QP (3.3). EXACT: first the exact
+    active-set candidate from the bounds the unconstrained step violates, verified by the KKT
+    conditions (unique answer when it verifies), ProxSuite only when it does not; PROXSUITE:
+    ProxSuite at every knot whose unconstrained minimiser leaves the box (as the Python backend)."""
+
+    EXACT = "exact"
+    PROXSUITE = "proxsuite"
+
+
 class StopReason(str, Enum):
     """Why the DDP iterations stopped (Algorithm 3)."""
 
@@ -262,6 +272,7 @@ class SolverOptions:
     time_budget_s: float | None = None
     verbose: bool = False
     backend: Backend = Backend.PYTHON  # backward sweep: Python reference or compiled (same results)
+    qp_route: QPRoute = QPRoute.EXACT  # compiled backend only, see QPRoute
 
     def __post_init__(self):
         if not isinstance(self.backend, Backend):
@@ -270,6 +281,12 @@ class SolverOptions:
             except ValueError:
                 raise ValueError(f"unknown backend {self.backend!r}; choose from "
                                  f"{[b.value for b in Backend]}") from None
+        if not isinstance(self.qp_route, QPRoute):
+            try:
+                object.__setattr__(self, "qp_route", QPRoute(self.qp_route))
+            except ValueError:
+                raise ValueError(f"unknown qp_route {self.qp_route!r}; choose from "
+                                 f"{[r.value for r in QPRoute]}") from None
         if not isinstance(self.input_mode, InputMode):
             try:
                 object.__setattr__(self, "input_mode", InputMode(self.input_mode))
