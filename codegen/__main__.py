@@ -17,14 +17,17 @@ def main(argv=None) -> int:
     ap.add_argument("--horizons", type=int, nargs="+", default=list(fingerprint.DEFAULT_HORIZONS),
                     help="horizon lengths N (knots) for which horizon-wide functions are compiled")
     ap.add_argument("--force", action="store_true", help="rebuild even if up to date")
+    ap.add_argument("--skip-sweep", action="store_true",
+                    help="do not build the compiled backward sweep (C++/ProxSuite, ~30 s)")
     args = ap.parse_args(argv)
     if any(n < 1 for n in args.horizons):
         ap.error("--horizons must be positive integers")
     t0 = time.perf_counter()
     try:
         generate_all(args.out, tuple(sorted(set(args.horizons))), force=args.force)
-        from .sweep_build import build_sweep  # the compiled backward sweep (C++, ProxSuite)
-        build_sweep(args.out, force=args.force)
+        if not args.skip_sweep:
+            from .sweep_build import build_sweep  # the compiled backward sweep (C++, ProxSuite)
+            build_sweep(args.out, force=args.force)
     except fingerprint.CompilerError as exc:
         print(f"codegen: {exc}", file=sys.stderr)
         return 1

@@ -150,14 +150,14 @@ def test_codegen_second_run_is_up_to_date(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(emit, "Robot", [Robot.PENDUBOT])
     monkeypatch.setattr(emit, "Integrator", [Integrator.EULER])
     out = tmp_path / "gen"
-    assert codegen_main.main(["--out", str(out)]) == 0
+    assert codegen_main.main(["--out", str(out), "--skip-sweep"]) == 0
     first = capsys.readouterr().out
     assert "pendubot_euler: built" in first
     so = next(out.glob("libddp2r_pendubot_euler_*.so"))
     stamp = (so.stat().st_mtime_ns, fingerprint.file_sha256(so))
     c_stamp = (out / "ddp2r_pendubot_euler.c").stat().st_mtime_ns
 
-    assert codegen_main.main(["--out", str(out)]) == 0
+    assert codegen_main.main(["--out", str(out), "--skip-sweep"]) == 0
     second = capsys.readouterr().out
     assert "pendubot_euler: up to date" in second and "built" not in second
     assert (so.stat().st_mtime_ns, fingerprint.file_sha256(so)) == stamp
@@ -190,6 +190,6 @@ def test_codegen_recovers_from_corrupt_manifest(tmp_path, monkeypatch, capsys, f
     out = tmp_path / "gen"
     out.mkdir()
     (out / "manifest.json").write_text('{"libraries": {')  # what the runtime calls a corrupt manifest
-    assert codegen_main.main(["--out", str(out)] + (["--force"] if force else [])) == 0
+    assert codegen_main.main(["--out", str(out), "--skip-sweep"] + (["--force"] if force else [])) == 0
     assert "pendubot_euler: built" in capsys.readouterr().out
     load_library("pendubot", "euler", out)
