@@ -228,7 +228,10 @@ def run_swingup(config: SwingupConfig, progress: bool = False, generated_dir=Non
     A non-finite measured state ends the run early: the result then carries ``error`` and the
     trajectory so far (the summary says success = False)."""
     model = load_model(config.robot, config.integrator, config.controller_params, config.dt, generated_dir)
-    problem = Problem(model, X_HANGING, config.horizon, config.weights, config.bounds)
+    # mode "none" ignores the limit entirely (the paper's unconstrained case): unbounded problem;
+    # its summary still counts the steps beyond the robot's limit as bound_violations
+    bounds = Bounds.unbounded(config.robot.nu) if config.method is InputMode.NONE else config.bounds
+    problem = Problem(model, X_HANGING, config.horizon, config.weights, bounds)
     sopt = SolverOptions(input_mode=config.method, second_order=config.second_order, backend=config.backend)
     mopt = MPCOptions(first_iterations=config.first_iterations, step_iterations=config.step_iterations,
                       terminal_slide=config.terminal_slide)

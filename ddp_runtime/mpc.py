@@ -162,6 +162,10 @@ class RecedingHorizonController:
         else:
             Xs, Cs, Ks = shift_plan(self.plan)
             warm = self.solver.rollout(x, Xs, Cs, np.zeros_like(Cs), Ks, 0.0)
+            if not warm.finite:  # the feedback gains blew the warm start up: shift without them
+                warm = self.solver.rollout(x, Xs, Cs, np.zeros_like(Cs), np.zeros_like(Ks), 0.0)
+            if not warm.finite:
+                raise NonFiniteRolloutError(f"the shifted plan is not finite from x = {x}")
             mu = self._mu if o.carry_regularization else None
             dmu = self._dmu if o.carry_regularization else 1.0
             plan = self.solver.solve(warm.controls, x0=x, mu=mu, mu_factor=dmu, max_iterations=o.step_iterations)

@@ -57,8 +57,10 @@ def as_array(name: str, value, shape: tuple[int, ...], *, allow_inf: bool = Fals
             arr = arr.reshape(shape)
         else:
             raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
-    if np.isnan(arr).any() or (not allow_inf and np.isinf(arr).any()):
-        raise ValueError(f"{name} contains NaN or inf: {arr}")
+    bad = np.isnan(arr) | (np.isinf(arr) if not allow_inf else False)
+    if bad.any():
+        first = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise ValueError(f"{name} contains NaN or inf ({int(bad.sum())} entries, first at index {first})")
     arr.setflags(write=False)
     return arr
 
