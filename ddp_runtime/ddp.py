@@ -274,5 +274,20 @@ class DDPSolver:
                     break
         else:
             stop = StopReason.MAX_ITERATIONS
+        if D is None and o.final_gains:
+            # the gains of the last backward sweep belong to the nominal before the last accepted
+            # step; recompute them at the returned trajectory so that the feedback policy (used
+            # by the MPC warm start) matches it. Not counted as an iteration.
+            tb = time.perf_counter()
+            D = self.derivatives(cur.X, cur.controls)
+            lf_x, lf_xx = self.terminal(cur.X[N])
+            mu_g, dmu_g = mu, dmu
+            while mu_g <= o.mu_max:
+                try:
+                    gains = self.backward(D, lf_x, lf_xx, cur.X, cur.controls, mu_g).gains
+                    break
+                except BackwardFailure:
+                    mu_g, dmu_g = self._increase(mu_g, dmu_g)
+            t_bwd += time.perf_counter() - tb
         return SolveResult(cur.X, cur.U, cur.V, gains, cur.J, J0, it, stop, min(mu, o.mu_max), dmu,
                            tuple(history), time.perf_counter() - t_start, t_bwd, t_fwd)

@@ -36,6 +36,7 @@ class MPCOptions:
     carry_regularization: bool = True  # resetting mu every step made a C++ reference fail
     terminal_slide: bool = False  # time-varying stage weights (remark under 4.3.2), see below
     slide_weight: float = 1.0 / 30.0  # stage weight = slide_weight * P_N on knots past the task horizon
+    warm_start_choice: bool = True  # also try the open-loop shift, keep the cheaper warm start
 
     def __post_init__(self):
         for name in ("first_iterations", "step_iterations"):
@@ -150,6 +151,22 @@ class RecedingHorizonController:
             return warm.U[0].copy(), self.plan, time.perf_counter() - t0, True
         return np.zeros(self.problem.nu), self.plan, time.perf_counter() - t0, True
 
+    def warm_start(self, x: np.ndarray):
+        """The shifted previous plan re-simulated from x (RolloutResult). With
+        ``warm_start_choice`` the open-loop shift (no feedback) is also rolled out and the cheaper
+        of the two is kept: far from the plan (model mismatch, disturbances) saturated feedback
+        can make the closed-loop re-simulation diverge."""
+        Xs, Cs, Ks = shift_plan(self.plan)
+        zeros = np.zeros_like(Cs)
+        warm = self.solver.rollout(x, Xs, Cs, zeros, Ks, 0.0)
+        if self.options.warm_start_choice or not warm.finite:
+            plain = self.solver.rollout(x, Xs, Cs, zeros, np.zeros_like(Ks), 0.0)
+            if plain.finite and (not warm.finite or plain.J < warm.J):
+                warm = plain
+        if not warm.finite:
+            raise NonFiniteRolloutError(f"the shifted plan is not finite from x = {x}")
+        return warm
+
     def _solve(self, x: np.ndarray) -> tuple[np.ndarray, SolveResult]:
         o = self.options
         if o.terminal_slide and self.step_index > 0:
@@ -160,12 +177,7 @@ class RecedingHorizonController:
         if self.plan is None:
             plan = self.solver.solve(None, x0=x, max_iterations=o.first_iterations)
         else:
-            Xs, Cs, Ks = shift_plan(self.plan)
-            warm = self.solver.rollout(x, Xs, Cs, np.zeros_like(Cs), Ks, 0.0)
-            if not warm.finite:  # the feedback gains blew the warm start up: shift without them
-                warm = self.solver.rollout(x, Xs, Cs, np.zeros_like(Cs), np.zeros_like(Ks), 0.0)
-            if not warm.finite:
-                raise NonFiniteRolloutError(f"the shifted plan is not finite from x = {x}")
+            warm = self.warm_start(x)
             mu = self._mu if o.carry_regularization else None
             dmu = self._dmu if o.carry_regularization else 1.0
             plan = self.solver.solve(warm.controls, x0=x, mu=mu, mu_factor=dmu, max_iterations=o.step_iterations)

@@ -272,6 +272,7 @@ class SolverOptions:
     stop_on_line_search_failure: bool = False  # True: the paper's rule; False: raise mu and retry (Tassa)
     qp_eps_abs: float = 1e-10
     time_budget_s: float | None = None
+    final_gains: bool = False  # recompute the gains at the returned trajectory (one extra backward sweep)
     verbose: bool = False
     backend: Backend = Backend.PYTHON  # backward sweep: Python reference or compiled (same results)
     qp_route: QPRoute = QPRoute.EXACT  # compiled backend only, see QPRoute

@@ -224,3 +224,15 @@ def test_bad_input_raises_clear_errors():
         SolverOptions(input_mode="bogus")
     with pytest.raises(ValueError, match="mu_factor"):
         SolverOptions(mu_factor=1.0)
+
+
+def test_final_gains_match_a_backward_sweep_at_the_returned_trajectory():
+    model = load_model("acrobot", "rk4")
+    prob = Problem(model, X_HANGING, 300, W_SWING, Bounds.symmetric(3.5))
+    # iLQR: Q_uu = R + F_u'V_xx F_u stays positive, so the final sweep runs at the returned mu
+    solver = DDPSolver(prob, SolverOptions(max_iterations=4, final_gains=True, second_order=False))
+    res = solver.solve()
+    D = solver.derivatives(res.X, res.U)
+    back = solver.backward(D, *solver.terminal(res.X[-1]), res.X, res.U, res.mu)
+    np.testing.assert_array_equal(res.gains.K, back.gains.K)
+    np.testing.assert_array_equal(res.gains.k, back.gains.k)
