@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
 
 import numpy as np
 
 from .backward import BackwardFailure, BackwardResult, BackwardSweep, Gains
 from .forward import Rollout, RolloutResult
-from .model import HorizonDerivatives, blocks, stack_blocks
+from .model import HorizonDerivatives, blocks
 from .problem import Problem
 from .types import NX, Backend, InputMode, LineSearchRule, SolverOptions, StopReason, as_array
 

@@ -11,9 +11,8 @@ speeds < 0.5 rad/s.
 from __future__ import annotations
 
 import math
-import time
 import tomllib
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
 from enum import Enum
 from pathlib import Path
 

@@ -15,12 +15,12 @@ Every step records state, applied control, iterations, cost, stop reason, mu and
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable
 
 import numpy as np
 
-from .backward import BackwardFailure
+from .backward import BackwardFailure, Gains
 from .boxqp import BoxQPError
 from .ddp import DDPSolver, NonFiniteRolloutError, SolveResult
 from .functions import CallError
@@ -186,8 +186,6 @@ class RecedingHorizonController:
 
 def _as_plan(prev: SolveResult, roll, K: np.ndarray) -> SolveResult:
     """The shifted previous plan as a SolveResult (used after a failed solve)."""
-    from dataclasses import replace
-    from .backward import Gains
     return replace(prev, X=roll.X, U=roll.U, V=roll.V, cost=roll.J, gains=Gains(np.zeros_like(prev.gains.k), K),
                    iterations=0, history=())
 

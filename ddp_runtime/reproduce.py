@@ -2,9 +2,7 @@
 box-QP runs of an Euler model against the true physics; 2x2 figures and a results.md table."""
 from __future__ import annotations
 
-from pathlib import Path
 
-import numpy as np
 
 from .experiments import METHOD_LABELS, Setting, load_config, make_config, run_curves, run_swingup, save_run
 from .io import ensure_dir, write_json, write_text

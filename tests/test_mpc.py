@@ -12,7 +12,7 @@ from ddp_runtime import Bounds, CostWeights, load_model
 from ddp_runtime.experiments import (ConfigError, Setting, in_goal_set, judge, load_config, make_config,
                                      run_swingup, save_run)
 from ddp_runtime.mpc import MPCOptions, RecedingHorizonController, shift_plan
-from ddp_runtime.plant import Plant, PlantConfig, PlantKind
+from ddp_runtime.plant import Plant, PlantConfig
 from ddp_runtime.problem import Problem
 from ddp_runtime.types import X_HANGING, X_UPRIGHT, InputMode, SolverOptions
 
