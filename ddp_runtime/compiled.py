@@ -38,7 +38,7 @@ import numpy as np
 
 from codegen import sweep_build
 
-from .backward import BackwardFailure, BackwardResult, Gains
+from .backward import BackwardFailure, BackwardResult, BackwardSweep, Gains
 from .functions import GENERATED_DIR, GeneratedLibraryError, StaleLibraryError
 from .functions import _HINT as _MODEL_HINT
 from .model import HorizonDerivatives
@@ -199,17 +199,9 @@ class CompiledBackwardSweep:
             b[5][:] = self._u_min
             b[6][:] = self._u_max
 
-    def second_order_terms(self, x, u, lam):
-        """As BackwardSweep.second_order_terms: Hessians of lam'F at (x, u): H_xx (nx, nx),
-        H_uu (nu, nu), H_ux (nu, nx) (through Python; the sweep itself calls knot_hess from C)."""
-        b = self._hess.in_buffers
-        b[0][:] = x
-        b[1][:] = u
-        b[4][:] = lam
-        self._hess.run()
-        o = self._hess.out_buffers
-        nu = self.nu
-        return (o[0].reshape(NX, NX).T, o[1].reshape(nu, nu).T, o[2].reshape(NX, nu).T)
+    # Hessians of lam'F at (x, u) through Python (the sweep itself calls knot_hess from C); the
+    # same buffers and layout as the reference backend.
+    second_order_terms = BackwardSweep.second_order_terms
 
     def __call__(self, D: HorizonDerivatives, lf_x: np.ndarray, lf_xx: np.ndarray, X: np.ndarray,
                  U: np.ndarray, mu: float) -> BackwardResult:
