@@ -236,3 +236,12 @@ def test_final_gains_match_a_backward_sweep_at_the_returned_trajectory():
     back = solver.backward(D, *solver.terminal(res.X[-1]), res.X, res.U, res.mu)
     np.testing.assert_array_equal(res.gains.K, back.gains.K)
     np.testing.assert_array_equal(res.gains.k, back.gains.k)
+
+
+def test_time_budget_returns_the_best_plan_so_far():
+    model = load_model("acrobot", "rk4")
+    prob = Problem(model, X_HANGING, 300, W_SWING, Bounds.symmetric(3.5))
+    res = DDPSolver(prob, SolverOptions(max_iterations=400, time_budget_s=0.02, backend="compiled")).solve()
+    assert res.stop_reason is StopReason.TIME_BUDGET
+    assert res.cost <= res.initial_cost and res.cost == min(res.costs)
+    assert 0.02 <= res.total_s < 1.0
