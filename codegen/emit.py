@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
-import tempfile
 from pathlib import Path
 
 import casadi as ca
@@ -49,26 +47,10 @@ def read_manifest(out_dir: Path) -> dict:
     return data
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, path)
-
-
 def compile_library(c_file: Path, so_file: Path, compiler: str = fingerprint.COMPILER) -> None:
     tmp = so_file.with_suffix(".so.tmp")
     cmd = [compiler, *fingerprint.CFLAGS, str(c_file), "-o", str(tmp), "-lm"]
-    try:
-        proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
-    except OSError as exc:  # compiler not found or not executable
-        raise fingerprint.CompilerError(f"cannot run the C compiler {compiler!r}: {exc}") from exc
-    if proc.returncode != 0:
-        tmp.unlink(missing_ok=True)
-        raise fingerprint.CompilerError(
-            f"compiling {c_file.name} failed (exit {proc.returncode}): {' '.join(cmd)}\n{proc.stderr}")
-    os.replace(tmp, so_file)
+    fingerprint.run_compiler(cmd, tmp, so_file, c_file.name)
 
 
 def generate_library(robot: Robot, integrator: Integrator, out_dir: Path, horizons: tuple[int, ...],
@@ -135,5 +117,5 @@ def generate_all(out_dir: Path, horizons: tuple[int, ...] = fingerprint.DEFAULT_
         "cflags": list(fingerprint.CFLAGS),
         "libraries": libs,
     }
-    _atomic_write(out_dir / MANIFEST, json.dumps(manifest, indent=1, sort_keys=True) + "\n")
+    fingerprint.atomic_write_text(out_dir / MANIFEST, json.dumps(manifest, indent=1, sort_keys=True) + "\n")
     return manifest

@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import shutil
 import subprocess
+import tempfile
 from importlib import metadata
 from pathlib import Path
 
@@ -62,3 +64,25 @@ def library_hash(robot: str, integrator: str, horizons: tuple[int, ...], compile
 
 def file_sha256(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write text to path through a temporary file in the same directory (mode 0644)."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".")
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.chmod(tmp, 0o644)
+    os.replace(tmp, path)
+
+
+def run_compiler(cmd: list[str], tmp: Path, target: Path, what: str) -> None:
+    """Run a compiler command that writes tmp, then move tmp onto target. CompilerError, with the
+    compiler's stderr, when it cannot be run or exits non-zero (tmp is then removed)."""
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    except OSError as exc:  # compiler not found or not executable
+        raise CompilerError(f"cannot run the compiler {cmd[0]!r}: {exc}") from exc
+    if proc.returncode != 0:
+        tmp.unlink(missing_ok=True)
+        raise CompilerError(f"compiling {what} failed (exit {proc.returncode}): {' '.join(cmd)}\n{proc.stderr}")
+    os.replace(tmp, target)

@@ -20,10 +20,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
-import os
-import subprocess
 import sys
-import tempfile
 import time
 from importlib import metadata
 from pathlib import Path
@@ -98,28 +95,12 @@ def read_manifest(out_dir: Path) -> dict | None:
         return None
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, path)
-
-
 def compile_sweep(so_file: Path, compiler: str = CXX) -> list[str]:
     """Compile backward_sweep.cpp to so_file (via a temporary file); CompilerError on failure."""
     tmp = so_file.with_name(so_file.name + ".tmp")
     incs = [f"-I{SWEEP_DIR}"] + [f"-I{d}" for d in include_dirs()]
     cmd = [compiler, *CXXFLAGS, *incs, str(SWEEP_DIR / "backward_sweep.cpp"), "-o", str(tmp)]
-    try:
-        proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
-    except OSError as exc:
-        raise fingerprint.CompilerError(f"cannot run {compiler}: {exc}") from exc
-    if proc.returncode != 0:
-        tmp.unlink(missing_ok=True)
-        raise fingerprint.CompilerError(
-            f"compiling backward_sweep.cpp failed (exit {proc.returncode}): {' '.join(cmd)}\n{proc.stderr}")
-    os.replace(tmp, so_file)
+    fingerprint.run_compiler(cmd, tmp, so_file, "backward_sweep.cpp")
     return cmd
 
 
@@ -155,7 +136,7 @@ def build_sweep(out_dir: Path, force: bool = False, log=print) -> dict:
         "command": cmd,
         "build_seconds": round(seconds, 1),
     }
-    _atomic_write(out_dir / MANIFEST, json.dumps(manifest, indent=1, sort_keys=True) + "\n")
+    fingerprint.atomic_write_text(out_dir / MANIFEST, json.dumps(manifest, indent=1, sort_keys=True) + "\n")
     log(f"  sweep: built {so_name} in {seconds:.1f} s")
     return manifest
 
