@@ -78,6 +78,11 @@ class BackwardSweep:
         self._qp = BoxQPSolver(self.nu, eps_abs=qp_eps_abs) if mode is InputMode.BOXQP else None
         self._eye = np.eye(self.nu)
 
+    def set_params(self, problem: Problem) -> None:
+        """Adopt ``problem.params`` (same problem otherwise): the model's physical parameters."""
+        self._hess.in_buffers[2][:] = problem.params.vector()
+        self.problem = problem
+
     def second_order_terms(self, x, u, lam):
         """Hessians of lam'F at (x, u): H_xx (nx, nx), H_uu (nu, nu), H_ux (nu, nx)."""
         b = self._hess.in_buffers

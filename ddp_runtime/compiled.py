@@ -199,6 +199,12 @@ class CompiledBackwardSweep:
             b[5][:] = self._u_min
             b[6][:] = self._u_max
 
+    def set_params(self, problem: Problem) -> None:
+        """Adopt ``problem.params`` (same problem otherwise); the C sweep reads them through a.p."""
+        self._p[:] = problem.params.vector()
+        self._hess.in_buffers[2][:] = self._p
+        self.problem = problem
+
     # Hessians of lam'F at (x, u) through Python (the sweep itself calls knot_hess from C); the
     # same buffers and layout as the reference backend.
     second_order_terms = BackwardSweep.second_order_terms

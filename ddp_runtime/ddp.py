@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -16,7 +16,7 @@ from .backward import BackwardFailure, BackwardResult, BackwardSweep, Gains
 from .forward import Rollout, RolloutResult
 from .model import HorizonDerivatives, blocks
 from .problem import Problem
-from .types import NX, Backend, InputMode, LineSearchRule, SolverOptions, StopReason, as_array
+from .types import NX, Backend, InputMode, LineSearchRule, PhysicalParams, SolverOptions, StopReason, as_array
 
 
 class NonFiniteRolloutError(ValueError):
@@ -121,6 +121,17 @@ class DDPSolver:
         self._term.in_buffers[2][:] = problem.weights.P_N.ravel(order="F")
         self._zeros_k = np.zeros((N, problem.nu))
         self._zeros_K = np.zeros((N, problem.nu, NX))
+
+    def set_params(self, params: PhysicalParams) -> None:
+        """Use the physical parameters ``params`` in the model from now on (e.g. identified
+        online, see estimation.py); everything else about the problem stays. No reallocation."""
+        if not isinstance(params, PhysicalParams):
+            raise TypeError(f"params must be a PhysicalParams, got {type(params).__name__}")
+        self.problem = replace(self.problem, params=params)
+        if self._hfn is not None:
+            self._hfn.in_buffers[2][:] = params.vector()
+        self.rollout.set_params(self.problem)
+        self.backward.set_params(self.problem)
 
     # -- pieces --------------------------------------------------------------------------
     def derivatives(self, X: np.ndarray, U: np.ndarray) -> HorizonDerivatives:

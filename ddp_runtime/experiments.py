@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .estimation import EstimationOptions, OnlineEstimator
 from .io import ensure_dir, write_csv, write_json, write_npz
 from .model import check_dt, load_model
 from .mpc import ClosedLoopRun, MPCOptions, NonFiniteStateError, RecedingHorizonController, run_closed_loop
@@ -62,6 +63,7 @@ class SwingupConfig:
     controller_params: PhysicalParams = PhysicalParams()
     plant_params: PhysicalParams = PhysicalParams()
     backend: Backend = Backend.COMPILED
+    estimation: EstimationOptions | None = None  # None: plan from the raw measurement, nominal model
 
     def __post_init__(self):
         try:
@@ -99,6 +101,8 @@ class SwingupConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ConfigError(f"{name} must be an integer >= 1, got {v!r}")
+        if self.estimation is not None and not isinstance(self.estimation, EstimationOptions):
+            raise ConfigError(f"estimation must be an EstimationOptions or None, got {type(self.estimation).__name__}")
         if self.weights.nu != self.robot.nu:
             raise ConfigError(f"R must be {self.robot.nu}x{self.robot.nu} for the {self.robot.value}")
 
@@ -234,7 +238,10 @@ def run_swingup(config: SwingupConfig, progress: bool = False, generated_dir=Non
     sopt = SolverOptions(input_mode=config.method, second_order=config.second_order, backend=config.backend)
     mopt = MPCOptions(first_iterations=config.first_iterations, step_iterations=config.step_iterations,
                       terminal_slide=config.terminal_slide)
-    controller = RecedingHorizonController(problem, sopt, mopt)
+    estimator = None
+    if config.estimation is not None and config.estimation.active:
+        estimator = OnlineEstimator(model, config.controller_params, config.dt, config.weights, config.estimation)
+    controller = RecedingHorizonController(problem, sopt, mopt, estimator=estimator)
     plant_params = config.plant_params if faults is None else faults.plant_params
     plant = Plant(PlantConfig(kind=config.plant_kind, substeps=config.substeps, params=plant_params),
                   generated_dir)

@@ -74,6 +74,12 @@ class Rollout:
             self._term.in_buffers[1][:] = w.x_ref
             self._term.in_buffers[2][:] = w.P_N.ravel(order="F")
 
+    def set_params(self, problem: Problem) -> None:
+        """Adopt ``problem.params`` (same problem otherwise): the model's physical parameters."""
+        fn = self._fn if self._fn is not None else self._step
+        fn.in_buffers[6][:] = problem.params.vector()
+        self.problem = problem
+
     def __call__(self, x0: np.ndarray, Xbar: np.ndarray, Ubar: np.ndarray, k: np.ndarray,
                  K: np.ndarray, alpha: float) -> RolloutResult:
         """x0 (nx,), Xbar (N+1, nx), Ubar (N, nu) (V in squash mode), k (N, nu), K (N, nu, nx)."""

@@ -23,6 +23,7 @@ import numpy as np
 from .backward import BackwardFailure, Gains
 from .boxqp import BoxQPError
 from .ddp import DDPSolver, NonFiniteRolloutError, SolveResult
+from .estimation import OnlineEstimator
 from .functions import CallError
 from .plant import Plant
 from .problem import Problem
@@ -99,7 +100,10 @@ class RecedingHorizonController:
     """Algorithm 4 around one DDPSolver. ``control(x)`` returns the control (nu,) to apply."""
 
     def __init__(self, problem: Problem, solver_options: SolverOptions, options: MPCOptions = MPCOptions(),
-                 task_steps: int | None = None):
+                 task_steps: int | None = None, estimator: OnlineEstimator | None = None):
+        if estimator is not None and not isinstance(estimator, OnlineEstimator):
+            raise TypeError(f"estimator must be an OnlineEstimator, got {type(estimator).__name__}")
+        self.estimator = estimator
         self.problem = problem
         self.options = options
         self.solver_options = solver_options
@@ -121,6 +125,11 @@ class RecedingHorizonController:
         Ps[past] = self.options.slide_weight * self.problem.weights.P_N
         return Ps
 
+    def set_params(self, params) -> None:
+        """Plan with the physical parameters ``params`` (PhysicalParams) from the next solve on."""
+        self.solver.set_params(params)
+        self.problem = self.solver.problem
+
     def control(self, x: np.ndarray) -> tuple[np.ndarray, SolveResult | None, float, bool]:
         """One step of Algorithm 4 from the measured state x (nx,).
 
@@ -128,8 +137,22 @@ class RecedingHorizonController:
         SOLVE_FAILURES, ends at mu_max, or returns a non-finite plan, the shifted previous plan
         (re-simulated from x through its feedback gains) is applied instead and ``fallback`` is
         True; ``plan`` is then that shifted plan's rollout (None before any plan exists).
+        With an estimator, x is first filtered (the plan starts from the estimate) and the model
+        takes the newest identified parameters; solve_s includes that work.
         """
         t0 = time.perf_counter()
+        est = self.estimator
+        if est is not None:
+            x = est.observe(x)
+            params = est.params_update()
+            if params is not None:
+                self.set_params(params)
+        u, plan, fallback = self._control(x)
+        if est is not None:
+            est.commanded(u)
+        return u, plan, time.perf_counter() - t0, fallback
+
+    def _control(self, x: np.ndarray) -> tuple[np.ndarray, SolveResult | None, bool]:
         try:
             u, plan = self._solve(x)
             failed = plan.stop_reason in FAILED_STOPS or not (np.isfinite(plan.U).all() and np.isfinite(plan.cost))
@@ -139,17 +162,17 @@ class RecedingHorizonController:
             self.plan = plan
             self._mu, self._dmu = plan.mu, plan.mu_factor
             self.step_index += 1
-            return u, plan, time.perf_counter() - t0, False
+            return u, plan, False
         self.step_index += 1
         self._mu = min(max(self._mu, 1.0) * 10.0, self.solver_options.mu_max)  # be careful next step
         if self.plan is None:
-            return np.zeros(self.problem.nu), None, time.perf_counter() - t0, True
+            return np.zeros(self.problem.nu), None, True
         Xs, Cs, Ks = shift_plan(self.plan)
         warm = self.solver.rollout(x, Xs, Cs, np.zeros_like(Cs), Ks, 0.0)
         if warm.finite:
             self.plan = _as_plan(self.plan, warm, Ks)
-            return warm.U[0].copy(), self.plan, time.perf_counter() - t0, True
-        return np.zeros(self.problem.nu), self.plan, time.perf_counter() - t0, True
+            return warm.U[0].copy(), self.plan, True
+        return np.zeros(self.problem.nu), self.plan, True
 
     def warm_start(self, x: np.ndarray):
         """The shifted previous plan re-simulated from x (RolloutResult). With
