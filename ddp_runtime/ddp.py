@@ -133,6 +133,14 @@ class DDPSolver:
         self.rollout.set_params(self.problem)
         self.backward.set_params(self.problem)
 
+    def set_stage_weights(self, P_seq: np.ndarray | None) -> None:
+        """Use the stage weights P_seq (N, nx, nx) from now on (None: weights.P at every knot);
+        everything else about the problem stays. No reallocation."""
+        self.problem = replace(self.problem, P_seq=P_seq)  # validates shape and semidefiniteness
+        if self._hfn is not None:
+            self._hfn.in_buffers[5][:] = self.problem.stage_weights().transpose(0, 2, 1).ravel()
+        self.rollout.set_stage_weights(self.problem)
+
     # -- pieces --------------------------------------------------------------------------
     def derivatives(self, X: np.ndarray, U: np.ndarray) -> HorizonDerivatives:
         """Derivatives at knots 0..N-1 of the nominal (X, U) (U = V in squash mode)."""

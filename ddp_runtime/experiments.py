@@ -64,6 +64,9 @@ class SwingupConfig:
     plant_params: PhysicalParams = PhysicalParams()
     backend: Backend = Backend.COMPILED
     estimation: EstimationOptions | None = None  # None: plan from the raw measurement, nominal model
+    hold_P: tuple | None = None  # hold-mode stage weight diagonal (mpc.MPCOptions); None: no hold mode
+    hold_enter: tuple = (0.2, 1.0)
+    hold_exit: tuple = (0.4, 2.0)
 
     def __post_init__(self):
         try:
@@ -237,7 +240,8 @@ def run_swingup(config: SwingupConfig, progress: bool = False, generated_dir=Non
     problem = Problem(model, X_HANGING, config.horizon, config.weights, bounds)
     sopt = SolverOptions(input_mode=config.method, second_order=config.second_order, backend=config.backend)
     mopt = MPCOptions(first_iterations=config.first_iterations, step_iterations=config.step_iterations,
-                      terminal_slide=config.terminal_slide)
+                      terminal_slide=config.terminal_slide, hold_P=config.hold_P, hold_enter=config.hold_enter,
+                      hold_exit=config.hold_exit)
     estimator = None
     if config.estimation is not None and config.estimation.active:
         estimator = OnlineEstimator(model, config.controller_params, config.dt, config.weights, config.estimation)

@@ -80,6 +80,15 @@ class Rollout:
         fn.in_buffers[6][:] = problem.params.vector()
         self.problem = problem
 
+    def set_stage_weights(self, problem: Problem) -> None:
+        """Adopt ``problem.stage_weights()`` (same problem otherwise)."""
+        Ps = problem.stage_weights()
+        if self._fn is not None:
+            self._fn.in_buffers[9][:] = Ps.transpose(0, 2, 1).ravel()
+        else:
+            self._Ps = Ps
+        self.problem = problem
+
     def __call__(self, x0: np.ndarray, Xbar: np.ndarray, Ubar: np.ndarray, k: np.ndarray,
                  K: np.ndarray, alpha: float) -> RolloutResult:
         """x0 (nx,), Xbar (N+1, nx), Ubar (N, nu) (V in squash mode), k (N, nu), K (N, nu, nx)."""

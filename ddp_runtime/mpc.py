@@ -38,12 +38,30 @@ class MPCOptions:
     terminal_slide: bool = False  # time-varying stage weights (remark under 4.3.2), see below
     slide_weight: float = 1.0 / 30.0  # stage weight = slide_weight * P_N on knots past the task horizon
     warm_start_choice: bool = True  # also try the open-loop shift, keep the cheaper warm start
+    # hold mode (a terminal stabiliser): near the target the stage weight becomes diag(hold_P)
+    hold_P: tuple | None = None  # diagonal (nx,) of the holding stage weight; None: no hold mode
+    hold_enter: tuple = (0.2, 1.0)  # enter when every |q - q*| < [0] rad and every |qd| < [1] rad/s
+    hold_exit: tuple = (0.4, 2.0)  # leave when some |q - q*| > [0] rad or some |qd| > [1] rad/s
 
     def __post_init__(self):
         for name in ("first_iterations", "step_iterations"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+        if self.hold_P is not None and self.terminal_slide:
+            raise ValueError("hold mode and terminal_slide both set the stage weights; choose one")
+        if self.hold_P is not None:
+            hp = np.asarray(self.hold_P, dtype=float)
+            if hp.shape != (NX,) or not np.isfinite(hp).all() or (hp < 0).any():
+                raise ValueError(f"hold_P must be {NX} finite numbers >= 0 (a diagonal), got {self.hold_P!r}")
+            object.__setattr__(self, "hold_P", tuple(float(v) for v in hp))
+        for name in ("hold_enter", "hold_exit"):
+            v = np.asarray(getattr(self, name), dtype=float)
+            if v.shape != (2,) or not np.isfinite(v).all() or (v <= 0).any():
+                raise ValueError(f"{name} must be two positive numbers (rad, rad/s), got {getattr(self, name)!r}")
+            object.__setattr__(self, name, (float(v[0]), float(v[1])))
+        if self.hold_exit[0] < self.hold_enter[0] or self.hold_exit[1] < self.hold_enter[1]:
+            raise ValueError(f"hold_exit {self.hold_exit} must not be tighter than hold_enter {self.hold_enter}")
         if not (self.slide_weight >= 0 and np.isfinite(self.slide_weight)):
             raise ValueError("slide_weight must be finite and >= 0")
 
@@ -60,6 +78,7 @@ class StepRecord:
     solve_s: float
     fallback: bool = False  # the solve failed; the shifted previous plan was applied
     nonfinite: bool = False  # the controller produced a non-finite control (replaced, never applied)
+    holding: bool = False  # the step planned with the hold-mode stage weights
 
 
 class NonFiniteStateError(RuntimeError):
@@ -114,6 +133,7 @@ class RecedingHorizonController:
         self.step_index = 0
         self._mu = solver_options.mu_init
         self._dmu = 1.0
+        self.holding = False
 
     def _slide_weights(self, s: int):
         """Remark under 4.3.2 (our reading): knots whose absolute time s + i lies at or past the
@@ -129,6 +149,23 @@ class RecedingHorizonController:
         """Plan with the physical parameters ``params`` (PhysicalParams) from the next solve on."""
         self.solver.set_params(params)
         self.problem = self.solver.problem
+
+    def _update_hold(self, x: np.ndarray) -> None:
+        """Enter or leave hold mode from the state x the plan starts from (errors unwrapped, as the
+        cost sees them)."""
+        o = self.options
+        if o.hold_P is None:
+            return
+        e = np.abs(x - self.problem.weights.x_ref)
+        if not self.holding:
+            change = (e[:2] < o.hold_enter[0]).all() and (e[2:] < o.hold_enter[1]).all()
+        else:
+            change = (e[:2] > o.hold_exit[0]).any() or (e[2:] > o.hold_exit[1]).any()
+        if change:
+            self.holding = not self.holding
+            P_seq = np.broadcast_to(np.diag(o.hold_P), (self.problem.N, NX, NX)).copy() if self.holding else None
+            self.solver.set_stage_weights(P_seq)
+            self.problem = self.solver.problem
 
     def control(self, x: np.ndarray) -> tuple[np.ndarray, SolveResult | None, float, bool]:
         """One step of Algorithm 4 from the measured state x (nx,).
@@ -147,6 +184,7 @@ class RecedingHorizonController:
             params = est.params_update()
             if params is not None:
                 self.set_params(params)
+        self._update_hold(x)
         u, plan, fallback = self._control(x)
         if est is not None:
             est.commanded(u)
@@ -193,10 +231,8 @@ class RecedingHorizonController:
     def _solve(self, x: np.ndarray) -> tuple[np.ndarray, SolveResult]:
         o = self.options
         if o.terminal_slide and self.step_index > 0:
-            self.solver = DDPSolver(Problem(self.problem.model, self.problem.x0, self.problem.N,
-                                            self.problem.weights, self.problem.bounds, self.problem.params,
-                                            self.problem.dt, self._slide_weights(self.step_index)),
-                                    self.solver_options)
+            self.solver.set_stage_weights(self._slide_weights(self.step_index))
+            self.problem = self.solver.problem
         if self.plan is None:
             plan = self.solver.solve(None, x0=x, max_iterations=o.first_iterations)
         else:
@@ -260,7 +296,8 @@ def run_closed_loop(controller: RecedingHorizonController, plant: Plant, x0: np.
         X[s + 1] = plant.step(X[s], tau, dt)
         records.append(StepRecord(s * dt, X[s].copy(), u_apply, plan.iterations if plan else 0,
                                   plan.cost if plan else float("nan"), None if fallback else plan.stop_reason,
-                                  plan.mu if plan else float("nan"), solve_s, fallback, nonfinite))
+                                  plan.mu if plan else float("nan"), solve_s, fallback, nonfinite,
+                                  controller.holding))
         if progress is not None:
             progress(s)
     return ClosedLoopRun(np.arange(steps + 1) * dt, X, U, tuple(records), first, time.perf_counter() - t_wall)

@@ -49,8 +49,7 @@ class Problem:
         object.__setattr__(self, "dt", self.model.dt if self.dt is None else check_dt(self.dt))
         if self.P_seq is not None:
             Ps = as_array("P_seq", self.P_seq, (self.N, NX, NX))
-            for i, Pk in enumerate(Ps):
-                check_psd(f"P_seq[{i}]", Pk)
+            _check_psd_stack("P_seq", Ps)
             object.__setattr__(self, "P_seq", Ps)
 
     @property
@@ -69,3 +68,15 @@ class Problem:
 
     def with_x0(self, x0) -> "Problem":
         return Problem(self.model, x0, self.N, self.weights, self.bounds, self.params, self.dt, self.P_seq)
+
+
+def _check_psd_stack(name: str, Ps: np.ndarray) -> None:
+    """check_psd on every Ps[i] (N, nx, nx) in one batched call; the error names the first bad i."""
+    asym = ~np.isclose(Ps, Ps.transpose(0, 2, 1), rtol=1e-12, atol=1e-12).all(axis=(1, 2))
+    if asym.any():
+        check_psd(f"{name}[{int(np.flatnonzero(asym)[0])}]", Ps[np.flatnonzero(asym)[0]])
+    ev = np.linalg.eigvalsh(Ps)
+    bad = ev.min(axis=1) < -1e-12 * np.maximum(1.0, np.abs(ev).max(axis=1))
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        check_psd(f"{name}[{i}]", Ps[i])
