@@ -85,7 +85,7 @@ def params_from_base(theta, template: PhysicalParams = PhysicalParams()) -> Phys
     I2 = a3 - m2 * d2 ** 2
     c = a4 / g - m2 * l1
     r = a1 - a3 - m2 * l1 ** 2
-    d1 = min(template.d1, 0.5 * r / c) if template.d1 > 0 else 0.5 * r / c  # keeps I1 >= r / 2
+    d1 = template.d1 if 0 < template.d1 <= 0.8 * r / c else 0.5 * r / c  # I1 = r - c d1 >= r / 5
     m1 = c / d1
     I1 = r - m1 * d1 ** 2
     return replace(template, m1=m1, m2=m2, l1=l1, d1=d1, d2=d2, I1=I1, I2=I2, b1=max(b1, 0.0), b2=max(b2, 0.0))
@@ -132,7 +132,9 @@ class EstimationOptions:
     damping_prior_std [N m s/rad]: prior std of b1, b2 about their nominal values;
     window [control periods]: intervals summed into one identification row (see ParameterEstimator);
     update_every [control periods]: how often the model takes the newest estimate;
-    min_intervals: intervals observed before the first update.
+    min_intervals: intervals observed before the first update;
+    trust_rel_std [-]: the model takes the estimate once the largest posterior std of a1..a5,
+        relative, is below this (before that, a few poorly excited windows could make it worse).
     """
 
     identify: bool = True
@@ -146,6 +148,7 @@ class EstimationOptions:
     window: int = 10
     update_every: int = 10
     min_intervals: int = 10
+    trust_rel_std: float = 0.05
 
     def __post_init__(self):
         for f in fields(self):
@@ -159,7 +162,7 @@ class EstimationOptions:
             else:
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                     raise ValueError(f"estimation {f.name} must be a finite number >= 0, got {v!r}")
-        for name in ("accel_std", "prior_rel_std", "damping_prior_std"):
+        for name in ("accel_std", "prior_rel_std", "damping_prior_std", "trust_rel_std"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"estimation {name} must be > 0, got {getattr(self, name)!r}")
         if self.qd_std == 0 and self.torque_std == 0:
@@ -230,6 +233,13 @@ class ParameterEstimator:
         """(7, 7) posterior covariance of theta under the noise model."""
         return np.linalg.inv(self._A)
 
+    def relative_std(self) -> float:
+        """Largest posterior std of a1..a5 relative to the estimate (inf if an estimate is 0)."""
+        theta = self.theta()[:5]
+        sd = np.sqrt(np.diag(self.covariance())[:5])
+        with np.errstate(divide="ignore"):
+            return float((sd / np.abs(theta)).max())
+
     def params(self) -> PhysicalParams | None:
         """PhysicalParams realising the current estimate, or None if no physical arm does."""
         try:
@@ -259,15 +269,18 @@ class StateFilter:
         o = options
         self.accel_std = o.accel_std
         self.model_rel_std = o.prior_rel_std
-        R = np.diag([o.q_std ** 2, o.q_std ** 2, o.qd_std ** 2, o.qd_std ** 2])
-        # a floor keeps the gain well defined for an exact sensor (std 0 -> the filter passes z)
-        self._R = R + 1e-18 * np.eye(NX)
+        self.exact_sensor = o.q_std == 0 and o.qd_std == 0  # nothing to filter: update() returns z
+        # a floor (std 1e-6) keeps S = P_pred + R well conditioned: the process noise has rank 2
+        self._R = np.diag([o.q_std ** 2, o.q_std ** 2, o.qd_std ** 2, o.qd_std ** 2]) + 1e-12 * np.eye(NX)
         self._G = np.array([[0.5 * self.dt ** 2, 0.0], [0.0, 0.5 * self.dt ** 2], [self.dt, 0.0], [0.0, self.dt]])
         self.x: np.ndarray | None = None
         self.P = self._R.copy()
 
     def update(self, z: np.ndarray, u_prev: np.ndarray | None) -> np.ndarray:
         z = np.asarray(z, dtype=float)
+        if self.exact_sensor:
+            self.x = z.copy()
+            return z.copy()
         if self.x is None or u_prev is None:
             self.x, self.P = z.copy(), self._R.copy()
             return self.x.copy()
@@ -319,18 +332,19 @@ class OnlineEstimator:
 
     def params_update(self) -> PhysicalParams | None:
         """New model parameters every ``update_every`` observations once ``min_intervals``
-        intervals were seen; None otherwise (or when the estimate is not realisable)."""
-        idf = self.identifier
-        if idf is None or idf.intervals < self.options.min_intervals or self._since_update < self.options.update_every:
+        intervals were seen and the estimate is trusted (relative_std < trust_rel_std); None
+        otherwise (or when the estimate is not realisable)."""
+        idf, o = self.identifier, self.options
+        if idf is None or idf.intervals < o.min_intervals or self._since_update < o.update_every:
             return None
         self._since_update = 0
+        rel = idf.relative_std()
+        if not rel < o.trust_rel_std:
+            return None
         p = idf.params()
         if p is not None:
-            theta = idf.theta()
-            self.updates.append((idf.intervals, theta))
+            self.updates.append((idf.intervals, idf.theta()))
             if self.filter is not None:
                 self.filter.params = p
-                # the model's relative error: the largest posterior relative std of a1..a5
-                sd = np.sqrt(np.diag(idf.covariance())[:5]) / np.abs(theta[:5])
-                self.filter.model_rel_std = float(min(sd.max(), self.options.prior_rel_std))
+                self.filter.model_rel_std = min(rel, o.prior_rel_std)  # the filter trusts the model as much
         return p
