@@ -39,6 +39,7 @@ from .model import Model
 from .types import NX, CostWeights, PhysicalParams, as_array
 
 BASE_NAMES = ("a1", "a2", "a3", "a4", "a5", "b1", "b2")
+NIS_GATE = 18.47  # chi-square quantile 0.999 with 4 degrees of freedom
 N_BASE = len(BASE_NAMES)
 
 
@@ -258,7 +259,9 @@ class StateFilter:
     Process noise: an unexplained joint acceleration per axis of std
     accel_std + model_rel_std |qdd_model|, held over the period (qd gains dt w, q gains dt^2/2 w),
     where model_rel_std is how wrong the model's accelerations may be, relative (set by the
-    identification as its estimate sharpens: see OnlineEstimator)."""
+    identification as its estimate sharpens: see OnlineEstimator). An innovation beyond the
+    0.999 chi-square gate (NIS > 18.47: a disturbance the model does not know, e.g. a torque
+    impulse) inflates the predicted covariance by NIS / gate, so the filter does not lag it."""
 
     def __init__(self, model: Model, params: PhysicalParams, dt: float, weights: CostWeights,
                  options: EstimationOptions = EstimationOptions()):
@@ -275,6 +278,7 @@ class StateFilter:
         self._G = np.array([[0.5 * self.dt ** 2, 0.0], [0.0, 0.5 * self.dt ** 2], [self.dt, 0.0], [0.0, self.dt]])
         self.x: np.ndarray | None = None
         self.P = self._R.copy()
+        self.inflations = 0  # updates whose innovation failed the NIS gate
 
     def update(self, z: np.ndarray, u_prev: np.ndarray | None) -> np.ndarray:
         z = np.asarray(z, dtype=float)
@@ -291,8 +295,16 @@ class StateFilter:
         Gw = self._G * w
         P_pred = d.F_x @ self.P @ d.F_x.T + Gw @ Gw.T
         S = P_pred + self._R
+        nu = z - x_pred
+        nis = float(nu @ np.linalg.solve(S, nu))  # normalised innovation squared, chi2(nx) if consistent
+        if nis > NIS_GATE:
+            # the measurement is far from what the model expects (a disturbance it does not know):
+            # inflate the prediction's covariance so the estimate follows the measurement at once
+            P_pred = P_pred * (nis / NIS_GATE)
+            S = P_pred + self._R
+            self.inflations += 1
         K = np.linalg.solve(S, P_pred).T  # P_pred S^-1 (both symmetric)
-        self.x = x_pred + K @ (z - x_pred)
+        self.x = x_pred + K @ nu
         I_K = np.eye(NX) - K
         self.P = I_K @ P_pred @ I_K.T + K @ self._R @ K.T  # Joseph form
         if not np.isfinite(self.x).all():  # a diverged prediction: restart from the measurement

@@ -202,7 +202,9 @@ class RecedingHorizonController:
             self.step_index += 1
             return u, plan, False
         self.step_index += 1
-        self._mu = min(max(self._mu, 1.0) * 10.0, self.solver_options.mu_max)  # be careful next step
+        # the next step starts from fresh regularization: carrying a mu that ran away (or raising
+        # it further) made every later solve stop at mu_max at once, a cascade of fallbacks
+        self._mu, self._dmu = self.solver_options.mu_init, 1.0
         if self.plan is None:
             return np.zeros(self.problem.nu), None, True
         Xs, Cs, Ks = shift_plan(self.plan)
