@@ -60,6 +60,11 @@ def _add_run_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--backend", choices=("compiled", "python"), default=None,
                    help="backward sweep: compiled C++ (default) or the Python reference (same results, ~100x slower)")
     p.add_argument("--substeps", type=_positive_int, help="RK4 substeps per period of the true-physics plant (10)")
+    p.add_argument("--no-estimation", action="store_true",
+                   help="realistic setting: plan from the raw measurement with the nominal model (no parameter "
+                        "identification, no Kalman filter)")
+    p.add_argument("--no-hold", action="store_true",
+                   help="realistic setting: no hold mode (the stage weight near upright stays P)")
     p.add_argument("--no-figures", action="store_true", help="skip figure, frames strip and GIF")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -96,7 +101,8 @@ def _overrides(args) -> dict:
     return dict(setting=args.setting, controller_integrator=args.model, horizon=args.horizon, dt=args.dt,
                 duration=args.duration, first_iterations=args.first_iters, step_iterations=args.step_iters,
                 second_order=False if args.ilqr else None, terminal_slide=True if args.terminal_slide else None,
-                substeps=args.substeps, backend=args.backend)
+                substeps=args.substeps, backend=args.backend,
+                estimation_enabled=False if args.no_estimation else None, hold=False if args.no_hold else None)
 
 
 def cmd_swingup(args) -> int:

@@ -133,9 +133,7 @@ class EstimationOptions:
     damping_prior_std [N m s/rad]: prior std of b1, b2 about their nominal values;
     window [control periods]: intervals summed into one identification row (see ParameterEstimator);
     update_every [control periods]: how often the model takes the newest estimate;
-    min_intervals: intervals observed before the first update;
-    trust_rel_std [-]: the model takes the estimate once the largest posterior std of a1..a5,
-        relative, is below this (before that, a few poorly excited windows could make it worse).
+    min_intervals: intervals observed before the first update.
     """
 
     identify: bool = True
@@ -149,7 +147,6 @@ class EstimationOptions:
     window: int = 10
     update_every: int = 10
     min_intervals: int = 10
-    trust_rel_std: float = 0.05
 
     def __post_init__(self):
         for f in fields(self):
@@ -163,7 +160,7 @@ class EstimationOptions:
             else:
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                     raise ValueError(f"estimation {f.name} must be a finite number >= 0, got {v!r}")
-        for name in ("accel_std", "prior_rel_std", "damping_prior_std", "trust_rel_std"):
+        for name in ("accel_std", "prior_rel_std", "damping_prior_std"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"estimation {name} must be > 0, got {getattr(self, name)!r}")
         if self.qd_std == 0 and self.torque_std == 0:
@@ -344,15 +341,14 @@ class OnlineEstimator:
 
     def params_update(self) -> PhysicalParams | None:
         """New model parameters every ``update_every`` observations once ``min_intervals``
-        intervals were seen and the estimate is trusted (relative_std < trust_rel_std); None
-        otherwise (or when the estimate is not realisable)."""
+        intervals were seen; None otherwise (or when the estimate is not realisable).
+        (Waiting until the estimate's relative std fell below 5 % was measured worse: the
+        pendubot campaign of the README went from 46 to 38 successes in 50.)"""
         idf, o = self.identifier, self.options
         if idf is None or idf.intervals < o.min_intervals or self._since_update < o.update_every:
             return None
         self._since_update = 0
         rel = idf.relative_std()
-        if not rel < o.trust_rel_std:
-            return None
         p = idf.params()
         if p is not None:
             self.updates.append((idf.intervals, idf.theta()))

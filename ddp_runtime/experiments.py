@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from enum import Enum
 from pathlib import Path
 
@@ -104,6 +104,11 @@ class SwingupConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ConfigError(f"{name} must be an integer >= 1, got {v!r}")
+        try:
+            MPCOptions(hold_P=self.hold_P, hold_enter=self.hold_enter, hold_exit=self.hold_exit,
+                       terminal_slide=self.terminal_slide)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(str(exc)) from None
         if self.estimation is not None and not isinstance(self.estimation, EstimationOptions):
             raise ConfigError(f"estimation must be an EstimationOptions or None, got {type(self.estimation).__name__}")
         if self.weights.nu != self.robot.nu:
@@ -129,9 +134,11 @@ class SwingupConfig:
 
 
 # -- configuration files ---------------------------------------------------------------------
-_ROBOT_KEYS = {"u_max", "P", "R", "P_N"}
-_RUN_KEYS = {"horizon", "dt", "duration", "first_iterations", "step_iterations", "second_order", "terminal_slide"}
+_ROBOT_KEYS = {"u_max", "P", "R", "P_N", "hold_P"}
+_RUN_KEYS = {"horizon", "dt", "duration", "first_iterations", "step_iterations", "second_order", "terminal_slide",
+             "hold_enter", "hold_exit"}
 _PLANT_KEYS = {"substeps"}
+_ESTIMATION_KEYS = {"enabled"} | {f.name for f in fields(EstimationOptions)}
 
 
 def load_config(path: Path | None = None) -> dict:
@@ -145,7 +152,8 @@ def load_config(path: Path | None = None) -> dict:
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"malformed TOML in {path}: {exc}") from None
         for table, values in user.items():
-            allowed = {"pendubot": _ROBOT_KEYS, "acrobot": _ROBOT_KEYS, "run": _RUN_KEYS, "plant": _PLANT_KEYS}
+            allowed = {"pendubot": _ROBOT_KEYS, "acrobot": _ROBOT_KEYS, "run": _RUN_KEYS, "plant": _PLANT_KEYS,
+                       "estimation": _ESTIMATION_KEYS}
             if table not in allowed:
                 raise ConfigError(f"{path}: unknown table [{table}]; expected one of {sorted(allowed)}")
             if not isinstance(values, dict):
@@ -165,8 +173,15 @@ def weights_from(table: dict, robot: Robot) -> CostWeights:
 
 
 def make_config(robot, method, cfg: dict | None = None, **overrides) -> SwingupConfig:
-    """A SwingupConfig from a loaded config dict (defaults if None) and keyword overrides."""
+    """A SwingupConfig from a loaded config dict (defaults if None) and keyword overrides
+    (SwingupConfig fields; None values are ignored). Two switches are not fields:
+    ``estimation_enabled`` (default: [estimation] enabled) and ``hold`` (default True: the robot
+    table's hold_P, if any). The paper setting reproduces the paper's controller: no estimation
+    and no hold mode unless ``estimation`` / ``hold_P`` are given explicitly."""
     cfg = cfg or load_config()
+    overrides = dict(overrides)
+    estimation_enabled = overrides.pop("estimation_enabled", None)
+    hold = overrides.pop("hold", None)
     try:
         robot = Robot(robot)
     except ValueError:
@@ -180,6 +195,22 @@ def make_config(robot, method, cfg: dict | None = None, **overrides) -> SwingupC
               first_iterations=run["first_iterations"], step_iterations=run["step_iterations"],
               second_order=run["second_order"], terminal_slide=run["terminal_slide"],
               substeps=cfg["plant"]["substeps"])
+    try:
+        realistic = Setting(overrides.get("setting") or Setting.REALISTIC) is Setting.REALISTIC
+    except ValueError:
+        raise ConfigError(f"unknown setting {overrides.get('setting')!r}; choose from realistic, paper") from None
+    est = dict(cfg.get("estimation", {}))
+    enabled = est.pop("enabled", False) if estimation_enabled is None else estimation_enabled
+    if enabled and realistic:
+        try:
+            kw["estimation"] = EstimationOptions(**est)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"[estimation]: {exc}") from None
+    if (hold is None or hold) and realistic and rt.get("hold_P"):
+        kw["hold_P"] = tuple(rt["hold_P"])
+    for key in ("hold_enter", "hold_exit"):
+        if key in run:
+            kw[key] = tuple(run[key])
     kw.update({k: v for k, v in overrides.items() if v is not None})
     return SwingupConfig(**kw)
 
