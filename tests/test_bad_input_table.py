@@ -67,6 +67,11 @@ def files(tmp_path_factory) -> dict[str, Path]:
         "P_short": "[acrobot]\nP = [1.0, 1.0]\n",
         "iters0": "[run]\nstep_iterations = 0\n",
         "substeps0": "[plant]\nsubsteps = 0\n",
+        "est_window0": "[estimation]\nwindow = 0\n",
+        "est_qstd_neg": "[estimation]\nq_std = -1e-3\n",
+        "est_unknown": "[estimation]\nsmoothing = 3\n",
+        "hold_short": "[acrobot]\nhold_P = [1.0, 1.0, 0.1]\n",
+        "hold_exit_tight": "[run]\nhold_exit = [0.1, 2.0]\n",
     }
     out = {}
     for name, text in texts.items():
@@ -123,6 +128,16 @@ def _cli_cases(f: dict[str, Path]) -> list[tuple[str, list[str], str]]:
         ("config: dt < 0", sw + ["--config", str(f["dt_neg"])], "time step dt must be positive"),
         ("config: u_max a string", sw + ["--config", str(f["umax_str"])], "u_max must be a positive number"),
         ("config: R = [-1]", sw + ["--config", str(f["R_neg"])], "R must be positive definite"),
+        ("config: [estimation] window = 0", sw + ["--config", str(f["est_window0"])],
+         "estimation window must be an integer >= 1"),
+        ("config: [estimation] q_std < 0", sw + ["--config", str(f["est_qstd_neg"])],
+         "estimation q_std must be a finite number >= 0"),
+        ("config: [estimation] unknown key", sw + ["--config", str(f["est_unknown"])],
+         "unknown key(s) ['smoothing'] in [estimation]"),
+        ("config: hold_P of 3 numbers", ["swingup", "--robot", "acrobot", "--out", str(f["out"]), "--config",
+                                         str(f["hold_short"])], "hold_P must be 4 finite numbers"),
+        ("config: hold_exit tighter than hold_enter", sw + ["--config", str(f["hold_exit_tight"])],
+         "must not be tighter than hold_enter"),
         ("config: P of 2 numbers", ["swingup", "--robot", "acrobot", "--out", out, *fast, "--config",
                                     str(f["P_short"])], "P must have shape (4, 4)"),
         ("config: step_iterations = 0", sw + ["--config", str(f["iters0"])], "step_iterations must be an integer >= 1"),

@@ -198,3 +198,57 @@ def test_closed_loop_identification_converges_on_a_mismatched_plant():
     assert est.updates, "the model was never updated"
     rel = np.abs((est.identifier.theta() - truth)[:5] / truth[:5])
     assert rel.max() < 0.02, rel
+
+
+# -- hold mode and the configuration of both ---------------------------------------------------
+def test_hold_mode_enters_near_upright_and_leaves_far_from_it():
+    """The controller switches its stage weights to diag(hold_P) inside hold_enter and back
+    outside hold_exit (hysteresis), and the solver then plans with them."""
+    from ddp_runtime.mpc import MPCOptions, RecedingHorizonController
+    model = load_model("pendubot", "rk4")
+    prob = Problem(model, X_HANGING, 300, W, Bounds.symmetric(5.0))
+    opts = MPCOptions(first_iterations=5, step_iterations=1, hold_P=(1.0, 1.0, 0.1, 0.1))
+    ctl = RecedingHorizonController(prob, SolverOptions(), opts)
+    ctl.control(X_HANGING)
+    assert not ctl.holding and ctl.solver.problem.P_seq is None
+    near = X_UPRIGHT + np.array([0.1, -0.1, 0.5, 0.5])
+    ctl.control(near)
+    assert ctl.holding
+    np.testing.assert_array_equal(ctl.solver.problem.stage_weights()[123], np.diag([1.0, 1.0, 0.1, 0.1]))
+    ctl.control(X_UPRIGHT + np.array([0.3, 0.0, 0.0, 1.5]))  # outside hold_enter, inside hold_exit: stays
+    assert ctl.holding
+    ctl.control(X_UPRIGHT + np.array([0.5, 0.0, 0.0, 0.0]))  # beyond hold_exit
+    assert not ctl.holding
+    np.testing.assert_array_equal(ctl.solver.problem.stage_weights()[123], W.P)
+
+
+@pytest.mark.parametrize("bad, match", [
+    (dict(hold_P=(1.0, 1.0, -0.1, 0.1)), "hold_P"), (dict(hold_P=(1.0, 1.0)), "hold_P"),
+    (dict(hold_P=(1.0,) * 4, hold_enter=(0.5, 1.0), hold_exit=(0.4, 2.0)), "tighter"),
+    (dict(hold_enter=(0.0, 1.0)), "hold_enter"), (dict(hold_P=(1.0,) * 4, terminal_slide=True), "choose one")])
+def test_hold_options_reject_bad_values(bad, match):
+    from ddp_runtime.mpc import MPCOptions
+    with pytest.raises(ValueError, match=match):
+        MPCOptions(**bad)
+
+
+def test_configuration_switches_estimation_and_hold(tmp_path):
+    from ddp_runtime.experiments import ConfigError, load_config, make_config
+    real = make_config("acrobot", "boxqp")
+    assert real.estimation == EstimationOptions(**{k: v for k, v in load_config()["estimation"].items()
+                                                   if k != "enabled"})
+    assert real.hold_P == (1.0, 1.0, 0.1, 0.1)
+    paper = make_config("acrobot", "boxqp", setting="paper")  # the paper's controller: neither
+    assert paper.estimation is None and paper.hold_P is None
+    off = make_config("acrobot", "boxqp", estimation_enabled=False, hold=False)
+    assert off.estimation is None and off.hold_P is None
+    f = tmp_path / "c.toml"
+    f.write_text("[estimation]\nwindow = 0\n")
+    with pytest.raises(ConfigError, match="window"):
+        make_config("acrobot", "boxqp", load_config(f))
+    f.write_text("[estimation]\nsmoothing = 3\n")
+    with pytest.raises(ConfigError, match="unknown key"):
+        load_config(f)
+    f.write_text("[acrobot]\nhold_P = [1, 1, 0.1]\n")
+    with pytest.raises(ConfigError, match="hold_P"):
+        make_config("acrobot", "boxqp", load_config(f))
