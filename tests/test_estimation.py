@@ -237,7 +237,7 @@ def test_configuration_switches_estimation_and_hold(tmp_path):
     real = make_config("acrobot", "boxqp")
     assert real.estimation == EstimationOptions(**{k: v for k, v in load_config()["estimation"].items()
                                                    if k != "enabled"})
-    assert real.hold_P == (1.0, 1.0, 0.1, 0.1)
+    assert real.hold_P == (1.0, 1.0, 0.3, 0.3)
     paper = make_config("acrobot", "boxqp", setting="paper")  # the paper's controller: neither
     assert paper.estimation is None and paper.hold_P is None
     off = make_config("acrobot", "boxqp", estimation_enabled=False, hold=False)
