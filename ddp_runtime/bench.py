@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .argtypes import positive_int
 from .ddp import DDPSolver
 from .experiments import load_config, make_config, run_swingup, weights_from
 from .io import ensure_dir, write_json
@@ -135,7 +136,7 @@ def format_table(r: dict) -> str:
 def add_bench_parser(sub) -> None:
     bp = sub.add_parser("bench", help="benchmark both solver backends and the MPC loop; writes bench.json")
     bp.add_argument("--out", type=Path, required=True, help="output directory for bench.json")
-    bp.add_argument("--iterations", type=int, default=60, help="DDP iterations timed per robot and backend (60)")
+    bp.add_argument("--iterations", type=positive_int, default=60, help="DDP iterations timed per robot and backend (60)")
     bp.add_argument("--no-codegen", action="store_true", help="skip timing `make codegen` from scratch")
 
 

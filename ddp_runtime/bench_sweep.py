@@ -16,6 +16,7 @@ import time
 
 import numpy as np
 
+from .argtypes import positive_int
 from .backward import BackwardFailure, BackwardSweep
 from .compiled import CompiledBackwardSweep
 from .ddp import DDPSolver
@@ -103,7 +104,7 @@ def main(argv=None) -> int:
     ap.add_argument("--robots", nargs="+", default=["pendubot", "acrobot"], choices=sorted(LIMITS))
     ap.add_argument("--modes", nargs="+", default=[m.value for m in InputMode], choices=[m.value for m in InputMode])
     ap.add_argument("--integrator", default="rk4", choices=["rk4", "euler"])
-    ap.add_argument("--repeats", type=int, default=200, help="compiled calls per case (Python: repeats/20, >= 5)")
+    ap.add_argument("--repeats", type=positive_int, default=200, help="compiled calls per case (Python: repeats/20, >= 5)")
     ap.add_argument("--qp-route", default="exact", choices=["exact", "proxsuite"])
     args = ap.parse_args(argv)
     print(f"backward sweep, N = 300, {args.integrator}; median / p95 in ms; qp route {args.qp_route}")

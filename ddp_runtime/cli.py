@@ -5,42 +5,15 @@ import argparse
 import sys
 from pathlib import Path
 
+from .argtypes import floats as _floats
+from .argtypes import positive_float as _positive_float
+from .argtypes import positive_int as _positive_int
 from .functions import GeneratedLibraryError
 from .io import OutputDirError
 from .types import InputMode, Integrator
 
 ROBOTS = ("pendubot", "acrobot")
 METHODS = tuple(m.value for m in InputMode)
-
-
-def _floats(text: str) -> list[float]:
-    try:
-        vals = [float(v) for v in text.replace(",", " ").split()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
-    if not vals:
-        raise argparse.ArgumentTypeError("expected at least one number")
-    return vals
-
-
-def _positive_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not v > 0 or v != v or v == float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a positive finite number, got {text!r}")
-    return v
-
-
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
-    return v
 
 
 def _add_run_flags(p: argparse.ArgumentParser) -> None:
@@ -60,6 +33,9 @@ def _add_run_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--backend", choices=("compiled", "python"), default=None,
                    help="backward sweep: compiled C++ (default) or the Python reference (same results, ~100x slower)")
     p.add_argument("--substeps", type=_positive_int, help="RK4 substeps per period of the true-physics plant (10)")
+    p.add_argument("--time-budget", type=_positive_float, metavar="S",
+                   help="time budget of every solve (the first included) in s: a solve past it returns its best plan so far "
+                        "(default: none, the iteration caps only)")
     p.add_argument("--no-estimation", action="store_true",
                    help="realistic setting: plan from the raw measurement with the nominal model (no parameter "
                         "identification, no Kalman filter)")
@@ -102,7 +78,8 @@ def _overrides(args) -> dict:
                 duration=args.duration, first_iterations=args.first_iters, step_iterations=args.step_iters,
                 second_order=False if args.ilqr else None, terminal_slide=True if args.terminal_slide else None,
                 substeps=args.substeps, backend=args.backend,
-                estimation_enabled=False if args.no_estimation else None, hold=False if args.no_hold else None)
+                estimation_enabled=False if args.no_estimation else None, hold=False if args.no_hold else None,
+                time_budget_s=args.time_budget)
 
 
 def cmd_swingup(args) -> int:

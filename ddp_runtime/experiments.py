@@ -12,13 +12,13 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, fields
+from dataclasses import asdict, dataclass, fields
 from enum import Enum
 from pathlib import Path
 
 import numpy as np
 
-from .estimation import EstimationOptions, OnlineEstimator
+from .estimation import BASE_NAMES, EstimationOptions, OnlineEstimator, base_parameters
 from .io import ensure_dir, write_csv, write_json, write_npz
 from .model import check_dt, load_model
 from .mpc import ClosedLoopRun, MPCOptions, NonFiniteStateError, RecedingHorizonController, run_closed_loop
@@ -64,6 +64,7 @@ class SwingupConfig:
     plant_params: PhysicalParams = PhysicalParams()
     backend: Backend = Backend.COMPILED
     estimation: EstimationOptions | None = None  # None: plan from the raw measurement, nominal model
+    time_budget_s: float | None = None  # per-solve (per-step) time budget, s; None: iteration caps only
     hold_P: tuple | None = None  # hold-mode stage weight diagonal (mpc.MPCOptions); None: no hold mode
     hold_enter: tuple = (0.2, 1.0)
     hold_exit: tuple = (0.4, 2.0)
@@ -104,6 +105,10 @@ class SwingupConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ConfigError(f"{name} must be an integer >= 1, got {v!r}")
+        if self.time_budget_s is not None and not (isinstance(self.time_budget_s, (int, float))
+                                                   and not isinstance(self.time_budget_s, bool)
+                                                   and math.isfinite(self.time_budget_s) and self.time_budget_s > 0):
+            raise ConfigError(f"time_budget_s must be a positive number of seconds or None, got {self.time_budget_s!r}")
         try:
             MPCOptions(hold_P=self.hold_P, hold_enter=self.hold_enter, hold_exit=self.hold_exit,
                        terminal_slide=self.terminal_slide)
@@ -269,7 +274,8 @@ def run_swingup(config: SwingupConfig, progress: bool = False, generated_dir=Non
     # its summary still counts the steps beyond the robot's limit as bound_violations
     bounds = Bounds.unbounded(config.robot.nu) if config.method is InputMode.NONE else config.bounds
     problem = Problem(model, X_HANGING, config.horizon, config.weights, bounds)
-    sopt = SolverOptions(input_mode=config.method, second_order=config.second_order, backend=config.backend)
+    sopt = SolverOptions(input_mode=config.method, second_order=config.second_order, backend=config.backend,
+                         time_budget_s=config.time_budget_s)
     mopt = MPCOptions(first_iterations=config.first_iterations, step_iterations=config.step_iterations,
                       terminal_slide=config.terminal_slide, hold_P=config.hold_P, hold_enter=config.hold_enter,
                       hold_exit=config.hold_exit)
@@ -304,7 +310,24 @@ def run_swingup(config: SwingupConfig, progress: bool = False, generated_dir=Non
         summary["error"] = error
     if faults is not None:
         summary["faults"] = faults.describe()
+    summary["hold_steps"] = int(sum(r.holding for r in run.steps))
+    summary["estimation"] = _estimation_summary(config, estimator)
     return SwingupResult(config, run, summary, U_full, error)
+
+
+def _estimation_summary(config: SwingupConfig, estimator: OnlineEstimator | None) -> dict:
+    """What the online estimation did in one run (for summary.json)."""
+    if estimator is None:
+        return {"enabled": False}
+    out = {"enabled": True, "options": asdict(config.estimation), "base_parameter_names": list(BASE_NAMES),
+           "theta_nominal": base_parameters(config.controller_params).tolist(), "model_updates": 0}
+    idf = estimator.identifier
+    if idf is not None:
+        out.update(theta_final=idf.theta().tolist(), theta_relative_std=idf.relative_std(),
+                   model_updates=len(estimator.updates), unrealisable_estimates=idf.rejected)
+    if estimator.filter is not None:
+        out["filter_inflations"] = estimator.filter.inflations
+    return out
 
 
 def summarize(config: SwingupConfig, run: ClosedLoopRun) -> dict:

@@ -431,53 +431,15 @@ def plot_sweep(report: dict, path) -> Path:
 
 
 # -- command line ----------------------------------------------------------------------------
-def _number(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not math.isfinite(v):
-        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
-    return v
-
-
-def _nonnegative_float(text: str) -> float:
-    v = _number(text)
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative number, got {text!r}")
-    return v
-
-
-def _fraction(text: str) -> float:
-    v = _nonnegative_float(text)
-    if v >= 1:
-        raise argparse.ArgumentTypeError(f"expected a number in [0, 1), got {text!r}")
-    return v
-
-
-def _nonnegative_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}")
-    return v
-
-
-def _window(text: str) -> tuple[float, float]:
-    parts = text.replace(",", " ").split()
-    if len(parts) != 2:
-        raise argparse.ArgumentTypeError(f"expected two numbers T_LO,T_HI, got {text!r}")
-    lo, hi = (_nonnegative_float(p) for p in parts)
-    if lo > hi:
-        raise argparse.ArgumentTypeError(f"expected T_LO <= T_HI, got {text!r}")
-    return lo, hi
-
-
 def add_robustness_parser(subparsers) -> argparse.ArgumentParser:
     """Add the ``robustness`` subcommand to an argparse subparsers object; returns its parser."""
-    from .cli import METHODS, ROBOTS, _add_run_flags, _positive_float, _positive_int
+    from .argtypes import fraction as _fraction
+    from .argtypes import nonnegative_float as _nonnegative_float
+    from .argtypes import nonnegative_int as _nonnegative_int
+    from .argtypes import positive_float as _positive_float
+    from .argtypes import positive_int as _positive_int
+    from .argtypes import window as _window
+    from .cli import METHODS, ROBOTS, _add_run_flags
     t = TARGET_FAULTS
     p = subparsers.add_parser(
         "robustness", help="seeded campaign of swing-ups under model mismatch, noise, impulse and delay",

@@ -21,6 +21,8 @@ import pytest
 
 from ddp_runtime import Bounds, CostWeights, PhysicalParams, load_model
 from ddp_runtime.experiments import ConfigError, load_config, make_config, run_swingup
+from ddp_runtime.ddp import DDPSolver
+from ddp_runtime.estimation import EstimationOptions, UnrealizableParameters, params_from_base
 from ddp_runtime.faults import FaultConfig
 from ddp_runtime.functions import GENERATED_DIR, GeneratedLibraryError, StaleLibraryError, load_library
 from ddp_runtime.io import OutputDirError
@@ -114,6 +116,7 @@ def _cli_cases(f: dict[str, Path]) -> list[tuple[str, list[str], str]]:
         ("swingup: --P -1,0,0,0 (space)", sw + ["--P", "-1,0,0,0"], "argument --P: expected one argument"),
         ("swingup: --P of 3 numbers", sw + ["--P", "1,2,3"], "P must have shape (4, 4)"),
         ("swingup: non-numeric --R", sw + ["--R", "abc"], "expected comma-separated numbers"),
+        ("swingup: --time-budget 0", sw + ["--time-budget", "0"], "argument --time-budget: expected a positive"),
         ("swingup: missing --out", ["swingup"], "the following arguments are required: --out"),
         ("swingup: unwritable --out", ["swingup", "--out", "/proc/forbidden/x", *fast],
          "cannot create output directory /proc/forbidden/x"),
@@ -267,6 +270,19 @@ def _api_cases():
         ("PhysicalParams.scaled to m1 < 0", lambda: PhysicalParams().scaled(m1=-1.0), ValueError,
          "m1 must be positive"),
         ("Bounds u_min > u_max", lambda: Bounds(1.0, -1.0), ValueError, "u_min must not exceed u_max"),
+        ("EstimationOptions window = 0", lambda: EstimationOptions(window=0), ValueError,
+         "estimation window must be an integer >= 1"),
+        ("EstimationOptions accel_std = 0", lambda: EstimationOptions(accel_std=0.0), ValueError,
+         "estimation accel_std must be > 0"),
+        ("params_from_base unrealisable", lambda: params_from_base([0.2, 0.25, 0.17, 14.7, 4.9, 0, 0]),
+         UnrealizableParameters, "no positive masses and inertias realise"),
+        ("DDPSolver.set_params a string",
+         lambda: DDPSolver(Problem(model, x0, 10, W, b)).set_params("heavy"), TypeError,
+         "params must be a PhysicalParams"),
+        ("MPCOptions hold_P negative", lambda: MPCOptions(hold_P=(1, 1, -1, 1)), ValueError,
+         "hold_P must be 4 finite numbers >= 0"),
+        ("SwingupConfig time budget < 0", lambda: make_config("pendubot", "boxqp", time_budget_s=-1.0), ConfigError,
+         "time_budget_s must be a positive number"),
         ("Bounds u_min > 0", lambda: Bounds(0.5, 1.0), ValueError, "u_min must be non-positive"),
         ("Bounds NaN", lambda: Bounds([NAN], [1.0]), ValueError, "u_min contains NaN"),
         ("Bounds shapes differ", lambda: Bounds([-1.0, -1.0], [1.0]), ValueError, "u_max must have shape (2,)"),

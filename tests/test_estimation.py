@@ -8,7 +8,7 @@ import pytest
 from ddp_runtime import Bounds, CostWeights, load_model
 from ddp_runtime.ddp import DDPSolver
 from ddp_runtime.estimation import (EstimationOptions, OnlineEstimator, ParameterEstimator, StateFilter,
-                                    UnrealizableParameters, base_parameters, interval_regressor,
+                                    UnrealizableParameters, base_parameters,
                                     params_from_base, regressor)
 from ddp_runtime.plant import Plant, PlantConfig
 from ddp_runtime.problem import Problem
@@ -252,3 +252,36 @@ def test_configuration_switches_estimation_and_hold(tmp_path):
     f.write_text("[acrobot]\nhold_P = [1, 1, 0.1]\n")
     with pytest.raises(ConfigError, match="hold_P"):
         make_config("acrobot", "boxqp", load_config(f))
+
+
+def _jump_tracking_error(monkeypatch, gate: float) -> tuple[float, int]:
+    """|velocity estimate - measurement| three steps after a 0.5 rad/s jump the model does not
+    know, with exact measurements of the modelled motion before it; and the inflation count."""
+    import ddp_runtime.estimation as estimation
+    monkeypatch.setattr(estimation, "NIS_GATE", gate)
+    model = load_model("full", "rk4")
+    filt = StateFilter(model, NOMINAL, 0.01, CostWeights.diagonal([0] * 4, [1, 1], [1] * 4), EstimationOptions())
+    filt.model_rel_std = 0.0
+    plant = Plant(PlantConfig())
+    x, u = X_UPRIGHT + np.array([0.01, 0.0, 0.0, 0.0]), None
+    for _ in range(30):
+        filt.update(x, u)
+        u = np.zeros(2)
+        x = plant.step(x, u, 0.01)
+    x = x + np.array([0.0, 0.0, 0.0, 0.5])
+    for _ in range(3):
+        est = filt.update(x, u)
+        x_seen = x
+        x = plant.step(x, u, 0.01)
+    return abs(est[3] - x_seen[3]), filt.inflations
+
+
+def test_filter_nis_gate_follows_an_unmodelled_jump(monkeypatch):
+    """With the gate the filter follows a jump it cannot predict (an impulse) within three
+    steps; without it (gate at infinity) it keeps trusting its prediction and lags."""
+    from ddp_runtime.estimation import NIS_GATE
+    err_gate, inflations = _jump_tracking_error(monkeypatch, NIS_GATE)
+    err_none, none_inflations = _jump_tracking_error(monkeypatch, float("inf"))
+    assert inflations >= 1 and none_inflations == 0
+    assert err_gate < 0.05, err_gate
+    assert err_none > 0.2, err_none
