@@ -34,8 +34,8 @@ def _add_run_flags(p: argparse.ArgumentParser) -> None:
                    help="backward sweep: compiled C++ (default) or the Python reference (same results, ~100x slower)")
     p.add_argument("--substeps", type=_positive_int, help="RK4 substeps per period of the true-physics plant (10)")
     p.add_argument("--time-budget", type=_positive_float, metavar="S",
-                   help="time budget of every solve (the first included) in s: a solve past it returns its best plan so far "
-                        "(default: none, the iteration caps only)")
+                   help="time budget of each control step's solve in s (not of the first plan): a solve past "
+                        "it returns its best plan so far (default: none, the iteration caps only)")
     p.add_argument("--no-estimation", action="store_true",
                    help="realistic setting: plan from the raw measurement with the nominal model (no parameter "
                         "identification, no Kalman filter)")

@@ -185,9 +185,11 @@ class DDPSolver:
 
     # -- Algorithm 3 ---------------------------------------------------------------------------
     def solve(self, U_init=None, *, x0=None, mu: float | None = None, mu_factor: float = 1.0,
-              max_iterations: int | None = None) -> SolveResult:
+              max_iterations: int | None = None, budget: bool = True) -> SolveResult:
         """Run DDP from x0 (default: the problem's) and U_init (N, nu) (V in squash mode; default
-        zeros). ``mu``/``mu_factor`` carry the regularization over from a previous solve."""
+        zeros). ``mu``/``mu_factor`` carry the regularization over from a previous solve.
+        ``budget=False`` ignores options.time_budget_s for this solve (e.g. an MPC's first plan,
+        computed before the robot moves)."""
         p, o = self.problem, self.options
         N, nu = p.N, p.nu
         x0 = p.x0 if x0 is None else as_array("x0", x0, (NX,))
@@ -214,7 +216,7 @@ class DDPSolver:
         it = 0
         while it < max_it:
             it += 1
-            if o.time_budget_s is not None and time.perf_counter() - t_start > o.time_budget_s:
+            if budget and o.time_budget_s is not None and time.perf_counter() - t_start > o.time_budget_s:
                 stop = StopReason.TIME_BUDGET
                 break
             tb = time.perf_counter()

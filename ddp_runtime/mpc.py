@@ -236,7 +236,8 @@ class RecedingHorizonController:
             self.solver.set_stage_weights(self._slide_weights(self.step_index))
             self.problem = self.solver.problem
         if self.plan is None:
-            plan = self.solver.solve(None, x0=x, max_iterations=o.first_iterations)
+            # the first plan is computed before the robot moves: the per-step time budget does not apply
+            plan = self.solver.solve(None, x0=x, max_iterations=o.first_iterations, budget=False)
         else:
             warm = self.warm_start(x)
             mu = self._mu if o.carry_regularization else None

@@ -245,3 +245,17 @@ def test_time_budget_returns_the_best_plan_so_far():
     assert res.stop_reason is StopReason.TIME_BUDGET
     assert res.cost <= res.initial_cost and res.cost == min(res.costs)
     assert 0.02 <= res.total_s < 1.0
+
+
+def test_time_budget_can_be_waived_for_one_solve_and_mpc_waives_it_for_the_first_plan():
+    from ddp_runtime.mpc import MPCOptions, RecedingHorizonController
+    model = load_model("acrobot", "rk4")
+    prob = Problem(model, X_HANGING, 300, W_SWING, Bounds.symmetric(3.5))
+    opts = SolverOptions(max_iterations=30, time_budget_s=1e-9, backend="compiled")  # over before iteration 1
+    res = DDPSolver(prob, opts).solve(budget=False)
+    assert res.stop_reason is not StopReason.TIME_BUDGET and res.iterations > 1
+    ctl = RecedingHorizonController(prob, opts, MPCOptions(first_iterations=30, step_iterations=5))
+    _, first, _, _ = ctl.control(X_HANGING)
+    assert first.stop_reason is not StopReason.TIME_BUDGET and first.iterations > 1
+    _, step, _, _ = ctl.control(first.X[1])
+    assert step.stop_reason is StopReason.TIME_BUDGET
