@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 from .argtypes import floats as _floats
+from .argtypes import nonnegative_int as _nonnegative_int
 from .argtypes import positive_float as _positive_float
 from .argtypes import positive_int as _positive_int
 from .functions import GeneratedLibraryError
@@ -36,6 +37,9 @@ def _add_run_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--time-budget", type=_positive_float, metavar="S",
                    help="time budget of each control step's solve in s (not of the first plan): a solve past "
                         "it returns its best plan so far (default: none, the iteration caps only)")
+    p.add_argument("--compensate-delay", type=_nonnegative_int, metavar="K",
+                   help="actuation delay of the robot in control periods that the controller compensates "
+                        "(plans from the state predicted K periods ahead; default 0)")
     p.add_argument("--no-estimation", action="store_true",
                    help="realistic setting: plan from the raw measurement with the nominal model (no parameter "
                         "identification, no Kalman filter)")
@@ -79,7 +83,7 @@ def _overrides(args) -> dict:
                 second_order=False if args.ilqr else None, terminal_slide=True if args.terminal_slide else None,
                 substeps=args.substeps, backend=args.backend,
                 estimation_enabled=False if args.no_estimation else None, hold=False if args.no_hold else None,
-                time_budget_s=args.time_budget)
+                time_budget_s=args.time_budget, delay_compensation_steps=args.compensate_delay)
 
 
 def cmd_swingup(args) -> int:

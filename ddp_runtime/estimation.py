@@ -25,8 +25,9 @@ State filter. ``StateFilter`` is an extended Kalman filter with the controller's
 model (RK4 or Euler at dt, its current parameters) as the prediction and the full measured state
 as the observation; process noise is an unmodelled joint acceleration of std ``accel_std``.
 
-The controller (mpc.py) feeds both with what it sees and commands: measured states and the
-joint torques of its own controls (torque disturbances and actuation delay are unknown to it).
+The controller (mpc.py) feeds both with what it sees and applies: measured states and the
+joint torques of its own controls, shifted by the actuation delay it knows of (torque
+disturbances, and a delay it was not told of, are unknown to it).
 """
 from __future__ import annotations
 
@@ -312,7 +313,9 @@ class StateFilter:
 # -- both, as the controller uses them ------------------------------------------------------
 class OnlineEstimator:
     """What RecedingHorizonController calls: ``observe(z)`` -> the state to plan from;
-    ``commanded(u)`` after each control; ``params_update()`` -> new PhysicalParams or None."""
+    ``applied(u)`` with the control the plant gets during the coming period (the commanded one,
+    or with a known actuation delay the one commanded that many periods earlier);
+    ``params_update()`` -> new PhysicalParams or None."""
 
     def __init__(self, model: Model, params: PhysicalParams, dt: float, weights: CostWeights,
                  options: EstimationOptions = EstimationOptions()):
@@ -336,7 +339,7 @@ class OnlineEstimator:
         self._since_update += 1
         return x
 
-    def commanded(self, u: np.ndarray) -> None:
+    def applied(self, u: np.ndarray) -> None:
         self._u_prev = np.asarray(u, dtype=float).copy()
 
     def params_update(self) -> PhysicalParams | None:

@@ -65,6 +65,7 @@ class SwingupConfig:
     backend: Backend = Backend.COMPILED
     estimation: EstimationOptions | None = None  # None: plan from the raw measurement, nominal model
     time_budget_s: float | None = None  # per-solve (per-step) time budget, s; None: iteration caps only
+    delay_compensation_steps: int = 0  # actuation delay the controller knows of and compensates (periods)
     hold_P: tuple | None = None  # hold-mode stage weight diagonal (mpc.MPCOptions); None: no hold mode
     hold_enter: tuple = (0.2, 1.0)
     hold_exit: tuple = (0.4, 2.0)
@@ -111,7 +112,7 @@ class SwingupConfig:
             raise ConfigError(f"time_budget_s must be a positive number of seconds or None, got {self.time_budget_s!r}")
         try:
             MPCOptions(hold_P=self.hold_P, hold_enter=self.hold_enter, hold_exit=self.hold_exit,
-                       terminal_slide=self.terminal_slide)
+                       terminal_slide=self.terminal_slide, delay_steps=self.delay_compensation_steps)
         except (TypeError, ValueError) as exc:
             raise ConfigError(str(exc)) from None
         if self.estimation is not None and not isinstance(self.estimation, EstimationOptions):
@@ -278,7 +279,7 @@ def run_swingup(config: SwingupConfig, progress: bool = False, generated_dir=Non
                          time_budget_s=config.time_budget_s)
     mopt = MPCOptions(first_iterations=config.first_iterations, step_iterations=config.step_iterations,
                       terminal_slide=config.terminal_slide, hold_P=config.hold_P, hold_enter=config.hold_enter,
-                      hold_exit=config.hold_exit)
+                      hold_exit=config.hold_exit, delay_steps=config.delay_compensation_steps)
     estimator = None
     if config.estimation is not None and config.estimation.active:
         estimator = OnlineEstimator(model, config.controller_params, config.dt, config.weights, config.estimation)

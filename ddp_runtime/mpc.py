@@ -42,12 +42,18 @@ class MPCOptions:
     hold_P: tuple | None = None  # diagonal (nx,) of the holding stage weight; None: no hold mode
     hold_enter: tuple = (0.2, 1.0)  # enter when every |q - q*| < [0] rad and every |qd| < [1] rad/s
     hold_exit: tuple = (0.4, 2.0)  # leave when some |q - q*| > [0] rad or some |qd| > [1] rad/s
+    # actuation delay the controller knows of, in control periods: it plans from the state predicted
+    # that many periods ahead under the controls already sent (and tells the estimator what was applied)
+    delay_steps: int = 0
 
     def __post_init__(self):
         for name in ("first_iterations", "step_iterations"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+        if isinstance(self.delay_steps, bool) or not isinstance(self.delay_steps, (int, np.integer)) \
+                or self.delay_steps < 0:
+            raise ValueError(f"delay_steps must be an integer >= 0 (control periods), got {self.delay_steps!r}")
         if self.hold_P is not None and self.terminal_slide:
             raise ValueError("hold mode and terminal_slide both set the stage weights; choose one")
         if self.hold_P is not None:
@@ -134,6 +140,8 @@ class RecedingHorizonController:
         self._mu = solver_options.mu_init
         self._dmu = 1.0
         self.holding = False
+        # controls sent but not yet applied (a known actuation delay), oldest first
+        self._pending = [np.zeros(problem.nu) for _ in range(options.delay_steps)]
 
     def _slide_weights(self, s: int):
         """Remark under 4.3.2 (our reading): knots whose absolute time s + i lies at or past the
@@ -175,7 +183,9 @@ class RecedingHorizonController:
         (re-simulated from x through its feedback gains) is applied instead and ``fallback`` is
         True; ``plan`` is then that shifted plan's rollout (None before any plan exists).
         With an estimator, x is first filtered (the plan starts from the estimate) and the model
-        takes the newest identified parameters; solve_s includes that work.
+        takes the newest identified parameters. With a known actuation delay of d periods the plan
+        starts from the state the model predicts d periods ahead under the d controls already sent
+        (its first control is the one the plant will get then). solve_s includes all of this.
         """
         t0 = time.perf_counter()
         est = self.estimator
@@ -184,10 +194,20 @@ class RecedingHorizonController:
             params = est.params_update()
             if params is not None:
                 self.set_params(params)
+        p = self.problem
+        for u_sent in self._pending:
+            x = p.model.step(x, u_sent, p.params, p.dt)
         self._update_hold(x)
         u, plan, fallback = self._control(x)
+        # what run_closed_loop sends for u (clipped; zero if not finite), and what the plant gets now
+        u_sent = np.clip(u, p.bounds.u_min, p.bounds.u_max) if np.isfinite(u).all() else np.zeros(p.nu)
+        if self._pending:
+            self._pending.append(u_sent)
+            u_applied = self._pending.pop(0)
+        else:
+            u_applied = u_sent
         if est is not None:
-            est.commanded(u)
+            est.applied(u_applied)
         return u, plan, time.perf_counter() - t0, fallback
 
     def _control(self, x: np.ndarray) -> tuple[np.ndarray, SolveResult | None, bool]:

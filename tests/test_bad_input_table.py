@@ -117,6 +117,8 @@ def _cli_cases(f: dict[str, Path]) -> list[tuple[str, list[str], str]]:
         ("swingup: --P of 3 numbers", sw + ["--P", "1,2,3"], "P must have shape (4, 4)"),
         ("swingup: non-numeric --R", sw + ["--R", "abc"], "expected comma-separated numbers"),
         ("swingup: --time-budget 0", sw + ["--time-budget", "0"], "argument --time-budget: expected a positive"),
+        ("swingup: --compensate-delay -1", sw + ["--compensate-delay=-1"],
+         "argument --compensate-delay: expected a non-negative integer"),
         ("swingup: missing --out", ["swingup"], "the following arguments are required: --out"),
         ("swingup: unwritable --out", ["swingup", "--out", "/proc/forbidden/x", *fast],
          "cannot create output directory /proc/forbidden/x"),

@@ -285,3 +285,40 @@ def test_filter_nis_gate_follows_an_unmodelled_jump(monkeypatch):
     assert inflations >= 1 and none_inflations == 0
     assert err_gate < 0.05, err_gate
     assert err_none > 0.2, err_none
+
+
+def test_delay_compensation_plans_from_the_predicted_state():
+    """With a known actuation delay of 2 periods the plan starts from the model's prediction
+    2 periods ahead under the controls already sent, and those are applied in order."""
+    from ddp_runtime.mpc import MPCOptions, RecedingHorizonController
+    model = load_model("pendubot", "rk4")
+    prob = Problem(model, X_HANGING, 300, W, Bounds.symmetric(5.0))
+    ctl = RecedingHorizonController(prob, SolverOptions(), MPCOptions(first_iterations=3, step_iterations=1,
+                                                                       delay_steps=2))
+    x = X_HANGING + np.array([0.01, 0.0, 0.0, 0.0])
+    sent = []
+    for _ in range(3):
+        expected_x0 = x
+        for u in ([np.zeros(1)] * 2 + sent)[-2:]:
+            expected_x0 = model.step(expected_x0, u)
+        u, plan, _, _ = ctl.control(x)
+        np.testing.assert_allclose(plan.X[0], expected_x0, rtol=0, atol=1e-14)
+        sent.append(u)
+    np.testing.assert_array_equal(np.array(ctl._pending), np.array(sent[1:]))
+    with pytest.raises(ValueError, match="delay_steps"):
+        MPCOptions(delay_steps=-1)
+
+
+def test_delay_compensation_swings_up_the_acrobot_with_a_delayed_actuator():
+    """Acrobot, one period of actuation delay and measurement noise (1e-3 rad, 1e-2 rad/s), two
+    seeds: the uncompensated controller does not hold the goal set over the last 0.5 s, the
+    compensated one does (seeded and deterministic; in the campaign with all target faults plus
+    the delay it was 0 / 50 against 49 / 50)."""
+    from ddp_runtime.experiments import make_config, run_swingup
+    from ddp_runtime.faults import FaultConfig
+    for seed in (0, 1):
+        real = FaultConfig(delay_steps=1, q_noise=1e-3, qd_noise=1e-2).realize(seed, "acrobot", 0.01, 500)
+        plain = run_swingup(make_config("acrobot", "boxqp"), faults=real)
+        compensated = run_swingup(make_config("acrobot", "boxqp", delay_compensation_steps=1), faults=real)
+        assert not plain.summary["success"]
+        assert compensated.summary["success"], compensated.summary
