@@ -232,17 +232,19 @@ class ParameterEstimator:
         """(7, 7) posterior covariance of theta under the noise model."""
         return np.linalg.inv(self._A)
 
-    def relative_std(self) -> float:
-        """Largest posterior std of a1..a5 relative to the estimate (inf if an estimate is 0)."""
-        theta = self.theta()[:5]
+    def relative_std(self, theta: np.ndarray | None = None) -> float:
+        """Largest posterior std of a1..a5 relative to the estimate ``theta`` (default: the
+        current one; inf if an estimate is 0)."""
+        theta = self.theta() if theta is None else theta
         sd = np.sqrt(np.diag(self.covariance())[:5])
         with np.errstate(divide="ignore"):
-            return float((sd / np.abs(theta)).max())
+            return float((sd / np.abs(theta[:5])).max())
 
-    def params(self) -> PhysicalParams | None:
-        """PhysicalParams realising the current estimate, or None if no physical arm does."""
+    def params(self, theta: np.ndarray | None = None) -> PhysicalParams | None:
+        """PhysicalParams realising the estimate ``theta`` (default: the current one), or None if
+        no physical arm does."""
         try:
-            return params_from_base(self.theta(), self.prior)
+            return params_from_base(self.theta() if theta is None else theta, self.prior)
         except UnrealizableParameters:
             self.rejected += 1
             return None
@@ -261,12 +263,13 @@ class StateFilter:
     0.999 chi-square gate (NIS > 18.47: a disturbance the model does not know, e.g. a torque
     impulse) inflates the predicted covariance by NIS / gate, so the filter does not lag it."""
 
-    def __init__(self, model: Model, params: PhysicalParams, dt: float, weights: CostWeights,
+    def __init__(self, model: Model, params: PhysicalParams, dt: float,
                  options: EstimationOptions = EstimationOptions()):
         self.model = model
         self.params = params
         self.dt = float(dt)
-        self._weights = weights
+        # model.knot gives F_x with a cost expansion; the filter needs no cost: a placeholder weight
+        self._weights = CostWeights.diagonal(np.zeros(NX), np.ones(model.nu), np.ones(NX))
         o = options
         self.accel_std = o.accel_std
         self.model_rel_std = o.prior_rel_std
@@ -317,14 +320,14 @@ class OnlineEstimator:
     or with a known actuation delay the one commanded that many periods earlier);
     ``params_update()`` -> new PhysicalParams or None."""
 
-    def __init__(self, model: Model, params: PhysicalParams, dt: float, weights: CostWeights,
+    def __init__(self, model: Model, params: PhysicalParams, dt: float,
                  options: EstimationOptions = EstimationOptions()):
         if not isinstance(options, EstimationOptions):
             raise TypeError(f"options must be an EstimationOptions, got {type(options).__name__}")
         self.options = options
         self.actuation = model.robot.actuation
         self.identifier = ParameterEstimator(params, dt, options) if options.identify else None
-        self.filter = StateFilter(model, params, dt, weights, options) if options.filter else None
+        self.filter = StateFilter(model, params, dt, options) if options.filter else None
         self._z_prev: np.ndarray | None = None
         self._u_prev: np.ndarray | None = None
         self._since_update = 0
@@ -351,11 +354,12 @@ class OnlineEstimator:
         if idf is None or idf.intervals < o.min_intervals or self._since_update < o.update_every:
             return None
         self._since_update = 0
-        rel = idf.relative_std()
-        p = idf.params()
+        theta = idf.theta()
+        p = idf.params(theta)
         if p is not None:
-            self.updates.append((idf.intervals, idf.theta()))
+            self.updates.append((idf.intervals, theta))
             if self.filter is not None:
                 self.filter.params = p
-                self.filter.model_rel_std = min(rel, o.prior_rel_std)  # the filter trusts the model as much
+                # the filter trusts the model as much as the identification does
+                self.filter.model_rel_std = min(idf.relative_std(theta), o.prior_rel_std)
         return p

@@ -282,7 +282,7 @@ def run_swingup(config: SwingupConfig, progress: bool = False, generated_dir=Non
                       hold_exit=config.hold_exit, delay_steps=config.delay_compensation_steps)
     estimator = None
     if config.estimation is not None and config.estimation.active:
-        estimator = OnlineEstimator(model, config.controller_params, config.dt, config.weights, config.estimation)
+        estimator = OnlineEstimator(model, config.controller_params, config.dt, config.estimation)
     controller = RecedingHorizonController(problem, sopt, mopt, estimator=estimator)
     plant_params = config.plant_params if faults is None else faults.plant_params
     plant = Plant(PlantConfig(kind=config.plant_kind, substeps=config.substeps, params=plant_params),

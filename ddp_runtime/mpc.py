@@ -113,6 +113,12 @@ class ClosedLoopRun:
     wall_s: float
 
 
+def safe_control(u: np.ndarray, u_min: np.ndarray, u_max: np.ndarray) -> np.ndarray:
+    """What may reach the plant for the controller's u: u clipped to the bounds, zero if u is not
+    finite (the last line of defence; a no-op for every mode's own output)."""
+    return np.clip(u, u_min, u_max) if np.isfinite(u).all() else np.zeros_like(u)
+
+
 def shift_plan(plan: SolveResult) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Shift X, controls and K of ``plan`` by one knot; append x*,N, u*,N-1 and K_N-1."""
     X = np.vstack([plan.X[1:], plan.X[-1:]])
@@ -199,8 +205,7 @@ class RecedingHorizonController:
             x = p.model.step(x, u_sent, p.params, p.dt)
         self._update_hold(x)
         u, plan, fallback = self._control(x)
-        # what run_closed_loop sends for u (clipped; zero if not finite), and what the plant gets now
-        u_sent = np.clip(u, p.bounds.u_min, p.bounds.u_max) if np.isfinite(u).all() else np.zeros(p.nu)
+        u_sent = safe_control(u, p.bounds.u_min, p.bounds.u_max)  # what run_closed_loop sends for u
         if self._pending:
             self._pending.append(u_sent)
             u_applied = self._pending.pop(0)
@@ -307,9 +312,7 @@ def run_closed_loop(controller: RecedingHorizonController, plant: Plant, x0: np.
         if first is None:
             first = plan
         nonfinite = not np.isfinite(u).all()
-        if nonfinite:
-            u = np.zeros(prob.nu)
-        u = np.clip(u, lo, hi)  # a no-op for every mode's own output; the last line of defence
+        u = safe_control(u, lo, hi)
         queue.append(u)
         u_apply = queue.pop(0)
         U[s] = u_apply

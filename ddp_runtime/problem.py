@@ -73,10 +73,8 @@ class Problem:
 def _check_psd_stack(name: str, Ps: np.ndarray) -> None:
     """check_psd on every Ps[i] (N, nx, nx) in one batched call; the error names the first bad i."""
     asym = ~np.isclose(Ps, Ps.transpose(0, 2, 1), rtol=1e-12, atol=1e-12).all(axis=(1, 2))
-    if asym.any():
-        check_psd(f"{name}[{int(np.flatnonzero(asym)[0])}]", Ps[np.flatnonzero(asym)[0]])
     ev = np.linalg.eigvalsh(Ps)
-    bad = ev.min(axis=1) < -1e-12 * np.maximum(1.0, np.abs(ev).max(axis=1))
+    bad = asym | (ev.min(axis=1) < -1e-12 * np.maximum(1.0, np.abs(ev).max(axis=1)))
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
-        check_psd(f"{name}[{i}]", Ps[i])
+        check_psd(f"{name}[{i}]", Ps[i])  # raises with the reason

@@ -121,9 +121,9 @@ def test_state_filter_reduces_velocity_noise_and_passes_an_exact_sensor():
     rng = np.random.default_rng(7)
     plant = Plant(PlantConfig(params=truth))
     std = np.array([1e-3, 1e-3, 1e-2, 1e-2])
-    filt = StateFilter(model, truth, dt, CostWeights.diagonal([0] * 4, [1, 1], [1] * 4), EstimationOptions())
+    filt = StateFilter(model, truth, dt, EstimationOptions())
     filt.model_rel_std = 0.0  # the model is exact here (in the controller the identification sets it)
-    exact = StateFilter(model, truth, dt, CostWeights.diagonal([0] * 4, [1, 1], [1] * 4),
+    exact = StateFilter(model, truth, dt,
                         EstimationOptions(q_std=0.0, qd_std=0.0))  # an exact sensor: nothing to filter
     x, u = X_UPRIGHT + np.array([0.3, -0.2, 0.0, 0.0]), None
     raw, filtered = [], []
@@ -260,7 +260,7 @@ def _jump_tracking_error(monkeypatch, gate: float) -> tuple[float, int]:
     import ddp_runtime.estimation as estimation
     monkeypatch.setattr(estimation, "NIS_GATE", gate)
     model = load_model("full", "rk4")
-    filt = StateFilter(model, NOMINAL, 0.01, CostWeights.diagonal([0] * 4, [1, 1], [1] * 4), EstimationOptions())
+    filt = StateFilter(model, NOMINAL, 0.01, EstimationOptions())
     filt.model_rel_std = 0.0
     plant = Plant(PlantConfig())
     x, u = X_UPRIGHT + np.array([0.01, 0.0, 0.0, 0.0]), None
