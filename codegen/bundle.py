@@ -1,4 +1,4 @@
-"""The named CasADi Functions the DDP sweeps need, for one (robot, integrator) pair.
+"""The named CasADi Functions the DDP sweeps need, for one (model specification, integrator) pair.
 
 Per knot (SX, dense outputs, column-major):
   step        (x, u, p, dt)                         -> x_next
@@ -11,35 +11,68 @@ Per knot (SX, dense outputs, column-major):
   fwd_step    (x, xbar, ubar, k, K, alpha, p, dt, x_ref, P, R, u_min, u_max) -> x_next, u, l
               one forward-sweep knot, u = NC(ubar + alpha k + K (x - xbar)) (eqs. 2.20, 3.1)
   fwd_step_sq (same inputs) -> x_next, v, u = S(v), l   (eq. 3.2, cost on v)
-  dynamics    (x, u, p)                             -> xdot  (continuous f of section 4.3.1)
-  energy      (x, p)                                -> E (J)
+  dynamics    (x, u, p)                             -> xdot  (the specification's continuous f)
+  energy      (x, p)                                -> E (J)            (when the spec has energy)
+  kinematics  (x, p)                                -> points (2, k)    (when the spec has kinematics)
 Horizon-wide, for each compiled horizon N (MX map / mapaccum, loops not unrolled):
-  horizon_N      (X (4,N), U (nu,N), p, dt, x_ref, P (4,4N), R) -> knot outputs side by side
+  horizon_N      (X (nx,N), U (nu,N), p, dt, x_ref, P (nx,nx*N), R) -> knot outputs side by side
   horizon_sq_N   (X, V, p, dt, x_ref, P, R, u_min, u_max)        -> knot_sq outputs side by side
-  horizon_hess_N (X, U, p, dt, LAM (4,N))                        -> knot_hess outputs side by side
-  rollout_N      (x0, Xbar (4,N+1), Ubar (nu,N), k (nu,N), K (nu*4,N), alpha, p, dt, x_ref, P, R,
-                  P_N, u_min, u_max) -> X (4,N+1), U (nu,N), J
+  horizon_hess_N (X, U, p, dt, LAM (nx,N))                        -> knot_hess outputs side by side
+  rollout_N      (x0, Xbar (nx,N+1), Ubar (nu,N), k (nu,N), K (nu*nx,N), alpha, p, dt, x_ref, P, R,
+                  P_N, u_min, u_max) -> X (nx,N+1), U (nu,N), J
        forward sweep u = NC(ubar + alpha k + K (x - xbar)) (eqs. 2.20, 3.1); +-inf bounds = no clamp
   rollout_sq_N   (same inputs) -> X, V (nu,N), U = S(V) (nu,N), J   (eq. 3.2, cost on V)
-K at a knot is the (nu, 4) gain flattened column-major.
+K at a knot is the (nu, nx) gain flattened column-major.
 """
 from __future__ import annotations
+
+from enum import Enum
 
 import casadi as ca
 
 from .cost import stage_cost, terminal_cost
-from .model import NP, NX, Integrator, Robot, continuous_dynamics, discrete_step, energy, nu_of, squash, actuation_matrix
+from .spec import ModelSpec
+
+
+class Integrator(str, Enum):
+    EULER = "euler"  # x+ = x + T f(x, u)  (eq. 2.1, the paper's)
+    RK4 = "rk4"  # classical Runge-Kutta 4, control held over the step
+
+
+def discrete_step(f, x, u, p, dt, integrator: Integrator):
+    """x+ = F(x, u): one step of length dt (s) of xdot = f(x, u, p) with u held constant."""
+    if integrator is Integrator.EULER:
+        return x + dt * f(x, u, p)
+    k1 = f(x, u, p)
+    k2 = f(x + dt / 2 * k1, u, p)
+    k3 = f(x + dt / 2 * k2, u, p)
+    k4 = f(x + dt * k3, u, p)
+    return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def squash(v, u_min, u_max):
+    """S(v) of eq. 3.2, componentwise, mapping R onto (u_min, u_max)."""
+    half = (u_max - u_min) / 2
+    return half * ca.tanh(v / half) + (u_max + u_min) / 2
 
 
 def _dense(e):
     return ca.densify(e)
 
 
-def build_functions(robot: Robot, integrator: Integrator, horizons: tuple[int, ...]) -> list[ca.Function]:
-    nu = nu_of(robot)
+def build_functions(spec: ModelSpec, integrator: Integrator, horizons: tuple[int, ...]) -> list[ca.Function]:
+    """All functions of one library. Sizes come from the specification: X (nx, N), K (nu*nx, N), ..."""
+    NX, nu, NP = spec.nx, spec.nu, spec.np
     x = ca.SX.sym("x", NX)
     u = ca.SX.sym("u", nu)
     p = ca.SX.sym("p", NP)
+
+    def f(xx, uu, pp):
+        return ca.reshape(spec.dynamics(xx, uu, pp), NX, 1)
+
+    def F(xx, uu):
+        return discrete_step(f, xx, uu, p, dt, integrator)
+
     dt = ca.SX.sym("dt")
     x_ref = ca.SX.sym("x_ref", NX)
     P = ca.SX.sym("P", NX, NX)
@@ -52,7 +85,7 @@ def build_functions(robot: Robot, integrator: Integrator, horizons: tuple[int, .
     fns: list[ca.Function] = []
 
     def knot_exprs(u_applied, ctrl):
-        xn = discrete_step(x, u_applied, p, dt, robot, integrator)
+        xn = F(x, u_applied)
         l = stage_cost(x, ctrl, x_ref, P, R)
         out = [xn, ca.jacobian(xn, x), ca.jacobian(xn, ctrl), l, ca.gradient(l, x), ca.gradient(l, ctrl)]
         l_xx, _ = ca.hessian(l, x)
@@ -70,7 +103,7 @@ def build_functions(robot: Robot, integrator: Integrator, horizons: tuple[int, .
     knot_out_names = ["x_next", "F_x", "F_u", "l", "l_x", "l_u", "l_xx", "l_uu", "l_ux"]
     hess_out_names = ["H_xx", "H_uu", "H_ux"]
 
-    step = ca.Function("step", [x, u, p, dt], [discrete_step(x, u, p, dt, robot, integrator)],
+    step = ca.Function("step", [x, u, p, dt], [F(x, u)],
                        ["x", "u", "p", "dt"], ["x_next"])
     outs, xn = knot_exprs(u, u)
     knot = ca.Function("knot", [x, u, p, dt, x_ref, P, R], outs,
@@ -87,10 +120,12 @@ def build_functions(robot: Robot, integrator: Integrator, horizons: tuple[int, .
     lf_xx, lf_x = ca.hessian(lf, x)
     terminal = ca.Function("terminal", [x, x_ref, P_N], [lf, _dense(lf_x), _dense(lf_xx)],
                            ["x", "x_ref", "P_N"], ["l_f", "l_f_x", "l_f_xx"])
-    dynamics = ca.Function("dynamics", [x, u, p],
-                           [continuous_dynamics(x, actuation_matrix(robot) @ u, p)], ["x", "u", "p"], ["xdot"])
-    energy_fn = ca.Function("energy", [x, p], [energy(x, p)], ["x", "p"], ["E"])
-    fns += [step, knot, knot_hess, knot_sq, knot_hess_sq, terminal, dynamics, energy_fn]
+    dynamics = ca.Function("dynamics", [x, u, p], [f(x, u, p)], ["x", "u", "p"], ["xdot"])
+    fns += [step, knot, knot_hess, knot_sq, knot_hess_sq, terminal, dynamics]
+    if spec.energy is not None:
+        fns.append(ca.Function("energy", [x, p], [ca.reshape(spec.energy(x, p), 1, 1)], ["x", "p"], ["E"]))
+    if spec.kinematics is not None:
+        fns.append(ca.Function("kinematics", [x, p], [ca.densify(spec.kinematics(x, p))], ["x", "p"], ["points"]))
 
     # One forward-sweep step (eqs. 2.20 + 3.1 or 3.2): carried x; per knot xbar, ubar, k, K.
     xbar = ca.SX.sym("xbar", NX)
@@ -103,20 +138,20 @@ def build_functions(robot: Robot, integrator: Integrator, horizons: tuple[int, .
     fwd_in = [x, xbar, ubar, kff, Kfb, alpha, p, dt, x_ref, P, R, u_min, u_max]
     fwd_names = ["x", "xbar", "ubar", "k", "K", "alpha", "p", "dt", "x_ref", "P", "R", "u_min", "u_max"]
     fwd_clamp = ca.Function("fwd_step", fwd_in,
-                            [discrete_step(x, clamped, p, dt, robot, integrator), clamped,
+                            [F(x, clamped), clamped,
                              stage_cost(x, clamped, x_ref, P, R)], fwd_names, ["x_next", "u", "l"])
     applied = squash(ctrl, u_min, u_max)
     fwd_sq = ca.Function("fwd_step_sq", fwd_in,
-                         [discrete_step(x, applied, p, dt, robot, integrator), ctrl, applied,
+                         [F(x, applied), ctrl, applied,
                           stage_cost(x, ctrl, x_ref, P, R)], fwd_names, ["x_next", "v", "u", "l"])
     fns += [fwd_clamp, fwd_sq]
 
     for N in horizons:
-        fns += _horizon_functions(N, nu, knot, knot_sq, knot_hess, fwd_clamp, fwd_sq, terminal)
+        fns += _horizon_functions(N, NX, nu, NP, knot, knot_sq, knot_hess, fwd_clamp, fwd_sq, terminal)
     return fns
 
 
-def _horizon_functions(N, nu, knot, knot_sq, knot_hess, fwd_clamp, fwd_sq, terminal):
+def _horizon_functions(N, NX, nu, NP, knot, knot_sq, knot_hess, fwd_clamp, fwd_sq, terminal):
     X = ca.MX.sym("X", NX, N)
     U = ca.MX.sym("U", nu, N)
     p = ca.MX.sym("p", NP)

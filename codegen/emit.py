@@ -1,23 +1,26 @@
-"""Emit deterministic C for one library, compile it with checked subprocess calls, write the manifest.
+"""Emit deterministic C for one library per (model, integrator), compile it with checked
+subprocess calls, and record it in the manifest.
 
-generated/
-  ddp2r_<robot>_<integrator>.c / .h      CasADi-generated source and header
-  libddp2r_<robot>_<integrator>_<hash>.so the compiled library, named by its hash
-  manifest.json                           per library: hash, files, sha256 of the .so, functions
-                                          with input/output names and dense shapes
-A library whose hash and .so checksum already match is not rebuilt.
+<generated dir>/
+  ddp_<model>_<integrator>.c / .h        CasADi-generated source and header
+  libddp_<model>_<integrator>_<hash>.so   the compiled library, named by its hash
+  manifest.json                           per library: hash, files, sha256 of the .so, the model's
+                                          names, sizes, parameters and task (codegen.spec), and
+                                          every function with its input/output names and shapes
+A library whose hash and .so checksum already match is not rebuilt. Building some models keeps
+the manifest entries of the others.
 """
 from __future__ import annotations
 
 import json
-import os
+import tempfile
 from pathlib import Path
 
 import casadi as ca
 
 from . import fingerprint
-from .bundle import build_functions
-from .model import NP, PARAM_NAMES, Integrator, Robot, nu_of
+from .bundle import Integrator, build_functions
+from .spec import ModelSpec, validate
 
 MANIFEST = "manifest.json"
 
@@ -53,12 +56,30 @@ def compile_library(c_file: Path, so_file: Path, compiler: str = fingerprint.COM
     fingerprint.run_compiler(cmd, tmp, so_file, c_file.name)
 
 
-def generate_library(robot: Robot, integrator: Integrator, out_dir: Path, horizons: tuple[int, ...],
+def _emit_c(fns: list[ca.Function], base: str, out_dir: Path) -> None:
+    """CasADi's CodeGenerator writes into the working directory: generate in a temporary
+    directory (no chdir of this process) and move the files into out_dir atomically."""
+    cg = ca.CodeGenerator(f"{base}.c", {"with_header": True, "casadi_real": "double",
+                                         "casadi_int": "long long int"})
+    for fn in fns:
+        cg.add(fn)
+    with tempfile.TemporaryDirectory(dir=out_dir) as tmp:
+        cg.generate(str(tmp) + "/")
+        for ext in (".c", ".h"):
+            fingerprint.atomic_write_text(out_dir / f"{base}{ext}", (Path(tmp) / f"{base}{ext}").read_text())
+
+
+def library_key(spec: ModelSpec, integrator: Integrator) -> str:
+    return f"{spec.name}_{integrator.value}"
+
+
+def generate_library(spec: ModelSpec, integrator: Integrator, out_dir: Path, horizons: tuple[int, ...],
                      compiler_id: str, force: bool = False, log=print) -> dict:
     """Generate and build one library unless an up-to-date one exists; return its manifest entry."""
-    key = f"{robot.value}_{integrator.value}"
-    digest = fingerprint.library_hash(robot.value, integrator.value, horizons, compiler_id)
-    base = f"ddp2r_{key}"
+    key = library_key(spec, integrator)
+    source = fingerprint.spec_source_record(spec.source)
+    digest = fingerprint.library_hash(key, horizons, compiler_id, source)
+    base = f"ddp_{key}"
     so_name = f"lib{base}_{digest}.so"
     old = read_manifest(out_dir)["libraries"].get(key)
     so_path = out_dir / so_name
@@ -66,29 +87,17 @@ def generate_library(robot: Robot, integrator: Integrator, out_dir: Path, horizo
             and fingerprint.file_sha256(so_path) == old["library_sha256"]):
         log(f"  {key}: up to date ({digest})")
         return old
-    fns = build_functions(robot, integrator, horizons)
-    cg = ca.CodeGenerator(f"{base}.c", {"with_header": True, "casadi_real": "double",
-                                         "casadi_int": "long long int"})
-    for fn in fns:
-        cg.add(fn)
-    cwd = os.getcwd()
-    try:
-        os.chdir(out_dir)
-        cg.generate()
-    finally:
-        os.chdir(cwd)
+    fns = build_functions(spec, integrator, horizons)
+    _emit_c(fns, base, out_dir)
     for stale in out_dir.glob(f"lib{base}_*.so"):
         if stale.name != so_name:
             stale.unlink()
     compile_library(out_dir / f"{base}.c", so_path)
     entry = {
         "hash": digest,
-        "robot": robot.value,
+        "model": spec.manifest(),
         "integrator": integrator.value,
-        "nx": 4,
-        "nu": nu_of(robot),
-        "np": NP,
-        "param_names": list(PARAM_NAMES),
+        "spec_source": source,
         "horizons": list(horizons),
         "source": f"{base}.c",
         "header": f"{base}.h",
@@ -100,16 +109,19 @@ def generate_library(robot: Robot, integrator: Integrator, out_dir: Path, horizo
     return entry
 
 
-def generate_all(out_dir: Path, horizons: tuple[int, ...] = fingerprint.DEFAULT_HORIZONS,
-                 force: bool = False, log=print) -> dict:
+def generate(specs, out_dir: Path, horizons: tuple[int, ...] = fingerprint.DEFAULT_HORIZONS,
+             force: bool = False, log=print) -> dict:
+    """Build the libraries of ``specs`` (both integrators each) into out_dir and update its
+    manifest (entries of other models are kept). Every spec is validated before any C is emitted."""
+    specs = [validate(s) for s in specs]
     out_dir = Path(out_dir).resolve()
     out_dir.mkdir(parents=True, exist_ok=True)
     compiler_id = fingerprint.compiler_identity()
-    libs = {}
-    for robot in Robot:
+    libs = {k: v for k, v in read_manifest(out_dir)["libraries"].items() if "model" in v}  # drop old layouts
+    for spec in specs:
         for integrator in Integrator:
-            entry = generate_library(robot, integrator, out_dir, horizons, compiler_id, force, log)
-            libs[f"{robot.value}_{integrator.value}"] = entry
+            libs[library_key(spec, integrator)] = generate_library(spec, integrator, out_dir, horizons,
+                                                                   compiler_id, force, log)
     manifest = {
         "generator": "codegen",
         "casadi": fingerprint.casadi_version(),

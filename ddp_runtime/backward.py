@@ -22,7 +22,7 @@ import numpy as np
 from .boxqp import BoxQPError, BoxQPSolver
 from .model import HorizonDerivatives
 from .problem import Problem
-from .types import NX, InputMode
+from .types import InputMode
 
 
 class BackwardFailure(Exception):
@@ -66,33 +66,33 @@ class BackwardSweep:
         self.problem = problem
         self.mode = mode
         self.second_order = second_order
-        self.N, self.nu = problem.N, problem.nu
+        self.N, self.nu, self.nx = problem.N, problem.nu, problem.nx
         lib = problem.model.library
         self._hess = lib.function("knot_hess_sq" if mode is InputMode.SQUASH else "knot_hess")
-        b = self._hess.in_buffers
-        b[2][:] = problem.params.vector()
-        b[3][:] = problem.dt
+        b = self._hess.inp
+        b["p"][:] = problem.params.vector()
+        b["dt"][:] = problem.dt
         if mode is InputMode.SQUASH:
-            b[5][:] = problem.bounds.u_min
-            b[6][:] = problem.bounds.u_max
+            b["u_min"][:] = problem.bounds.u_min
+            b["u_max"][:] = problem.bounds.u_max
         self._qp = BoxQPSolver(self.nu, eps_abs=qp_eps_abs) if mode is InputMode.BOXQP else None
         self._eye = np.eye(self.nu)
 
     def set_params(self, problem: Problem) -> None:
         """Adopt ``problem.params`` (same problem otherwise): the model's physical parameters."""
-        self._hess.in_buffers[2][:] = problem.params.vector()
+        self._hess.inp["p"][:] = problem.params.vector()
         self.problem = problem
 
     def second_order_terms(self, x, u, lam):
         """Hessians of lam'F at (x, u): H_xx (nx, nx), H_uu (nu, nu), H_ux (nu, nx)."""
-        b = self._hess.in_buffers
-        b[0][:] = x
-        b[1][:] = u
-        b[4][:] = lam
+        b = self._hess.inp
+        b["x"][:] = x
+        b["v" if "v" in b else "u"][:] = u
+        b["lam"][:] = lam
         self._hess.run()
-        o = self._hess.out_buffers
-        nu = self.nu
-        return (o[0].reshape(NX, NX).T, o[1].reshape(nu, nu).T, o[2].reshape(NX, nu).T)
+        o = self._hess.out
+        nu, NX = self.nu, self.nx
+        return (o["H_xx"].reshape(NX, NX).T, o["H_uu"].reshape(nu, nu).T, o["H_ux"].reshape(NX, nu).T)
 
     def __call__(self, D: HorizonDerivatives, lf_x: np.ndarray, lf_xx: np.ndarray, X: np.ndarray,
                  U: np.ndarray, mu: float) -> BackwardResult:
@@ -100,10 +100,10 @@ class BackwardSweep:
         at X[N]; mu >= 0 the regularization of eq. 2.19. Raises BackwardFailure."""
         N, nu = self.N, self.nu
         k_all = np.zeros((N, nu))
-        K_all = np.zeros((N, nu, NX))
+        K_all = np.zeros((N, nu, self.nx))
         Qu_all = np.zeros((N, nu))
         Quu_all = np.zeros((N, nu, nu))
-        Qux_all = np.zeros((N, nu, NX))
+        Qux_all = np.zeros((N, nu, self.nx))
         Vx = lf_x.copy()  # eq. 2.3
         lam = lf_x.copy()
         Vxx = lf_xx.copy()

@@ -22,11 +22,11 @@ import numpy as np
 
 from .argtypes import positive_int
 from .ddp import DDPSolver
-from .experiments import load_config, make_config, run_swingup, weights_from
+from .experiments import load_config, make_config, run_swingup
 from .io import ensure_dir, write_json
 from .model import load_model
 from .problem import Problem
-from .types import X_HANGING, Backend, Bounds, InputMode, Robot, SolverOptions
+from .types import Backend, Bounds, InputMode, SolverOptions
 
 
 def _pct(a) -> dict:
@@ -37,10 +37,9 @@ def _pct(a) -> dict:
 def iteration_times(robot: str, backend: Backend, iterations: int = 60, repeats: int = 1) -> dict:
     """Backward / forward (line search) / whole-iteration times (ms) of box-QP DDP on the RK4
     swing-up problem from zero controls, N = 300."""
-    cfg = load_config()
+    config = make_config(robot, InputMode.BOXQP, load_config())
     model = load_model(robot, "rk4")
-    prob = Problem(model, X_HANGING, cfg["run"]["horizon"], weights_from(cfg[robot], Robot(robot)),
-                   Bounds.symmetric(cfg[robot]["u_max"]))
+    prob = Problem(model, model.task.x0, config.horizon, config.weights, config.bounds)
     solver = DDPSolver(prob, SolverOptions(input_mode=InputMode.BOXQP, backend=backend, max_iterations=iterations,
                                            cost_rtol=1e-12, feedforward_tol=1e-12))
     bwd, fwd, tot = [], [], []

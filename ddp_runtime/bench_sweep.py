@@ -22,9 +22,9 @@ from .compiled import CompiledBackwardSweep
 from .ddp import DDPSolver
 from .model import load_model
 from .problem import Problem
-from .types import X_HANGING, Backend, Bounds, CostWeights, InputMode, SolverOptions
+from .types import Backend, Bounds, CostWeights, InputMode, SolverOptions
 
-LIMITS = {"pendubot": 5.0, "acrobot": 3.5, "full": 3.0}
+LIMITS = {"pendubot": 5.0, "acrobot": 3.5, "arm_full": 3.0}
 MU_LADDER = (0.0, 1e-6, 1e-4, 1e-2, 1e-1, 1.0, 10.0, 100.0, 1e3, 1e4, 1e5, 1e6, 1e8)
 
 
@@ -32,7 +32,7 @@ def swingup_problem(robot: str, integrator: str = "rk4", N: int = 300) -> Proble
     model = load_model(robot, integrator)
     nu = model.nu
     w = CostWeights(np.diag([0.01, 0.01, 0.0, 0.0]), 1e-3 * np.eye(nu), np.diag([100.0, 100.0, 10.0, 10.0]))
-    return Problem(model, X_HANGING, N, w, Bounds.symmetric(LIMITS[robot], nu))
+    return Problem(model, model.task.x0, N, w, Bounds.symmetric(LIMITS[robot], nu))
 
 
 def _rel(a: np.ndarray, b: np.ndarray) -> float:

@@ -16,7 +16,7 @@ from .backward import BackwardFailure, BackwardResult, BackwardSweep, Gains
 from .forward import Rollout, RolloutResult
 from .model import HorizonDerivatives, blocks
 from .problem import Problem
-from .types import NX, Backend, InputMode, LineSearchRule, PhysicalParams, SolverOptions, StopReason, as_array
+from .types import Backend, InputMode, LineSearchRule, SolverOptions, StopReason, as_array
 
 
 class NonFiniteRolloutError(ValueError):
@@ -75,7 +75,9 @@ class DDPSolver:
     """Preallocated DDP solver for one problem; ``solve`` may be called repeatedly (MPC), with a
     new initial state, warm start and carried-over regularization."""
 
-    def __init__(self, problem: Problem, options: SolverOptions = SolverOptions()):
+    def __init__(self, problem: Problem, options: SolverOptions = SolverOptions(), generated_dir=None):
+        """generated_dir: where the compiled sweep is loaded from (default: the model library's own
+        directory, so that one solver never mixes two builds)."""
         if not isinstance(problem, Problem):
             raise TypeError("problem must be a Problem")
         if not isinstance(options, SolverOptions):
@@ -96,8 +98,9 @@ class DDPSolver:
         self.rollout = Rollout(problem, lo, hi, self.squash)
         if options.backend is Backend.COMPILED:
             from .compiled import CompiledBackwardSweep  # loads generated/libddp_sweep_<hash>.so
+            gdir = generated_dir if generated_dir is not None else problem.model.library.directory
             self.backward = CompiledBackwardSweep(problem, mode, options.second_order, options.qp_eps_abs,
-                                                  qp_route=options.qp_route.value)
+                                                  qp_route=options.qp_route.value, generated_dir=gdir)
         else:
             self.backward = BackwardSweep(problem, mode, options.second_order, options.qp_eps_abs)
         lib = problem.model.library
@@ -105,31 +108,30 @@ class DDPSolver:
         name = (f"horizon_sq_{N}" if self.squash else f"horizon_{N}")
         if lib.has(name):
             self._hfn = lib.function(name)
-            hb = self._hfn.in_buffers
-            hb[2][:] = problem.params.vector()
-            hb[3][:] = problem.dt
-            hb[4][:] = problem.weights.x_ref
-            hb[5][:] = problem.stage_weights().transpose(0, 2, 1).ravel()
-            hb[6][:] = problem.weights.R.ravel(order="F")
+            hb = self._hfn.inp
+            hb["p"][:] = problem.params.vector()
+            hb["dt"][:] = problem.dt
+            hb["x_ref"][:] = problem.weights.x_ref
+            hb["P"][:] = problem.stage_weights().transpose(0, 2, 1).ravel()
+            hb["R"][:] = problem.weights.R.ravel(order="F")
             if self.squash:
-                hb[7][:] = b.u_min
-                hb[8][:] = b.u_max
+                hb["u_min"][:] = b.u_min
+                hb["u_max"][:] = b.u_max
         else:
             self._hfn = None
         self._term = lib.function("terminal")
-        self._term.in_buffers[1][:] = problem.weights.x_ref
-        self._term.in_buffers[2][:] = problem.weights.P_N.ravel(order="F")
+        self._term.inp["x_ref"][:] = problem.weights.x_ref
+        self._term.inp["P_N"][:] = problem.weights.P_N.ravel(order="F")
         self._zeros_k = np.zeros((N, problem.nu))
-        self._zeros_K = np.zeros((N, problem.nu, NX))
+        self._zeros_K = np.zeros((N, problem.nu, problem.nx))
 
-    def set_params(self, params: PhysicalParams) -> None:
-        """Use the physical parameters ``params`` in the model from now on (e.g. identified
-        online, see estimation.py); everything else about the problem stays. No reallocation."""
-        if not isinstance(params, PhysicalParams):
-            raise TypeError(f"params must be a PhysicalParams, got {type(params).__name__}")
+    def set_params(self, params) -> None:
+        """Use the physical parameters ``params`` (the model's Params, or the arm's PhysicalParams)
+        from now on (e.g. identified online); everything else about the problem stays. No reallocation."""
+        self.problem.model.check_params(params)
         self.problem = replace(self.problem, params=params)
         if self._hfn is not None:
-            self._hfn.in_buffers[2][:] = params.vector()
+            self._hfn.inp["p"][:] = params.vector()
         self.rollout.set_params(self.problem)
         self.backward.set_params(self.problem)
 
@@ -138,38 +140,41 @@ class DDPSolver:
         everything else about the problem stays. No reallocation."""
         self.problem = replace(self.problem, P_seq=P_seq)  # validates shape and semidefiniteness
         if self._hfn is not None:
-            self._hfn.in_buffers[5][:] = self.problem.stage_weights().transpose(0, 2, 1).ravel()
+            self._hfn.inp["P"][:] = self.problem.stage_weights().transpose(0, 2, 1).ravel()
         self.rollout.set_stage_weights(self.problem)
 
     # -- pieces --------------------------------------------------------------------------
     def derivatives(self, X: np.ndarray, U: np.ndarray) -> HorizonDerivatives:
         """Derivatives at knots 0..N-1 of the nominal (X, U) (U = V in squash mode)."""
-        N, nu = self.problem.N, self.problem.nu
+        N, nu, NX = self.problem.N, self.problem.nu, self.problem.nx
         if self._hfn is None:
             p = self.problem
             return p.model.horizon(X, U, p.weights, p.params, p.dt, p.stage_weights(),
                                    p.bounds if self.squash else None)
-        hb = self._hfn.in_buffers
-        hb[0][:] = X[:N].ravel()
-        hb[1][:] = U.ravel()
+        hb = self._hfn.inp
+        hb["X"][:] = X[:N].ravel()
+        hb["V" if self.squash else "U"][:] = U.ravel()
         self._hfn.run()
-        o = self._hfn.out_buffers
+        o = self._hfn.out
         return HorizonDerivatives(
-            o[0].reshape(N, NX).copy(), blocks(o[1].reshape(NX, NX * N, order="F"), NX, NX, N),
-            blocks(o[2].reshape(NX, nu * N, order="F"), NX, nu, N), o[3].copy(), o[4].reshape(N, NX).copy(),
-            o[5].reshape(N, nu).copy(), blocks(o[6].reshape(NX, NX * N, order="F"), NX, NX, N),
-            blocks(o[7].reshape(nu, nu * N, order="F"), nu, nu, N), blocks(o[8].reshape(nu, NX * N, order="F"), nu, NX, N))
+            o["x_next"].reshape(N, NX).copy(), blocks(o["F_x"].reshape(NX, NX * N, order="F"), NX, NX, N),
+            blocks(o["F_u"].reshape(NX, nu * N, order="F"), NX, nu, N), o["l"].copy(),
+            o["l_x"].reshape(N, NX).copy(), o["l_u"].reshape(N, nu).copy(),
+            blocks(o["l_xx"].reshape(NX, NX * N, order="F"), NX, NX, N),
+            blocks(o["l_uu"].reshape(nu, nu * N, order="F"), nu, nu, N),
+            blocks(o["l_ux"].reshape(nu, NX * N, order="F"), nu, NX, N))
 
     def terminal(self, xN: np.ndarray):
-        self._term.in_buffers[0][:] = xN
+        self._term.inp["x"][:] = xN
         self._term.run()
-        o = self._term.out_buffers
-        return o[1].copy(), o[2].reshape(NX, NX).copy()
+        o = self._term.out
+        NX = self.problem.nx
+        return o["l_f_x"].copy(), o["l_f_xx"].reshape(NX, NX).copy()
 
     def initial_rollout(self, U_init: np.ndarray, x0: np.ndarray) -> RolloutResult:
         """Roll U_init (clamped or squashed by the mode) out from x0 (alpha = 0, no feedback)."""
         N = self.problem.N
-        return self.rollout(x0, np.zeros((N + 1, NX)), U_init, self._zeros_k, self._zeros_K, 0.0)
+        return self.rollout(x0, np.zeros((N + 1, self.problem.nx)), U_init, self._zeros_k, self._zeros_K, 0.0)
 
     # -- regularization schedule (Tassa et al. 2012) -----------------------------------------
     def _increase(self, mu, dmu):
@@ -183,7 +188,63 @@ class DDPSolver:
         mu = mu * dmu
         return (mu if mu >= o.mu_min else 0.0), dmu
 
-    # -- Algorithm 3 ---------------------------------------------------------------------------
+    # -- Algorithm 3, in pieces: regularised backward pass, line search, stopping rules --------
+    def backward_pass(self, D, lf_x, lf_xx, cur: RolloutResult, mu: float, dmu: float):
+        """Backward sweep at the nominal ``cur``, raising mu (Tassa's schedule) after each failure.
+        Returns (BackwardResult or None when mu passed mu_max, mu, dmu, failures)."""
+        failures = 0
+        while True:
+            try:
+                return self.backward(D, lf_x, lf_xx, cur.X, cur.controls, mu), mu, dmu, failures
+            except BackwardFailure:
+                failures += 1
+                mu, dmu = self._increase(mu, dmu)
+                if mu > self.options.mu_max:
+                    return None, mu, dmu, failures
+
+    def line_search(self, x0, cur: RolloutResult, back: BackwardResult):
+        """Eq. 2.20: alpha = 1, 1/2, ... down to alpha_min; the first trial accepted by the rule.
+        Returns (accepted RolloutResult or None, alpha, expected, actual)."""
+        o = self.options
+        alpha = 1.0
+        expected = actual = 0.0
+        while alpha >= o.alpha_min:
+            trial = self.rollout(x0, cur.X, cur.controls, back.gains.k, back.gains.K, alpha)
+            if trial.finite:
+                expected = back.expected_reduction(alpha)
+                actual = cur.J - trial.J
+                if o.line_search is LineSearchRule.DECREASE:
+                    ok = trial.J < cur.J
+                elif expected > 0:
+                    ok = actual / expected > o.accept_ratio
+                else:
+                    ok = actual > 0
+                if ok:
+                    return trial, alpha, expected, actual
+            alpha /= 2
+        return None, alpha, expected, actual
+
+    def small_feedforward(self, gains: Gains, controls: np.ndarray) -> bool:
+        """Stopping rule: the mean over knots of max |k| / (|u| + 1) is below feedforward_tol."""
+        ff = float(np.mean(np.max(np.abs(gains.k) / (np.abs(controls) + 1.0), axis=1)))
+        return ff < self.options.feedforward_tol
+
+    def converged(self, J_old: float, J_new: float) -> bool:
+        """Stopping rule: the accepted step reduced the cost by at most cost_rtol relative."""
+        return (J_old - J_new) <= self.options.cost_rtol * max(abs(J_old), 1e-300)
+
+    def final_gains(self, cur: RolloutResult, gains: Gains, mu: float, dmu: float) -> Gains:
+        """The gains recomputed at the returned trajectory (options.final_gains): those of the last
+        sweep belong to the nominal before the last accepted step. Not counted as an iteration."""
+        D = self.derivatives(cur.X, cur.controls)
+        lf_x, lf_xx = self.terminal(cur.X[self.problem.N])
+        while mu <= self.options.mu_max:
+            try:
+                return self.backward(D, lf_x, lf_xx, cur.X, cur.controls, mu).gains
+            except BackwardFailure:
+                mu, dmu = self._increase(mu, dmu)
+        return gains
+
     def solve(self, U_init=None, *, x0=None, mu: float | None = None, mu_factor: float = 1.0,
               max_iterations: int | None = None, budget: bool = True) -> SolveResult:
         """Run DDP from x0 (default: the problem's) and U_init (N, nu) (V in squash mode; default
@@ -192,7 +253,7 @@ class DDPSolver:
         computed before the robot moves)."""
         p, o = self.problem, self.options
         N, nu = p.N, p.nu
-        x0 = p.x0 if x0 is None else as_array("x0", x0, (NX,))
+        x0 = p.x0 if x0 is None else as_array("x0", x0, (p.nx,))
         U_init = np.zeros((N, nu)) if U_init is None else as_array("U_init", U_init, (N, nu))
         max_it = o.max_iterations if max_iterations is None else int(max_iterations)
         if max_it < 1:
@@ -223,16 +284,7 @@ class DDPSolver:
             if D is None:
                 D = self.derivatives(cur.X, cur.controls)
                 lf_x, lf_xx = self.terminal(cur.X[N])
-            failures = 0
-            back: BackwardResult | None = None
-            while back is None:
-                try:
-                    back = self.backward(D, lf_x, lf_xx, cur.X, cur.controls, mu)
-                except BackwardFailure:
-                    failures += 1
-                    mu, dmu = self._increase(mu, dmu)
-                    if mu > o.mu_max:
-                        break
+            back, mu, dmu, failures = self.backward_pass(D, lf_x, lf_xx, cur, mu, dmu)
             t_b = time.perf_counter() - tb
             t_bwd += t_b
             if back is None:
@@ -240,75 +292,41 @@ class DDPSolver:
                 history.append(IterationRecord(it, cur.J, mu, 0.0, 0.0, 0.0, False, failures, 0, t_b, 0.0))
                 break
             gains = back.gains
-            ctrl = cur.controls
-            ff = float(np.mean(np.max(np.abs(gains.k) / (np.abs(ctrl) + 1.0), axis=1)))
-            if ff < o.feedforward_tol:
+            if self.small_feedforward(gains, cur.controls):
                 stop = StopReason.SMALL_FEEDFORWARD
                 history.append(IterationRecord(it, cur.J, mu, 0.0, back.expected_reduction(1.0), 0.0, False,
                                                failures, back.n_clamped, t_b, 0.0))
                 break
             tf = time.perf_counter()
-            alpha = 1.0
-            accepted = None
-            expected = actual = 0.0
-            while alpha >= o.alpha_min:
-                trial = self.rollout(x0, cur.X, ctrl, gains.k, gains.K, alpha)
-                if trial.finite:
-                    expected = back.expected_reduction(alpha)
-                    actual = cur.J - trial.J
-                    if o.line_search is LineSearchRule.DECREASE:
-                        ok = trial.J < cur.J
-                    elif expected > 0:
-                        ok = actual / expected > o.accept_ratio
-                    else:
-                        ok = actual > 0
-                    if ok:
-                        accepted = trial
-                        break
-                alpha /= 2
+            accepted, alpha, expected, actual = self.line_search(x0, cur, back)
             t_f = time.perf_counter() - tf
             t_fwd += t_f
             if accepted is not None:
-                J_old = cur.J
-                cur = accepted
-                D = None
+                J_old, cur, D = cur.J, accepted, None
                 history.append(IterationRecord(it, cur.J, mu, alpha, expected, actual, True, failures,
                                                back.n_clamped, t_b, t_f))
                 mu, dmu = self._decrease(mu, dmu)
                 if o.verbose:
                     print(f"iter {it:3d}  J {cur.J:.6e}  dJ {actual:.3e}  exp {expected:.3e}  alpha {alpha:.4f}  "
                           f"mu {history[-1].mu:.2e}  clamped {back.n_clamped}")
-                if (J_old - cur.J) <= o.cost_rtol * max(abs(J_old), 1e-300):
+                if self.converged(J_old, cur.J):
                     stop = StopReason.COST_CONVERGED
                     break
-            else:
-                history.append(IterationRecord(it, cur.J, mu, 0.0, 0.0, 0.0, False, failures,
-                                               back.n_clamped, t_b, t_f))
-                mu, dmu = self._increase(mu, dmu)
-                if o.verbose:
-                    print(f"iter {it:3d}  line search failed; mu -> {mu:.2e}")
-                if o.stop_on_line_search_failure:
-                    stop = StopReason.ALPHA_MIN
-                    break
-                if mu > o.mu_max:
-                    stop = StopReason.MAX_REGULARIZATION
-                    break
-        else:
-            stop = StopReason.MAX_ITERATIONS
+                continue
+            history.append(IterationRecord(it, cur.J, mu, 0.0, 0.0, 0.0, False, failures,
+                                           back.n_clamped, t_b, t_f))
+            mu, dmu = self._increase(mu, dmu)
+            if o.verbose:
+                print(f"iter {it:3d}  line search failed; mu -> {mu:.2e}")
+            if o.stop_on_line_search_failure:
+                stop = StopReason.ALPHA_MIN
+                break
+            if mu > o.mu_max:
+                stop = StopReason.MAX_REGULARIZATION
+                break
         if D is None and o.final_gains:
-            # the gains of the last backward sweep belong to the nominal before the last accepted
-            # step; recompute them at the returned trajectory so that the feedback policy (used
-            # by the MPC warm start) matches it. Not counted as an iteration.
             tb = time.perf_counter()
-            D = self.derivatives(cur.X, cur.controls)
-            lf_x, lf_xx = self.terminal(cur.X[N])
-            mu_g, dmu_g = mu, dmu
-            while mu_g <= o.mu_max:
-                try:
-                    gains = self.backward(D, lf_x, lf_xx, cur.X, cur.controls, mu_g).gains
-                    break
-                except BackwardFailure:
-                    mu_g, dmu_g = self._increase(mu_g, dmu_g)
+            gains = self.final_gains(cur, gains, mu, dmu)
             t_bwd += time.perf_counter() - tb
         return SolveResult(cur.X, cur.U, cur.V, gains, cur.J, J0, it, stop, min(mu, o.mu_max), dmu,
                            tuple(history), time.perf_counter() - t_start, t_bwd, t_fwd)

@@ -11,7 +11,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from .problem import Problem
-from .types import NX
 
 
 @dataclass(frozen=True)
@@ -48,43 +47,37 @@ class Rollout:
         w = problem.weights
         if model.library.has(name):
             self._fn = model.library.function(name)
-            b = self._fn.in_buffers
-            # inputs: x0, Xbar, Ubar, k, K, alpha, p, dt, x_ref, P, R, P_N, u_min, u_max
-            b[6][:] = problem.params.vector()
-            b[7][:] = problem.dt
-            b[8][:] = w.x_ref
-            b[9][:] = Ps.transpose(0, 2, 1).ravel()
-            b[10][:] = w.R.ravel(order="F")
-            b[11][:] = w.P_N.ravel(order="F")
-            b[12][:] = u_min
-            b[13][:] = u_max
+            b = self._fn.inp
+            b["P"][:] = Ps.transpose(0, 2, 1).ravel()
+            b["P_N"][:] = w.P_N.ravel(order="F")
             self._step = None
         else:
             self._fn = None
             self._step = model.library.function("fwd_step_sq" if squash else "fwd_step")
-            b = self._step.in_buffers
-            b[6][:] = problem.params.vector()
-            b[7][:] = problem.dt
-            b[8][:] = w.x_ref
-            b[10][:] = w.R.ravel(order="F")
-            b[11][:] = u_min
-            b[12][:] = u_max
+            b = self._step.inp
             self._Ps = Ps
             self._term = model.library.function("terminal")
-            self._term.in_buffers[1][:] = w.x_ref
-            self._term.in_buffers[2][:] = w.P_N.ravel(order="F")
+            self._term.inp["x_ref"][:] = w.x_ref
+            self._term.inp["P_N"][:] = w.P_N.ravel(order="F")
+        b["p"][:] = problem.params.vector()
+        b["dt"][:] = problem.dt
+        b["x_ref"][:] = w.x_ref
+        b["R"][:] = w.R.ravel(order="F")
+        b["u_min"][:] = u_min
+        b["u_max"][:] = u_max
+        self.nx = problem.nx
 
     def set_params(self, problem: Problem) -> None:
         """Adopt ``problem.params`` (same problem otherwise): the model's physical parameters."""
         fn = self._fn if self._fn is not None else self._step
-        fn.in_buffers[6][:] = problem.params.vector()
+        fn.inp["p"][:] = problem.params.vector()
         self.problem = problem
 
     def set_stage_weights(self, problem: Problem) -> None:
         """Adopt ``problem.stage_weights()`` (same problem otherwise)."""
         Ps = problem.stage_weights()
         if self._fn is not None:
-            self._fn.in_buffers[9][:] = Ps.transpose(0, 2, 1).ravel()
+            self._fn.inp["P"][:] = Ps.transpose(0, 2, 1).ravel()
         else:
             self._Ps = Ps
         self.problem = problem
@@ -94,45 +87,42 @@ class Rollout:
         """x0 (nx,), Xbar (N+1, nx), Ubar (N, nu) (V in squash mode), k (N, nu), K (N, nu, nx)."""
         N, nu = self.N, self.nu
         if self._fn is not None:
-            b = self._fn.in_buffers
-            b[0][:] = x0
-            b[1][:] = Xbar.ravel()
-            b[2][:] = Ubar.ravel()
-            b[3][:] = k.ravel()
-            b[4][:] = K.transpose(0, 2, 1).ravel()
-            b[5][0] = alpha
+            b = self._fn.inp
+            b["x0"][:] = x0
+            b["Xbar"][:] = Xbar.ravel()
+            b["Ubar"][:] = Ubar.ravel()
+            b["k"][:] = k.ravel()
+            b["K"][:] = K.transpose(0, 2, 1).ravel()
+            b["alpha"][0] = alpha
             self._fn.run()
-            o = self._fn.out_buffers
-            X = o[0].reshape(N + 1, NX).copy()
-            if self.squash:
-                return RolloutResult(X, o[2].reshape(N, nu).copy(), o[1].reshape(N, nu).copy(), float(o[3][0]))
-            return RolloutResult(X, o[1].reshape(N, nu).copy(), None, float(o[2][0]))
+            o = self._fn.out
+            X = o["X"].reshape(N + 1, self.nx).copy()
+            V = o["V"].reshape(N, nu).copy() if self.squash else None
+            return RolloutResult(X, o["U"].reshape(N, nu).copy(), V, float(o["J"][0]))
         return self._loop(x0, Xbar, Ubar, k, K, alpha)
 
     def _loop(self, x0, Xbar, Ubar, k, K, alpha) -> RolloutResult:
         N, nu = self.N, self.nu
-        X = np.empty((N + 1, NX))
+        X = np.empty((N + 1, self.nx))
         U = np.empty((N, nu))
         V = np.empty((N, nu)) if self.squash else None
         X[0] = x0
         J = 0.0
-        b, o = self._step.in_buffers, self._step.out_buffers
-        b[5][0] = alpha
+        b, o = self._step.inp, self._step.out
+        b["alpha"][0] = alpha
         for i in range(N):
-            b[0][:] = X[i]
-            b[1][:] = Xbar[i]
-            b[2][:] = Ubar[i]
-            b[3][:] = k[i]
-            b[4][:] = K[i].ravel(order="F")
-            b[9][:] = self._Ps[i].ravel(order="F")
+            b["x"][:] = X[i]
+            b["xbar"][:] = Xbar[i]
+            b["ubar"][:] = Ubar[i]
+            b["k"][:] = k[i]
+            b["K"][:] = K[i].ravel(order="F")
+            b["P"][:] = self._Ps[i].ravel(order="F")
             self._step.run()
-            X[i + 1] = o[0]
+            X[i + 1] = o["x_next"]
+            U[i] = o["u"]
             if self.squash:
-                V[i], U[i] = o[1], o[2]
-                J += o[3][0]
-            else:
-                U[i] = o[1]
-                J += o[2][0]
-        self._term.in_buffers[0][:] = X[N]
+                V[i] = o["v"]
+            J += o["l"][0]
+        self._term.inp["x"][:] = X[N]
         self._term.run()
-        return RolloutResult(X, U, V, float(J + self._term.out_buffers[0][0]))
+        return RolloutResult(X, U, V, float(J + self._term.out["l_f"][0]))

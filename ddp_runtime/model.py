@@ -1,9 +1,12 @@
-"""Public API to the generated 2R model: step, derivatives, costs, horizon-wide calls.
+"""Public API to a generated model: step, derivatives, costs, horizon-wide calls.
 
-    model = load_model("pendubot", "rk4")          # Robot / Integrator or their names
-    x1 = model.step(x, u)                            # x (4,) [rad, rad, rad/s, rad/s], u (nu,) [N m]
-    d = model.knot(x, u, weights)                    # KnotDerivatives (F_x (4,4), F_u (4,nu), l_*)
+    model = load_model("pendubot", "rk4")          # a model name (or the arm's Robot) and an Integrator
+    x1 = model.step(x, u)                            # x (nx,), u (nu,) in the units of model.info
+    d = model.knot(x, u, weights)                    # KnotDerivatives (F_x (nx,nx), F_u (nx,nu), l_*)
     h = model.knot_hess(x, u, lam)                   # Hessians of lam'F (eqs. 2.9-2.11 terms)
+
+Sizes, state / control / parameter names and the default task come from the manifest
+(``model.info``, ``model.task``); no CasADi is needed at run time.
 
 Every public method validates its arguments (shape, finiteness) and raises ValueError naming
 the problem. The solver uses ``model.fn(name)`` (raw CompiledFunctions) in its hot loops.
@@ -16,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from .functions import CompiledFunction, Library, StaleLibraryError, load_library
-from .types import NX, PARAM_NAMES, Bounds, CostWeights, Integrator, PhysicalParams, Robot, as_array, check_psd
+from .types import Bounds, CostWeights, Integrator, Params, as_array, check_psd
 
 
 def _knot(out) -> "KnotDerivatives":
@@ -78,24 +81,74 @@ def stack_blocks(B: np.ndarray) -> np.ndarray:
     return B.transpose(1, 0, 2).reshape(rows, N * cols)
 
 
-class Model:
-    """A loaded (robot, integrator) model with default physical parameters and time step."""
+@dataclass(frozen=True)
+class Task:
+    """A model's default task (codegen.spec.Task, read from the manifest): x0, target (nx,),
+    u_max (nu,), weights P, R, P_N (diagonals), success_tol (nx,), horizon, dt, duration,
+    success_window and the hold mode's hold_P / hold_enter / hold_exit (nx,) or None."""
 
-    def __init__(self, library: Library, robot: Robot, integrator: Integrator,
-                 params: PhysicalParams | None = None, dt: float = 0.01):
-        if tuple(library.entry["param_names"]) != PARAM_NAMES:
-            raise StaleLibraryError(
-                f"library parameter order {library.entry['param_names']} differs from {PARAM_NAMES}; run `make codegen`")
+    x0: np.ndarray
+    target: np.ndarray
+    u_max: np.ndarray
+    P: np.ndarray
+    R: np.ndarray
+    P_N: np.ndarray
+    success_tol: np.ndarray
+    horizon: int
+    dt: float
+    duration: float
+    success_window: float
+    hold_P: np.ndarray | None
+    hold_enter: np.ndarray | None
+    hold_exit: np.ndarray | None
+
+    @classmethod
+    def from_manifest(cls, t: dict) -> "Task":
+        arr = lambda v: None if v is None else np.array(v, dtype=float)  # noqa: E731
+        return cls(arr(t["x0"]), arr(t["target"]), arr(t["u_max"]), arr(t["P"]), arr(t["R"]), arr(t["P_N"]),
+                   arr(t["success_tol"]), int(t["horizon"]), float(t["dt"]), float(t["duration"]),
+                   float(t["success_window"]), arr(t.get("hold_P")), arr(t.get("hold_enter")),
+                   arr(t.get("hold_exit")))
+
+    def weights(self) -> CostWeights:
+        return CostWeights.diagonal(self.P, self.R, self.P_N, self.target)
+
+    def bounds(self) -> Bounds:
+        return Bounds(-self.u_max, self.u_max.copy())
+
+
+class Model:
+    """A loaded (model, integrator) library with physical parameters and a time step.
+
+    ``info`` is the manifest's description (names, units, angles, actuation); ``task`` the
+    default task; ``param_names`` the order of the parameter vector."""
+
+    def __init__(self, library: Library, integrator: Integrator, params=None, dt: float = 0.01):
         self.library = library
-        self.robot = robot
+        self.info = library.info
+        self.name = self.info["name"]
         self.integrator = integrator
-        self.nx = NX
+        self.nx = library.nx
         self.nu = library.nu
-        self.params = params if params is not None else PhysicalParams()
-        if not isinstance(self.params, PhysicalParams):
-            raise TypeError("params must be a PhysicalParams")
+        self.param_names = tuple(p["name"] for p in self.info["params"])
+        self.state_names = tuple(s["name"] for s in self.info["states"])
+        self.angles = np.array([bool(s["angle"]) for s in self.info["states"]])
+        self.task = Task.from_manifest(self.info["task"])
+        self.params = self.default_params() if params is None else self.check_params(params)
         self.dt = check_dt(dt)
         self._fns: dict[str, CompiledFunction] = {}
+
+    def default_params(self) -> Params:
+        return Params(self.param_names, [p["default"] for p in self.info["params"]])
+
+    def check_params(self, params):
+        """params (any object with ``names`` and ``vector()``, e.g. Params or the arm's
+        PhysicalParams) if its names are this model's, else TypeError / ValueError."""
+        if not (hasattr(params, "vector") and hasattr(params, "names")):
+            raise TypeError(f"params must be a Params (or the arm's PhysicalParams), got {type(params).__name__}")
+        if tuple(params.names) != self.param_names:
+            raise ValueError(f"params are named {tuple(params.names)} but model {self.name!r} takes {self.param_names}")
+        return params
 
     # -- raw access -----------------------------------------------------------------------
     def fn(self, name: str) -> CompiledFunction:
@@ -104,21 +157,15 @@ class Model:
             self._fns[name] = self.library.function(name)
         return self._fns[name]
 
-    def has_horizon(self, N: int) -> bool:
-        return N in self.library.horizons
-
     # -- validation helpers ----------------------------------------------------------------
     def _x(self, x, name="x"):
-        return as_array(name, x, (NX,))
+        return as_array(name, x, (self.nx,))
 
     def _u(self, u, name="u"):
         return as_array(name, u, (self.nu,))
 
     def _p(self, params):
-        params = self.params if params is None else params
-        if not isinstance(params, PhysicalParams):
-            raise TypeError(f"params must be a PhysicalParams, got {type(params).__name__}")
-        return params.vector()
+        return (self.params if params is None else self.check_params(params)).vector()
 
     def _dt(self, dt):
         return self.dt if dt is None else check_dt(dt)
@@ -126,9 +173,10 @@ class Model:
     def _w(self, weights):
         if not isinstance(weights, CostWeights):
             raise TypeError(f"weights must be a CostWeights, got {type(weights).__name__}")
-        if weights.nu != self.nu:
-            raise ValueError(f"weights.R is {weights.nu}x{weights.nu} but the {self.robot.value} has nu = {self.nu}")
-        return weights
+        if weights.nu != self.nu or weights.nx != self.nx:
+            raise ValueError(f"weights are for nx = {weights.nx}, nu = {weights.nu} but model {self.name!r} has "
+                             f"nx = {self.nx}, nu = {self.nu}")
+        return weights.with_target(self.task.target)
 
     def _squash_bounds(self, bounds):
         if not isinstance(bounds, Bounds) or bounds.nu != self.nu:
@@ -140,17 +188,25 @@ class Model:
         return bounds
 
     # -- per-step evaluation ---------------------------------------------------------------
-    def step(self, x, u, params: PhysicalParams | None = None, dt: float | None = None) -> np.ndarray:
+    def step(self, x, u, params=None, dt: float | None = None) -> np.ndarray:
         """x_next (nx,) = F(x, u) over dt seconds (Euler eq. 2.1 or RK4)."""
         return self.fn("step")(self._x(x), self._u(u), self._p(params), self._dt(dt))[0].ravel()
 
-    def continuous(self, x, u, params: PhysicalParams | None = None) -> np.ndarray:
+    def continuous(self, x, u, params=None) -> np.ndarray:
         """xdot (nx,) = f(x, u) of section 4.3.1."""
         return self.fn("dynamics")(self._x(x), self._u(u), self._p(params))[0].ravel()
 
-    def energy(self, x, params: PhysicalParams | None = None) -> float:
-        """Total mechanical energy (J), potential zero at the pivot height."""
+    def energy(self, x, params=None) -> float:
+        """Total mechanical energy (J) of the specification's energy function."""
+        if not self.library.has("energy"):
+            raise ValueError(f"model {self.name!r} has no energy function")
         return float(self.fn("energy")(self._x(x), self._p(params))[0][0, 0])
+
+    def points(self, x, params=None) -> np.ndarray:
+        """(k, 2) planar points of the specification's kinematics (for drawing)."""
+        if not self.library.has("kinematics"):
+            raise ValueError(f"model {self.name!r} has no kinematics")
+        return self.fn("kinematics")(self._x(x), self._p(params))[0].T.copy()
 
     def knot(self, x, u, weights: CostWeights, params=None, dt=None, P=None,
              squash: Bounds | None = None) -> KnotDerivatives:
@@ -159,7 +215,7 @@ class Model:
         With ``squash`` bounds, ``u`` is the unsquashed v and the dynamics see S(v) (eq. 3.2).
         """
         w = self._w(weights)
-        Pk = w.P if P is None else check_psd("P", as_array("P", P, (NX, NX)))
+        Pk = w.P if P is None else check_psd("P", as_array("P", P, (self.nx, self.nx)))
         args = [self._x(x), self._u(u), self._p(params), self._dt(dt), w.x_ref, Pk, w.R]
         if squash is not None:
             b = self._squash_bounds(squash)
@@ -189,6 +245,7 @@ class Model:
         if U.ndim != 2 or U.shape[1] != self.nu:
             raise ValueError(f"U must be 2-D with shape (N, {self.nu}), got {U.shape}")
         N = U.shape[0]
+        NX = self.nx
         U = as_array("U", U, (N, self.nu))
         X = np.asarray(X, dtype=float)
         X = as_array("X", X[:N] if X.ndim == 2 and X.shape[0] == N + 1 else X, (N, NX))
@@ -226,19 +283,18 @@ def check_dt(dt) -> float:
     return dt
 
 
-def load_model(robot: Robot | str, integrator: Integrator | str = Integrator.RK4,
-               params: PhysicalParams | None = None, dt: float = 0.01,
+def load_model(model, integrator: Integrator | str = Integrator.RK4, params=None, dt: float = 0.01,
                generated_dir: Path | None = None) -> Model:
-    """Load the generated model of ``robot`` ('pendubot', 'acrobot', 'full') discretised by
-    ``integrator`` ('euler', 'rk4'). Raises GeneratedLibraryError / StaleLibraryError with the
-    advice to run `make codegen` when the library is missing or stale."""
-    try:
-        robot = Robot(robot)
-    except ValueError:
-        raise ValueError(f"unknown robot {robot!r}; choose from {[r.value for r in Robot]}") from None
+    """Load the generated ``model`` (a name such as 'pendubot', 'acrobot', 'cartpole', a user
+    model's name, or the arm's Robot) discretised by ``integrator`` ('euler', 'rk4'). Raises
+    GeneratedLibraryError / StaleLibraryError with the advice to run `make codegen` when the
+    library is missing or stale."""
+    name = getattr(model, "value", model)
+    if not isinstance(name, str):
+        raise ValueError(f"model must be a model name, got {model!r}")
     try:
         integrator = Integrator(integrator)
     except ValueError:
         raise ValueError(f"unknown integrator {integrator!r}; choose from {[i.value for i in Integrator]}") from None
-    lib = load_library(robot.value, integrator.value, generated_dir)
-    return Model(lib, robot, integrator, params, dt)
+    lib = load_library(name, integrator.value, generated_dir)
+    return Model(lib, integrator, params, dt)

@@ -16,18 +16,32 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, replace
-from typing import Callable
+from typing import Callable, Protocol, runtime_checkable
 
 import numpy as np
 
 from .backward import BackwardFailure, Gains
 from .boxqp import BoxQPError
 from .ddp import DDPSolver, NonFiniteRolloutError, SolveResult
-from .estimation import OnlineEstimator
 from .functions import CallError
 from .plant import Plant
 from .problem import Problem
-from .types import NX, SolverOptions, StopReason
+from .types import SolverOptions, StopReason
+
+
+@runtime_checkable
+class Estimator(Protocol):
+    """What the controller needs of a state / parameter estimator (the arm's is
+    ddp_runtime.arm.estimation.OnlineEstimator):
+      observe(x_meas (nx,)) -> x_est (nx,)   the state to plan from, given a measurement;
+      applied(u (nu,))                        the control that reached the plant this period;
+      params_update() -> params or None       new model parameters (the model's Params type), if any."""
+
+    def observe(self, x: np.ndarray) -> np.ndarray: ...
+
+    def applied(self, u: np.ndarray) -> None: ...
+
+    def params_update(self): ...
 
 
 @dataclass(frozen=True)
@@ -40,8 +54,8 @@ class MPCOptions:
     warm_start_choice: bool = True  # also try the open-loop shift, keep the cheaper warm start
     # hold mode (a terminal stabiliser): near the target the stage weight becomes diag(hold_P)
     hold_P: tuple | None = None  # diagonal (nx,) of the holding stage weight; None: no hold mode
-    hold_enter: tuple = (0.2, 1.0)  # enter when every |q - q*| < [0] rad and every |qd| < [1] rad/s
-    hold_exit: tuple = (0.4, 2.0)  # leave when some |q - q*| > [0] rad or some |qd| > [1] rad/s
+    hold_enter: tuple | None = None  # (nx,): enter when every |x - x*| < hold_enter (in the states' units)
+    hold_exit: tuple | None = None  # (nx,): leave when some |x - x*| > hold_exit
     # actuation delay the controller knows of, in control periods: it plans from the state predicted
     # that many periods ahead under the controls already sent (and tells the estimator what was applied)
     delay_steps: int = 0
@@ -58,16 +72,18 @@ class MPCOptions:
             raise ValueError("hold mode and terminal_slide both set the stage weights; choose one")
         if self.hold_P is not None:
             hp = np.asarray(self.hold_P, dtype=float)
-            if hp.shape != (NX,) or not np.isfinite(hp).all() or (hp < 0).any():
-                raise ValueError(f"hold_P must be {NX} finite numbers >= 0 (a diagonal), got {self.hold_P!r}")
+            if hp.ndim != 1 or not np.isfinite(hp).all() or (hp < 0).any():
+                raise ValueError(f"hold_P must be finite numbers >= 0 (a diagonal, one per state), got {self.hold_P!r}")
             object.__setattr__(self, "hold_P", tuple(float(v) for v in hp))
-        for name in ("hold_enter", "hold_exit"):
-            v = np.asarray(getattr(self, name), dtype=float)
-            if v.shape != (2,) or not np.isfinite(v).all() or (v <= 0).any():
-                raise ValueError(f"{name} must be two positive numbers (rad, rad/s), got {getattr(self, name)!r}")
-            object.__setattr__(self, name, (float(v[0]), float(v[1])))
-        if self.hold_exit[0] < self.hold_enter[0] or self.hold_exit[1] < self.hold_enter[1]:
-            raise ValueError(f"hold_exit {self.hold_exit} must not be tighter than hold_enter {self.hold_enter}")
+            for name in ("hold_enter", "hold_exit"):
+                raw = getattr(self, name)
+                v = np.asarray(raw if raw is not None else (), dtype=float)
+                if v.shape != hp.shape or np.isnan(v).any() or (v <= 0).any():
+                    raise ValueError(f"{name} must be {hp.size} positive numbers (one per state, in its unit), "
+                                     f"got {raw!r}")
+                object.__setattr__(self, name, tuple(float(a) for a in v))
+            if any(x < e for x, e in zip(self.hold_exit, self.hold_enter)):
+                raise ValueError(f"hold_exit {self.hold_exit} must not be tighter than hold_enter {self.hold_enter}")
         if not (self.slide_weight >= 0 and np.isfinite(self.slide_weight)):
             raise ValueError("slide_weight must be finite and >= 0")
 
@@ -131,16 +147,17 @@ class RecedingHorizonController:
     """Algorithm 4 around one DDPSolver. ``control(x)`` returns the control (nu,) to apply."""
 
     def __init__(self, problem: Problem, solver_options: SolverOptions, options: MPCOptions = MPCOptions(),
-                 task_steps: int | None = None, estimator: OnlineEstimator | None = None):
-        if estimator is not None and not isinstance(estimator, OnlineEstimator):
-            raise TypeError(f"estimator must be an OnlineEstimator, got {type(estimator).__name__}")
+                 estimator: Estimator | None = None, generated_dir=None):
+        if estimator is not None and not isinstance(estimator, Estimator):
+            raise TypeError(f"estimator must implement observe / applied / params_update, got {type(estimator).__name__}")
+        if options.hold_P is not None and len(options.hold_P) != problem.nx:
+            raise ValueError(f"hold_P has {len(options.hold_P)} entries but the model has nx = {problem.nx}")
         self.estimator = estimator
         self.problem = problem
         self.options = options
         self.solver_options = solver_options
-        self.task_steps = task_steps
         self._base_P = problem.stage_weights().copy()
-        self.solver = DDPSolver(problem, solver_options)
+        self.solver = DDPSolver(problem, solver_options, generated_dir)
         self.plan: SolveResult | None = None
         self.step_index = 0
         self._mu = solver_options.mu_init
@@ -160,7 +177,7 @@ class RecedingHorizonController:
         return Ps
 
     def set_params(self, params) -> None:
-        """Plan with the physical parameters ``params`` (PhysicalParams) from the next solve on."""
+        """Plan with the physical parameters ``params`` (the model's parameter type) from the next solve on."""
         self.solver.set_params(params)
         self.problem = self.solver.problem
 
@@ -172,12 +189,13 @@ class RecedingHorizonController:
             return
         e = np.abs(x - self.problem.weights.x_ref)
         if not self.holding:
-            change = (e[:2] < o.hold_enter[0]).all() and (e[2:] < o.hold_enter[1]).all()
+            change = bool((e < np.asarray(o.hold_enter)).all())
         else:
-            change = (e[:2] > o.hold_exit[0]).any() or (e[2:] > o.hold_exit[1]).any()
+            change = bool((e > np.asarray(o.hold_exit)).any())
         if change:
             self.holding = not self.holding
-            P_seq = np.broadcast_to(np.diag(o.hold_P), (self.problem.N, NX, NX)).copy() if self.holding else None
+            nx = self.problem.nx
+            P_seq = np.broadcast_to(np.diag(o.hold_P), (self.problem.N, nx, nx)).copy() if self.holding else None
             self.solver.set_stage_weights(P_seq)
             self.problem = self.solver.problem
 
@@ -282,21 +300,22 @@ def run_closed_loop(controller: RecedingHorizonController, plant: Plant, x0: np.
                     measure: Callable[[np.ndarray, int], np.ndarray] | None = None,
                     disturbance: Callable[[int], np.ndarray] | None = None,
                     delay_steps: int = 0) -> ClosedLoopRun:
-    """Simulate ``steps`` control periods of length dt from x0.
+    """Simulate ``steps`` control periods of length dt from x0 (the plant is reset to x0 and then
+    owns its state).
 
     measure(x, s) -> what the controller sees (default: x itself; e.g. with noise);
-    disturbance(s) -> joint torques (2,) [N m] added to the applied torque during period s;
+    disturbance(s) -> the plant's input disturbance during period s (the arm: joint torques (2,));
     delay_steps: the plant receives the control computed delay_steps periods earlier (zero
-    torque before the first one arrives). Whatever the solver does, the torque reaching the
-    plant is finite and within the problem's bounds (a non-finite control is counted and
-    replaced by zero). A non-finite measured state raises NonFiniteStateError with the run so far.
+    before the first one arrives). Whatever the solver does, the control reaching the plant is
+    finite and within the problem's bounds (a non-finite control is counted and replaced by
+    zero). A non-finite measured state raises NonFiniteStateError with the run so far.
     """
     prob = controller.problem
-    actuation = prob.model.robot.actuation
     lo, hi = prob.bounds.u_min, prob.bounds.u_max
-    X = np.empty((steps + 1, NX))
+    X = np.empty((steps + 1, prob.nx))
     U = np.empty((steps, prob.nu))
-    X[0] = x0
+    plant.reset(x0)
+    X[0] = plant.state()
     records: list[StepRecord] = []
     first = None
     queue = [np.zeros(prob.nu)] * delay_steps
@@ -316,10 +335,7 @@ def run_closed_loop(controller: RecedingHorizonController, plant: Plant, x0: np.
         queue.append(u)
         u_apply = queue.pop(0)
         U[s] = u_apply
-        tau = actuation @ u_apply
-        if disturbance is not None:
-            tau = tau + disturbance(s)
-        X[s + 1] = plant.step(X[s], tau, dt)
+        X[s + 1] = plant.step(u_apply, dt, None if disturbance is None else disturbance(s))
         records.append(StepRecord(s * dt, X[s].copy(), u_apply, plan.iterations if plan else 0,
                                   plan.cost if plan else float("nan"), None if fallback else plan.stop_reason,
                                   plan.mu if plan else float("nan"), solve_s, fallback, nonfinite,

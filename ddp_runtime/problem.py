@@ -6,7 +6,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .model import Model, check_dt
-from .types import NX, Bounds, CostWeights, PhysicalParams, as_array, check_psd
+from .types import Bounds, CostWeights, as_array, check_psd
 
 
 @dataclass(frozen=True)
@@ -23,7 +23,7 @@ class Problem:
     N: int
     weights: CostWeights
     bounds: Bounds
-    params: PhysicalParams | None = None
+    params: object = None  # Params / the arm's PhysicalParams; None: the model's
     dt: float | None = None
     P_seq: np.ndarray | None = None
 
@@ -33,19 +33,23 @@ class Problem:
         if not isinstance(self.N, (int, np.integer)) or isinstance(self.N, bool) or self.N < 1:
             raise ValueError(f"horizon N must be a positive integer, got {self.N!r}")
         object.__setattr__(self, "N", int(self.N))
+        NX = self.model.nx
         object.__setattr__(self, "x0", as_array("x0", self.x0, (NX,)))
         if not isinstance(self.weights, CostWeights):
             raise TypeError("weights must be a CostWeights")
         if self.weights.nu != self.model.nu:
             raise ValueError(f"R is {self.weights.nu}x{self.weights.nu} but the model has nu = {self.model.nu}")
+        if self.weights.nx != NX:
+            raise ValueError(f"P is {self.weights.nx}x{self.weights.nx} but the model has nx = {NX}")
+        object.__setattr__(self, "weights", self.weights.with_target(self.model.task.target))
         if not isinstance(self.bounds, Bounds):
             raise TypeError("bounds must be a Bounds")
         if self.bounds.nu != self.model.nu:
             raise ValueError(f"bounds have {self.bounds.nu} entries but the model has nu = {self.model.nu}")
         if self.params is None:
             object.__setattr__(self, "params", self.model.params)
-        elif not isinstance(self.params, PhysicalParams):
-            raise TypeError("params must be a PhysicalParams")
+        else:
+            self.model.check_params(self.params)
         object.__setattr__(self, "dt", self.model.dt if self.dt is None else check_dt(self.dt))
         if self.P_seq is not None:
             Ps = as_array("P_seq", self.P_seq, (self.N, NX, NX))
@@ -58,16 +62,13 @@ class Problem:
 
     @property
     def nx(self) -> int:
-        return NX
+        return self.model.nx
 
     def stage_weights(self) -> np.ndarray:
         """(N, nx, nx) stage weights P^i."""
         if self.P_seq is not None:
             return self.P_seq
-        return np.broadcast_to(self.weights.P, (self.N, NX, NX))
-
-    def with_x0(self, x0) -> "Problem":
-        return Problem(self.model, x0, self.N, self.weights, self.bounds, self.params, self.dt, self.P_seq)
+        return np.broadcast_to(self.weights.P, (self.N, self.nx, self.nx))
 
 
 def _check_psd_stack(name: str, Ps: np.ndarray) -> None:

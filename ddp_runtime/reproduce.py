@@ -23,7 +23,7 @@ def results_table(summaries: list[dict]) -> str:
     for s in summaries:
         qe = max(s["final_q_error"])
         sm = s["step_ms"]
-        rows.append(f"| {s['setting']} | {s['controller_model']} / {s['plant']} | {s['robot']} | "
+        rows.append(f"| {s['setting']} | {s['controller_integrator']} / {s['plant']} | {s['robot']} | "
                     f"{METHOD_LABELS[InputMode(s['method'])]} | {'yes' if s['success'] else 'no'} | "
                     f"{_fmt(s['t_upright'])} | {qe:.2e} | {s['max_abs_u']:.3f} | {s['bound_violations']} | "
                     f"{_fmt(sm['p50'])} / {_fmt(sm['p99'])} / {_fmt(sm['max'])} | "
@@ -46,10 +46,10 @@ def reproduce(out_dir, robots=("pendubot", "acrobot"), settings=("realistic", "p
                 save_run(res, out / setting / f"{robot}_{mode.value}", figures=figures)
                 summaries.append(res.summary)
                 if figures:
-                    from . import plotting
+                    from .arm import plotting
                     curves.append(run_curves(res, plotting))
             if figures:
-                from . import plotting
+                from .arm import plotting
                 plotting.plot_mode_grid(curves, f"{robot}: {setting} setting ({curves[0].t[-1]:.0f} s, "
                                         f"T = {config.dt} s, N = {config.horizon})",
                                         out / f"{robot}_{setting}_modes.png")

@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .faults import FaultConfig
+from .arm.faults import FaultConfig
 from .io import ensure_dir, write_json
 
 Z95 = 1.959963984540054  # standard normal 97.5 % quantile
@@ -183,9 +183,8 @@ def execute(specs: list[RunSpec], executor: Executor | None = None, workers: int
 
 def _prepare(robot, method, setting, overrides, cfg, generated_dir):
     """Validate the run configuration in the caller's process (fail before any worker starts)."""
-    from .experiments import ConfigError, Setting, load_config
+    from .experiments import ConfigError, Setting, build_plant, load_config
     from .model import load_model
-    from .plant import Plant, PlantConfig
     try:
         setting = Setting(getattr(setting, "value", setting)).value
     except ValueError:
@@ -200,7 +199,7 @@ def _prepare(robot, method, setting, overrides, cfg, generated_dir):
                    setting=setting, overrides=overrides, cfg=cfg, generated_dir=gdir)
     config = _config(spec)
     load_model(config.robot, config.integrator, config.controller_params, config.dt, gdir)
-    Plant(PlantConfig(kind=config.plant_kind, substeps=config.substeps, params=config.plant_params), gdir)
+    build_plant(config, generated_dir=gdir)
     return spec, config
 
 
@@ -254,8 +253,8 @@ def campaign(robot, method, runs: int, faults: FaultConfig | None = None, seed: 
     base, config = _prepare(robot, method, setting, overrides, cfg, generated_dir)
     out_dir = ensure_dir(out) if out is not None else None  # fail before the runs, not after
     specs = [replace(base, seed=s, faults=faults) for s in seeds]
-    results = execute(specs, executor, workers, progress, desc=f"{config.robot.value} {config.method.value}")
-    report = {"robot": config.robot.value, "method": config.method.value, "setting": config.setting.value,
+    results = execute(specs, executor, workers, progress, desc=f"{config.model} {config.method.value}")
+    report = {"robot": config.model, "method": config.method.value, "setting": config.setting.value,
               "seed": int(seed), "seed_derivation": "run i: numpy.random.SeedSequence(seed).generate_state(runs)[i]",
               "faults": faults.as_dict(), "config": _config_dict(config)}
     report.update(aggregate(results))
@@ -314,7 +313,7 @@ def sweep(robots=("pendubot", "acrobot"), method="boxqp", runs: int = 20, seed: 
     prepared = {}
     for robot in robots:
         spec, config = _prepare(robot, method, setting, overrides, cfg, generated_dir)
-        prepared[config.robot.value] = (spec, config)
+        prepared[config.model] = (spec, config)
     out_dir = ensure_dir(out) if out is not None else None
     # unique specs: a nominal FaultConfig realises the same run whatever the seed
     keys, specs, index = [], [], {}
@@ -362,7 +361,7 @@ def plot_campaign(report: dict, path) -> Path:
     """robustness.png: t_upright histogram (successful runs), final joint error histogram, and
     the success rate with its 95 % Wilson interval."""
     from .experiments import SUCCESS_Q_TOL
-    from .plotting import _new_figure, _save_png
+    from .plots import new_figure as _new_figure, save_png as _save_png
     fig = _new_figure(figsize=(12, 3.8), layout="constrained")
     a1, a2, a3 = fig.subplots(1, 3, width_ratios=(1, 1, 0.5))
     runs = report["per_run"]
@@ -406,7 +405,7 @@ def plot_campaign(report: dict, path) -> Path:
 def plot_sweep(report: dict, path) -> Path:
     """robustness_curves.png: success rate with 95 % Wilson error bars against each level, one
     line per robot."""
-    from .plotting import _new_figure, _save_png
+    from .plots import new_figure as _new_figure, save_png as _save_png
     fig = _new_figure(figsize=(10, 4), layout="constrained")
     axes = fig.subplots(1, 2, sharey=True)
     spec = {"mismatch": (100.0, "model mismatch [% of each parameter]"),
@@ -439,7 +438,7 @@ def add_robustness_parser(subparsers) -> argparse.ArgumentParser:
     from .argtypes import positive_float as _positive_float
     from .argtypes import positive_int as _positive_int
     from .argtypes import window as _window
-    from .cli import METHODS, ROBOTS, _add_run_flags
+    from .runflags import METHODS, ROBOTS, add_run_flags
     t = TARGET_FAULTS
     p = subparsers.add_parser(
         "robustness", help="seeded campaign of swing-ups under model mismatch, noise, impulse and delay",
@@ -480,7 +479,7 @@ def add_robustness_parser(subparsers) -> argparse.ArgumentParser:
                    help="instead of one campaign: success rate vs mismatch (0, 2.5, 5, 10 %%) and vs noise "
                         "(q 0, 1e-4, 3e-4, 1e-3 rad, qd = 10 x q), K runs per level; the other faults are the "
                         "flags' (the swept ones are replaced)")
-    _add_run_flags(p)
+    add_run_flags(p)
     return p
 
 
@@ -494,11 +493,11 @@ def _faults_from(args) -> FaultConfig:
 def cmd_robustness(args) -> int:
     """Run the ``robustness`` subcommand; raises ConfigError / ValueError / OutputDirError /
     GeneratedLibraryError for cli.main to report in one line."""
-    from .cli import _overrides
     from .experiments import load_config
+    from .runflags import overrides as run_overrides
     faults = _faults_from(args)
     cfg = load_config(args.config)
-    overrides = {k: v for k, v in _overrides(args).items() if k != "setting"}
+    overrides = {k: v for k, v in run_overrides(args).items() if k != "setting"}
     robots = ["pendubot", "acrobot"] if args.robot == "both" else [args.robot]
     figures, progress = not args.no_figures, not args.no_progress
     ensure_dir(args.out)

@@ -12,25 +12,6 @@ from enum import Enum
 
 import numpy as np
 
-NX = 4
-
-
-class Robot(str, Enum):
-    PENDUBOT = "pendubot"  # shoulder actuated, nu = 1
-    ACROBOT = "acrobot"  # elbow actuated, nu = 1
-    FULL = "full"  # both joints actuated, nu = 2
-    LINEAR = "linear"  # the pendubot linearised about upright: an LQ test problem, nu = 1
-
-    @property
-    def nu(self) -> int:
-        return 2 if self is Robot.FULL else 1
-
-    @property
-    def actuation(self) -> np.ndarray:
-        """(2, nu) map from u to the joint torques."""
-        return {Robot.PENDUBOT: np.array([[1.0], [0.0]]), Robot.ACROBOT: np.array([[0.0], [1.0]]),
-                Robot.FULL: np.eye(2), Robot.LINEAR: np.array([[1.0], [0.0]])}[self]
-
 
 class Integrator(str, Enum):
     EULER = "euler"
@@ -82,55 +63,41 @@ def _check_psd(name: str, M: np.ndarray, strict: bool) -> None:
 
 
 @dataclass(frozen=True)
-class PhysicalParams:
-    """Physical parameters of the 2R arm (Table 4.1 defaults; damping 0: the paper gives none).
+class Params:
+    """Named physical parameters of a generated model (the runtime input vector p).
 
-    Order of ``vector()`` matches codegen.model.PARAM_NAMES.
+    ``names`` in the manifest's order, ``values`` (np,) finite. Build from a model
+    (``model.default_params()``) and change with ``replace(name=value)`` or ``scaled(name=factor)``.
     """
 
-    g: float = 9.81  # m/s^2
-    m1: float = 2.0  # kg
-    m2: float = 2.0
-    l1: float = 0.5  # m
-    l2: float = 0.5
-    d1: float = 0.25  # m, joint to centre of mass
-    d2: float = 0.25
-    I1: float = 2.0 * 0.5**2 / 12  # kg m^2, about the centre of mass
-    I2: float = 2.0 * 0.5**2 / 12
-    b1: float = 0.0  # N m s / rad, viscous damping
-    b2: float = 0.0
+    names: tuple
+    values: np.ndarray
 
     def __post_init__(self):
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if not isinstance(v, (int, float, np.floating, np.integer)) or not math.isfinite(v):
-                raise ValueError(f"physical parameter {f.name} must be a finite number, got {v!r}")
-        for name in ("m1", "m2", "l1", "l2", "I1", "I2"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"physical parameter {name} must be positive, got {getattr(self, name)}")
-        for name in ("g", "d1", "d2", "b1", "b2"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"physical parameter {name} must be non-negative, got {getattr(self, name)}")
+        names = tuple(self.names)
+        object.__setattr__(self, "names", names)
+        object.__setattr__(self, "values", as_array("params", self.values, (len(names),)))
 
     def vector(self) -> np.ndarray:
-        return np.array([getattr(self, f.name) for f in fields(self)], dtype=float)
+        return self.values
 
-    def scaled(self, **factors: float) -> "PhysicalParams":
-        """A copy with the named parameters multiplied by the given factors."""
-        vals = {f.name: getattr(self, f.name) for f in fields(self)}
-        for k, fac in factors.items():
-            if k not in vals:
-                raise ValueError(f"unknown physical parameter {k!r}")
-            vals[k] = vals[k] * fac
-        return PhysicalParams(**vals)
+    def as_dict(self) -> dict:
+        return dict(zip(self.names, (float(v) for v in self.values)))
 
+    def __getitem__(self, name: str) -> float:
+        return self.as_dict()[name]
 
-PARAM_NAMES = tuple(f.name for f in fields(PhysicalParams))
+    def replace(self, **values: float) -> "Params":
+        d = self.as_dict()
+        for k, v in values.items():
+            if k not in d:
+                raise ValueError(f"unknown parameter {k!r}; the model has {', '.join(self.names)}")
+            d[k] = v
+        return Params(self.names, [d[n] for n in self.names])
 
-#: Upright equilibrium q_uu at rest, the swing-up target x* (section 4.3.1).
-X_UPRIGHT = np.array([math.pi, 0.0, 0.0, 0.0])
-#: Hanging at rest, q_dd, the swing-up start.
-X_HANGING = np.zeros(NX)
+    def scaled(self, **factors: float) -> "Params":
+        d = self.as_dict()
+        return self.replace(**{k: d[k] * f if k in d else f for k, f in factors.items()})
 
 
 @dataclass(frozen=True)
@@ -138,21 +105,25 @@ class CostWeights:
     """Quadratic cost of section 4.3.2 (the paper's form, no 1/2 factor).
 
     l(x, u) = (x - x*)'P(x - x*) + u'Ru,  l_f(x) = (x - x*)'P_N(x - x*).
-    P: (nx, nx) positive semidefinite, R: (nu, nu) and P_N: (nx, nx) positive definite.
+    P: (nx, nx) positive semidefinite, R: (nu, nu) and P_N: (nx, nx) positive definite; x_ref
+    (nx,) the target x* (None: the model's task target, filled in by the Problem / Model).
     """
 
     P: np.ndarray
     R: np.ndarray
     P_N: np.ndarray
-    x_ref: np.ndarray = field(default_factory=lambda: X_UPRIGHT.copy())
+    x_ref: np.ndarray | None = None
 
     def __post_init__(self):
         R = np.atleast_2d(np.array(self.R, dtype=float))
         nu = R.shape[0]
+        P = np.atleast_2d(np.array(self.P, dtype=float))
+        nx = P.shape[0]
         object.__setattr__(self, "R", as_array("R", R, (nu, nu)))
-        object.__setattr__(self, "P", as_array("P", self.P, (NX, NX)))
-        object.__setattr__(self, "P_N", as_array("P_N", self.P_N, (NX, NX)))
-        object.__setattr__(self, "x_ref", as_array("x_ref", self.x_ref, (NX,)))
+        object.__setattr__(self, "P", as_array("P", P, (nx, nx)))
+        object.__setattr__(self, "P_N", as_array("P_N", self.P_N, (nx, nx)))
+        if self.x_ref is not None:
+            object.__setattr__(self, "x_ref", as_array("x_ref", self.x_ref, (nx,)))
         _check_psd("P", self.P, strict=False)
         _check_psd("R", self.R, strict=True)
         _check_psd("P_N", self.P_N, strict=True)
@@ -161,11 +132,18 @@ class CostWeights:
     def nu(self) -> int:
         return self.R.shape[0]
 
+    @property
+    def nx(self) -> int:
+        return self.P.shape[0]
+
+    def with_target(self, x_ref) -> "CostWeights":
+        """These weights with x_ref set (kept if already set)."""
+        return self if self.x_ref is not None else CostWeights(self.P, self.R, self.P_N, x_ref)
+
     @classmethod
     def diagonal(cls, P, R, P_N, x_ref=None) -> "CostWeights":
         return cls(np.diag(np.atleast_1d(np.asarray(P, float))), np.diag(np.atleast_1d(np.asarray(R, float))),
-                   np.diag(np.atleast_1d(np.asarray(P_N, float))),
-                   X_UPRIGHT.copy() if x_ref is None else x_ref)
+                   np.diag(np.atleast_1d(np.asarray(P_N, float))), x_ref)
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,9 @@
 // Compiled DDP backward sweep: a line-by-line port of ddp_runtime/backward.py (BackwardSweep) and of
-// the box QP of ddp_runtime/boxqp.py (BoxQPSolver.solve / _polish / free_block_gain), for nu = 1, 2.
+// the box QP of ddp_runtime/boxqp.py (BoxQPSolver.solve / _polish / free_block_gain).
 //
-// Built by codegen/sweep_build.py (g++ -O2 -std=c++17 -fPIC -shared -DNDEBUG) against Eigen from the
+// Compiled once per model size: DDP_NX and DDP_NU (the state and input dimensions) are compile-time
+// constants given with -D by codegen/sweep_build.py, which builds one library per (nx, nu) the
+// generated models need (g++ -O2 -std=c++17 -fPIC -shared -DNDEBUG -DDDP_NX=.. -DDDP_NU=..) against Eigen from the
 // casadi wheel and ProxSuite's header-only dense solver from the proxsuite wheel. The C ABI is in
 // ddp_sweep.h. All buffers live in the handle made by ddp_sweep_create(nu, ...): ddp_backward does not
 // allocate (ProxSuite's update()/solve() reuse the QP object's storage; the warm start is written into
@@ -9,7 +11,7 @@
 //
 // What is replicated exactly (same formulas, same order of the tests, same failure knots):
 //   * Q expansion (2.7-2.11) + second-order terms from knot_hess / knot_hess_sq called from C;
-//   * Q_uu + mu I; nu = 1: "not q > 0" (catches NaN); nu = 2: Cholesky of the lower triangle that
+//   * Q_uu + mu I; nu = 1: "not q > 0" (catches NaN); nu >= 2: Cholesky of the lower triangle that
 //     fails iff a pivot is <= 0 (as LAPACK/OpenBLAS potrf behind numpy.linalg.cholesky: NaN passes);
 //   * box-QP mode: QP only when the unconstrained k is not strictly inside the box; in the QP,
 //     BoxQPSolver's checks (finite / symmetric H, symmetrisation), its Cholesky of sym(H), its own
@@ -21,7 +23,7 @@
 //   * value update in the general form with the unregularised Q_uu, symmetrised V_xx, the exact
 //     first-order adjoint lam for d1, d2, n_clamped, qp_solves, the final non-finite check (knot 0).
 //
-// qp_route 1 ("exact"): at a non-interior knot the polish is first run from the active set of the
+// qp_route DDP_ROUTE_EXACT ("exact"): at a non-interior knot the polish is first run from the active set of the
 // bounds the unconstrained minimiser violates; if that candidate satisfies the KKT conditions
 // exactly it is the unique minimiser of the strictly convex QP -- the same answer the polish of
 // ProxSuite's active set verifies in boxqp.py -- and ProxSuite is not called. Otherwise (near
@@ -44,15 +46,21 @@ namespace {
 
 namespace pq = proxsuite::proxqp;
 
-constexpr int NX = 4;
+#if !defined(DDP_NX) || !defined(DDP_NU)
+#error "compile with -DDDP_NX=<nx> -DDDP_NU=<nu> (codegen/sweep_build.py does)"
+#endif
+constexpr int NX = DDP_NX;
+constexpr int NU_BUILT = DDP_NU;
+static_assert(NX >= 1 && NU_BUILT >= 1, "sizes must be positive");
+constexpr int FAIL_DATA = int(sizeof(ddp_sweep_args::fail_data) / sizeof(double));
+static_assert(NU_BUILT * NU_BUILT <= FAIL_DATA && 2 * NU_BUILT <= FAIL_DATA, "fail_data too small for nu");
 constexpr double DUALITY_GAP_REL = 1e-12;        // boxqp.DUALITY_GAP_REL
 constexpr double DUALITY_GAP_ABS_FACTOR = 0.1;   // boxqp.DUALITY_GAP_ABS_FACTOR
 constexpr int POLISH_ATTEMPTS = 3;               // boxqp._POLISH_ATTEMPTS
 constexpr double SYMMETRY_RTOL = 1e-9;           // boxqp.SYMMETRY_RTOL
 constexpr double ACTIVE_TOL = 1e-9;              // BoxQPSolver(active_tol=1e-9)
-constexpr int ABI_VERSION = 1;
+constexpr int ABI_VERSION = 2;
 
-enum Mode { MODE_NONE = 0, MODE_CLAMP = 1, MODE_SQUASH = 2, MODE_BOXQP = 3 };
 
 // Row-major storage of the numpy arrays (Eigen wants column vectors col-major, row vectors row-major;
 // for a single row or column both layouts are the same memory).
@@ -66,12 +74,8 @@ using MapRM = Eigen::Map<const RM<R, C>>;
 template <int R, int C>
 using MapCM = Eigen::Map<const CM<R, C>>;
 
-using Vec4 = Eigen::Matrix<double, NX, 1>;
-using Mat44 = Eigen::Matrix<double, NX, NX>;
-
-struct Failure {
-    int code = DDP_OK;
-};
+using VecX = Eigen::Matrix<double, NX, 1>;
+using MatXX = Eigen::Matrix<double, NX, NX>;
 
 void set_message(ddp_sweep_args* a, const char* fmt, ...) __attribute__((format(printf, 2, 3)));
 void set_message(ddp_sweep_args* a, const char* fmt, ...) {
@@ -82,7 +86,7 @@ void set_message(ddp_sweep_args* a, const char* fmt, ...) {
 }
 
 // ---------------------------------------------------------------------------------------------
-// Small dense Cholesky (n <= 2) with numpy.linalg.cholesky's failure rule (pivot <= 0; NaN passes)
+// Small dense Cholesky (n <= nu) with numpy.linalg.cholesky's failure rule (pivot <= 0; NaN passes)
 // and numpy's cho_solve = solve(L', solve(L, b)) by forward / back substitution.
 // ---------------------------------------------------------------------------------------------
 template <int N>
@@ -150,8 +154,8 @@ struct Sweep {
     Eigen::MatrixXd Hq;   // H / s handed to ProxSuite
     Eigen::VectorXd gq, lq, uq;
     double hxx[NX * NX];
-    double huu[4];
-    double hux[2 * NX];
+    double huu[NU_BUILT * NU_BUILT];
+    double hux[NU_BUILT * NX];
 
     Sweep(int nu_, double eps, int iters)
         : nu(nu_), eps_abs(eps), max_iter(iters), eps_gap_abs(DUALITY_GAP_ABS_FACTOR * eps),
@@ -359,7 +363,7 @@ int box_qp(Sweep& S, ddp_sweep_args* a, const typename Types<NU>::MatUU& Quu_reg
         return free_block_gain<NU>(a, H, Qux, fr, KK);
     }
     bool solved = false;
-    if (a->qp_route == 1 && d.allFinite()) {
+    if (a->qp_route == DDP_ROUTE_EXACT && d.allFinite()) {
         for (int j = 0; j < NU; ++j) {
             at_up[j] = d[j] > hi[j];
             at_lo[j] = d[j] < lo[j];
@@ -442,7 +446,7 @@ int sweep(Sweep& S, ddp_sweep_args* a) {
     using MatUU = typename Types<NU>::MatUU;
     using MatUX = typename Types<NU>::MatUX;
     const int N = a->N;
-    const bool boxqp = a->mode == MODE_BOXQP;
+    const bool boxqp = a->mode == DDP_MODE_BOXQP;
     const bool second = a->second_order != 0;
     const double mu = a->mu;
     a->d1 = a->d2 = 0.0;
@@ -451,9 +455,9 @@ int sweep(Sweep& S, ddp_sweep_args* a) {
     a->fail_reason = a->fail_status = a->fail_iter = 0;
     a->message[0] = '\0';
 
-    Vec4 Vx = Eigen::Map<const Vec4>(a->lf_x);
-    Vec4 lam = Vx;
-    Mat44 Vxx = MapRM<NX, NX>(a->lf_xx);
+    VecX Vx = Eigen::Map<const VecX>(a->lf_x);
+    VecX lam = Vx;
+    MatXX Vxx = MapRM<NX, NX>(a->lf_xx);
     double d1 = 0.0, d2 = 0.0;
     int n_clamped = 0, qp_solves = 0;
     VecU k_prev = VecU::Zero();
@@ -464,16 +468,16 @@ int sweep(Sweep& S, ddp_sweep_args* a) {
     for (int i = N - 1; i >= 0; --i) {
         MapRM<NX, NX> Fx(a->F_x + NX * NX * i);
         MapRM<NX, NU> Fu(a->F_u + NX * NU * i);
-        Eigen::Map<const Vec4> lx(a->l_x + NX * i);
+        Eigen::Map<const VecX> lx(a->l_x + NX * i);
         Eigen::Map<const VecU> lu(a->l_u + NU * i);
         MapRM<NX, NX> lxx(a->l_xx + NX * NX * i);
         MapRM<NU, NU> luu(a->l_uu + NU * NU * i);
         MapRM<NU, NX> lux(a->l_ux + NU * NX * i);
 
-        Vec4 Qx = lx + Fx.transpose() * Vx;                          // (2.7)
+        VecX Qx = lx + Fx.transpose() * Vx;                          // (2.7)
         VecU Qu = lu + Fu.transpose() * Vx;                          // (2.8)
-        Mat44 VxxFx = Vxx * Fx;
-        Mat44 Qxx = lxx + Fx.transpose() * VxxFx;                    // (2.9)
+        MatXX VxxFx = Vxx * Fx;
+        MatXX Qxx = lxx + Fx.transpose() * VxxFx;                    // (2.9)
         MatUX FuTVxx = Fu.transpose() * Vxx;
         MatUU Quu = luu + FuTVxx * Fu;                               // (2.10)
         MatUX Qux = lux + Fu.transpose() * VxxFx;                    // (2.11), transposed
@@ -485,7 +489,7 @@ int sweep(Sweep& S, ddp_sweep_args* a) {
             arg[2] = a->p;
             arg[3] = &dt;
             arg[4] = Vx.data();
-            if (a->mode == MODE_SQUASH) {
+            if (a->mode == DDP_MODE_SQUASH) {
                 arg[5] = a->u_min;
                 arg[6] = a->u_max;
             }
@@ -546,14 +550,14 @@ int sweep(Sweep& S, ddp_sweep_args* a) {
         has_prev = true;
         // value update, general form, unregularised Q_uu
         VecU Quukk = Quu * kk;
-        Vec4 Vx_new = Qx + KK.transpose() * Quukk + KK.transpose() * Qu + Qux.transpose() * kk;
+        VecX Vx_new = Qx + KK.transpose() * Quukk + KK.transpose() * Qu + Qux.transpose() * kk;
         MatUX QuuK = Quu * KK;
-        Mat44 Vxx_new = Qxx + KK.transpose() * QuuK + KK.transpose() * Qux + Qux.transpose() * KK;
-        Mat44 Vxx_t = Vxx_new.transpose();
+        MatXX Vxx_new = Qxx + KK.transpose() * QuuK + KK.transpose() * Qux + Qux.transpose() * KK;
+        MatXX Vxx_t = Vxx_new.transpose();
         Vxx = 0.5 * (Vxx_new + Vxx_t);
         Vx = Vx_new;
         VecU Qu_lin = lu + Fu.transpose() * lam;
-        Vec4 lam_new = lx + Fx.transpose() * lam + KK.transpose() * Qu_lin;
+        VecX lam_new = lx + Fx.transpose() * lam + KK.transpose() * Qu_lin;
         lam = lam_new;
         d1 += kk.dot(Qu_lin);
         RM<1, NU> kQ = kk.transpose() * Quu;
@@ -587,13 +591,15 @@ int sweep(Sweep& S, ddp_sweep_args* a) {
 extern "C" {
 
 int ddp_sweep_abi_version(void) { return ABI_VERSION; }
+int ddp_sweep_nx(void) { return NX; }
+int ddp_sweep_nu(void) { return NU_BUILT; }
 
 void* ddp_sweep_create(int nu, double eps_abs, int max_iter, char* err, int errlen) {
     auto fail = [&](const char* msg) -> void* {
         if (err != nullptr && errlen > 0) std::snprintf(err, size_t(errlen), "%s", msg);
         return nullptr;
     };
-    if (nu != 1 && nu != 2) return fail("ddp_sweep_create: nu must be 1 or 2");
+    if (nu != NU_BUILT) return fail("ddp_sweep_create: nu differs from the DDP_NU this library was built for");
     if (!(std::isfinite(eps_abs) && eps_abs > 0)) return fail("ddp_sweep_create: eps_abs must be finite and > 0");
     if (max_iter < 1) return fail("ddp_sweep_create: max_iter must be >= 1");
     try {
@@ -620,7 +626,7 @@ int ddp_backward(void* handle, ddp_sweep_args* a) {
     } else if (a->nu != S->nu) {
         set_message(a, "ddp_backward: args.nu = %d but the handle was made for nu = %d", a->nu, S->nu);
         rc = DDP_FAIL_INTERNAL;
-    } else if (a->N < 1 || a->mode < MODE_NONE || a->mode > MODE_BOXQP) {
+    } else if (a->N < 1 || a->mode < DDP_MODE_NONE || a->mode > DDP_MODE_BOXQP) {
         set_message(a, "ddp_backward: bad N = %d or mode = %d", a->N, a->mode);
         rc = DDP_FAIL_INTERNAL;
     } else if (a->second_order && (a->hess == nullptr || a->hess_arg == nullptr || a->hess_res == nullptr)) {
@@ -628,7 +634,7 @@ int ddp_backward(void* handle, ddp_sweep_args* a) {
         rc = DDP_FAIL_INTERNAL;
     } else {
         try {
-            rc = S->nu == 1 ? sweep<1>(*S, a) : sweep<2>(*S, a);
+            rc = sweep<NU_BUILT>(*S, a);
         } catch (const std::exception& e) {
             set_message(a, "ddp_backward: C++ exception: %s", e.what());
             rc = DDP_FAIL_INTERNAL;

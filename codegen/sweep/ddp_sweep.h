@@ -5,9 +5,12 @@
  *
  * Array layout: every array is C-contiguous (row-major) float64, knot index first, exactly the
  * numpy arrays of ddp_runtime.model.HorizonDerivatives and of backward.BackwardResult:
- *   F_x (N,4,4)  F_u (N,4,nu)  l_x (N,4)  l_u (N,nu)  l_xx (N,4,4)  l_uu (N,nu,nu)  l_ux (N,nu,4)
- *   X (>=N,4)    U (N,nu) (V in squash mode)          lf_x (4)  lf_xx (4,4)
- *   outputs k (N,nu)  K (N,nu,4)  Q_u (N,nu)  Q_uu_reg (N,nu,nu)  Q_ux (N,nu,4)
+ *   F_x (N,nx,nx)  F_u (N,nx,nu)  l_x (N,nx)  l_u (N,nu)  l_xx (N,nx,nx)  l_uu (N,nu,nu)  l_ux (N,nu,nx)
+ *   X (>=N,nx)     U (N,nu) (V in squash mode)             lf_x (nx)  lf_xx (nx,nx)
+ *   outputs k (N,nu)  K (N,nu,nx)  Q_u (N,nu)  Q_uu_reg (N,nu,nu)  Q_ux (N,nu,nx)
+ * nx and nu are compile-time constants of each library (ddp_sweep_nx(), ddp_sweep_nu()).
+ * The input modes and failure codes below are the one definition of them: the C++ uses these
+ * enums and ddp_runtime/compiled.py reads them from this block through cffi.
  * The generated knot_hess / knot_hess_sq (CasADi signature) is called from C with
  * arg = [x_i, u_i, p, &dt, V_x(, u_min, u_max)] and column-major outputs H_xx, H_uu, H_ux.
  */
@@ -17,16 +20,34 @@
 extern "C" {
 #endif
 /* BEGIN CDEF */
+enum ddp_mode { DDP_MODE_NONE = 0, DDP_MODE_CLAMP = 1, DDP_MODE_SQUASH = 2, DDP_MODE_BOXQP = 3 };
+enum ddp_qp_route { DDP_ROUTE_PROXSUITE = 0, DDP_ROUTE_EXACT = 1 };
+/* fail_reason codes; ddp_backward returns the code (0 = success), fail_knot names the knot */
+enum ddp_fail {
+    DDP_OK = 0,
+    DDP_FAIL_QUU_NOT_POSITIVE = 1,  /* nu = 1: Q_uu + mu I <= 0 or NaN; fail_data[0] = q          */
+    DDP_FAIL_QUU_NOT_PD = 2,        /* nu >= 2: Cholesky of Q_uu + mu I failed                    */
+    DDP_FAIL_QP_H_NOT_PD = 3,       /* box QP: Cholesky of sym(H) failed; fail_data = H (nu x nu) */
+    DDP_FAIL_QP_H_NONFINITE = 4,    /* box QP: Cholesky factor of H not finite                    */
+    DDP_FAIL_QP_FREE_NOT_PD = 5,    /* box QP: free block H_ff not PD; fail_data = H_ff           */
+    DDP_FAIL_QP_FREE_NONFINITE = 6, /* box QP: Cholesky factor of H_ff not finite                 */
+    DDP_FAIL_QP_STATUS = 7,         /* ProxSuite status != SOLVED; fail_status, fail_iter, fail_data[0..2] = pri, dua, gap */
+    DDP_FAIL_QP_NONFINITE = 8,      /* ProxSuite answer not finite; fail_data = x (nu), z (nu)     */
+    DDP_FAIL_NONFINITE_GAINS = 9,   /* reported at knot 0, after the sweep, as backward.py        */
+    DDP_FAIL_INVALID_INPUT = 10,    /* what boxqp.py raises ValueError for; message                */
+    DDP_FAIL_INTERNAL = 11          /* bad arguments / C++ exception; message                     */
+};
 typedef int (*ddp_casadi_fn)(const double** arg, double** res, long long* iw, double* w, int mem);
 
 typedef struct ddp_sweep_args {
     /* problem (set once) */
     int N;
     int nu;
-    int mode;           /* 0 none, 1 clamp, 2 squash, 3 boxqp */
+    int mode;           /* enum ddp_mode */
     int second_order;   /* 1: full DDP (knot_hess terms), 0: iLQR */
-    int qp_route;       /* 0: ProxSuite at every non-interior knot (as boxqp.py);
-                           1: exact active-set candidate first, ProxSuite only if it does not verify */
+    int qp_route;       /* enum ddp_qp_route. PROXSUITE: ProxSuite at every non-interior knot (as
+                           boxqp.py); EXACT: exact active-set candidate first, ProxSuite only if it
+                           does not verify */
     const double* u_min;    /* (nu) */
     const double* u_max;    /* (nu) */
     const double* p;        /* knot_hess parameter vector */
@@ -66,29 +87,18 @@ typedef struct ddp_sweep_args {
     int fail_reason;        /* DDP_FAIL_* below */
     int fail_status;        /* ProxSuite QPSolverOutput */
     int fail_iter;
-    double fail_data[8];
+    double fail_data[64];   /* >= nu * nu and >= 2 nu (checked at compile time) */
     char message[256];
 } ddp_sweep_args;
 
 int ddp_sweep_abi_version(void);
+int ddp_sweep_nx(void);
+int ddp_sweep_nu(void);
 void* ddp_sweep_create(int nu, double eps_abs, int max_iter, char* err, int errlen);
 void ddp_sweep_destroy(void* handle);
 int ddp_backward(void* handle, ddp_sweep_args* a);
 /* END CDEF */
 
-/* fail_reason codes; ddp_backward returns the code (0 = success), fail_knot names the knot */
-#define DDP_OK 0
-#define DDP_FAIL_QUU_NOT_POSITIVE 1  /* nu = 1: Q_uu + mu I <= 0 or NaN; fail_data[0] = q          */
-#define DDP_FAIL_QUU_NOT_PD 2        /* nu >= 2: Cholesky of Q_uu + mu I failed                    */
-#define DDP_FAIL_QP_H_NOT_PD 3       /* box QP: Cholesky of sym(H) failed; fail_data = H (nu x nu) */
-#define DDP_FAIL_QP_H_NONFINITE 4    /* box QP: Cholesky factor of H not finite                    */
-#define DDP_FAIL_QP_FREE_NOT_PD 5    /* box QP: free block H_ff not PD; fail_data = H_ff           */
-#define DDP_FAIL_QP_FREE_NONFINITE 6 /* box QP: Cholesky factor of H_ff not finite                 */
-#define DDP_FAIL_QP_STATUS 7         /* ProxSuite status != SOLVED; fail_status, fail_iter, fail_data[0..2] = pri, dua, gap */
-#define DDP_FAIL_QP_NONFINITE 8      /* ProxSuite answer not finite; fail_data = x (nu), z (nu)     */
-#define DDP_FAIL_NONFINITE_GAINS 9   /* reported at knot 0, after the sweep, as backward.py        */
-#define DDP_FAIL_INVALID_INPUT 10    /* what boxqp.py raises ValueError for; message                */
-#define DDP_FAIL_INTERNAL 11         /* bad arguments / C++ exception; message                     */
 
 #ifdef __cplusplus
 }

@@ -36,8 +36,11 @@ from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
-from .model import Model
-from .types import NX, CostWeights, PhysicalParams, as_array
+from ..model import Model
+from ..types import CostWeights, as_array
+from .params import PhysicalParams, Robot
+
+NX = 4  # the arm's state dimension
 
 BASE_NAMES = ("a1", "a2", "a3", "a4", "a5", "b1", "b2")
 NIS_GATE = 18.47  # chi-square quantile 0.999 with 4 degrees of freedom
@@ -325,7 +328,7 @@ class OnlineEstimator:
         if not isinstance(options, EstimationOptions):
             raise TypeError(f"options must be an EstimationOptions, got {type(options).__name__}")
         self.options = options
-        self.actuation = model.robot.actuation
+        self.actuation = Robot(model.name).actuation
         self.identifier = ParameterEstimator(params, dt, options) if options.identify else None
         self.filter = StateFilter(model, params, dt, options) if options.filter else None
         self._z_prev: np.ndarray | None = None

@@ -42,7 +42,9 @@ from typing import Callable
 
 import numpy as np
 
-from .types import NX, PhysicalParams, Robot
+from .params import PhysicalParams, Robot
+
+NX = 4  # the arm's state dimension
 
 #: Physical parameters of the plant scaled by the mismatch factors (g is a constant of nature).
 MISMATCH_PARAMS = ("m1", "m2", "l1", "l2", "d1", "d2", "I1", "I2", "b1", "b2")

@@ -32,6 +32,8 @@ from matplotlib.animation import FuncAnimation, PillowWriter
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from ..plots import FastPillowWriter, NoIdleDrawCanvas, atomic_write, gif_frame_indices, nearest_rows, new_figure, save_png
+
 __all__ = [
     "RunCurves",
     "arm_points",
@@ -191,36 +193,6 @@ def arm_points(X, l1: float = 0.5, l2: float = 0.5) -> np.ndarray:
 # --------------------------------------------------------------------------- file output
 
 
-def _atomic_write(path, write: Callable[[str], None]) -> Path:
-    """Call ``write(tmp_path)`` for a temp file next to ``path``, then move it onto ``path``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix or ".tmp")
-    os.close(fd)
-    try:
-        write(tmp)
-        os.chmod(tmp, 0o644)  # mkstemp creates 0600; make the image readable like a normal file
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    return path
-
-
-def _save_png(fig: Figure, path, dpi: int = DPI) -> Path:
-    FigureCanvasAgg(fig)  # make sure the figure has an Agg canvas
-    return _atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=dpi))
-
-
-def _new_figure(**kwargs) -> Figure:
-    fig = Figure(**kwargs)
-    FigureCanvasAgg(fig)
-    return fig
-
-
 # --------------------------------------------------------------------------- mode grid
 
 
@@ -297,8 +269,11 @@ def build_mode_grid_figure(runs: Sequence[RunCurves], title: str = "", *, share_
         if not isinstance(r, RunCurves):
             raise ValueError(f"runs[{i}] is a {type(r).__name__}, expected RunCurves")
 
-    fig = _new_figure(figsize=(12.0, 9.0), layout="constrained")
-    subfigs = fig.subfigures(2, 2, wspace=0.03, hspace=0.03)
+    # as many panels as runs: one run fills the figure (no blank 2x2 grid), 2 side by side, 3-4 in 2x2
+    ncols = 1 if len(runs) == 1 else 2
+    nrows = 1 if len(runs) <= 2 else 2
+    fig = new_figure(figsize=(6.0 * ncols, 4.5 * nrows + (0.5 if nrows == 1 else 0.0)), layout="constrained")
+    subfigs = np.atleast_1d(fig.subfigures(nrows, ncols, wspace=0.03, hspace=0.03))
     panels = []
     for i, run in enumerate(runs):
         sf = subfigs.flat[i]
@@ -322,9 +297,9 @@ def build_mode_grid_figure(runs: Sequence[RunCurves], title: str = "", *, share_
 
 
 def plot_mode_grid(runs: Sequence[RunCurves], title: str, path, *, share_y: bool = False) -> Path:
-    """Figures 4.2/4.4 layout: 2x2 panels (one per run), each q / qd / u vs t. Saves a PNG."""
+    """Figures 4.2/4.4 layout: one panel per run (2x2 for 3-4 runs), each q / qd / u vs t. Saves a PNG."""
     fig = build_mode_grid_figure(runs, title, share_y=share_y)
-    return _save_png(fig, path)
+    return save_png(fig, path)
 
 
 # --------------------------------------------------------------------------- arm drawing
@@ -361,11 +336,11 @@ def build_frames_strip_figure(t, X, *, l1: float = 0.5, l2: float = 0.5, n_frame
     n_frames = int(n_frames)
 
     times = np.linspace(t[0], t[-1], n_frames)
-    idx = _nearest_rows(t, times)
+    idx = nearest_rows(t, times)
     P = arm_points(X[idx], l1, l2)
     lim = _arm_limits(l1, l2)
 
-    fig = _new_figure(figsize=(1.45 * n_frames + 0.3, 2.15 if title else 1.85), layout="constrained")
+    fig = new_figure(figsize=(1.45 * n_frames + 0.3, 2.15 if title else 1.85), layout="constrained")
     axes = fig.subplots(1, n_frames, squeeze=False)[0]
     for ax, i, p in zip(axes, idx, P):
         _style_arm_axes(ax, lim)
@@ -380,56 +355,7 @@ def build_frames_strip_figure(t, X, *, l1: float = 0.5, l2: float = 0.5, n_frame
 def plot_frames_strip(t, X, path, *, l1: float = 0.5, l2: float = 0.5, n_frames: int = 10, title: str = "") -> Path:
     """Figures 4.3/4.5 layout: n_frames snapshots of the arm at evenly spaced times. Saves a PNG."""
     fig = build_frames_strip_figure(t, X, l1=l1, l2=l2, n_frames=n_frames, title=title)
-    return _save_png(fig, path)
-
-
-def _nearest_rows(t: np.ndarray, times: np.ndarray) -> np.ndarray:
-    """Index of the row of t nearest to each of times (t strictly increasing)."""
-    hi = np.clip(np.searchsorted(t, times), 1, max(t.shape[0] - 1, 1))
-    lo = hi - 1
-    if t.shape[0] == 1:
-        return np.zeros(times.shape, dtype=int)
-    pick_hi = np.abs(t[hi] - times) < np.abs(times - t[lo])
-    return np.where(pick_hi, hi, lo).astype(int)
-
-
-class _NoIdleDrawCanvas(FigureCanvasAgg):
-    """Agg canvas whose ``draw_idle`` does nothing.
-
-    FuncAnimation calls ``draw_idle`` after each frame update, and the writer's
-    ``grab_frame`` then renders the figure again; with a plain Agg canvas that is
-    two full renders per frame. Only the writer's render is needed.
-    """
-
-    def draw_idle(self, *args, **kwargs):  # noqa: D401 - matplotlib API
-        pass
-
-
-class _FastPillowWriter(PillowWriter):
-    """PillowWriter that palettises each frame on grab (fast octree, opaque RGB).
-
-    The stock writer keeps RGBA frames and lets Pillow's GIF encoder quantise them
-    at the end, which is the slowest part of writing a GIF of a few hundred frames.
-    """
-
-    def grab_frame(self, **savefig_kwargs):
-        from PIL import Image
-
-        super().grab_frame(**savefig_kwargs)
-        im = self._frames[-1]
-        self._frames[-1] = im.convert("RGB").quantize(colors=64, method=Image.Quantize.FASTOCTREE)
-
-
-def gif_frame_indices(t, fps: float = 25) -> np.ndarray:
-    """Rows of t shown in the GIF: nearest rows to t0, t0 + 1/fps, ..., up to t[-1] (duplicates dropped)."""
-    t = _as_time(t)
-    if not (math.isfinite(fps) and fps > 0):
-        raise ValueError(f"fps must be positive, got {fps}")
-    dt = 1.0 / fps
-    n = int(math.floor((t[-1] - t[0]) / dt + 1e-9)) + 1
-    times = t[0] + dt * np.arange(n)
-    idx = np.unique(_nearest_rows(t, times))
-    return idx
+    return save_png(fig, path)
 
 
 def save_arm_gif(t, X, path, *, l1: float = 0.5, l2: float = 0.5, fps: float = 25, title: str = "") -> Path:
@@ -447,7 +373,7 @@ def save_arm_gif(t, X, path, *, l1: float = 0.5, l2: float = 0.5, fps: float = 2
     # Fixed margins, no layout engine: re-running a layout engine on every frame is the
     # dominant cost of the animation.
     fig = Figure(figsize=(3.6, 3.9 if title else 3.6))
-    _NoIdleDrawCanvas(fig)
+    NoIdleDrawCanvas(fig)
     top = 1.0 - (0.3 / 3.9 if title else 0.02)
     fig.subplots_adjust(left=0.02, right=0.98, bottom=0.02, top=top)
     ax = fig.add_subplot()
@@ -469,13 +395,13 @@ def save_arm_gif(t, X, path, *, l1: float = 0.5, l2: float = 0.5, fps: float = 2
         return trace, link1, link2, joints, label
 
     anim = FuncAnimation(fig, update, frames=len(idx), interval=1000.0 / fps, blit=False, repeat=False)
-    writer = _FastPillowWriter(fps=fps)
+    writer = FastPillowWriter(fps=fps)
 
     def write(tmp: str) -> None:
         # PillowWriter infers the format from the extension: keep a .gif suffix on the temp file.
         anim.save(tmp, writer=writer, dpi=80)
 
-    return _atomic_write(path, write)
+    return atomic_write(path, write)
 
 
 # --------------------------------------------------------------------------- cost history
@@ -496,7 +422,7 @@ def build_cost_history_figure(histories: Mapping[str, Sequence[float]], *, title
     all_vals = np.concatenate([h[np.isfinite(h)] for h in cleaned.values()])
     log = bool(np.all(all_vals > 0))
 
-    fig = _new_figure(figsize=(6.4, 4.2), layout="constrained")
+    fig = new_figure(figsize=(6.4, 4.2), layout="constrained")
     ax = fig.add_subplot()
     for label, h in cleaned.items():
         ax.plot(np.arange(h.size), h, marker="o", ms=3, lw=1.3, label=str(label))
@@ -514,4 +440,4 @@ def build_cost_history_figure(histories: Mapping[str, Sequence[float]], *, title
 def plot_cost_history(histories: Mapping[str, Sequence[float]], path, *, title: str = "") -> Path:
     """semilogy of cost per iteration, one line per label (linear axis if any cost <= 0). Saves a PNG."""
     fig = build_cost_history_figure(histories, title=title)
-    return _save_png(fig, path)
+    return save_png(fig, path)
