@@ -20,6 +20,8 @@ import numpy as np
 
 from codegen import fingerprint
 
+#: the default generated directory at import time (generated_dir() re-reads the environment)
+GENERATED_DIR = fingerprint.default_generated_dir()
 HINT = "run `make codegen` (or `python -m codegen`) to regenerate it"
 _HINT = HINT
 

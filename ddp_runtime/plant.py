@@ -100,3 +100,13 @@ class SimulatedPlant:
             xk = o["x_next"].copy()
         self._x = xk
         return xk.copy()
+
+    def step_from(self, x: np.ndarray, u: np.ndarray, dt: float, disturbance: np.ndarray | None = None) -> np.ndarray:
+        """reset(x), then step(u, dt, disturbance): one period from a given state."""
+        self.reset(x)
+        return self.step(u, dt, disturbance)
+
+
+def arm_plant(config: PlantConfig = PlantConfig(), generated_dir=None) -> SimulatedPlant:
+    """The arm's simulated robot: the fully actuated arm, input = joint torques (2,)."""
+    return SimulatedPlant("arm_full", config, None, generated_dir)

@@ -22,12 +22,12 @@ import pytest
 from ddp_runtime import Bounds, CostWeights, PhysicalParams, load_model
 from ddp_runtime.experiments import ConfigError, load_config, make_config, run_swingup
 from ddp_runtime.ddp import DDPSolver
-from ddp_runtime.estimation import EstimationOptions, UnrealizableParameters, params_from_base
-from ddp_runtime.faults import FaultConfig
+from ddp_runtime.arm.estimation import EstimationOptions, UnrealizableParameters, params_from_base
+from ddp_runtime.arm.faults import FaultConfig
 from ddp_runtime.functions import GENERATED_DIR, GeneratedLibraryError, StaleLibraryError, load_library
 from ddp_runtime.io import OutputDirError
 from ddp_runtime.mpc import MPCOptions
-from ddp_runtime.plant import Plant, PlantConfig
+from ddp_runtime.plant import PlantConfig, arm_plant as Plant
 from ddp_runtime.problem import Problem
 from ddp_runtime.robustness import add_robustness_parser, campaign, cmd_robustness, sweep
 from ddp_runtime.types import SolverOptions

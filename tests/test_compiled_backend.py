@@ -18,7 +18,8 @@ from ddp_runtime.ddp import DDPSolver
 from ddp_runtime.functions import GENERATED_DIR, GeneratedLibraryError, StaleLibraryError
 from ddp_runtime.model import HorizonDerivatives
 from ddp_runtime.problem import Problem
-from ddp_runtime.types import X_HANGING, Backend, InputMode, SolverOptions
+from ddp_runtime.types import Backend, InputMode, SolverOptions
+from ddp_runtime.arm.params import X_HANGING
 
 LIMITS = {"pendubot": 5.0, "acrobot": 3.5, "full": 3.0}
 ROBOTS = list(LIMITS)

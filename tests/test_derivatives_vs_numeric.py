@@ -26,7 +26,8 @@ import pytest
 
 import reference_model as ref
 from ddp_runtime import load_model
-from ddp_runtime.types import Bounds, CostWeights, PhysicalParams
+from ddp_runtime.types import Bounds, CostWeights
+from ddp_runtime.arm.params import PhysicalParams
 
 ROBOTS = ("pendubot", "acrobot", "full")
 INTEGRATORS = ("euler", "rk4")

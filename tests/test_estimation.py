@@ -7,12 +7,14 @@ import pytest
 
 from ddp_runtime import Bounds, CostWeights, load_model
 from ddp_runtime.ddp import DDPSolver
-from ddp_runtime.estimation import (EstimationOptions, OnlineEstimator, ParameterEstimator, StateFilter,
+from ddp_runtime.arm.estimation import (EstimationOptions, OnlineEstimator, ParameterEstimator, StateFilter,
                                     UnrealizableParameters, base_parameters,
                                     params_from_base, regressor)
-from ddp_runtime.plant import Plant, PlantConfig
+from ddp_runtime.plant import PlantConfig, arm_plant as Plant
 from ddp_runtime.problem import Problem
-from ddp_runtime.types import NX, X_HANGING, X_UPRIGHT, Backend, InputMode, PhysicalParams, SolverOptions
+from ddp_runtime.types import Backend, InputMode, SolverOptions
+from ddp_runtime.arm.params import X_HANGING, X_UPRIGHT, PhysicalParams
+NX = 4
 
 W = CostWeights.diagonal([0.01, 0.01, 0, 0], [3e-2], [100, 100, 10, 10])
 NOMINAL = PhysicalParams()
@@ -72,7 +74,7 @@ def _excited_run(plant_params, dt, T, seed, noise=(0.0, 0.0), amplitude=(1.0, 3.
     X = np.empty((S + 1, NX))
     X[0] = X_HANGING
     for s in range(S):
-        X[s + 1] = plant.step(X[s], tau[s], dt)
+        X[s + 1] = plant.step_from(X[s], tau[s], dt)
     Z = X + rng.standard_normal(X.shape) * np.array([noise[0], noise[0], noise[1], noise[1]])
     return Z, tau
 
@@ -135,7 +137,7 @@ def test_state_filter_reduces_velocity_noise_and_passes_an_exact_sensor():
             raw.append(z - x)
             filtered.append(xf - x)
         u = np.array([0.5 * np.sin(0.02 * s), 0.0])
-        x = plant.step(x, u, dt)
+        x = plant.step_from(x, u, dt)
     rms_raw = np.sqrt(np.mean(np.square(raw), axis=0))
     rms_f = np.sqrt(np.mean(np.square(filtered), axis=0))
     assert (rms_f[2:] < rms_raw[2:] / 2).all(), (rms_raw, rms_f)
@@ -175,7 +177,7 @@ def test_closed_loop_identification_converges_on_a_mismatched_plant():
     """Box-QP swing-up of the pendubot against a plant with 10 % mismatch and measurement noise:
     the controller's identified base parameters end within 2 % of the plant's."""
     from ddp_runtime.experiments import make_config, run_swingup
-    from ddp_runtime.faults import FaultConfig
+    from ddp_runtime.arm.faults import FaultConfig
 
     captured = {}
 
@@ -267,19 +269,19 @@ def _jump_tracking_error(monkeypatch, gate: float) -> tuple[float, int]:
     for _ in range(30):
         filt.update(x, u)
         u = np.zeros(2)
-        x = plant.step(x, u, 0.01)
+        x = plant.step_from(x, u, 0.01)
     x = x + np.array([0.0, 0.0, 0.0, 0.5])
     for _ in range(3):
         est = filt.update(x, u)
         x_seen = x
-        x = plant.step(x, u, 0.01)
+        x = plant.step_from(x, u, 0.01)
     return abs(est[3] - x_seen[3]), filt.inflations
 
 
 def test_filter_nis_gate_follows_an_unmodelled_jump(monkeypatch):
     """With the gate the filter follows a jump it cannot predict (an impulse) within three
     steps; without it (gate at infinity) it keeps trusting its prediction and lags."""
-    from ddp_runtime.estimation import NIS_GATE
+    from ddp_runtime.arm.estimation import NIS_GATE
     err_gate, inflations = _jump_tracking_error(monkeypatch, NIS_GATE)
     err_none, none_inflations = _jump_tracking_error(monkeypatch, float("inf"))
     assert inflations >= 1 and none_inflations == 0
@@ -315,7 +317,7 @@ def test_delay_compensation_swings_up_the_acrobot_with_a_delayed_actuator():
     compensated one does (seeded and deterministic; in the campaign with all target faults plus
     the delay it was 0 / 50 against 49 / 50)."""
     from ddp_runtime.experiments import make_config, run_swingup
-    from ddp_runtime.faults import FaultConfig
+    from ddp_runtime.arm.faults import FaultConfig
     for seed in (0, 1):
         real = FaultConfig(delay_steps=1, q_noise=1e-3, qd_noise=1e-2).realize(seed, "acrobot", 0.01, 500)
         plain = run_swingup(make_config("acrobot", "boxqp"), faults=real)

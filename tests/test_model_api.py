@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from ddp_runtime import load_model
-from ddp_runtime.types import Bounds, CostWeights, PhysicalParams
+from ddp_runtime.types import Bounds, CostWeights
+from ddp_runtime.arm.params import PhysicalParams
 
 X0 = [0.1, -0.2, 0.3, -0.4]
 

@@ -12,9 +12,10 @@ from ddp_runtime import Bounds, CostWeights, load_model
 from ddp_runtime.experiments import (ConfigError, Setting, in_goal_set, judge, load_config, make_config,
                                      run_swingup, save_run)
 from ddp_runtime.mpc import MPCOptions, RecedingHorizonController, shift_plan
-from ddp_runtime.plant import Plant, PlantConfig
+from ddp_runtime.plant import PlantConfig, arm_plant as Plant
 from ddp_runtime.problem import Problem
-from ddp_runtime.types import X_HANGING, X_UPRIGHT, InputMode, SolverOptions
+from ddp_runtime.types import InputMode, SolverOptions
+from ddp_runtime.arm.params import X_HANGING, X_UPRIGHT
 
 W = CostWeights.diagonal([0.01, 0.01, 0, 0], [1e-3], [100, 100, 10, 10])
 
@@ -77,7 +78,7 @@ def test_boxqp_swingup_succeeds_from_defaults(robot, setting, tmp_path):
     x = data["X"][0]
     np.testing.assert_array_equal(x, X_HANGING)
     for i in range(len(data["t"]) - 1):
-        x = plant.step(x, data["U"][i], config.dt)
+        x = plant.step_from(x, data["U"][i], config.dt)
         np.testing.assert_array_equal(x, data["X"][i + 1])
     assert np.isnan(data["U"][-1]).all()
     csv = np.loadtxt(tmp_path / "trajectory.csv", delimiter=",", skiprows=1)

@@ -18,7 +18,7 @@ import pytest
 
 import reference_model as ref
 from ddp_runtime import load_model
-from ddp_runtime.types import PhysicalParams
+from ddp_runtime.arm.params import PhysicalParams
 
 ROBOTS = ("pendubot", "acrobot", "full")
 DT = 1e-3  # s, damped runs and the paper-sign comparison

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from ddp_runtime.plotting import (
+from ddp_runtime.arm.plotting import (
     RunCurves,
     arm_points,
     build_cost_history_figure,

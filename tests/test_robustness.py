@@ -17,11 +17,11 @@ import pytest
 from ddp_runtime.backward import BackwardFailure
 from ddp_runtime.ddp import DDPSolver
 from ddp_runtime.experiments import make_config, run_swingup, save_run
-from ddp_runtime.faults import MISMATCH_PARAMS, FaultConfig
+from ddp_runtime.arm.faults import MISMATCH_PARAMS, FaultConfig
 from ddp_runtime.mpc import RecedingHorizonController
 from ddp_runtime.robustness import (campaign, deterministic_view, run_one, run_seeds, RunSpec, sweep,
                                     wilson_interval)
-from ddp_runtime.types import PhysicalParams, Robot
+from ddp_runtime.arm.params import PhysicalParams, Robot
 
 SHORT = dict(duration=0.3, first_iterations=5, step_iterations=1, horizon=300)
 TINY = dict(duration=0.1, first_iterations=3, step_iterations=1, horizon=300)

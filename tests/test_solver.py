@@ -9,7 +9,8 @@ from ddp_runtime import Bounds, CostWeights, load_model
 from ddp_runtime.backward import BackwardFailure
 from ddp_runtime.ddp import DDPSolver
 from ddp_runtime.problem import Problem
-from ddp_runtime.types import X_HANGING, X_UPRIGHT, InputMode, LineSearchRule, SolverOptions, StopReason
+from ddp_runtime.types import InputMode, LineSearchRule, SolverOptions, StopReason
+from ddp_runtime.arm.params import X_HANGING, X_UPRIGHT
 
 from reference_model import DEFAULT_PARAMS, f as ref_f, jacobian_fd
 
