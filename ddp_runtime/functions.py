@@ -189,6 +189,7 @@ def compiler_identity(compiler: str = fingerprint.COMPILER) -> str:
 def load_library(model: str, integrator: str, directory: Path | None = None, *, check_hash: bool = True) -> Library:
     """Load (once per process) the library of (model, integrator), refusing a stale or corrupt one."""
     directory = generated_dir(directory)
+    model = {"full": "arm_full", "linear": "arm_linear"}.get(model, model)  # the arm's earlier names
     key = f"{model}_{integrator}"
     manifest = read_manifest(directory)
     entry = manifest.get("libraries", {}).get(key)

@@ -283,6 +283,10 @@ def check_dt(dt) -> float:
     return dt
 
 
+#: earlier names of the arm's two test models
+ALIASES = {"full": "arm_full", "linear": "arm_linear"}
+
+
 def load_model(model, integrator: Integrator | str = Integrator.RK4, params=None, dt: float = 0.01,
                generated_dir: Path | None = None) -> Model:
     """Load the generated ``model`` (a name such as 'pendubot', 'acrobot', 'cartpole', a user
@@ -292,6 +296,7 @@ def load_model(model, integrator: Integrator | str = Integrator.RK4, params=None
     name = getattr(model, "value", model)
     if not isinstance(name, str):
         raise ValueError(f"model must be a model name, got {model!r}")
+    name = ALIASES.get(name, name)
     try:
         integrator = Integrator(integrator)
     except ValueError:

@@ -37,17 +37,24 @@ def _spd_blocks(rng, rows, cols):
     return np.concatenate(list(ref.random_spd(rng, cols // rows, rows)), axis=1)
 
 
-def _states(rng, cols):
-    return ref.random_states(rng, cols, angle=2 * np.pi, rate=10.0).T
+def _states(rng, rows, cols):
+    if rows == 4:
+        return ref.random_states(rng, cols, angle=2 * np.pi, rate=10.0).T
+    return rng.uniform(-2.0, 2.0, (rows, cols))
 
 
 def random_input(rng, name: str, shape):
     """A plausible value for the generated function input called ``name`` (bundle.py names)."""
     rows, cols = shape
     if name in ("x", "x0", "xbar", "x_ref", "X", "Xbar"):
-        return _states(rng, cols)
+        return _states(rng, rows, cols)
     if name == "p":
-        return ref.random_params(rng, 1).T
+        if rows == len(ref.DEFAULT_PARAMS):
+            return ref.random_params(rng, 1).T
+        import reference_cart
+        model = {7: reference_cart.cartpole, 13: reference_cart.cart_double_pendulum}.get(rows)
+        base = model.default_vector() if model is not None else np.ones(rows)
+        return (base * rng.uniform(0.8, 1.2, rows)).reshape(rows, 1)
     if name == "dt":
         return np.array([[rng.uniform(0.005, 0.02)]])
     if name in ("P", "R", "P_N"):
@@ -69,8 +76,10 @@ def random_input(rng, name: str, shape):
 def library(request):
     key = request.param
     entry = _manifest()["libraries"][key]
-    fns = build_functions(Robot(entry["robot"]), Integrator(entry["integrator"]), tuple(entry["horizons"]))
-    return key, entry, {f.name(): f for f in fns}, load_library(entry["robot"], entry["integrator"])
+    from codegen.models import SHIPPED
+    name = entry["model"]["name"]
+    fns = build_functions(SHIPPED[name], Integrator(entry["integrator"]), tuple(entry["horizons"]))
+    return key, entry, {f.name(): f for f in fns}, load_library(name, entry["integrator"])
 
 
 def test_manifest_lists_the_bundle(library):

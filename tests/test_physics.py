@@ -46,9 +46,9 @@ def _simulate(model, x0, params, dt, t_end=T_END):
     """Zero-input trajectory (n+1, 4) by the generated step, through its raw buffers (hot loop)."""
     n = int(round(t_end / dt))
     step = model.fn("step")
-    x_in, u_in, p_in, dt_in = step.in_buffers
+    x_in, u_in, p_in, dt_in = (step.inp[k] for k in ("x", "u", "p", "dt"))
     x_in[:], u_in[:], p_in[:], dt_in[:] = x0, 0.0, params.vector(), dt
-    out = step.out_buffers[0]
+    out = step.out["x_next"]
     X = np.empty((n + 1, 4))
     X[0] = x0
     for k in range(n):
