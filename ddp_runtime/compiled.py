@@ -160,7 +160,7 @@ class CompiledBackwardSweep:
         # generated second-order terms, called from C (as BackwardSweep.second_order_terms)
         squash = mode is InputMode.SQUASH
         self._hess = problem.model.library.function("knot_hess_sq" if squash else "knot_hess")
-        self._p = np.ascontiguousarray(problem.params.vector(), dtype=np.float64)
+        self._p = np.array(problem.params.vector(), dtype=np.float64)  # own, writable copy
         self._u_min = np.ascontiguousarray(np.broadcast_to(problem.bounds.u_min, (nu,)), dtype=np.float64)
         self._u_max = np.ascontiguousarray(np.broadcast_to(problem.bounds.u_max, (nu,)), dtype=np.float64)
         hf = self._hess.native()

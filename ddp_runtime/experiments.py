@@ -197,7 +197,12 @@ def load_config(path: Path | None = None, models=None) -> dict:
     return cfg
 
 
-def weights_from(table: dict, model: str) -> CostWeights:
+def weights_from(table: dict, model: str, nx: int | None = None) -> CostWeights:
+    if nx is not None:
+        for key in ("P", "P_N"):
+            n = len(np.atleast_1d(table[key]))
+            if n != nx:
+                raise ConfigError(f"[{model}] weights: {key} must have shape ({nx}, {nx}) (nx numbers), got {n}")
     try:
         return CostWeights.diagonal(table["P"], table["R"], table["P_N"])
     except (ValueError, TypeError) as exc:
@@ -237,7 +242,7 @@ def make_config(robot, method, cfg: dict | None = None, *, generated_dir=None, *
     rt = model_table(model, cfg)
     run = cfg["run"]
     t = model.task
-    kw = dict(model=name, method=method, weights=weights_from(rt, name), u_max=rt["u_max"],
+    kw = dict(model=name, method=method, weights=weights_from(rt, name, model.nx), u_max=rt["u_max"],
               horizon=run.get("horizon", t.horizon), dt=run.get("dt", t.dt), duration=run.get("duration", t.duration),
               first_iterations=run["first_iterations"], step_iterations=run["step_iterations"],
               second_order=run["second_order"], terminal_slide=run["terminal_slide"],

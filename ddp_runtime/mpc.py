@@ -54,8 +54,10 @@ class MPCOptions:
     warm_start_choice: bool = True  # also try the open-loop shift, keep the cheaper warm start
     # hold mode (a terminal stabiliser): near the target the stage weight becomes diag(hold_P)
     hold_P: tuple | None = None  # diagonal (nx,) of the holding stage weight; None: no hold mode
-    hold_enter: tuple | None = None  # (nx,): enter when every |x - x*| < hold_enter (in the states' units)
-    hold_exit: tuple | None = None  # (nx,): leave when some |x - x*| > hold_exit
+    # (nx,) per-state tolerances, or two numbers (configuration, velocity) for a state [q, qd];
+    # None: (0.2, 1.0) to enter and (0.4, 2.0) to leave
+    hold_enter: tuple | None = None  # enter when every |x - x*| < hold_enter (in the states' units)
+    hold_exit: tuple | None = None  # leave when some |x - x*| > hold_exit
     # actuation delay the controller knows of, in control periods: it plans from the state predicted
     # that many periods ahead under the controls already sent (and tells the estimator what was applied)
     delay_steps: int = 0
@@ -75,9 +77,13 @@ class MPCOptions:
             if hp.ndim != 1 or not np.isfinite(hp).all() or (hp < 0).any():
                 raise ValueError(f"hold_P must be finite numbers >= 0 (a diagonal, one per state), got {self.hold_P!r}")
             object.__setattr__(self, "hold_P", tuple(float(v) for v in hp))
-            for name in ("hold_enter", "hold_exit"):
+            for name, default in (("hold_enter", (0.2, 1.0)), ("hold_exit", (0.4, 2.0))):
                 raw = getattr(self, name)
-                v = np.asarray(raw if raw is not None else (), dtype=float)
+                raw = default if raw is None else raw
+                v = np.asarray(raw, dtype=float)
+                if v.shape == (2,) and hp.size % 2 == 0 and hp.size != 2:
+                    # (configuration, velocity) tolerances of a mechanical state [q, qd]
+                    v = np.repeat(v, hp.size // 2)
                 if v.shape != hp.shape or np.isnan(v).any() or (v <= 0).any():
                     raise ValueError(f"{name} must be {hp.size} positive numbers (one per state, in its unit), "
                                      f"got {raw!r}")

@@ -360,7 +360,7 @@ def sweep(robots=("pendubot", "acrobot"), method="boxqp", runs: int = 20, seed: 
 def plot_campaign(report: dict, path) -> Path:
     """robustness.png: t_upright histogram (successful runs), final joint error histogram, and
     the success rate with its 95 % Wilson interval."""
-    from .experiments import SUCCESS_Q_TOL
+    SUCCESS_Q_TOL = 0.1  # rad: the arm's task (codegen/models/arm2r.py success_tol)
     from .plots import new_figure as _new_figure, save_png as _save_png
     fig = _new_figure(figsize=(12, 3.8), layout="constrained")
     a1, a2, a3 = fig.subplots(1, 3, width_ratios=(1, 1, 0.5))

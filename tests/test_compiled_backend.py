@@ -275,41 +275,57 @@ def test_backend_option():
         CompiledBackwardSweep(problem("pendubot"), InputMode.BOXQP, True, qp_route="magic")
 
 
+KEY = sweep_build.size_key(4, 1)
+
+
 def _copy_generated(tmp_path):
     manifest = json.loads((GENERATED_DIR / sweep_build.MANIFEST).read_text())
     shutil.copy(GENERATED_DIR / sweep_build.MANIFEST, tmp_path / sweep_build.MANIFEST)
-    shutil.copy(GENERATED_DIR / manifest["library"], tmp_path / manifest["library"])
-    return manifest
+    entry = manifest["libraries"][KEY]
+    shutil.copy(GENERATED_DIR / entry["library"], tmp_path / entry["library"])
+    return manifest, entry
 
 
-def test_missing_or_stale_sweep_library_is_refused(tmp_path):
-    load_sweep_library()  # the real one is up to date
+def test_missing_or_stale_sweep_library_is_refused(tmp_path, monkeypatch):
+    load_sweep_library(4, 1)  # the real one is up to date
     with pytest.raises(GeneratedLibraryError, match="make codegen"):
-        load_sweep_library(tmp_path)  # no manifest
+        load_sweep_library(4, 1, tmp_path)  # no manifest
     with pytest.raises(GeneratedLibraryError, match="make codegen"):
         CompiledBackwardSweep(problem("pendubot"), InputMode.BOXQP, True, generated_dir=tmp_path)
-    manifest = _copy_generated(tmp_path)
-    load_sweep_library(tmp_path, check_hash=True)
+    manifest, entry = _copy_generated(tmp_path)
+    load_sweep_library(4, 1, tmp_path, check_hash=True)
+    with pytest.raises(GeneratedLibraryError, match="nx = 5, nu = 1"):
+        load_sweep_library(5, 1, tmp_path)  # no library of that size
     path = tmp_path / sweep_build.MANIFEST
+
+    def write(e):
+        path.write_text(json.dumps({**manifest, "libraries": {KEY: e}}))
+
     # built from other sources / flags / versions: the recorded hash differs
-    stale = {**manifest, "hash": "0" * 16, "library": f"{sweep_build.LIB_PREFIX}{'0' * 16}.so"}
-    shutil.copy(tmp_path / manifest["library"], tmp_path / stale["library"])
-    path.write_text(json.dumps(stale))
+    stale = {**entry, "hash": "0" * 16, "library": f"{sweep_build.LIB_PREFIX}{KEY}_{'0' * 16}.so"}
+    shutil.copy(tmp_path / entry["library"], tmp_path / stale["library"])
+    write(stale)
     with pytest.raises(StaleLibraryError, match="stale.*make codegen"):
-        load_sweep_library(tmp_path)
-    # another compiler recorded
-    path.write_text(json.dumps({**manifest, "compiler": "g++ (imaginary) 1.0"}))
-    with pytest.raises(StaleLibraryError, match="stale"):
-        load_sweep_library(tmp_path)
+        load_sweep_library(4, 1, tmp_path)
     # the library file does not match its checksum
-    path.write_text(json.dumps({**manifest, "library_sha256": "0" * 64}))
+    write({**entry, "library_sha256": "0" * 64})
     with pytest.raises(StaleLibraryError, match="checksum"):
-        load_sweep_library(tmp_path)
+        load_sweep_library(4, 1, tmp_path)
     # the manifest names a library that is not there
-    (tmp_path / manifest["library"]).unlink()
-    path.write_text(json.dumps(manifest))
+    (tmp_path / entry["library"]).unlink()
+    write(entry)
     with pytest.raises(GeneratedLibraryError, match="missing"):
-        load_sweep_library(tmp_path)
+        load_sweep_library(4, 1, tmp_path)
+
+
+def test_compiler_upgrade_makes_the_sweep_stale(tmp_path, monkeypatch):
+    """The freshness check asks the installed compiler (not the one the manifest recorded)."""
+    _copy_generated(tmp_path)
+    from ddp_runtime import compiled, functions
+    compiled._LOADED.clear()
+    monkeypatch.setitem(functions._COMPILERS, sweep_build.CXX, "g++ (upgraded) 99.0")
+    with pytest.raises(StaleLibraryError, match="stale"):
+        load_sweep_library(4, 1, tmp_path)
 
 
 def test_sweep_build_reports_compiler_errors(tmp_path, monkeypatch):
@@ -317,5 +333,5 @@ def test_sweep_build_reports_compiler_errors(tmp_path, monkeypatch):
     (tmp_path / "backward_sweep.cpp").write_text("int broken = ;\n")
     monkeypatch.setattr(sweep_build, "SWEEP_DIR", tmp_path)
     with pytest.raises(fingerprint.CompilerError, match="(?s)backward_sweep.cpp failed.*expected primary-expression"):
-        sweep_build.compile_sweep(tmp_path / "libddp_sweep_test.so")
+        sweep_build.compile_sweep(tmp_path / "libddp_sweep_test.so", 4, 1)
     assert not list(tmp_path.glob("libddp_sweep_test.so*"))

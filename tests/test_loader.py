@@ -91,7 +91,7 @@ def test_changed_generator_sources_make_library_stale(gen_copy, monkeypatch):
 def test_other_compiler_makes_library_stale(gen_copy, monkeypatch):
     # the loader hashes with the compiler installed now, not the one recorded in the manifest
     import ddp_runtime.functions as functions
-    monkeypatch.setattr(functions, "_COMPILER_ID", ["cc (Other) 1.0"])
+    monkeypatch.setitem(functions._COMPILERS, "gcc", "cc (Other) 1.0")
     with pytest.raises(StaleLibraryError, match=HINT):
         load_library(ROBOT, INTEGRATOR, gen_copy)
 
@@ -148,21 +148,20 @@ def test_codegen_second_run_is_up_to_date(tmp_path, monkeypatch, capsys):
     """`python -m codegen --out DIR` twice: the second run rebuilds nothing and says so. One
     library (pendubot/euler) instead of all, by narrowing the loop of generate_all, to keep the
     test at a few seconds; the library then loads from DIR."""
-    monkeypatch.setattr(emit, "Robot", [Robot.PENDUBOT])
     monkeypatch.setattr(emit, "Integrator", [Integrator.EULER])
     out = tmp_path / "gen"
-    assert codegen_main.main(["--out", str(out), "--skip-sweep"]) == 0
+    assert codegen_main.main(["--model", "pendubot", "--out", str(out), "--skip-sweep"]) == 0
     first = capsys.readouterr().out
     assert "pendubot_euler: built" in first
-    so = next(out.glob("libddp2r_pendubot_euler_*.so"))
+    so = next(out.glob("libddp_pendubot_euler_*.so"))
     stamp = (so.stat().st_mtime_ns, fingerprint.file_sha256(so))
-    c_stamp = (out / "ddp2r_pendubot_euler.c").stat().st_mtime_ns
+    c_stamp = (out / "ddp_pendubot_euler.c").stat().st_mtime_ns
 
-    assert codegen_main.main(["--out", str(out), "--skip-sweep"]) == 0
+    assert codegen_main.main(["--model", "pendubot", "--out", str(out), "--skip-sweep"]) == 0
     second = capsys.readouterr().out
     assert "pendubot_euler: up to date" in second and "built" not in second
     assert (so.stat().st_mtime_ns, fingerprint.file_sha256(so)) == stamp
-    assert (out / "ddp2r_pendubot_euler.c").stat().st_mtime_ns == c_stamp
+    assert (out / "ddp_pendubot_euler.c").stat().st_mtime_ns == c_stamp
     assert sorted(p.name for p in out.glob("*.so")) == [so.name]
 
     m = load_model("pendubot", "euler", generated_dir=out)
@@ -173,24 +172,22 @@ def test_codegen_second_run_is_up_to_date(tmp_path, monkeypatch, capsys):
 
 def test_codegen_cli_reports_compiler_error(tmp_path, monkeypatch, capsys):
     """A compiler failure surfaces as exit status 1 and a 'codegen:' message with the stderr."""
-    monkeypatch.setattr(emit, "Robot", [Robot.PENDUBOT])
     monkeypatch.setattr(emit, "Integrator", [Integrator.EULER])
     # force-include a header that does not exist: gcc fails on any C file
     monkeypatch.setattr(fingerprint, "CFLAGS", fingerprint.CFLAGS + ("-include", "no_such_header_ddp2r.h"))
-    assert codegen_main.main(["--out", str(tmp_path / "gen")]) == 1
+    assert codegen_main.main(["--model", "pendubot", "--out", str(tmp_path / "gen")]) == 1
     err = capsys.readouterr().err
-    assert err.startswith("codegen: compiling ddp2r_pendubot_euler.c failed")
+    assert err.startswith("codegen: compiling ddp_pendubot_euler.c failed")
     assert "no_such_header_ddp2r.h" in err and "error" in err
     assert not list((tmp_path / "gen").glob("*.so"))
 
 
 @pytest.mark.parametrize("force", [False, True], ids=["plain", "force"])
 def test_codegen_recovers_from_corrupt_manifest(tmp_path, monkeypatch, capsys, force):
-    monkeypatch.setattr(emit, "Robot", [Robot.PENDUBOT])
     monkeypatch.setattr(emit, "Integrator", [Integrator.EULER])
     out = tmp_path / "gen"
     out.mkdir()
     (out / "manifest.json").write_text('{"libraries": {')  # what the runtime calls a corrupt manifest
-    assert codegen_main.main(["--out", str(out), "--skip-sweep"] + (["--force"] if force else [])) == 0
+    assert codegen_main.main(["--model", "pendubot", "--out", str(out), "--skip-sweep"] + (["--force"] if force else [])) == 0
     assert "pendubot_euler: built" in capsys.readouterr().out
     load_library("pendubot", "euler", out)

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from ddp_runtime import Bounds, CostWeights, load_model
+from ddp_runtime.model import load_model
 from ddp_runtime.experiments import (ConfigError, Setting, in_goal_set, judge, load_config, make_config,
                                      run_swingup, save_run)
 from ddp_runtime.mpc import MPCOptions, RecedingHorizonController, shift_plan
@@ -46,10 +47,11 @@ def test_judge_success_definition():
     t = np.arange(501) * 0.01
     X = np.tile(X_UPRIGHT, (501, 1))
     X[:300, 0] = 0.0
-    r = judge(t, X)
+    model = load_model("pendubot", "rk4")
+    r = judge(t, X, model.task, model.angles)
     assert r["success"] and r["t_upright"] == pytest.approx(3.0)
     X[470, 2] = 0.6  # a speed excursion inside the last 0.5 s
-    assert not judge(t, X)["success"]
+    assert not judge(t, X, model.task, model.angles)["success"]
     X[470, 2] = 0.0
     X[480, 0] = np.pi + 2 * np.pi + 0.05  # wrapped: one turn more is still upright
     assert judge(t, X)["success"]
@@ -147,12 +149,12 @@ def test_cli_help_and_bad_arguments(tmp_path):
 
 
 def test_config_merging_and_errors(tmp_path):
-    cfg = load_config()
-    assert cfg["pendubot"]["u_max"] == 5.0 and cfg["acrobot"]["u_max"] == 3.5
+    assert make_config("pendubot", "boxqp").u_max == 5.0 and make_config("acrobot", "boxqp").u_max == 3.5
     f = tmp_path / "c.toml"
     f.write_text("[acrobot]\nu_max = 2.0\n[run]\nstep_iterations = 3\n")
     cfg = load_config(f)
-    assert cfg["acrobot"]["u_max"] == 2.0 and cfg["run"]["step_iterations"] == 3 and cfg["pendubot"]["u_max"] == 5.0
+    assert cfg["acrobot"]["u_max"] == 2.0 and cfg["run"]["step_iterations"] == 3 and "pendubot" not in cfg
+    assert make_config("acrobot", "boxqp", cfg).u_max == 2.0 and make_config("pendubot", "boxqp", cfg).u_max == 5.0
     with pytest.raises(ConfigError, match="unknown table"):
         f.write_text("[crane]\nx = 1\n")
         load_config(f)
