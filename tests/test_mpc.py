@@ -54,8 +54,8 @@ def test_judge_success_definition():
     assert not judge(t, X, model.task, model.angles)["success"]
     X[470, 2] = 0.0
     X[480, 0] = np.pi + 2 * np.pi + 0.05  # wrapped: one turn more is still upright
-    assert judge(t, X)["success"]
-    assert not in_goal_set(np.array([[np.pi + 0.11, 0, 0, 0]]))[0]
+    assert judge(t, X, model.task, model.angles)["success"]
+    assert not in_goal_set(np.array([[np.pi + 0.11, 0, 0, 0]]), model.task, model.angles)[0]
 
 
 @pytest.mark.parametrize("setting", [Setting.REALISTIC, Setting.PAPER])
