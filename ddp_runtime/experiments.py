@@ -100,7 +100,10 @@ class SwingupConfig:
                 object.__setattr__(self, "controller_integrator", Integrator(self.controller_integrator))
             except ValueError:
                 raise ConfigError(f"unknown integrator {self.controller_integrator!r}; choose from euler, rk4") from None
-        um = np.atleast_1d(np.asarray(self.u_max, dtype=float)) if not isinstance(self.u_max, bool) else np.array([])
+        try:
+            um = np.atleast_1d(np.asarray(self.u_max, dtype=float)) if not isinstance(self.u_max, bool) else np.array([])
+        except (TypeError, ValueError):
+            um = np.array([])
         if um.ndim != 1 or um.size != self.weights.nu or not (np.isfinite(um).all() and (um > 0).all()):
             raise ConfigError(f"u_max must be a positive number (N m / N) or one per control "
                               f"({self.weights.nu}), got {self.u_max!r}")
@@ -121,6 +124,8 @@ class SwingupConfig:
                                                    and not isinstance(self.time_budget_s, bool)
                                                    and math.isfinite(self.time_budget_s) and self.time_budget_s > 0):
             raise ConfigError(f"time_budget_s must be a positive number of seconds or None, got {self.time_budget_s!r}")
+        if self.hold_P is not None and len(self.hold_P) != self.weights.nx:
+            raise ConfigError(f"hold_P must have {self.weights.nx} entries (one per state), got {self.hold_P!r}")
         try:
             MPCOptions(hold_P=self.hold_P, hold_enter=self.hold_enter, hold_exit=self.hold_exit,
                        terminal_slide=self.terminal_slide, delay_steps=self.delay_compensation_steps)
@@ -232,6 +237,8 @@ def make_config(robot, method, cfg: dict | None = None, *, generated_dir=None, *
     estimation_enabled = overrides.pop("estimation_enabled", None)
     hold = overrides.pop("hold", None)
     name = getattr(robot, "value", robot)
+    from .model import ALIASES
+    name = ALIASES.get(name, name)
     if name in (Robot.FULL.value, Robot.LINEAR.value):
         raise ConfigError("swing-up experiments of the arm are defined for the pendubot and the acrobot")
     from .functions import GeneratedLibraryError

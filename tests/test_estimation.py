@@ -225,9 +225,9 @@ def test_hold_mode_enters_near_upright_and_leaves_far_from_it():
 
 
 @pytest.mark.parametrize("bad, match", [
-    (dict(hold_P=(1.0, 1.0, -0.1, 0.1)), "hold_P"), (dict(hold_P=(1.0, 1.0)), "hold_P"),
+    (dict(hold_P=(1.0, 1.0, -0.1, 0.1)), "hold_P"), (dict(hold_P=(1.0, float("nan"), 1.0, 1.0)), "hold_P"),
     (dict(hold_P=(1.0,) * 4, hold_enter=(0.5, 1.0), hold_exit=(0.4, 2.0)), "tighter"),
-    (dict(hold_enter=(0.0, 1.0)), "hold_enter"), (dict(hold_P=(1.0,) * 4, terminal_slide=True), "choose one")])
+    (dict(hold_P=(1.0,) * 4, hold_enter=(0.0, 1.0)), "hold_enter"), (dict(hold_P=(1.0,) * 4, terminal_slide=True), "choose one")])
 def test_hold_options_reject_bad_values(bad, match):
     from ddp_runtime.mpc import MPCOptions
     with pytest.raises(ValueError, match=match):
@@ -259,7 +259,7 @@ def test_configuration_switches_estimation_and_hold(tmp_path):
 def _jump_tracking_error(monkeypatch, gate: float) -> tuple[float, int]:
     """|velocity estimate - measurement| three steps after a 0.5 rad/s jump the model does not
     know, with exact measurements of the modelled motion before it; and the inflation count."""
-    import ddp_runtime.estimation as estimation
+    import ddp_runtime.arm.estimation as estimation
     monkeypatch.setattr(estimation, "NIS_GATE", gate)
     model = load_model("full", "rk4")
     filt = StateFilter(model, NOMINAL, 0.01, EstimationOptions())

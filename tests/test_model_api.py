@@ -102,17 +102,33 @@ def test_one_dimensional_control_sequence_message(pendubot, weights):
 
 # -- physical parameters ---------------------------------------------------------------------
 
-@pytest.mark.parametrize("name", ["m1", "m2", "l1", "l2", "I1", "I2"])
+@pytest.mark.parametrize("name", ["m1", "m2", "l1", "l2", "gr"])
 @pytest.mark.parametrize("value", [-1.0, 0.0])
-def test_non_positive_mass_length_inertia(name, value):
+def test_non_positive_mass_length_gear(name, value):
     with pytest.raises(ValueError, match=f"physical parameter {name} must be positive"):
         PhysicalParams(**{name: value})
 
 
-@pytest.mark.parametrize("name", ["g", "d1", "d2", "b1", "b2"])
-def test_negative_gravity_com_damping(name):
+@pytest.mark.parametrize("j", [1, 2])
+def test_joint_inertia_must_be_positive_com_inertia_may_not(j):
+    """I about the centre of mass may be <= 0 (a plant whose joint inertia I + m d^2 is held while
+    m d varies, as the public benchmark's robustness test does); the joint inertia may not."""
+    with pytest.raises(ValueError, match=f"physical parameter I{j}: the inertia about joint {j}"):
+        PhysicalParams(**{f"I{j}": -0.125})  # I + m d^2 = -0.125 + 2 * 0.25^2 = 0
+    p = PhysicalParams(**{f"I{j}": -0.1})  # joint inertia 0.025 > 0
+    assert getattr(p, f"I{j}") == -0.1
+
+
+@pytest.mark.parametrize("name", ["g", "d1", "d2", "Ir"])
+def test_negative_gravity_com_rotor(name):
     with pytest.raises(ValueError, match=f"physical parameter {name} must be non-negative"):
         PhysicalParams(**{name: -0.1})
+
+
+@pytest.mark.parametrize("name", ["b1", "b2", "cf1", "cf2"])
+def test_negative_damping_and_friction_are_accepted(name):
+    """The benchmark's robustness test uses damping down to -0.1 N m s/rad and friction to -0.2 N m."""
+    assert getattr(PhysicalParams(**{name: -0.2}), name) == -0.2
 
 
 @pytest.mark.parametrize("value", [math.nan, math.inf, "2"])
@@ -129,14 +145,17 @@ def test_scaled_rejects_unknown_and_negative():
 
 
 def test_params_must_be_physical_params(pendubot):
-    with pytest.raises(TypeError, match="params must be a PhysicalParams"):
-        pendubot.step(X0, [0.0], params=np.ones(11))
+    with pytest.raises(TypeError, match="params must be a Params"):
+        pendubot.step(X0, [0.0], params=np.ones(15))
+    with pytest.raises(ValueError, match="params are named"):
+        pendubot.step(X0, [0.0], params=load_model("cartpole", "rk4").default_params())
 
 
 # -- robot, integrator, time step ----------------------------------------------------------------
 
 def test_unknown_robot():
-    with pytest.raises(ValueError, match="unknown robot 'triplebot'"):
+    from ddp_runtime.functions import GeneratedLibraryError
+    with pytest.raises(GeneratedLibraryError, match="no library 'triplebot_rk4'.*models: .*pendubot"):
         load_model("triplebot", "rk4")
 
 
@@ -191,7 +210,7 @@ def test_non_symmetric_weight():
 
 
 def test_weights_shapes_and_values():
-    with pytest.raises(ValueError, match=r"P must have shape \(4, 4\)"):
+    with pytest.raises(ValueError, match=r"P_N must have shape \(3, 3\)"):  # nx from P
         CostWeights(np.eye(3), [[1.0]], PN_OK)
     with pytest.raises(ValueError, match=r"x_ref must have shape \(4,\)"):
         CostWeights(P_OK, [[1.0]], PN_OK, x_ref=[math.pi, 0.0])
@@ -201,7 +220,7 @@ def test_weights_shapes_and_values():
 
 def test_weights_for_other_robot(pendubot):
     w2 = CostWeights(P_OK, np.eye(2), PN_OK)
-    with pytest.raises(ValueError, match="weights.R is 2x2 but the pendubot has nu = 1"):
+    with pytest.raises(ValueError, match="weights are for nx = 4, nu = 2 but model 'pendubot' has nx = 4, nu = 1"):
         pendubot.knot(X0, [0.0], w2)
 
 
