@@ -46,6 +46,13 @@ class Setting(str, Enum):
     PAPER = "paper"
 
 
+class PlantSim(str, Enum):
+    """The simulated robot: the generated model stepped by RK4 (BUILTIN) or MuJoCo (the arm only)."""
+
+    BUILTIN = "builtin"
+    MUJOCO = "mujoco"
+
+
 @dataclass(frozen=True)
 class SwingupConfig:
     """One closed-loop run: the model (a generated model's name), the input mode, weights, the
@@ -77,12 +84,20 @@ class SwingupConfig:
     hold_enter: tuple | None = None  # (nx,) per-state tolerances (mpc.MPCOptions)
     hold_exit: tuple | None = None
     x0: tuple | None = None  # start state (nx,); None: the task's
+    plant_sim: PlantSim = PlantSim.BUILTIN  # MUJOCO: the arm in MuJoCo (from plant_params, or mjcf)
+    mjcf: str | None = None  # the user's MJCF file for the MuJoCo plant (joint / actuator names below)
+    mjcf_joints: tuple = ("shoulder", "elbow")
+    mjcf_actuators: tuple = ("shoulder_motor", "elbow_motor")
 
     def __post_init__(self):
         try:
             object.__setattr__(self, "backend", Backend(self.backend))
         except ValueError:
             raise ConfigError(f"unknown backend {self.backend!r}; choose from compiled, python") from None
+        try:
+            object.__setattr__(self, "plant_sim", PlantSim(self.plant_sim))
+        except ValueError:
+            raise ConfigError(f"unknown plant {self.plant_sim!r}; choose from builtin, mujoco") from None
         if not isinstance(self.model, str):
             object.__setattr__(self, "model", getattr(self.model, "value", self.model))
         if not isinstance(self.model, str) or not self.model:
@@ -124,6 +139,10 @@ class SwingupConfig:
                                                    and not isinstance(self.time_budget_s, bool)
                                                    and math.isfinite(self.time_budget_s) and self.time_budget_s > 0):
             raise ConfigError(f"time_budget_s must be a positive number of seconds or None, got {self.time_budget_s!r}")
+        if (self.plant_sim is PlantSim.MUJOCO or self.mjcf is not None) and self.model not in ARM_MODELS:
+            raise ConfigError(f"the MuJoCo plant is the arm's (pendubot, acrobot), not {self.model!r}")
+        if self.mjcf is not None and self.plant_sim is not PlantSim.MUJOCO:
+            raise ConfigError("an MJCF file needs the MuJoCo plant (--plant mujoco)")
         if self.hold_P is not None and len(self.hold_P) != self.weights.nx:
             raise ConfigError(f"hold_P must have {self.weights.nx} entries (one per state), got {self.hold_P!r}")
         try:
@@ -236,6 +255,8 @@ def make_config(robot, method, cfg: dict | None = None, *, generated_dir=None, *
     overrides = dict(overrides)
     estimation_enabled = overrides.pop("estimation_enabled", None)
     hold = overrides.pop("hold", None)
+    robot_file = overrides.pop("robot_file", None)
+    plant_robot_file = overrides.pop("plant_robot_file", None)
     name = getattr(robot, "value", robot)
     from .model import ALIASES
     name = ALIASES.get(name, name)
@@ -246,7 +267,20 @@ def make_config(robot, method, cfg: dict | None = None, *, generated_dir=None, *
         model = load_model(name, Integrator.RK4, generated_dir=generated_dir)
     except GeneratedLibraryError as exc:
         raise ConfigError(str(exc)) from None
+    arm_desc = plant_desc = None
+    if (robot_file or plant_robot_file) and name not in ARM_MODELS:
+        raise ConfigError(f"robot files describe the arm (pendubot, acrobot), not {name!r}")
+    if robot_file is not None:
+        arm_desc = robot_description(robot_file)
+    if plant_robot_file is not None:
+        plant_desc = robot_description(plant_robot_file)
     rt = model_table(model, cfg)
+    if arm_desc is not None:  # defaults < robot file < --config < flags
+        try:
+            limit = arm_desc.torque_limit(name)
+        except ValueError as exc:
+            raise ConfigError(f"{arm_desc.source or arm_desc.name}: {exc}") from None
+        rt["u_max"] = cfg.get(name, {}).get("u_max", limit.tolist())
     run = cfg["run"]
     t = model.task
     kw = dict(model=name, method=method, weights=weights_from(rt, name, model.nx), u_max=rt["u_max"],
@@ -270,9 +304,23 @@ def make_config(robot, method, cfg: dict | None = None, *, generated_dir=None, *
     if (hold is None or hold) and realistic and rt.get("hold_P"):
         kw.update(hold_P=tuple(rt["hold_P"]), hold_enter=tuple(rt["hold_enter"]), hold_exit=tuple(rt["hold_exit"]))
     if name in ARM_MODELS:
-        kw.update(controller_params=PhysicalParams(), plant_params=PhysicalParams())
+        ctrl_params = arm_desc.params() if arm_desc is not None else PhysicalParams()
+        plant_params = plant_desc.params() if plant_desc is not None else ctrl_params
+        kw.update(controller_params=ctrl_params, plant_params=plant_params)
     kw.update({k: v for k, v in overrides.items() if v is not None})
     return SwingupConfig(**kw)
+
+
+def robot_description(name_or_file):
+    """A RobotDescription from a preset name (ddp_runtime/arm/robots) or a TOML file; ConfigError
+    (one line naming the file and the key) otherwise."""
+    from .arm.robot_file import PRESETS, RobotFileError, load_robot_file, preset
+    try:
+        if str(name_or_file) in PRESETS:
+            return preset(str(name_or_file))
+        return load_robot_file(name_or_file)
+    except RobotFileError as exc:
+        raise ConfigError(str(exc)) from None
 
 
 # -- judging a run ---------------------------------------------------------------------------
@@ -356,10 +404,19 @@ def build_controller(config: SwingupConfig, generated_dir=None) -> Controller:
     return Controller(mpc, model, problem, estimator)
 
 
-def build_plant(config: SwingupConfig, plant_params=None, generated_dir=None) -> SimulatedPlant:
+def build_plant(config: SwingupConfig, plant_params=None, generated_dir=None):
     """The simulated robot of a configuration: for the arm its fully actuated model (torque
     disturbances reach the passive joint), otherwise the model itself."""
     params = config.plant_params if plant_params is None else plant_params
+    if config.plant_sim is PlantSim.MUJOCO:
+        from .arm.mujoco_plant import MujocoArmPlant, MujocoPlant
+        from .arm.robot_file import RobotDescription
+        if config.mjcf is not None:
+            mj = MujocoPlant.from_file(config.mjcf, joints=config.mjcf_joints, actuators=config.mjcf_actuators)
+        else:
+            # the plant applies what it is given (the controller keeps the limits): no motor limit here
+            mj = MujocoPlant(RobotDescription.from_params(params, (1e3, 1e3), name="plant"))
+        return MujocoArmPlant(mj, Robot(config.model).actuation)
     pc = PlantConfig(kind=config.plant_kind, substeps=config.substeps, params=params)
     if config.is_arm:
         return SimulatedPlant(Robot.FULL.value, pc, Robot(config.model).actuation, generated_dir)
@@ -433,7 +490,7 @@ def summarize(config: SwingupConfig, run: ClosedLoopRun, model: Model) -> dict:
     iters = np.array([r.iterations for r in run.steps[1:]]) if len(run.steps) > 1 else np.zeros(1)
     out = {"model": config.model, "robot": config.model, "method": config.method.value,
            "setting": config.setting.value, "controller_integrator": config.integrator.value,
-           "plant": config.plant_kind.value}
+           "plant": "mujoco" if config.plant_sim is PlantSim.MUJOCO else config.plant_kind.value}
     out.update(judge(run.t, run.X, model.task, model.angles))
     out.update({
         "max_abs_u": float(np.abs(run.U).max()) if len(run.U) else 0.0,

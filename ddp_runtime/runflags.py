@@ -22,6 +22,21 @@ def add_run_flags(p: argparse.ArgumentParser, system_flag: bool = True) -> None:
                    help="override the controller's discretization (e.g. euler against the true physics)")
     if system_flag:
         p.add_argument("--model", default=None, help=argparse.SUPPRESS)
+    p.add_argument("--robot-file", metavar="FILE_OR_PRESET",
+                   help="the arm's robot file (TOML) or preset (paper_arm, realaigym_c1, realaigym_c1_rigid) for the "
+                        "controller's model; also the plant's unless --plant-robot-file (precedence: defaults < robot "
+                        "file < --config < flags)")
+    p.add_argument("--plant-robot-file", metavar="FILE_OR_PRESET",
+                   help="the simulated robot's file or preset (model mismatch by file; default: --robot-file's)")
+    p.add_argument("--plant", choices=("builtin", "mujoco"), default=None,
+                   help="simulated robot: the generated model with RK4 substeps (builtin, default) or MuJoCo (the arm; "
+                        "pip install .[mujoco])")
+    p.add_argument("--mjcf", type=Path, metavar="FILE",
+                   help="your MJCF file for --plant mujoco (hinges named by --mjcf-joints, motors by --mjcf-actuators)")
+    p.add_argument("--mjcf-joints", nargs=2, metavar=("SHOULDER", "ELBOW"), default=None,
+                   help="the MJCF's hinge joint names (default shoulder elbow)")
+    p.add_argument("--mjcf-actuators", nargs=2, metavar=("SHOULDER", "ELBOW"), default=None,
+                   help="the MJCF's motor names (default shoulder_motor elbow_motor)")
     p.add_argument("--horizon", type=positive_int, help="horizon N in knots (default 300)")
     p.add_argument("--dt", type=positive_float, help="control period and model step T in s (default 0.01)")
     p.add_argument("--duration", type=positive_float, help="closed-loop duration in s (default 5)")
@@ -77,6 +92,10 @@ def overrides(args) -> dict:
                 second_order=False if args.ilqr else None, terminal_slide=True if args.terminal_slide else None,
                 substeps=args.substeps, backend=args.backend,
                 estimation_enabled=False if args.no_estimation else None, hold=False if args.no_hold else None,
-                time_budget_s=args.time_budget, delay_compensation_steps=args.compensate_delay)
+                time_budget_s=args.time_budget, delay_compensation_steps=args.compensate_delay,
+                robot_file=args.robot_file, plant_robot_file=args.plant_robot_file, plant_sim=args.plant,
+                mjcf=None if args.mjcf is None else str(args.mjcf),
+                mjcf_joints=None if args.mjcf_joints is None else tuple(args.mjcf_joints),
+                mjcf_actuators=None if args.mjcf_actuators is None else tuple(args.mjcf_actuators))
 
 
