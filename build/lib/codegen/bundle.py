@@ -1,0 +1,216 @@
+"""The named CasADi Functions the DDP sweeps need, for one (model specification, integrator) pair.
+
+Per knot (SX, dense outputs, column-major):
+  step        (x, u, p, dt)                         -> x_next
+  knot        (x, u, p, dt, x_ref, P, R)            -> x_next, F_x, F_u, l, l_x, l_u, l_xx, l_uu, l_ux
+  knot_hess   (x, u, p, dt, lam)                    -> H_xx, H_uu, H_ux   (Hessians of lam'F: the
+                                                        second-order terms of eqs. 2.9-2.11)
+  knot_sq     (x, v, p, dt, x_ref, P, R, u_min, u_max) -> as knot, for u = S(v) (eq. 3.2), cost on v
+  knot_hess_sq(x, v, p, dt, lam, u_min, u_max)      -> as knot_hess, through S (chain rule)
+  terminal    (x, x_ref, P_N)                       -> l_f, l_f_x, l_f_xx
+  fwd_step    (x, xbar, ubar, k, K, alpha, p, dt, x_ref, P, R, u_min, u_max) -> x_next, u, l
+              one forward-sweep knot, u = NC(ubar + alpha k + K (x - xbar)) (eqs. 2.20, 3.1)
+  fwd_step_sq (same inputs) -> x_next, v, u = S(v), l   (eq. 3.2, cost on v)
+  dynamics    (x, u, p)                             -> xdot  (the specification's continuous f)
+  energy      (x, p)                                -> E (J)            (when the spec has energy)
+  kinematics  (x, p)                                -> points (2, k)    (when the spec has kinematics)
+Horizon-wide, for each compiled horizon N (MX map / mapaccum, loops not unrolled):
+  horizon_N      (X (nx,N), U (nu,N), p, dt, x_ref, P (nx,nx*N), R) -> knot outputs side by side
+  horizon_sq_N   (X, V, p, dt, x_ref, P, R, u_min, u_max)        -> knot_sq outputs side by side
+  horizon_hess_N (X, U, p, dt, LAM (nx,N))                        -> knot_hess outputs side by side
+  rollout_N      (x0, Xbar (nx,N+1), Ubar (nu,N), k (nu,N), K (nu*nx,N), alpha, p, dt, x_ref, P, R,
+                  P_N, u_min, u_max) -> X (nx,N+1), U (nu,N), J
+       forward sweep u = NC(ubar + alpha k + K (x - xbar)) (eqs. 2.20, 3.1); +-inf bounds = no clamp
+  rollout_sq_N   (same inputs) -> X, V (nu,N), U = S(V) (nu,N), J   (eq. 3.2, cost on V)
+K at a knot is the (nu, nx) gain flattened column-major.
+"""
+from __future__ import annotations
+
+from enum import Enum
+
+import casadi as ca
+
+from .cost import stage_cost, terminal_cost
+from .spec import ModelSpec
+
+
+class Integrator(str, Enum):
+    EULER = "euler"  # x+ = x + T f(x, u)  (eq. 2.1, the paper's)
+    RK4 = "rk4"  # classical Runge-Kutta 4, control held over the step
+
+
+def discrete_step(f, x, u, p, dt, integrator: Integrator):
+    """x+ = F(x, u): one step of length dt (s) of xdot = f(x, u, p) with u held constant."""
+    if integrator is Integrator.EULER:
+        return x + dt * f(x, u, p)
+    k1 = f(x, u, p)
+    k2 = f(x + dt / 2 * k1, u, p)
+    k3 = f(x + dt / 2 * k2, u, p)
+    k4 = f(x + dt * k3, u, p)
+    return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def squash(v, u_min, u_max):
+    """S(v) of eq. 3.2, componentwise, mapping R onto (u_min, u_max)."""
+    half = (u_max - u_min) / 2
+    return half * ca.tanh(v / half) + (u_max + u_min) / 2
+
+
+def _dense(e):
+    return ca.densify(e)
+
+
+def build_functions(spec: ModelSpec, integrator: Integrator, horizons: tuple[int, ...]) -> list[ca.Function]:
+    """All functions of one library. Sizes come from the specification: X (nx, N), K (nu*nx, N), ..."""
+    NX, nu, NP = spec.nx, spec.nu, spec.np
+    x = ca.SX.sym("x", NX)
+    u = ca.SX.sym("u", nu)
+    p = ca.SX.sym("p", NP)
+
+    def f(xx, uu, pp):
+        return ca.reshape(spec.dynamics(xx, uu, pp), NX, 1)
+
+    def F(xx, uu):
+        return discrete_step(f, xx, uu, p, dt, integrator)
+
+    dt = ca.SX.sym("dt")
+    x_ref = ca.SX.sym("x_ref", NX)
+    P = ca.SX.sym("P", NX, NX)
+    R = ca.SX.sym("R", nu, nu)
+    P_N = ca.SX.sym("P_N", NX, NX)
+    lam = ca.SX.sym("lam", NX)
+    u_min = ca.SX.sym("u_min", nu)
+    u_max = ca.SX.sym("u_max", nu)
+
+    fns: list[ca.Function] = []
+
+    def knot_exprs(u_applied, ctrl):
+        xn = F(x, u_applied)
+        l = stage_cost(x, ctrl, x_ref, P, R)
+        out = [xn, ca.jacobian(xn, x), ca.jacobian(xn, ctrl), l, ca.gradient(l, x), ca.gradient(l, ctrl)]
+        l_xx, _ = ca.hessian(l, x)
+        l_uu, _ = ca.hessian(l, ctrl)
+        l_ux = ca.jacobian(ca.gradient(l, ctrl), x)
+        return [_dense(e) for e in out + [l_xx, l_uu, l_ux]], xn
+
+    def hess_exprs(xn, ctrl):
+        s = ca.dot(lam, xn)
+        H_xx, _ = ca.hessian(s, x)
+        H_uu, _ = ca.hessian(s, ctrl)
+        H_ux = ca.jacobian(ca.gradient(s, ctrl), x)
+        return [_dense(H_xx), _dense(H_uu), _dense(H_ux)]
+
+    knot_out_names = ["x_next", "F_x", "F_u", "l", "l_x", "l_u", "l_xx", "l_uu", "l_ux"]
+    hess_out_names = ["H_xx", "H_uu", "H_ux"]
+
+    step = ca.Function("step", [x, u, p, dt], [F(x, u)],
+                       ["x", "u", "p", "dt"], ["x_next"])
+    outs, xn = knot_exprs(u, u)
+    knot = ca.Function("knot", [x, u, p, dt, x_ref, P, R], outs,
+                       ["x", "u", "p", "dt", "x_ref", "P", "R"], knot_out_names)
+    knot_hess = ca.Function("knot_hess", [x, u, p, dt, lam], hess_exprs(xn, u),
+                            ["x", "u", "p", "dt", "lam"], hess_out_names)
+    v = u  # in the squashed functions the decision variable is the unsquashed v
+    outs_sq, xn_sq = knot_exprs(squash(v, u_min, u_max), v)
+    knot_sq = ca.Function("knot_sq", [x, v, p, dt, x_ref, P, R, u_min, u_max], outs_sq,
+                          ["x", "v", "p", "dt", "x_ref", "P", "R", "u_min", "u_max"], knot_out_names)
+    knot_hess_sq = ca.Function("knot_hess_sq", [x, v, p, dt, lam, u_min, u_max], hess_exprs(xn_sq, v),
+                               ["x", "v", "p", "dt", "lam", "u_min", "u_max"], hess_out_names)
+    lf = terminal_cost(x, x_ref, P_N)
+    lf_xx, lf_x = ca.hessian(lf, x)
+    terminal = ca.Function("terminal", [x, x_ref, P_N], [lf, _dense(lf_x), _dense(lf_xx)],
+                           ["x", "x_ref", "P_N"], ["l_f", "l_f_x", "l_f_xx"])
+    dynamics = ca.Function("dynamics", [x, u, p], [f(x, u, p)], ["x", "u", "p"], ["xdot"])
+    fns += [step, knot, knot_hess, knot_sq, knot_hess_sq, terminal, dynamics]
+    if spec.energy is not None:
+        fns.append(ca.Function("energy", [x, p], [ca.reshape(spec.energy(x, p), 1, 1)], ["x", "p"], ["E"]))
+    if spec.kinematics is not None:
+        fns.append(ca.Function("kinematics", [x, p], [ca.densify(spec.kinematics(x, p))], ["x", "p"], ["points"]))
+
+    # One forward-sweep step (eqs. 2.20 + 3.1 or 3.2): carried x; per knot xbar, ubar, k, K.
+    xbar = ca.SX.sym("xbar", NX)
+    ubar = ca.SX.sym("ubar", nu)
+    kff = ca.SX.sym("k", nu)
+    Kfb = ca.SX.sym("K", nu * NX)
+    alpha = ca.SX.sym("alpha")
+    ctrl = ubar + alpha * kff + ca.reshape(Kfb, nu, NX) @ (x - xbar)
+    clamped = ca.fmin(ca.fmax(ctrl, u_min), u_max)
+    fwd_in = [x, xbar, ubar, kff, Kfb, alpha, p, dt, x_ref, P, R, u_min, u_max]
+    fwd_names = ["x", "xbar", "ubar", "k", "K", "alpha", "p", "dt", "x_ref", "P", "R", "u_min", "u_max"]
+    fwd_clamp = ca.Function("fwd_step", fwd_in,
+                            [F(x, clamped), clamped,
+                             stage_cost(x, clamped, x_ref, P, R)], fwd_names, ["x_next", "u", "l"])
+    applied = squash(ctrl, u_min, u_max)
+    fwd_sq = ca.Function("fwd_step_sq", fwd_in,
+                         [F(x, applied), ctrl, applied,
+                          stage_cost(x, ctrl, x_ref, P, R)], fwd_names, ["x_next", "v", "u", "l"])
+    fns += [fwd_clamp, fwd_sq]
+
+    for N in horizons:
+        fns += _horizon_functions(N, NX, nu, NP, knot, knot_sq, knot_hess, fwd_clamp, fwd_sq, terminal)
+    return fns
+
+
+def _horizon_functions(N, NX, nu, NP, knot, knot_sq, knot_hess, fwd_clamp, fwd_sq, terminal):
+    X = ca.MX.sym("X", NX, N)
+    U = ca.MX.sym("U", nu, N)
+    p = ca.MX.sym("p", NP)
+    dt = ca.MX.sym("dt")
+    x_ref = ca.MX.sym("x_ref", NX)
+    P = ca.MX.sym("P", NX, NX * N)
+    R = ca.MX.sym("R", nu, nu)
+    P_N = ca.MX.sym("P_N", NX, NX)
+    LAM = ca.MX.sym("LAM", NX, N)
+    u_min = ca.MX.sym("u_min", nu)
+    u_max = ca.MX.sym("u_max", nu)
+    rep = lambda e: ca.repmat(e, 1, N)  # noqa: E731
+
+    out = []
+    hm = knot.map(N)
+    res = hm(X, U, rep(p), rep(dt), rep(x_ref), P, ca.repmat(R, 1, N))
+    out.append(ca.Function(f"horizon_{N}", [X, U, p, dt, x_ref, P, R], res,
+                           ["X", "U", "p", "dt", "x_ref", "P", "R"], knot.name_out()))
+    hm = knot_sq.map(N)
+    res = hm(X, U, rep(p), rep(dt), rep(x_ref), P, ca.repmat(R, 1, N), rep(u_min), rep(u_max))
+    out.append(ca.Function(f"horizon_sq_{N}", [X, U, p, dt, x_ref, P, R, u_min, u_max], res,
+                           ["X", "V", "p", "dt", "x_ref", "P", "R", "u_min", "u_max"], knot_sq.name_out()))
+    hm = knot_hess.map(N)
+    res = hm(X, U, rep(p), rep(dt), LAM)
+    out.append(ca.Function(f"horizon_hess_{N}", [X, U, p, dt, LAM], res,
+                           ["X", "U", "p", "dt", "LAM"], knot_hess.name_out()))
+
+    x0 = ca.MX.sym("x0", NX)
+    Xbar = ca.MX.sym("Xbar", NX, N + 1)
+    kff = ca.MX.sym("k", nu, N)
+    Kfb = ca.MX.sym("K", nu * NX, N)
+    alpha = ca.MX.sym("alpha")
+    ins = [x0, Xbar, U, kff, Kfb, alpha, p, dt, x_ref, P, R, P_N, u_min, u_max]
+    names = ["x0", "Xbar", "Ubar", "k", "K", "alpha", "p", "dt", "x_ref", "P", "R", "P_N", "u_min", "u_max"]
+    Rs = [ca.reshape(P, NX * NX, N)]  # per-knot P as columns of 16
+    # fwd_* take P as (4,4); mapaccum needs one column per knot: wrap with a reshape.
+    for fwd, tag in ((fwd_clamp, "rollout"), (fwd_sq, "rollout_sq")):
+        xs = ca.MX.sym("x", NX)
+        xb = ca.MX.sym("xb", NX)
+        ub = ca.MX.sym("ub", nu)
+        kk = ca.MX.sym("kk", nu)
+        KK = ca.MX.sym("KK", nu * NX)
+        al = ca.MX.sym("al")
+        pp = ca.MX.sym("pp", NP)
+        dd = ca.MX.sym("dd")
+        xr = ca.MX.sym("xr", NX)
+        Pc = ca.MX.sym("Pc", NX * NX)
+        RR = ca.MX.sym("RR", nu * nu)
+        lo = ca.MX.sym("lo", nu)
+        hi = ca.MX.sym("hi", nu)
+        step_res = fwd(xs, xb, ub, kk, KK, al, pp, dd, xr, ca.reshape(Pc, NX, NX), ca.reshape(RR, nu, nu), lo, hi)
+        col = ca.Function(f"{tag}_col", [xs, xb, ub, kk, KK, al, pp, dd, xr, Pc, RR, lo, hi], step_res)
+        acc = col.mapaccum(f"{tag}_acc_{N}", N)
+        res = acc(x0, Xbar[:, :N], U, kff, Kfb, rep(alpha), rep(p), rep(dt), rep(x_ref), Rs[0],
+                  rep(ca.reshape(R, nu * nu, 1)), rep(u_min), rep(u_max))
+        Xn = ca.horzcat(x0, res[0])
+        J = ca.sum2(res[-1]) + terminal(Xn[:, N], x_ref, P_N)[0]
+        if tag == "rollout":
+            out.append(ca.Function(f"rollout_{N}", ins, [Xn, res[1], J], names, ["X", "U", "J"]))
+        else:
+            out.append(ca.Function(f"rollout_sq_{N}", ins, [Xn, res[1], res[2], J], names, ["X", "V", "U", "J"]))
+    return out

@@ -1,0 +1,129 @@
+"""Hash of everything that produces a generated library (no CasADi import: the runtime uses it).
+
+The hash covers the generator's source files, the file that defines the model specification
+(a shipped model's module or a user's model file), the generation options, the CasADi version,
+the compiler's identity and the compiler flags. The library file is named by it, and the runtime
+refuses a library whose recorded hash differs from the one computed from the current tree.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import tempfile
+from importlib import metadata
+from pathlib import Path
+
+CODEGEN_DIR = Path(__file__).resolve().parent
+SOURCE_FILES = ("spec.py", "cost.py", "bundle.py", "emit.py", "fingerprint.py", "models/lagrange.py")
+COMPILER = "gcc"
+CFLAGS = ("-O3", "-fPIC", "-shared", "-std=c99", "-ffp-contract=off")
+DEFAULT_HORIZONS = (300,)
+
+
+class CompilerError(RuntimeError):
+    """The C compiler failed or could not be run; carries its stderr."""
+
+
+def casadi_version() -> str:
+    return metadata.version("casadi")
+
+
+def compiler_identity(compiler: str = COMPILER) -> str:
+    path = shutil.which(compiler)
+    if path is None:
+        raise CompilerError(f"C compiler {compiler!r} not found on PATH (needed by `make codegen`)")
+    proc = subprocess.run([path, "--version"], capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        raise CompilerError(f"`{compiler} --version` failed ({proc.returncode}):\n{proc.stderr}")
+    return proc.stdout.splitlines()[0].strip()
+
+
+def source_digest() -> str:
+    h = hashlib.sha256()
+    for name in SOURCE_FILES:
+        h.update(name.encode())
+        h.update((CODEGEN_DIR / name).read_bytes())
+    return h.hexdigest()
+
+
+def spec_source_record(source: str | None) -> dict:
+    """{"path", "sha256"} of the file defining a specification: relative to codegen/ for a
+    shipped model (so a checkout or an installed package can move), absolute for a user's file."""
+    if source is None:
+        raise CompilerError("the model specification has no source file (set ModelSpec.source)")
+    path = Path(source).resolve()
+    try:
+        rel = path.relative_to(CODEGEN_DIR)
+        shown = f"codegen:{rel.as_posix()}"
+    except ValueError:
+        shown = str(path)
+    return {"path": shown, "sha256": file_sha256(path)}
+
+
+def resolve_spec_source(record: dict) -> Path:
+    """The file a manifest's spec_source record names."""
+    path = record["path"]
+    if path.startswith("codegen:"):
+        return CODEGEN_DIR / path[len("codegen:"):]
+    return Path(path)
+
+
+def library_hash(key: str, horizons: tuple[int, ...], compiler_id: str, spec_source: dict) -> str:
+    """16 hex digits identifying one generated library (key = <model>_<integrator>)."""
+    payload = {
+        "library": key,
+        "spec_source": spec_source["sha256"],
+        "horizons": list(horizons),
+        "sources": source_digest(),
+        "casadi": casadi_version(),
+        "compiler": compiler_id,
+        "cflags": list(CFLAGS),
+    }
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def file_sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write text to path through a temporary file in the same directory (mode 0644)."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".")
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.chmod(tmp, 0o644)
+    os.replace(tmp, path)
+
+
+def run_compiler(cmd: list[str], tmp: Path, target: Path, what: str) -> None:
+    """Run a compiler command that writes tmp, then move tmp onto target. CompilerError, with the
+    compiler's stderr, when it cannot be run or exits non-zero (tmp is then removed)."""
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    except OSError as exc:  # compiler not found or not executable
+        raise CompilerError(f"cannot run the compiler {cmd[0]!r}: {exc}") from exc
+    if proc.returncode != 0:
+        tmp.unlink(missing_ok=True)
+        raise CompilerError(f"compiling {what} failed (exit {proc.returncode}): {' '.join(cmd)}\n{proc.stderr}")
+    os.replace(tmp, target)
+
+
+#: environment variable naming the generated directory (overrides the default below)
+GENERATED_ENV = "DDP_GENERATED_DIR"
+
+
+def default_generated_dir() -> Path:
+    """Where generated code lives: $DDP_GENERATED_DIR if set; else the checkout's generated/ when
+    this package runs from a checkout (a pyproject.toml and generated/ beside codegen/); else a
+    per-user cache directory ($XDG_CACHE_HOME or ~/.cache, /ddp2r/generated)."""
+    env = os.environ.get(GENERATED_ENV)
+    if env:
+        return Path(env).expanduser().resolve()
+    checkout = CODEGEN_DIR.parent
+    if (checkout / "pyproject.toml").is_file() and (checkout / "generated").is_dir():
+        return checkout / "generated"
+    cache = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(cache).expanduser().resolve() / "ddp2r" / "generated"

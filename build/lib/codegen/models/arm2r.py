@@ -1,0 +1,141 @@
+"""The 2R planar arm in the vertical plane (paper eq. 4.1, Table 4.1) as four model specifications:
+``pendubot`` (torque on joint 1), ``acrobot`` (joint 2), ``arm_full`` (both joints; the plant of
+the realistic setting) and ``arm_linear`` (the pendubot linearised about upright: an LQ test).
+
+    M(q) qdd + B qd + F_c(qd) + c(q, qd) + e(q) = S u
+
+State x = [q1, q2, qd1, qd2] (rad, rad/s); q1 is the shoulder angle from hanging down, q2 the
+elbow angle relative to link 1. Physical parameters (runtime input vector p, order PARAM_NAMES):
+g, masses m1 m2, lengths l1 l2, joint-to-centre-of-mass distances d1 d2, inertias I1 I2 about
+the centres of mass, viscous damping b1 b2, Coulomb friction cf1 cf2 in the smooth law
+cf atan(100 qd) the RealAIGym benchmark uses, and one rotor inertia Ir with gear ratio gr for
+both motors, reflected into the mass matrix as M11 += gr^2 Ir + Ir, M12 = M21 -= gr Ir,
+M22 += gr^2 Ir (the benchmark's model). With cf = Ir = 0 (the defaults) every added term is an
+exact zero: the paper's arm is computed with the same arithmetic as before.
+
+Erratum applied: the first row of the Coriolis vector is ``-a2 s2 qd2 (qd2 + 2 qd1)`` (the paper
+prints it without the minus sign; with that sign the energy of the unforced, undamped arm is not
+conserved).
+"""
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+
+from ..spec import Control, ModelSpec, Param, State, Task
+
+#: Order of the physical parameter vector p (SI units).
+PARAMS = (
+    Param("g", 9.81, "m/s^2"), Param("m1", 2.0, "kg"), Param("m2", 2.0, "kg"), Param("l1", 0.5, "m"),
+    Param("l2", 0.5, "m"), Param("d1", 0.25, "m"), Param("d2", 0.25, "m"),
+    Param("I1", 2.0 * 0.5**2 / 12, "kg m^2"), Param("I2", 2.0 * 0.5**2 / 12, "kg m^2"),
+    Param("b1", 0.0, "N m s/rad"), Param("b2", 0.0, "N m s/rad"),
+    Param("cf1", 0.0, "N m"), Param("cf2", 0.0, "N m"), Param("Ir", 0.0, "kg m^2"), Param("gr", 1.0, "1"),
+)
+PARAM_NAMES = tuple(p.name for p in PARAMS)
+NP = len(PARAMS)
+NQ = 2
+#: steepness of the smooth Coulomb law cf atan(FRICTION_SLOPE qd) (s/rad), as the benchmark's
+FRICTION_SLOPE = 100.0
+
+
+def _unpack(p):
+    return {name: p[i] for i, name in enumerate(PARAM_NAMES)}
+
+
+def dynamics_terms(q, qd, p):
+    """M (2x2), c (2,), e (2,), B (2x2), friction torque F_c (2,) of eq. 4.1 as SX expressions."""
+    P = _unpack(p)
+    m1, m2, l1, d1, d2, I1, I2, g = (P[k] for k in ("m1", "m2", "l1", "d1", "d2", "I1", "I2", "g"))
+    a1 = I1 + m1 * d1**2 + I2 + m2 * (l1**2 + d2**2)
+    a2 = m2 * l1 * d2
+    a3 = I2 + m2 * d2**2
+    a4 = g * (m1 * d1 + m2 * l1)
+    a5 = g * m2 * d2
+    gr, Ir = P["gr"], P["Ir"]
+    r11, r12, r22 = gr**2 * Ir + Ir, gr * Ir, gr**2 * Ir  # reflected rotor inertia
+    s1, s2, c2 = ca.sin(q[0]), ca.sin(q[1]), ca.cos(q[1])
+    s12 = ca.sin(q[0] + q[1])
+    M = ca.vertcat(ca.horzcat(a1 + 2 * a2 * c2 + r11, a3 + a2 * c2 - r12),
+                   ca.horzcat(a3 + a2 * c2 - r12, a3 + r22))
+    c = ca.vertcat(-a2 * s2 * qd[1] * (qd[1] + 2 * qd[0]), a2 * s2 * qd[0] ** 2)  # erratum: minus sign
+    e = ca.vertcat(a4 * s1 + a5 * s12, a5 * s12)
+    B = ca.diag(ca.vertcat(P["b1"], P["b2"]))
+    Fc = ca.vertcat(P["cf1"] * ca.atan(FRICTION_SLOPE * qd[0]), P["cf2"] * ca.atan(FRICTION_SLOPE * qd[1]))
+    return M, c, e, B, Fc
+
+
+def joint_dynamics(x, tau, p):
+    """f(x, tau) of section 4.3.1 with joint torques tau (2,)."""
+    q, qd = x[0:2], x[2:4]
+    M, c, e, B, Fc = dynamics_terms(q, qd, p)
+    # M is 2x2 SPD: solve explicitly (closed-form inverse keeps the expression graph small).
+    det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
+    Minv = ca.vertcat(ca.horzcat(M[1, 1], -M[0, 1]), ca.horzcat(-M[1, 0], M[0, 0])) / det
+    qdd = Minv @ (tau - B @ qd - Fc - c - e)
+    return ca.vertcat(qd, qdd)
+
+
+def energy(x, p):
+    """Total mechanical energy (J): kinetic 1/2 qd'M qd plus potential (zero at the pivot height)."""
+    q, qd = x[0:2], x[2:4]
+    M = dynamics_terms(q, qd, p)[0]
+    P = _unpack(p)
+    pot = -P["g"] * (P["m1"] * P["d1"] * ca.cos(q[0]) + P["m2"] * (P["l1"] * ca.cos(q[0]) + P["d2"] * ca.cos(q[0] + q[1])))
+    return 0.5 * ca.dot(qd, M @ qd) + pot
+
+
+def kinematics(x, p):
+    """Planar points (2, 3): shoulder, elbow, tip (m; y up, hanging at q = 0)."""
+    P = _unpack(p)
+    q1, q12 = x[0], x[0] + x[1]
+    ex, ey = P["l1"] * ca.sin(q1), -P["l1"] * ca.cos(q1)
+    tx, ty = ex + P["l2"] * ca.sin(q12), ey - P["l2"] * ca.cos(q12)
+    return ca.vertcat(ca.horzcat(0, ex, tx), ca.horzcat(0, ey, ty))
+
+
+X_UP = ca.DM([ca.pi, 0.0, 0.0, 0.0])
+
+
+def _linearised(x, tau, p):
+    """A (x - x_up) + B tau: f linearised about the upright equilibrium (exactly affine)."""
+    xs = ca.SX.sym("xs", 4)
+    ts = ca.SX.sym("ts", NQ)
+    ps = ca.SX.sym("ps", NP)
+    f = joint_dynamics(xs, ts, ps)
+    fx = ca.Function("f_lin", [xs, ts, ps], [ca.jacobian(f, xs), ca.jacobian(f, ts)])
+    A, B = fx(X_UP, ca.DM.zeros(NQ), p)
+    return A @ (x - X_UP) + B @ tau
+
+
+STATES = (State("q1", "rad", angle=True), State("q2", "rad", angle=True),
+          State("qd1", "rad/s"), State("qd2", "rad/s"))
+_SUCCESS = (0.1, 0.1, 0.5, 0.5)  # rad, rad, rad/s, rad/s over the last 0.5 s
+_HOLD = dict(hold_P=(1.0, 1.0, 0.3, 0.3), hold_enter=(0.2, 0.2, 1.0, 1.0), hold_exit=(0.4, 0.4, 2.0, 2.0))
+# P and P_N of a C++ reference MPC on this problem (../shared/MEASURED.md); R from robustness searches
+_P, _P_N = (0.01, 0.01, 0.0, 0.0), (100.0, 100.0, 10.0, 10.0)
+
+
+def _task(u_max, R):
+    return Task(x0=(0.0, 0.0, 0.0, 0.0), target=(math.pi, 0.0, 0.0, 0.0), u_max=u_max, P=_P, R=R, P_N=_P_N,
+                success_tol=_SUCCESS, **_HOLD)
+
+
+def _spec(name, S, task, description, dynamics=joint_dynamics):
+    Sm = ca.DM(S)
+    controls = tuple(Control(f"u{j + 1}" if len(S[0]) > 1 else "u", "N m") for j in range(len(S[0])))
+    return ModelSpec(name=name, states=STATES, controls=controls, params=PARAMS,
+                     dynamics=lambda x, u, p: dynamics(x, Sm @ u, p), task=task, energy=energy,
+                     kinematics=kinematics, actuation=tuple(tuple(r) for r in S), description=description,
+                     source=__file__)
+
+
+SPECS = (
+    _spec("pendubot", [[1.0], [0.0]], _task((5.0,), (3e-2,)), "2R arm, torque on the shoulder (|u| <= 5 N m)"),
+    _spec("acrobot", [[0.0], [1.0]], _task((3.5,), (0.1,)), "2R arm, torque on the elbow (|u| <= 3.5 N m)"),
+    _spec("arm_full", [[1.0, 0.0], [0.0, 1.0]], _task((5.0, 5.0), (3e-2, 3e-2)),
+          "2R arm, both joints actuated (the plant of the arm; tests the general box QP)"),
+    _spec("arm_linear", [[1.0], [0.0]], _task((5.0,), (3e-2,)),
+          "the pendubot linearised about upright (an LQ test problem)", dynamics=_linearised),
+)

@@ -1,0 +1,292 @@
+"""The model specification: everything the toolchain needs to know of a system, as data.
+
+    spec = ModelSpec(
+        name="cartpole",
+        states=(State("p", "m"), State("th", "rad", angle=True), State("pd", "m/s"), State("thd", "rad/s")),
+        controls=(Control("F", "N"),),
+        params=(Param("g", 9.81, "m/s^2"), Param("mc", 1.0, "kg"), ...),
+        dynamics=lambda x, u, p: ...,          # CasADi SX: xdot (nx,) of x (nx,), u (nu,), p (np,)
+        task=Task(x0=..., target=..., u_max=..., P=..., R=..., P_N=..., success_tol=...),
+    )
+
+Everything else (discrete steps, derivatives, Hessian contractions, squashed variants,
+horizon-wide maps, rollouts, the compiled sweep) is generated from it (codegen.bundle).
+
+A user's model is a Python file that defines ``SPEC`` (one ModelSpec) or ``SPECS`` (several);
+``load_spec_file`` imports it. ``validate`` checks a specification before any C is emitted and
+raises SpecError with a one-line message naming the model and the problem.
+"""
+from __future__ import annotations
+
+import importlib.util
+import math
+import re
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import casadi as ca
+
+_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
+
+
+class SpecError(ValueError):
+    """A model specification (or the file defining it) is malformed."""
+
+
+@dataclass(frozen=True)
+class State:
+    """One state: name, unit; ``angle`` states are wrapped into [-pi, pi) about the target in the
+    success rule, the hold mode and the plots (the cost keeps x - x* unwrapped)."""
+
+    name: str
+    unit: str
+    angle: bool = False
+
+
+@dataclass(frozen=True)
+class Control:
+    name: str
+    unit: str
+
+
+@dataclass(frozen=True)
+class Param:
+    """A named physical parameter: an entry of the runtime parameter vector p (no rebuild to change it)."""
+
+    name: str
+    default: float
+    unit: str = ""
+
+
+@dataclass(frozen=True)
+class Task:
+    """The default swing-up task of a model (diagonal weights, the paper's cost form 4.3.2).
+
+    x0, target (nx,); u_max (nu,) symmetric torque / force limits; horizon (knots) and dt (s) of
+    the controller's model; duration (s) of a closed-loop run; P, P_N (nx,), R (nu,) diagonals;
+    success_tol (nx,): a run succeeds when every |x - target| (angles wrapped) stays below these
+    over the last ``success_window`` s (inf: not judged); hold_P (nx,) or None: the stage weight
+    of the hold mode near the target (mpc.MPCOptions), entered within hold_enter of the target and
+    left beyond hold_exit (both (nx,) per-state tolerances)."""
+
+    x0: tuple
+    target: tuple
+    u_max: tuple
+    P: tuple
+    R: tuple
+    P_N: tuple
+    success_tol: tuple
+    horizon: int = 300
+    dt: float = 0.01
+    duration: float = 5.0
+    success_window: float = 0.5
+    hold_P: tuple | None = None
+    hold_enter: tuple | None = None
+    hold_exit: tuple | None = None
+
+    def as_dict(self) -> dict:
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """A system for the toolchain. ``dynamics(x, u, p)`` returns xdot as CasADi SX; optional
+    ``energy(x, p)`` (J) and ``kinematics(x, p)`` (an SX (2, k): planar points of a linkage, for
+    drawing); ``actuation`` (nq, nu) documents which generalised coordinates the controls drive
+    (None: not a mechanical system or not stated)."""
+
+    name: str
+    states: tuple
+    controls: tuple
+    params: tuple
+    dynamics: Callable
+    task: Task
+    energy: Callable | None = None
+    kinematics: Callable | None = None
+    actuation: tuple | None = None
+    description: str = ""
+    source: str | None = None  # file that defines the spec (hashed into the library)
+    extra_sources: tuple = field(default=())  # further files the spec's expressions come from
+
+    @property
+    def nx(self) -> int:
+        return len(self.states)
+
+    @property
+    def nu(self) -> int:
+        return len(self.controls)
+
+    @property
+    def np(self) -> int:
+        return len(self.params)
+
+    @property
+    def param_names(self) -> tuple:
+        return tuple(p.name for p in self.params)
+
+    def defaults(self) -> ca.DM:
+        return ca.DM([p.default for p in self.params])
+
+    def manifest(self) -> dict:
+        """What the runtime needs of the model, as JSON-ready data (no CasADi)."""
+        return {
+            "name": self.name,
+            "description": self.description,
+            "nx": self.nx, "nu": self.nu, "np": self.np,
+            "states": [{"name": s.name, "unit": s.unit, "angle": s.angle} for s in self.states],
+            "controls": [{"name": c.name, "unit": c.unit} for c in self.controls],
+            "params": [{"name": p.name, "default": p.default, "unit": p.unit} for p in self.params],
+            "actuation": [list(r) for r in self.actuation] if self.actuation is not None else None,
+            "task": self.task.as_dict(),
+            "has_energy": self.energy is not None,
+            "has_kinematics": self.kinematics is not None,
+        }
+
+
+def _fail(spec_name: str, msg: str) -> None:
+    raise SpecError(f"model {spec_name!r}: {msg}")
+
+
+def _check_vector(name: str, what: str, value, n: int, *, positive=False, allow_inf=False, optional=False):
+    if value is None and optional:
+        return
+    try:
+        vals = [float(v) for v in value]
+    except (TypeError, ValueError):
+        _fail(name, f"task.{what} must be a sequence of {n} numbers, got {value!r}")
+    if len(vals) != n:
+        _fail(name, f"task.{what} must have {n} entries (one per {'state' if n else ''}), got {len(vals)}")
+    for v in vals:
+        if math.isnan(v) or (math.isinf(v) and not allow_inf):
+            _fail(name, f"task.{what} must be finite, got {value!r}")
+        if positive and not v > 0:
+            _fail(name, f"task.{what} entries must be > 0, got {value!r}")
+        if not positive and v < 0 and what not in ("x0", "target"):
+            _fail(name, f"task.{what} entries must be >= 0, got {value!r}")
+
+
+def validate(spec: ModelSpec) -> ModelSpec:
+    """Check names, shapes, defaults and that the dynamics are a finite function of x, u, p alone.
+    Returns spec; raises SpecError (one line) otherwise. Runs before any C is emitted."""
+    if not isinstance(spec, ModelSpec):
+        raise SpecError(f"expected a codegen.spec.ModelSpec, got {type(spec).__name__}")
+    name = spec.name
+    if not isinstance(name, str) or not _NAME.match(name):
+        raise SpecError(f"model name must be an identifier (letters, digits, _), got {name!r}")
+    for kind, items, cls in (("states", spec.states, State), ("controls", spec.controls, Control),
+                             ("params", spec.params, Param)):
+        if not isinstance(items, tuple) or (kind != "params" and not items):
+            _fail(name, f"{kind} must be a non-empty tuple of {cls.__name__}")
+        seen = set()
+        for it in items:
+            if not isinstance(it, cls):
+                _fail(name, f"{kind} must contain {cls.__name__} entries, got {it!r}")
+            if not _NAME.match(it.name) or it.name in seen:
+                _fail(name, f"{kind}: name {it.name!r} is not an identifier or is repeated")
+            seen.add(it.name)
+    for p in spec.params:
+        if p.default is None:
+            _fail(name, f"parameter {p.name!r} has no default")
+        if isinstance(p.default, bool) or not isinstance(p.default, (int, float)) or not math.isfinite(p.default):
+            _fail(name, f"parameter {p.name!r} default must be a finite number, got {p.default!r}")
+    nx, nu = spec.nx, spec.nu
+    t = spec.task
+    if not isinstance(t, Task):
+        _fail(name, f"task must be a codegen.spec.Task, got {type(t).__name__}")
+    _check_vector(name, "x0", t.x0, nx)
+    _check_vector(name, "target", t.target, nx)
+    _check_vector(name, "u_max", t.u_max, nu, positive=True)
+    _check_vector(name, "P", t.P, nx)
+    _check_vector(name, "R", t.R, nu, positive=True)
+    _check_vector(name, "P_N", t.P_N, nx, positive=True)
+    _check_vector(name, "success_tol", t.success_tol, nx, positive=True, allow_inf=True)
+    _check_vector(name, "hold_P", t.hold_P, nx, optional=True)
+    _check_vector(name, "hold_enter", t.hold_enter, nx, positive=True, allow_inf=True, optional=True)
+    _check_vector(name, "hold_exit", t.hold_exit, nx, positive=True, allow_inf=True, optional=True)
+    if (t.hold_P is None) != (t.hold_enter is None) or (t.hold_P is None) != (t.hold_exit is None):
+        _fail(name, "task.hold_P, hold_enter and hold_exit go together (all or none)")
+    if isinstance(t.horizon, bool) or not isinstance(t.horizon, int) or t.horizon < 1:
+        _fail(name, f"task.horizon must be a positive integer (knots), got {t.horizon!r}")
+    for key in ("dt", "duration", "success_window"):
+        v = getattr(t, key)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
+            _fail(name, f"task.{key} must be a positive number of seconds, got {v!r}")
+    if spec.actuation is not None:
+        rows = [list(r) for r in spec.actuation]
+        if not rows or any(len(r) != nu for r in rows):
+            _fail(name, f"actuation must be (nq, nu = {nu}) nested sequences, got {spec.actuation!r}")
+    x, u, p = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("p", spec.np)
+    f = _expression(name, "dynamics", lambda: spec.dynamics(x, u, p), (nx, 1), [x, u, p])
+    if spec.energy is not None:
+        _expression(name, "energy", lambda: spec.energy(x, p), (1, 1), [x, p])
+    if spec.kinematics is not None:
+        k = _expression(name, "kinematics", lambda: spec.kinematics(x, p), None, [x, p])
+        if k.size1() != 2:
+            _fail(name, f"kinematics must return a (2, k) SX of planar points, got {k.shape}")
+    fn = ca.Function("f", [x, u, p], [f])
+    for label, xs in (("start", t.x0), ("target", t.target)):
+        val = fn(ca.DM(list(xs)), ca.DM.zeros(nu), spec.defaults())
+        if not all(math.isfinite(float(v)) for v in ca.vertsplit(val)):
+            _fail(name, f"dynamics are not finite at the {label} state with default parameters and u = 0")
+    return spec
+
+
+def _expression(name, what, build, shape, inputs):
+    try:
+        e = build()
+    except Exception as exc:  # noqa: BLE001 - a user's function may raise anything; report it in one line
+        _fail(name, f"{what}(...) raised {type(exc).__name__}: {exc}")
+    if isinstance(e, (list, tuple)):
+        try:
+            e = ca.vertcat(*e)
+        except (TypeError, NotImplementedError, RuntimeError):
+            _fail(name, f"{what} must return a CasADi SX expression, got a {type(e).__name__}")
+    if isinstance(e, (int, float)):
+        e = ca.SX(e)
+    if not isinstance(e, ca.SX):
+        _fail(name, f"{what} must return a CasADi SX expression (use casadi.SX operations), got {type(e).__name__}")
+    if shape is not None and e.shape != shape and not (shape[1] == 1 and e.shape == (1, shape[0])):
+        _fail(name, f"{what} must have shape {shape}, got {e.shape}")
+    free = set(str(s) for s in ca.symvar(e)) - set(str(s) for i in inputs for s in ca.symvar(i))
+    if free:
+        _fail(name, f"{what} depends on symbols other than x, u, p: {sorted(free)}")
+    return ca.reshape(e, -1, 1) if shape is not None and shape[1] == 1 else e
+
+
+def load_spec_file(path) -> list[ModelSpec]:
+    """Import a user's model file and return its specifications (``SPEC`` or ``SPECS``), each
+    with ``source`` set to the file. SpecError names the file when it cannot be used."""
+    path = Path(path).resolve()
+    if not path.is_file():
+        raise SpecError(f"model file {path} not found")
+    mod_name = f"_ddp_user_model_{abs(hash(str(path)))}"
+    loader = importlib.util.spec_from_file_location(mod_name, path)
+    if loader is None or loader.loader is None:
+        raise SpecError(f"{path}: not an importable Python file")
+    module = importlib.util.module_from_spec(loader)
+    sys.modules[mod_name] = module
+    try:
+        loader.loader.exec_module(module)
+    except Exception as exc:  # noqa: BLE001 - a user file may raise anything; one line naming it
+        raise SpecError(f"{path}: importing it raised {type(exc).__name__}: {exc}") from None
+    finally:
+        sys.modules.pop(mod_name, None)
+    specs = getattr(module, "SPECS", None)
+    if specs is None:
+        one = getattr(module, "SPEC", None)
+        if one is None:
+            raise SpecError(f"{path}: defines neither SPEC (a ModelSpec) nor SPECS (a sequence of them)")
+        specs = [one]
+    out = []
+    for s in specs:
+        if not isinstance(s, ModelSpec):
+            raise SpecError(f"{path}: SPEC/SPECS must hold codegen.spec.ModelSpec objects, got {type(s).__name__}")
+        out.append(validate(_with_source(s, path)))
+    return out
+
+
+def _with_source(spec: ModelSpec, path: Path) -> ModelSpec:
+    from dataclasses import replace
+    return replace(spec, source=str(path))

@@ -1,0 +1,368 @@
+"""Online estimation for the receding-horizon controller: identification of the arm's base
+parameters and a Kalman filter on the measured state.
+
+Base parameters. The dynamics of eq. 4.1 (with the corrected Coriolis row) are linear in
+theta = (a1, a2, a3, a4, a5, b1, b2):
+
+    M(q) qdd + c(q, qd) + e(q) + B qd = Y(q, qd, qdd) theta = tau,
+
+    a1 = I1 + m1 d1^2 + I2 + m2 (l1^2 + d2^2),  a2 = m2 l1 d2,  a3 = I2 + m2 d2^2,
+    a4 = g (m1 d1 + m2 l1),  a5 = g m2 d2,  b1, b2 viscous damping.
+
+Only theta enters the dynamics (l2 only places the tip), so identifying theta identifies the
+model. Over one control period of a zero-order hold, integrating the equation of motion with
+the midpoint rule gives, to O(dt^2) relative error,
+
+    Y(q_m, qd_m, (qd_{k+1} - qd_k) / dt) theta = tau_k,   q_m, qd_m the interval's midpoint,
+
+so no acceleration is differentiated twice. ``ParameterEstimator`` accumulates these rows in
+information form (MAP estimate with a Gaussian prior at the nominal parameters), weighting each
+interval by the covariance that measurement noise puts on its equation error:
+(2 sigma_qd^2 / dt^2) M M' + sigma_tau^2 I (N m)^2. ``params_from_base`` turns theta back into
+one PhysicalParams that realises it, which the generated model takes at run time.
+
+State filter. ``StateFilter`` is an extended Kalman filter with the controller's own discrete
+model (RK4 or Euler at dt, its current parameters) as the prediction and the full measured state
+as the observation; process noise is an unmodelled joint acceleration of std ``accel_std``.
+
+The controller (mpc.py) feeds both with what it sees and applies: measured states and the
+joint torques of its own controls, shifted by the actuation delay it knows of (torque
+disturbances, and a delay it was not told of, are unknown to it).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields, replace
+
+import numpy as np
+
+from ..model import Model
+from ..types import CostWeights, as_array
+from .params import PhysicalParams, Robot
+
+NX = 4  # the arm's state dimension
+
+BASE_NAMES = ("a1", "a2", "a3", "a4", "a5", "b1", "b2")
+NIS_GATE = 18.47  # chi-square quantile 0.999 with 4 degrees of freedom
+N_BASE = len(BASE_NAMES)
+
+
+class UnrealizableParameters(ValueError):
+    """Base parameters that no physical 2R arm has (e.g. a non-positive inertia)."""
+
+
+def base_parameters(p: PhysicalParams) -> np.ndarray:
+    """theta (7,) = (a1, a2, a3, a4, a5, b1, b2) of ``p`` (units kg m^2, kg m^2, kg m^2, N m, N m,
+    N m s/rad, N m s/rad)."""
+    a1 = p.I1 + p.m1 * p.d1 ** 2 + p.I2 + p.m2 * (p.l1 ** 2 + p.d2 ** 2)
+    a2 = p.m2 * p.l1 * p.d2
+    a3 = p.I2 + p.m2 * p.d2 ** 2
+    a4 = p.g * (p.m1 * p.d1 + p.m2 * p.l1)
+    a5 = p.g * p.m2 * p.d2
+    return np.array([a1, a2, a3, a4, a5, p.b1, p.b2])
+
+
+def params_from_base(theta, template: PhysicalParams = PhysicalParams()) -> PhysicalParams:
+    """A PhysicalParams whose base parameters are ``theta`` (7,); g and l2 are taken from
+    ``template``, and m2, d1 from it where that keeps every inertia positive (the split of mass,
+    centre-of-mass distance and inertia is not identifiable; the dynamics do not depend on it).
+    Negative damping estimates are set to 0. Raises UnrealizableParameters when no physical arm
+    has these base parameters (M(q) not positive definite for some q, or a5, a2 <= 0)."""
+    theta = as_array("theta", theta, (N_BASE,))
+    a1, a2, a3, a4, a5, b1, b2 = (float(v) for v in theta)
+    g = template.g
+    if g <= 0:
+        raise UnrealizableParameters("the template's g must be positive")
+    if not (a2 > 0 and a3 > 0 and a5 > 0):
+        raise UnrealizableParameters(f"a2, a3, a5 must be positive, got {a2:.4g}, {a3:.4g}, {a5:.4g}")
+    # a5 = g m2 d2 and a2 = m2 l1 d2 fix l1 = g a2 / a5 whatever m2 is. Then, with d2 = a5 / (g m2):
+    # I2 = a3 - a5^2 / (g^2 m2) > 0, m1 d1 = a4 / g - m2 l1 > 0, I1 + m1 d1^2 = a1 - a3 - m2 l1^2 > 0,
+    # i.e. m2 in (lo, hi); the template's m2 is kept when it lies well inside.
+    l1 = g * a2 / a5
+    lo = a5 ** 2 / (g ** 2 * a3)
+    hi = min((a1 - a3) / l1 ** 2, a4 / (g * l1))
+    if not lo < hi:
+        raise UnrealizableParameters(
+            f"no positive masses and inertias realise theta = {np.round(theta, 6).tolist()} "
+            f"(the mass of link 2 would need {lo:.4g} < m2 < {hi:.4g})")
+    m2 = template.m2 if 1.25 * lo < template.m2 < 0.8 * hi else math.sqrt(lo * hi)
+    d2 = a5 / (g * m2)
+    I2 = a3 - m2 * d2 ** 2
+    c = a4 / g - m2 * l1
+    r = a1 - a3 - m2 * l1 ** 2
+    d1 = template.d1 if 0 < template.d1 <= 0.8 * r / c else 0.5 * r / c  # I1 = r - c d1 >= r / 5
+    m1 = c / d1
+    I1 = r - m1 * d1 ** 2
+    return replace(template, m1=m1, m2=m2, l1=l1, d1=d1, d2=d2, I1=I1, I2=I2, b1=max(b1, 0.0), b2=max(b2, 0.0))
+
+
+def mass_matrix(q2: float, theta: np.ndarray) -> np.ndarray:
+    """M(q) (2, 2) of eq. 4.1 from the base parameters."""
+    a1, a2, a3 = theta[0], theta[1], theta[2]
+    c2 = math.cos(q2)
+    return np.array([[a1 + 2 * a2 * c2, a3 + a2 * c2], [a3 + a2 * c2, a3]])
+
+
+def regressor(q, qd, qdd) -> np.ndarray:
+    """Y (2, 7) with Y theta = M(q) qdd + c(q, qd) + e(q) + B qd (eq. 4.1)."""
+    q1, q2 = q
+    v1, v2 = qd
+    w1, w2 = qdd
+    s1, s2, c2, s12 = math.sin(q1), math.sin(q2), math.cos(q2), math.sin(q1 + q2)
+    return np.array([
+        [w1, 2 * c2 * w1 + c2 * w2 - s2 * v2 * (v2 + 2 * v1), w2, s1, s12, v1, 0.0],
+        [0.0, c2 * w1 + s2 * v1 ** 2, w1 + w2, 0.0, s12, 0.0, v2],
+    ])
+
+
+def interval_regressor(x0: np.ndarray, x1: np.ndarray, dt: float) -> np.ndarray:
+    """Y (2, 7) of one zero-order-hold period from x0 to x1 (nx,) over dt s: midpoint rule,
+    Y theta = tau (the torque held over the period) to O(dt^2) relative error."""
+    xm = 0.5 * (x0 + x1)
+    return regressor(xm[:2], xm[2:], (x1[2:] - x0[2:]) / dt)
+
+
+# -- options ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class EstimationOptions:
+    """What the controller estimates online and with which noise model.
+
+    identify: identify the base parameters and give the model the estimate;
+    filter: feed the controller the Kalman-filtered state instead of the raw measurement;
+    q_std [rad], qd_std [rad/s]: the sensor's noise std (set them to your encoders');
+    accel_std [rad/s^2]: std of the joint accelerations the model does not explain beyond its
+        parameter error (filter; the parameter error's share is added, see StateFilter);
+    torque_std [N m]: std of the joint torques the model does not explain (identification);
+    prior_rel_std [-]: prior std of a1..a5 relative to their nominal values;
+    damping_prior_std [N m s/rad]: prior std of b1, b2 about their nominal values;
+    window [control periods]: intervals summed into one identification row (see ParameterEstimator);
+    update_every [control periods]: how often the model takes the newest estimate;
+    min_intervals: intervals observed before the first update.
+    """
+
+    identify: bool = True
+    filter: bool = True
+    q_std: float = 1e-3
+    qd_std: float = 1e-2
+    accel_std: float = 0.1
+    torque_std: float = 0.1
+    prior_rel_std: float = 0.2
+    damping_prior_std: float = 0.1
+    window: int = 10
+    update_every: int = 10
+    min_intervals: int = 10
+
+    def __post_init__(self):
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.type in ("bool", bool):
+                if not isinstance(v, bool):
+                    raise ValueError(f"estimation {f.name} must be true or false, got {v!r}")
+            elif f.name in ("window", "update_every", "min_intervals"):
+                if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                    raise ValueError(f"estimation {f.name} must be an integer >= 1, got {v!r}")
+            else:
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                    raise ValueError(f"estimation {f.name} must be a finite number >= 0, got {v!r}")
+        for name in ("accel_std", "prior_rel_std", "damping_prior_std"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"estimation {name} must be > 0, got {getattr(self, name)!r}")
+        if self.qd_std == 0 and self.torque_std == 0:
+            raise ValueError("estimation needs qd_std > 0 or torque_std > 0 (the identification's noise model)")
+
+    @property
+    def active(self) -> bool:
+        return self.identify or self.filter
+
+
+# -- base-parameter identification ----------------------------------------------------------
+class ParameterEstimator:
+    """MAP estimate of theta (7,) from zero-order-hold intervals (x_k, tau_k, x_{k+1}).
+
+    prior: the nominal PhysicalParams (prior mean, and the template for params_from_base);
+    dt [s]: the hold period. The rows of ``window`` consecutive intervals are summed before they
+    enter the estimate: the acceleration terms then telescope (sum M (qd_{j+1} - qd_j) / dt), so
+    measurement noise on qd stays O(sigma_qd / dt) while the signal grows with the window, which
+    keeps the errors-in-variables bias of least squares (noise in the regressor shrinks the
+    estimate) small. Information form: A = Lambda_0 + sum Y' W Y, b = Lambda_0 theta_0 +
+    sum Y' W tau, theta = A^-1 b, with W the inverse covariance of a window's equation error,
+    (2 sigma_qd^2 / dt^2) M M' + window sigma_tau^2 I.
+    """
+
+    def __init__(self, prior: PhysicalParams, dt: float, options: EstimationOptions = EstimationOptions()):
+        self.prior = prior
+        self.dt = float(dt)
+        self.options = options
+        self.theta0 = base_parameters(prior)
+        std = np.concatenate([options.prior_rel_std * np.abs(self.theta0[:5]),
+                              [options.damping_prior_std, options.damping_prior_std]])
+        Lambda0 = np.diag(1.0 / std ** 2)
+        self._A = Lambda0.copy()
+        self._b = Lambda0 @ self.theta0
+        self._Yw = np.zeros((2, N_BASE))
+        self._tw = np.zeros(2)
+        self._q2w = 0.0
+        self._nw = 0
+        self.intervals = 0
+        self.rejected = 0  # estimates that no physical arm realises (kept the previous model)
+
+    def add(self, x0: np.ndarray, tau: np.ndarray, x1: np.ndarray) -> None:
+        """One interval: measured states x0, x1 (nx,) and the joint torques tau (2,) held between."""
+        self._Yw += interval_regressor(x0, x1, self.dt)
+        self._tw += tau
+        self._q2w += 0.5 * (x0[1] + x1[1])
+        self._nw += 1
+        self.intervals += 1
+        if self._nw == self.options.window:
+            self._absorb()
+
+    def _absorb(self) -> None:
+        o, n = self.options, self._nw
+        M = mass_matrix(self._q2w / n, self.theta0)
+        cov = (2.0 * o.qd_std ** 2 / self.dt ** 2) * (M @ M.T) + n * o.torque_std ** 2 * np.eye(2)
+        YtW = self._Yw.T @ np.linalg.inv(cov)
+        self._A += YtW @ self._Yw
+        self._b += YtW @ self._tw
+        self._Yw[:] = 0.0
+        self._tw[:] = 0.0
+        self._q2w, self._nw = 0.0, 0
+
+    def theta(self) -> np.ndarray:
+        """Current MAP estimate (7,) (from the completed windows)."""
+        return np.linalg.solve(self._A, self._b)
+
+    def covariance(self) -> np.ndarray:
+        """(7, 7) posterior covariance of theta under the noise model."""
+        return np.linalg.inv(self._A)
+
+    def relative_std(self, theta: np.ndarray | None = None) -> float:
+        """Largest posterior std of a1..a5 relative to the estimate ``theta`` (default: the
+        current one; inf if an estimate is 0)."""
+        theta = self.theta() if theta is None else theta
+        sd = np.sqrt(np.diag(self.covariance())[:5])
+        with np.errstate(divide="ignore"):
+            return float((sd / np.abs(theta[:5])).max())
+
+    def params(self, theta: np.ndarray | None = None) -> PhysicalParams | None:
+        """PhysicalParams realising the estimate ``theta`` (default: the current one), or None if
+        no physical arm does."""
+        try:
+            return params_from_base(self.theta() if theta is None else theta, self.prior)
+        except UnrealizableParameters:
+            self.rejected += 1
+            return None
+
+
+# -- state filter ----------------------------------------------------------------------------
+class StateFilter:
+    """Extended Kalman filter: prediction by the controller's discrete model, observation of the
+    full state. ``update(z, u_prev)`` -> the filtered state (nx,) after measuring z (nx,), where
+    u_prev (nu,) is the control held since the previous measurement (None at the first one).
+
+    Process noise: an unexplained joint acceleration per axis of std
+    accel_std + model_rel_std |qdd_model|, held over the period (qd gains dt w, q gains dt^2/2 w),
+    where model_rel_std is how wrong the model's accelerations may be, relative (set by the
+    identification as its estimate sharpens: see OnlineEstimator). An innovation beyond the
+    0.999 chi-square gate (NIS > 18.47: a disturbance the model does not know, e.g. a torque
+    impulse) inflates the predicted covariance by NIS / gate, so the filter does not lag it."""
+
+    def __init__(self, model: Model, params: PhysicalParams, dt: float,
+                 options: EstimationOptions = EstimationOptions()):
+        self.model = model
+        self.params = params
+        self.dt = float(dt)
+        # model.knot gives F_x with a cost expansion; the filter needs no cost: a placeholder weight
+        self._weights = CostWeights.diagonal(np.zeros(NX), np.ones(model.nu), np.ones(NX))
+        o = options
+        self.accel_std = o.accel_std
+        self.model_rel_std = o.prior_rel_std
+        self.exact_sensor = o.q_std == 0 and o.qd_std == 0  # nothing to filter: update() returns z
+        # a floor (std 1e-6) keeps S = P_pred + R well conditioned: the process noise has rank 2
+        self._R = np.diag([o.q_std ** 2, o.q_std ** 2, o.qd_std ** 2, o.qd_std ** 2]) + 1e-12 * np.eye(NX)
+        self._G = np.array([[0.5 * self.dt ** 2, 0.0], [0.0, 0.5 * self.dt ** 2], [self.dt, 0.0], [0.0, self.dt]])
+        self.x: np.ndarray | None = None
+        self.P = self._R.copy()
+        self.inflations = 0  # updates whose innovation failed the NIS gate
+
+    def update(self, z: np.ndarray, u_prev: np.ndarray | None) -> np.ndarray:
+        z = np.asarray(z, dtype=float)
+        if self.exact_sensor:
+            self.x = z.copy()
+            return z.copy()
+        if self.x is None or u_prev is None:
+            self.x, self.P = z.copy(), self._R.copy()
+            return self.x.copy()
+        d = self.model.knot(self.x, u_prev, self._weights, self.params, self.dt)
+        x_pred = d.x_next
+        qdd = (x_pred[2:] - self.x[2:]) / self.dt
+        w = self.accel_std + self.model_rel_std * np.abs(qdd)
+        Gw = self._G * w
+        P_pred = d.F_x @ self.P @ d.F_x.T + Gw @ Gw.T
+        S = P_pred + self._R
+        nu = z - x_pred
+        nis = float(nu @ np.linalg.solve(S, nu))  # normalised innovation squared, chi2(nx) if consistent
+        if nis > NIS_GATE:
+            # the measurement is far from what the model expects (a disturbance it does not know):
+            # inflate the prediction's covariance so the estimate follows the measurement at once
+            P_pred = P_pred * (nis / NIS_GATE)
+            S = P_pred + self._R
+            self.inflations += 1
+        K = np.linalg.solve(S, P_pred).T  # P_pred S^-1 (both symmetric)
+        self.x = x_pred + K @ nu
+        I_K = np.eye(NX) - K
+        self.P = I_K @ P_pred @ I_K.T + K @ self._R @ K.T  # Joseph form
+        if not np.isfinite(self.x).all():  # a diverged prediction: restart from the measurement
+            self.x, self.P = z.copy(), self._R.copy()
+        return self.x.copy()
+
+
+# -- both, as the controller uses them ------------------------------------------------------
+class OnlineEstimator:
+    """What RecedingHorizonController calls: ``observe(z)`` -> the state to plan from;
+    ``applied(u)`` with the control the plant gets during the coming period (the commanded one,
+    or with a known actuation delay the one commanded that many periods earlier);
+    ``params_update()`` -> new PhysicalParams or None."""
+
+    def __init__(self, model: Model, params: PhysicalParams, dt: float,
+                 options: EstimationOptions = EstimationOptions()):
+        if not isinstance(options, EstimationOptions):
+            raise TypeError(f"options must be an EstimationOptions, got {type(options).__name__}")
+        self.options = options
+        self.actuation = Robot(model.name).actuation
+        self.identifier = ParameterEstimator(params, dt, options) if options.identify else None
+        self.filter = StateFilter(model, params, dt, options) if options.filter else None
+        self._z_prev: np.ndarray | None = None
+        self._u_prev: np.ndarray | None = None
+        self._since_update = 0
+        self.updates: list[tuple[int, np.ndarray]] = []  # (intervals seen, theta) at each model update
+
+    def observe(self, z: np.ndarray) -> np.ndarray:
+        z = np.asarray(z, dtype=float)
+        if self.identifier is not None and self._z_prev is not None and self._u_prev is not None:
+            self.identifier.add(self._z_prev, self.actuation @ self._u_prev, z)
+        self._z_prev = z.copy()
+        x = self.filter.update(z, self._u_prev) if self.filter is not None else z.copy()
+        self._since_update += 1
+        return x
+
+    def applied(self, u: np.ndarray) -> None:
+        self._u_prev = np.asarray(u, dtype=float).copy()
+
+    def params_update(self) -> PhysicalParams | None:
+        """New model parameters every ``update_every`` observations once ``min_intervals``
+        intervals were seen; None otherwise (or when the estimate is not realisable).
+        (Waiting until the estimate's relative std fell below 5 % was measured worse: the
+        pendubot campaign of the README went from 46 to 38 successes in 50.)"""
+        idf, o = self.identifier, self.options
+        if idf is None or idf.intervals < o.min_intervals or self._since_update < o.update_every:
+            return None
+        self._since_update = 0
+        theta = idf.theta()
+        p = idf.params(theta)
+        if p is not None:
+            self.updates.append((idf.intervals, theta))
+            if self.filter is not None:
+                self.filter.params = p
+                # the filter trusts the model as much as the identification does
+                self.filter.model_rel_std = min(idf.relative_std(theta), o.prior_rel_std)
+        return p

@@ -1,0 +1,146 @@
+"""Benchmark: per-iteration times of both solver backends, the MPC step time over the 5 s box-QP
+swing-up, the real-time factor, `make codegen` time from scratch, peak memory.
+
+    python -m ddp_runtime bench --out DIR      (or `make bench`)
+
+Times are medians / percentiles over many iterations measured in one run (the machines are
+shared and noisy: compare ratios within one run).
+"""
+from __future__ import annotations
+
+import os
+import platform
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+
+from .argtypes import positive_int
+from .ddp import DDPSolver
+from .experiments import load_config, make_config, run_swingup
+from .io import ensure_dir, write_json
+from .model import load_model
+from .problem import Problem
+from .types import Backend, Bounds, InputMode, SolverOptions
+
+
+def _pct(a) -> dict:
+    a = np.asarray(a, dtype=float) * 1e3
+    return {"p50": float(np.percentile(a, 50)), "p95": float(np.percentile(a, 95)), "n": int(a.size)}
+
+
+def iteration_times(robot: str, backend: Backend, iterations: int = 60, repeats: int = 1) -> dict:
+    """Backward / forward (line search) / whole-iteration times (ms) of box-QP DDP on the RK4
+    swing-up problem from zero controls, N = 300."""
+    config = make_config(robot, InputMode.BOXQP, load_config())
+    model = load_model(robot, "rk4")
+    prob = Problem(model, model.task.x0, config.horizon, config.weights, config.bounds)
+    solver = DDPSolver(prob, SolverOptions(input_mode=InputMode.BOXQP, backend=backend, max_iterations=iterations,
+                                           cost_rtol=1e-12, feedforward_tol=1e-12))
+    bwd, fwd, tot = [], [], []
+    for _ in range(repeats):
+        res = solver.solve()
+        for r in res.history:
+            bwd.append(r.backward_s)
+            fwd.append(r.forward_s)
+            tot.append(r.backward_s + r.forward_s)
+    return {"backward_ms": _pct(bwd), "forward_ms": _pct(fwd), "iteration_ms": _pct(tot)}
+
+
+def mpc_times(robot: str, backend: Backend) -> dict:
+    config = make_config(robot, InputMode.BOXQP, backend=backend)
+    res = run_swingup(config)
+    s = res.summary
+    return {"mpc_step_ms": s["step_ms"], "realtime_factor": s["realtime_factor"], "success": s["success"],
+            "t_upright": s["t_upright"], "wall_s": s["wall_s"], "first_solve_s": s["first_solve_s"],
+            "iterations_per_step": s["iterations_per_step"]}
+
+
+def codegen_time() -> float:
+    """Wall time of `python -m codegen --force` into an empty directory."""
+    with tempfile.TemporaryDirectory() as d:
+        t0 = time.perf_counter()
+        proc = subprocess.run([sys.executable, "-m", "codegen", "--out", d, "--force"], capture_output=True,
+                              text=True, check=False)
+        dt = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise RuntimeError(f"codegen failed ({proc.returncode}):\n{proc.stderr}")
+    return dt
+
+
+def machine() -> dict:
+    def v(p):
+        try:
+            return metadata.version(p)
+        except metadata.PackageNotFoundError:
+            return None
+    cpu = ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"python": platform.python_version(), "platform": platform.platform(), "cpu": cpu,
+            "cpus": os.cpu_count(), "numpy": v("numpy"), "casadi": v("casadi"), "proxsuite": v("proxsuite"),
+            "cffi": v("cffi")}
+
+
+def run_bench(out_dir, robots=("pendubot", "acrobot"), backends=(Backend.PYTHON, Backend.COMPILED),
+              mpc_backends=(Backend.COMPILED,), iterations: int = 60, with_codegen: bool = True) -> dict:
+    out = ensure_dir(out_dir)
+    result = {"machine": machine(), "N": 300, "dt": 0.01, "solver": {}, "mpc": {}}
+    for robot in robots:
+        for b in backends:
+            result["solver"][f"{robot}/{b.value}"] = iteration_times(robot, b, iterations)
+        for b in mpc_backends:
+            result["mpc"][f"{robot}/{b.value}"] = mpc_times(robot, b)
+    if with_codegen:
+        result["codegen_from_scratch_s"] = codegen_time()
+    result["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    result["peak_rss_children_mb"] = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    write_json(out / "bench.json", result)
+    print(format_table(result))
+    return result
+
+
+def format_table(r: dict) -> str:
+    m = r["machine"]
+    lines = [f"machine: {m['cpu']} ({m['cpus']} cpus), Python {m['python']}, numpy {m['numpy']}, "
+             f"casadi {m['casadi']}, proxsuite {m['proxsuite']}, cffi {m['cffi']}",
+             f"N = {r['N']}, T = {r['dt']} s, box-QP, RK4 model", "",
+             "| robot / backend | backward p50 [ms] | forward p50 [ms] | iteration p50 / p95 [ms] |",
+             "|---|---|---|---|"]
+    for key, v in r["solver"].items():
+        lines.append(f"| {key} | {v['backward_ms']['p50']:.3f} | {v['forward_ms']['p50']:.3f} | "
+                     f"{v['iteration_ms']['p50']:.3f} / {v['iteration_ms']['p95']:.3f} |")
+    lines += ["", "| MPC 5 s swing-up | step mean / p50 / p95 / p99 / max [ms] | real-time factor | success |",
+              "|---|---|---|---|"]
+    for key, v in r["mpc"].items():
+        s = v["mpc_step_ms"]
+        lines.append(f"| {key} | {s['mean']:.2f} / {s['p50']:.2f} / {s['p95']:.2f} / {s['p99']:.2f} / "
+                     f"{s['max']:.2f} | {v['realtime_factor']:.2f} | {v['success']} |")
+    if "codegen_from_scratch_s" in r:
+        lines.append(f"\ncodegen from scratch: {r['codegen_from_scratch_s']:.1f} s")
+    lines.append(f"peak RSS: {r['peak_rss_mb']:.0f} MB (children {r['peak_rss_children_mb']:.0f} MB)")
+    return "\n".join(lines)
+
+
+def add_bench_parser(sub) -> None:
+    bp = sub.add_parser("bench", help="benchmark both solver backends and the MPC loop; writes bench.json")
+    bp.add_argument("--out", type=Path, required=True, help="output directory for bench.json")
+    bp.add_argument("--iterations", type=positive_int, default=60, help="DDP iterations timed per robot and backend (60)")
+    bp.add_argument("--no-codegen", action="store_true", help="skip timing `make codegen` from scratch")
+
+
+def cmd_bench(args) -> int:
+    if args.iterations < 1:
+        raise ValueError(f"--iterations must be >= 1, got {args.iterations}")
+    run_bench(args.out, iterations=args.iterations, with_codegen=not args.no_codegen)
+    return 0

@@ -1,0 +1,102 @@
+"""Command line: python -m ddp_runtime {swingup, reproduce, robustness, bench} ... (see --help of each)."""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .argtypes import floats as _floats
+from .argtypes import positive_float as _positive_float
+from .functions import GeneratedLibraryError
+from .io import OutputDirError
+from .runflags import METHODS, ROBOTS, add_run_flags, overrides, resolve_model
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python -m ddp_runtime",
+                                 description="Input-constrained receding-horizon DDP swing-up of a pendubot / acrobot.")
+    sub = ap.add_subparsers(dest="command", required=True)
+    sw = sub.add_parser("swingup", help="one closed-loop swing-up; writes summary, trajectory and figures",
+                        epilog="Negative numbers as option values are written --flag=-1 (argparse convention).")
+    sw.add_argument("--robot", choices=ROBOTS, default=None,
+                    help="the arm's actuation: pendubot (u on joint 1) or acrobot (joint 2); the same as --model "
+                         "pendubot / acrobot (default pendubot)")
+    sw.add_argument("--model", metavar="NAME_OR_FILE", default=None,
+                    help="the system: a generated model's name (pendubot, acrobot, cartpole, cart_double_pendulum, "
+                         "or your own) or the Python file defining it (built with python -m codegen --model FILE)")
+    sw.add_argument("--method", choices=METHODS, default="boxqp",
+                    help="input-constraint handling: none, clamp (3.1), squash (3.2), boxqp (3.3-3.4)")
+    sw.add_argument("--out", type=Path, required=True, help="output directory")
+    sw.add_argument("--umax", type=_positive_float,
+                    help="limit |u| <= umax in the control's unit (N m / N; default: the model's task)")
+    sw.add_argument("--P", type=_floats, help="diagonal of the stage weight P (nx numbers)")
+    sw.add_argument("--R", type=_floats, help="input weight R (nu numbers)")
+    sw.add_argument("--PN", type=_floats, help="diagonal of the terminal weight P_N (nx numbers)")
+    add_run_flags(sw, system_flag=False)
+    rp = sub.add_parser("reproduce", help="the eight experiments of section 4.4 in both settings")
+    rp.epilog = "Negative numbers as option values are written --flag=-1 (argparse convention)."
+    rp.add_argument("--out", type=Path, required=True, help="output directory")
+    rp.add_argument("--robots", nargs="+", choices=ROBOTS, default=list(ROBOTS), help="robots to run")
+    rp.add_argument("--settings", nargs="+", choices=("realistic", "paper"), default=["realistic", "paper"])
+    add_run_flags(rp)
+    from .robustness import add_robustness_parser
+    add_robustness_parser(sub)
+    from .bench import add_bench_parser
+    add_bench_parser(sub)
+    return ap
+
+
+def cmd_swingup(args) -> int:
+    from .experiments import load_config, make_config, run_swingup, save_run
+    name = resolve_model(args.model, args.robot)
+    cfg = load_config(args.config)
+    table = cfg.setdefault(name, {})
+    for key, flag in (("P", args.P), ("R", args.R), ("P_N", args.PN)):
+        if flag is not None:
+            table[key] = flag
+    if args.umax is not None:
+        table["u_max"] = args.umax
+    config = make_config(name, args.method, cfg, **overrides(args))
+    from .io import ensure_dir
+    ensure_dir(args.out)  # fail before the run, not after
+    result = run_swingup(config, progress=not args.no_progress)
+    save_run(result, args.out, figures=not args.no_figures and result.error is None)
+    if result.error is not None:
+        print(f"python -m ddp_runtime swingup: error: {result.error}; trajectory so far saved in {args.out}",
+              file=sys.stderr)
+        return 1
+    s = result.summary
+    from .reproduce import _fmt
+    t_up = "-" if s["t_upright"] is None else f"{s['t_upright']:.2f} s"
+    print(f"{s['model']} {s['method']} ({s['setting']}, {s['backend']}): success={s['success']} t_upright={t_up} "
+          f"max|u|={s['max_abs_u']:.3f} violations={s['bound_violations']} step p50={_fmt(s['step_ms']['p50'])} ms "
+          f"p99={_fmt(s['step_ms']['p99'])} ms wall={s['wall_s']:.1f} s -> {args.out}")
+    return 0
+
+
+def cmd_reproduce(args) -> int:
+    from .reproduce import reproduce
+    reproduce(args.out, robots=args.robots, settings=args.settings, config_path=args.config,
+              overrides=overrides(args), figures=not args.no_figures, progress=not args.no_progress)
+    return 0
+
+
+def main(argv=None) -> int:
+    from .experiments import ConfigError
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "swingup":
+            return cmd_swingup(args)
+        if args.command == "reproduce":
+            return cmd_reproduce(args)
+        if args.command == "robustness":
+            from .robustness import cmd_robustness
+            return cmd_robustness(args)
+        if args.command == "bench":
+            from .bench import cmd_bench
+            return cmd_bench(args)
+    except (ConfigError, ValueError, OutputDirError, GeneratedLibraryError) as exc:
+        print(f"{parser.prog} {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    parser.error(f"unknown command {args.command}")
+    return 2

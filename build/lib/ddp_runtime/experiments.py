@@ -1,0 +1,568 @@
+"""Swing-up experiments (section 4.4 for the arm; any generated model): configuration, the
+controller factory, one closed-loop run, success judgement, and the files each run writes.
+
+Settings:
+  realistic (default)  controller model RK4 at dt, plant = true physics (RK4 substeps)
+  paper                controller model forward Euler at dt (eq. 2.1), plant = that Euler model
+  ``controller_integrator`` may override the discretization (e.g. Euler against the true physics).
+Success (the model's task): over the last success_window s every |x - x*| (angles wrapped) below
+success_tol; for the arm, both wrapped joint errors to upright < 0.1 rad and both joint speeds
+< 0.5 rad/s over the last 0.5 s.
+Defaults come from the model's task (manifest) < ddp_runtime/defaults.toml < --config < flags.
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import asdict, dataclass, fields
+from enum import Enum
+from pathlib import Path
+
+import numpy as np
+
+from .arm.estimation import BASE_NAMES, EstimationOptions, OnlineEstimator, base_parameters
+from .arm.params import PhysicalParams, Robot
+from .io import ensure_dir, write_csv, write_json, write_npz
+from .model import Model, check_dt, load_model
+from .mpc import ClosedLoopRun, MPCOptions, NonFiniteStateError, RecedingHorizonController, run_closed_loop
+from .plant import PlantConfig, PlantKind, SimulatedPlant
+from .problem import Problem
+from .types import Backend, Bounds, CostWeights, InputMode, Integrator, SolverOptions
+
+#: the arm's models with a swing-up task (its own estimation, faults and drawings apply)
+ARM_MODELS = ("pendubot", "acrobot")
+
+DEFAULTS_FILE = Path(__file__).resolve().parent / "defaults.toml"
+METHOD_LABELS = {InputMode.NONE: "no constraints", InputMode.CLAMP: "naive clamping",
+                 InputMode.SQUASH: "squashing", InputMode.BOXQP: "box-QP"}
+
+
+class ConfigError(ValueError):
+    """A configuration file or value is malformed."""
+
+
+class Setting(str, Enum):
+    REALISTIC = "realistic"
+    PAPER = "paper"
+
+
+class PlantSim(str, Enum):
+    """The simulated robot: the generated model stepped by RK4 (BUILTIN) or MuJoCo (the arm only)."""
+
+    BUILTIN = "builtin"
+    MUJOCO = "mujoco"
+
+
+@dataclass(frozen=True)
+class SwingupConfig:
+    """One closed-loop run: the model (a generated model's name), the input mode, weights, the
+    symmetric limit u_max (N m or N; a number or one per control) and the rest of the run.
+    controller_params / plant_params: the model's parameter type (the arm's PhysicalParams,
+    otherwise Params); None: the model's defaults."""
+
+    model: str
+    method: InputMode
+    weights: CostWeights
+    u_max: object
+    setting: Setting = Setting.REALISTIC
+    controller_integrator: Integrator | None = None  # None: from the setting
+    horizon: int = 300
+    dt: float = 0.01
+    duration: float = 5.0
+    first_iterations: int = 200
+    step_iterations: int = 5
+    second_order: bool = True
+    terminal_slide: bool = False
+    substeps: int = 10
+    controller_params: object = None
+    plant_params: object = None
+    backend: Backend = Backend.COMPILED
+    estimation: EstimationOptions | None = None  # None: plan from the raw measurement, nominal model
+    time_budget_s: float | None = None  # per-solve (per-step) time budget, s; None: iteration caps only
+    delay_compensation_steps: int = 0  # actuation delay the controller knows of and compensates (periods)
+    hold_P: tuple | None = None  # hold-mode stage weight diagonal (mpc.MPCOptions); None: no hold mode
+    hold_enter: tuple | None = None  # (nx,) per-state tolerances (mpc.MPCOptions)
+    hold_exit: tuple | None = None
+    x0: tuple | None = None  # start state (nx,); None: the task's
+    plant_sim: PlantSim = PlantSim.BUILTIN  # MUJOCO: the arm in MuJoCo (from plant_params, or mjcf)
+    mjcf: str | None = None  # the user's MJCF file for the MuJoCo plant (joint / actuator names below)
+    mjcf_joints: tuple = ("shoulder", "elbow")
+    mjcf_actuators: tuple = ("shoulder_motor", "elbow_motor")
+
+    def __post_init__(self):
+        try:
+            object.__setattr__(self, "backend", Backend(self.backend))
+        except ValueError:
+            raise ConfigError(f"unknown backend {self.backend!r}; choose from compiled, python") from None
+        try:
+            object.__setattr__(self, "plant_sim", PlantSim(self.plant_sim))
+        except ValueError:
+            raise ConfigError(f"unknown plant {self.plant_sim!r}; choose from builtin, mujoco") from None
+        if not isinstance(self.model, str):
+            object.__setattr__(self, "model", getattr(self.model, "value", self.model))
+        if not isinstance(self.model, str) or not self.model:
+            raise ConfigError(f"model must be a generated model's name, got {self.model!r}")
+        try:
+            object.__setattr__(self, "method", InputMode(self.method))
+        except ValueError:
+            raise ConfigError(f"unknown method {self.method!r}; choose from {[m.value for m in InputMode]}") from None
+        try:
+            object.__setattr__(self, "setting", Setting(self.setting))
+        except ValueError:
+            raise ConfigError(f"unknown setting {self.setting!r}; choose from realistic, paper") from None
+        if self.controller_integrator is not None:
+            try:
+                object.__setattr__(self, "controller_integrator", Integrator(self.controller_integrator))
+            except ValueError:
+                raise ConfigError(f"unknown integrator {self.controller_integrator!r}; choose from euler, rk4") from None
+        try:
+            um = np.atleast_1d(np.asarray(self.u_max, dtype=float)) if not isinstance(self.u_max, bool) else np.array([])
+        except (TypeError, ValueError):
+            um = np.array([])
+        if um.ndim != 1 or um.size != self.weights.nu or not (np.isfinite(um).all() and (um > 0).all()):
+            raise ConfigError(f"u_max must be a positive number (N m / N) or one per control "
+                              f"({self.weights.nu}), got {self.u_max!r}")
+        object.__setattr__(self, "u_max", float(um[0]) if um.size == 1 else tuple(float(v) for v in um))
+        if not isinstance(self.horizon, int) or isinstance(self.horizon, bool) or self.horizon < 1:
+            raise ConfigError(f"horizon must be a positive integer number of knots, got {self.horizon!r}")
+        try:
+            check_dt(self.dt)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+        if not (isinstance(self.duration, (int, float)) and self.duration > 0 and math.isfinite(self.duration)):
+            raise ConfigError(f"duration must be a positive number of seconds, got {self.duration!r}")
+        for name in ("first_iterations", "step_iterations", "substeps"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ConfigError(f"{name} must be an integer >= 1, got {v!r}")
+        if self.time_budget_s is not None and not (isinstance(self.time_budget_s, (int, float))
+                                                   and not isinstance(self.time_budget_s, bool)
+                                                   and math.isfinite(self.time_budget_s) and self.time_budget_s > 0):
+            raise ConfigError(f"time_budget_s must be a positive number of seconds or None, got {self.time_budget_s!r}")
+        if (self.plant_sim is PlantSim.MUJOCO or self.mjcf is not None) and self.model not in ARM_MODELS:
+            raise ConfigError(f"the MuJoCo plant is the arm's (pendubot, acrobot), not {self.model!r}")
+        if self.mjcf is not None and self.plant_sim is not PlantSim.MUJOCO:
+            raise ConfigError("an MJCF file needs the MuJoCo plant (--plant mujoco)")
+        if self.hold_P is not None and len(self.hold_P) != self.weights.nx:
+            raise ConfigError(f"hold_P must have {self.weights.nx} entries (one per state), got {self.hold_P!r}")
+        try:
+            MPCOptions(hold_P=self.hold_P, hold_enter=self.hold_enter, hold_exit=self.hold_exit,
+                       terminal_slide=self.terminal_slide, delay_steps=self.delay_compensation_steps)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(str(exc)) from None
+        if self.estimation is not None and not isinstance(self.estimation, EstimationOptions):
+            raise ConfigError(f"estimation must be an EstimationOptions or None, got {type(self.estimation).__name__}")
+
+    @property
+    def robot(self) -> str:
+        """The model's name (kept for the arm's --robot)."""
+        return self.model
+
+    @property
+    def is_arm(self) -> bool:
+        return self.model in ARM_MODELS
+
+    @property
+    def integrator(self) -> Integrator:
+        if self.controller_integrator is not None:
+            return self.controller_integrator
+        return Integrator.RK4 if self.setting is Setting.REALISTIC else Integrator.EULER
+
+    @property
+    def plant_kind(self) -> PlantKind:
+        return PlantKind.TRUE if self.setting is Setting.REALISTIC else PlantKind.EULER
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.duration / self.dt))
+
+    @property
+    def bounds(self) -> Bounds:
+        return Bounds.symmetric(self.u_max, self.weights.nu)
+
+
+# -- configuration files ---------------------------------------------------------------------
+_MODEL_KEYS = {"u_max", "P", "R", "P_N", "hold_P", "hold_enter", "hold_exit", "x0"}
+_RUN_KEYS = {"horizon", "dt", "duration", "first_iterations", "step_iterations", "second_order", "terminal_slide"}
+_PLANT_KEYS = {"substeps"}
+_ESTIMATION_KEYS = {"enabled"} | {f.name for f in fields(EstimationOptions)}
+
+
+def load_config(path: Path | None = None, models=None) -> dict:
+    """ddp_runtime/defaults.toml merged with ``path`` (TOML), table by table. Tables: [run],
+    [plant], [estimation] and one per model name (``models``: the names allowed; default the
+    generated models). Raises ConfigError naming the file and the table or key."""
+    cfg = tomllib.loads(DEFAULTS_FILE.read_text())
+    if path is not None:
+        try:
+            user = tomllib.loads(Path(path).read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"config file {path} not found") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"malformed TOML in {path}: {exc}") from None
+        if models is None:
+            from .functions import GeneratedLibraryError, available_models
+            try:
+                models = set(available_models())
+            except GeneratedLibraryError:
+                models = set(ARM_MODELS)
+        allowed = {"run": _RUN_KEYS, "plant": _PLANT_KEYS, "estimation": _ESTIMATION_KEYS}
+        allowed.update({m: _MODEL_KEYS for m in models})
+        for table, values in user.items():
+            if table not in allowed:
+                raise ConfigError(f"{path}: unknown table [{table}]; expected run, plant, estimation or a model "
+                                  f"name ({', '.join(sorted(models))})")
+            if not isinstance(values, dict):
+                raise ConfigError(f"{path}: {table} must be a table ([{table}]), got the value {values!r}")
+            unknown = set(values) - allowed[table]
+            if unknown:
+                raise ConfigError(f"{path}: unknown key(s) {sorted(unknown)} in [{table}]")
+            cfg.setdefault(table, {}).update(values)
+    return cfg
+
+
+def weights_from(table: dict, model: str, nx: int | None = None) -> CostWeights:
+    if nx is not None:
+        for key in ("P", "P_N"):
+            n = len(np.atleast_1d(table[key]))
+            if n != nx:
+                raise ConfigError(f"[{model}] weights: {key} must have shape ({nx}, {nx}) (nx numbers), got {n}")
+    try:
+        return CostWeights.diagonal(table["P"], table["R"], table["P_N"])
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(f"[{model}] weights: {exc}") from None
+
+
+def model_table(model: Model, cfg: dict) -> dict:
+    """The model's task (manifest) with the config's [<model>] table over it."""
+    t = model.task
+    table = {"u_max": t.u_max.tolist(), "P": t.P.tolist(), "R": t.R.tolist(), "P_N": t.P_N.tolist(),
+             "hold_P": None if t.hold_P is None else t.hold_P.tolist(),
+             "hold_enter": None if t.hold_enter is None else t.hold_enter.tolist(),
+             "hold_exit": None if t.hold_exit is None else t.hold_exit.tolist(), "x0": t.x0.tolist()}
+    table.update(cfg.get(model.name, {}))
+    return table
+
+
+def make_config(robot, method, cfg: dict | None = None, *, generated_dir=None, **overrides) -> SwingupConfig:
+    """A SwingupConfig for the model ``robot`` (a model name: 'pendubot', 'acrobot', 'cartpole',
+    ...) from the model's task, a loaded config dict (defaults if None) and keyword overrides
+    (SwingupConfig fields; None values are ignored). Two switches are not fields:
+    ``estimation_enabled`` (default: [estimation] enabled; the arm's models only) and ``hold``
+    (default True: the model's hold_P, if any). The paper setting reproduces the paper's
+    controller: no estimation and no hold mode unless ``estimation`` / ``hold_P`` are given."""
+    cfg = cfg or load_config()
+    overrides = dict(overrides)
+    estimation_enabled = overrides.pop("estimation_enabled", None)
+    hold = overrides.pop("hold", None)
+    robot_file = overrides.pop("robot_file", None)
+    plant_robot_file = overrides.pop("plant_robot_file", None)
+    name = getattr(robot, "value", robot)
+    from .model import ALIASES
+    name = ALIASES.get(name, name)
+    if name in (Robot.FULL.value, Robot.LINEAR.value):
+        raise ConfigError("swing-up experiments of the arm are defined for the pendubot and the acrobot")
+    from .functions import GeneratedLibraryError
+    try:
+        model = load_model(name, Integrator.RK4, generated_dir=generated_dir)
+    except GeneratedLibraryError as exc:
+        raise ConfigError(str(exc)) from None
+    arm_desc = plant_desc = None
+    if (robot_file or plant_robot_file) and name not in ARM_MODELS:
+        raise ConfigError(f"robot files describe the arm (pendubot, acrobot), not {name!r}")
+    if robot_file is not None:
+        arm_desc = robot_description(robot_file)
+    if plant_robot_file is not None:
+        plant_desc = robot_description(plant_robot_file)
+    rt = model_table(model, cfg)
+    if arm_desc is not None:  # defaults < robot file < --config < flags
+        try:
+            limit = arm_desc.torque_limit(name)
+        except ValueError as exc:
+            raise ConfigError(f"{arm_desc.source or arm_desc.name}: {exc}") from None
+        rt["u_max"] = cfg.get(name, {}).get("u_max", limit.tolist())
+    run = cfg["run"]
+    t = model.task
+    kw = dict(model=name, method=method, weights=weights_from(rt, name, model.nx), u_max=rt["u_max"],
+              horizon=run.get("horizon", t.horizon), dt=run.get("dt", t.dt), duration=run.get("duration", t.duration),
+              first_iterations=run["first_iterations"], step_iterations=run["step_iterations"],
+              second_order=run["second_order"], terminal_slide=run["terminal_slide"],
+              substeps=cfg["plant"]["substeps"], x0=tuple(rt["x0"]))
+    try:
+        realistic = Setting(overrides.get("setting") or Setting.REALISTIC) is Setting.REALISTIC
+    except ValueError:
+        raise ConfigError(f"unknown setting {overrides.get('setting')!r}; choose from realistic, paper") from None
+    est = dict(cfg.get("estimation", {}))
+    enabled = est.pop("enabled", False)
+    if estimation_enabled is not None:
+        enabled = estimation_enabled
+    if enabled and realistic and name in ARM_MODELS:
+        try:
+            kw["estimation"] = EstimationOptions(**est)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"[estimation]: {exc}") from None
+    if (hold is None or hold) and realistic and rt.get("hold_P"):
+        kw.update(hold_P=tuple(rt["hold_P"]), hold_enter=tuple(rt["hold_enter"]), hold_exit=tuple(rt["hold_exit"]))
+    if name in ARM_MODELS:
+        ctrl_params = arm_desc.params() if arm_desc is not None else PhysicalParams()
+        plant_params = plant_desc.params() if plant_desc is not None else ctrl_params
+        kw.update(controller_params=ctrl_params, plant_params=plant_params)
+    kw.update({k: v for k, v in overrides.items() if v is not None})
+    return SwingupConfig(**kw)
+
+
+def robot_description(name_or_file):
+    """A RobotDescription from a preset name (ddp_runtime/arm/robots) or a TOML file; ConfigError
+    (one line naming the file and the key) otherwise."""
+    from .arm.robot_file import PRESETS, RobotFileError, load_robot_file, preset
+    try:
+        if str(name_or_file) in PRESETS:
+            return preset(str(name_or_file))
+        return load_robot_file(name_or_file)
+    except RobotFileError as exc:
+        raise ConfigError(str(exc)) from None
+
+
+# -- judging a run ---------------------------------------------------------------------------
+def wrapped_error(X: np.ndarray, target: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """(S, nx) errors X - target with the angle states wrapped into [-pi, pi)."""
+    E = np.array(X, dtype=float) - target
+    E[:, angles] = (E[:, angles] + math.pi) % (2 * math.pi) - math.pi
+    return E
+
+
+def in_goal_set(X: np.ndarray, task, angles: np.ndarray) -> np.ndarray:
+    return (np.abs(wrapped_error(X, task.target, angles)) < task.success_tol).all(axis=1)
+
+
+def judge(t: np.ndarray, X: np.ndarray, task, angles: np.ndarray) -> dict:
+    """Success, time after which the state stays in the goal set, final errors (the model's task:
+    success_tol over the last success_window s)."""
+    inside = in_goal_set(X, task, angles)
+    window = t >= t[-1] - task.success_window - 1e-9
+    success = bool(inside[window].all())
+    outside = np.flatnonzero(~inside)
+    if outside.size == 0:
+        t_up = float(t[0])
+    elif outside[-1] == len(t) - 1:
+        t_up = None
+    else:
+        t_up = float(t[outside[-1] + 1])
+    e = np.abs(wrapped_error(X[-1:], task.target, angles)[0])
+    out = {"success": success, "t_upright": t_up, "final_error": e.tolist()}
+    if e.size % 2 == 0:  # a mechanical state [q, qd]: configuration and velocity errors
+        out.update(final_q_error=e[: e.size // 2].tolist(), final_qd_error=e[e.size // 2:].tolist())
+    return out
+
+
+def percentiles_ms(times_s) -> dict:
+    a = np.asarray(times_s) * 1e3
+    if a.size == 0:
+        return {k: None for k in ("mean", "p50", "p95", "p99", "max")}
+    return {"mean": float(a.mean()), "p50": float(np.percentile(a, 50)), "p95": float(np.percentile(a, 95)),
+            "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+
+
+@dataclass(frozen=True)
+class SwingupResult:
+    config: SwingupConfig
+    run: ClosedLoopRun
+    summary: dict
+    U_full: np.ndarray  # (S+1, nq) generalised forces (the arm: joint torques) per row, last row NaN
+    error: str | None = None  # set when the run stopped early (non-finite measured state)
+    model: Model | None = None  # the controller's model (names, task, kinematics for drawing)
+
+
+@dataclass(frozen=True)
+class Controller:
+    """What build_controller makes: the receding-horizon controller with its model, problem and
+    estimator (None without online estimation)."""
+
+    mpc: RecedingHorizonController
+    model: Model
+    problem: Problem
+    estimator: object | None
+
+
+def build_controller(config: SwingupConfig, generated_dir=None) -> Controller:
+    """The whole controller of a configuration: model, problem, solver and MPC options, estimator."""
+    model = load_model(config.model, config.integrator, config.controller_params, config.dt, generated_dir)
+    # mode "none" ignores the limit entirely (the paper's unconstrained case): unbounded problem;
+    # its summary still counts the steps beyond the robot's limit as bound_violations
+    bounds = Bounds.unbounded(model.nu) if config.method is InputMode.NONE else config.bounds
+    x0 = model.task.x0 if config.x0 is None else config.x0
+    problem = Problem(model, x0, config.horizon, config.weights, bounds)
+    sopt = SolverOptions(input_mode=config.method, second_order=config.second_order, backend=config.backend,
+                         time_budget_s=config.time_budget_s)
+    mopt = MPCOptions(first_iterations=config.first_iterations, step_iterations=config.step_iterations,
+                      terminal_slide=config.terminal_slide, hold_P=config.hold_P, hold_enter=config.hold_enter,
+                      hold_exit=config.hold_exit, delay_steps=config.delay_compensation_steps)
+    estimator = None
+    if config.estimation is not None and config.estimation.active:
+        estimator = OnlineEstimator(model, config.controller_params, config.dt, config.estimation)
+    mpc = RecedingHorizonController(problem, sopt, mopt, estimator=estimator, generated_dir=generated_dir)
+    return Controller(mpc, model, problem, estimator)
+
+
+def build_plant(config: SwingupConfig, plant_params=None, generated_dir=None):
+    """The simulated robot of a configuration: for the arm its fully actuated model (torque
+    disturbances reach the passive joint), otherwise the model itself."""
+    params = config.plant_params if plant_params is None else plant_params
+    if config.plant_sim is PlantSim.MUJOCO:
+        from .arm.mujoco_plant import MujocoArmPlant, MujocoPlant
+        from .arm.robot_file import RobotDescription
+        if config.mjcf is not None:
+            mj = MujocoPlant.from_file(config.mjcf, joints=config.mjcf_joints, actuators=config.mjcf_actuators)
+        else:
+            # the plant applies what it is given (the controller keeps the limits): no motor limit here
+            mj = MujocoPlant(RobotDescription.from_params(params, (1e3, 1e3), name="plant"))
+        return MujocoArmPlant(mj, Robot(config.model).actuation)
+    pc = PlantConfig(kind=config.plant_kind, substeps=config.substeps, params=params)
+    if config.is_arm:
+        return SimulatedPlant(Robot.FULL.value, pc, Robot(config.model).actuation, generated_dir)
+    return SimulatedPlant(config.model, pc, None, generated_dir)
+
+
+def run_swingup(config: SwingupConfig, progress: bool = False, generated_dir=None, faults=None) -> SwingupResult:
+    """One closed-loop swing-up. ``faults`` (the arm's ddp_runtime.arm.faults realization:
+    plant_params, measure, disturbance, delay_steps, describe()) injects mismatch, noise,
+    disturbances, delay. A non-finite measured state ends the run early: the result then carries
+    ``error`` and the trajectory so far (the summary says success = False)."""
+    ctrl = build_controller(config, generated_dir)
+    model, controller = ctrl.model, ctrl.mpc
+    plant = build_plant(config, None if faults is None else faults.plant_params, generated_dir)
+    hooks = {} if faults is None else dict(measure=faults.measure, disturbance=faults.disturbance,
+                                           delay_steps=faults.delay_steps)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=config.steps, desc=f"{config.model} {config.method.value} {config.setting.value}",
+                   unit="step", leave=False)
+    error = None
+    try:
+        run = run_closed_loop(controller, plant, ctrl.problem.x0, config.steps, config.dt,
+                              (lambda s: bar.update(1)) if bar is not None else None, **hooks)
+    except NonFiniteStateError as exc:
+        run, error = exc.run, str(exc)
+    finally:
+        if bar is not None:
+            bar.close()
+    S = generalized_actuation(model)
+    U_full = np.full((len(run.t), S.shape[0]), np.nan)
+    U_full[:-1] = run.U @ S.T
+    summary = summarize(config, run, model)
+    if error is not None:
+        summary["success"] = False
+        summary["error"] = error
+    if faults is not None:
+        summary["faults"] = faults.describe()
+    summary["hold_steps"] = int(sum(r.holding for r in run.steps))
+    summary["estimation"] = _estimation_summary(config, ctrl.estimator)
+    return SwingupResult(config, run, summary, U_full, error, model)
+
+
+def generalized_actuation(model: Model) -> np.ndarray:
+    """(nq, nu) actuation matrix of the model's specification (identity if it states none)."""
+    A = model.info.get("actuation")
+    return np.eye(model.nu) if A is None else np.array(A, dtype=float)
+
+
+def _estimation_summary(config: SwingupConfig, estimator: OnlineEstimator | None) -> dict:
+    """What the online estimation did in one run (for summary.json)."""
+    if estimator is None:
+        return {"enabled": False}
+    out = {"enabled": True, "options": asdict(config.estimation), "base_parameter_names": list(BASE_NAMES),
+           "theta_nominal": base_parameters(config.controller_params).tolist(), "model_updates": 0}
+    idf = estimator.identifier
+    if idf is not None:
+        out.update(theta_final=idf.theta().tolist(), theta_relative_std=idf.relative_std(),
+                   model_updates=len(estimator.updates), unrealisable_estimates=idf.rejected)
+    if estimator.filter is not None:
+        out["filter_inflations"] = estimator.filter.inflations
+    return out
+
+
+def summarize(config: SwingupConfig, run: ClosedLoopRun, model: Model) -> dict:
+    b = config.bounds
+    constrained = config.method is not InputMode.NONE
+    violations = int(((run.U < b.u_min) | (run.U > b.u_max)).any(axis=1).sum()) if len(run.U) else 0
+    step_times = [r.solve_s for r in run.steps[1:]]
+    iters = np.array([r.iterations for r in run.steps[1:]]) if len(run.steps) > 1 else np.zeros(1)
+    out = {"model": config.model, "robot": config.model, "method": config.method.value,
+           "setting": config.setting.value, "controller_integrator": config.integrator.value,
+           "plant": "mujoco" if config.plant_sim is PlantSim.MUJOCO else config.plant_kind.value}
+    out.update(judge(run.t, run.X, model.task, model.angles))
+    out.update({
+        "max_abs_u": float(np.abs(run.U).max()) if len(run.U) else 0.0,
+        "bound_violations": violations,
+        "constrained": constrained,
+        "steps": len(run.steps),
+        "sim_s": float(run.t[-1]),
+        "wall_s": float(run.wall_s),
+        "realtime_factor": float(run.t[-1] / run.wall_s) if run.wall_s > 0 else None,
+        "first_solve_s": float(run.steps[0].solve_s) if run.steps else None,
+        "first_solve_iterations": int(run.first_solve.iterations) if run.first_solve else 0,
+        "first_solve_stop": run.first_solve.stop_reason.value if run.first_solve and not run.steps[0].fallback
+        else "failed",
+        "fallbacks": int(sum(r.fallback for r in run.steps)),
+        "nonfinite_controls": int(sum(r.nonfinite for r in run.steps)),
+        "step_ms": percentiles_ms(step_times),
+        "iterations_per_step": {"mean": float(iters.mean()), "max": int(iters.max())},
+        "weights": {"P": np.diag(config.weights.P).tolist(), "R": np.diag(config.weights.R).tolist(),
+                    "P_N": np.diag(config.weights.P_N).tolist()},
+        "u_max": config.u_max, "horizon": config.horizon, "dt": config.dt, "duration": config.duration,
+        "first_iterations": config.first_iterations, "step_iterations": config.step_iterations,
+        "second_order": config.second_order, "backend": config.backend.value,
+    })
+    return out
+
+
+def run_curves(result: SwingupResult, plotting):
+    """The arm's plotting.RunCurves of a result, bounds drawn on the actuated joint (none for mode none)."""
+    cfg = result.config
+    lo, hi = np.full(2, -np.inf), np.full(2, np.inf)
+    if cfg.method is not InputMode.NONE:
+        act = np.flatnonzero(Robot(cfg.model).actuation.any(axis=1))
+        lo[act], hi[act] = cfg.bounds.u_min, cfg.bounds.u_max
+    return plotting.RunCurves(METHOD_LABELS[cfg.method], result.run.t, result.run.X, result.U_full, lo, hi,
+                              result.summary["success"])
+
+
+def trajectory_columns(model: Model, n_forces: int) -> list[str]:
+    """CSV columns: t, the state names, then u1..u_nq (generalised forces: the arm's joint torques)."""
+    return ["t", *model.state_names, *[f"u{j + 1}" for j in range(n_forces)]]
+
+
+def save_run(result: SwingupResult, out_dir, figures: bool = True) -> Path:
+    """summary.json, trajectory.npz (t, X, U = generalised forces (S+1, nq), controls (S, nu)) and
+    trajectory.csv (t, states, u1..u_nq; one row per control step, the last row's forces NaN),
+    and (figures=True) figure.png (states and controls against time), and where the model has
+    kinematics frames.png and an animation (the arm: arm.gif, others: animation.gif)."""
+    out = ensure_dir(out_dir)
+    run, model, cfg = result.run, result.model, result.config
+    rows = np.column_stack([run.t, run.X, result.U_full])
+    write_npz(out / "trajectory.npz", t=run.t, X=run.X, U=result.U_full, controls=run.U,
+              solve_s=np.array([r.solve_s for r in run.steps]),
+              iterations=np.array([r.iterations for r in run.steps]))
+    write_csv(out / "trajectory.csv", trajectory_columns(model, result.U_full.shape[1]), rows)
+    if figures:
+        from . import plots  # plotting stays out of the solver's import graph
+        title = f"{cfg.model}, {METHOD_LABELS[cfg.method]}, {cfg.setting.value} setting"
+        info = model.info
+        b = None if cfg.method is InputMode.NONE else cfg.bounds
+        plots.plot_run(run.t, run.X, run.U, out / "figure.png", state_names=model.state_names,
+                       control_names=[c["name"] for c in info["controls"]],
+                       state_units=[st["unit"] for st in info["states"]],
+                       control_units=[c["unit"] for c in info["controls"]],
+                       u_min=None if b is None else b.u_min, u_max=None if b is None else b.u_max,
+                       title=title, success=result.summary["success"])
+        if cfg.is_arm:
+            from .arm import plotting
+            plotting.plot_frames_strip(run.t, run.X, out / "frames.png", title=title)
+            plotting.save_arm_gif(run.t, run.X, out / "arm.gif", title=title)
+        elif info.get("has_kinematics"):
+            P = np.array([model.points(x) for x in run.X])
+            plots.plot_linkage_frames(run.t, P, out / "frames.png", title=title)
+            plots.save_linkage_gif(run.t, P, out / "animation.gif", title=title)
+    write_json(out / "summary.json", result.summary)
+    return out

@@ -1,0 +1,305 @@
+"""Public API to a generated model: step, derivatives, costs, horizon-wide calls.
+
+    model = load_model("pendubot", "rk4")          # a model name (or the arm's Robot) and an Integrator
+    x1 = model.step(x, u)                            # x (nx,), u (nu,) in the units of model.info
+    d = model.knot(x, u, weights)                    # KnotDerivatives (F_x (nx,nx), F_u (nx,nu), l_*)
+    h = model.knot_hess(x, u, lam)                   # Hessians of lam'F (eqs. 2.9-2.11 terms)
+
+Sizes, state / control / parameter names and the default task come from the manifest
+(``model.info``, ``model.task``); no CasADi is needed at run time.
+
+Every public method validates its arguments (shape, finiteness) and raises ValueError naming
+the problem. The solver uses ``model.fn(name)`` (raw CompiledFunctions) in its hot loops.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .functions import CompiledFunction, Library, StaleLibraryError, load_library
+from .types import Bounds, CostWeights, Integrator, Params, as_array, check_psd
+
+
+def _knot(out) -> "KnotDerivatives":
+    xn, Fx, Fu, l, lx, lu, lxx, luu, lux = out
+    return KnotDerivatives(xn.ravel(), Fx, Fu, float(l[0, 0]), lx.ravel(), lu.ravel(), lxx, luu, lux)
+
+
+@dataclass(frozen=True)
+class KnotDerivatives:
+    """First-order dynamics and second-order cost expansion at one knot.
+
+    x_next (nx,), F_x (nx, nx), F_u (nx, nu), l float, l_x (nx,), l_u (nu,), l_xx (nx, nx),
+    l_uu (nu, nu), l_ux (nu, nx). For the squashed variant u means v (u = S(v)).
+    """
+
+    x_next: np.ndarray
+    F_x: np.ndarray
+    F_u: np.ndarray
+    l: float
+    l_x: np.ndarray
+    l_u: np.ndarray
+    l_xx: np.ndarray
+    l_uu: np.ndarray
+    l_ux: np.ndarray
+
+
+@dataclass(frozen=True)
+class SecondOrder:
+    """Hessians of the scalar lam'F(x, u): H_xx (nx, nx), H_uu (nu, nu), H_ux (nu, nx)."""
+
+    H_xx: np.ndarray
+    H_uu: np.ndarray
+    H_ux: np.ndarray
+
+
+@dataclass(frozen=True)
+class HorizonDerivatives:
+    """KnotDerivatives for all N knots: leading axis is the knot (F_x (N, nx, nx), l (N,), ...)."""
+
+    x_next: np.ndarray
+    F_x: np.ndarray
+    F_u: np.ndarray
+    l: np.ndarray
+    l_x: np.ndarray
+    l_u: np.ndarray
+    l_xx: np.ndarray
+    l_uu: np.ndarray
+    l_ux: np.ndarray
+
+
+def blocks(A: np.ndarray, rows: int, cols: int, N: int) -> np.ndarray:
+    """(rows, cols*N) horizontally stacked blocks -> (N, rows, cols)."""
+    return np.ascontiguousarray(A.reshape(rows, N, cols).transpose(1, 0, 2))
+
+
+def stack_blocks(B: np.ndarray) -> np.ndarray:
+    """(N, rows, cols) -> (rows, cols*N), inverse of ``blocks``."""
+    N, rows, cols = B.shape
+    return B.transpose(1, 0, 2).reshape(rows, N * cols)
+
+
+@dataclass(frozen=True)
+class Task:
+    """A model's default task (codegen.spec.Task, read from the manifest): x0, target (nx,),
+    u_max (nu,), weights P, R, P_N (diagonals), success_tol (nx,), horizon, dt, duration,
+    success_window and the hold mode's hold_P / hold_enter / hold_exit (nx,) or None."""
+
+    x0: np.ndarray
+    target: np.ndarray
+    u_max: np.ndarray
+    P: np.ndarray
+    R: np.ndarray
+    P_N: np.ndarray
+    success_tol: np.ndarray
+    horizon: int
+    dt: float
+    duration: float
+    success_window: float
+    hold_P: np.ndarray | None
+    hold_enter: np.ndarray | None
+    hold_exit: np.ndarray | None
+
+    @classmethod
+    def from_manifest(cls, t: dict) -> "Task":
+        arr = lambda v: None if v is None else np.array(v, dtype=float)  # noqa: E731
+        return cls(arr(t["x0"]), arr(t["target"]), arr(t["u_max"]), arr(t["P"]), arr(t["R"]), arr(t["P_N"]),
+                   arr(t["success_tol"]), int(t["horizon"]), float(t["dt"]), float(t["duration"]),
+                   float(t["success_window"]), arr(t.get("hold_P")), arr(t.get("hold_enter")),
+                   arr(t.get("hold_exit")))
+
+    def weights(self) -> CostWeights:
+        return CostWeights.diagonal(self.P, self.R, self.P_N, self.target)
+
+    def bounds(self) -> Bounds:
+        return Bounds(-self.u_max, self.u_max.copy())
+
+
+class Model:
+    """A loaded (model, integrator) library with physical parameters and a time step.
+
+    ``info`` is the manifest's description (names, units, angles, actuation); ``task`` the
+    default task; ``param_names`` the order of the parameter vector."""
+
+    def __init__(self, library: Library, integrator: Integrator, params=None, dt: float = 0.01):
+        self.library = library
+        self.info = library.info
+        self.name = self.info["name"]
+        self.integrator = integrator
+        self.nx = library.nx
+        self.nu = library.nu
+        self.param_names = tuple(p["name"] for p in self.info["params"])
+        self.state_names = tuple(s["name"] for s in self.info["states"])
+        self.angles = np.array([bool(s["angle"]) for s in self.info["states"]])
+        self.task = Task.from_manifest(self.info["task"])
+        self.params = self.default_params() if params is None else self.check_params(params)
+        self.dt = check_dt(dt)
+        self._fns: dict[str, CompiledFunction] = {}
+
+    def default_params(self) -> Params:
+        return Params(self.param_names, [p["default"] for p in self.info["params"]])
+
+    def check_params(self, params):
+        """params (any object with ``names`` and ``vector()``, e.g. Params or the arm's
+        PhysicalParams) if its names are this model's, else TypeError / ValueError."""
+        if not (hasattr(params, "vector") and hasattr(params, "names")):
+            raise TypeError(f"params must be a Params (or the arm's PhysicalParams), got {type(params).__name__}")
+        if tuple(params.names) != self.param_names:
+            raise ValueError(f"params are named {tuple(params.names)} but model {self.name!r} takes {self.param_names}")
+        return params
+
+    # -- raw access -----------------------------------------------------------------------
+    def fn(self, name: str) -> CompiledFunction:
+        """The CompiledFunction ``name`` (cached; buffers owned by this Model, not thread-safe)."""
+        if name not in self._fns:
+            self._fns[name] = self.library.function(name)
+        return self._fns[name]
+
+    # -- validation helpers ----------------------------------------------------------------
+    def _x(self, x, name="x"):
+        return as_array(name, x, (self.nx,))
+
+    def _u(self, u, name="u"):
+        return as_array(name, u, (self.nu,))
+
+    def _p(self, params):
+        return (self.params if params is None else self.check_params(params)).vector()
+
+    def _dt(self, dt):
+        return self.dt if dt is None else check_dt(dt)
+
+    def _w(self, weights):
+        if not isinstance(weights, CostWeights):
+            raise TypeError(f"weights must be a CostWeights, got {type(weights).__name__}")
+        if weights.nu != self.nu or weights.nx != self.nx:
+            raise ValueError(f"weights are for nx = {weights.nx}, nu = {weights.nu} but model {self.name!r} has "
+                             f"nx = {self.nx}, nu = {self.nu}")
+        return weights.with_target(self.task.target)
+
+    def _squash_bounds(self, bounds):
+        if not isinstance(bounds, Bounds) or bounds.nu != self.nu:
+            raise ValueError(f"squashing needs Bounds with nu = {self.nu}")
+        if not bounds.finite:
+            raise ValueError("squashing (eq. 3.2) needs finite bounds")
+        if (bounds.u_max <= bounds.u_min).any():
+            raise ValueError("squashing needs u_min < u_max")
+        return bounds
+
+    # -- per-step evaluation ---------------------------------------------------------------
+    def step(self, x, u, params=None, dt: float | None = None) -> np.ndarray:
+        """x_next (nx,) = F(x, u) over dt seconds (Euler eq. 2.1 or RK4)."""
+        return self.fn("step")(self._x(x), self._u(u), self._p(params), self._dt(dt))[0].ravel()
+
+    def continuous(self, x, u, params=None) -> np.ndarray:
+        """xdot (nx,) = f(x, u) of section 4.3.1."""
+        return self.fn("dynamics")(self._x(x), self._u(u), self._p(params))[0].ravel()
+
+    def energy(self, x, params=None) -> float:
+        """Total mechanical energy (J) of the specification's energy function."""
+        if not self.library.has("energy"):
+            raise ValueError(f"model {self.name!r} has no energy function")
+        return float(self.fn("energy")(self._x(x), self._p(params))[0][0, 0])
+
+    def points(self, x, params=None) -> np.ndarray:
+        """(k, 2) planar points of the specification's kinematics (for drawing)."""
+        if not self.library.has("kinematics"):
+            raise ValueError(f"model {self.name!r} has no kinematics")
+        return self.fn("kinematics")(self._x(x), self._p(params))[0].T.copy()
+
+    def knot(self, x, u, weights: CostWeights, params=None, dt=None, P=None,
+             squash: Bounds | None = None) -> KnotDerivatives:
+        """Derivatives at one knot. P (nx, nx) overrides weights.P (time-varying stage weight).
+
+        With ``squash`` bounds, ``u`` is the unsquashed v and the dynamics see S(v) (eq. 3.2).
+        """
+        w = self._w(weights)
+        Pk = w.P if P is None else check_psd("P", as_array("P", P, (self.nx, self.nx)))
+        args = [self._x(x), self._u(u), self._p(params), self._dt(dt), w.x_ref, Pk, w.R]
+        if squash is not None:
+            b = self._squash_bounds(squash)
+            return _knot(self.fn("knot_sq")(*args, b.u_min, b.u_max))
+        return _knot(self.fn("knot")(*args))
+
+    def knot_hess(self, x, u, lam, params=None, dt=None, squash: Bounds | None = None) -> SecondOrder:
+        """Hessians of lam'F(x, u) (the V_x' F_xx, V_x' F_uu, V_x' F_ux terms of eqs. 2.9-2.11)."""
+        args = [self._x(x), self._u(u), self._p(params), self._dt(dt), self._x(lam, "lam")]
+        if squash is not None:
+            b = self._squash_bounds(squash)
+            return SecondOrder(*self.fn("knot_hess_sq")(*args, b.u_min, b.u_max))
+        return SecondOrder(*self.fn("knot_hess")(*args))
+
+    def terminal(self, x, weights: CostWeights) -> tuple[float, np.ndarray, np.ndarray]:
+        """(l_f, l_f_x (nx,), l_f_xx (nx, nx)) of the terminal cost."""
+        w = self._w(weights)
+        lf, lf_x, lf_xx = self.fn("terminal")(self._x(x), w.x_ref, w.P_N)
+        return float(lf[0, 0]), lf_x.ravel(), lf_xx
+
+    # -- horizon-wide ----------------------------------------------------------------------
+    def horizon(self, X, U, weights: CostWeights, params=None, dt=None, P_seq=None,
+                squash: Bounds | None = None) -> HorizonDerivatives:
+        """KnotDerivatives at knots 0..N-1 in one generated call (or a per-knot loop if N was
+        not compiled). X (N+1, nx) or (N, nx), U (N, nu), P_seq optional (N, nx, nx)."""
+        U = np.asarray(U, dtype=float)
+        if U.ndim != 2 or U.shape[1] != self.nu:
+            raise ValueError(f"U must be 2-D with shape (N, {self.nu}), got {U.shape}")
+        N = U.shape[0]
+        NX = self.nx
+        U = as_array("U", U, (N, self.nu))
+        X = np.asarray(X, dtype=float)
+        X = as_array("X", X[:N] if X.ndim == 2 and X.shape[0] == N + 1 else X, (N, NX))
+        w = self._w(weights)
+        if P_seq is None:
+            Ps = np.broadcast_to(w.P, (N, NX, NX))
+        else:
+            Ps = as_array("P_seq", P_seq, (N, NX, NX))
+            for i in range(N):
+                check_psd(f"P_seq[{i}]", Ps[i])
+        p, dtv = self._p(params), self._dt(dt)
+        if squash is not None:
+            b = self._squash_bounds(squash)
+        nu = self.nu
+        name = f"horizon_sq_{N}" if squash is not None else f"horizon_{N}"
+        if self.library.has(name):
+            extra = (b.u_min, b.u_max) if squash is not None else ()
+            out = self.fn(name)(X.T, U.T, p, dtv, w.x_ref, stack_blocks(Ps), w.R, *extra)
+            xn, Fx, Fu, l, lx, lu, lxx, luu, lux = out
+            return HorizonDerivatives(xn.T.copy(), blocks(Fx, NX, NX, N), blocks(Fu, NX, nu, N), l.ravel(),
+                                      lx.T.copy(), lu.T.copy(), blocks(lxx, NX, NX, N),
+                                      blocks(luu, nu, nu, N), blocks(lux, nu, NX, N))
+        knots = [self.knot(X[k], U[k], w, params, dt, Ps[k], squash) for k in range(N)]
+        return HorizonDerivatives(*(np.array([getattr(d, f) for d in knots]) for f in
+                                    ("x_next", "F_x", "F_u", "l", "l_x", "l_u", "l_xx", "l_uu", "l_ux")))
+
+
+def check_dt(dt) -> float:
+    try:
+        dt = float(dt)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"time step dt must be a number, got {dt!r}") from exc
+    if not np.isfinite(dt) or dt <= 0:
+        raise ValueError(f"time step dt must be positive and finite, got {dt}")
+    return dt
+
+
+#: earlier names of the arm's two test models
+ALIASES = {"full": "arm_full", "linear": "arm_linear"}
+
+
+def load_model(model, integrator: Integrator | str = Integrator.RK4, params=None, dt: float = 0.01,
+               generated_dir: Path | None = None) -> Model:
+    """Load the generated ``model`` (a name such as 'pendubot', 'acrobot', 'cartpole', a user
+    model's name, or the arm's Robot) discretised by ``integrator`` ('euler', 'rk4'). Raises
+    GeneratedLibraryError / StaleLibraryError with the advice to run `make codegen` when the
+    library is missing or stale."""
+    name = getattr(model, "value", model)
+    if not isinstance(name, str):
+        raise ValueError(f"model must be a model name, got {model!r}")
+    name = ALIASES.get(name, name)
+    try:
+        integrator = Integrator(integrator)
+    except ValueError:
+        raise ValueError(f"unknown integrator {integrator!r}; choose from {[i.value for i in Integrator]}") from None
+    lib = load_library(name, integrator.value, generated_dir)
+    return Model(lib, integrator, params, dt)

@@ -1,0 +1,351 @@
+"""Receding-horizon DDP (section 3.2, Algorithm 4) against a simulated plant.
+
+Per control step s (period dt):
+  1. measure the plant state x (plus optional measurement noise);
+  2. warm start: shift the previous plan by one knot and append at the end a copy of its last
+     control u*,N-1 with its feedback gain K_N-1 referenced to the predicted terminal state x*,N
+     (Algorithm 4 appends "u*,N", which does not exist: indices end at N-1). The shifted
+     controls are re-simulated from the measured x through the previous feedback gains,
+     u = NC(u_shift + K_shift (x - x_shift)), so the warm start is dynamically consistent;
+  3. run DDP with at most ``step_iterations`` iterations, carrying mu over from the last step;
+  4. apply the first control of the plan (the controller's solve at s = 0 gets
+     ``first_iterations`` from the initial guess, zeros by default).
+Every step records state, applied control, iterations, cost, stop reason, mu and solve time.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+from typing import Callable, Protocol, runtime_checkable
+
+import numpy as np
+
+from .backward import BackwardFailure, Gains
+from .boxqp import BoxQPError
+from .ddp import DDPSolver, NonFiniteRolloutError, SolveResult
+from .functions import CallError
+from .plant import Plant
+from .problem import Problem
+from .types import SolverOptions, StopReason
+
+
+@runtime_checkable
+class Estimator(Protocol):
+    """What the controller needs of a state / parameter estimator (the arm's is
+    ddp_runtime.arm.estimation.OnlineEstimator):
+      observe(x_meas (nx,)) -> x_est (nx,)   the state to plan from, given a measurement;
+      applied(u (nu,))                        the control that reached the plant this period;
+      params_update() -> params or None       new model parameters (the model's Params type), if any."""
+
+    def observe(self, x: np.ndarray) -> np.ndarray: ...
+
+    def applied(self, u: np.ndarray) -> None: ...
+
+    def params_update(self): ...
+
+
+@dataclass(frozen=True)
+class MPCOptions:
+    first_iterations: int = 200
+    step_iterations: int = 5
+    carry_regularization: bool = True  # resetting mu every step made a C++ reference fail
+    terminal_slide: bool = False  # time-varying stage weights (remark under 4.3.2), see below
+    slide_weight: float = 1.0 / 30.0  # stage weight = slide_weight * P_N on knots past the task horizon
+    warm_start_choice: bool = True  # also try the open-loop shift, keep the cheaper warm start
+    # hold mode (a terminal stabiliser): near the target the stage weight becomes diag(hold_P)
+    hold_P: tuple | None = None  # diagonal (nx,) of the holding stage weight; None: no hold mode
+    # (nx,) per-state tolerances, or two numbers (configuration, velocity) for a state [q, qd];
+    # None: (0.2, 1.0) to enter and (0.4, 2.0) to leave
+    hold_enter: tuple | None = None  # enter when every |x - x*| < hold_enter (in the states' units)
+    hold_exit: tuple | None = None  # leave when some |x - x*| > hold_exit
+    # actuation delay the controller knows of, in control periods: it plans from the state predicted
+    # that many periods ahead under the controls already sent (and tells the estimator what was applied)
+    delay_steps: int = 0
+
+    def __post_init__(self):
+        for name in ("first_iterations", "step_iterations"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+        if isinstance(self.delay_steps, bool) or not isinstance(self.delay_steps, (int, np.integer)) \
+                or self.delay_steps < 0:
+            raise ValueError(f"delay_steps must be an integer >= 0 (control periods), got {self.delay_steps!r}")
+        if self.hold_P is not None and self.terminal_slide:
+            raise ValueError("hold mode and terminal_slide both set the stage weights; choose one")
+        if self.hold_P is not None:
+            hp = np.asarray(self.hold_P, dtype=float)
+            if hp.ndim != 1 or not np.isfinite(hp).all() or (hp < 0).any():
+                raise ValueError(f"hold_P must be finite numbers >= 0 (a diagonal, one per state), got {self.hold_P!r}")
+            object.__setattr__(self, "hold_P", tuple(float(v) for v in hp))
+            for name, default in (("hold_enter", (0.2, 1.0)), ("hold_exit", (0.4, 2.0))):
+                raw = getattr(self, name)
+                raw = default if raw is None else raw
+                v = np.asarray(raw, dtype=float)
+                if v.shape == (2,) and hp.size % 2 == 0 and hp.size != 2:
+                    # (configuration, velocity) tolerances of a mechanical state [q, qd]
+                    v = np.repeat(v, hp.size // 2)
+                if v.shape != hp.shape or np.isnan(v).any() or (v <= 0).any():
+                    raise ValueError(f"{name} must be {hp.size} positive numbers (one per state, in its unit), "
+                                     f"got {raw!r}")
+                object.__setattr__(self, name, tuple(float(a) for a in v))
+            if any(x < e for x, e in zip(self.hold_exit, self.hold_enter)):
+                raise ValueError(f"hold_exit {self.hold_exit} must not be tighter than hold_enter {self.hold_enter}")
+        if not (self.slide_weight >= 0 and np.isfinite(self.slide_weight)):
+            raise ValueError("slide_weight must be finite and >= 0")
+
+
+@dataclass(frozen=True)
+class StepRecord:
+    t: float
+    x: np.ndarray  # plant state at the start of the step (nx,)
+    u: np.ndarray  # control applied (nu,)
+    iterations: int
+    cost: float
+    stop_reason: StopReason | None  # None when the step fell back to the shifted plan
+    mu: float
+    solve_s: float
+    fallback: bool = False  # the solve failed; the shifted previous plan was applied
+    nonfinite: bool = False  # the controller produced a non-finite control (replaced, never applied)
+    holding: bool = False  # the step planned with the hold-mode stage weights
+
+
+class NonFiniteStateError(RuntimeError):
+    """The measured state is not finite; ``run`` holds the closed loop up to that step."""
+
+    def __init__(self, message: str, run: "ClosedLoopRun"):
+        super().__init__(message)
+        self.run = run
+
+
+#: Solver failures after which a step falls back to the shifted previous plan.
+SOLVE_FAILURES = (BackwardFailure, BoxQPError, CallError, FloatingPointError, np.linalg.LinAlgError,
+                  NonFiniteRolloutError)
+FAILED_STOPS = (StopReason.MAX_REGULARIZATION,)
+
+
+@dataclass(frozen=True)
+class ClosedLoopRun:
+    """t (S+1,), X (S+1, nx) plant states, U (S, nu) applied controls, per-step records."""
+
+    t: np.ndarray
+    X: np.ndarray
+    U: np.ndarray
+    steps: tuple[StepRecord, ...]
+    first_solve: SolveResult
+    wall_s: float
+
+
+def safe_control(u: np.ndarray, u_min: np.ndarray, u_max: np.ndarray) -> np.ndarray:
+    """What may reach the plant for the controller's u: u clipped to the bounds, zero if u is not
+    finite (the last line of defence; a no-op for every mode's own output)."""
+    return np.clip(u, u_min, u_max) if np.isfinite(u).all() else np.zeros_like(u)
+
+
+def shift_plan(plan: SolveResult) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Shift X, controls and K of ``plan`` by one knot; append x*,N, u*,N-1 and K_N-1."""
+    X = np.vstack([plan.X[1:], plan.X[-1:]])
+    C = np.vstack([plan.controls[1:], plan.controls[-1:]])
+    K = np.concatenate([plan.gains.K[1:], plan.gains.K[-1:]])
+    return X, C, K
+
+
+class RecedingHorizonController:
+    """Algorithm 4 around one DDPSolver. ``control(x)`` returns the control (nu,) to apply."""
+
+    def __init__(self, problem: Problem, solver_options: SolverOptions, options: MPCOptions = MPCOptions(),
+                 estimator: Estimator | None = None, generated_dir=None):
+        if estimator is not None and not isinstance(estimator, Estimator):
+            raise TypeError(f"estimator must implement observe / applied / params_update, got {type(estimator).__name__}")
+        if options.hold_P is not None and len(options.hold_P) != problem.nx:
+            raise ValueError(f"hold_P has {len(options.hold_P)} entries but the model has nx = {problem.nx}")
+        self.estimator = estimator
+        self.problem = problem
+        self.options = options
+        self.solver_options = solver_options
+        self._base_P = problem.stage_weights().copy()
+        self.solver = DDPSolver(problem, solver_options, generated_dir)
+        self.plan: SolveResult | None = None
+        self.step_index = 0
+        self._mu = solver_options.mu_init
+        self._dmu = 1.0
+        self.holding = False
+        # controls sent but not yet applied (a known actuation delay), oldest first
+        self._pending = [np.zeros(problem.nu) for _ in range(options.delay_steps)]
+
+    def _slide_weights(self, s: int):
+        """Remark under 4.3.2 (our reading): knots whose absolute time s + i lies at or past the
+        end of the first horizon (N knots after the start) weigh the state with slide_weight * P_N,
+        so the plan keeps holding the target once the original terminal time has passed."""
+        N = self.problem.N
+        Ps = self._base_P.copy()
+        past = np.arange(N) + s >= N
+        Ps[past] = self.options.slide_weight * self.problem.weights.P_N
+        return Ps
+
+    def set_params(self, params) -> None:
+        """Plan with the physical parameters ``params`` (the model's parameter type) from the next solve on."""
+        self.solver.set_params(params)
+        self.problem = self.solver.problem
+
+    def _update_hold(self, x: np.ndarray) -> None:
+        """Enter or leave hold mode from the state x the plan starts from (errors unwrapped, as the
+        cost sees them)."""
+        o = self.options
+        if o.hold_P is None:
+            return
+        e = np.abs(x - self.problem.weights.x_ref)
+        if not self.holding:
+            change = bool((e < np.asarray(o.hold_enter)).all())
+        else:
+            change = bool((e > np.asarray(o.hold_exit)).any())
+        if change:
+            self.holding = not self.holding
+            nx = self.problem.nx
+            P_seq = np.broadcast_to(np.diag(o.hold_P), (self.problem.N, nx, nx)).copy() if self.holding else None
+            self.solver.set_stage_weights(P_seq)
+            self.problem = self.solver.problem
+
+    def control(self, x: np.ndarray) -> tuple[np.ndarray, SolveResult | None, float, bool]:
+        """One step of Algorithm 4 from the measured state x (nx,).
+
+        Returns (u, plan, solve_s, fallback). Safe under failure: if the solve raises one of
+        SOLVE_FAILURES, ends at mu_max, or returns a non-finite plan, the shifted previous plan
+        (re-simulated from x through its feedback gains) is applied instead and ``fallback`` is
+        True; ``plan`` is then that shifted plan's rollout (None before any plan exists).
+        With an estimator, x is first filtered (the plan starts from the estimate) and the model
+        takes the newest identified parameters. With a known actuation delay of d periods the plan
+        starts from the state the model predicts d periods ahead under the d controls already sent
+        (its first control is the one the plant will get then). solve_s includes all of this.
+        """
+        t0 = time.perf_counter()
+        est = self.estimator
+        if est is not None:
+            x = est.observe(x)
+            params = est.params_update()
+            if params is not None:
+                self.set_params(params)
+        p = self.problem
+        for u_sent in self._pending:
+            x = p.model.step(x, u_sent, p.params, p.dt)
+        self._update_hold(x)
+        u, plan, fallback = self._control(x)
+        u_sent = safe_control(u, p.bounds.u_min, p.bounds.u_max)  # what run_closed_loop sends for u
+        if self._pending:
+            self._pending.append(u_sent)
+            u_applied = self._pending.pop(0)
+        else:
+            u_applied = u_sent
+        if est is not None:
+            est.applied(u_applied)
+        return u, plan, time.perf_counter() - t0, fallback
+
+    def _control(self, x: np.ndarray) -> tuple[np.ndarray, SolveResult | None, bool]:
+        try:
+            u, plan = self._solve(x)
+            failed = plan.stop_reason in FAILED_STOPS or not (np.isfinite(plan.U).all() and np.isfinite(plan.cost))
+        except SOLVE_FAILURES:
+            failed = True
+        if not failed:
+            self.plan = plan
+            self._mu, self._dmu = plan.mu, plan.mu_factor
+            self.step_index += 1
+            return u, plan, False
+        self.step_index += 1
+        # the next step starts from fresh regularization: carrying a mu that ran away (or raising
+        # it further) made every later solve stop at mu_max at once, a cascade of fallbacks
+        self._mu, self._dmu = self.solver_options.mu_init, 1.0
+        if self.plan is None:
+            return np.zeros(self.problem.nu), None, True
+        Xs, Cs, Ks = shift_plan(self.plan)
+        warm = self.solver.rollout(x, Xs, Cs, np.zeros_like(Cs), Ks, 0.0)
+        if warm.finite:
+            self.plan = _as_plan(self.plan, warm, Ks)
+            return warm.U[0].copy(), self.plan, True
+        return np.zeros(self.problem.nu), self.plan, True
+
+    def warm_start(self, x: np.ndarray):
+        """The shifted previous plan re-simulated from x (RolloutResult). With
+        ``warm_start_choice`` the open-loop shift (no feedback) is also rolled out and the cheaper
+        of the two is kept: far from the plan (model mismatch, disturbances) saturated feedback
+        can make the closed-loop re-simulation diverge."""
+        Xs, Cs, Ks = shift_plan(self.plan)
+        zeros = np.zeros_like(Cs)
+        warm = self.solver.rollout(x, Xs, Cs, zeros, Ks, 0.0)
+        if self.options.warm_start_choice or not warm.finite:
+            plain = self.solver.rollout(x, Xs, Cs, zeros, np.zeros_like(Ks), 0.0)
+            if plain.finite and (not warm.finite or plain.J < warm.J):
+                warm = plain
+        if not warm.finite:
+            raise NonFiniteRolloutError(f"the shifted plan is not finite from x = {x}")
+        return warm
+
+    def _solve(self, x: np.ndarray) -> tuple[np.ndarray, SolveResult]:
+        o = self.options
+        if o.terminal_slide and self.step_index > 0:
+            self.solver.set_stage_weights(self._slide_weights(self.step_index))
+            self.problem = self.solver.problem
+        if self.plan is None:
+            # the first plan is computed before the robot moves: the per-step time budget does not apply
+            plan = self.solver.solve(None, x0=x, max_iterations=o.first_iterations, budget=False)
+        else:
+            warm = self.warm_start(x)
+            mu = self._mu if o.carry_regularization else None
+            dmu = self._dmu if o.carry_regularization else 1.0
+            plan = self.solver.solve(warm.controls, x0=x, mu=mu, mu_factor=dmu, max_iterations=o.step_iterations)
+        return plan.U[0].copy(), plan
+
+
+def _as_plan(prev: SolveResult, roll, K: np.ndarray) -> SolveResult:
+    """The shifted previous plan as a SolveResult (used after a failed solve)."""
+    return replace(prev, X=roll.X, U=roll.U, V=roll.V, cost=roll.J, gains=Gains(np.zeros_like(prev.gains.k), K),
+                   iterations=0, history=())
+
+
+def run_closed_loop(controller: RecedingHorizonController, plant: Plant, x0: np.ndarray, steps: int,
+                    dt: float, progress: Callable[[int], None] | None = None,
+                    measure: Callable[[np.ndarray, int], np.ndarray] | None = None,
+                    disturbance: Callable[[int], np.ndarray] | None = None,
+                    delay_steps: int = 0) -> ClosedLoopRun:
+    """Simulate ``steps`` control periods of length dt from x0 (the plant is reset to x0 and then
+    owns its state).
+
+    measure(x, s) -> what the controller sees (default: x itself; e.g. with noise);
+    disturbance(s) -> the plant's input disturbance during period s (the arm: joint torques (2,));
+    delay_steps: the plant receives the control computed delay_steps periods earlier (zero
+    before the first one arrives). Whatever the solver does, the control reaching the plant is
+    finite and within the problem's bounds (a non-finite control is counted and replaced by
+    zero). A non-finite measured state raises NonFiniteStateError with the run so far.
+    """
+    prob = controller.problem
+    lo, hi = prob.bounds.u_min, prob.bounds.u_max
+    X = np.empty((steps + 1, prob.nx))
+    U = np.empty((steps, prob.nu))
+    plant.reset(x0)
+    X[0] = plant.state()
+    records: list[StepRecord] = []
+    first = None
+    queue = [np.zeros(prob.nu)] * delay_steps
+    t_wall = time.perf_counter()
+    for s in range(steps):
+        x_seen = X[s] if measure is None else measure(X[s], s)
+        if not (np.isfinite(X[s]).all() and np.isfinite(x_seen).all()):
+            partial = ClosedLoopRun(np.arange(s + 1) * dt, X[:s + 1].copy(), U[:s].copy(), tuple(records), first,
+                                    time.perf_counter() - t_wall)
+            raise NonFiniteStateError(f"measured state at step {s} (t = {s * dt:.2f} s) is not finite: {x_seen}",
+                                      partial)
+        u, plan, solve_s, fallback = controller.control(x_seen)
+        if first is None:
+            first = plan
+        nonfinite = not np.isfinite(u).all()
+        u = safe_control(u, lo, hi)
+        queue.append(u)
+        u_apply = queue.pop(0)
+        U[s] = u_apply
+        X[s + 1] = plant.step(u_apply, dt, None if disturbance is None else disturbance(s))
+        records.append(StepRecord(s * dt, X[s].copy(), u_apply, plan.iterations if plan else 0,
+                                  plan.cost if plan else float("nan"), None if fallback else plan.stop_reason,
+                                  plan.mu if plan else float("nan"), solve_s, fallback, nonfinite,
+                                  controller.holding))
+        if progress is not None:
+            progress(s)
+    return ClosedLoopRun(np.arange(steps + 1) * dt, X, U, tuple(records), first, time.perf_counter() - t_wall)

@@ -1,0 +1,101 @@
+"""The command-line flags the run commands share (swingup, reproduce, robustness), in one place
+so that no command module imports another (ddp_runtime.cli imports the commands)."""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from .argtypes import nonnegative_int, positive_float, positive_int
+from .types import InputMode, Integrator
+
+ROBOTS = ("pendubot", "acrobot")
+METHODS = tuple(m.value for m in InputMode)
+
+
+def add_run_flags(p: argparse.ArgumentParser, system_flag: bool = True) -> None:
+    """The flags every run command shares. ``system_flag``: also a --model flag whose only use is
+    to tell the old --model {euler,rk4} (now --integrator) apart (commands without a --model of their own)."""
+    p.add_argument("--config", type=Path, help="TOML file merged over ddp_runtime/defaults.toml")
+    p.add_argument("--setting", choices=("realistic", "paper"), default="realistic",
+                   help="realistic: RK4 model vs true-physics plant (default); paper: Euler model, plant = that model")
+    p.add_argument("--integrator", choices=tuple(i.value for i in Integrator), default=None,
+                   help="override the controller's discretization (e.g. euler against the true physics)")
+    if system_flag:
+        p.add_argument("--model", default=None, help=argparse.SUPPRESS)
+    p.add_argument("--robot-file", metavar="FILE_OR_PRESET",
+                   help="the arm's robot file (TOML) or preset (paper_arm, realaigym_c1, realaigym_c1_rigid) for the "
+                        "controller's model; also the plant's unless --plant-robot-file (precedence: defaults < robot "
+                        "file < --config < flags)")
+    p.add_argument("--plant-robot-file", metavar="FILE_OR_PRESET",
+                   help="the simulated robot's file or preset (model mismatch by file; default: --robot-file's)")
+    p.add_argument("--plant", choices=("builtin", "mujoco"), default=None,
+                   help="simulated robot: the generated model with RK4 substeps (builtin, default) or MuJoCo (the arm; "
+                        "pip install .[mujoco])")
+    p.add_argument("--mjcf", type=Path, metavar="FILE",
+                   help="your MJCF file for --plant mujoco (hinges named by --mjcf-joints, motors by --mjcf-actuators)")
+    p.add_argument("--mjcf-joints", nargs=2, metavar=("SHOULDER", "ELBOW"), default=None,
+                   help="the MJCF's hinge joint names (default shoulder elbow)")
+    p.add_argument("--mjcf-actuators", nargs=2, metavar=("SHOULDER", "ELBOW"), default=None,
+                   help="the MJCF's motor names (default shoulder_motor elbow_motor)")
+    p.add_argument("--horizon", type=positive_int, help="horizon N in knots (default 300)")
+    p.add_argument("--dt", type=positive_float, help="control period and model step T in s (default 0.01)")
+    p.add_argument("--duration", type=positive_float, help="closed-loop duration in s (default 5)")
+    p.add_argument("--first-iters", type=positive_int, help="DDP iteration cap of the first solve (default 200)")
+    p.add_argument("--step-iters", type=positive_int, help="DDP iteration cap per control step (default 5)")
+    p.add_argument("--ilqr", action="store_true", help="drop the second-order dynamics terms (iLQR)")
+    p.add_argument("--terminal-slide", action="store_true",
+                   help="time-varying stage weights: P_N/30 on knots past the first horizon's end")
+    p.add_argument("--backend", choices=("compiled", "python"), default=None,
+                   help="backward sweep: compiled C++ (default) or the Python reference (same results, ~100x slower)")
+    p.add_argument("--substeps", type=positive_int, help="RK4 substeps per period of the true-physics plant (10)")
+    p.add_argument("--time-budget", type=positive_float, metavar="S",
+                   help="time budget of each control step's solve in s (not of the first plan): a solve past "
+                        "it returns its best plan so far (default: none, the iteration caps only)")
+    p.add_argument("--compensate-delay", type=nonnegative_int, metavar="K",
+                   help="actuation delay of the robot in control periods that the controller compensates "
+                        "(plans from the state predicted K periods ahead; default 0)")
+    p.add_argument("--no-estimation", action="store_true",
+                   help="realistic setting: plan from the raw measurement with the nominal model (no parameter "
+                        "identification, no Kalman filter)")
+    p.add_argument("--no-hold", action="store_true",
+                   help="realistic setting: no hold mode (the stage weight near upright stays P)")
+    p.add_argument("--no-figures", action="store_true", help="skip figure, frames strip and GIF")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+OLD_MODEL_VALUES = ("euler", "rk4")
+OLD_MODEL_MESSAGE = ("--model {0} is the old flag for the controller's discretization: use --integrator {0} "
+                     "(--model now names the system, e.g. pendubot or cartpole)")
+
+
+def resolve_model(model: str | None, robot: str | None, generated_dir=None) -> str:
+    """The model name from --model (a name or a model file) and --robot (the arm's actuation);
+    ValueError when they disagree or --model is the old integrator flag."""
+    if model in OLD_MODEL_VALUES:
+        raise ValueError(OLD_MODEL_MESSAGE.format(model))
+    if model is not None and (model.endswith(".py") or Path(model).is_file()):
+        from .functions import model_name_for_file
+        model = model_name_for_file(model, generated_dir)
+    if model is not None and robot is not None and model != robot:
+        raise ValueError(f"--robot {robot} and --model {model} disagree (--robot names the arm's actuation, "
+                         "the same as --model pendubot / acrobot)")
+    return model or robot or "pendubot"
+
+
+def overrides(args) -> dict:
+    """SwingupConfig overrides from the shared run flags (None: not given)."""
+    model = getattr(args, "model", None)
+    if model is not None and getattr(args, "command", "") != "swingup":
+        if model in OLD_MODEL_VALUES:
+            raise ValueError(OLD_MODEL_MESSAGE.format(model))
+        raise ValueError(f"--model is not a flag of {args.command} (it runs the arm: --robot / --robots)")
+    return dict(setting=args.setting, controller_integrator=args.integrator, horizon=args.horizon, dt=args.dt,
+                duration=args.duration, first_iterations=args.first_iters, step_iterations=args.step_iters,
+                second_order=False if args.ilqr else None, terminal_slide=True if args.terminal_slide else None,
+                substeps=args.substeps, backend=args.backend,
+                estimation_enabled=False if args.no_estimation else None, hold=False if args.no_hold else None,
+                time_budget_s=args.time_budget, delay_compensation_steps=args.compensate_delay,
+                robot_file=args.robot_file, plant_robot_file=args.plant_robot_file, plant_sim=args.plant,
+                mjcf=None if args.mjcf is None else str(args.mjcf),
+                mjcf_joints=None if args.mjcf_joints is None else tuple(args.mjcf_joints),
+                mjcf_actuators=None if args.mjcf_actuators is None else tuple(args.mjcf_actuators))
+
+
