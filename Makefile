@@ -4,7 +4,7 @@ VENV    ?= .venv
 VPY     := $(VENV)/bin/python
 STAMP   := $(VENV)/.installed
 
-.PHONY: venv codegen test swingup reproduce bench clean
+.PHONY: venv codegen test test-fast swingup reproduce bench clean
 
 venv: $(STAMP)
 $(STAMP): pyproject.toml
@@ -17,7 +17,11 @@ codegen: venv
 	$(VPY) -m codegen
 
 test: codegen
-	$(VPY) -m pytest -q
+	$(VPY) -m pytest -q -rs
+
+# the suite without the tests marked slow (closed loops, campaigns, packaging): under 3 minutes
+test-fast: codegen
+	$(VPY) -m pytest -q -rs -m "not slow"
 
 swingup: codegen
 	$(VPY) -m ddp_runtime swingup --robot pendubot --method boxqp --out results/pendubot_boxqp

@@ -234,3 +234,42 @@ def test_old_model_flag_and_disagreeing_robot_are_one_line_errors(tmp_path):
         proc = subprocess.run([sys.executable, "-m", "ddp_runtime", *argv, "--out", str(tmp_path / "o")],
                               capture_output=True, text=True, cwd=ROOT)
         assert proc.returncode == 2 and msg in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+
+
+def test_single_run_figure_fills_its_canvas(tmp_path):
+    """figure.png of one run is one panel set (states, velocities, controls), not one column of the
+    four-mode grid: every quarter of the canvas is drawn on."""
+    from PIL import Image
+    out = tmp_path / "run"
+    proc = subprocess.run([sys.executable, "-m", "ddp_runtime", "swingup", "--model", "cartpole", "--duration", "0.3",
+                           "--out", str(out), "--no-progress"], capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr
+    img = np.asarray(Image.open(out / "figure.png").convert("L"), dtype=float)
+    h, w = img.shape
+    for r in (slice(0, h // 2), slice(h // 2, h)):
+        for c in (slice(0, w // 2), slice(w // 2, w)):
+            ink = (img[r, c] < 200).mean()
+            assert ink > 0.01, (r, c, ink)  # measured 3-8 % ink per quarter; a blank quarter has < 0.1 %
+    assert (out / "frames.png").is_file() and (out / "animation.gif").is_file()
+
+
+def test_solver_loads_the_sweep_from_its_models_generated_directory(tmp_path):
+    """A model loaded from another generated directory is solved with that directory's compiled
+    sweep (DDPSolver passes the model library's directory on), never with a second build's."""
+    import shutil
+    from ddp_runtime.functions import GENERATED_DIR
+    gen = tmp_path / "gen"
+    shutil.copytree(GENERATED_DIR, gen)
+    model = load_model("pendubot", "rk4", generated_dir=gen)
+    t = model.task
+    solver = DDPSolver(Problem(model, t.x0, t.horizon, t.weights(), t.bounds()),
+                       SolverOptions(input_mode=InputMode.BOXQP, backend=Backend.COMPILED, max_iterations=2))
+    assert solver.backward.library_path.parent == gen.resolve()
+    solver.solve()
+
+
+def test_no_import_cycle_between_the_command_modules():
+    """robustness (and every command module) takes the shared flags from runflags, never from cli."""
+    for name in ("robustness.py", "reproduce.py", "bench.py", "runflags.py", "experiments.py"):
+        text = (ROOT / "ddp_runtime" / name).read_text()
+        assert "from .cli import" not in text and "import ddp_runtime.cli" not in text, name
