@@ -188,6 +188,7 @@ def _run(entry: list[str], args: list[str]) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, *entry, *args], capture_output=True, text=True, timeout=300)
 
 
+@pytest.mark.slow
 def test_cli_bad_inputs(files):
     cases = _cli_cases(files)
     rob = _robustness_entry()

@@ -239,6 +239,7 @@ def _diff(a, b):
     return cost, float(np.abs(a.U - b.U).max() / np.abs(a.U).max())
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("second_order", [True, False], ids=["DDP", "iLQR"])
 @pytest.mark.parametrize("mode", MODES, ids=[m.value for m in MODES])
 @pytest.mark.parametrize("robot", ROBOTS)

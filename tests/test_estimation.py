@@ -173,6 +173,7 @@ def test_set_params_and_stage_weights_equal_a_fresh_solver(backend):
         updated.set_stage_weights(-P_seq)
 
 
+@pytest.mark.slow
 def test_closed_loop_identification_converges_on_a_mismatched_plant():
     """Box-QP swing-up of the pendubot against a plant with 10 % mismatch and measurement noise:
     the controller's identified base parameters end within 2 % of the plant's."""
@@ -311,6 +312,7 @@ def test_delay_compensation_plans_from_the_predicted_state():
         MPCOptions(delay_steps=-1)
 
 
+@pytest.mark.slow
 def test_delay_compensation_swings_up_the_acrobot_with_a_delayed_actuator():
     """Acrobot, one period of actuation delay and measurement noise (1e-3 rad, 1e-2 rad/s), two
     seeds: the uncompensated controller does not hold the goal set over the last 0.5 s, the

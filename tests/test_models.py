@@ -134,6 +134,7 @@ def test_compiled_sweep_equals_python_for_nx6():
     np.testing.assert_allclose(r2.Q_ux, r1.Q_ux, rtol=0, atol=1e-9 * max(1.0, np.abs(r1.Q_ux).max()))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list(CART_MODELS))
 def test_swingup_cli_succeeds_and_resimulates_with_the_reference(name, tmp_path):
     """`swingup --model NAME` with box-QP on the compiled backend: success, bounds kept, and every
@@ -168,6 +169,7 @@ def _codegen(*args, cwd=ROOT):
     return subprocess.run([sys.executable, "-m", "codegen", *args], capture_output=True, text=True, cwd=cwd)
 
 
+@pytest.mark.slow
 def test_user_model_file_builds_solves_and_goes_stale_when_edited(tmp_path):
     model_file = tmp_path / "my_pendulum.py"
     model_file.write_text(USER_MODEL)
@@ -236,6 +238,7 @@ def test_old_model_flag_and_disagreeing_robot_are_one_line_errors(tmp_path):
         assert proc.returncode == 2 and msg in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
 
 
+@pytest.mark.slow
 def test_single_run_figure_fills_its_canvas(tmp_path):
     """figure.png of one run is one panel set (states, velocities, controls), not one column of the
     four-mode grid: every quarter of the canvas is drawn on."""

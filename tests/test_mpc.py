@@ -58,6 +58,7 @@ def test_judge_success_definition():
     assert not in_goal_set(np.array([[np.pi + 0.11, 0, 0, 0]]), model.task, model.angles)[0]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("setting", [Setting.REALISTIC, Setting.PAPER])
 @pytest.mark.parametrize("robot", ["pendubot", "acrobot"])
 def test_boxqp_swingup_succeeds_from_defaults(robot, setting, tmp_path):
@@ -101,6 +102,7 @@ def test_constrained_modes_respect_bounds_short_run(method):
     assert res.summary["bound_violations"] == 0
 
 
+@pytest.mark.slow
 def test_reproduce_short_run_writes_everything(tmp_path):
     from ddp_runtime.reproduce import reproduce
     summaries = reproduce(tmp_path, overrides=dict(duration=0.05, first_iterations=3, step_iterations=1),
@@ -122,6 +124,7 @@ def run_cli(*args):
     return subprocess.run([sys.executable, "-m", "ddp_runtime", *args], capture_output=True, text=True)
 
 
+@pytest.mark.slow
 def test_cli_help_and_bad_arguments(tmp_path):
     r = run_cli("swingup", "--help")
     assert r.returncode == 0 and "--umax" in r.stdout and "N m" in r.stdout

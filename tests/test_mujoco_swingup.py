@@ -12,6 +12,7 @@ CASES = [("paper_arm", "pendubot"), ("paper_arm", "acrobot"),
          ("realaigym_c1_rigid", "pendubot"), ("realaigym_c1_rigid", "acrobot")]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("arm_name,robot", CASES, ids=[f"{a}-{r}" for a, r in CASES])
 def test_default_controller_swings_up_in_mujoco(arm_name, robot, monkeypatch):
     """The paper arm (5 / 3.5 N m), and RealAIGym's C.1 arm without rotor and friction (6 N m) with

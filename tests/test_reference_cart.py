@@ -177,6 +177,7 @@ def _drifts(model, x0, hs, p=None):
     return np.array(drift), np.array(floor)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("model", MODELS, ids=IDS)
 def test_energy_conserved(model):
     """Undamped, unforced: the relative drift at h is the RK4 error C h^4. Checked:
@@ -313,6 +314,7 @@ def _augmented_run(model, x0, U, dt, P, substeps):
     return Z[..., :nx], Z[..., nx]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("model", MODELS, ids=IDS)
 def test_work_energy(model):
     """Random piecewise-constant force (|u| <= 5 N, 20 ms intervals), random damping:

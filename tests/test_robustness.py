@@ -272,6 +272,7 @@ def test_run_seeds_are_prefix_stable_and_distinct():
 CAMPAIGN_FAULTS = replace(TARGET, impulse_window=(0.05, 0.2))  # so that the pulse falls inside 0.3 s
 
 
+@pytest.mark.slow
 def test_campaign_identical_for_one_and_two_workers(tmp_path):
     kw = dict(runs=3, faults=CAMPAIGN_FAULTS, seed=123, overrides=SHORT, progress=False)
     r1 = campaign("pendubot", "boxqp", workers=1, out=tmp_path / "w1", **kw)
@@ -307,6 +308,7 @@ def test_run_one_takes_a_dict_and_matches_the_campaign():
     assert a["bound_violations"] == 0 and a["nonfinite_controls"] == 0 and a["max_abs_u"] <= 3.5
 
 
+@pytest.mark.slow
 def test_sweep_writes_json_and_curves(tmp_path):
     rep = sweep(("pendubot", "acrobot"), "boxqp", runs=1, seed=1, mismatch_levels=(0.0, 0.1),
                 q_noise_levels=(0.0, 1e-3), workers=2, overrides=TINY, progress=False, out=tmp_path)
@@ -322,6 +324,7 @@ def test_sweep_writes_json_and_curves(tmp_path):
     assert (tmp_path / "robustness_curves.png").stat().st_size > 0
 
 
+@pytest.mark.slow
 def test_cli_robustness_small_campaign(tmp_path):
     from ddp_runtime import cli
     import argparse

@@ -159,6 +159,7 @@ def test_cost_never_increases_and_bounds_hold(mode):
     np.testing.assert_allclose(np.array(X), res.X, rtol=0, atol=1e-12)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("robot,lim", [("pendubot", 5.0), ("acrobot", 3.5)])
 @pytest.mark.parametrize("second_order", [True, False])
 def test_open_loop_swingup_converges(robot, lim, second_order, record_property):

@@ -32,7 +32,7 @@ def resolve_models(names) -> list:
     return specs
 
 
-def main(argv=None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m codegen", description=__doc__.splitlines()[0])
     ap.add_argument("--model", action="append", metavar="NAME_OR_FILE",
                     help="model to build (repeatable; default: every shipped model)")
@@ -44,6 +44,11 @@ def main(argv=None) -> int:
     ap.add_argument("--force", action="store_true", help="rebuild even if up to date")
     ap.add_argument("--skip-sweep", action="store_true",
                     help="do not build the compiled backward sweep (C++/ProxSuite, ~30 s per model size)")
+    return ap
+
+
+def main(argv=None) -> int:
+    ap = build_parser()
     args = ap.parse_args(argv)
     if any(n < 1 for n in args.horizons):
         ap.error("--horizons must be positive integers")

@@ -200,6 +200,11 @@ class CompiledBackwardSweep:
         self.last_proxsuite_solves = 0
         self.last_proxsuite_iterations = 0
 
+    @property
+    def library_path(self) -> Path:
+        """The sweep library this instance calls."""
+        return self._sl.path
+
     def set_params(self, problem: Problem) -> None:
         """Adopt ``problem.params`` (same problem otherwise); the C sweep reads them through a.p."""
         self._p[:] = problem.params.vector()
