@@ -38,7 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--robots", nargs="+", choices=ROBOTS, default=list(ROBOTS), help="robots to run")
     rp.add_argument("--settings", nargs="+", choices=("realistic", "paper"), default=["realistic", "paper"])
     add_run_flags(rp)
-    from .robustness import add_robustness_parser
+    from .robustness_cli import add_robustness_parser
     add_robustness_parser(sub)
     from .bench import add_bench_parser
     add_bench_parser(sub)
@@ -90,7 +90,7 @@ def main(argv=None) -> int:
         if args.command == "reproduce":
             return cmd_reproduce(args)
         if args.command == "robustness":
-            from .robustness import cmd_robustness
+            from .robustness_cli import cmd_robustness
             return cmd_robustness(args)
         if args.command == "bench":
             from .bench import cmd_bench

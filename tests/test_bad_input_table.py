@@ -29,7 +29,8 @@ from ddp_runtime.io import OutputDirError
 from ddp_runtime.mpc import MPCOptions
 from ddp_runtime.plant import PlantConfig, arm_plant as Plant
 from ddp_runtime.problem import Problem
-from ddp_runtime.robustness import add_robustness_parser, campaign, cmd_robustness, sweep
+from ddp_runtime.robustness import campaign, sweep
+from ddp_runtime.robustness_cli import add_robustness_parser, cmd_robustness
 from ddp_runtime.types import SolverOptions
 
 P4, PN4 = [0.01, 0.01, 0, 0], [100, 100, 10, 10]

@@ -273,6 +273,6 @@ def test_solver_loads_the_sweep_from_its_models_generated_directory(tmp_path):
 
 def test_no_import_cycle_between_the_command_modules():
     """robustness (and every command module) takes the shared flags from runflags, never from cli."""
-    for name in ("robustness.py", "reproduce.py", "bench.py", "runflags.py", "experiments.py"):
+    for name in ("robustness.py", "robustness_cli.py", "reproduce.py", "bench.py", "runflags.py", "experiments.py"):
         text = (ROOT / "ddp_runtime" / name).read_text()
         assert "from .cli import" not in text and "import ddp_runtime.cli" not in text, name

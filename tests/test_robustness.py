@@ -19,8 +19,8 @@ from ddp_runtime.ddp import DDPSolver
 from ddp_runtime.experiments import make_config, run_swingup, save_run
 from ddp_runtime.arm.faults import MISMATCH_PARAMS, FaultConfig
 from ddp_runtime.mpc import RecedingHorizonController
-from ddp_runtime.robustness import (campaign, deterministic_view, run_one, run_seeds, RunSpec, sweep,
-                                    wilson_interval)
+from ddp_runtime.robustness import campaign, deterministic_view, run_one, RunSpec, sweep
+from ddp_runtime.stats import run_seeds, wilson_interval
 from ddp_runtime.arm.params import PhysicalParams, Robot
 
 SHORT = dict(duration=0.3, first_iterations=5, step_iterations=1, horizon=300)
