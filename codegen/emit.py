@@ -39,15 +39,8 @@ def _shapes(fn: ca.Function, which: str):
 
 
 def read_manifest(out_dir: Path) -> dict:
-    """The manifest in out_dir; a missing or corrupt one counts as empty (everything is rebuilt)."""
-    path = Path(out_dir) / MANIFEST
-    try:
-        data = json.loads(path.read_text())
-    except (FileNotFoundError, json.JSONDecodeError, UnicodeDecodeError):
-        return {"libraries": {}}
-    if not isinstance(data, dict) or not isinstance(data.get("libraries"), dict):
-        return {"libraries": {}}
-    return data
+    """The manifest in out_dir ({"libraries": {}} if missing, corrupt or of another layout)."""
+    return fingerprint.read_libraries_manifest(Path(out_dir) / MANIFEST)
 
 
 def compile_library(c_file: Path, so_file: Path, compiler: str = fingerprint.COMPILER) -> None:

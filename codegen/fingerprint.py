@@ -85,6 +85,18 @@ def library_hash(key: str, horizons: tuple[int, ...], compiler_id: str, spec_sou
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 
 
+def read_libraries_manifest(path: Path) -> dict:
+    """A build manifest {"libraries": {...}, ...} at path; a missing or corrupt one, or one of
+    another layout, counts as empty (everything is rebuilt)."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except (FileNotFoundError, json.JSONDecodeError, UnicodeDecodeError):
+        return {"libraries": {}}
+    if not isinstance(data, dict) or not isinstance(data.get("libraries"), dict):
+        return {"libraries": {}}
+    return data
+
+
 def file_sha256(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 

@@ -96,14 +96,7 @@ def sweep_hash(compiler_id: str, nx: int, nu: int) -> str:
 
 def read_manifest(out_dir: Path) -> dict:
     """The sweep manifest in out_dir ({"libraries": {}} if missing, corrupt or of another layout)."""
-    path = Path(out_dir) / MANIFEST
-    try:
-        data = json.loads(path.read_text())
-    except (FileNotFoundError, json.JSONDecodeError, UnicodeDecodeError):
-        return {"libraries": {}}
-    if not isinstance(data, dict) or not isinstance(data.get("libraries"), dict):
-        return {"libraries": {}}
-    return data
+    return fingerprint.read_libraries_manifest(Path(out_dir) / MANIFEST)
 
 
 def compile_sweep(so_file: Path, nx: int, nu: int, compiler: str = CXX) -> list[str]:

@@ -54,6 +54,18 @@ def test_generated_dynamics_equal_the_hand_written_reference(name):
     assert worst < 1e-9
 
 
+def _central_difference(F, z, j, roundoff_ulps, floor):
+    """Central difference of F along z[j] with step h = 1e-4 max(1, |z_j|) and its tolerance: the
+    Richardson estimate of the truncation (|D(h) - D(2h)| * 4/3, the error being O(h^2)), plus the
+    round-off of F's evaluations (roundoff_ulps eps |F| / h), plus an absolute floor."""
+    h = 1e-4 * max(1.0, abs(z[j]))
+    e = np.zeros_like(z)
+    e[j] = h
+    D1 = (F(z + e) - F(z - e)) / (2 * h)
+    D2 = (F(z + 2 * e) - F(z - 2 * e)) / (4 * h)
+    return D1, 4.0 / 3.0 * np.abs(D1 - D2) + roundoff_ulps * EPS * np.abs(F(z)).max() / h + floor
+
+
 @pytest.mark.parametrize("name", list(CART_MODELS))
 def test_step_derivatives_against_central_differences_of_the_reference(name):
     """F_x, F_u of the generated RK4 step against central differences of the reference's RK4 step;
@@ -74,12 +86,7 @@ def test_step_derivatives_against_central_differences_of_the_reference(name):
         z = np.concatenate([x, u])
         J = np.hstack([d.F_x, d.F_u])
         for j in range(z.size):
-            h = 1e-4 * max(1.0, abs(z[j]))
-            e = np.zeros_like(z)
-            e[j] = h
-            D1 = (F(z + e) - F(z - e)) / (2 * h)
-            D2 = (F(z + 2 * e) - F(z - 2 * e)) / (4 * h)
-            tol = 4.0 / 3.0 * np.abs(D1 - D2) + 10 * EPS * np.abs(F(z)).max() / h + 1e-12
+            D1, tol = _central_difference(F, z, j, 10, 1e-12)
             assert (np.abs(J[:, j] - D1) <= tol).all(), (name, j, np.abs(J[:, j] - D1).max(), tol.max())
 
 
@@ -102,12 +109,7 @@ def test_hessian_contraction_against_differences_of_the_jacobian(name):
             return lam @ np.hstack([d.F_x, d.F_u])
 
         for j in range(z.size):
-            h = 1e-4 * max(1.0, abs(z[j]))
-            e = np.zeros_like(z)
-            e[j] = h
-            D1 = (g(z + e) - g(z - e)) / (2 * h)
-            D2 = (g(z + 2 * e) - g(z - 2 * e)) / (4 * h)
-            tol = 4.0 / 3.0 * np.abs(D1 - D2) + 100 * EPS * np.abs(g(z)).max() / h + 1e-10
+            D1, tol = _central_difference(g, z, j, 100, 1e-10)
             assert (np.abs(Hz[:, j] - D1) <= tol).all(), (name, j, np.abs(Hz[:, j] - D1).max())
 
 
