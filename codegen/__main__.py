@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from . import fingerprint
@@ -56,13 +57,18 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     try:
         specs = resolve_models(args.model)
-        horizons = tuple(sorted(set(args.horizons) | {s.task.horizon for s in specs}))
-        from .emit import generate
-        manifest = generate(specs, out, horizons, force=args.force)
-        if not args.skip_sweep:
-            from .sweep_build import build_sweep  # the compiled backward sweep (C++, ProxSuite)
-            sizes = {(e["model"]["nx"], e["model"]["nu"]) for e in manifest["libraries"].values()}
-            build_sweep(out, sorted(sizes), force=args.force)
+        from .emit import generate, read_manifest
+        sweep = None
+        with ThreadPoolExecutor(max_workers=1) as bg:
+            if not args.skip_sweep:  # the compiled backward sweep (C++, ProxSuite), built meanwhile
+                from .sweep_build import build_sweep
+                sizes = {(s.nx, s.nu) for s in specs} | {(e["model"]["nx"], e["model"]["nu"])
+                                                         for e in read_manifest(out)["libraries"].values()
+                                                         if "model" in e}
+                sweep = bg.submit(build_sweep, out, sorted(sizes), args.force)
+            generate(specs, out, tuple(sorted(set(args.horizons))), force=args.force)
+            if sweep is not None:
+                sweep.result()
     except (fingerprint.CompilerError, SpecError) as exc:
         print(f"codegen: {exc}", file=sys.stderr)
         return 1

@@ -13,7 +13,9 @@ the manifest entries of the others.
 from __future__ import annotations
 
 import json
+import os
 import tempfile
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import casadi as ca
@@ -67,8 +69,10 @@ def library_key(spec: ModelSpec, integrator: Integrator) -> str:
 
 
 def generate_library(spec: ModelSpec, integrator: Integrator, out_dir: Path, horizons: tuple[int, ...],
-                     compiler_id: str, force: bool = False, log=print) -> dict:
-    """Generate and build one library unless an up-to-date one exists; return its manifest entry."""
+                     compiler_id: str, force: bool = False, log=print, submit=None) -> dict:
+    """Generate and build one library unless an up-to-date one exists; return its manifest entry.
+    With ``submit`` (an executor's submit), the compiler runs there and the entry's checksum is
+    filled in by the returned entry's "_job" future (generate() waits for it)."""
     key = library_key(spec, integrator)
     source = fingerprint.spec_source_record(spec.source)
     digest = fingerprint.library_hash(key, horizons, compiler_id, source)
@@ -85,7 +89,6 @@ def generate_library(spec: ModelSpec, integrator: Integrator, out_dir: Path, hor
     for stale in out_dir.glob(f"lib{base}_*.so"):
         if stale.name != so_name:
             stale.unlink()
-    compile_library(out_dir / f"{base}.c", so_path)
     entry = {
         "hash": digest,
         "model": spec.manifest(),
@@ -95,26 +98,42 @@ def generate_library(spec: ModelSpec, integrator: Integrator, out_dir: Path, hor
         "source": f"{base}.c",
         "header": f"{base}.h",
         "library": so_name,
-        "library_sha256": fingerprint.file_sha256(so_path),
         "functions": {fn.name(): {"inputs": _shapes(fn, "in"), "outputs": _shapes(fn, "out")} for fn in fns},
     }
-    log(f"  {key}: built {so_name}")
+
+    def build() -> None:
+        compile_library(out_dir / f"{base}.c", so_path)
+        entry["library_sha256"] = fingerprint.file_sha256(so_path)
+        log(f"  {key}: built {so_name}")
+
+    if submit is None:
+        build()
+    else:
+        entry["_job"] = submit(build)
     return entry
 
 
 def generate(specs, out_dir: Path, horizons: tuple[int, ...] = fingerprint.DEFAULT_HORIZONS,
              force: bool = False, log=print) -> dict:
-    """Build the libraries of ``specs`` (both integrators each) into out_dir and update its
-    manifest (entries of other models are kept). Every spec is validated before any C is emitted."""
+    """Build the libraries of ``specs`` (both integrators each; horizon-wide functions for
+    ``horizons`` and the model's task horizon) into out_dir and update its manifest (entries of
+    other models are kept). Every spec is validated before any C is emitted. The C compiler runs
+    in a pool (one per core) while CasADi generates the next library."""
     specs = [validate(s) for s in specs]
     out_dir = Path(out_dir).resolve()
     out_dir.mkdir(parents=True, exist_ok=True)
     compiler_id = fingerprint.compiler_identity()
     libs = {k: v for k, v in read_manifest(out_dir)["libraries"].items() if "model" in v}  # drop old layouts
-    for spec in specs:
-        for integrator in Integrator:
-            libs[library_key(spec, integrator)] = generate_library(spec, integrator, out_dir, horizons,
-                                                                   compiler_id, force, log)
+    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
+        for spec in specs:
+            hz = tuple(sorted(set(horizons) | {spec.task.horizon}))
+            for integrator in Integrator:
+                libs[library_key(spec, integrator)] = generate_library(spec, integrator, out_dir, hz, compiler_id,
+                                                                       force, log, submit=pool.submit)
+        for entry in libs.values():
+            job = entry.pop("_job", None)
+            if job is not None:
+                job.result()  # re-raises a CompilerError
     manifest = {
         "generator": "codegen",
         "casadi": fingerprint.casadi_version(),

@@ -53,11 +53,13 @@ class Control:
 
 @dataclass(frozen=True)
 class Param:
-    """A named physical parameter: an entry of the runtime parameter vector p (no rebuild to change it)."""
+    """A named physical parameter: an entry of the runtime parameter vector p (no rebuild to change
+    it). ``fixed``: the model's expressions assume the default (the runtime refuses another value)."""
 
     name: str
     default: float
     unit: str = ""
+    fixed: bool = False
 
 
 @dataclass(frozen=True)
@@ -137,7 +139,7 @@ class ModelSpec:
             "nx": self.nx, "nu": self.nu, "np": self.np,
             "states": [{"name": s.name, "unit": s.unit, "angle": s.angle} for s in self.states],
             "controls": [{"name": c.name, "unit": c.unit} for c in self.controls],
-            "params": [{"name": p.name, "default": p.default, "unit": p.unit} for p in self.params],
+            "params": [{"name": p.name, "default": p.default, "unit": p.unit, "fixed": p.fixed} for p in self.params],
             "actuation": [list(r) for r in self.actuation] if self.actuation is not None else None,
             "task": self.task.as_dict(),
             "has_energy": self.energy is not None,

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .arm.estimation import BASE_NAMES, EstimationOptions, OnlineEstimator, base_parameters
-from .arm.params import PhysicalParams, Robot
+from .arm.params import PhysicalParams, Robot, arm_model_name
 from .io import ensure_dir, write_csv, write_json, write_npz
 from .model import Model, check_dt, load_model
 from .mpc import ClosedLoopRun, MPCOptions, NonFiniteStateError, RecedingHorizonController, run_closed_loop
@@ -386,7 +386,8 @@ class Controller:
 
 def build_controller(config: SwingupConfig, generated_dir=None) -> Controller:
     """The whole controller of a configuration: model, problem, solver and MPC options, estimator."""
-    model = load_model(config.model, config.integrator, config.controller_params, config.dt, generated_dir)
+    name = arm_model_name(config.model, config.controller_params) if config.is_arm else config.model
+    model = load_model(name, config.integrator, config.controller_params, config.dt, generated_dir)
     # mode "none" ignores the limit entirely (the paper's unconstrained case): unbounded problem;
     # its summary still counts the steps beyond the robot's limit as bound_violations
     bounds = Bounds.unbounded(model.nu) if config.method is InputMode.NONE else config.bounds
@@ -419,7 +420,8 @@ def build_plant(config: SwingupConfig, plant_params=None, generated_dir=None):
         return MujocoArmPlant(mj, Robot(config.model).actuation)
     pc = PlantConfig(kind=config.plant_kind, substeps=config.substeps, params=params)
     if config.is_arm:
-        return SimulatedPlant(Robot.FULL.value, pc, Robot(config.model).actuation, generated_dir)
+        return SimulatedPlant(arm_model_name(Robot.FULL.value, params), pc, Robot(config.model).actuation,
+                              generated_dir)
     return SimulatedPlant(config.model, pc, None, generated_dir)
 
 

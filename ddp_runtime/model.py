@@ -148,6 +148,7 @@ class Model:
             raise TypeError(f"params must be a Params (or the arm's PhysicalParams), got {type(params).__name__}")
         if tuple(params.names) != self.param_names:
             raise ValueError(f"params are named {tuple(params.names)} but model {self.name!r} takes {self.param_names}")
+        check_fixed(self.info, params.vector())
         return params
 
     # -- raw access -----------------------------------------------------------------------
@@ -271,6 +272,14 @@ class Model:
         knots = [self.knot(X[k], U[k], w, params, dt, Ps[k], squash) for k in range(N)]
         return HorizonDerivatives(*(np.array([getattr(d, f) for d in knots]) for f in
                                     ("x_next", "F_x", "F_u", "l", "l_x", "l_u", "l_xx", "l_uu", "l_ux")))
+
+
+def check_fixed(info: dict, vector) -> None:
+    """ValueError when a parameter the model's expressions assume (manifest "fixed") has another value."""
+    for i, p in enumerate(info["params"]):
+        if p.get("fixed") and vector[i] != p["default"]:
+            raise ValueError(f"model {info['name']!r} is built for {p['name']} = {p['default']:g} (its expressions "
+                             f"omit it), got {vector[i]:g}; the arm's *_friction models take it")
 
 
 def check_dt(dt) -> float:

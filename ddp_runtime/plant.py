@@ -21,7 +21,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from .functions import load_library
-from .model import check_dt
+from .model import check_dt, check_fixed
 from .types import Params, as_array
 
 
@@ -71,6 +71,7 @@ class SimulatedPlant:
         params = config.params if config.params is not None else Params(names, [p["default"] for p in lib.info["params"]])
         if tuple(params.names) != names:
             raise ValueError(f"plant params are named {tuple(params.names)} but model {model!r} takes {names}")
+        check_fixed(lib.info, params.vector())
         self._fn = lib.function("step")
         self._fn.inp["p"][:] = params.vector()
         self._S = None if actuation is None else np.asarray(actuation, dtype=float)
@@ -108,5 +109,7 @@ class SimulatedPlant:
 
 
 def arm_plant(config: PlantConfig = PlantConfig(), generated_dir=None) -> SimulatedPlant:
-    """The arm's simulated robot: the fully actuated arm, input = joint torques (2,)."""
-    return SimulatedPlant("arm_full", config, None, generated_dir)
+    """The arm's simulated robot: the fully actuated arm, input = joint torques (2,) (with Coulomb
+    friction and rotor terms when its parameters have them)."""
+    from .arm.params import arm_model_name
+    return SimulatedPlant(arm_model_name("arm_full", config.params), config, None, generated_dir)

@@ -140,8 +140,7 @@ def execute(specs: list[RunSpec], executor: Executor | None = None, workers: int
 
 def _prepare(robot, method, setting, overrides, cfg, generated_dir):
     """Validate the run configuration in the caller's process (fail before any worker starts)."""
-    from .experiments import ConfigError, Setting, build_plant, load_config
-    from .model import load_model
+    from .experiments import ConfigError, Setting, build_controller, build_plant, load_config
     try:
         setting = Setting(getattr(setting, "value", setting)).value
     except ValueError:
@@ -155,7 +154,7 @@ def _prepare(robot, method, setting, overrides, cfg, generated_dir):
     spec = RunSpec(str(getattr(robot, "value", robot)), str(getattr(method, "value", method)), 0,
                    setting=setting, overrides=overrides, cfg=cfg, generated_dir=gdir)
     config = _config(spec)
-    load_model(config.robot, config.integrator, config.controller_params, config.dt, gdir)
+    build_controller(config, gdir)
     build_plant(config, generated_dir=gdir)
     return spec, config
 

@@ -278,3 +278,42 @@ def test_no_import_cycle_between_the_command_modules():
     for name in ("robustness.py", "robustness_cli.py", "reproduce.py", "bench.py", "runflags.py", "experiments.py"):
         text = (ROOT / "ddp_runtime" / name).read_text()
         assert "from .cli import" not in text and "import ddp_runtime.cli" not in text, name
+
+
+def test_friction_models_against_the_benchmark_form_reference():
+    """The *_friction arm models (Coulomb friction cf atan(100 qd), reflected rotor inertia) against
+    tests/realaigym_reference.py, an independent NumPy model in the benchmark's form (inertias about
+    the joints), including |qd| <= 0.01 where the friction law is steepest; and the rigid models
+    refuse friction or a rotor instead of omitting it silently."""
+    import realaigym_reference as rg
+    from ddp_runtime.arm.params import PhysicalParams
+    from ddp_runtime.arm.robot_file import preset
+    p = preset("realaigym_c1").params()
+    c = rg.from_params(p)
+    rng = np.random.default_rng(13)
+    for name, S in (("pendubot_friction", [[1.0], [0.0]]), ("acrobot_friction", [[0.0], [1.0]]),
+                    ("arm_full_friction", np.eye(2))):
+        model = load_model(name, "rk4", params=p)
+        S = np.asarray(S)
+        for k in range(40):
+            x = np.concatenate([rng.uniform(-np.pi, np.pi, 2), rng.uniform(-0.01, 0.01, 2) if k % 2
+                                else rng.uniform(-5, 5, 2)])
+            u = rng.uniform(-3, 3, S.shape[1])
+            f_ref = rg.f(x, S @ u, c)
+            assert np.abs(model.continuous(x, u) - f_ref).max() <= 1e3 * EPS * (1 + np.abs(f_ref).max())
+    with pytest.raises(ValueError, match="built for cf1 = 0"):
+        load_model("pendubot", "rk4", params=PhysicalParams(cf1=0.1))
+    with pytest.raises(ValueError, match="built for Ir = 0"):
+        load_model("acrobot", "rk4").step(np.zeros(4), [0.0], params=PhysicalParams(Ir=1e-5))
+    from ddp_runtime.experiments import build_controller, build_plant, make_config
+    cfg = make_config("pendubot", "boxqp", robot_file="realaigym_c1", duration=0.05)
+    assert build_controller(cfg).model.name == "pendubot_friction"
+    rigid = make_config("pendubot", "boxqp", robot_file="realaigym_c1_rigid", duration=0.05)
+    assert build_controller(rigid).model.name == "pendubot"
+    plant = build_plant(rigid, plant_params=p)  # a rigid controller against a plant with friction
+    plant.reset(np.zeros(4))
+    x = plant.step(np.array([1.0]), 0.01)
+    x_ref = np.zeros(4)
+    for _ in range(10):
+        x_ref = rg.rk4(x_ref, np.array([1.0, 0.0]), c, 1e-3, 1)
+    assert np.abs(x - x_ref).max() < 1e-12

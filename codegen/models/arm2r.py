@@ -1,6 +1,8 @@
-"""The 2R planar arm in the vertical plane (paper eq. 4.1, Table 4.1) as four model specifications:
+"""The 2R planar arm in the vertical plane (paper eq. 4.1, Table 4.1) as model specifications:
 ``pendubot`` (torque on joint 1), ``acrobot`` (joint 2), ``arm_full`` (both joints; the plant of
-the realistic setting) and ``arm_linear`` (the pendubot linearised about upright: an LQ test).
+the realistic setting) and ``arm_linear`` (the pendubot linearised about upright: an LQ test),
+each rigid with viscous damping; and ``pendubot_friction``, ``acrobot_friction``,
+``arm_full_friction`` with Coulomb friction and rotor inertia as well.
 
     M(q) qdd + B qd + F_c(qd) + c(q, qd) + e(q) = S u
 
@@ -10,8 +12,10 @@ g, masses m1 m2, lengths l1 l2, joint-to-centre-of-mass distances d1 d2, inertia
 the centres of mass, viscous damping b1 b2, Coulomb friction cf1 cf2 in the smooth law
 cf atan(100 qd) the RealAIGym benchmark uses, and one rotor inertia Ir with gear ratio gr for
 both motors, reflected into the mass matrix as M11 += gr^2 Ir + Ir, M12 = M21 -= gr Ir,
-M22 += gr^2 Ir (the benchmark's model). With cf = Ir = 0 (the defaults) every added term is an
-exact zero: the paper's arm is computed with the same arithmetic as before.
+M22 += gr^2 Ir (the benchmark's model). The rigid models take the same parameter vector but omit
+those terms from their expressions (about 40 % fewer operations in the Hessian contractions,
+measured): they refuse cf1, cf2, Ir other than 0 (codegen.spec.Param fixed), and the
+experiments pick the *_friction model when the parameters have friction or a rotor.
 
 Erratum applied: the first row of the Coriolis vector is ``-a2 s2 qd2 (qd2 + 2 qd1)`` (the paper
 prints it without the minus sign; with that sign the energy of the unforced, undamped arm is not
@@ -33,7 +37,11 @@ PARAMS = (
     Param("b1", 0.0, "N m s/rad"), Param("b2", 0.0, "N m s/rad"),
     Param("cf1", 0.0, "N m"), Param("cf2", 0.0, "N m"), Param("Ir", 0.0, "kg m^2"), Param("gr", 1.0, "1"),
 )
+#: the rigid models' parameters: cf1, cf2, Ir fixed at 0 (their expressions omit them)
+RIGID_PARAMS = tuple(Param(p.name, p.default, p.unit, fixed=p.name in ("cf1", "cf2", "Ir")) for p in PARAMS)
 PARAM_NAMES = tuple(p.name for p in PARAMS)
+#: suffix of the models with Coulomb friction and rotor inertia
+FRICTION_SUFFIX = "_friction"
 NP = len(PARAMS)
 NQ = 2
 #: steepness of the smooth Coulomb law cf atan(FRICTION_SLOPE qd) (s/rad), as the benchmark's
@@ -44,8 +52,9 @@ def _unpack(p):
     return {name: p[i] for i, name in enumerate(PARAM_NAMES)}
 
 
-def dynamics_terms(q, qd, p):
-    """M (2x2), c (2,), e (2,), B (2x2), friction torque F_c (2,) of eq. 4.1 as SX expressions."""
+def dynamics_terms(q, qd, p, friction: bool = True):
+    """M (2x2), c (2,), e (2,), B (2x2), friction torque F_c (2,) of eq. 4.1 as SX expressions
+    (friction False: the rigid arm, no Coulomb friction and no rotor terms in the expressions)."""
     P = _unpack(p)
     m1, m2, l1, d1, d2, I1, I2, g = (P[k] for k in ("m1", "m2", "l1", "d1", "d2", "I1", "I2", "g"))
     a1 = I1 + m1 * d1**2 + I2 + m2 * (l1**2 + d2**2)
@@ -57,30 +66,40 @@ def dynamics_terms(q, qd, p):
     r11, r12, r22 = gr**2 * Ir + Ir, gr * Ir, gr**2 * Ir  # reflected rotor inertia
     s1, s2, c2 = ca.sin(q[0]), ca.sin(q[1]), ca.cos(q[1])
     s12 = ca.sin(q[0] + q[1])
-    M = ca.vertcat(ca.horzcat(a1 + 2 * a2 * c2 + r11, a3 + a2 * c2 - r12),
-                   ca.horzcat(a3 + a2 * c2 - r12, a3 + r22))
+    if friction:
+        M = ca.vertcat(ca.horzcat(a1 + 2 * a2 * c2 + r11, a3 + a2 * c2 - r12),
+                       ca.horzcat(a3 + a2 * c2 - r12, a3 + r22))
+    else:
+        M = ca.vertcat(ca.horzcat(a1 + 2 * a2 * c2, a3 + a2 * c2), ca.horzcat(a3 + a2 * c2, a3))
     c = ca.vertcat(-a2 * s2 * qd[1] * (qd[1] + 2 * qd[0]), a2 * s2 * qd[0] ** 2)  # erratum: minus sign
     e = ca.vertcat(a4 * s1 + a5 * s12, a5 * s12)
     B = ca.diag(ca.vertcat(P["b1"], P["b2"]))
-    Fc = ca.vertcat(P["cf1"] * ca.atan(FRICTION_SLOPE * qd[0]), P["cf2"] * ca.atan(FRICTION_SLOPE * qd[1]))
+    if friction:
+        Fc = ca.vertcat(P["cf1"] * ca.atan(FRICTION_SLOPE * qd[0]), P["cf2"] * ca.atan(FRICTION_SLOPE * qd[1]))
+    else:
+        Fc = None
     return M, c, e, B, Fc
 
 
-def joint_dynamics(x, tau, p):
+def joint_dynamics(x, tau, p, friction: bool = True):
     """f(x, tau) of section 4.3.1 with joint torques tau (2,)."""
     q, qd = x[0:2], x[2:4]
-    M, c, e, B, Fc = dynamics_terms(q, qd, p)
+    M, c, e, B, Fc = dynamics_terms(q, qd, p, friction)
     # M is 2x2 SPD: solve explicitly (closed-form inverse keeps the expression graph small).
     det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
     Minv = ca.vertcat(ca.horzcat(M[1, 1], -M[0, 1]), ca.horzcat(-M[1, 0], M[0, 0])) / det
-    qdd = Minv @ (tau - B @ qd - Fc - c - e)
-    return ca.vertcat(qd, qdd)
+    rhs = tau - B @ qd - c - e if Fc is None else tau - B @ qd - Fc - c - e
+    return ca.vertcat(qd, Minv @ rhs)
 
 
-def energy(x, p):
+def rigid_dynamics(x, tau, p):
+    return joint_dynamics(x, tau, p, friction=False)
+
+
+def energy(x, p, friction: bool = True):
     """Total mechanical energy (J): kinetic 1/2 qd'M qd plus potential (zero at the pivot height)."""
     q, qd = x[0:2], x[2:4]
-    M = dynamics_terms(q, qd, p)[0]
+    M = dynamics_terms(q, qd, p, friction)[0]
     P = _unpack(p)
     pot = -P["g"] * (P["m1"] * P["d1"] * ca.cos(q[0]) + P["m2"] * (P["l1"] * ca.cos(q[0]) + P["d2"] * ca.cos(q[0] + q[1])))
     return 0.5 * ca.dot(qd, M @ qd) + pot
@@ -103,7 +122,7 @@ def _linearised(x, tau, p):
     xs = ca.SX.sym("xs", 4)
     ts = ca.SX.sym("ts", NQ)
     ps = ca.SX.sym("ps", NP)
-    f = joint_dynamics(xs, ts, ps)
+    f = joint_dynamics(xs, ts, ps, friction=False)
     fx = ca.Function("f_lin", [xs, ts, ps], [ca.jacobian(f, xs), ca.jacobian(f, ts)])
     A, B = fx(X_UP, ca.DM.zeros(NQ), p)
     return A @ (x - X_UP) + B @ tau
@@ -122,20 +141,25 @@ def _task(u_max, R):
                 success_tol=_SUCCESS, **_HOLD)
 
 
-def _spec(name, S, task, description, dynamics=joint_dynamics):
+def _spec(name, S, task, description, dynamics=rigid_dynamics, friction=False):
     Sm = ca.DM(S)
     controls = tuple(Control(f"u{j + 1}" if len(S[0]) > 1 else "u", "N m") for j in range(len(S[0])))
-    return ModelSpec(name=name, states=STATES, controls=controls, params=PARAMS,
-                     dynamics=lambda x, u, p: dynamics(x, Sm @ u, p), task=task, energy=energy,
-                     kinematics=kinematics, actuation=tuple(tuple(r) for r in S), description=description,
-                     source=__file__)
+    if friction:
+        name, dynamics, description = name + FRICTION_SUFFIX, joint_dynamics, description + \
+            ", with Coulomb friction cf atan(100 qd) and rotor inertia"
+    return ModelSpec(name=name, states=STATES, controls=controls, params=PARAMS if friction else RIGID_PARAMS,
+                     dynamics=lambda x, u, p: dynamics(x, Sm @ u, p), task=task,
+                     energy=lambda x, p: energy(x, p, friction), kinematics=kinematics,
+                     actuation=tuple(tuple(r) for r in S), description=description, source=__file__)
 
 
-SPECS = (
-    _spec("pendubot", [[1.0], [0.0]], _task((5.0,), (3e-2,)), "2R arm, torque on the shoulder (|u| <= 5 N m)"),
-    _spec("acrobot", [[0.0], [1.0]], _task((3.5,), (0.1,)), "2R arm, torque on the elbow (|u| <= 3.5 N m)"),
-    _spec("arm_full", [[1.0, 0.0], [0.0, 1.0]], _task((5.0, 5.0), (3e-2, 3e-2)),
-          "2R arm, both joints actuated (the plant of the arm; tests the general box QP)"),
-    _spec("arm_linear", [[1.0], [0.0]], _task((5.0,), (3e-2,)),
-          "the pendubot linearised about upright (an LQ test problem)", dynamics=_linearised),
+_ARMS = (
+    ("pendubot", [[1.0], [0.0]], _task((5.0,), (3e-2,)), "2R arm, torque on the shoulder (|u| <= 5 N m)"),
+    ("acrobot", [[0.0], [1.0]], _task((3.5,), (0.1,)), "2R arm, torque on the elbow (|u| <= 3.5 N m)"),
+    ("arm_full", [[1.0, 0.0], [0.0, 1.0]], _task((5.0, 5.0), (3e-2, 3e-2)),
+     "2R arm, both joints actuated (the plant of the arm; tests the general box QP)"),
 )
+SPECS = (*(_spec(*a) for a in _ARMS),
+         _spec("arm_linear", [[1.0], [0.0]], _task((5.0,), (3e-2,)),
+               "the pendubot linearised about upright (an LQ test problem)", dynamics=_linearised),
+         *(_spec(*a, friction=True) for a in _ARMS))

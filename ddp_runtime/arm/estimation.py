@@ -38,7 +38,7 @@ import numpy as np
 
 from ..model import Model
 from ..types import CostWeights, as_array
-from .params import PhysicalParams, Robot
+from .params import PhysicalParams, robot_of_model
 
 NX = 4  # the arm's state dimension
 
@@ -328,7 +328,7 @@ class OnlineEstimator:
         if not isinstance(options, EstimationOptions):
             raise TypeError(f"options must be an EstimationOptions, got {type(options).__name__}")
         self.options = options
-        self.actuation = Robot(model.name).actuation
+        self.actuation = robot_of_model(model.name).actuation
         self.identifier = ParameterEstimator(params, dt, options) if options.identify else None
         self.filter = StateFilter(model, params, dt, options) if options.filter else None
         self._z_prev: np.ndarray | None = None

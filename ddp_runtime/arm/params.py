@@ -13,6 +13,23 @@ X_UPRIGHT = np.array([math.pi, 0.0, 0.0, 0.0])
 X_HANGING = np.zeros(4)
 
 
+#: suffix of the generated arm models with Coulomb friction and rotor inertia (codegen/models/arm2r.py)
+FRICTION_SUFFIX = "_friction"
+
+
+def arm_model_name(base: str, params=None) -> str:
+    """The generated model for an arm (pendubot, acrobot, arm_full) with these PhysicalParams: the
+    rigid model unless the parameters have Coulomb friction or a rotor (then the *_friction one)."""
+    if params is not None and (params.cf1 != 0 or params.cf2 != 0 or params.Ir != 0):
+        return base + FRICTION_SUFFIX
+    return base
+
+
+def robot_of_model(name: str) -> "Robot":
+    """The Robot (actuation) of a generated arm model name (with or without the friction suffix)."""
+    return Robot(name[: -len(FRICTION_SUFFIX)] if name.endswith(FRICTION_SUFFIX) else name)
+
+
 class Robot(str, Enum):
     """The arm's generated models: which joints receive the input u. The value is the model name."""
 
