@@ -175,7 +175,7 @@ def test_codegen_cli_reports_compiler_error(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(emit, "Integrator", [Integrator.EULER])
     # force-include a header that does not exist: gcc fails on any C file
     monkeypatch.setattr(fingerprint, "CFLAGS", fingerprint.CFLAGS + ("-include", "no_such_header_ddp2r.h"))
-    assert codegen_main.main(["--model", "pendubot", "--out", str(tmp_path / "gen")]) == 1
+    assert codegen_main.main(["--model", "pendubot", "--out", str(tmp_path / "gen"), "--skip-sweep"]) == 1
     err = capsys.readouterr().err
     assert err.startswith("codegen: compiling ddp_pendubot_euler.c failed")
     assert "no_such_header_ddp2r.h" in err and "error" in err
