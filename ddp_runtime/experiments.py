@@ -88,6 +88,11 @@ class SwingupConfig:
     mjcf: str | None = None  # the user's MJCF file for the MuJoCo plant (joint / actuator names below)
     mjcf_joints: tuple = ("shoulder", "elbow")
     mjcf_actuators: tuple = ("shoulder_motor", "elbow_motor")
+    # the control rate apart from the knot spacing (ddp_runtime.controller): control period in s
+    # (None: dt, one period per knot), knots between solves, x_plan between knots (model / linear)
+    control_dt: float | None = None
+    replan_every: int = 1
+    plan_interpolation: str = "model"
 
     def __post_init__(self):
         try:
@@ -152,6 +157,24 @@ class SwingupConfig:
             raise ConfigError(str(exc)) from None
         if self.estimation is not None and not isinstance(self.estimation, EstimationOptions):
             raise ConfigError(f"estimation must be an EstimationOptions or None, got {type(self.estimation).__name__}")
+        from .controller import PlanInterpolation, control_ratio
+        try:
+            n = control_ratio(self.dt, self.control_dt)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+        if self.control_dt is not None:
+            object.__setattr__(self, "control_dt", float(self.control_dt))
+        if isinstance(self.replan_every, bool) or not isinstance(self.replan_every, int) or self.replan_every < 1:
+            raise ConfigError(f"replan_every must be a positive integer number of knots, got {self.replan_every!r}")
+        if self.replan_every > self.horizon:
+            raise ConfigError(f"replan_every ({self.replan_every} knots) must not exceed the horizon ({self.horizon})")
+        try:
+            object.__setattr__(self, "plan_interpolation", PlanInterpolation(self.plan_interpolation).value)
+        except ValueError:
+            raise ConfigError(f"unknown plan interpolation {self.plan_interpolation!r}; choose from model, linear") \
+                from None
+        if n > 1 and self.delay_compensation_steps:
+            raise ConfigError("a compensated actuation delay (--compensate-delay) needs control_dt = dt")
 
     @property
     def robot(self) -> str:
@@ -174,7 +197,24 @@ class SwingupConfig:
 
     @property
     def steps(self) -> int:
+        """Knots in the run (duration / dt)."""
         return int(round(self.duration / self.dt))
+
+    @property
+    def period(self) -> float:
+        """The control period in s (control_dt, or dt when it is None)."""
+        return self.dt if self.control_dt is None else self.control_dt
+
+    @property
+    def control_ratio(self) -> int:
+        """Control periods per knot (dt / control_dt)."""
+        from .controller import control_ratio
+        return control_ratio(self.dt, self.control_dt)
+
+    @property
+    def control_steps(self) -> int:
+        """Control periods in the run (the closed loop's steps)."""
+        return self.steps * self.control_ratio
 
     @property
     def bounds(self) -> Bounds:
@@ -183,7 +223,8 @@ class SwingupConfig:
 
 # -- configuration files ---------------------------------------------------------------------
 _MODEL_KEYS = {"u_max", "P", "R", "P_N", "hold_P", "hold_enter", "hold_exit", "x0"}
-_RUN_KEYS = {"horizon", "dt", "duration", "first_iterations", "step_iterations", "second_order", "terminal_slide"}
+_RUN_KEYS = {"horizon", "dt", "duration", "first_iterations", "step_iterations", "second_order", "terminal_slide",
+             "control_dt", "replan_every", "plan_interpolation"}
 _PLANT_KEYS = {"substeps"}
 _ESTIMATION_KEYS = {"enabled"} | {f.name for f in fields(EstimationOptions)}
 
@@ -288,6 +329,9 @@ def make_config(robot, method, cfg: dict | None = None, *, generated_dir=None, *
               first_iterations=run["first_iterations"], step_iterations=run["step_iterations"],
               second_order=run["second_order"], terminal_slide=run["terminal_slide"],
               substeps=cfg["plant"]["substeps"], x0=tuple(rt["x0"]))
+    for key in ("control_dt", "replan_every", "plan_interpolation"):
+        if key in run:
+            kw[key] = run[key]
     try:
         realistic = Setting(overrides.get("setting") or Setting.REALISTIC) is Setting.REALISTIC
     except ValueError:
@@ -396,7 +440,8 @@ def build_controller(config: SwingupConfig, generated_dir=None) -> Controller:
                          time_budget_s=config.time_budget_s)
     mopt = MPCOptions(first_iterations=config.first_iterations, step_iterations=config.step_iterations,
                       terminal_slide=config.terminal_slide, hold_P=config.hold_P, hold_enter=config.hold_enter,
-                      hold_exit=config.hold_exit, delay_steps=config.delay_compensation_steps)
+                      hold_exit=config.hold_exit, delay_steps=config.delay_compensation_steps,
+                      replan_every=config.replan_every)
     estimator = None
     if config.estimation is not None and config.estimation.active:
         estimator = OnlineEstimator(model, config.controller_params, config.dt, config.estimation)
@@ -428,19 +473,22 @@ def run_swingup(config: SwingupConfig, progress: bool = False, generated_dir=Non
     plant_params, measure, disturbance, delay_steps, describe()) injects mismatch, noise,
     disturbances, delay. A non-finite measured state ends the run early: the result then carries
     ``error`` and the trajectory so far (the summary says success = False)."""
+    from .controller import Controller as RateController
     ctrl = build_controller(config, generated_dir)
-    model, controller = ctrl.model, ctrl.mpc
+    model = ctrl.model
+    controller = RateController(ctrl.mpc, config.control_dt, config.replan_every, config.plan_interpolation,
+                                record=True)
     plant = build_plant(config, None if faults is None else faults.plant_params, generated_dir)
     hooks = {} if faults is None else dict(measure=faults.measure, disturbance=faults.disturbance,
                                            delay_steps=faults.delay_steps)
     bar = None
     if progress:
         from tqdm import tqdm
-        bar = tqdm(total=config.steps, desc=f"{config.model} {config.method.value} {config.setting.value}",
+        bar = tqdm(total=config.control_steps, desc=f"{config.model} {config.method.value} {config.setting.value}",
                    unit="step", leave=False)
     error = None
     try:
-        run = run_closed_loop(controller, plant, ctrl.problem.x0, config.steps, config.dt,
+        run = run_closed_loop(controller, plant, ctrl.problem.x0, config.control_steps, config.period,
                               (lambda s: bar.update(1)) if bar is not None else None, **hooks)
     except NonFiniteStateError as exc:
         run, error = exc.run, str(exc)
@@ -486,8 +534,10 @@ def summarize(config: SwingupConfig, run: ClosedLoopRun, model: Model) -> dict:
     b = config.bounds
     constrained = config.method is not InputMode.NONE
     violations = int(((run.U < b.u_min) | (run.U > b.u_max)).any(axis=1).sum()) if len(run.U) else 0
-    step_times = [r.solve_s for r in run.steps[1:]]
-    iters = np.array([r.iterations for r in run.steps[1:]]) if len(run.steps) > 1 else np.zeros(1)
+    replans = [r for r in run.steps if r.replan]
+    step_times = [r.solve_s for r in replans[1:]]
+    policy_times = [r.solve_s for r in run.steps if not r.replan]
+    iters = np.array([r.iterations for r in replans[1:]]) if len(replans) > 1 else np.zeros(1)
     out = {"model": config.model, "robot": config.model, "method": config.method.value,
            "setting": config.setting.value, "controller_integrator": config.integrator.value,
            "plant": "mujoco" if config.plant_sim is PlantSim.MUJOCO else config.plant_kind.value}
@@ -513,8 +563,35 @@ def summarize(config: SwingupConfig, run: ClosedLoopRun, model: Model) -> dict:
         "u_max": config.u_max, "horizon": config.horizon, "dt": config.dt, "duration": config.duration,
         "first_iterations": config.first_iterations, "step_iterations": config.step_iterations,
         "second_order": config.second_order, "backend": config.backend.value,
+        "control_dt": config.period, "replan_every": config.replan_every,
+        "plan_interpolation": config.plan_interpolation, "replans": len(replans),
+        "policy_us": {k: (None if v is None else v * 1e3) for k, v in percentiles_ms(policy_times).items()},
     })
+    if run.plans is not None and len(run.plans.get("replan_steps", ())) and config.control_ratio > 1:
+        out["plan_gap"] = plan_gap(run)
     return out
+
+
+def plan_gap(run: ClosedLoopRun) -> dict:
+    """|x - x_plan| over the control periods between replans (the policy's periods): per state
+    mean, p95 and max (in the states' units), and over the state norm."""
+    P = run.plans
+    steps = P["replan_steps"]
+    n_ref = P["plan_xref"].shape[1]
+    E = []
+    for r, k0 in enumerate(steps):
+        k1 = steps[r + 1] if r + 1 < len(steps) else len(P["policy_x"])
+        for k in range(k0 + 1, min(k1, k0 + n_ref, len(P["policy_x"]))):
+            E.append(P["policy_x"][k] - P["plan_xref"][r, k - k0])
+    E = np.abs(np.array(E)) if E else np.zeros((0, run.X.shape[1]))
+    if not len(E) or not np.isfinite(E).all():
+        E = E[np.isfinite(E).all(axis=1)] if len(E) else E
+    if not len(E):
+        return {}
+    norm = np.linalg.norm(E, axis=1)
+    return {"mean": E.mean(axis=0).tolist(), "p95": np.percentile(E, 95, axis=0).tolist(),
+            "max": E.max(axis=0).tolist(), "norm_mean": float(norm.mean()), "norm_p95": float(np.percentile(norm, 95)),
+            "norm_max": float(norm.max())}
 
 
 def run_curves(result: SwingupResult, plotting):
@@ -543,7 +620,7 @@ def save_run(result: SwingupResult, out_dir, figures: bool = True) -> Path:
     rows = np.column_stack([run.t, run.X, result.U_full])
     write_npz(out / "trajectory.npz", t=run.t, X=run.X, U=result.U_full, controls=run.U,
               solve_s=np.array([r.solve_s for r in run.steps]),
-              iterations=np.array([r.iterations for r in run.steps]))
+              iterations=np.array([r.iterations for r in run.steps]), **(run.plans or {}))
     write_csv(out / "trajectory.csv", trajectory_columns(model, result.U_full.shape[1]), rows)
     if figures:
         from . import plots  # plotting stays out of the solver's import graph

@@ -61,9 +61,12 @@ class MPCOptions:
     # actuation delay the controller knows of, in control periods: it plans from the state predicted
     # that many periods ahead under the controls already sent (and tells the estimator what was applied)
     delay_steps: int = 0
+    # knots between solves (the warm start shifts the previous plan by that many knots); the rate
+    # controller (ddp_runtime.controller) follows the plan's local policy in between
+    replan_every: int = 1
 
     def __post_init__(self):
-        for name in ("first_iterations", "step_iterations"):
+        for name in ("first_iterations", "step_iterations", "replan_every"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
@@ -107,6 +110,7 @@ class StepRecord:
     fallback: bool = False  # the solve failed; the shifted previous plan was applied
     nonfinite: bool = False  # the controller produced a non-finite control (replaced, never applied)
     holding: bool = False  # the step planned with the hold-mode stage weights
+    replan: bool = True  # the period started with a solve (else the plan's local policy: solve_s is its call)
 
 
 class NonFiniteStateError(RuntimeError):
@@ -125,7 +129,9 @@ FAILED_STOPS = (StopReason.MAX_REGULARIZATION,)
 
 @dataclass(frozen=True)
 class ClosedLoopRun:
-    """t (S+1,), X (S+1, nx) plant states, U (S, nu) applied controls, per-step records."""
+    """t (S+1,), X (S+1, nx) plant states, U (S, nu) applied controls, per-step records (one per
+    control period); plans: the controller's log (ddp_runtime.controller.Controller.log_arrays:
+    replan periods, the plans' first knots, gains and references), None if it keeps none."""
 
     t: np.ndarray
     X: np.ndarray
@@ -133,6 +139,7 @@ class ClosedLoopRun:
     steps: tuple[StepRecord, ...]
     first_solve: SolveResult
     wall_s: float
+    plans: dict | None = None
 
 
 def safe_control(u: np.ndarray, u_min: np.ndarray, u_max: np.ndarray) -> np.ndarray:
@@ -141,11 +148,13 @@ def safe_control(u: np.ndarray, u_min: np.ndarray, u_max: np.ndarray) -> np.ndar
     return np.clip(u, u_min, u_max) if np.isfinite(u).all() else np.zeros_like(u)
 
 
-def shift_plan(plan: SolveResult) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Shift X, controls and K of ``plan`` by one knot; append x*,N, u*,N-1 and K_N-1."""
-    X = np.vstack([plan.X[1:], plan.X[-1:]])
-    C = np.vstack([plan.controls[1:], plan.controls[-1:]])
-    K = np.concatenate([plan.gains.K[1:], plan.gains.K[-1:]])
+def shift_plan(plan: SolveResult, knots: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Shift X, controls and K of ``plan`` by ``knots`` knots; append that many copies of x*,N,
+    u*,N-1 and K_N-1."""
+    r = knots
+    X = np.vstack([plan.X[r:]] + [plan.X[-1:]] * r)
+    C = np.vstack([plan.controls[r:]] + [plan.controls[-1:]] * r)
+    K = np.concatenate([plan.gains.K[r:]] + [plan.gains.K[-1:]] * r)
     return X, C, K
 
 
@@ -163,14 +172,29 @@ class RecedingHorizonController:
         self.options = options
         self.solver_options = solver_options
         self._base_P = problem.stage_weights().copy()
+        self._initial_params = problem.params
+        self._initial_P_seq = problem.P_seq
         self.solver = DDPSolver(problem, solver_options, generated_dir)
+        self.reset()
+
+    def reset(self) -> None:
+        """Start a new run: no plan, knot counter 0, fresh regularization, no hold mode, the
+        initial model parameters and stage weights, an empty delay line; the estimator is reset
+        too (its ``reset()``)."""
+        if self.solver.problem.P_seq is not self._initial_P_seq:
+            self.solver.set_stage_weights(self._initial_P_seq)
+        if self.problem.params is not self._initial_params:
+            self.set_params(self._initial_params)
+        self.problem = self.solver.problem
+        if self.estimator is not None and hasattr(self.estimator, "reset"):
+            self.estimator.reset()
         self.plan: SolveResult | None = None
         self.step_index = 0
-        self._mu = solver_options.mu_init
+        self._mu = self.solver_options.mu_init
         self._dmu = 1.0
         self.holding = False
         # controls sent but not yet applied (a known actuation delay), oldest first
-        self._pending = [np.zeros(problem.nu) for _ in range(options.delay_steps)]
+        self._pending = [np.zeros(self.problem.nu) for _ in range(self.options.delay_steps)]
 
     def _slide_weights(self, s: int):
         """Remark under 4.3.2 (our reading): knots whose absolute time s + i lies at or past the
@@ -204,6 +228,18 @@ class RecedingHorizonController:
             P_seq = np.broadcast_to(np.diag(o.hold_P), (self.problem.N, nx, nx)).copy() if self.holding else None
             self.solver.set_stage_weights(P_seq)
             self.problem = self.solver.problem
+
+    def observe(self, x: np.ndarray) -> np.ndarray:
+        """Feed the estimator (if any) the measurement x at a knot without solving (the rate
+        controller between replans) and adopt its newest parameters; returns the estimate."""
+        est = self.estimator
+        if est is None:
+            return np.asarray(x, dtype=float)
+        x = est.observe(x)
+        params = est.params_update()
+        if params is not None:
+            self.set_params(params)
+        return x
 
     def control(self, x: np.ndarray) -> tuple[np.ndarray, SolveResult | None, float, bool]:
         """One step of Algorithm 4 from the measured state x (nx,).
@@ -248,15 +284,15 @@ class RecedingHorizonController:
         if not failed:
             self.plan = plan
             self._mu, self._dmu = plan.mu, plan.mu_factor
-            self.step_index += 1
+            self.step_index += self.options.replan_every
             return u, plan, False
-        self.step_index += 1
+        self.step_index += self.options.replan_every
         # the next step starts from fresh regularization: carrying a mu that ran away (or raising
         # it further) made every later solve stop at mu_max at once, a cascade of fallbacks
         self._mu, self._dmu = self.solver_options.mu_init, 1.0
         if self.plan is None:
             return np.zeros(self.problem.nu), None, True
-        Xs, Cs, Ks = shift_plan(self.plan)
+        Xs, Cs, Ks = shift_plan(self.plan, self.options.replan_every)
         warm = self.solver.rollout(x, Xs, Cs, np.zeros_like(Cs), Ks, 0.0)
         if warm.finite:
             self.plan = _as_plan(self.plan, warm, Ks)
@@ -268,7 +304,7 @@ class RecedingHorizonController:
         ``warm_start_choice`` the open-loop shift (no feedback) is also rolled out and the cheaper
         of the two is kept: far from the plan (model mismatch, disturbances) saturated feedback
         can make the closed-loop re-simulation diverge."""
-        Xs, Cs, Ks = shift_plan(self.plan)
+        Xs, Cs, Ks = shift_plan(self.plan, self.options.replan_every)
         zeros = np.zeros_like(Cs)
         warm = self.solver.rollout(x, Xs, Cs, zeros, Ks, 0.0)
         if self.options.warm_start_choice or not warm.finite:
@@ -301,21 +337,35 @@ def _as_plan(prev: SolveResult, roll, K: np.ndarray) -> SolveResult:
                    iterations=0, history=())
 
 
-def run_closed_loop(controller: RecedingHorizonController, plant: Plant, x0: np.ndarray, steps: int,
+def run_closed_loop(controller, plant: Plant, x0: np.ndarray, steps: int,
                     dt: float, progress: Callable[[int], None] | None = None,
                     measure: Callable[[np.ndarray, int], np.ndarray] | None = None,
                     disturbance: Callable[[int], np.ndarray] | None = None,
                     delay_steps: int = 0) -> ClosedLoopRun:
-    """Simulate ``steps`` control periods of length dt from x0 (the plant is reset to x0 and then
-    owns its state).
+    """Simulate ``steps`` control periods of length dt s from x0 (the plant is reset to x0 and
+    then owns its state; it steps dt s per period).
 
+    controller: a ddp_runtime.controller.Controller whose control_dt is dt (it replans every
+    replan_every knots and follows the plan's local policy in between), or a
+    RecedingHorizonController, wrapped in one with control_dt = dt = its knot spacing (one solve
+    per period: the loop of Algorithm 4).
     measure(x, s) -> what the controller sees (default: x itself; e.g. with noise);
     disturbance(s) -> the plant's input disturbance during period s (the arm: joint torques (2,));
     delay_steps: the plant receives the control computed delay_steps periods earlier (zero
-    before the first one arrives). Whatever the solver does, the control reaching the plant is
-    finite and within the problem's bounds (a non-finite control is counted and replaced by
-    zero). A non-finite measured state raises NonFiniteStateError with the run so far.
+    before the first one arrives). s, steps and delay_steps count control periods. The
+    controller's output is already finite and within the bounds; the loop clips again (the last
+    line of defence). A non-finite measured state raises NonFiniteStateError with the run so far.
+    The records (one per period) say whether the period replanned; ``plans`` is the controller's
+    log (Controller.log_arrays) when it records one.
     """
+    from .controller import Controller
+    if isinstance(controller, RecedingHorizonController):
+        controller = Controller(controller, control_dt=dt, record=False)
+    elif not isinstance(controller, Controller):
+        raise TypeError(f"controller must be a Controller or RecedingHorizonController, got {type(controller).__name__}")
+    elif abs(controller.control_dt - dt) > 1e-12 * dt:
+        raise ValueError(f"the loop's period dt = {dt:g} s is not the controller's control_dt = "
+                         f"{controller.control_dt:g} s")
     prob = controller.problem
     lo, hi = prob.bounds.u_min, prob.bounds.u_max
     X = np.empty((steps + 1, prob.nx))
@@ -330,22 +380,28 @@ def run_closed_loop(controller: RecedingHorizonController, plant: Plant, x0: np.
         x_seen = X[s] if measure is None else measure(X[s], s)
         if not (np.isfinite(X[s]).all() and np.isfinite(x_seen).all()):
             partial = ClosedLoopRun(np.arange(s + 1) * dt, X[:s + 1].copy(), U[:s].copy(), tuple(records), first,
-                                    time.perf_counter() - t_wall)
+                                    time.perf_counter() - t_wall, controller.log_arrays() if controller.record else None)
             raise NonFiniteStateError(f"measured state at step {s} (t = {s * dt:.2f} s) is not finite: {x_seen}",
                                       partial)
-        u, plan, solve_s, fallback = controller.control(x_seen)
-        if first is None:
-            first = plan
-        nonfinite = not np.isfinite(u).all()
-        u = safe_control(u, lo, hi)
+        c = controller.step(x_seen, s)
+        if c.replan:
+            plan = c.plan
+            if first is None:
+                first = plan
+        u = safe_control(c.u, lo, hi)
         queue.append(u)
         u_apply = queue.pop(0)
         U[s] = u_apply
         X[s + 1] = plant.step(u_apply, dt, None if disturbance is None else disturbance(s))
-        records.append(StepRecord(s * dt, X[s].copy(), u_apply, plan.iterations if plan else 0,
-                                  plan.cost if plan else float("nan"), None if fallback else plan.stop_reason,
-                                  plan.mu if plan else float("nan"), solve_s, fallback, nonfinite,
-                                  controller.holding))
+        if c.replan:
+            records.append(StepRecord(s * dt, X[s].copy(), u_apply, plan.iterations if plan else 0,
+                                      plan.cost if plan else float("nan"), None if c.fallback else plan.stop_reason,
+                                      plan.mu if plan else float("nan"), c.solve_s, c.fallback, c.nonfinite,
+                                      controller.holding))
+        else:
+            records.append(StepRecord(s * dt, X[s].copy(), u_apply, 0, float("nan"), None, float("nan"), c.solve_s,
+                                      False, c.nonfinite, controller.holding, replan=False))
         if progress is not None:
             progress(s)
-    return ClosedLoopRun(np.arange(steps + 1) * dt, X, U, tuple(records), first, time.perf_counter() - t_wall)
+    return ClosedLoopRun(np.arange(steps + 1) * dt, X, U, tuple(records), first, time.perf_counter() - t_wall,
+                         controller.log_arrays() if controller.record else None)

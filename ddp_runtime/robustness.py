@@ -121,7 +121,8 @@ def run_one(args) -> dict:
     from .experiments import run_swingup
     spec = args if isinstance(args, RunSpec) else RunSpec(**args)
     config = _config(spec)
-    real = spec.faults.realize(spec.seed, config.robot, config.dt, config.steps, config.plant_params)
+    # faults are drawn on the control grid (one measurement / disturbance row per control period)
+    real = spec.faults.realize(spec.seed, config.robot, config.period, config.control_steps, config.plant_params)
     out = {"seed": int(spec.seed)}
     try:
         res = run_swingup(config, progress=False, generated_dir=spec.generated_dir, faults=real)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .argtypes import nonnegative_int, positive_float, positive_int
+from .argtypes import nonnegative_int, number, positive_float, positive_int
 from .types import InputMode, Integrator
 
 ROBOTS = ("pendubot", "acrobot")
@@ -38,7 +38,18 @@ def add_run_flags(p: argparse.ArgumentParser, system_flag: bool = True) -> None:
     p.add_argument("--mjcf-actuators", nargs=2, metavar=("SHOULDER", "ELBOW"), default=None,
                    help="the MJCF's motor names (default shoulder_motor elbow_motor)")
     p.add_argument("--horizon", type=positive_int, help="horizon N in knots (default 300)")
-    p.add_argument("--dt", type=positive_float, help="control period and model step T in s (default 0.01)")
+    p.add_argument("--dt", type=positive_float,
+                   help="knot spacing of the plan = model step T in s (default 0.01); also the control period "
+                        "unless --control-dt")
+    p.add_argument("--control-dt", type=number, metavar="S",
+                   help="control period in s (e.g. 0.002: 500 Hz), dt must be an integer multiple of it; between "
+                        "replans the plan's local policy u = sat(u_ff + K (x - x_plan(t))) runs at this rate "
+                        "(default: --dt, one control period per knot)")
+    p.add_argument("--replan-every", type=positive_int, metavar="KNOTS",
+                   help="knots between solves (default 1: replan every knot)")
+    p.add_argument("--plan-interp", choices=("model", "linear"), default=None,
+                   help="x_plan between knots: the controller's model stepped over the elapsed part of the knot "
+                        "with u_ff held (model, default) or linear interpolation of the knot states (linear)")
     p.add_argument("--duration", type=positive_float, help="closed-loop duration in s (default 5)")
     p.add_argument("--first-iters", type=positive_int, help="DDP iteration cap of the first solve (default 200)")
     p.add_argument("--step-iters", type=positive_int, help="DDP iteration cap per control step (default 5)")
@@ -93,6 +104,7 @@ def overrides(args) -> dict:
                 substeps=args.substeps, backend=args.backend,
                 estimation_enabled=False if args.no_estimation else None, hold=False if args.no_hold else None,
                 time_budget_s=args.time_budget, delay_compensation_steps=args.compensate_delay,
+                control_dt=args.control_dt, replan_every=args.replan_every, plan_interpolation=args.plan_interp,
                 robot_file=args.robot_file, plant_robot_file=args.plant_robot_file, plant_sim=args.plant,
                 mjcf=None if args.mjcf is None else str(args.mjcf),
                 mjcf_joints=None if args.mjcf_joints is None else tuple(args.mjcf_joints),

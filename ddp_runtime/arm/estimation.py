@@ -327,6 +327,7 @@ class OnlineEstimator:
                  options: EstimationOptions = EstimationOptions()):
         if not isinstance(options, EstimationOptions):
             raise TypeError(f"options must be an EstimationOptions, got {type(options).__name__}")
+        self._init_args = (model, params, dt, options)
         self.options = options
         self.actuation = Robot(model.name).actuation
         self.identifier = ParameterEstimator(params, dt, options) if options.identify else None
@@ -335,6 +336,10 @@ class OnlineEstimator:
         self._u_prev: np.ndarray | None = None
         self._since_update = 0
         self.updates: list[tuple[int, np.ndarray]] = []  # (intervals seen, theta) at each model update
+
+    def reset(self) -> None:
+        """Forget everything: the estimator as constructed (a new run)."""
+        self.__init__(*self._init_args)
 
     def observe(self, z: np.ndarray) -> np.ndarray:
         z = np.asarray(z, dtype=float)
