@@ -1,0 +1,93 @@
+"""Benchmark of the control rate apart from the knot spacing (issue 11): prints figures, it asserts
+nothing.
+
+    .venv/bin/python -m ddp_runtime.bench_rate                     # both robots, 500 Hz, 5 s
+    .venv/bin/python -m ddp_runtime.bench_rate --control-dt 0.001 --faults
+
+1. The cost of one policy call, u = sat(u_ff + K (x - x_plan(t))), estimator excluded: the bare
+   LocalPolicy call and Controller.control at a period that is not a knot (median, p99 over
+   20 000 calls, in us).
+2. Closed-loop box-QP swing-ups (realistic setting) with x_plan from the model and from linear
+   interpolation: success, t_upright, the replan step times (p50 / p99 in ms, against the knot
+   spacing) and the gap |x - x_plan| over the policy's periods. --faults adds the campaign's
+   default faults of the arm (10 % mismatch, noise, an impulse; seed 7) on the control grid.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from .controller import make_controller
+from .experiments import make_config, run_swingup
+
+
+def policy_cost(robot: str, control_dt: float, calls: int = 20000) -> dict:
+    """Median / p99 (us) of the bare policy call and of Controller.control between knots."""
+    cfg = make_config(robot, "boxqp", control_dt=control_dt, estimation_enabled=False)
+    ctrl = make_controller(cfg)
+    x0 = np.zeros(4)
+    ctrl.control(x0, 0.0)  # the first plan
+    pol, n = ctrl._policy, ctrl.n
+    rng = np.random.default_rng(0)
+    xs = x0 + 1e-3 * rng.standard_normal((calls, 4))
+    bare = np.empty(calls)
+    for i in range(calls):
+        j = 1 + i % (n - 1) if n > 1 else 0
+        t0 = time.perf_counter()
+        pol(xs[i], j)
+        bare[i] = time.perf_counter() - t0
+    full = np.empty(calls)
+    # Controller.control between knots: re-anchor the controller's clock so every call is a policy call
+    for i in range(calls):
+        j = 1 + i % (n - 1) if n > 1 else 0
+        ctrl._k_last = -1
+        ctrl._anchor = 0
+        t0 = time.perf_counter()
+        ctrl.control(xs[i], j * ctrl.control_dt)
+        full[i] = time.perf_counter() - t0
+    us = lambda a: {"p50": float(np.median(a) * 1e6), "p99": float(np.percentile(a, 99) * 1e6)}
+    return {"policy": us(bare), "control": us(full)}
+
+
+def swingup(robot: str, control_dt: float, interpolation: str, faults: bool, duration: float) -> dict:
+    cfg = make_config(robot, "boxqp", control_dt=control_dt, plan_interpolation=interpolation, duration=duration)
+    real = None
+    if faults:
+        from .arm.faults import FaultConfig
+        real = FaultConfig(mismatch=0.1, q_noise=1e-3, qd_noise=1e-2, impulse=0.5).realize(
+            7, robot, cfg.period, cfg.control_steps, cfg.plant_params)
+    s = run_swingup(cfg, faults=real).summary
+    return s
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m ddp_runtime.bench_rate", description=__doc__.splitlines()[0])
+    ap.add_argument("--robots", nargs="+", default=["pendubot", "acrobot"])
+    ap.add_argument("--control-dt", type=float, default=0.002, help="control period in s (default 0.002)")
+    ap.add_argument("--duration", type=float, default=5.0, help="s")
+    ap.add_argument("--faults", action="store_true", help="also with mismatch, noise and an impulse (seed 7)")
+    args = ap.parse_args(argv)
+    print(f"control_dt = {args.control_dt * 1e3:g} ms, knots dt = 10 ms")
+    for robot in args.robots:
+        c = policy_cost(robot, args.control_dt)
+        print(f"{robot}: policy call p50 {c['policy']['p50']:.1f} us p99 {c['policy']['p99']:.1f} us; "
+              f"Controller.control between knots p50 {c['control']['p50']:.1f} us p99 {c['control']['p99']:.1f} us")
+    print(f"{'robot':9} {'faults':6} {'x_plan':7} {'success':7} {'t_up s':>7} {'replan p50':>10} {'p99 ms':>7} "
+          f"{'max':>6} {'gap|q| p95 rad':>15} {'gap|qd| p95 rad/s':>18} {'gap norm max':>12}")
+    for robot in args.robots:
+        for faults in ([False, True] if args.faults else [False]):
+            for interp in ("model", "linear"):
+                s = swingup(robot, args.control_dt, interp, faults, args.duration)
+                g = s.get("plan_gap") or {}
+                p95 = g.get("p95", [float("nan")] * 4)
+                t_up = "-" if s["t_upright"] is None else f"{s['t_upright']:.2f}"
+                print(f"{robot:9} {str(faults):6} {interp:7} {str(s['success']):7} {t_up:>7} "
+                      f"{s['step_ms']['p50']:10.2f} {s['step_ms']['p99']:7.2f} {s['step_ms']['max']:6.1f} "
+                      f"{max(p95[:2]):15.2e} {max(p95[2:]):18.2e} {g.get('norm_max', float('nan')):12.2e}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
