@@ -51,13 +51,15 @@ def policy_cost(robot: str, control_dt: float, calls: int = 20000) -> dict:
     return {"policy": us(bare), "control": us(full)}
 
 
-def swingup(robot: str, control_dt: float, interpolation: str, faults: bool, duration: float) -> dict:
-    cfg = make_config(robot, "boxqp", control_dt=control_dt, plan_interpolation=interpolation, duration=duration)
+def swingup(robot: str, control_dt: float, interpolation: str, faults: bool, duration: float,
+            time_budget: float | None = None, seed: int = 7) -> dict:
+    cfg = make_config(robot, "boxqp", control_dt=control_dt, plan_interpolation=interpolation, duration=duration,
+                      time_budget_s=time_budget)
     real = None
     if faults:
         from .arm.faults import FaultConfig
         real = FaultConfig(mismatch=0.1, q_noise=1e-3, qd_noise=1e-2, impulse=0.5).realize(
-            7, robot, cfg.period, cfg.control_steps, cfg.plant_params)
+            seed, robot, cfg.period, cfg.control_steps, cfg.plant_params)
     s = run_swingup(cfg, faults=real).summary
     return s
 
@@ -68,8 +70,9 @@ def main(argv=None) -> int:
     ap.add_argument("--control-dt", type=float, default=0.002, help="control period in s (default 0.002)")
     ap.add_argument("--duration", type=float, default=5.0, help="s")
     ap.add_argument("--faults", action="store_true", help="also with mismatch, noise and an impulse (seed 7)")
+    ap.add_argument("--time-budget", type=float, default=None, help="per-replan solve budget in s (default none)")
     args = ap.parse_args(argv)
-    print(f"control_dt = {args.control_dt * 1e3:g} ms, knots dt = 10 ms")
+    print(f"control_dt = {args.control_dt * 1e3:g} ms, knots dt = 10 ms, time budget {args.time_budget}")
     for robot in args.robots:
         c = policy_cost(robot, args.control_dt)
         print(f"{robot}: policy call p50 {c['policy']['p50']:.1f} us p99 {c['policy']['p99']:.1f} us; "
@@ -79,7 +82,7 @@ def main(argv=None) -> int:
     for robot in args.robots:
         for faults in ([False, True] if args.faults else [False]):
             for interp in ("model", "linear"):
-                s = swingup(robot, args.control_dt, interp, faults, args.duration)
+                s = swingup(robot, args.control_dt, interp, faults, args.duration, args.time_budget)
                 g = s.get("plan_gap") or {}
                 p95 = g.get("p95", [float("nan")] * 4)
                 t_up = "-" if s["t_upright"] is None else f"{s['t_upright']:.2f}"
