@@ -85,14 +85,18 @@ def recompute_controls(d, model, squash=False):
         else:
             xref = Xi + (j % n) / n * (d["plan_X"][r, i + 1] - Xi)
         Xref_err = max(Xref_err, float(np.abs(xref - d["plan_xref"][r, j]).max()))
-        u = d["plan_U"][r, i] + d["plan_K"][r, i] @ (d["policy_x"][s] - xref)
-        U[s] = np.clip(u, -5.0, 5.0)
+        if squash:  # S(v_ff + K dx) of eq. 3.2, bounds +-5
+            v = d["plan_V"][r, i] + d["plan_K"][r, i] @ (d["policy_x"][s] - xref)
+            U[s] = 5.0 * np.tanh(v / 5.0)
+        else:
+            u = d["plan_U"][r, i] + d["plan_K"][r, i] @ (d["policy_x"][s] - xref)
+            U[s] = np.clip(u, -5.0, 5.0)
     return U, Xref_err
 
 
-@pytest.mark.parametrize("interpolation", ["model", "linear"])
-def test_saved_500_hz_run_controls_recomputed_from_saved_plans_and_gains(tmp_path, interpolation):
-    cfg = make_config("pendubot", "boxqp", control_dt=0.002, duration=2.0, plan_interpolation=interpolation)
+@pytest.mark.parametrize("interpolation, method", [("model", "boxqp"), ("linear", "boxqp"), ("model", "squash")])
+def test_saved_500_hz_run_controls_recomputed_from_saved_plans_and_gains(tmp_path, interpolation, method):
+    cfg = make_config("pendubot", method, control_dt=0.002, duration=2.0, plan_interpolation=interpolation)
     res = run_swingup(cfg)
     save_run(res, tmp_path, figures=False)
     d = np.load(tmp_path / "trajectory.npz")
@@ -104,7 +108,7 @@ def test_saved_500_hz_run_controls_recomputed_from_saved_plans_and_gains(tmp_pat
     policy = np.setdiff1d(np.arange(1000), d["replan_steps"])
     assert np.array_equal(d["policy_x"][policy], d["X"][policy])
     assert np.array_equal(d["policy_x"][d["replan_steps"]], d["plan_X"][:, 0])
-    U, xref_err = recompute_controls(d, res.model)
+    U, xref_err = recompute_controls(d, res.model, squash=method == "squash")
     assert xref_err <= 1e-12
     assert np.abs(U - d["controls"]).max() <= 1e-12
     # at the replans the applied control is the plan's first control
