@@ -60,7 +60,11 @@ def swingup(robot: str, control_dt: float, interpolation: str, faults: bool, dur
         from .arm.faults import FaultConfig
         real = FaultConfig(mismatch=0.1, q_noise=1e-3, qd_noise=1e-2, impulse=0.5).realize(
             seed, robot, cfg.period, cfg.control_steps, cfg.plant_params)
-    s = run_swingup(cfg, faults=real).summary
+    res = run_swingup(cfg, faults=real)
+    s = dict(res.summary)
+    U = res.run.U[:, 0]
+    s["du_mean"] = float(np.abs(np.diff(U)).mean())  # mean |u_k - u_k-1| over the control periods
+    s["final_err"] = float(np.linalg.norm(s["final_error"]))
     return s
 
 
@@ -78,7 +82,8 @@ def main(argv=None) -> int:
         print(f"{robot}: policy call p50 {c['policy']['p50']:.1f} us p99 {c['policy']['p99']:.1f} us; "
               f"Controller.control between knots p50 {c['control']['p50']:.1f} us p99 {c['control']['p99']:.1f} us")
     print(f"{'robot':9} {'faults':6} {'x_plan':7} {'success':7} {'t_up s':>7} {'replan p50':>10} {'p99 ms':>7} "
-          f"{'max':>6} {'gap|q| p95 rad':>15} {'gap|qd| p95 rad/s':>18} {'gap norm max':>12}")
+          f"{'max':>6} {'gap|q| p95 rad':>15} {'gap|qd| p95 rad/s':>18} {'gap norm max':>12} {'mean|du| Nm':>11} "
+          f"{'|e_final|':>9}")
     for robot in args.robots:
         for faults in ([False, True] if args.faults else [False]):
             for interp in ("model", "linear"):
@@ -88,7 +93,8 @@ def main(argv=None) -> int:
                 t_up = "-" if s["t_upright"] is None else f"{s['t_upright']:.2f}"
                 print(f"{robot:9} {str(faults):6} {interp:7} {str(s['success']):7} {t_up:>7} "
                       f"{s['step_ms']['p50']:10.2f} {s['step_ms']['p99']:7.2f} {s['step_ms']['max']:6.1f} "
-                      f"{max(p95[:2]):15.2e} {max(p95[2:]):18.2e} {g.get('norm_max', float('nan')):12.2e}")
+                      f"{max(p95[:2]):15.2e} {max(p95[2:]):18.2e} {g.get('norm_max', float('nan')):12.2e} "
+                      f"{s['du_mean']:11.4f} {s['final_err']:9.2e}")
     return 0
 
 

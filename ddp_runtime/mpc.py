@@ -11,6 +11,12 @@ Per control step s (period dt):
   4. apply the first control of the plan (the controller's solve at s = 0 gets
      ``first_iterations`` from the initial guess, zeros by default).
 Every step records state, applied control, iterations, cost, stop reason, mu and solve time.
+
+Here a "control step" is a knot (period dt, the model's step). ddp_runtime.controller.Controller
+runs this controller at its own, faster control rate (control_dt = dt / n): it calls ``control``
+every ``MPCOptions.replan_every`` knots and follows the plan's local policy in between;
+run_closed_loop steps the plant one control period at a time (see docs/control_rate.md for the
+unit of every delay, window and period).
 """
 from __future__ import annotations
 
@@ -35,7 +41,9 @@ class Estimator(Protocol):
     ddp_runtime.arm.estimation.OnlineEstimator):
       observe(x_meas (nx,)) -> x_est (nx,)   the state to plan from, given a measurement;
       applied(u (nu,))                        the control that reached the plant this period;
-      params_update() -> params or None       new model parameters (the model's Params type), if any."""
+      params_update() -> params or None       new model parameters (the model's Params type), if any;
+      reset() (optional)                      forget everything (RecedingHorizonController.reset).
+    It is fed once per knot (dt), also when the control rate is faster (ddp_runtime.controller)."""
 
     def observe(self, x: np.ndarray) -> np.ndarray: ...
 
