@@ -87,11 +87,21 @@ def plan_reference(model, params, X: np.ndarray, U: np.ndarray, n: int, dt: floa
     states, U (m, nu) its controls applied to the model (held over each knot)."""
     m = U.shape[0]
     R = np.empty((m * n, X.shape[1]))
+    model_ref = interpolation is PlanInterpolation.MODEL and n > 1
+    if model_ref:  # the generated step through its buffers (what Model.step calls, without its checks)
+        fn = model.fn("step")
+        b, o = fn.inp, fn.out
+        b["p"][:] = params.vector()
     for i in range(m):
         R[i * n] = X[i]
+        if model_ref:
+            b["x"][:] = X[i]
+            b["u"][:] = U[i]
         for j in range(1, n):
-            if interpolation is PlanInterpolation.MODEL:
-                R[i * n + j] = model.step(X[i], U[i], params, j * dt / n)
+            if model_ref:
+                b["dt"][0] = j * dt / n
+                fn.run()
+                R[i * n + j] = o["x_next"]
             else:
                 R[i * n + j] = X[i] + (j / n) * (X[i + 1] - X[i])
     return R
