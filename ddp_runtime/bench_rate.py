@@ -81,17 +81,18 @@ def main(argv=None) -> int:
         c = policy_cost(robot, args.control_dt)
         print(f"{robot}: policy call p50 {c['policy']['p50']:.1f} us p99 {c['policy']['p99']:.1f} us; "
               f"Controller.control between knots p50 {c['control']['p50']:.1f} us p99 {c['control']['p99']:.1f} us")
-    print(f"{'robot':9} {'faults':6} {'x_plan':7} {'success':7} {'t_up s':>7} {'replan p50':>10} {'p99 ms':>7} "
+    print(f"{'robot':9} {'Hz':>4} {'faults':6} {'x_plan':7} {'success':7} {'t_up s':>7} {'replan p50':>10} {'p99 ms':>7} "
           f"{'max':>6} {'gap|q| p95 rad':>15} {'gap|qd| p95 rad/s':>18} {'gap norm max':>12} {'mean|du| Nm':>11} "
           f"{'|e_final|':>9}")
     for robot in args.robots:
-        for faults in ([False, True] if args.faults else [False]):
-            for interp in ("model", "linear"):
-                s = swingup(robot, args.control_dt, interp, faults, args.duration, args.time_budget)
-                g = s.get("plan_gap") or {}
+        cases = [(0.01, False, "model")]  # the one-rate loop (100 Hz) for the replan times' comparison
+        cases += [(args.control_dt, f, i) for f in ([False, True] if args.faults else [False]) for i in ("model", "linear")]
+        for cdt, faults, interp in cases:
+                s = swingup(robot, cdt, interp, faults, args.duration, args.time_budget)
+                g = s.get("plan_gap") or {"p95": [float("nan")] * 4}
                 p95 = g.get("p95", [float("nan")] * 4)
                 t_up = "-" if s["t_upright"] is None else f"{s['t_upright']:.2f}"
-                print(f"{robot:9} {str(faults):6} {interp:7} {str(s['success']):7} {t_up:>7} "
+                print(f"{robot:9} {1 / cdt:4.0f} {str(faults):6} {interp:7} {str(s['success']):7} {t_up:>7} "
                       f"{s['step_ms']['p50']:10.2f} {s['step_ms']['p99']:7.2f} {s['step_ms']['max']:6.1f} "
                       f"{max(p95[:2]):15.2e} {max(p95[2:]):18.2e} {g.get('norm_max', float('nan')):12.2e} "
                       f"{s['du_mean']:11.4f} {s['final_err']:9.2e}")
