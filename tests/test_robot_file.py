@@ -202,3 +202,52 @@ def test_description_is_frozen():
     with pytest.raises(AttributeError):
         d.g = 1.0
     assert isinstance(d, RobotDescription)
+
+
+def _benchmark_success(X, l1, l2, threshold=0.45):
+    """The public benchmark's rule: the end effector height -l1 cos q1 - l2 cos(q1 + q2) stays
+    above threshold from the swing-up time to the end (written here from its definition)."""
+    h = -l1 * np.cos(X[:, 0]) - l2 * np.cos(X[:, 0] + X[:, 1])
+    below = np.flatnonzero(h <= threshold)
+    return below.size == 0 or below[-1] < len(h) - 1, (0 if below.size == 0 else below[-1] + 1)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("robot", ["pendubot", "acrobot"])
+def test_benchmark_rigid_preset_swings_up_at_500_hz(robot, tmp_path):
+    """`swingup --robot-file realaigym_c1_rigid --control-dt 0.002` (10 s, 6 N m): the saved
+    trajectory passes the benchmark's success rule, and the limit is the preset's."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+    out = tmp_path / robot
+    proc = subprocess.run([sys.executable, "-m", "ddp_runtime", "swingup", "--robot", robot, "--robot-file",
+                           "realaigym_c1_rigid", "--control-dt", "0.002", "--duration", "10", "--out", str(out),
+                           "--no-progress", "--no-figures"], capture_output=True, text=True,
+                          cwd=Path(__file__).resolve().parent.parent)
+    assert proc.returncode == 0, proc.stderr
+    d = np.load(out / "trajectory.npz")
+    s = json.loads((out / "summary.json").read_text())
+    assert s["u_max"] == 6.0 and np.abs(d["controls"]).max() <= 6.0 + 1e-12
+    assert np.allclose(np.diff(d["t"]), 0.002)
+    ok, k_up = _benchmark_success(d["X"], 0.2, 0.3)
+    assert ok, k_up
+    print(f"{robot}: benchmark swing-up time {d['t'][k_up]:.3f} s")
+
+
+def test_bad_robot_file_flag_is_a_one_line_cli_error(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+    bad = tmp_path / "bad.toml"
+    bad.write_text(preset("paper_arm").to_toml().replace("mass_kg = 2.0", "mass_kg = -2.0", 1))
+    for args, msg in ((["--robot-file", str(bad)], "link1.mass_kg"),
+                      (["--robot-file", str(tmp_path / "none.toml")], "none.toml"),
+                      (["--plant-robot-file", str(bad)], "bad.toml"),
+                      (["--model", "cartpole", "--robot-file", "paper_arm"], "robot files describe the arm")):
+        proc = subprocess.run([sys.executable, "-m", "ddp_runtime", "swingup", *args, "--out", str(tmp_path / "o")],
+                              capture_output=True, text=True, cwd=Path(__file__).resolve().parent.parent)
+        assert proc.returncode == 2, (args, proc.stderr)
+        assert msg in proc.stderr and "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, \
+            (args, proc.stderr)
