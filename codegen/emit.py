@@ -115,7 +115,7 @@ def generate_library(spec: ModelSpec, integrator: Integrator, out_dir: Path, hor
 
 def generate(specs, out_dir: Path, horizons: tuple[int, ...] = fingerprint.DEFAULT_HORIZONS,
              force: bool = False, log=print) -> dict:
-    """Build the libraries of ``specs`` (both integrators each; horizon-wide functions for
+    """Build the libraries of ``specs`` (each of its integrators; horizon-wide functions for
     ``horizons`` and the model's task horizon) into out_dir and update its manifest (entries of
     other models are kept). Every spec is validated before any C is emitted. The C compiler runs
     in a pool (one per core) while CasADi generates the next library."""
@@ -126,8 +126,12 @@ def generate(specs, out_dir: Path, horizons: tuple[int, ...] = fingerprint.DEFAU
     libs = {k: v for k, v in read_manifest(out_dir)["libraries"].items() if "model" in v}  # drop old layouts
     with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
         for spec in specs:
+            for dropped in set(Integrator) - {Integrator(i) for i in spec.integrators}:  # no longer generated
+                if libs.pop(library_key(spec, dropped), None) is not None:
+                    for stale in out_dir.glob(f"libddp_{library_key(spec, dropped)}_*.so"):
+                        stale.unlink()
             hz = tuple(sorted(set(horizons) | {spec.task.horizon}))
-            for integrator in Integrator:
+            for integrator in (Integrator(i) for i in spec.integrators):
                 libs[library_key(spec, integrator)] = generate_library(spec, integrator, out_dir, hz, compiler_id,
                                                                        force, log, submit=pool.submit)
         for entry in libs.values():

@@ -109,6 +109,7 @@ class ModelSpec:
     kinematics: Callable | None = None
     actuation: tuple | None = None
     description: str = ""
+    integrators: tuple = ("euler", "rk4")  # discretizations generated (codegen.bundle.Integrator values)
     source: str | None = None  # file that defines the spec (hashed into the library)
     extra_sources: tuple = field(default=())  # further files the spec's expressions come from
 
@@ -215,6 +216,8 @@ def validate(spec: ModelSpec) -> ModelSpec:
         v = getattr(t, key)
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
             _fail(name, f"task.{key} must be a positive number of seconds, got {v!r}")
+    if not spec.integrators or not set(spec.integrators) <= {"euler", "rk4"}:
+        _fail(name, f"integrators must be a non-empty subset of ('euler', 'rk4'), got {spec.integrators!r}")
     if spec.actuation is not None:
         rows = [list(r) for r in spec.actuation]
         if not rows or any(len(r) != nu for r in rows):

@@ -144,13 +144,14 @@ def _task(u_max, R):
 def _spec(name, S, task, description, dynamics=rigid_dynamics, friction=False):
     Sm = ca.DM(S)
     controls = tuple(Control(f"u{j + 1}" if len(S[0]) > 1 else "u", "N m") for j in range(len(S[0])))
-    if friction:
+    if friction:  # RK4 only: the paper setting's Euler model is the rigid arm's
         name, dynamics, description = name + FRICTION_SUFFIX, joint_dynamics, description + \
             ", with Coulomb friction cf atan(100 qd) and rotor inertia"
     return ModelSpec(name=name, states=STATES, controls=controls, params=PARAMS if friction else RIGID_PARAMS,
                      dynamics=lambda x, u, p: dynamics(x, Sm @ u, p), task=task,
                      energy=lambda x, p: energy(x, p, friction), kinematics=kinematics,
-                     actuation=tuple(tuple(r) for r in S), description=description, source=__file__)
+                     actuation=tuple(tuple(r) for r in S), description=description, source=__file__,
+                     integrators=("rk4",) if friction else ("euler", "rk4"))
 
 
 _ARMS = (
