@@ -163,6 +163,11 @@ class CompiledBackwardSweep:
         self._p = np.array(problem.params.vector(), dtype=np.float64)  # own, writable copy
         self._u_min = np.ascontiguousarray(np.broadcast_to(problem.bounds.u_min, (nu,)), dtype=np.float64)
         self._u_max = np.ascontiguousarray(np.broadcast_to(problem.bounds.u_max, (nu,)), dtype=np.float64)
+        # the C sweep passes knot_hess's arguments in CasADi's order: check that order by port name
+        expected = ["x", "v" if squash else "u", "p", "dt", "lam"] + (["u_min", "u_max"] if squash else [])
+        if [port.name for port in self._hess.inputs] != expected:
+            raise StaleLibraryError(f"{self._hess.name} has inputs {[port.name for port in self._hess.inputs]}, the "
+                                    f"compiled sweep passes {expected}; {_HINT}")
         hf = self._hess.native()
         self._hess_arg = ffi.new("const double*[]", max(hf.n_arg, 7))
         self._hess_res = ffi.new("double*[]", max(hf.n_res, 3))
