@@ -1,0 +1,140 @@
+"""The project's receding-horizon box-QP DDP controller as a RealAIGym entry (self-contained).
+
+Built only from the project's public API: ddp_runtime.model.load_model (RK4 model, dt 0.01 s) with
+PhysicalParams of the benchmark's arm (the project takes inertias about the centre of mass and
+d = r: I_com = I_joint - m r^2; no damping, as the leaderboard's rigid plant), Problem (horizon
+300 knots, the weights of ddp_runtime/defaults.toml, |u| <= 6 N m), SolverOptions(BOXQP,
+COMPILED), MPCOptions (iteration caps and hold mode of defaults.toml) and
+RecedingHorizonController. No online estimation (the benchmark's nominal model is exact).
+
+Knots stay 10 ms apart. The benchmark calls every 2 ms: the controller replans on the call at
+which 10 ms have passed since the last plan, and in between applies the current knot's policy
+u = clip(u_ff + K (x - x_plan(t))) with x_plan(t) linear between the plan's knots
+(``between="policy"``), or holds the last plan's first control (``between="hold"``, the 100 Hz
+controller). Optionally the measured velocities are low-pass filtered (first order, time constant
+``vel_filter_tau`` s) before the 2 ms feedback (the plan itself starts from the raw measurement).
+After a gap of more than ``cold_gap`` s between calls (the v3 resets: the benchmark's reset PID
+took over) the controller starts over with a cold first solve from the state it sees.
+The controller is never told which test runs.
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .params import PendulumParams, leaderboard_params
+
+KNOT_DT = 0.01
+_CACHE: dict = {}
+
+
+def project_params(p: PendulumParams):
+    """The benchmark's parameters as the project's PhysicalParams (inertia about the COM)."""
+    from ddp_runtime.types import PhysicalParams
+    return PhysicalParams(g=p.g, m1=p.m1, m2=p.m2, l1=p.l1, l2=p.l2, d1=p.r1, d2=p.r2,
+                          I1=p.I1 - p.m1 * p.r1 ** 2, I2=p.I2 - p.m2 * p.r2 ** 2, b1=p.b1, b2=p.b2)
+
+
+def _defaults() -> dict:
+    import ddp_runtime
+    with open(Path(ddp_runtime.__file__).parent / "defaults.toml", "rb") as f:
+        return tomllib.load(f)
+
+
+@dataclass(frozen=True)
+class DDPFactory:
+    """Picklable factory of the DDP entry. None fields take ddp_runtime/defaults.toml's values."""
+
+    robot: str = "pendubot"
+    u_max: float = 6.0
+    horizon: int = 300
+    between: str = "policy"  # "policy": 2 ms feedback between replans; "hold": hold u
+    vel_filter_tau: float = 0.0  # s; 0: no filter
+    P: tuple | None = None
+    R: tuple | None = None
+    P_N: tuple | None = None
+    hold_mode: bool = True
+    first_iterations: int | None = None
+    step_iterations: int | None = None
+    cold_gap: float = 0.05
+
+    def __call__(self) -> "DDPController":
+        return DDPController(self)
+
+
+class DDPController:
+    def __init__(self, f: DDPFactory):
+        if f.between not in ("policy", "hold"):
+            raise ValueError(f"between must be 'policy' or 'hold', got {f.between!r}")
+        from ddp_runtime.model import load_model
+        from ddp_runtime.mpc import MPCOptions
+        from ddp_runtime.problem import Problem
+        from ddp_runtime.types import X_HANGING, Backend, Bounds, CostWeights, InputMode, SolverOptions
+        self.f = f
+        cfg = _defaults()
+        table, run = cfg[f.robot], cfg["run"]
+        key = (f.robot,)
+        if key not in _CACHE:  # one loaded model per process and robot
+            _CACHE[key] = load_model(f.robot, "rk4", project_params(leaderboard_params(f.robot)), KNOT_DT)
+        model = _CACHE[key]
+        w = CostWeights.diagonal(f.P or table["P"], f.R or table["R"], f.P_N or table["P_N"])
+        self.problem = Problem(model, X_HANGING, f.horizon, w, Bounds.symmetric(f.u_max, 1))
+        self.sopt = SolverOptions(input_mode=InputMode.BOXQP, backend=Backend.COMPILED)
+        hold_P = tuple(table["hold_P"]) if (f.hold_mode and table.get("hold_P")) else None
+        self.mopt = MPCOptions(first_iterations=f.first_iterations or run["first_iterations"],
+                               step_iterations=f.step_iterations or run["step_iterations"],
+                               hold_P=hold_P, hold_enter=tuple(run["hold_enter"]), hold_exit=tuple(run["hold_exit"]))
+        self.j = 0 if f.robot == "pendubot" else 1
+        self.reset()
+
+    def reset(self) -> None:
+        from ddp_runtime.mpc import RecedingHorizonController
+        self.rhc = RecedingHorizonController(self.problem, self.sopt, self.mopt)
+        self.plan = None
+        self.t_plan = -math.inf
+        self.t_last = None
+        self.u_hold = 0.0
+        self.v_filt = None
+        self.replans = 0
+
+    def _out(self, u: float) -> np.ndarray:
+        out = np.zeros(2)
+        out[self.j] = u
+        return out
+
+    def control(self, t: float, x: np.ndarray) -> np.ndarray:
+        f = self.f
+        x = np.asarray(x, dtype=float)
+        if self.t_last is not None and t - self.t_last > f.cold_gap:
+            self.reset()
+        dt_call = 0.0 if self.t_last is None else t - self.t_last
+        self.t_last = t
+        if f.vel_filter_tau > 0.0:
+            if self.v_filt is None:
+                self.v_filt = x[2:].copy()
+            else:
+                a = dt_call / (f.vel_filter_tau + dt_call)
+                self.v_filt = self.v_filt + a * (x[2:] - self.v_filt)
+        if self.plan is None or t - self.t_plan >= KNOT_DT - 1e-9:
+            u, plan, _, _ = self.rhc.control(x)
+            lo, hi = self.problem.bounds.u_min[0], self.problem.bounds.u_max[0]
+            self.u_hold = float(np.clip(u[0], lo, hi)) if np.isfinite(u).all() else 0.0
+            self.plan, self.t_plan = plan, t
+            self.replans += 1
+            return self._out(self.u_hold)
+        if f.between == "hold" or self.plan is None:
+            return self._out(self.u_hold)
+        tau = (t - self.t_plan) / KNOT_DT
+        i = min(int(tau), len(self.plan.U) - 1)
+        s = tau - i
+        X = self.plan.X
+        x_ref = (1.0 - s) * X[i] + s * X[i + 1]
+        xf = x if self.v_filt is None else np.concatenate([x[:2], self.v_filt])
+        u = self.plan.U[i, 0] + self.plan.gains.K[i, 0] @ (xf - x_ref)
+        if not np.isfinite(u):
+            u = self.u_hold
+        return self._out(float(np.clip(u, -f.u_max, f.u_max)))
