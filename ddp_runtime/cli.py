@@ -74,6 +74,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_robustness_parser(sub)
     from .bench import add_bench_parser
     add_bench_parser(sub)
+    from .realaigym.cli import add_realaigym_parser
+    add_realaigym_parser(sub)
     return ap
 
 
@@ -134,6 +136,9 @@ def main(argv=None) -> int:
         if args.command == "bench":
             from .bench import cmd_bench
             return cmd_bench(args)
+        if args.command == "realaigym":
+            from .realaigym.cli import cmd_realaigym
+            return cmd_realaigym(args)
     except (ConfigError, ValueError, OutputDirError, GeneratedLibraryError) as exc:
         print(f"{parser.prog} {args.command}: error: {exc}", file=sys.stderr)
         return 2

@@ -99,6 +99,7 @@ class Job:
     factory: ControllerFactory
     spec: RunSpec
     save_dir: str | None = None  # write the run's trajectory CSV there
+    return_trajectory: bool = False  # put the trajectory rows into the summary ("trajectory")
 
     @property
     def key(self) -> str:
@@ -175,6 +176,8 @@ def run_job(job: Job) -> dict:
         out["success"] = bool(finished and scoring.robust_success(x_final))
         if spec.faults.perturbation is not None:
             out["perturbation"] = spec.faults.describe()["perturbation"]
+    if job.return_trajectory:
+        out["trajectory"] = trajectory_rows(ep).tolist()
     if job.save_dir is not None:
         from ..io import write_csv
         name = spec.key.replace("/", "_") + ".csv"

@@ -1,0 +1,257 @@
+"""python -m ddp_runtime realaigym performance|robustness|global --robot R --out D [...]
+
+Runs the project's DDP entry (ddp_controller.py) through the RealAIGym re-implementation and
+writes, atomically, into D:
+  scores.json       overall score, each test's score and each level's result (robustness), criteria
+  runs.jsonl        one summary per run, streamed as runs finish (an interrupted campaign resumes:
+                    runs already there are not run again)
+  trajectory.csv    performance / global: the benchmark's columns (time, pos_meas1, pos_meas2,
+                    vel_meas1, vel_meas2, tau_con1, tau_con2; true state, applied torque)
+  trajectories/     robustness with --save-trajectories: one CSV per run (written by the worker:
+                    with a remote Dask cluster, D must be on a filesystem the workers share)
+  figure.png        time series (performance, global) or success per level (robustness)
+  comparison.md     side by side with the published leaderboard entries (reference.py)
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from ..argtypes import nonnegative_float, nonnegative_int, positive_int
+from . import reference
+
+ROBOTS = ("pendubot", "acrobot")
+
+
+def _scheduler(text: str) -> str:
+    if not text.startswith("tcp://") or ":" not in text[len("tcp://"):]:
+        raise argparse.ArgumentTypeError(f"expected tcp://HOST:PORT, got {text!r}")
+    return text
+
+
+def add_realaigym_parser(subparsers) -> argparse.ArgumentParser:
+    p = subparsers.add_parser("realaigym", help="the RealAIGym double-pendulum benchmark (v2 performance / "
+                                                "robustness, v3 global) with the DDP controller",
+                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("benchmark", choices=("performance", "robustness", "global"))
+    p.add_argument("--robot", choices=ROBOTS, required=True)
+    p.add_argument("--out", type=Path, required=True, help="output directory")
+    p.add_argument("--workers", type=positive_int, default=1, help="local worker processes (default 1)")
+    p.add_argument("--scheduler", type=_scheduler, help="run on a Dask cluster: tcp://HOST:PORT of its scheduler")
+    p.add_argument("--save-trajectories", action="store_true", help="robustness: one CSV per run")
+    p.add_argument("--seed", type=nonnegative_int, default=0,
+                   help="seed of the noise / perturbation / reset draws (default 0; another for a held-out check)")
+    p.add_argument("--between", choices=("policy", "hold"), default="policy",
+                   help="between 10 ms replans: the plan's feedback policy every 2 ms (default) or hold u")
+    p.add_argument("--vel-filter", type=nonnegative_float, default=0.0, metavar="TAU",
+                   help="first-order filter of the measured velocities before the 2 ms feedback, time "
+                        "constant in s (default 0: none)")
+    p.add_argument("--controller", choices=("ddp", "zero"), default="ddp",
+                   help="the entry: the project's DDP controller (default) or zero torque (a harness check)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def _factory(args):
+    if args.controller == "zero":
+        from .simulate import ZeroFactory
+        return ZeroFactory()
+    from .ddp_controller import DDPFactory
+    return DDPFactory(robot=args.robot, between=args.between, vel_filter_tau=args.vel_filter)
+
+
+def cmd_realaigym(args) -> int:
+    from ..campaign import CampaignError
+    from ..io import OutputDirError
+    try:
+        return _run(args)
+    except (CampaignError, OutputDirError, ValueError, OSError) as exc:
+        print(f"python -m ddp_runtime realaigym: error: {exc}", file=sys.stderr)
+        return 2
+
+
+def _run(args) -> int:
+    from ..campaign import run_campaign
+    from ..io import ensure_dir, write_csv, write_json, write_text
+    from . import campaigns as C
+    out = ensure_dir(args.out)
+    factory = _factory(args)
+    if args.benchmark == "performance":
+        specs = C.performance_specs(args.robot)
+    elif args.benchmark == "global":
+        specs = C.global_specs(args.robot, args.seed)
+    else:
+        specs = C.robustness_specs(args.robot, args.seed)
+    single = args.benchmark != "robustness"
+    tdir = None
+    if args.save_trajectories and not single:
+        tdir = str(ensure_dir(out / "trajectories").resolve())
+    jobs = [C.Job(factory, s, tdir, return_trajectory=single) for s in specs]
+    t0 = time.perf_counter()
+    results = run_campaign(C.run_job, jobs, key=C.job_key, workers=args.workers, scheduler=args.scheduler,
+                           jsonl=out / "runs.jsonl", progress=not args.no_progress,
+                           desc=f"realaigym {args.benchmark} {args.robot}")
+    wall = time.perf_counter() - t0
+    meta = {"robot": args.robot, "benchmark": args.benchmark, "seed": args.seed, "controller": args.controller,
+            "between": args.between, "vel_filter_tau": args.vel_filter, "workers": args.workers,
+            "scheduler": args.scheduler, "runs": len(results), "campaign_wall_s": wall,
+            "run_wall_s_sum": sum(r["wall_s"] for r in results), "reference_source": reference.SOURCE}
+    if single:
+        r = results[0]
+        rows = r.pop("trajectory", None)
+        if rows is not None:
+            write_csv(out / "trajectory.csv", list(C.TRAJECTORY_COLUMNS), _np(rows))
+        scores = dict(meta, score=r["score"], success=r["success"], error=r["error"])
+        if args.benchmark == "performance":
+            scores["criteria"] = r["criteria"]
+            if r["criteria"]:
+                from .scoring import score_terms
+                scores["terms"] = score_terms(r["criteria"])
+        else:
+            scores["uptime_s"] = r["uptime"]
+            scores["resets"] = r["resets"]
+        write_json(out / "scores.json", scores)
+        if rows is not None:
+            _figure_timeseries(out / "figure.png", _np(rows), args)
+        write_text(out / "comparison.md", _comparison(args, scores))
+        print(f"realaigym {args.benchmark} {args.robot}: score {r['score']:.4f} "
+              f"(success {r['success']}) wall {wall:.1f} s -> {out}")
+        return 0
+    agg = C.robustness_scores(results)
+    scores = dict(meta, **agg)
+    write_json(out / "scores.json", scores)
+    _figure_robustness(out / "figure.png", agg, args)
+    write_text(out / "comparison.md", _comparison(args, scores))
+    tests = " ".join(f"{k} {v:.3f}" for k, v in agg["tests"].items())
+    print(f"realaigym robustness {args.robot}: overall {agg['overall']:.3f} ({tests}) wall {wall:.1f} s -> {out}")
+    return 0
+
+
+def _np(rows):
+    import numpy as np
+    return np.asarray(rows, dtype=float)
+
+
+def _comparison(args, scores: dict) -> str:
+    robot = args.robot
+    ours = (f"this project's DDP ({args.between}{', vel filter %g s' % args.vel_filter if args.vel_filter else ''})"
+            if args.controller == "ddp" else "zero torque (harness check)")
+    lines = [f"# RealAIGym {args.benchmark} ({robot})", ""]
+    if args.benchmark == "performance":
+        entries = dict(reference.PERFORMANCE_V2[robot])
+        entries[ours + " (measured here)"] = scores["score"]
+        lines += ["| entry | v2 performance score |", "|---|---|"]
+        for name, s in sorted(entries.items(), key=lambda kv: -kv[1]):
+            lines.append(f"| {name} | {s:.4f} |")
+        c = scores.get("criteria")
+        if c:
+            lines += ["", "| criterion | value | tanh(pi c / n) |", "|---|---|---|"]
+            for k, term in scores["terms"].items():
+                lines.append(f"| {k} | {c[k]:.6g} | {term:.4f} |")
+    elif args.benchmark == "global":
+        entries = dict(reference.GLOBAL_V3[robot])
+        entries[ours + " (measured here)"] = scores["score"]
+        lines += ["| entry | v3 global score |", "|---|---|"]
+        for name, s in sorted(entries.items(), key=lambda kv: -kv[1]):
+            lines.append(f"| {name} | {s:.4f} |")
+    else:
+        from .campaigns import TESTS
+        (best_name, best), = reference.ROBUSTNESS_V2[robot].items()
+        t = scores["tests"]
+        lines += [f"| test | {ours} | published best: {best_name} |", "|---|---|---|"]
+        for k in TESTS:
+            lines.append(f"| {k} | {t.get(k, float('nan')):.3f} | {best[k]:.3f} |")
+        ov = scores["overall"]
+        lines.append(f"| **overall** | {ov:.3f} | {best['overall']:.3f} |" if ov is not None else
+                     f"| **overall** | incomplete | {best['overall']:.3f} |")
+    lines += ["", f"Published figures: {reference.SOURCE}.", ""]
+    return "\n".join(lines)
+
+
+def _figure_timeseries(path: Path, rows, args) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    from ..io import atomic_write
+    from .params import leaderboard_params
+    from .scoring import height_line
+    p = leaderboard_params(args.robot)
+    T, X, U = rows[:, 0], rows[:, 1:5], rows[:, 5:7]
+    fig, ax = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
+    ax[0].plot(T, X[:, 0], label="q1")
+    ax[0].plot(T, X[:, 1], label="q2")
+    ax[0].set_ylabel("rad")
+    ax[1].plot(T, X[:, 2], label="qd1")
+    ax[1].plot(T, X[:, 3], label="qd2")
+    ax[1].set_ylabel("rad/s")
+    ax[2].plot(T, U[:, 0], label="u1")
+    ax[2].plot(T, U[:, 1], label="u2")
+    ax[2].set_ylabel("N m")
+    y = -p.l1 * np.cos(X[:, 0]) - p.l2 * np.cos(X[:, 0] + X[:, 1])
+    ax[3].plot(T, y, label="end-effector height")
+    ax[3].axhline(height_line(p), color="k", ls="--", lw=0.8, label="0.9 (l1 + l2)")
+    ax[3].set_ylabel("m")
+    ax[3].set_xlabel("t [s]")
+    for a in ax:
+        a.legend(loc="upper right", fontsize=8)
+        a.grid(alpha=0.3)
+    fig.suptitle(f"RealAIGym {args.benchmark}, {args.robot}")
+    fig.tight_layout()
+
+    def w(tmp):
+        fig.savefig(tmp, format="png", dpi=100)
+    atomic_write(path, w)
+    plt.close(fig)
+
+
+def _figure_robustness(path: Path, agg: dict, args) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from ..io import atomic_write
+    from .campaigns import MODEL_VARS, TESTS
+    fig, axes = plt.subplots(2, 3, figsize=(13, 7))
+    for ax, test in zip(axes.flat, TESTS):
+        lv = agg["levels"].get(test, [])
+        if test == "model":
+            grid = [[0.0] * 21 for _ in MODEL_VARS]
+            for r in lv:
+                grid[MODEL_VARS.index(r["param"])][r["level"]] = 1.0 if r["success"] else 0.0
+            ax.imshow(grid, aspect="auto", cmap="RdYlGn", vmin=0, vmax=1)
+            ax.set_yticks(range(len(MODEL_VARS)), MODEL_VARS)
+            ax.set_xlabel("level (0.75 .. 1.25 x, or the absolute range)")
+        elif test in ("vel_noise", "torque_noise"):
+            ax.bar([r["value"] for r in lv], [r["successes"] / r["runs"] for r in lv],
+                   width=0.8 * (lv[1]["value"] - lv[0]["value"]) if len(lv) > 1 else 0.02,
+                   color=["tab:green" if r["passed"] else "tab:red" for r in lv])
+            ax.axhline(0.5, color="k", lw=0.8, ls="--")
+            ax.set_xlabel("sigma")
+        else:
+            ax.bar([r["value"] for r in lv], [1.0 if r["success"] else 0.0 for r in lv],
+                   width=0.8 * (lv[1]["value"] - lv[0]["value"]) if len(lv) > 1 else 0.02,
+                   color=["tab:green" if r["success"] else "tab:red" for r in lv])
+        s = agg["tests"].get(test)
+        ax.set_title(f"{test}: {s:.3f}" if s is not None else test)
+    ov = agg["overall"]
+    fig.suptitle(f"RealAIGym robustness v2, {args.robot}: overall {ov:.3f}" if ov is not None else args.robot)
+    fig.tight_layout()
+
+    def w(tmp):
+        fig.savefig(tmp, format="png", dpi=90)
+    atomic_write(path, w)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:  # for python -m ddp_runtime.realaigym.cli
+    ap = argparse.ArgumentParser(prog="python -m ddp_runtime")
+    sub = ap.add_subparsers(dest="command", required=True)
+    add_realaigym_parser(sub)
+    return cmd_realaigym(ap.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
