@@ -51,8 +51,20 @@ def add_realaigym_parser(subparsers) -> argparse.ArgumentParser:
                         "constant in s (default 0: none)")
     p.add_argument("--controller", choices=("ddp", "zero"), default="ddp",
                    help="the entry: the project's DDP controller (default) or zero torque (a harness check)")
+    p.add_argument("--tests", type=_tests, default=None, metavar="T1,T2",
+                   help="robustness: run only these tests (comma-separated from model, vel_noise, torque_noise, "
+                        "response, delay, perturbation); the overall score then stays unset")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
+
+
+def _tests(text: str) -> tuple:
+    from .campaigns import TESTS
+    names = tuple(t.strip() for t in text.split(",") if t.strip())
+    bad = [t for t in names if t not in TESTS]
+    if bad or not names:
+        raise argparse.ArgumentTypeError(f"unknown test(s) {', '.join(bad) or text!r}; choose from {', '.join(TESTS)}")
+    return names
 
 
 def _factory(args):
@@ -85,6 +97,8 @@ def _run(args) -> int:
         specs = C.global_specs(args.robot, args.seed)
     else:
         specs = C.robustness_specs(args.robot, args.seed)
+        if args.tests:
+            specs = [s for s in specs if s.test in args.tests]
     single = args.benchmark != "robustness"
     tdir = None
     if args.save_trajectories and not single:
@@ -97,7 +111,7 @@ def _run(args) -> int:
     wall = time.perf_counter() - t0
     meta = {"robot": args.robot, "benchmark": args.benchmark, "seed": args.seed, "controller": args.controller,
             "between": args.between, "vel_filter_tau": args.vel_filter, "workers": args.workers,
-            "scheduler": args.scheduler, "runs": len(results), "campaign_wall_s": wall,
+            "scheduler": args.scheduler, "tests_run": list(args.tests) if args.tests else None, "runs": len(results), "campaign_wall_s": wall,
             "run_wall_s_sum": sum(r["wall_s"] for r in results), "reference_source": reference.SOURCE}
     if single:
         r = results[0]
@@ -126,7 +140,8 @@ def _run(args) -> int:
     _figure_robustness(out / "figure.png", agg, args)
     write_text(out / "comparison.md", _comparison(args, scores))
     tests = " ".join(f"{k} {v:.3f}" for k, v in agg["tests"].items())
-    print(f"realaigym robustness {args.robot}: overall {agg['overall']:.3f} ({tests}) wall {wall:.1f} s -> {out}")
+    ov = "incomplete" if agg["overall"] is None else f"{agg['overall']:.3f}"
+    print(f"realaigym robustness {args.robot}: overall {ov} ({tests}) wall {wall:.1f} s -> {out}")
     return 0
 
 
