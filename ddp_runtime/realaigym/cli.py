@@ -49,6 +49,10 @@ def add_realaigym_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--vel-filter", type=nonnegative_float, default=0.0, metavar="TAU",
                    help="first-order filter of the measured velocities before the 2 ms feedback, time "
                         "constant in s (default 0: none)")
+    p.add_argument("--filter-plan", action="store_true",
+                   help="with --vel-filter: the plans start from the filtered velocities too")
+    p.add_argument("--observer", type=nonnegative_float, default=0.0, metavar="G",
+                   help="model-based velocity observer with measurement weight G in (0, 1] (default 0: off)")
     p.add_argument("--controller", choices=("ddp", "zero"), default="ddp",
                    help="the entry: the project's DDP controller (default) or zero torque (a harness check)")
     p.add_argument("--tests", type=_tests, default=None, metavar="T1,T2",
@@ -72,7 +76,8 @@ def _factory(args):
         from .simulate import ZeroFactory
         return ZeroFactory()
     from .ddp_controller import DDPFactory
-    return DDPFactory(robot=args.robot, between=args.between, vel_filter_tau=args.vel_filter)
+    return DDPFactory(robot=args.robot, between=args.between, vel_filter_tau=args.vel_filter,
+                      filter_plan=args.filter_plan, observer_gain=args.observer)
 
 
 def cmd_realaigym(args) -> int:
@@ -110,7 +115,7 @@ def _run(args) -> int:
                            desc=f"realaigym {args.benchmark} {args.robot}")
     wall = time.perf_counter() - t0
     meta = {"robot": args.robot, "benchmark": args.benchmark, "seed": args.seed, "controller": args.controller,
-            "between": args.between, "vel_filter_tau": args.vel_filter, "workers": args.workers,
+            "between": args.between, "vel_filter_tau": args.vel_filter, "filter_plan": args.filter_plan, "observer_gain": args.observer, "workers": args.workers,
             "scheduler": args.scheduler, "tests_run": list(args.tests) if args.tests else None, "runs": len(results), "campaign_wall_s": wall,
             "run_wall_s_sum": sum(r["wall_s"] for r in results), "reference_source": reference.SOURCE}
     if single:
@@ -152,7 +157,9 @@ def _np(rows):
 
 def _comparison(args, scores: dict) -> str:
     robot = args.robot
-    ours = (f"this project's DDP ({args.between}{', vel filter %g s' % args.vel_filter if args.vel_filter else ''})"
+    filt = (f", vel filter {args.vel_filter:g} s{' (plan too)' if args.filter_plan else ''}" if args.vel_filter else "")
+    filt += f", observer {args.observer:g}" if args.observer else ""
+    ours = (f"this project's DDP ({args.between}{filt})"
             if args.controller == "ddp" else "zero torque (harness check)")
     lines = [f"# RealAIGym {args.benchmark} ({robot})", ""]
     if args.benchmark == "performance":

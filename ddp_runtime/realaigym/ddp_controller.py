@@ -12,7 +12,12 @@ which 10 ms have passed since the last plan, and in between applies the current 
 u = clip(u_ff + K (x - x_plan(t))) with x_plan(t) linear between the plan's knots
 (``between="policy"``), or holds the last plan's first control (``between="hold"``, the 100 Hz
 controller). Optionally the measured velocities are low-pass filtered (first order, time constant
-``vel_filter_tau`` s) before the 2 ms feedback (the plan itself starts from the raw measurement).
+``vel_filter_tau`` s) before the 2 ms feedback; with ``filter_plan`` the plans start from the
+filtered state too (else from the raw measurement).
+With ``observer_gain`` g > 0 the velocities are estimated instead: predict the state over 2 ms
+with the controller's model (the project's generated RK4 at dt 0.002) under the torque it sent,
+then v = v_pred + g (v_meas - v_pred) + h (q_meas - q_pred) / 2 ms (h = ``observer_q_gain``);
+positions are taken as measured. The estimate feeds the plans and the 2 ms feedback.
 After a gap of more than ``cold_gap`` s between calls (the v3 resets: the benchmark's reset PID
 took over) the controller starts over with a cold first solve from the state it sees.
 The controller is never told which test runs.
@@ -54,6 +59,9 @@ class DDPFactory:
     horizon: int = 300
     between: str = "policy"  # "policy": 2 ms feedback between replans; "hold": hold u
     vel_filter_tau: float = 0.0  # s; 0: no filter
+    filter_plan: bool = False  # also plan from the filtered velocities (else only the 2 ms feedback sees them)
+    observer_gain: float = 0.0  # (0, 1]: model-based velocity observer instead (see below); 0: off
+    observer_q_gain: float = 0.5  # weight of the position innovation in the observer's velocity correction
     P: tuple | None = None
     R: tuple | None = None
     P_N: tuple | None = None
@@ -99,6 +107,8 @@ class DDPController:
         self.t_last = None
         self.u_hold = 0.0
         self.v_filt = None
+        self.x_est = None
+        self.u_sent = 0.0
         self.replans = 0
 
     def _out(self, u: float) -> np.ndarray:
@@ -119,22 +129,41 @@ class DDPController:
             else:
                 a = dt_call / (f.vel_filter_tau + dt_call)
                 self.v_filt = self.v_filt + a * (x[2:] - self.v_filt)
+        xf = x if self.v_filt is None else np.concatenate([x[:2], self.v_filt])
+        if f.observer_gain > 0.0:
+            xf = x = self._observe(x, dt_call)
         if self.plan is None or t - self.t_plan >= KNOT_DT - 1e-9:
-            u, plan, _, _ = self.rhc.control(x)
+            u, plan, _, _ = self.rhc.control(xf if f.filter_plan else x)
             lo, hi = self.problem.bounds.u_min[0], self.problem.bounds.u_max[0]
             self.u_hold = float(np.clip(u[0], lo, hi)) if np.isfinite(u).all() else 0.0
             self.plan, self.t_plan = plan, t
             self.replans += 1
+            self.u_sent = self.u_hold
             return self._out(self.u_hold)
         if f.between == "hold" or self.plan is None:
+            self.u_sent = self.u_hold
             return self._out(self.u_hold)
         tau = (t - self.t_plan) / KNOT_DT
         i = min(int(tau), len(self.plan.U) - 1)
         s = tau - i
         X = self.plan.X
         x_ref = (1.0 - s) * X[i] + s * X[i + 1]
-        xf = x if self.v_filt is None else np.concatenate([x[:2], self.v_filt])
         u = self.plan.U[i, 0] + self.plan.gains.K[i, 0] @ (xf - x_ref)
         if not np.isfinite(u):
             u = self.u_hold
-        return self._out(float(np.clip(u, -f.u_max, f.u_max)))
+        self.u_sent = float(np.clip(u, -f.u_max, f.u_max))
+        return self._out(self.u_sent)
+
+    def _observe(self, x: np.ndarray, dt_call: float) -> np.ndarray:
+        f = self.f
+        if self.x_est is None or dt_call <= 0.0:
+            self.x_est = x.copy()
+            return self.x_est.copy()
+        p = self.problem
+        pred = p.model.step(self.x_est, np.array([self.u_sent]), p.params, dt_call)
+        v = pred[2:] + f.observer_gain * (x[2:] - pred[2:]) + f.observer_q_gain * (x[:2] - pred[:2]) / dt_call
+        est = np.concatenate([x[:2], v])
+        if not np.isfinite(est).all():
+            est = x.copy()
+        self.x_est = est
+        return est.copy()
