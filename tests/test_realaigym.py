@@ -413,3 +413,14 @@ def test_cli_performance_outputs(tmp_path):
     assert (out / "figure.png").stat().st_size > 1000
     md = (out / "comparison.md").read_text()
     assert "History SAC | 0.6824" in md
+
+
+def test_ddp_entry_wraps_whole_turns_at_start():
+    from ddp_runtime.realaigym.ddp_controller import DDPFactory
+    c = DDPFactory(robot="pendubot", first_iterations=5)()
+    c.reset()
+    c.control(0.0, np.array([2 * math.pi + 0.1, -2 * math.pi + 0.2, 0.0, 0.0]))
+    np.testing.assert_allclose(c.offset, [2 * math.pi, -2 * math.pi, 0.0, 0.0])
+    c.reset()
+    c.control(0.0, np.zeros(4))
+    assert not c.offset.any()

@@ -20,6 +20,11 @@ then v = v_pred + g (v_meas - v_pred) + h (q_meas - q_pred) / 2 ms (h = ``observ
 positions are taken as measured. The estimate feeds the plans and the 2 ms feedback.
 After a gap of more than ``cold_gap`` s between calls (the v3 resets: the benchmark's reset PID
 took over) the controller starts over with a cold first solve from the state it sees.
+With ``wrap_on_start`` the first call after a (cold) start fixes an angle offset of whole turns
+so that q1 lies in [0, 2 pi) and q2 in [-pi, pi], and subtracts it from every later measurement
+until the next start (the dynamics are 2 pi periodic; the cost's target (pi, 0) is not): the plan
+then heads for the nearest upright instead of unwinding turns. From the hanging start
+(0, 0, 0, 0) the offset is 0 (v2 runs are unchanged).
 The controller is never told which test runs.
 """
 from __future__ import annotations
@@ -69,6 +74,7 @@ class DDPFactory:
     first_iterations: int | None = None
     step_iterations: int | None = None
     cold_gap: float = 0.05
+    wrap_on_start: bool = True  # at a (cold) start, shift the angles by multiples of 2 pi (see below)
 
     def __call__(self) -> "DDPController":
         return DDPController(self)
@@ -109,6 +115,7 @@ class DDPController:
         self.v_filt = None
         self.x_est = None
         self.u_sent = 0.0
+        self.offset = None
         self.replans = 0
 
     def _out(self, u: float) -> np.ndarray:
@@ -123,6 +130,11 @@ class DDPController:
             self.reset()
         dt_call = 0.0 if self.t_last is None else t - self.t_last
         self.t_last = t
+        if f.wrap_on_start:
+            if self.offset is None:
+                two_pi = 2.0 * math.pi
+                self.offset = np.array([two_pi * math.floor(x[0] / two_pi), two_pi * round(x[1] / two_pi), 0.0, 0.0])
+            x = x - self.offset
         if f.vel_filter_tau > 0.0:
             if self.v_filt is None:
                 self.v_filt = x[2:].copy()
