@@ -114,7 +114,7 @@ class Faults:
     response: float = 1.0  # k of u = u_last + k (u_cmd - u_last)
     delay_steps: int = 0  # measured position and velocity this many 2 ms steps old
     perturbation: Perturbation | None = None
-    seed: int | None = None  # noise stream (numpy SeedSequence entropy)
+    seed: int | tuple | None = None  # noise stream: numpy SeedSequence entropy (an int or a tuple of ints)
 
     def describe(self) -> dict:
         d = {}
