@@ -113,15 +113,21 @@ def run_campaign(fn: Callable[[Any], Any], specs: Sequence[Any], key: Callable[[
                 finish(i, fn(specs[i]))
         else:
             ctx = multiprocessing.get_context("spawn")
-            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as ex:
+            ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+            try:
                 futs = {ex.submit(fn, specs[i]): i for i in todo}
-                try:
-                    for fut in as_completed(futs):
-                        finish(futs[fut], fut.result())
-                except BaseException:
-                    for f in futs:
-                        f.cancel()
-                    raise
+                for fut in as_completed(futs):
+                    finish(futs[fut], fut.result())
+            except BaseException:
+                # interrupted or a run raised: do not wait for the runs in flight (what finished
+                # is in the JSON-lines file); stop the workers
+                procs = list(getattr(ex, "_processes", {}).values())
+                ex.shutdown(wait=False, cancel_futures=True)
+                for proc in procs:
+                    if proc.is_alive():
+                        proc.terminate()
+                raise
+            ex.shutdown(wait=True)
     finally:
         sink.close()
         if bar is not None:

@@ -91,3 +91,18 @@ def test_jobs_are_deterministic():
     j = C.Job(j.factory, C.RunSpec("pendubot", "vel_noise", 3, 0.1, 2, params=j.spec.params,
                                    faults=Faults(vel_noise=0.1, seed=(0, 2, 3, 2)), t_final=0.4))
     assert _strip([C.run_job(j)]) == _strip([C.run_job(j)])
+
+
+def boom(spec):
+    if spec == 3:
+        raise RuntimeError("run 3 failed")
+    return {"spec": spec}
+
+
+def test_failing_run_keeps_finished_results(tmp_path):
+    f = tmp_path / "r.jsonl"
+    with pytest.raises(RuntimeError):
+        run_campaign(boom, [1, 2, 3], jsonl=f, progress=False)
+    assert set(load_done(f)) == {"1", "2"}
+    with pytest.raises(RuntimeError):
+        run_campaign(boom, [4, 5, 3, 6], workers=2, jsonl=tmp_path / "p.jsonl", progress=False)

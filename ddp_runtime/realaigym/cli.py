@@ -88,6 +88,10 @@ def cmd_realaigym(args) -> int:
     except (CampaignError, OutputDirError, ValueError, OSError) as exc:
         print(f"python -m ddp_runtime realaigym: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"python -m ddp_runtime realaigym: interrupted; finished runs are kept in {args.out}/runs.jsonl "
+              f"(the same command resumes)", file=sys.stderr)
+        return 130
 
 
 def _run(args) -> int:
