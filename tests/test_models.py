@@ -317,3 +317,60 @@ def test_friction_models_against_the_benchmark_form_reference():
     for _ in range(10):
         x_ref = rg.rk4(x_ref, np.array([1.0, 0.0]), c, 1e-3, 1)
     assert np.abs(x - x_ref).max() < 1e-12
+
+
+@pytest.mark.parametrize("name, S", [("pendubot_friction", [[1.0], [0.0]]), ("acrobot_friction", [[0.0], [1.0]]),
+                                     ("arm_full_friction", [[1.0, 0.0], [0.0, 1.0]])])
+def test_friction_model_derivatives_against_central_differences_of_the_reference(name, S):
+    """F_x, F_u of the *_friction models' RK4 step against central differences of the independent
+    benchmark-form NumPy model (tests/realaigym_reference.py) with friction and rotor, half of the
+    samples at |qd| <= 0.01 where cf atan(100 qd) is steepest; tolerances as for the cart models."""
+    import realaigym_reference as rg
+    from ddp_runtime.arm.robot_file import preset
+    p = preset("realaigym_c1").params()
+    c = rg.from_params(p)
+    S = np.asarray(S)
+    model = load_model(name, "rk4", params=p)
+    w = model.task.weights()
+    rng = np.random.default_rng(14)
+
+    def F(z):
+        return rg.rk4(z[:4], S @ z[4:], c, model.dt, 1)
+
+    for k in range(8):
+        x = np.concatenate([rng.uniform(-np.pi, np.pi, 2),
+                            rng.uniform(-0.01, 0.01, 2) if k % 2 else rng.uniform(-3, 3, 2)])
+        u = rng.uniform(-2, 2, S.shape[1])
+        d = model.knot(x, u, w)
+        z = np.concatenate([x, u])
+        J = np.hstack([d.F_x, d.F_u])
+        np.testing.assert_allclose(d.x_next, F(z), rtol=0, atol=1e-11)
+        for j in range(z.size):
+            # the steep friction law near qd = 0: a smaller step there (its curvature is ~1e4 s^2/rad^2)
+            D1, tol = _central_difference(F, z, j, 10, 1e-10)
+            assert (np.abs(J[:, j] - D1) <= tol).all(), (name, k, j, np.abs(J[:, j] - D1).max(), tol.max())
+
+
+def test_linearised_arm_is_the_references_jacobian_at_upright():
+    """arm_linear (Euler): F_x = I + dt A, F_u = dt B at every state, with A, B the Jacobians of the
+    independent NumPy arm (tests/reference_model.py, the pendubot) at upright, by central differences."""
+    import reference_model as rm
+    model = load_model("arm_linear", "euler")
+    w = model.task.weights()
+    p = rm.DEFAULT_PARAMS
+    x_up = np.array([np.pi, 0.0, 0.0, 0.0])
+
+    def f(z):
+        return rm.f(z[:4], rm.torques(z[4:], "pendubot"), p)
+
+    z0 = np.concatenate([x_up, [0.0]])
+    AB = np.zeros((4, 5))
+    TOL = np.zeros((4, 5))
+    for j in range(5):
+        AB[:, j], TOL[:, j] = _central_difference(f, z0, j, 10, 1e-10)
+    rng = np.random.default_rng(15)
+    for _ in range(4):
+        x, u = x_up + rng.uniform(-1, 1, 4), rng.uniform(-1, 1, 1)
+        d = model.knot(x, u, w)
+        J = np.hstack([d.F_x - np.eye(4), d.F_u]) / model.dt
+        assert (np.abs(J - AB) <= TOL).all(), np.abs(J - AB).max()
