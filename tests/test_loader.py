@@ -144,11 +144,18 @@ def test_missing_compiler_raises_compiler_error(tmp_path):
         emit.compile_library(c, tmp_path / "libok.so", compiler="no-such-compiler-ddp2r")
 
 
+def _euler_only_pendubot(monkeypatch):
+    """Narrow codegen to one library (pendubot / Euler) to keep these tests at a few seconds."""
+    from dataclasses import replace
+    from codegen.models import SHIPPED
+    monkeypatch.setitem(SHIPPED, "pendubot", replace(SHIPPED["pendubot"], integrators=("euler",)))
+
+
 def test_codegen_second_run_is_up_to_date(tmp_path, monkeypatch, capsys):
     """`python -m codegen --out DIR` twice: the second run rebuilds nothing and says so. One
-    library (pendubot/euler) instead of all, by narrowing the loop of generate_all, to keep the
+    library (pendubot/euler) instead of all, by narrowing the shipped pendubot to Euler, to keep the
     test at a few seconds; the library then loads from DIR."""
-    monkeypatch.setattr(emit, "Integrator", [Integrator.EULER])
+    _euler_only_pendubot(monkeypatch)
     out = tmp_path / "gen"
     assert codegen_main.main(["--model", "pendubot", "--out", str(out), "--skip-sweep"]) == 0
     first = capsys.readouterr().out
@@ -172,7 +179,7 @@ def test_codegen_second_run_is_up_to_date(tmp_path, monkeypatch, capsys):
 
 def test_codegen_cli_reports_compiler_error(tmp_path, monkeypatch, capsys):
     """A compiler failure surfaces as exit status 1 and a 'codegen:' message with the stderr."""
-    monkeypatch.setattr(emit, "Integrator", [Integrator.EULER])
+    _euler_only_pendubot(monkeypatch)
     # force-include a header that does not exist: gcc fails on any C file
     monkeypatch.setattr(fingerprint, "CFLAGS", fingerprint.CFLAGS + ("-include", "no_such_header_ddp2r.h"))
     assert codegen_main.main(["--model", "pendubot", "--out", str(tmp_path / "gen"), "--skip-sweep"]) == 1
@@ -184,7 +191,7 @@ def test_codegen_cli_reports_compiler_error(tmp_path, monkeypatch, capsys):
 
 @pytest.mark.parametrize("force", [False, True], ids=["plain", "force"])
 def test_codegen_recovers_from_corrupt_manifest(tmp_path, monkeypatch, capsys, force):
-    monkeypatch.setattr(emit, "Integrator", [Integrator.EULER])
+    _euler_only_pendubot(monkeypatch)
     out = tmp_path / "gen"
     out.mkdir()
     (out / "manifest.json").write_text('{"libraries": {')  # what the runtime calls a corrupt manifest
