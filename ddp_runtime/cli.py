@@ -83,6 +83,7 @@ def cmd_reproduce(args) -> int:
 
 
 def main(argv=None) -> int:
+    from .campaign import CampaignError
     from .experiments import ConfigError
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -100,7 +101,7 @@ def main(argv=None) -> int:
         if args.command == "realaigym":
             from .realaigym.cli import cmd_realaigym
             return cmd_realaigym(args)
-    except (ConfigError, ValueError, OutputDirError, GeneratedLibraryError) as exc:
+    except (ConfigError, ValueError, OutputDirError, GeneratedLibraryError, CampaignError) as exc:
         print(f"{parser.prog} {args.command}: error: {exc}", file=sys.stderr)
         return 2
     parser.error(f"unknown command {args.command}")

@@ -108,11 +108,16 @@ def _default_executor(workers: int):
 
 
 def execute(specs: list[RunSpec], executor: Executor | None = None, workers: int | None = None,
-            progress: bool = True, desc: str = "runs") -> list[dict]:
+            progress: bool = True, desc: str = "runs", scheduler: str | None = None) -> list[dict]:
     """run_one over ``specs`` through ``executor`` (default: a ProcessPoolExecutor of ``workers``
-    processes, default min(len(specs), cpu count)); results in the order of ``specs``."""
+    processes, default min(len(specs), cpu count)), or on the Dask distributed cluster whose
+    scheduler is at ``scheduler`` ("tcp://HOST:PORT", ddp_runtime.campaign); results in the order
+    of ``specs`` either way."""
     if workers is not None:
         workers = _check_int("workers", workers, 1)
+    if scheduler is not None:
+        from .campaign import run_campaign
+        return run_campaign(run_one, specs, key=repr, scheduler=scheduler, progress=progress, desc=desc)
     if executor is not None and not isinstance(executor, Executor) and not hasattr(executor, "submit"):
         raise TypeError(f"executor must be a concurrent.futures.Executor, got {type(executor).__name__}")
     if not specs:
@@ -197,7 +202,7 @@ def aggregate(results: list[dict]) -> dict:
 def campaign(robot, method, runs: int, faults: FaultConfig | None = None, seed: int = 0,
              executor: Executor | None = None, workers: int | None = None, setting="realistic",
              overrides: dict | None = None, progress: bool = True, out=None, cfg: dict | None = None,
-             generated_dir=None, figures: bool = True) -> dict:
+             generated_dir=None, figures: bool = True, scheduler: str | None = None) -> dict:
     """``runs`` seeded swing-ups of ``robot`` with ``method`` under ``faults``; returns the report
     and, with ``out`` (a directory), writes robustness.json (atomically) and, with ``figures``,
     robustness.png. ``overrides`` are experiments.make_config keywords (duration, horizon, ...);
@@ -210,7 +215,8 @@ def campaign(robot, method, runs: int, faults: FaultConfig | None = None, seed: 
     base, config = _prepare(robot, method, setting, overrides, cfg, generated_dir)
     out_dir = ensure_dir(out) if out is not None else None  # fail before the runs, not after
     specs = [replace(base, seed=s, faults=faults) for s in seeds]
-    results = execute(specs, executor, workers, progress, desc=f"{config.model} {config.method.value}")
+    results = execute(specs, executor, workers, progress, desc=f"{config.model} {config.method.value}",
+                      scheduler=scheduler)
     report = {"robot": config.model, "method": config.method.value, "setting": config.setting.value,
               "seed": int(seed), "seed_derivation": "run i: numpy.random.SeedSequence(seed).generate_state(runs)[i]",
               "faults": faults.as_dict(), "config": _config_dict(config)}
@@ -244,7 +250,7 @@ def sweep(robots=("pendubot", "acrobot"), method="boxqp", runs: int = 20, seed: 
           mismatch_levels=MISMATCH_LEVELS, q_noise_levels=Q_NOISE_LEVELS, qd_ratio: float = QD_RATIO,
           base: FaultConfig | None = None, executor: Executor | None = None, workers: int | None = None,
           setting="realistic", overrides: dict | None = None, progress: bool = True, out=None,
-          cfg: dict | None = None, generated_dir=None, figures: bool = True) -> dict:
+          cfg: dict | None = None, generated_dir=None, figures: bool = True, scheduler: str | None = None) -> dict:
     """Success rate (with 95 % Wilson interval) against the mismatch level and against the
     measurement-noise level (q_noise, qd_noise = qd_ratio * q_noise), per robot, ``runs`` runs per
     level. The other faults are those of ``base`` (default none: each axis alone); the swept
@@ -283,7 +289,7 @@ def sweep(robots=("pendubot", "acrobot"), method="boxqp", runs: int = 20, seed: 
                         index[key] = len(specs)
                         specs.append(replace(spec, seed=s, faults=f))
                     keys.append((robot, axis, level, s, index[key]))
-    done = execute(specs, executor, workers, progress, desc="sweep")
+    done = execute(specs, executor, workers, progress, desc="sweep", scheduler=scheduler)
     report = {"robots": list(prepared), "method": next(iter(prepared.values()))[1].method.value,
               "setting": next(iter(prepared.values()))[1].setting.value, "seed": int(seed), "runs_per_level": runs,
               "seed_derivation": "run i: numpy.random.SeedSequence(seed).generate_state(runs)[i], same at every level",

@@ -36,6 +36,9 @@ def add_robustness_parser(subparsers) -> argparse.ArgumentParser:
                    help="campaign seed S >= 0; run i uses SeedSequence(S).generate_state(K)[i] (default 0)")
     p.add_argument("--workers", type=_positive_int, default=None,
                    help="worker processes (default: min(K, number of CPUs))")
+    p.add_argument("--scheduler", metavar="tcp://HOST:PORT", default=None,
+                   help="run on a Dask distributed cluster (pip install .[dask]) instead of local worker processes; "
+                        "the results are the same")
     p.add_argument("--mismatch", type=_fraction, default=t.mismatch,
                    help="plant parameter factors uniform in [1-F, 1+F], 0 <= F < 1 (default 0.1)")
     p.add_argument("--damping", type=_nonnegative_float, default=t.damping,
@@ -84,7 +87,7 @@ def cmd_robustness(args) -> int:
     if args.sweep:
         rep = sweep(robots, args.method, args.runs, args.seed, base=faults, workers=args.workers,
                     setting=args.setting, overrides=overrides, progress=progress, out=args.out, cfg=cfg,
-                    figures=figures)
+                    figures=figures, scheduler=args.scheduler)
         for axis, data in rep["axes"].items():
             for robot, rows in data["robots"].items():
                 cells = ", ".join(f"{r['level']:g}: {r['successes']}/{r['runs']}" for r in rows)
@@ -95,7 +98,7 @@ def cmd_robustness(args) -> int:
         out = Path(args.out) / robot if len(robots) > 1 else Path(args.out)
         rep = campaign(robot, args.method, args.runs, faults, seed=args.seed, workers=args.workers,
                        setting=args.setting, overrides=overrides, progress=progress, out=out, cfg=cfg,
-                       figures=figures)
+                       figures=figures, scheduler=args.scheduler)
         lo, hi = rep["success_rate_ci95"]
         t = rep["t_upright"]["p50"]
         print(f"{rep['robot']} {rep['method']} ({rep['setting']}): {rep['successes']}/{rep['runs']} successes = "

@@ -339,3 +339,25 @@ def test_cli_robustness_small_campaign(tmp_path):
     rep = json.loads((tmp_path / "robustness.json").read_text())
     assert rep["runs"] == 2 and rep["faults"]["q_noise"] == 1e-3 and rep["faults"]["impulse_window"] == [0.02, 0.05]
     assert (tmp_path / "robustness.png").stat().st_size > 0
+
+
+@pytest.mark.slow
+def test_campaign_on_a_dask_cluster_equals_the_process_pool(tmp_path):
+    """`robustness --scheduler`: a LocalCluster started here gives the process pool's results."""
+    import distributed
+    kw = dict(faults=FaultConfig(mismatch=0.1, q_noise=1e-3, qd_noise=1e-2), seed=3, overrides=dict(duration=0.3),
+              progress=False, figures=False)
+    pool = campaign("pendubot", "boxqp", 3, workers=2, **kw)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cl:
+        das = campaign("pendubot", "boxqp", 3, scheduler=cl.scheduler_address, **kw)
+    assert deterministic_view(das) == deterministic_view(pool)
+    assert [r["seed"] for r in das["per_run"]] == [r["seed"] for r in pool["per_run"]]
+
+
+def test_bad_scheduler_is_a_one_line_error(tmp_path):
+    import subprocess
+    import sys
+    proc = subprocess.run([sys.executable, "-m", "ddp_runtime", "robustness", "--runs", "1", "--scheduler", "nowhere",
+                           "--out", str(tmp_path), "--no-progress", "--no-figures"], capture_output=True, text=True)
+    assert proc.returncode == 2 and "scheduler must look like tcp://HOST:PORT" in proc.stderr
+    assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
