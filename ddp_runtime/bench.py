@@ -26,7 +26,7 @@ from .experiments import load_config, make_config, run_swingup
 from .io import ensure_dir, write_json
 from .model import load_model
 from .problem import Problem
-from .types import Backend, Bounds, InputMode, SolverOptions
+from .types import Backend, InputMode, SolverOptions
 
 
 def _pct(a) -> dict:

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .functions import CompiledFunction, Library, StaleLibraryError, load_library
+from .functions import CompiledFunction, Library, load_library
 from .types import Bounds, CostWeights, Integrator, Params, as_array, check_psd
 
 

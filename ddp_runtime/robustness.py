@@ -28,9 +28,6 @@ import math
 import os
 from concurrent.futures import Executor, as_completed
 from dataclasses import dataclass, field, replace
-from pathlib import Path
-
-import numpy as np
 
 from .arm.faults import FaultConfig
 from .io import ensure_dir, write_json

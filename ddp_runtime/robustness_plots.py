@@ -5,7 +5,6 @@ from pathlib import Path
 
 import numpy as np
 
-from .stats import wilson_interval
 
 
 def plot_campaign(report: dict, path) -> Path:

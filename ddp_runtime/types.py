@@ -7,7 +7,7 @@ Everything is validated on construction; bad input raises ValueError naming the 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass
 from enum import Enum
 
 import numpy as np

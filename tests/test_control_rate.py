@@ -3,17 +3,16 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from ddp_runtime.boxqp import BoxQPError
-from ddp_runtime.controller import Controller, LocalPolicy, PlanInterpolation, control_ratio, make_controller
+from ddp_runtime.controller import PlanInterpolation, control_ratio, make_controller
 from ddp_runtime.experiments import (ConfigError, build_controller, build_plant, make_config, run_swingup,
                                      save_run)
-from ddp_runtime.mpc import NonFiniteStateError, safe_control
+from ddp_runtime.mpc import safe_control
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -69,7 +68,6 @@ def recompute_controls(d, model, squash=False):
     n = int(round(float(d["dt"]) / float(d["control_dt"])))
     steps, S = d["replan_steps"], len(d["controller_u"])
     interp = PlanInterpolation(str(d["interpolation"]))
-    from ddp_runtime.arm.params import PhysicalParams
     from ddp_runtime.types import Params
     U = np.empty((S, d["plan_U"].shape[2]))
     Xref_err = 0.0

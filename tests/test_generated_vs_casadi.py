@@ -18,7 +18,6 @@ import pytest
 import reference_model as ref
 from codegen.bundle import build_functions
 from codegen.bundle import Integrator
-from ddp_runtime.arm.params import Robot
 from ddp_runtime.functions import GENERATED_DIR, load_library
 
 RTOL = 1e-12

@@ -13,8 +13,6 @@ import pytest
 import codegen.__main__ as codegen_main
 import codegen.emit as emit
 from codegen import fingerprint
-from codegen.bundle import Integrator
-from ddp_runtime.arm.params import Robot
 from ddp_runtime import load_model
 from ddp_runtime.functions import GENERATED_DIR, GeneratedLibraryError, StaleLibraryError, load_library
 

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 from ddp_runtime import Bounds, CostWeights, load_model
-from ddp_runtime.model import load_model
 from ddp_runtime.experiments import (ConfigError, Setting, in_goal_set, judge, load_config, make_config,
                                      run_swingup, save_run)
 from ddp_runtime.mpc import MPCOptions, RecedingHorizonController, shift_plan

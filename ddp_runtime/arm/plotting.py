@@ -21,15 +21,12 @@ moved onto the target with :func:`os.replace`.
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Mapping, Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
-from matplotlib.animation import FuncAnimation, PillowWriter
-from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.animation import FuncAnimation
 from matplotlib.figure import Figure
 
 from ..plots import FastPillowWriter, NoIdleDrawCanvas, atomic_write, gif_frame_indices, nearest_rows, new_figure, save_png

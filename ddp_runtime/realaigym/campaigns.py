@@ -21,9 +21,8 @@ test = 2 (vel_noise), 3 (torque_noise), 6 (perturbation profiles), 7 (v3 resets)
 """
 from __future__ import annotations
 
-import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np

@@ -15,7 +15,6 @@ writes, atomically, into D:
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
