@@ -508,6 +508,12 @@ def run_swingup(config: SwingupConfig, progress: bool = False, generated_dir=Non
         summary["faults"] = faults.describe()
     summary["hold_steps"] = int(sum(r.holding for r in run.steps))
     summary["estimation"] = _estimation_summary(config, ctrl.estimator)
+    if config.is_arm:  # the benchmark's rule too, on the simulated robot's links
+        from .arm.height_rule import height_rule
+        pp = config.plant_params if faults is None else faults.plant_params
+        summary["height_rule"] = height_rule(run.t, run.X, pp.l1, pp.l2).as_dict()
+        if error is not None:
+            summary["height_rule"]["success"] = False
     return SwingupResult(config, run, summary, U_full, error, model)
 
 

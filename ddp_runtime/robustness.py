@@ -93,6 +93,8 @@ def run_one(args) -> dict:
                fallbacks=int(s["fallbacks"]), steps=int(s["steps"]), error=s.get("error"),
                step_ms={"p50": s["step_ms"]["p50"], "p99": s["step_ms"]["p99"]}, wall_s=s["wall_s"],
                faults=real.describe())
+    if "height_rule" in s:  # the arm: the public benchmark's rule as well (ddp_runtime.arm.height_rule)
+        out["height_rule"] = s["height_rule"]
     return out
 
 
@@ -185,6 +187,7 @@ def aggregate(results: list[dict]) -> dict:
         "runs_with_fallbacks": sum(r["fallbacks"] > 0 for r in results),
         "max_abs_u": max((r["max_abs_u"] for r in results if r["max_abs_u"] is not None), default=None),
         "t_upright": distribution(r["t_upright"] for r in results if r["success"]),
+        **_height_rule_aggregate(results),
         "final_q_error": distribution(r["final_q_error"] for r in results),
         "final_qd_error": distribution(r["final_qd_error"] for r in results),
         "timing": {"wall_s_total": float(sum(r["wall_s"] or 0.0 for r in results)),
@@ -193,6 +196,18 @@ def aggregate(results: list[dict]) -> dict:
                    "step_ms_p99_max": max((r["step_ms"]["p99"] for r in results if r["step_ms"]["p99"] is not None),
                                           default=None)},
     }
+
+
+def _height_rule_aggregate(results: list[dict]) -> dict:
+    """The benchmark's rule over the runs that report it (the arm's): successes, rate, interval."""
+    rows = [r["height_rule"] for r in results if r.get("height_rule") is not None]
+    if not rows:
+        return {}
+    k = sum(bool(h["success"]) for h in rows)
+    lo, hi = wilson_interval(k, len(rows))
+    return {"height_rule": {"runs": len(rows), "successes": k, "success_rate": k / len(rows),
+                            "success_rate_ci95": [lo, hi], "line_m": rows[0]["line_m"],
+                            "t_swingup": distribution(h["t_swingup"] for h in rows if h["success"])}}
 
 
 # -- campaign --------------------------------------------------------------------------------

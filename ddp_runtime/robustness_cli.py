@@ -104,8 +104,16 @@ def cmd_robustness(args) -> int:
         print(f"{rep['robot']} {rep['method']} ({rep['setting']}): {rep['successes']}/{rep['runs']} successes = "
               f"{rep['success_rate']:.2f} [95% CI {lo:.2f}, {hi:.2f}] violations={rep['bound_violations']} "
               f"nonfinite={rep['nonfinite_controls']} fallbacks={rep['fallbacks']} errors={rep['errors']} "
-              f"t_upright p50={'-' if t is None else f'{t:.2f} s'} -> {out / 'robustness.json'}")
+              f"t_upright p50={'-' if t is None else f'{t:.2f} s'}{_height_rule_text(rep)} "
+              f"-> {out / 'robustness.json'}")
     return 0
+
+
+def _height_rule_text(rep: dict) -> str:
+    h = rep.get("height_rule")
+    if h is None:
+        return ""
+    return f"; benchmark rule (tip above {h['line_m']:.2f} m): {h['successes']}/{h['runs']}"
 
 
 def main(argv=None) -> int:

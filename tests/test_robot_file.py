@@ -233,6 +233,8 @@ def test_benchmark_rigid_preset_swings_up_at_500_hz(robot, tmp_path):
     assert np.allclose(np.diff(d["t"]), 0.002)
     ok, k_up = _benchmark_success(d["X"], 0.2, 0.3)
     assert ok, k_up
+    # the summary's own evaluation of the rule (ddp_runtime.arm.height_rule) agrees with this one
+    assert s["height_rule"]["success"] and s["height_rule"]["t_swingup"] == pytest.approx(d["t"][k_up], abs=1e-12)
     print(f"{robot}: benchmark swing-up time {d['t'][k_up]:.3f} s")
 
 
