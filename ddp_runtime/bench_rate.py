@@ -15,40 +15,49 @@ nothing.
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 import time
 
 import numpy as np
 
-from .controller import make_controller
+from .controller import LocalPolicy, PlanInterpolation, make_controller, plan_reference
 from .experiments import make_config, run_swingup
 
 
 def policy_cost(robot: str, control_dt: float, calls: int = 20000) -> dict:
-    """Median / p99 (us) of the bare policy call and of Controller.control between knots."""
+    """Median / p99 (us) of the bare policy call and of Controller.control between knots.
+
+    One plan serves every call (replan_every = the horizon): the calls of a run's control periods
+    that are not replans, timed through the public API (``Controller.step``)."""
     cfg = make_config(robot, "boxqp", control_dt=control_dt, estimation_enabled=False)
+    cfg = replace(cfg, replan_every=cfg.horizon)
     ctrl = make_controller(cfg)
     x0 = np.zeros(4)
-    ctrl.control(x0, 0.0)  # the first plan
-    pol, n = ctrl._policy, ctrl.n
+    first = ctrl.step(x0, 0)  # the first plan
+    plan, n, p = first.plan, ctrl.n, ctrl.problem
+    m = cfg.horizon
+    xref = plan_reference(p.model, p.params, plan.X[:m + 1], plan.U[:m], n, ctrl.dt, PlanInterpolation.MODEL)
+    pol = LocalPolicy(plan.U[:m], plan.gains.K[:m], xref, n, p.bounds.u_min, p.bounds.u_max, False)
     rng = np.random.default_rng(0)
     xs = x0 + 1e-3 * rng.standard_normal((calls, 4))
     bare = np.empty(calls)
     for i in range(calls):
-        j = 1 + i % (n - 1) if n > 1 else 0
+        j = 1 + i % (m * n - 1)
         t0 = time.perf_counter()
         pol(xs[i], j)
         bare[i] = time.perf_counter() - t0
-    full = np.empty(calls)
-    # Controller.control between knots: re-anchor the controller's clock so every call is a policy call
-    for i in range(calls):
-        j = 1 + i % (n - 1) if n > 1 else 0
-        ctrl._k_last = -1
-        ctrl._anchor = 0
+    full = []
+    k = 0
+    while len(full) < calls:
+        k += 1
+        if k % (m * n) == 0:  # the next plan: a replan, not timed here
+            ctrl.step(xs[len(full)], k)
+            continue
         t0 = time.perf_counter()
-        ctrl.control(xs[i], j * ctrl.control_dt)
-        full[i] = time.perf_counter() - t0
+        ctrl.control(xs[len(full)], k * ctrl.control_dt)
+        full.append(time.perf_counter() - t0)
     us = lambda a: {"p50": float(np.median(a) * 1e6), "p99": float(np.percentile(a, 99) * 1e6)}
-    return {"policy": us(bare), "control": us(full)}
+    return {"policy": us(bare), "control": us(np.array(full))}
 
 
 def swingup(robot: str, control_dt: float, interpolation: str, faults: bool, duration: float,
