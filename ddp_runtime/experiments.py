@@ -14,14 +14,14 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 from enum import Enum
 from pathlib import Path
 
 import numpy as np
 
 from .arm.estimation import BASE_NAMES, EstimationOptions, OnlineEstimator, base_parameters
-from .arm.params import PhysicalParams, Robot, arm_model_name
+from .arm.params import FRICTION_SUFFIX, PhysicalParams, Robot, arm_model_name
 from .io import ensure_dir, write_csv, write_json, write_npz
 from .model import Model, check_dt, load_model
 from .mpc import ClosedLoopRun, MPCOptions, NonFiniteStateError, RecedingHorizonController, run_closed_loop
@@ -430,8 +430,16 @@ class Controller:
 
 def build_controller(config: SwingupConfig, generated_dir=None) -> Controller:
     """The whole controller of a configuration: model, problem, solver and MPC options, estimator."""
-    name = arm_model_name(config.model, config.controller_params) if config.is_arm else config.model
-    model = load_model(name, config.integrator, config.controller_params, config.dt, generated_dir)
+    params = config.controller_params
+    if config.is_arm:
+        name = arm_model_name(config.model, params)
+        if config.estimation is not None and config.estimation.identify and config.estimation.friction:
+            # friction identification: the *_friction model from the start, with the controller's law
+            params = replace(params, kf=config.estimation.friction_slope)
+            name = name if name.endswith(FRICTION_SUFFIX) else name + FRICTION_SUFFIX
+    else:
+        name = config.model
+    model = load_model(name, config.integrator, params, config.dt, generated_dir)
     # mode "none" ignores the limit entirely (the paper's unconstrained case): unbounded problem;
     # its summary still counts the steps beyond the robot's limit as bound_violations
     bounds = Bounds.unbounded(model.nu) if config.method is InputMode.NONE else config.bounds
@@ -445,7 +453,7 @@ def build_controller(config: SwingupConfig, generated_dir=None) -> Controller:
                       replan_every=config.replan_every)
     estimator = None
     if config.estimation is not None and config.estimation.active:
-        estimator = OnlineEstimator(model, config.controller_params, config.dt, config.estimation)
+        estimator = OnlineEstimator(model, params, config.dt, config.estimation)
     mpc = RecedingHorizonController(problem, sopt, mopt, estimator=estimator, generated_dir=generated_dir)
     return Controller(mpc, model, problem, estimator)
 

@@ -13,6 +13,7 @@ from .robustness import TARGET_FAULTS, FaultConfig, campaign, sweep
 def add_robustness_parser(subparsers) -> argparse.ArgumentParser:
     """Add the ``robustness`` subcommand to an argparse subparsers object; returns its parser."""
     from .argtypes import fraction as _fraction
+    from .argtypes import number as _number
     from .argtypes import nonnegative_float as _nonnegative_float
     from .argtypes import nonnegative_int as _nonnegative_int
     from .argtypes import positive_float as _positive_float
@@ -58,6 +59,11 @@ def add_robustness_parser(subparsers) -> argparse.ArgumentParser:
                    help="the impulse starts at a time uniform in [T_LO, T_HI] s (default 0.5,4)")
     p.add_argument("--delay-steps", type=_nonnegative_int, default=t.delay_steps,
                    help="actuation delay in control periods (default 0)")
+    p.add_argument("--friction", type=_nonnegative_float, default=t.friction, metavar="LEVEL",
+                   help="Coulomb friction in the plant on both joints, the friction torque's limit at speed in N m "
+                        "(cf = LEVEL 2/pi in cf atan(100 qd)); the controller is not told (default 0)")
+    p.add_argument("--bias", type=_number, default=t.bias,
+                   help="constant torque on the actuated joint of the plant in N m, any sign (default 0)")
     p.add_argument("--sweep", action="store_true",
                    help="instead of one campaign: success rate vs mismatch (0, 2.5, 5, 10 %%) and vs noise "
                         "(q 0, 1e-4, 3e-4, 1e-3 rad, qd = 10 x q), K runs per level; the other faults are the "
@@ -70,7 +76,7 @@ def _faults_from(args) -> FaultConfig:
     return FaultConfig(mismatch=args.mismatch, damping=args.damping, q_noise=args.q_noise, qd_noise=args.qd_noise,
                        torque_noise=args.torque_noise, impulse=args.impulse,
                        impulse_duration=args.impulse_duration, impulse_window=tuple(args.impulse_window),
-                       delay_steps=args.delay_steps)
+                       delay_steps=args.delay_steps, friction=args.friction, bias=args.bias)
 
 
 def cmd_robustness(args) -> int:

@@ -28,14 +28,14 @@ import numpy as np
 EPS = np.finfo(float).eps
 
 #: Order of the parameter vector p (SI units), as in the paper's Table 4.1 plus damping.
-#: cf1, cf2 (Coulomb friction), Ir, gr (rotor) are the generated arm's further parameters; this
+#: cf1, cf2 (Coulomb friction), Ir, gr (rotor), kf (friction slope) are the generated arm's further parameters; this
 #: reference covers the rigid, viscously damped arm (cf = Ir = 0), which the samples below keep.
-PARAM_ORDER = ("g", "m1", "m2", "l1", "l2", "d1", "d2", "I1", "I2", "b1", "b2", "cf1", "cf2", "Ir", "gr")
+PARAM_ORDER = ("g", "m1", "m2", "l1", "l2", "d1", "d2", "I1", "I2", "b1", "b2", "cf1", "cf2", "Ir", "gr", "kf")
 _IDX = {name: i for i, name in enumerate(PARAM_ORDER)}
 
 #: Table 4.1: l = 0.5 m, m = 2 kg, I = m l^2 / 12, d = l / 2; no damping is given (0).
 DEFAULT_PARAMS = np.array([9.81, 2.0, 2.0, 0.5, 0.5, 0.25, 0.25, 2.0 * 0.25 / 12, 2.0 * 0.25 / 12, 0.0, 0.0,
-                           0.0, 0.0, 0.0, 1.0])
+                           0.0, 0.0, 0.0, 1.0, 100.0])
 
 #: Joint torques tau = A u for each robot: which joints the inputs drive.
 ACTUATION = {

@@ -10,10 +10,11 @@ State x = [q1, q2, qd1, qd2] (rad, rad/s); q1 is the shoulder angle from hanging
 elbow angle relative to link 1. Physical parameters (runtime input vector p, order PARAM_NAMES):
 g, masses m1 m2, lengths l1 l2, joint-to-centre-of-mass distances d1 d2, inertias I1 I2 about
 the centres of mass, viscous damping b1 b2, Coulomb friction cf1 cf2 in the smooth law
-cf atan(100 qd) the RealAIGym benchmark uses, and one rotor inertia Ir with gear ratio gr for
+cf atan(kf qd) the RealAIGym benchmark uses (its slope kf = 100 s/rad by default; a controller's
+model may take a gentler one, docs/friction.md), and one rotor inertia Ir with gear ratio gr for
 both motors, reflected into the mass matrix as M11 += gr^2 Ir + Ir, M12 = M21 -= gr Ir,
 M22 += gr^2 Ir (the benchmark's model). The rigid models take the same parameter vector but omit
-those terms from their expressions (about 40 % fewer operations in the Hessian contractions,
+those terms (and kf) from their expressions (about 40 % fewer operations in the Hessian contractions,
 measured): they refuse cf1, cf2, Ir other than 0 (codegen.spec.Param fixed), and the
 experiments pick the *_friction model when the parameters have friction or a rotor.
 
@@ -36,6 +37,7 @@ PARAMS = (
     Param("I1", 2.0 * 0.5**2 / 12, "kg m^2"), Param("I2", 2.0 * 0.5**2 / 12, "kg m^2"),
     Param("b1", 0.0, "N m s/rad"), Param("b2", 0.0, "N m s/rad"),
     Param("cf1", 0.0, "N m"), Param("cf2", 0.0, "N m"), Param("Ir", 0.0, "kg m^2"), Param("gr", 1.0, "1"),
+    Param("kf", 100.0, "s/rad"),
 )
 #: the rigid models' parameters: cf1, cf2, Ir fixed at 0 (their expressions omit them)
 RIGID_PARAMS = tuple(Param(p.name, p.default, p.unit, fixed=p.name in ("cf1", "cf2", "Ir")) for p in PARAMS)
@@ -44,7 +46,7 @@ PARAM_NAMES = tuple(p.name for p in PARAMS)
 FRICTION_SUFFIX = "_friction"
 NP = len(PARAMS)
 NQ = 2
-#: steepness of the smooth Coulomb law cf atan(FRICTION_SLOPE qd) (s/rad), as the benchmark's
+#: default steepness kf of the smooth Coulomb law cf atan(kf qd) (s/rad), the benchmark's
 FRICTION_SLOPE = 100.0
 
 
@@ -75,7 +77,7 @@ def dynamics_terms(q, qd, p, friction: bool = True):
     e = ca.vertcat(a4 * s1 + a5 * s12, a5 * s12)
     B = ca.diag(ca.vertcat(P["b1"], P["b2"]))
     if friction:
-        Fc = ca.vertcat(P["cf1"] * ca.atan(FRICTION_SLOPE * qd[0]), P["cf2"] * ca.atan(FRICTION_SLOPE * qd[1]))
+        Fc = ca.vertcat(P["cf1"] * ca.atan(P["kf"] * qd[0]), P["cf2"] * ca.atan(P["kf"] * qd[1]))
     else:
         Fc = None
     return M, c, e, B, Fc

@@ -137,7 +137,21 @@ class EstimationOptions:
     damping_prior_std [N m s/rad]: prior std of b1, b2 about their nominal values;
     window [control periods]: intervals summed into one identification row (see ParameterEstimator);
     update_every [control periods]: how often the model takes the newest estimate;
-    min_intervals: intervals observed before the first update.
+    min_intervals: intervals observed before the first update;
+    friction: also identify Coulomb friction cf1, cf2 [N m] (columns atan(friction_slope qd)); the
+        controller then plans with the *_friction model and the law cf atan(friction_slope qd)
+        (docs/friction.md);
+    friction_slope [s/rad] > 0: the slope kf of the controller's friction law (the plant's may be
+        steeper: the benchmark's is 100);
+    friction_prior_std [N m] > 0: prior std of cf1, cf2 about their nominal values;
+    bias: also estimate a constant torque bias [N m] on the actuated joint (a random walk: integral
+        action), cancelled at the input while the controller holds the target (mpc.py);
+    bias_walk_std [N m per window]: the random walk's std per identification window;
+    bias_prior_std [N m] > 0: prior std of the bias about 0;
+    hold_accel_std [rad/s^2] > 0 or None: while the controller holds the target, the filter's
+        accel_std, with the model's relative error hold_model_rel_std [-] (None: no change): a
+        filter that trusts the friction-aware model there (docs/friction.md: with the velocity
+        noise of 1e-2 rad/s the steep friction law failed otherwise).
     """
 
     identify: bool = True
@@ -151,6 +165,14 @@ class EstimationOptions:
     window: int = 10
     update_every: int = 10
     min_intervals: int = 10
+    friction: bool = False
+    friction_slope: float = 20.0
+    friction_prior_std: float = 0.1
+    bias: bool = False
+    bias_walk_std: float = 0.02
+    bias_prior_std: float = 0.5
+    hold_accel_std: float | None = None
+    hold_model_rel_std: float = 0.01
 
     def __post_init__(self):
         for f in fields(self):
@@ -158,15 +180,20 @@ class EstimationOptions:
             if f.type in ("bool", bool):
                 if not isinstance(v, bool):
                     raise ValueError(f"estimation {f.name} must be true or false, got {v!r}")
+            elif f.name == "hold_accel_std" and v is None:
+                continue
             elif f.name in ("window", "update_every", "min_intervals"):
                 if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
                     raise ValueError(f"estimation {f.name} must be an integer >= 1, got {v!r}")
             else:
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                     raise ValueError(f"estimation {f.name} must be a finite number >= 0, got {v!r}")
-        for name in ("accel_std", "prior_rel_std", "damping_prior_std"):
+        for name in ("accel_std", "prior_rel_std", "damping_prior_std", "friction_slope", "friction_prior_std",
+                     "bias_prior_std", "hold_model_rel_std"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"estimation {name} must be > 0, got {getattr(self, name)!r}")
+        if self.hold_accel_std is not None and self.hold_accel_std <= 0:
+            raise ValueError(f"estimation hold_accel_std must be > 0 (rad/s^2) or absent, got {self.hold_accel_std!r}")
         if self.qd_std == 0 and self.torque_std == 0:
             raise ValueError("estimation needs qd_std > 0 or torque_std > 0 (the identification's noise model)")
 
@@ -176,39 +203,84 @@ class EstimationOptions:
 
 
 # -- base-parameter identification ----------------------------------------------------------
+#: names of the optional features after the base parameters: Coulomb friction (N m) and the
+#: torque bias on the actuated joint (N m)
+FRICTION_NAMES = ("cf1", "cf2")
+BIAS_NAME = "bias"
+
+
+def friction_columns(qd: np.ndarray, slope: float) -> np.ndarray:
+    """(2, 2) columns of cf1, cf2 in Y theta = tau: diag(atan(slope qd)) at the speeds qd (2,)."""
+    return np.diag(np.arctan(slope * np.asarray(qd, dtype=float)))
+
+
+def bias_column(joint: int) -> np.ndarray:
+    """(2, 1) column of a torque bias d on ``joint`` (0 or 1): the plant gets tau + d, so
+    Y theta - e_joint d = tau."""
+    col = np.zeros((2, 1))
+    col[joint, 0] = -1.0
+    return col
+
+
 class ParameterEstimator:
-    """MAP estimate of theta (7,) from zero-order-hold intervals (x_k, tau_k, x_{k+1}).
+    """MAP estimate of theta = (a1..a5, b1, b2[, cf1, cf2][, bias]) from zero-order-hold
+    intervals (x_k, tau_k, x_{k+1}); ``names`` gives the order.
 
     prior: the nominal PhysicalParams (prior mean, and the template for params_from_base);
-    dt [s]: the hold period. The rows of ``window`` consecutive intervals are summed before they
+    dt [s]: the hold period; bias_joint: the actuated joint whose torque bias is estimated (with
+    options.bias), None for none. The rows of ``window`` consecutive intervals are summed before they
     enter the estimate: the acceleration terms then telescope (sum M (qd_{j+1} - qd_j) / dt), so
     measurement noise on qd stays O(sigma_qd / dt) while the signal grows with the window, which
     keeps the errors-in-variables bias of least squares (noise in the regressor shrinks the
     estimate) small. Information form: A = Lambda_0 + sum Y' W Y, b = Lambda_0 theta_0 +
     sum Y' W tau, theta = A^-1 b, with W the inverse covariance of a window's equation error,
-    (2 sigma_qd^2 / dt^2) M M' + window sigma_tau^2 I.
+    (2 sigma_qd^2 / dt^2) M M' + window sigma_tau^2 I. With options.friction the rows carry the
+    columns atan(friction_slope qd) at the interval's midpoint (friction_columns). With a bias the
+    bias is a random walk: before each window its variance grows by bias_walk_std^2 (a Kalman time
+    update in information form), so the estimate follows a slowly changing bias (integral action).
     """
 
-    def __init__(self, prior: PhysicalParams, dt: float, options: EstimationOptions = EstimationOptions()):
+    def __init__(self, prior: PhysicalParams, dt: float, options: EstimationOptions = EstimationOptions(),
+                 bias_joint: int | None = None):
         self.prior = prior
         self.dt = float(dt)
         self.options = options
-        self.theta0 = base_parameters(prior)
-        std = np.concatenate([options.prior_rel_std * np.abs(self.theta0[:5]),
-                              [options.damping_prior_std, options.damping_prior_std]])
+        self.bias_joint = bias_joint if options.bias else None
+        names = BASE_NAMES + (FRICTION_NAMES if options.friction else ())
+        self.names = names + ((BIAS_NAME,) if self.bias_joint is not None else ())
+        theta0 = [base_parameters(prior)]
+        std = [options.prior_rel_std * np.abs(theta0[0][:5]), [options.damping_prior_std] * 2]
+        if options.friction:
+            theta0.append([prior.cf1, prior.cf2])
+            std.append([options.friction_prior_std] * 2)
+        if self.bias_joint is not None:
+            theta0.append([0.0])
+            std.append([options.bias_prior_std])
+        self.theta0 = np.concatenate(theta0).astype(float)
+        std = np.concatenate(std).astype(float)
         Lambda0 = np.diag(1.0 / std ** 2)
         self._A = Lambda0.copy()
         self._b = Lambda0 @ self.theta0
-        self._Yw = np.zeros((2, N_BASE))
+        self._Yw = np.zeros((2, len(self.names)))
         self._tw = np.zeros(2)
         self._q2w = 0.0
         self._nw = 0
         self.intervals = 0
         self.rejected = 0  # estimates that no physical arm realises (kept the previous model)
 
+    def row(self, x0: np.ndarray, x1: np.ndarray) -> np.ndarray:
+        """Y (2, len(names)) of one interval from x0 to x1 (nx,)."""
+        Y = interval_regressor(x0, x1, self.dt)
+        cols = [Y]
+        if self.options.friction:
+            cols.append(friction_columns(0.5 * (x0[2:] + x1[2:]), self.options.friction_slope))
+        if self.bias_joint is not None:
+            cols.append(bias_column(self.bias_joint))
+        return np.hstack(cols) if len(cols) > 1 else Y
+
     def add(self, x0: np.ndarray, tau: np.ndarray, x1: np.ndarray) -> None:
         """One interval: measured states x0, x1 (nx,) and the joint torques tau (2,) held between."""
-        self._Yw += interval_regressor(x0, x1, self.dt)
+        self._Yw += self.row(x0, x1)
         self._tw += tau
         self._q2w += 0.5 * (x0[1] + x1[1])
         self._nw += 1
@@ -218,6 +290,12 @@ class ParameterEstimator:
 
     def _absorb(self) -> None:
         o, n = self.options, self._nw
+        if self.bias_joint is not None and o.bias_walk_std > 0:
+            theta = self.theta()
+            P = np.linalg.inv(self._A)
+            P[-1, -1] += o.bias_walk_std ** 2
+            self._A = np.linalg.inv(P)
+            self._b = self._A @ theta
         M = mass_matrix(self._q2w / n, self.theta0)
         cov = (2.0 * o.qd_std ** 2 / self.dt ** 2) * (M @ M.T) + n * o.torque_std ** 2 * np.eye(2)
         YtW = self._Yw.T @ np.linalg.inv(cov)
@@ -228,11 +306,11 @@ class ParameterEstimator:
         self._q2w, self._nw = 0.0, 0
 
     def theta(self) -> np.ndarray:
-        """Current MAP estimate (7,) (from the completed windows)."""
+        """Current MAP estimate (len(names),) (from the completed windows)."""
         return np.linalg.solve(self._A, self._b)
 
     def covariance(self) -> np.ndarray:
-        """(7, 7) posterior covariance of theta under the noise model."""
+        """(n, n) posterior covariance of theta under the noise model."""
         return np.linalg.inv(self._A)
 
     def relative_std(self, theta: np.ndarray | None = None) -> float:
@@ -243,14 +321,26 @@ class ParameterEstimator:
         with np.errstate(divide="ignore"):
             return float((sd / np.abs(theta[:5])).max())
 
+    def bias(self, theta: np.ndarray | None = None) -> float:
+        """The torque bias estimate [N m] on bias_joint (0 without one)."""
+        if self.bias_joint is None:
+            return 0.0
+        return float((self.theta() if theta is None else theta)[-1])
+
     def params(self, theta: np.ndarray | None = None) -> PhysicalParams | None:
         """PhysicalParams realising the estimate ``theta`` (default: the current one), or None if
-        no physical arm does."""
+        no physical arm does. Friction estimates below 0 are set to 0; the law's slope is
+        options.friction_slope."""
+        theta = self.theta() if theta is None else theta
         try:
-            return params_from_base(self.theta() if theta is None else theta, self.prior)
+            p = params_from_base(theta[:N_BASE], self.prior)
         except UnrealizableParameters:
             self.rejected += 1
             return None
+        if self.options.friction:
+            p = replace(p, cf1=max(float(theta[N_BASE]), 0.0), cf2=max(float(theta[N_BASE + 1]), 0.0),
+                        kf=self.options.friction_slope)
+        return p
 
 
 # -- state filter ----------------------------------------------------------------------------
@@ -282,6 +372,8 @@ class StateFilter:
         self._G = np.array([[0.5 * self.dt ** 2, 0.0], [0.0, 0.5 * self.dt ** 2], [self.dt, 0.0], [0.0, self.dt]])
         self.x: np.ndarray | None = None
         self.P = self._R.copy()
+        # (accel_std, model_rel_std) while the controller holds the target (None: the usual ones)
+        self.hold_noise: tuple[float, float] | None = None
         self.inflations = 0  # updates whose innovation failed the NIS gate
 
     def update(self, z: np.ndarray, u_prev: np.ndarray | None) -> np.ndarray:
@@ -295,7 +387,10 @@ class StateFilter:
         d = self.model.knot(self.x, u_prev, self._weights, self.params, self.dt)
         x_pred = d.x_next
         qdd = (x_pred[2:] - self.x[2:]) / self.dt
-        w = self.accel_std + self.model_rel_std * np.abs(qdd)
+        if self.hold_noise is not None:
+            w = self.hold_noise[0] + self.hold_noise[1] * np.abs(qdd)
+        else:
+            w = self.accel_std + self.model_rel_std * np.abs(qdd)
         Gw = self._G * w
         P_pred = d.F_x @ self.P @ d.F_x.T + Gw @ Gw.T
         S = P_pred + self._R
@@ -321,7 +416,14 @@ class OnlineEstimator:
     """What RecedingHorizonController calls: ``observe(z)`` -> the state to plan from;
     ``applied(u)`` with the control the plant gets during the coming period (the commanded one,
     or with a known actuation delay the one commanded that many periods earlier);
-    ``params_update()`` -> new PhysicalParams or None."""
+    ``params_update()`` -> new PhysicalParams or None; ``input_offset()`` -> the estimated torque
+    bias in the control space (nu,), which the controller subtracts from its control while it holds
+    the target (zeros without options.bias).
+
+    With options.friction the prior's friction law takes options.friction_slope (the model must
+    be a *_friction one: experiments.build_controller picks it). With options.bias (the pendubot and
+    the acrobot: one actuated joint) the filter predicts with u + bias, the torque the model
+    believes reached the plant."""
 
     def __init__(self, model: Model, params: PhysicalParams, dt: float,
                  options: EstimationOptions = EstimationOptions()):
@@ -330,11 +432,18 @@ class OnlineEstimator:
         self._init_args = (model, params, dt, options)
         self.options = options
         self.actuation = robot_of_model(model.name).actuation
-        self.identifier = ParameterEstimator(params, dt, options) if options.identify else None
+        if options.friction:
+            params = replace(params, kf=options.friction_slope)
+        joints = np.flatnonzero(np.abs(self.actuation).sum(axis=1))
+        if options.bias and len(joints) != 1:
+            raise ValueError(f"estimation bias needs one actuated joint; model {model.name!r} has {len(joints)}")
+        bias_joint = int(joints[0]) if options.bias else None
+        self.identifier = ParameterEstimator(params, dt, options, bias_joint) if options.identify else None
         self.filter = StateFilter(model, params, dt, options) if options.filter else None
         self._z_prev: np.ndarray | None = None
         self._u_prev: np.ndarray | None = None
         self._since_update = 0
+        self._offset = np.zeros(self.actuation.shape[1])
         self.updates: list[tuple[int, np.ndarray]] = []  # (intervals seen, theta) at each model update
 
     def reset(self) -> None:
@@ -346,12 +455,24 @@ class OnlineEstimator:
         if self.identifier is not None and self._z_prev is not None and self._u_prev is not None:
             self.identifier.add(self._z_prev, self.actuation @ self._u_prev, z)
         self._z_prev = z.copy()
-        x = self.filter.update(z, self._u_prev) if self.filter is not None else z.copy()
+        u_model = None if self._u_prev is None else self._u_prev + self._offset
+        x = self.filter.update(z, u_model) if self.filter is not None else z.copy()
         self._since_update += 1
         return x
 
     def applied(self, u: np.ndarray) -> None:
         self._u_prev = np.asarray(u, dtype=float).copy()
+
+    def set_holding(self, holding: bool) -> None:
+        """The controller holds the target (True) or not: with options.hold_accel_std the filter's
+        process noise switches to (hold_accel_std, hold_model_rel_std) while it holds."""
+        if self.filter is not None and self.options.hold_accel_std is not None:
+            self.filter.hold_noise = (self.options.hold_accel_std, self.options.hold_model_rel_std) if holding else None
+
+    def input_offset(self) -> np.ndarray:
+        """(nu,) the torque bias estimate [N m] mapped to the controls (zeros without a bias
+        estimate), as of the last model update."""
+        return self._offset.copy()
 
     def params_update(self) -> PhysicalParams | None:
         """New model parameters every ``update_every`` observations once ``min_intervals``
@@ -363,6 +484,8 @@ class OnlineEstimator:
             return None
         self._since_update = 0
         theta = idf.theta()
+        if idf.bias_joint is not None:
+            self._offset = self.actuation[idf.bias_joint] * idf.bias(theta)
         p = idf.params(theta)
         if p is not None:
             self.updates.append((idf.intervals, theta))

@@ -1,5 +1,5 @@
 """Seeded fault injection for closed-loop swing-ups: model mismatch, measurement noise, torque
-noise, a torque impulse and actuation delay.
+noise, a torque impulse, actuation delay, Coulomb friction and a constant torque bias.
 
     faults = FaultConfig(mismatch=0.1, q_noise=1e-3, qd_noise=1e-2, impulse=0.5)
     real = faults.realize(seed=7, robot=Robot.PENDUBOT, dt=0.01, steps=500, base=PhysicalParams())
@@ -17,6 +17,11 @@ Where the faults act (the plant is the 2R arm with joint torques tau (2,)):
                 uniform in [1 - mismatch, 1 + mismatch] (g is not scaled; b is 0 by default so
                 its factor only matters with non-zero base damping);
   damping       then b1, b2 each increased by a draw uniform in [0, damping] N m s/rad;
+  friction      then cf1, cf2 each increased by friction * 2 / pi (not drawn): ``friction`` is the
+                Coulomb torque's limit at speed [N m] of the plant's law cf atan(100 qd), on both
+                joints (the controller is not told; see docs/friction.md);
+  bias          a constant torque [N m] on the ACTUATED joint (the shoulder for the fully
+                actuated arm) during the whole run, added to the plant's input disturbance;
   q_noise       Gaussian noise (std, rad) on the measured joint angles the controller sees;
   qd_noise      Gaussian noise (std, rad/s) on the measured joint speeds;
   torque_noise  white Gaussian noise (std, N m), one independent draw per control period, held
@@ -83,7 +88,10 @@ class FaultConfig:
     q_noise [rad], qd_noise [rad/s]: std of the Gaussian measurement noise;
     torque_noise [N m]: std of the white torque noise on the actuated joint(s);
     impulse [N m], impulse_duration [s] > 0, impulse_window (t_lo, t_hi) [s]: one pulse;
-    delay_steps [control periods] >= 0: actuation delay.
+    delay_steps [control periods] >= 0: actuation delay;
+    friction [N m] >= 0: Coulomb friction's limit at speed added on both joints of the plant
+        (cf += friction * 2 / pi in cf atan(100 qd));
+    bias [N m], any sign: constant torque on the actuated joint.
     """
 
     mismatch: float = 0.0
@@ -95,6 +103,8 @@ class FaultConfig:
     impulse_duration: float = 0.05
     impulse_window: tuple = (0.5, 4.0)
     delay_steps: int = 0
+    friction: float = 0.0
+    bias: float = 0.0
 
     def __post_init__(self):
         m = _nonnegative("mismatch", self.mismatch, "a relative factor")
@@ -102,7 +112,7 @@ class FaultConfig:
             raise ValueError(f"mismatch must be < 1 so that every scaled parameter stays positive, got {m!r}")
         object.__setattr__(self, "mismatch", m)
         for name, unit in (("damping", "N m s/rad"), ("q_noise", "rad"), ("qd_noise", "rad/s"),
-                           ("torque_noise", "N m"), ("impulse", "N m")):
+                           ("torque_noise", "N m"), ("impulse", "N m"), ("friction", "N m")):
             object.__setattr__(self, name, _nonnegative(name, getattr(self, name), unit))
         d = _number("impulse_duration", self.impulse_duration, "s")
         if d <= 0:
@@ -120,12 +130,13 @@ class FaultConfig:
         if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 0:
             raise ValueError(f"delay_steps must be a non-negative integer number of control periods, got {k!r}")
         object.__setattr__(self, "delay_steps", int(k))
+        object.__setattr__(self, "bias", _number("bias", self.bias, "N m"))
 
     @property
     def nominal(self) -> bool:
         """True when no fault is injected."""
         return (self.mismatch == self.damping == self.q_noise == self.qd_noise == self.torque_noise
-                == self.impulse == 0.0 and self.delay_steps == 0)
+                == self.impulse == self.friction == self.bias == 0.0 and self.delay_steps == 0)
 
     def as_dict(self) -> dict:
         d = asdict(self)
@@ -159,6 +170,9 @@ class FaultConfig:
         plant = base.scaled(**factors)
         extra = self.damping * rngs["damping"].uniform(0.0, 1.0, 2)
         plant = replace(plant, b1=plant.b1 + float(extra[0]), b2=plant.b2 + float(extra[1]))
+        if self.friction > 0:
+            dcf = self.friction * 2.0 / math.pi  # the law's limit at speed is cf pi / 2
+            plant = replace(plant, cf1=plant.cf1 + dcf, cf2=plant.cf2 + dcf)
 
         # measurement noise, one row per control step
         std = np.array([self.q_noise, self.q_noise, self.qd_noise, self.qd_noise])
@@ -177,6 +191,8 @@ class FaultConfig:
         if self.impulse > 0:
             for s in impulse_steps:
                 tau[s, joint] += sign * self.impulse
+        if self.bias != 0:
+            tau[:, joint] += self.bias
         impulse = {"magnitude": self.impulse, "sign": sign, "joint": joint, "t_drawn": t_drawn,
                    "t_start": s0 * dt, "duration": n * dt, "start_step": s0, "periods": n,
                    "in_run": bool(self.impulse > 0 and s0 < steps)}
@@ -185,10 +201,10 @@ class FaultConfig:
             "seed": seed, "robot": robot.value, "dt": dt, "steps": steps, "config": self.as_dict(),
             "param_factors": factors, "extra_damping": extra.tolist(),
             "plant_params": {f.name: getattr(plant, f.name) for f in fields(plant)},
-            "impulse": impulse, "delay_steps": self.delay_steps,
+            "impulse": impulse, "delay_steps": self.delay_steps, "bias": {"joint": joint, "torque": self.bias},
         }
         return FaultRealization(plant, meas if (self.q_noise or self.qd_noise) else None,
-                                tau if (self.torque_noise or impulse["in_run"]) else None,
+                                tau if (self.torque_noise or impulse["in_run"] or self.bias) else None,
                                 self.delay_steps, description)
 
 

@@ -70,17 +70,18 @@ class PhysicalParams:
     I2: float = 2.0 * 0.5**2 / 12
     b1: float = 0.0  # N m s / rad, viscous damping
     b2: float = 0.0
-    cf1: float = 0.0  # N m, Coulomb friction cf atan(100 qd)
+    cf1: float = 0.0  # N m, Coulomb friction cf atan(kf qd)
     cf2: float = 0.0
     Ir: float = 0.0  # kg m^2, rotor inertia of each motor
     gr: float = 1.0  # gear ratio
+    kf: float = 100.0  # s/rad, slope of the Coulomb law cf atan(kf qd) (the benchmark's 100)
 
     def __post_init__(self):
         for f in fields(self):
             v = getattr(self, f.name)
             if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) or not math.isfinite(v):
                 raise ValueError(f"physical parameter {f.name} must be a finite number, got {v!r}")
-        for name in ("m1", "m2", "l1", "l2", "gr"):
+        for name in ("m1", "m2", "l1", "l2", "gr", "kf"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"physical parameter {name} must be positive, got {getattr(self, name)}")
         for name in ("g", "d1", "d2", "Ir"):
