@@ -272,12 +272,10 @@ class RecedingHorizonController:
         for u_sent in self._pending:
             x = p.model.step(x, u_sent, p.params, p.dt)
         self._update_hold(x)
-        if est is not None and hasattr(est, "set_holding"):
-            est.set_holding(self.holding)
         u, plan, fallback = self._control(x)
         if self.holding and est is not None and hasattr(est, "input_offset"):
             # a torque bias the estimator knows of, cancelled at the input near the target only
-            # (docs/friction.md: cancelled during the swing-up as well, the runs failed)
+            # (docs/friction.md; the previous attempt measured cancelling it throughout: the swing-ups failed)
             u = u - est.input_offset()
         u_sent = safe_control(u, p.bounds.u_min, p.bounds.u_max)  # what run_closed_loop sends for u
         if self._pending:

@@ -147,11 +147,7 @@ class EstimationOptions:
     bias: also estimate a constant torque bias [N m] on the actuated joint (a random walk: integral
         action), cancelled at the input while the controller holds the target (mpc.py);
     bias_walk_std [N m per window]: the random walk's std per identification window;
-    bias_prior_std [N m] > 0: prior std of the bias about 0;
-    hold_accel_std [rad/s^2] > 0 or None: while the controller holds the target, the filter's
-        accel_std, with the model's relative error hold_model_rel_std [-] (None: no change): a
-        filter that trusts the friction-aware model there (docs/friction.md: with the velocity
-        noise of 1e-2 rad/s the steep friction law failed otherwise).
+    bias_prior_std [N m] > 0: prior std of the bias about 0.
     """
 
     identify: bool = True
@@ -166,13 +162,11 @@ class EstimationOptions:
     update_every: int = 10
     min_intervals: int = 10
     friction: bool = False
-    friction_slope: float = 20.0
+    friction_slope: float = 10.0
     friction_prior_std: float = 0.1
     bias: bool = False
     bias_walk_std: float = 0.02
     bias_prior_std: float = 0.5
-    hold_accel_std: float | None = None
-    hold_model_rel_std: float = 0.01
 
     def __post_init__(self):
         for f in fields(self):
@@ -180,8 +174,6 @@ class EstimationOptions:
             if f.type in ("bool", bool):
                 if not isinstance(v, bool):
                     raise ValueError(f"estimation {f.name} must be true or false, got {v!r}")
-            elif f.name == "hold_accel_std" and v is None:
-                continue
             elif f.name in ("window", "update_every", "min_intervals"):
                 if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
                     raise ValueError(f"estimation {f.name} must be an integer >= 1, got {v!r}")
@@ -189,11 +181,9 @@ class EstimationOptions:
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                     raise ValueError(f"estimation {f.name} must be a finite number >= 0, got {v!r}")
         for name in ("accel_std", "prior_rel_std", "damping_prior_std", "friction_slope", "friction_prior_std",
-                     "bias_prior_std", "hold_model_rel_std"):
+                     "bias_prior_std"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"estimation {name} must be > 0, got {getattr(self, name)!r}")
-        if self.hold_accel_std is not None and self.hold_accel_std <= 0:
-            raise ValueError(f"estimation hold_accel_std must be > 0 (rad/s^2) or absent, got {self.hold_accel_std!r}")
         if self.qd_std == 0 and self.torque_std == 0:
             raise ValueError("estimation needs qd_std > 0 or torque_std > 0 (the identification's noise model)")
 
@@ -372,8 +362,6 @@ class StateFilter:
         self._G = np.array([[0.5 * self.dt ** 2, 0.0], [0.0, 0.5 * self.dt ** 2], [self.dt, 0.0], [0.0, self.dt]])
         self.x: np.ndarray | None = None
         self.P = self._R.copy()
-        # (accel_std, model_rel_std) while the controller holds the target (None: the usual ones)
-        self.hold_noise: tuple[float, float] | None = None
         self.inflations = 0  # updates whose innovation failed the NIS gate
 
     def update(self, z: np.ndarray, u_prev: np.ndarray | None) -> np.ndarray:
@@ -387,10 +375,7 @@ class StateFilter:
         d = self.model.knot(self.x, u_prev, self._weights, self.params, self.dt)
         x_pred = d.x_next
         qdd = (x_pred[2:] - self.x[2:]) / self.dt
-        if self.hold_noise is not None:
-            w = self.hold_noise[0] + self.hold_noise[1] * np.abs(qdd)
-        else:
-            w = self.accel_std + self.model_rel_std * np.abs(qdd)
+        w = self.accel_std + self.model_rel_std * np.abs(qdd)
         Gw = self._G * w
         P_pred = d.F_x @ self.P @ d.F_x.T + Gw @ Gw.T
         S = P_pred + self._R
@@ -462,12 +447,6 @@ class OnlineEstimator:
 
     def applied(self, u: np.ndarray) -> None:
         self._u_prev = np.asarray(u, dtype=float).copy()
-
-    def set_holding(self, holding: bool) -> None:
-        """The controller holds the target (True) or not: with options.hold_accel_std the filter's
-        process noise switches to (hold_accel_std, hold_model_rel_std) while it holds."""
-        if self.filter is not None and self.options.hold_accel_std is not None:
-            self.filter.hold_noise = (self.options.hold_accel_std, self.options.hold_model_rel_std) if holding else None
 
     def input_offset(self) -> np.ndarray:
         """(nu,) the torque bias estimate [N m] mapped to the controls (zeros without a bias

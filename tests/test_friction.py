@@ -1,0 +1,281 @@
+"""Unmodelled Coulomb friction and a torque bias (issue 11, item 3; docs/friction.md): the fault
+levels and their flags, the friction slope kf of the arm models (derivatives against the
+independent reference), the identification of cf1, cf2 and of a bias, the controller's choice
+of model, and (slow) closed loops: a constant torque bias ends upright only with the bias
+estimate."""
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from ddp_runtime import load_model
+from ddp_runtime.arm.estimation import (BIAS_NAME, FRICTION_NAMES, EstimationOptions, OnlineEstimator,
+                                        ParameterEstimator, base_parameters)
+from ddp_runtime.arm.faults import FaultConfig
+from ddp_runtime.arm.params import X_HANGING, PhysicalParams
+from ddp_runtime.plant import PlantConfig, arm_plant
+
+NOMINAL = PhysicalParams()
+EPS = np.finfo(float).eps
+
+
+# -- the fault levels --------------------------------------------------------------------------
+def test_friction_level_is_the_plants_coulomb_limit_on_both_joints():
+    """--friction LEVEL: cf = LEVEL 2/pi on both plant joints, so the law cf atan(100 qd) tends to
+    LEVEL at speed; nothing is drawn (the rest of the realisation is unchanged)."""
+    base = FaultConfig(mismatch=0.1, q_noise=1e-3, qd_noise=1e-2).realize(3, "acrobot", 0.01, 50)
+    real = FaultConfig(mismatch=0.1, q_noise=1e-3, qd_noise=1e-2, friction=0.1).realize(3, "acrobot", 0.01, 50)
+    p = real.plant_params
+    assert p.cf1 == p.cf2 == 0.1 * 2 / math.pi
+    assert abs(p.cf1 * math.atan(100 * 1e9) - 0.1) < 1e-9  # the limit at speed
+    assert replace(p, cf1=0.0, cf2=0.0) == base.plant_params
+    np.testing.assert_array_equal(real.measurement_noise, base.measurement_noise)
+    assert not FaultConfig(friction=0.1).nominal and FaultConfig().friction == 0.0
+
+
+@pytest.mark.parametrize("robot, joint", [("pendubot", 0), ("acrobot", 1), ("arm_full", 0)])
+def test_bias_is_a_constant_torque_on_the_actuated_joint(robot, joint):
+    real = FaultConfig(bias=-0.3).realize(0, robot, 0.01, 40)
+    assert real.disturbance is not None
+    tau = np.array([real.disturbance(s) for s in range(40)])
+    expected = np.zeros((40, 2))
+    expected[:, joint] = -0.3
+    np.testing.assert_array_equal(tau, expected)
+    assert real.describe()["bias"] == {"joint": joint, "torque": -0.3}
+    assert FaultConfig().realize(0, robot, 0.01, 40).disturbance is None
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(friction=-0.1), "friction must be >= 0"), (dict(friction=float("nan")), "friction must be finite"),
+    (dict(friction="0.1"), "friction must be a number"), (dict(bias=float("inf")), "bias must be finite"),
+    (dict(bias=True), "bias must be a number")])
+def test_bad_friction_and_bias_levels_are_one_line_errors(kw, match):
+    with pytest.raises(ValueError, match=match) as exc:
+        FaultConfig(**kw)
+    assert "\n" not in str(exc.value)
+
+
+@pytest.mark.parametrize("flags, match", [(["--friction", "-0.1"], "argument --friction"),
+                                          (["--friction", "abc"], "argument --friction"),
+                                          (["--bias", "nan"], "argument --bias")])
+def test_bad_friction_and_bias_flags_are_one_line_cli_errors(tmp_path, flags, match):
+    r = subprocess.run([sys.executable, "-m", "ddp_runtime", "robustness", "--runs", "1", "--out", str(tmp_path / "o"),
+                        *flags], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2
+    lines = [ln for ln in r.stderr.splitlines() if "error" in ln]
+    assert len(lines) == 1 and match in lines[0], r.stderr
+
+
+# -- the friction slope in the generated models -------------------------------------------------
+def _central_difference(F, z, j, h):
+    e = np.zeros_like(z)
+    e[j] = h
+    return (F(z + e) - F(z - e)) / (2 * h)
+
+
+@pytest.mark.parametrize("name, S", [("pendubot_friction", [[1.0], [0.0]]), ("acrobot_friction", [[0.0], [1.0]])])
+def test_friction_slope_kf_enters_the_model_and_its_derivatives(name, S):
+    """cf atan(kf qd) with kf = 30 s/rad (not the default 100): the continuous dynamics against the
+    independent benchmark-form NumPy model to round-off, and F_x, F_u of the RK4 step against
+    central differences of it, half of the samples at |qd| <= 1/kf where the law bends. The
+    difference tolerance is the truncation error h^2/6 |F'''| (|F'''| <= 1e3 bounds the sampled
+    states' third derivative with this law: kf^2 cf dt M^-1 ~ 900 cf) plus the round-off
+    eps |F| / h, with h = 1e-4."""
+    import realaigym_reference as rg
+    p = replace(PhysicalParams(), cf1=0.08, cf2=0.06, kf=30.0)
+    c = rg.from_params(p)
+    assert c["kf"] == 30.0
+    S = np.asarray(S)
+    model = load_model(name, "rk4", params=p)
+    w = model.task.weights()
+    rng = np.random.default_rng(21)
+    h = 1e-4
+    for k in range(8):
+        x = np.concatenate([rng.uniform(-np.pi, np.pi, 2), rng.uniform(-1 / 30, 1 / 30, 2) if k % 2
+                            else rng.uniform(-3, 3, 2)])
+        u = rng.uniform(-2, 2, S.shape[1])
+        f_ref = rg.f(x, S @ u, c)
+        assert np.abs(model.continuous(x, u) - f_ref).max() <= 1e3 * EPS * (1 + np.abs(f_ref).max())
+        d = model.knot(x, u, w)
+        z = np.concatenate([x, u])
+
+        def F(zz):
+            return rg.rk4(zz[:4], S @ zz[4:], c, model.dt, 1)
+
+        np.testing.assert_allclose(d.x_next, F(z), rtol=0, atol=1e-11)
+        J = np.hstack([d.F_x, d.F_u])
+        tol = h ** 2 / 6 * 1e3 + EPS * (1 + np.abs(F(z)).max()) / h
+        for j in range(z.size):
+            D = _central_difference(F, z, j, h)
+            assert np.abs(J[:, j] - D).max() <= tol, (name, k, j, np.abs(J[:, j] - D).max(), tol)
+    # the slope changes the friction torque where the law bends: kf = 100 and 30 differ there
+    x = np.array([1.0, 0.5, 0.01, -0.01])
+    a30 = model.continuous(x, np.zeros(S.shape[1]))
+    a100 = load_model(name, "rk4", params=replace(p, kf=100.0)).continuous(x, np.zeros(S.shape[1]))
+    assert np.abs(a30 - a100).max() > 0.1
+
+
+def test_rigid_models_ignore_kf_and_bad_kf_is_refused():
+    rigid = load_model("pendubot", "rk4")
+    x, u = np.array([0.3, -0.2, 1.0, -0.5]), np.array([0.7])
+    np.testing.assert_array_equal(rigid.step(x, u, params=replace(NOMINAL, kf=7.0)), rigid.step(x, u))
+    with pytest.raises(ValueError, match="kf must be positive"):
+        PhysicalParams(kf=0.0)
+
+
+# -- identification ----------------------------------------------------------------------------
+def _excited_run(plant_params, dt, T, seed, bias=None):
+    """States (S+1, nx) and commanded joint torques (S, 2) of the fully actuated plant (RK4, 10
+    substeps) under smooth random torques; ``bias`` (2,) is added to what the plant receives."""
+    rng = np.random.default_rng(seed)
+    plant = arm_plant(PlantConfig(params=plant_params, substeps=10))
+    S = int(round(T / dt))
+    amp, freq, phase = rng.uniform(0.5, 1.5, (3, 2)), rng.uniform(0.3, 2.0, (3, 2)), rng.uniform(0, 6.3, (3, 2))
+    t = np.arange(S) * dt
+    tau = (amp[None] * np.sin(2 * np.pi * freq[None] * t[:, None, None] + phase[None])).sum(axis=1)
+    extra = np.zeros(2) if bias is None else np.asarray(bias, dtype=float)
+    X = np.empty((S + 1, 4))
+    X[0] = X_HANGING
+    for s in range(S):
+        X[s + 1] = plant.step_from(X[s], tau[s] + extra, dt)
+    return X, tau
+
+
+def _identify(X, tau, dt, bias_joint=None, **opts):
+    kw = dict(prior_rel_std=1e3, damping_prior_std=1e3, qd_std=0.0, torque_std=1e-3, window=1)
+    kw.update(opts)
+    est = ParameterEstimator(NOMINAL, dt, EstimationOptions(**kw), bias_joint)
+    for s in range(len(tau)):
+        est.add(X[s], tau[s], X[s + 1])
+    return est
+
+
+def test_identification_learns_coulomb_friction_and_converges_with_dt():
+    """Noise-free data of a plant with cf1 = 0.05, cf2 = 0.08 N m (kf = 100): with the friction
+    columns at the plant's slope the estimate of cf is close, and its error falls when dt halves
+    (the midpoint rule; intervals in which a speed crosses 0 dominate it); without the columns the
+    friction goes into b1, b2 (the issue's finding) and a1..a5 are worse."""
+    truth = replace(NOMINAL, cf1=0.05, cf2=0.08)
+    errs = []
+    for dt in (0.01, 0.005):
+        X, tau = _excited_run(truth, dt, 6.0, seed=4)
+        est = _identify(X, tau, dt, friction=True, friction_slope=100.0, friction_prior_std=10.0)
+        assert est.names == ("a1", "a2", "a3", "a4", "a5", "b1", "b2") + FRICTION_NAMES
+        errs.append(np.abs(est.theta()[7:] - [0.05, 0.08]).max())
+    assert errs[0] > 2 * errs[1] and errs[1] < 0.1 * 0.05, errs  # at least first order in dt
+    plain = _identify(X, tau, 0.005)
+    theta = base_parameters(truth)
+    rel_with = np.abs((est.theta()[:5] - theta[:5]) / theta[:5]).max()
+    rel_without = np.abs((plain.theta()[:5] - theta[:5]) / theta[:5]).max()
+    assert plain.theta()[5:7].max() > 0.01  # friction absorbed as damping
+    assert rel_with < rel_without, (rel_with, rel_without)
+    p = est.params()
+    assert (p.cf1, p.cf2) == (pytest.approx(est.theta()[7]), pytest.approx(est.theta()[8])) and p.kf == 100.0
+
+
+def test_identification_estimates_a_torque_bias_and_follows_a_step_in_it():
+    """A constant 0.3 N m on the elbow (joint 2) that the commanded torques do not contain: the
+    bias feature recovers it (noise-free, no walk) to the midpoint rule's accuracy, and with the
+    random walk (bias_walk_std 0.02 N m per window) it follows a step to -0.2 N m within 2 s."""
+    dt = 0.01
+    X, tau = _excited_run(NOMINAL, dt, 4.0, seed=7, bias=[0.0, 0.3])
+    est = _identify(X, tau, dt, bias_joint=1, bias=True, bias_walk_std=0.0)
+    assert est.names[-1] == BIAS_NAME
+    assert abs(est.bias() - 0.3) < 0.01, est.bias()
+    no_walk = _identify(X, tau, dt, bias_joint=1, bias=False)
+    assert no_walk.names[-1] == "b2" and no_walk.bias() == 0.0
+    # a step in the bias half way
+    X1, tau1 = _excited_run(NOMINAL, dt, 4.0, seed=8, bias=[0.0, -0.2])
+    walk = _identify(X, tau, dt, bias_joint=1, bias=True, bias_walk_std=0.02, window=10, torque_std=0.1)
+    frozen = _identify(X, tau, dt, bias_joint=1, bias=True, bias_walk_std=0.0, window=10, torque_std=0.1)
+    for s in range(len(tau1)):
+        walk.add(X1[s], tau1[s], X1[s + 1])
+        frozen.add(X1[s], tau1[s], X1[s + 1])
+    assert abs(walk.bias() + 0.2) < 0.05, walk.bias()
+    assert abs(frozen.bias() - 0.05) < 0.05, frozen.bias()  # without the walk: about the mean of both
+
+
+def test_estimation_options_of_friction_and_bias_reject_bad_values():
+    for kw in (dict(friction_slope=0.0), dict(friction_slope=-5.0), dict(friction_prior_std=0.0),
+               dict(bias_prior_std=0.0), dict(bias_walk_std=-0.1),
+               dict(friction=1)):
+        with pytest.raises(ValueError, match="estimation") as exc:
+            EstimationOptions(**kw)
+        assert "\n" not in str(exc.value)
+    with pytest.raises(ValueError, match="one actuated joint"):
+        OnlineEstimator(load_model("arm_full", "rk4"), NOMINAL, 0.01, EstimationOptions(bias=True))
+
+
+def test_friction_identification_plans_with_the_friction_model_and_its_slope():
+    from ddp_runtime.experiments import build_controller, make_config
+    for robot in ("pendubot", "acrobot"):
+        cfg = make_config(robot, "boxqp", estimation=EstimationOptions(friction=True, friction_slope=40.0),
+                          duration=0.05)
+        ctrl = build_controller(cfg)
+        assert ctrl.model.name == robot + "_friction"
+        assert ctrl.problem.params.kf == 40.0 and ctrl.problem.params.cf1 == 0.0
+        assert ctrl.estimator.identifier.names[-2:] == FRICTION_NAMES
+        # the default keeps the rigid model
+        assert build_controller(make_config(robot, "boxqp", duration=0.05)).model.name == robot
+
+
+def test_bias_estimate_is_cancelled_at_the_input_only_while_holding():
+    """The controller subtracts the estimator's input offset from its control in hold mode only."""
+    from ddp_runtime.experiments import build_controller, make_config
+    cfg = make_config("acrobot", "boxqp", estimation=EstimationOptions(bias=True), duration=0.05)
+    mpc = build_controller(cfg).mpc
+    x_up = np.array([math.pi, 0.0, 0.0, 0.0])
+    u_ref, *_ = mpc.control(x_up)
+    mpc.reset()
+    mpc.estimator._offset = np.array([0.25])
+    mpc.estimator.params_update = lambda: None  # keep the injected offset
+    u, *_ = mpc.control(x_up)
+    assert mpc.holding
+    np.testing.assert_allclose(u, u_ref - 0.25, rtol=0, atol=1e-12)
+    mpc.reset()
+    mpc.estimator._offset = np.array([0.25])
+    mpc.estimator.params_update = lambda: None
+    u_far, *_ = mpc.control(X_HANGING)
+    assert not mpc.holding
+    mpc.reset()
+    u_far_ref, *_ = mpc.control(X_HANGING)
+    np.testing.assert_array_equal(u_far, u_far_ref)
+
+
+# -- closed loop ---------------------------------------------------------------------------------
+def _swingup(robot, faults: FaultConfig, seed: int, **estimation):
+    from ddp_runtime.experiments import make_config, run_swingup
+    cfg = make_config(robot, "boxqp", estimation=EstimationOptions(**estimation))
+    return run_swingup(cfg, faults=faults.realize(seed, robot, cfg.dt, cfg.steps)).summary
+
+
+@pytest.mark.slow
+def test_constant_torque_bias_ends_upright_only_with_the_bias_estimate():
+    """The pendubot with +0.3 N m on its motor and the target noise (first seed of the campaign
+    of docs/friction.md): with the bias estimate (integral action) it ends upright and close;
+    without it, it fails."""
+    seed = int(np.random.SeedSequence(0).generate_state(1)[0])
+    faults = FaultConfig(q_noise=1e-3, qd_noise=1e-2, bias=0.3)
+    with_bias = _swingup("pendubot", faults, seed, bias=True)
+    without = _swingup("pendubot", faults, seed)
+    assert with_bias["success"] and max(with_bias["final_q_error"]) < 0.01, with_bias["final_q_error"]
+    assert not without["success"], without["final_q_error"]
+
+
+@pytest.mark.slow
+def test_friction_identification_swings_up_the_pendubot_where_the_default_fails():
+    """The pendubot with unmodelled Coulomb friction of 0.1 N m on both joints and the target
+    noise (first seed of the campaign of docs/friction.md): the default controller does not get it
+    up within 5 s; with friction identified and planned with (examples/friction.toml: slope
+    10 s/rad) it ends upright within the success tolerance."""
+    seed = int(np.random.SeedSequence(0).generate_state(1)[0])
+    faults = FaultConfig(q_noise=1e-3, qd_noise=1e-2, friction=0.1)
+    with_friction = _swingup("pendubot", faults, seed, friction=True, friction_slope=10.0)
+    default = _swingup("pendubot", faults, seed)
+    assert with_friction["success"] and max(with_friction["final_q_error"]) < 0.05, with_friction["final_q_error"]
+    assert not default["success"], default["final_q_error"]
