@@ -39,15 +39,23 @@ class Integrator(str, Enum):
     RK4 = "rk4"  # classical Runge-Kutta 4, control held over the step
 
 
-def discrete_step(f, x, u, p, dt, integrator: Integrator):
-    """x+ = F(x, u): one step of length dt (s) of xdot = f(x, u, p) with u held constant."""
+def discrete_step(f, x, u, p, dt, integrator: Integrator, substeps: int = 1):
+    """x+ = F(x, u): one step of length dt (s) of xdot = f(x, u, p) with u held constant, made of
+    ``substeps`` integrator steps of dt / substeps (unrolled; 1: the plain step, eq. 2.1 for Euler)."""
+    h = dt if substeps == 1 else dt / substeps
+    for _ in range(substeps):
+        x = _one_step(f, x, u, p, h, integrator)
+    return x
+
+
+def _one_step(f, x, u, p, h, integrator: Integrator):
     if integrator is Integrator.EULER:
-        return x + dt * f(x, u, p)
+        return x + h * f(x, u, p)
     k1 = f(x, u, p)
-    k2 = f(x + dt / 2 * k1, u, p)
-    k3 = f(x + dt / 2 * k2, u, p)
-    k4 = f(x + dt * k3, u, p)
-    return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    k2 = f(x + h / 2 * k1, u, p)
+    k3 = f(x + h / 2 * k2, u, p)
+    k4 = f(x + h * k3, u, p)
+    return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
 def squash(v, u_min, u_max):
@@ -71,7 +79,7 @@ def build_functions(spec: ModelSpec, integrator: Integrator, horizons: tuple[int
         return ca.reshape(spec.dynamics(xx, uu, pp), NX, 1)
 
     def F(xx, uu):
-        return discrete_step(f, xx, uu, p, dt, integrator)
+        return discrete_step(f, xx, uu, p, dt, integrator, spec.substeps)
 
     dt = ca.SX.sym("dt")
     x_ref = ca.SX.sym("x_ref", NX)

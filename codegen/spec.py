@@ -110,6 +110,7 @@ class ModelSpec:
     actuation: tuple | None = None
     description: str = ""
     integrators: tuple = ("euler", "rk4")  # discretizations generated (codegen.bundle.Integrator values)
+    substeps: int = 1  # integrator steps of dt / substeps per model step (for stiff dynamics)
     source: str | None = None  # file that defines the spec (hashed into the library)
     extra_sources: tuple = field(default=())  # further files the spec's expressions come from
 
@@ -145,7 +146,12 @@ class ModelSpec:
             "task": self.task.as_dict(),
             "has_energy": self.energy is not None,
             "has_kinematics": self.kinematics is not None,
+            "substeps": self.substeps,
         }
+
+
+#: most integrator substeps per model step (each is unrolled in the generated code)
+MAX_SUBSTEPS = 32
 
 
 def _fail(spec_name: str, msg: str) -> None:
@@ -218,6 +224,8 @@ def validate(spec: ModelSpec) -> ModelSpec:
             _fail(name, f"task.{key} must be a positive number of seconds, got {v!r}")
     if not spec.integrators or not set(spec.integrators) <= {"euler", "rk4"}:
         _fail(name, f"integrators must be a non-empty subset of ('euler', 'rk4'), got {spec.integrators!r}")
+    if isinstance(spec.substeps, bool) or not isinstance(spec.substeps, int) or not 1 <= spec.substeps <= MAX_SUBSTEPS:
+        _fail(name, f"substeps must be an integer in [1, {MAX_SUBSTEPS}], got {spec.substeps!r}")
     if spec.actuation is not None:
         rows = [list(r) for r in spec.actuation]
         if not rows or any(len(r) != nu for r in rows):
