@@ -178,6 +178,27 @@ def test_identification_learns_coulomb_friction_and_converges_with_dt():
     assert (p.cf1, p.cf2) == (pytest.approx(est.theta()[7]), pytest.approx(est.theta()[8])) and p.kf == 100.0
 
 
+def test_identification_slope_sets_the_columns_apart_from_the_models_law():
+    """identification_slope: the columns assume the plant's law (here the benchmark's 100 s/rad)
+    while the model keeps its gentle friction_slope. On the plant's noise-free data (kf = 100) the
+    columns at 100 recover cf better than at the model's 10, and the model's law stays 10."""
+    truth = replace(NOMINAL, cf1=0.05, cf2=0.08)
+    dt = 0.005
+    X, tau = _excited_run(truth, dt, 6.0, seed=4)
+    common = dict(friction=True, friction_slope=10.0, friction_prior_std=10.0)
+    steep = _identify(X, tau, dt, identification_slope=100.0, **common)
+    gentle = _identify(X, tau, dt, **common)
+    err = lambda e: np.abs(e.theta()[7:] - [0.05, 0.08]).max()  # noqa: E731
+    assert err(steep) < 0.1 * 0.05 and err(steep) < 0.5 * err(gentle), (err(steep), err(gentle))
+    assert steep.params().kf == 10.0
+    x0, x1 = X[100], X[101]
+    Y = steep.row(x0, x1)
+    qd_mid = 0.5 * (x0[2:] + x1[2:])
+    assert np.allclose(np.diag(Y[:, 7:9]), np.arctan(100.0 * qd_mid), rtol=0, atol=1e-15)
+    with pytest.raises(ValueError, match="identification_slope"):
+        EstimationOptions(identification_slope=-1.0)
+
+
 def test_identification_estimates_a_torque_bias_and_follows_a_step_in_it():
     """A constant 0.3 N m on the elbow (joint 2) that the commanded torques do not contain: the
     bias feature recovers it (noise-free, no walk) to the midpoint rule's accuracy, and with the

@@ -144,6 +144,8 @@ class EstimationOptions:
     friction_slope [s/rad] > 0: the slope kf of the controller's friction law (the plant's may be
         steeper: the benchmark's is 100);
     friction_prior_std [N m] > 0: prior std of cf1, cf2 about their nominal values;
+    identification_slope [s/rad] >= 0: the slope of the friction columns (the law the identification
+        assumes the plant has, e.g. the benchmark's 100); 0: friction_slope, the model's;
     bias: also estimate a constant torque bias [N m] on the actuated joint (a random walk: integral
         action), cancelled at the input while the controller holds the target (mpc.py);
     bias_walk_std [N m per window]: the random walk's std per identification window;
@@ -164,6 +166,7 @@ class EstimationOptions:
     friction: bool = False
     friction_slope: float = 10.0
     friction_prior_std: float = 0.1
+    identification_slope: float = 0.0
     bias: bool = False
     bias_walk_std: float = 0.02
     bias_prior_std: float = 0.5
@@ -263,7 +266,8 @@ class ParameterEstimator:
         Y = interval_regressor(x0, x1, self.dt)
         cols = [Y]
         if self.options.friction:
-            cols.append(friction_columns(0.5 * (x0[2:] + x1[2:]), self.options.friction_slope))
+            o = self.options
+            cols.append(friction_columns(0.5 * (x0[2:] + x1[2:]), o.identification_slope or o.friction_slope))
         if self.bias_joint is not None:
             cols.append(bias_column(self.bias_joint))
         return np.hstack(cols) if len(cols) > 1 else Y
