@@ -43,15 +43,21 @@ def add_realaigym_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--save-trajectories", action="store_true", help="robustness: one CSV per run")
     p.add_argument("--seed", type=nonnegative_int, default=0,
                    help="seed of the noise / perturbation / reset draws (default 0; another for a held-out check)")
-    p.add_argument("--between", choices=("policy", "hold"), default="policy",
-                   help="between 10 ms replans: the plan's feedback policy every 2 ms (default) or hold u")
-    p.add_argument("--vel-filter", type=nonnegative_float, default=0.0, metavar="TAU",
-                   help="first-order filter of the measured velocities before the 2 ms feedback, time "
-                        "constant in s (default 0: none)")
-    p.add_argument("--filter-plan", action="store_true",
+    p.add_argument("--preset", default="tuned", metavar="NAME",
+                   help="the DDP entry's configuration: a preset of ddp_runtime/realaigym/presets.toml "
+                        "(tuned: the benchmark configuration, default; baseline: the entry as first measured)")
+    p.add_argument("--preset-file", type=Path, default=None, metavar="FILE",
+                   help="read --preset from this TOML file instead (tables [NAME.pendubot], [NAME.acrobot])")
+    p.add_argument("--between", choices=("policy", "hold"), default=None,
+                   help="override the preset: between 10 ms replans the plan's feedback policy every 2 ms or hold u")
+    p.add_argument("--vel-filter", type=nonnegative_float, default=None, metavar="TAU",
+                   help="override the preset: first-order filter of the measured velocities before the 2 ms "
+                        "feedback, time constant in s (0: none)")
+    p.add_argument("--filter-plan", action="store_true", default=None,
                    help="with --vel-filter: the plans start from the filtered velocities too")
-    p.add_argument("--observer", type=nonnegative_float, default=0.0, metavar="G",
-                   help="model-based velocity observer with measurement weight G in (0, 1] (default 0: off)")
+    p.add_argument("--observer", type=nonnegative_float, default=None, metavar="G",
+                   help="override the preset: model-based velocity observer with measurement weight G in (0, 1] "
+                        "(0: off)")
     p.add_argument("--controller", choices=("ddp", "zero"), default="ddp",
                    help="the entry: the project's DDP controller (default) or zero torque (a harness check)")
     p.add_argument("--tests", type=_tests, default=None, metavar="T1,T2",
@@ -74,9 +80,10 @@ def _factory(args):
     if args.controller == "zero":
         from .simulate import ZeroFactory
         return ZeroFactory()
-    from .ddp_controller import DDPFactory
-    return DDPFactory(robot=args.robot, between=args.between, vel_filter_tau=args.vel_filter,
-                      filter_plan=args.filter_plan, observer_gain=args.observer)
+    from .presets import load_preset, with_overrides
+    f = load_preset(args.preset, args.robot, args.preset_file)
+    return with_overrides(f, between=args.between, vel_filter_tau=args.vel_filter, filter_plan=args.filter_plan,
+                          observer_gain=args.observer)
 
 
 def cmd_realaigym(args) -> int:
@@ -97,8 +104,8 @@ def _run(args) -> int:
     from ..campaign import run_campaign
     from ..io import ensure_dir, write_csv, write_json, write_text
     from . import campaigns as C
+    factory = _factory(args)  # a bad preset fails before anything is written
     out = ensure_dir(args.out)
-    factory = _factory(args)
     if args.benchmark == "performance":
         specs = C.performance_specs(args.robot)
     elif args.benchmark == "global":
@@ -117,8 +124,12 @@ def _run(args) -> int:
                            jsonl=out / "runs.jsonl", progress=not args.no_progress,
                            desc=f"realaigym {args.benchmark} {args.robot}")
     wall = time.perf_counter() - t0
+    from dataclasses import asdict
+    config = asdict(factory) if args.controller == "ddp" else None
     meta = {"robot": args.robot, "benchmark": args.benchmark, "seed": args.seed, "controller": args.controller,
-            "between": args.between, "vel_filter_tau": args.vel_filter, "filter_plan": args.filter_plan, "observer_gain": args.observer, "workers": args.workers,
+            "preset": args.preset if args.controller == "ddp" else None,
+            "preset_file": str(args.preset_file) if args.preset_file else None, "controller_config": config,
+            "workers": args.workers,
             "scheduler": args.scheduler, "tests_run": list(args.tests) if args.tests else None, "runs": len(results), "campaign_wall_s": wall,
             "run_wall_s_sum": sum(r["wall_s"] for r in results), "reference_source": reference.SOURCE}
     if single:
@@ -138,7 +149,7 @@ def _run(args) -> int:
         write_json(out / "scores.json", scores)
         if rows is not None:
             _figure_timeseries(out / "figure.png", _np(rows), args)
-        write_text(out / "comparison.md", _comparison(args, scores))
+        write_text(out / "comparison.md", _comparison(args, scores, factory))
         print(f"realaigym {args.benchmark} {args.robot}: score {r['score']:.4f} "
               f"(success {r['success']}) wall {wall:.1f} s -> {out}")
         return 0
@@ -146,7 +157,7 @@ def _run(args) -> int:
     scores = dict(meta, **agg)
     write_json(out / "scores.json", scores)
     _figure_robustness(out / "figure.png", agg, args)
-    write_text(out / "comparison.md", _comparison(args, scores))
+    write_text(out / "comparison.md", _comparison(args, scores, factory))
     tests = " ".join(f"{k} {v:.3f}" for k, v in agg["tests"].items())
     ov = "incomplete" if agg["overall"] is None else f"{agg['overall']:.3f}"
     print(f"realaigym robustness {args.robot}: overall {ov} ({tests}) wall {wall:.1f} s -> {out}")
@@ -158,12 +169,15 @@ def _np(rows):
     return np.asarray(rows, dtype=float)
 
 
-def _comparison(args, scores: dict) -> str:
+def _comparison(args, scores: dict, factory=None) -> str:
     robot = args.robot
-    filt = (f", vel filter {args.vel_filter:g} s{' (plan too)' if args.filter_plan else ''}" if args.vel_filter else "")
-    filt += f", observer {args.observer:g}" if args.observer else ""
-    ours = (f"this project's DDP ({args.between}{filt})"
-            if args.controller == "ddp" else "zero torque (harness check)")
+    if args.controller == "ddp":
+        f = factory
+        filt = (f", vel filter {f.vel_filter_tau:g} s{' (plan too)' if f.filter_plan else ''}" if f.vel_filter_tau else "")
+        filt += f", observer {f.observer_gain:g}" if f.observer_gain else ""
+        ours = f"this project's DDP (preset {args.preset}, {f.between}{filt})"
+    else:
+        ours = "zero torque (harness check)"
     lines = [f"# RealAIGym {args.benchmark} ({robot})", ""]
     if args.benchmark == "performance":
         entries = dict(reference.PERFORMANCE_V2[robot])

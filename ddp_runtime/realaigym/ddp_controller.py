@@ -72,15 +72,74 @@ class DDPFactory:
     step_iterations: int | None = None
     cold_gap: float = 0.05
     wrap_on_start: bool = True  # at a (cold) start, shift the angles by multiples of 2 pi (see below)
+    knot_dt: float = KNOT_DT  # s between the plan's knots (a multiple of the benchmark's 2 ms)
+    ff_interp: bool = False  # "policy": interpolate the feedforward linearly between knots (else held)
+    hold_P: tuple | None = None  # hold-mode stage weight (None: the model task's)
+    hold_enter: tuple | None = None
+    hold_exit: tuple | None = None
+    rewrap: float | None = None  # h > 0 [rad]: re-choose the whole-turn offset when the arm is more than pi + h from its target (None: only at a start)
+    cold_multistart: bool = False  # a cold start also tries iLQR (+ DDP polish) and keeps the cheaper finite plan
+
 
     def __call__(self) -> "DDPController":
         return DDPController(self)
 
 
+def _vec(name, v, n, positive=False):
+    try:
+        a = np.asarray(v, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be {n} numbers, got {v!r}") from None
+    if a.shape != (n,) or not np.isfinite(a).all() or (a < 0).any() or (positive and (a <= 0).any()):
+        raise ValueError(f"{name} must be {n} finite numbers {'> 0' if positive else '>= 0'}, got {v!r}")
+
+
+def validate_factory(f: DDPFactory) -> None:
+    """Raise ValueError (one line) for a configuration the controller cannot run."""
+    def num(name, lo=None, lo_open=False, hi=None):
+        v = getattr(f, name)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or \
+                (lo is not None and (v <= lo if lo_open else v < lo)) or (hi is not None and v > hi):
+            rng = (f"> {lo}" if lo_open else f">= {lo}") if lo is not None else ""
+            rng += f" and <= {hi}" if hi is not None else ""
+            raise ValueError(f"{name} must be a finite number {rng}, got {v!r}")
+    if f.robot not in ("pendubot", "acrobot"):
+        raise ValueError(f"robot must be 'pendubot' or 'acrobot', got {f.robot!r}")
+    if f.between not in ("policy", "hold"):
+        raise ValueError(f"between must be 'policy' or 'hold', got {f.between!r}")
+    num("u_max", 0.0, True)
+    num("vel_filter_tau", 0.0)
+    num("observer_gain", 0.0, hi=1.0)
+    num("observer_q_gain", 0.0)
+    num("cold_gap", 0.0, True)
+    num("knot_dt", 0.0, True)
+    steps = f.knot_dt / 0.002
+    if abs(steps - round(steps)) > 1e-9 * steps:
+        raise ValueError(f"knot_dt must be a multiple of the benchmark's 2 ms, got {f.knot_dt!r}")
+    for name in ("horizon", "first_iterations", "step_iterations"):
+        v = getattr(f, name)
+        if v is None and name != "horizon":
+            continue
+        if isinstance(v, bool) or not isinstance(v, int) or v < (2 if name == "horizon" else 1):
+            raise ValueError(f"{name} must be an integer >= {2 if name == 'horizon' else 1}, got {v!r}")
+    for name in ("P", "P_N", "hold_P"):
+        if getattr(f, name) is not None:
+            _vec(name, getattr(f, name), 4)
+    if f.R is not None:
+        _vec("R", f.R, 1, positive=True)
+    for name in ("hold_enter", "hold_exit"):
+        if getattr(f, name) is not None:
+            _vec(name, getattr(f, name), 4, positive=True)
+    if f.rewrap is not None:
+        num("rewrap", 0.0, True)
+    for name in ("filter_plan", "hold_mode", "wrap_on_start", "ff_interp", "cold_multistart"):
+        if not isinstance(getattr(f, name), bool):
+            raise ValueError(f"{name} must be true or false, got {getattr(f, name)!r}")
+
+
 class DDPController:
     def __init__(self, f: DDPFactory):
-        if f.between not in ("policy", "hold"):
-            raise ValueError(f"between must be 'policy' or 'hold', got {f.between!r}")
+        validate_factory(f)
         from ddp_runtime.model import load_model
         from ddp_runtime.mpc import MPCOptions
         from ddp_runtime.problem import Problem
@@ -88,24 +147,28 @@ class DDPController:
         from ddp_runtime.types import Backend, Bounds, CostWeights, InputMode, SolverOptions
         self.f = f
         run = _defaults()["run"]
-        key = (f.robot,)
-        if key not in _CACHE:  # one loaded model per process and robot
-            _CACHE[key] = load_model(f.robot, "rk4", project_params(leaderboard_params(f.robot)), KNOT_DT)
+        key = (f.robot, f.knot_dt)
+        if key not in _CACHE:  # one loaded model per process, robot and knot spacing
+            _CACHE[key] = load_model(f.robot, "rk4", project_params(leaderboard_params(f.robot)), f.knot_dt)
         model = _CACHE[key]
         t = model.task  # the paper's weights and hold mode (codegen/models/arm2r.py)
         w = CostWeights.diagonal(f.P or t.P, f.R or t.R, f.P_N or t.P_N)
         self.problem = Problem(model, X_HANGING, f.horizon, w, Bounds.symmetric(f.u_max, 1))
         self.sopt = SolverOptions(input_mode=InputMode.BOXQP, backend=Backend.COMPILED)
-        hold_P = tuple(t.hold_P) if (f.hold_mode and t.hold_P is not None) else None
+        hold_P = tuple(f.hold_P or t.hold_P) if (f.hold_mode and (f.hold_P or t.hold_P) is not None) else None
         self.mopt = MPCOptions(first_iterations=f.first_iterations or run["first_iterations"],
                                step_iterations=f.step_iterations or run["step_iterations"],
-                               hold_P=hold_P, hold_enter=tuple(t.hold_enter), hold_exit=tuple(t.hold_exit))
+                               hold_P=hold_P, hold_enter=tuple(f.hold_enter or t.hold_enter),
+                               hold_exit=tuple(f.hold_exit or t.hold_exit))
         self.j = 0 if f.robot == "pendubot" else 1
         self.reset()
 
     def reset(self) -> None:
         from ddp_runtime.mpc import RecedingHorizonController
-        self.rhc = RecedingHorizonController(self.problem, self.sopt, self.mopt)
+        if self.f.cold_multistart:
+            self.rhc = _MultiStartRHC(self.problem, self.sopt, self.mopt)
+        else:
+            self.rhc = RecedingHorizonController(self.problem, self.sopt, self.mopt)
         self.plan = None
         self.t_plan = -math.inf
         self.t_last = None
@@ -115,6 +178,7 @@ class DDPController:
         self.u_sent = 0.0
         self.offset = None
         self.replans = 0
+        self.rewraps = 0
 
     def _out(self, u: float) -> np.ndarray:
         out = np.zeros(2)
@@ -133,6 +197,8 @@ class DDPController:
                 two_pi = 2.0 * math.pi
                 self.offset = np.array([two_pi * math.floor(x[0] / two_pi), two_pi * round(x[1] / two_pi), 0.0, 0.0])
             x = x - self.offset
+            if f.rewrap is not None:
+                x = self._rewrap(x)
         if f.vel_filter_tau > 0.0:
             if self.v_filt is None:
                 self.v_filt = x[2:].copy()
@@ -142,7 +208,7 @@ class DDPController:
         xf = x if self.v_filt is None else np.concatenate([x[:2], self.v_filt])
         if f.observer_gain > 0.0:
             xf = x = self._observe(x, dt_call)
-        if self.plan is None or t - self.t_plan >= KNOT_DT - 1e-9:
+        if self.plan is None or t - self.t_plan >= f.knot_dt - 1e-9:
             u, plan, _, _ = self.rhc.control(xf if f.filter_plan else x)
             lo, hi = self.problem.bounds.u_min[0], self.problem.bounds.u_max[0]
             self.u_hold = float(np.clip(u[0], lo, hi)) if np.isfinite(u).all() else 0.0
@@ -153,16 +219,44 @@ class DDPController:
         if f.between == "hold" or self.plan is None:
             self.u_sent = self.u_hold
             return self._out(self.u_hold)
-        tau = (t - self.t_plan) / KNOT_DT
+        tau = (t - self.t_plan) / f.knot_dt
         i = min(int(tau), len(self.plan.U) - 1)
         s = tau - i
         X = self.plan.X
         x_ref = (1.0 - s) * X[i] + s * X[i + 1]
-        u = self.plan.U[i, 0] + self.plan.gains.K[i, 0] @ (xf - x_ref)
+        u_ff = self.plan.U[i, 0]
+        if f.ff_interp and i + 1 < len(self.plan.U):
+            u_ff = (1.0 - s) * u_ff + s * self.plan.U[i + 1, 0]
+        u = u_ff + self.plan.gains.K[i, 0] @ (xf - x_ref)
         if not np.isfinite(u):
             u = self.u_hold
         self.u_sent = float(np.clip(u, -f.u_max, f.u_max))
         return self._out(self.u_sent)
+
+    def _rewrap(self, x: np.ndarray) -> np.ndarray:
+        """Move the target to the nearest upright (whole turns of q1, q2) once the arm is more than
+        pi + h away from it; the plans are shifted by the same turns (the dynamics are 2 pi periodic),
+        so the warm start stays consistent."""
+        from dataclasses import replace
+        h = self.f.rewrap
+        two_pi = 2.0 * math.pi
+        d = np.zeros(4)
+        if abs(x[0] - math.pi) > math.pi + h:
+            d[0] = two_pi * math.floor(x[0] / two_pi)
+        if abs(x[1]) > math.pi + h:
+            d[1] = two_pi * round(x[1] / two_pi)
+        if not d.any():
+            return x
+        self.offset = self.offset + d
+        self.rewraps += 1
+        same = self.plan is self.rhc.plan
+        if self.rhc.plan is not None:
+            self.rhc.plan = replace(self.rhc.plan, X=self.rhc.plan.X - d)
+        if self.plan is not None:
+            self.plan = self.rhc.plan if same else replace(self.plan, X=self.plan.X - d)
+        if self.x_est is not None:
+            self.x_est = self.x_est - d
+        return x - d
 
     def _observe(self, x: np.ndarray, dt_call: float) -> np.ndarray:
         f = self.f
@@ -177,3 +271,58 @@ class DDPController:
             est = x.copy()
         self.x_est = est
         return est.copy()
+
+
+def _multistart_class():
+    from dataclasses import replace
+
+    from ddp_runtime.ddp import DDPSolver
+    from ddp_runtime.mpc import SOLVE_FAILURES, RecedingHorizonController
+    from ddp_runtime.types import StopReason
+
+    class MultiStartRHC(RecedingHorizonController):
+        """The receding-horizon controller with a more careful cold first solve: from a fast,
+        arbitrary state (the v3 resets) full DDP from zero controls often ends at mu_max (the
+        rollout under zero torque tumbles, the Hessian is indefinite) and the base controller then
+        discards the plan and applies 0, solving cold again at the next call. Here the first solve
+        runs (a) DDP from zeros, (b) iLQR (Gauss-Newton, always convex) from zeros followed by DDP
+        from its result; the cheapest finite plan is kept even when its solve stopped at mu_max
+        (its regularization is then reset for the warm-started solves)."""
+
+        def _solve(self, x):
+            if self.plan is not None:
+                return super()._solve(x)
+            o = self.options
+            gn = DDPSolver(self.solver.problem, replace(self.solver_options, second_order=False))
+            cands = []
+            for run in ("ddp", "ilqr"):
+                try:
+                    if run == "ddp":
+                        plan = self.solver.solve(None, x0=x, max_iterations=o.first_iterations, budget=False)
+                    else:
+                        pre = gn.solve(None, x0=x, max_iterations=o.first_iterations, budget=False)
+                        cands.append(pre)
+                        plan = self.solver.solve(pre.controls, x0=x, max_iterations=o.first_iterations, budget=False)
+                except SOLVE_FAILURES:
+                    continue
+                cands.append(plan)
+            cands = [c for c in cands if np.isfinite(c.U).all() and np.isfinite(c.cost)]
+            if not cands:
+                raise FloatingPointError("no finite cold plan")
+            best = min(cands, key=lambda c: c.cost)
+            if best.stop_reason == StopReason.MAX_REGULARIZATION:
+                best = replace(best, stop_reason=StopReason.MAX_ITERATIONS)
+            best = replace(best, mu=self.solver_options.mu_init, mu_factor=1.0)
+            return best.U[0].copy(), best
+
+    return MultiStartRHC
+
+
+class _Lazy:
+    cls = None
+
+
+def _MultiStartRHC(*args, **kw):
+    if _Lazy.cls is None:
+        _Lazy.cls = _multistart_class()
+    return _Lazy.cls(*args, **kw)

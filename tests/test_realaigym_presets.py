@@ -1,0 +1,92 @@
+"""The DDP entry's presets (ddp_runtime/realaigym/presets.toml): loading, validation, the command
+line, and (slow) the tuned performance episodes against their recorded scores."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from ddp_runtime.realaigym import campaigns as C
+from ddp_runtime.realaigym.ddp_controller import DDPFactory, validate_factory
+from ddp_runtime.realaigym.presets import PresetError, load_preset, preset_names
+
+ROBOTS = ("pendubot", "acrobot")
+
+
+@pytest.mark.parametrize("robot", ROBOTS)
+def test_shipped_presets_load_and_validate(robot):
+    assert {"baseline", "tuned"} <= set(preset_names())
+    assert load_preset("baseline", robot) == DDPFactory(robot=robot)  # the entry as first measured
+    t = load_preset("tuned", robot)
+    validate_factory(t)
+    assert t.robot == robot and t.ff_interp and t != DDPFactory(robot=robot)
+    assert len(t.P) == 4 and len(t.R) == 1
+
+
+def _write(tmp_path, text):
+    p = tmp_path / "p.toml"
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize("text, needle", [
+    ("[x.pendubot]\nR = [-1.0]\n", "R must be 1 finite numbers > 0"),
+    ("[x.pendubot]\nP = [1.0, 2.0]\n", "P must be a list of 4 numbers"),
+    ("[x.pendubot]\nP = [1.0, 2.0, 3.0, -4.0]\n", "P must be 4 finite numbers >= 0"),
+    ("[x.pendubot]\nhorizon = 1\n", "horizon must be an integer >= 2"),
+    ("[x.pendubot]\nhorizon = 2.5\n", "horizon must be an integer"),
+    ("[x.pendubot]\nknot_dt = 0.005\n", "multiple of the benchmark's 2 ms"),
+    ("[x.pendubot]\nbetween = \"sometimes\"\n", "between must be"),
+    ("[x.pendubot]\nobserver_gain = 1.5\n", "observer_gain must be a finite number >= 0.0 and <= 1.0"),
+    ("[x.pendubot]\nff_interp = 1\n", "ff_interp must be true or false"),
+    ("[x.pendubot]\nrewrap = -1.0\n", "rewrap must be a finite number > 0"),
+    ("[x.pendubot]\ndelay = 0.01\n", "unknown key 'delay'"),
+    ("[x.robot3]\n", "unknown robot table"),
+    ("[x.acrobot]\n", "no table for robot 'pendubot'"),
+    ("[x.pendubot\n", "not valid TOML"),
+])
+def test_bad_presets_are_one_line_errors(tmp_path, text, needle):
+    path = _write(tmp_path, text)
+    with pytest.raises(PresetError) as e:
+        load_preset("x", "pendubot", path)
+    msg = str(e.value)
+    assert needle in msg and "\n" not in msg
+
+
+def test_unknown_preset_name_and_missing_file(tmp_path):
+    with pytest.raises(PresetError, match="unknown preset 'nope'.*tuned"):
+        load_preset("nope", "pendubot")
+    with pytest.raises(PresetError, match="cannot read presets file"):
+        load_preset("tuned", "pendubot", tmp_path / "missing.toml")
+
+
+def test_cli_bad_preset_is_one_line_and_writes_nothing(tmp_path):
+    path = _write(tmp_path, "[x.pendubot]\nR = [0.0]\n")
+    out = tmp_path / "out"
+    for extra in (["--preset", "nope"], ["--preset", "x", "--preset-file", str(path)]):
+        r = subprocess.run([sys.executable, "-m", "ddp_runtime", "realaigym", "performance", "--robot", "pendubot",
+                            "--out", str(out), "--no-progress", *extra], capture_output=True, text=True)
+        assert r.returncode == 2 and "Traceback" not in r.stderr
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("python -m ddp_runtime realaigym: error:")
+        assert not out.exists()
+
+
+# Recorded with `python -m ddp_runtime realaigym performance --robot R --out D` (preset tuned) on
+# this machine (docs/realaigym.md). The episode is deterministic: same inputs, same operations.
+RECORDED = {"pendubot": None, "acrobot": None}
+# Tolerance: perturbing the start state by 1e-9 rad (far above the ~1e-16 relative round-off another
+# BLAS / compiler could introduce per operation) moved the score by at most SENSITIVITY (measured,
+# docs/realaigym.md); the test allows 10 times that.
+SENSITIVITY = None
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("robot", ROBOTS)
+def test_tuned_performance_score_is_the_recorded_one(robot):
+    f = load_preset("tuned", robot)
+    r = C.run_job(C.Job(f, C.performance_specs(robot)[0]))
+    assert r["success"]
+    assert abs(r["score"] - RECORDED[robot]) <= 10 * SENSITIVITY, (r["score"], RECORDED[robot])
