@@ -76,11 +76,12 @@ def test_cli_bad_preset_is_one_line_and_writes_nothing(tmp_path):
 
 # Recorded with `python -m ddp_runtime realaigym performance --robot R --out D` (preset tuned) on
 # this machine (docs/realaigym.md). The episode is deterministic: same inputs, same operations.
-RECORDED = {"pendubot": None, "acrobot": None}
-# Tolerance: perturbing the start state by 1e-9 rad (far above the ~1e-16 relative round-off another
-# BLAS / compiler could introduce per operation) moved the score by at most SENSITIVITY (measured,
-# docs/realaigym.md); the test allows 10 times that.
-SENSITIVITY = None
+RECORDED = {"pendubot": 0.6972692140092328, "acrobot": 0.6583095439062682}
+# Tolerance: perturbing one component of the start state by +-1e-9 (far above the ~1e-16 relative
+# round-off another BLAS / compiler could introduce per operation) moved the score by at most
+# 3.9e-10 (pendubot) and 6.6e-10 (acrobot) (measured, docs/realaigym.md); the test allows 10 times
+# the larger.
+SENSITIVITY = 6.6e-10
 
 
 @pytest.mark.slow
