@@ -91,3 +91,31 @@ def test_tuned_performance_score_is_the_recorded_one(robot):
     r = C.run_job(C.Job(f, C.performance_specs(robot)[0]))
     assert r["success"]
     assert abs(r["score"] - RECORDED[robot]) <= 10 * SENSITIVITY, (r["score"], RECORDED[robot])
+
+
+def test_cold_multistart_keeps_a_plan_where_plain_ddp_discards_it():
+    # a state after a v3 reset (seed 0, reset 5 of the pendubot): plain DDP from zero controls ends
+    # at mu_max, the base controller drops the plan and applies 0; the multistart keeps a finite plan
+    import numpy as np
+    x = np.array([2.92, -1.37, -8.35, -3.79])
+    w = dict(P=(0.01, 0.01, 8e-3, 8e-3), R=(0.22,))  # the tuned pendubot's weights
+    base = DDPFactory(robot="pendubot", **w)()
+    base.reset()
+    assert np.all(base.control(0.0, x) == 0.0) and base.rhc.plan is None
+    ms = DDPFactory(robot="pendubot", cold_multistart=True, **w)()
+    ms.reset()
+    u = ms.control(0.0, x)
+    assert ms.rhc.plan is not None and np.isfinite(ms.rhc.plan.X).all() and u[0] != 0.0
+
+
+def test_ff_interp_blends_the_knot_controls():
+    import numpy as np
+    f = DDPFactory(robot="pendubot", ff_interp=True)
+    c = f()
+    c.reset()
+    x = np.zeros(4)
+    c.control(0.0, x)
+    plan = c.plan
+    u_mid = c.control(0.004, plan.X[0] * 0.6 + plan.X[1] * 0.4)[0]  # on the plan's line: feedback 0
+    expect = np.clip(0.6 * plan.U[0, 0] + 0.4 * plan.U[1, 0], -6, 6)
+    assert abs(u_mid - expect) <= 1e-12 * max(1.0, abs(expect))
