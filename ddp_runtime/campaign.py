@@ -8,7 +8,11 @@ in spec order whatever the executor and the completion order. With ``jsonl`` eac
 appended to that file as soon as it arrives (one line {"key": ..., "result": ...}, flushed), so an
 interrupted campaign keeps what finished; run again with the same file and the specs whose key is
 already there are not run again (their stored results are returned). A torn last line (the
-interruption hit mid-write) is ignored. Dask is optional: pip install '.[dask]'.
+interruption hit mid-write) is ignored. With ``config`` (a string naming everything a result
+depends on beyond its key: the controller's configuration, seeds, ...) every line carries it, and
+a file with lines of another config is refused (CampaignError) instead of resumed: changing the
+configuration and re-running into the same file would otherwise return the old runs' results.
+Dask is optional: pip install '.[dask]'.
 """
 from __future__ import annotations
 
@@ -26,8 +30,9 @@ class CampaignError(RuntimeError):
     pass
 
 
-def load_done(jsonl: Path | str | None) -> dict[str, Any]:
-    """key -> result of the complete lines of a campaign file (missing file: empty)."""
+def load_done(jsonl: Path | str | None, config: str | None = None) -> dict[str, Any]:
+    """key -> result of the complete lines of a campaign file (missing file: empty). With
+    ``config``, a line written under another config (or none) is a CampaignError."""
     done: dict[str, Any] = {}
     if jsonl is None or not Path(jsonl).exists():
         return done
@@ -41,13 +46,18 @@ def load_done(jsonl: Path | str | None) -> dict[str, Any]:
             except json.JSONDecodeError:
                 continue  # a torn line from an interrupted write
             if isinstance(rec, dict) and "key" in rec and "result" in rec:
+                if config is not None and rec.get("config") != config:
+                    raise CampaignError(f"{jsonl} holds runs of another configuration (config "
+                                        f"{rec.get('config')!r}, this campaign's {config!r}): write into "
+                                        "another directory or delete the file to start over")
                 done[str(rec["key"])] = rec["result"]
     return done
 
 
 class _Sink:
-    def __init__(self, path: Path | str | None):
+    def __init__(self, path: Path | str | None, config: str | None = None):
         self.f = None
+        self.config = config
         if path is not None:
             path = Path(path)
             ensure_dir(path.parent)
@@ -60,7 +70,10 @@ class _Sink:
     def write(self, key: str, result) -> None:
         if self.f is None:
             return
-        self.f.write(json.dumps({"key": key, "result": _jsonable(result)}) + "\n")
+        rec = {"key": key, "result": _jsonable(result)}
+        if self.config is not None:
+            rec["config"] = self.config
+        self.f.write(json.dumps(rec) + "\n")
         self.f.flush()
         os.fsync(self.f.fileno())
 
@@ -71,7 +84,7 @@ class _Sink:
 
 def run_campaign(fn: Callable[[Any], Any], specs: Sequence[Any], key: Callable[[Any], str] = str,
                  workers: int = 1, scheduler: str | None = None, jsonl: Path | str | None = None,
-                 progress: bool = True, desc: str = "campaign") -> list:
+                 progress: bool = True, desc: str = "campaign", config: str | None = None) -> list:
     """Results of fn(spec) for every spec, in spec order (see the module docstring).
 
     workers: processes of a local pool (spawn); 1 (and no scheduler) runs in this process.
@@ -82,7 +95,7 @@ def run_campaign(fn: Callable[[Any], Any], specs: Sequence[Any], key: Callable[[
         raise CampaignError("spec keys must be unique")
     if not isinstance(workers, int) or workers < 1:
         raise CampaignError(f"workers must be an integer >= 1, got {workers!r}")
-    done = load_done(jsonl)
+    done = load_done(jsonl, config)
     results: list = [None] * len(specs)
     todo = []
     for i, k in enumerate(keys):
@@ -94,7 +107,7 @@ def run_campaign(fn: Callable[[Any], Any], specs: Sequence[Any], key: Callable[[
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=len(specs), initial=len(specs) - len(todo), desc=desc, unit="run")
-    sink = _Sink(jsonl)
+    sink = _Sink(jsonl, config)
 
     def finish(i, res):
         res = _jsonable(res)

@@ -59,6 +59,24 @@ def test_jsonl_stream_and_resume(tmp_path):
     assert CALLS == []
 
 
+def test_a_file_of_another_configuration_is_refused_not_resumed(tmp_path):
+    f = tmp_path / "runs.jsonl"
+    CALLS.clear()
+    run_campaign(square, [1, 2], jsonl=f, progress=False, config="A")
+    assert all(json.loads(x)["config"] == "A" for x in f.read_text().splitlines())
+    CALLS.clear()
+    res = run_campaign(square, [1, 2, 3], jsonl=f, progress=False, config="A")  # same config: resumed
+    assert CALLS == [3] and [r["sq"] for r in res] == [1, 4, 9]
+    before = f.read_text()
+    with pytest.raises(CampaignError, match="another configuration"):
+        run_campaign(square, [1, 2, 3], jsonl=f, progress=False, config="B")
+    assert f.read_text() == before  # nothing written, nothing lost
+    plain = tmp_path / "plain.jsonl"
+    run_campaign(square, [1], jsonl=plain, progress=False)  # written without a config
+    with pytest.raises(CampaignError, match="another configuration"):
+        load_done(plain, "A")
+
+
 def test_bad_arguments():
     with pytest.raises(CampaignError):
         run_campaign(square, [1, 1], progress=False)

@@ -414,6 +414,20 @@ def test_cli_performance_outputs(tmp_path):
     assert "History SAC | 0.6824" in md
 
 
+def test_cli_does_not_resume_runs_of_another_configuration(tmp_path):
+    """The same command resumes; another seed (or controller configuration) into the same --out is
+    a one-line error, not the old runs' results returned as the new ones."""
+    out = tmp_path / "glob"
+    args = ("global", "--robot", "pendubot", "--out", str(out), "--controller", "zero", "--no-progress")
+    assert _cli(*args).returncode == 0
+    before = (out / "runs.jsonl").read_text()
+    r = _cli(*args)
+    assert r.returncode == 0 and (out / "runs.jsonl").read_text() == before  # resumed: nothing re-run
+    r = _cli(*args, "--seed", "1")
+    assert r.returncode == 2 and "another configuration" in r.stderr and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+
+
 def test_ddp_entry_wraps_whole_turns_at_start():
     from ddp_runtime.realaigym.ddp_controller import DDPFactory
     c = DDPFactory(robot="pendubot", first_iterations=5)()

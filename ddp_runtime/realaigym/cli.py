@@ -15,6 +15,8 @@ writes, atomically, into D:
 from __future__ import annotations
 
 import argparse
+import hashlib
+import json
 import sys
 import time
 from pathlib import Path
@@ -119,13 +121,16 @@ def _run(args) -> int:
     if args.save_trajectories and not single:
         tdir = str(ensure_dir(out / "trajectories").resolve())
     jobs = [C.Job(factory, s, tdir, return_trajectory=single) for s in specs]
+    from dataclasses import asdict
+    config = asdict(factory) if args.controller == "ddp" else None
+    # what a stored run's result depends on beyond its key: a changed one is not resumed
+    fingerprint = hashlib.sha256(json.dumps({"controller": args.controller, "config": config, "seed": args.seed},
+                                            sort_keys=True, default=str).encode()).hexdigest()[:16]
     t0 = time.perf_counter()
     results = run_campaign(C.run_job, jobs, key=C.job_key, workers=args.workers, scheduler=args.scheduler,
                            jsonl=out / "runs.jsonl", progress=not args.no_progress,
-                           desc=f"realaigym {args.benchmark} {args.robot}")
+                           desc=f"realaigym {args.benchmark} {args.robot}", config=fingerprint)
     wall = time.perf_counter() - t0
-    from dataclasses import asdict
-    config = asdict(factory) if args.controller == "ddp" else None
     meta = {"robot": args.robot, "benchmark": args.benchmark, "seed": args.seed, "controller": args.controller,
             "preset": args.preset if args.controller == "ddp" else None,
             "preset_file": str(args.preset_file) if args.preset_file else None, "controller_config": config,
