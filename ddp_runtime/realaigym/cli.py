@@ -180,7 +180,7 @@ def _comparison(args, scores: dict, factory=None) -> str:
         f = factory
         filt = (f", vel filter {f.vel_filter_tau:g} s{' (plan too)' if f.filter_plan else ''}" if f.vel_filter_tau else "")
         filt += f", observer {f.observer_gain:g}" if f.observer_gain else ""
-        ours = f"this project's DDP (preset {args.preset}, {f.between}{filt})"
+        ours = f"this project's DDP (preset {args.preset}, {f.between.value}{filt})"
     else:
         ours = "zero torque (harness check)"
     lines = [f"# RealAIGym {args.benchmark} ({robot})", ""]

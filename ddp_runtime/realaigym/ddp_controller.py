@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from enum import Enum
 
 import numpy as np
 
@@ -52,6 +53,13 @@ def _defaults() -> dict:
     return load_config()
 
 
+class Between(str, Enum):
+    """What the entry does at the benchmark's 2 ms calls between its replans."""
+
+    POLICY = "policy"  # the plan's local feedback policy u = clip(u_ff + K (x - x_plan(t)))
+    HOLD = "hold"  # hold the last plan's first control (the 100 Hz controller)
+
+
 @dataclass(frozen=True)
 class DDPFactory:
     """Picklable factory of the DDP entry. None fields take ddp_runtime/defaults.toml's values."""
@@ -59,7 +67,7 @@ class DDPFactory:
     robot: str = "pendubot"
     u_max: float = 6.0
     horizon: int = 300
-    between: str = "policy"  # "policy": 2 ms feedback between replans; "hold": hold u
+    between: Between = Between.POLICY  # a Between or its value ("policy" / "hold")
     vel_filter_tau: float = 0.0  # s; 0: no filter
     filter_plan: bool = False  # also plan from the filtered velocities (else only the 2 ms feedback sees them)
     observer_gain: float = 0.0  # (0, 1]: model-based velocity observer instead (see below); 0: off
@@ -80,6 +88,12 @@ class DDPFactory:
     rewrap: float | None = None  # h > 0 [rad]: re-choose the whole-turn offset when the arm is more than pi + h from its target (None: only at a start)
     cold_multistart: bool = False  # a cold start also tries iLQR (+ DDP polish) and keeps the cheaper finite plan
 
+    def __post_init__(self):
+        if not isinstance(self.between, Between):
+            try:
+                object.__setattr__(self, "between", Between(self.between))
+            except ValueError:
+                raise ValueError(f"between must be 'policy' or 'hold', got {self.between!r}") from None
 
     def __call__(self) -> "DDPController":
         return DDPController(self)
@@ -105,7 +119,7 @@ def validate_factory(f: DDPFactory) -> None:
             raise ValueError(f"{name} must be a finite number {rng}, got {v!r}")
     if f.robot not in ("pendubot", "acrobot"):
         raise ValueError(f"robot must be 'pendubot' or 'acrobot', got {f.robot!r}")
-    if f.between not in ("policy", "hold"):
+    if not isinstance(f.between, Between):
         raise ValueError(f"between must be 'policy' or 'hold', got {f.between!r}")
     num("u_max", 0.0, True)
     num("vel_filter_tau", 0.0)
@@ -216,7 +230,7 @@ class DDPController:
             self.replans += 1
             self.u_sent = self.u_hold
             return self._out(self.u_hold)
-        if f.between == "hold" or self.plan is None:
+        if f.between is Between.HOLD or self.plan is None:
             self.u_sent = self.u_hold
             return self._out(self.u_hold)
         tau = (t - self.t_plan) / f.knot_dt

@@ -95,8 +95,8 @@ def load_preset(name: str, robot: str, path: Path | str | None = None) -> DDPFac
         if key not in _KINDS:
             raise PresetError(f"{where}: unknown key {key!r}; known: {', '.join(sorted(_KINDS))}")
         kw[key] = _convert(where, key, value)
-    f = DDPFactory(robot=robot, **kw)
     try:
+        f = DDPFactory(robot=robot, **kw)
         validate_factory(f)
     except ValueError as exc:
         raise PresetError(f"{where}: {exc}") from None
