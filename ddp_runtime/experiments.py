@@ -488,7 +488,8 @@ def run_swingup(config: SwingupConfig, progress: bool = False, generated_dir=Non
     model = ctrl.model
     controller = RateController(ctrl.mpc, config.control_dt, config.replan_every, config.plan_interpolation,
                                 record=True)
-    plant = build_plant(config, None if faults is None else faults.plant_params, generated_dir)
+    plant_params = config.plant_params if faults is None else faults.plant_params
+    plant = build_plant(config, plant_params, generated_dir)
     hooks = {} if faults is None else dict(measure=faults.measure, disturbance=faults.disturbance,
                                            delay_steps=faults.delay_steps)
     bar = None
@@ -518,8 +519,7 @@ def run_swingup(config: SwingupConfig, progress: bool = False, generated_dir=Non
     summary["estimation"] = _estimation_summary(config, ctrl.estimator)
     if config.is_arm:  # the benchmark's rule too, on the simulated robot's links
         from .arm.height_rule import height_rule
-        pp = config.plant_params if faults is None else faults.plant_params
-        summary["height_rule"] = height_rule(run.t, run.X, pp.l1, pp.l2).as_dict()
+        summary["height_rule"] = height_rule(run.t, run.X, plant_params.l1, plant_params.l2).as_dict()
         if error is not None:
             summary["height_rule"]["success"] = False
     return SwingupResult(config, run, summary, U_full, error, model)

@@ -29,7 +29,7 @@ def test_rule_on_known_runs():
     assert height_rule(t, _states([up] * 6), 0.2, 0.3).t_swingup == 0.0
     r = height_rule(t, _states([up, up, up, up, up, down]), 0.2, 0.3)
     assert not r.success and r.t_swingup is None
-    # a bent balance with the tip above the line passes (the line is 0.45 m; this tip is at ~0.46 m)
+    # a bent balance with the tip above the line passes (the line is 0.45 m; this tip is at 0.486 m)
     q2 = 0.4
     bent = np.array([[math.pi - 0.1, q2, 0, 0]] * 6)
     assert end_effector_height(bent, 0.2, 0.3)[0] > 0.45

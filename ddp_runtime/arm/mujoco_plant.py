@@ -201,14 +201,7 @@ class MujocoPlant:
         self.description = desc
         self.xml = xml
         self.source = source
-        try:
-            self.model = mujoco.MjModel.from_xml_string(xml)
-        except ValueError as exc:
-            raise MujocoPlantError(f"{source}: MuJoCo refused the model: {' '.join(str(exc).split())}") from None
-        self.data = mujoco.MjData(self.model)
-        self._bind(tuple(joints), tuple(actuators))
-        self._mujoco = mujoco
-        self.reset(np.zeros(NX))
+        self._load(lambda: mujoco.MjModel.from_xml_string(xml), joints, actuators)
 
     @classmethod
     def from_file(cls, path, joints=JOINT_NAMES, actuators=ACTUATOR_NAMES) -> "MujocoPlant":
@@ -220,15 +213,20 @@ class MujocoPlant:
             raise MujocoPlantError(f"{path}: MJCF file not found")
         plant = cls.__new__(cls)
         plant.description, plant.xml, plant.source = None, path.read_text(), str(path)
-        try:
-            plant.model = mujoco.MjModel.from_xml_path(str(path.resolve()))
-        except ValueError as exc:
-            raise MujocoPlantError(f"{path}: MuJoCo refused the model: {' '.join(str(exc).split())}") from None
-        plant.data = mujoco.MjData(plant.model)
-        plant._bind(tuple(joints), tuple(actuators))
-        plant._mujoco = mujoco
-        plant.reset(np.zeros(NX))
+        plant._load(lambda: mujoco.MjModel.from_xml_path(str(path.resolve())), joints, actuators)
         return plant
+
+    def _load(self, make_model, joints, actuators) -> None:
+        """Build the MuJoCo model with ``make_model()``, bind the named elements, reset to rest."""
+        mujoco = _mujoco()
+        try:
+            self.model = make_model()
+        except ValueError as exc:
+            raise MujocoPlantError(f"{self.source}: MuJoCo refused the model: {' '.join(str(exc).split())}") from None
+        self.data = mujoco.MjData(self.model)
+        self._bind(tuple(joints), tuple(actuators))
+        self._mujoco = mujoco
+        self.reset(np.zeros(NX))
 
     def _bind(self, joints: tuple, actuators: tuple) -> None:
         mujoco, m = _mujoco(), self.model

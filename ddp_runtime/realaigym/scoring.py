@@ -35,9 +35,10 @@ import math
 
 import numpy as np
 
+from ..arm.height_rule import REACH_FRACTION as HEIGHT_FRACTION
+from ..arm.height_rule import end_effector_height
 from .params import PendulumParams
 
-HEIGHT_FRACTION = 0.9
 CRITERIA = ("swingup_time", "energy", "torque_cost", "torque_smoothness", "velocity_cost")
 NORMS = {"swingup_time": 20.0, "energy": 60.0, "torque_cost": 20.0, "torque_smoothness": 0.1,
          "velocity_cost": 400.0}
@@ -50,9 +51,7 @@ def height_line(p: PendulumParams) -> float:
 
 
 def above_line(X: np.ndarray, p: PendulumParams) -> np.ndarray:
-    X = np.asarray(X, dtype=float)
-    y = -p.l1 * np.cos(X[:, 0]) - p.l2 * np.cos(X[:, 0] + X[:, 1])
-    return y > height_line(p)
+    return end_effector_height(X, p.l1, p.l2) > height_line(p)
 
 
 def swingup_time(T: np.ndarray, X: np.ndarray, p: PendulumParams, t_final: float = 10.0) -> float:
