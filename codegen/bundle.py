@@ -31,7 +31,7 @@ from enum import Enum
 import casadi as ca
 
 from .cost import stage_cost, terminal_cost
-from .spec import ModelSpec
+from .spec import ModelSpec, StiffForce, StiffScheme
 
 
 class Integrator(str, Enum):
@@ -58,6 +58,70 @@ def _one_step(f, x, u, p, h, integrator: Integrator):
     return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
+def linearly_implicit_step(stiff: StiffForce, x, u, p, dt, integrator: Integrator, substeps: int = 1):
+    """x+ of a model with a stiff generalised force F (codegen.spec.StiffForce): each of the
+    ``substeps`` steps of h = dt / substeps is the integrator's explicit step of ``stiff.rest`` (the
+    dynamics without F) to x* = [q*; v*], then F's velocity impulse over h by one linearised
+    backward-Euler step, M(x*) being frozen:
+
+        M (v+ - v*) = -h F(v+) ~ -h (F(x*) + D (v+ - v*)),   D = dF/dqd at x*
+        (M + h D) delta = -h F(x*),   v+ = v* + delta,   q+ = q* + h delta
+
+    (q+ = q* + h delta makes it exactly the linearised backward-Euler step of q' = v, M v' = -F
+    when ``rest`` is absent). Solved by Gaussian elimination without pivoting: M + h D is positive
+    definite when M is and D's symmetric part is >= 0 (a dissipative F). The step's Jacobian stays
+    bounded as D grows: the impulse tends to -v* (the joint stops) instead of overshooting."""
+    nx = x.numel()
+    nq = nx // 2
+    xs_ = ca.SX.sym("xs", nx)
+    ps_ = ca.SX.sym("ps", p.numel())
+    Fs = ca.reshape(stiff.force(xs_, ps_), nq, 1)
+    parts = ca.Function("stiff_parts", [xs_, ps_],
+                        [Fs, ca.jacobian(Fs, xs_[nq:]), ca.reshape(stiff.mass(xs_, ps_), nq, nq)])
+
+    def rest(xx, uu, pp):
+        return ca.reshape(stiff.rest(xx, uu, pp), nx, 1)
+
+    h = dt if substeps == 1 else dt / substeps
+    for _ in range(substeps):
+        xs = _one_step(rest, x, u, p, h, integrator)
+        F, D, M = parts(xs, p)
+        delta = _solve_no_pivot(M + h * D, -h * F)
+        x = ca.vertcat(xs[:nq] + h * delta, xs[nq:] + delta)
+    return x
+
+
+def _solve_no_pivot(A, b):
+    """A^-1 b for a small (n, n) SX matrix A with nonzero leading principal minors (e.g. one with
+    a positive definite symmetric part), by unrolled Gaussian elimination without pivoting."""
+    n = A.size1()
+    A = [[A[i, j] for j in range(n)] for i in range(n)]
+    b = [b[i] for i in range(n)]
+    for k in range(n):
+        for i in range(k + 1, n):
+            m = A[i][k] / A[k][k]
+            for j in range(k + 1, n):
+                A[i][j] = A[i][j] - m * A[k][j]
+            b[i] = b[i] - m * b[k]
+    xs = [None] * n
+    for i in reversed(range(n)):
+        acc = b[i]
+        for j in range(i + 1, n):
+            acc = acc - A[i][j] * xs[j]
+        xs[i] = acc / A[i][i]
+    return ca.vertcat(*xs)
+
+
+def model_step(spec: ModelSpec, f, x, u, p, dt, integrator: Integrator):
+    """The discrete step of a specification: its stiff scheme when it declares a stiff force,
+    otherwise ``substeps`` explicit steps of f (discrete_step)."""
+    if spec.stiff is None:
+        return discrete_step(f, x, u, p, dt, integrator, spec.substeps)
+    if StiffScheme(spec.stiff.scheme) is StiffScheme.LINEARLY_IMPLICIT:
+        return linearly_implicit_step(spec.stiff, x, u, p, dt, integrator, spec.substeps)
+    raise ValueError(f"unknown stiff scheme {spec.stiff.scheme!r}")
+
+
 def squash(v, u_min, u_max):
     """S(v) of eq. 3.2, componentwise, mapping R onto (u_min, u_max)."""
     half = (u_max - u_min) / 2
@@ -79,7 +143,7 @@ def build_functions(spec: ModelSpec, integrator: Integrator, horizons: tuple[int
         return ca.reshape(spec.dynamics(xx, uu, pp), NX, 1)
 
     def F(xx, uu):
-        return discrete_step(f, xx, uu, p, dt, integrator, spec.substeps)
+        return model_step(spec, f, xx, uu, p, dt, integrator)
 
     dt = ca.SX.sym("dt")
     x_ref = ca.SX.sym("x_ref", NX)

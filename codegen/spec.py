@@ -20,9 +20,11 @@ from __future__ import annotations
 
 import importlib.util
 import math
+import random
 import re
 import sys
 from dataclasses import dataclass, field
+from enum import Enum
 from pathlib import Path
 from typing import Callable
 
@@ -92,6 +94,39 @@ class Task:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
 
 
+class StiffScheme(str, Enum):
+    """How a declared stiff generalised force enters the discrete step (codegen.bundle)."""
+
+    #: explicit step of the rest of the dynamics, then the force's velocity impulse by one
+    #: linearised backward-Euler step: (M + h dF/dqd) delta = -h F (docs/friction.md)
+    LINEARLY_IMPLICIT = "linearly_implicit"
+
+
+@dataclass(frozen=True)
+class StiffForce:
+    """A stiff velocity-dependent generalised force F of a mechanical model x = [q; qd] (nq = nx/2
+    each), M(q) qdd = (everything else) - F(x, p), treated implicitly in the discrete step.
+
+    force(x, p) -> F (nq,) SX, generalised force (N m for a joint) opposing the motion (e.g. Coulomb
+        friction cf atan(kf qd), whose slope at rest cf kf makes an explicit step unstable);
+    mass(x, p) -> M (nq, nq) SX, the symmetric positive definite mass matrix (kg m^2);
+    rest(x, u, p) -> xdot (nx,) SX: the model without F. ``ModelSpec.dynamics`` (the continuous f,
+        still generated as ``dynamics``) must equal rest - [0; M^-1 F]; validate() checks it.
+    The step of length h (codegen.bundle.linearly_implicit_step): x* = the integrator's step of
+    ``rest``; then with D = dF/dqd at x*, (M + h D) delta = -h F(x*), qd+ = qd* + delta,
+    q+ = q* + h delta. For a linear F = D qd the velocity factor is (M + h D)^-1 M: eigenvalues
+    1 / (1 + h lambda) in (0, 1] for lambda >= 0, stable without overshoot for every h (L-stable);
+    first order in h (a Lie splitting with one linearised backward-Euler step)."""
+
+    force: Callable
+    mass: Callable
+    rest: Callable
+    scheme: StiffScheme = StiffScheme.LINEARLY_IMPLICIT
+
+    def manifest(self) -> dict:
+        return {"scheme": StiffScheme(self.scheme).value}
+
+
 @dataclass(frozen=True)
 class ModelSpec:
     """A system for the toolchain. ``dynamics(x, u, p)`` returns xdot as CasADi SX; optional
@@ -111,6 +146,7 @@ class ModelSpec:
     description: str = ""
     integrators: tuple = ("euler", "rk4")  # discretizations generated (codegen.bundle.Integrator values)
     substeps: int = 1  # integrator steps of dt / substeps per model step (for stiff dynamics)
+    stiff: StiffForce | None = None  # a stiff generalised force treated linearly implicitly (StiffForce)
     source: str | None = None  # file that defines the spec (hashed into the library)
     extra_sources: tuple = field(default=())  # further files the spec's expressions come from
 
@@ -147,6 +183,7 @@ class ModelSpec:
             "has_energy": self.energy is not None,
             "has_kinematics": self.kinematics is not None,
             "substeps": self.substeps,
+            "stiff": self.stiff.manifest() if self.stiff is not None else None,
         }
 
 
@@ -243,7 +280,53 @@ def validate(spec: ModelSpec) -> ModelSpec:
         val = fn(ca.DM(list(xs)), ca.DM.zeros(nu), spec.defaults())
         if not all(math.isfinite(float(v)) for v in ca.vertsplit(val)):
             _fail(name, f"dynamics are not finite at the {label} state with default parameters and u = 0")
+    if spec.stiff is not None:
+        _validate_stiff(spec, fn, x, u, p)
     return spec
+
+
+#: relative agreement of ModelSpec.dynamics with rest - [0; M^-1 F] that validate() demands: the
+#: two forms evaluate the same terms in another order, so they differ by a few hundred ulps at most
+#: (1e-9 is ~1e7 ulps: far above round-off, far below any modelling difference)
+STIFF_CONSISTENCY_RTOL = 1e-9
+
+
+def _validate_stiff(spec: ModelSpec, fn, x, u, p) -> None:
+    name, st = spec.name, spec.stiff
+    if not isinstance(st, StiffForce):
+        _fail(name, f"stiff must be a codegen.spec.StiffForce or None, got {type(st).__name__}")
+    try:
+        StiffScheme(st.scheme)
+    except ValueError:
+        _fail(name, f"stiff.scheme must be one of {[s.value for s in StiffScheme]}, got {st.scheme!r}")
+    if spec.nx % 2:
+        _fail(name, f"stiff needs a mechanical state [q; qd] (even nx), got nx = {spec.nx}")
+    nq = spec.nx // 2
+    F = _expression(name, "stiff.force", lambda: st.force(x, p), (nq, 1), [x, p])
+    M = _expression(name, "stiff.mass", lambda: st.mass(x, p), (nq, nq), [x, p])
+    r = _expression(name, "stiff.rest", lambda: st.rest(x, u, p), (spec.nx, 1), [x, u, p])
+    combined = ca.Function("f_split", [x, u, p], [r - ca.vertcat(ca.DM.zeros(nq), ca.solve(M, F))])
+    # seeded states about the start and the target: speeds at rest, in the stiff region and beyond;
+    # the default parameters, and the defaults with every zero set to 0.1 (a force whose coefficient
+    # defaults to 0 is then compared too; skipped where that makes the dynamics non-finite)
+    rng = random.Random(0)
+    defaults = [p_.default for p_ in spec.params]
+    bumped = ca.DM([v if v != 0 else 0.1 for v in defaults])
+    for base in (spec.task.x0, spec.task.target):
+        for speed in (0.0, 3e-3, 0.8, 4.0):
+            xs = [float(v) + (rng.uniform(-1.0, 1.0) if i < nq else rng.choice((-1, 1)) * speed)
+                  for i, v in enumerate(base)]
+            us = [rng.uniform(-1.0, 1.0) for _ in range(spec.nu)]
+            for pv in (ca.DM(defaults), bumped):
+                want = fn(ca.DM(xs), ca.DM(us), pv).full().ravel()
+                if pv is bumped and not all(math.isfinite(v) for v in want):
+                    continue
+                got = combined(ca.DM(xs), ca.DM(us), pv).full().ravel()
+                scale = 1.0 + max(abs(v) for v in want)
+                if not all(math.isfinite(v) for v in got) or \
+                        max(abs(a - b) for a, b in zip(got, want)) > STIFF_CONSISTENCY_RTOL * scale:
+                    _fail(name, f"dynamics differ from stiff.rest - [0; M^-1 stiff.force] at x = "
+                                f"{[round(v, 4) for v in xs]}")
 
 
 def _expression(name, what, build, shape, inputs):

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .arm.estimation import BASE_NAMES, EstimationOptions, OnlineEstimator, base_parameters
-from .arm.params import FRICTION_SUFFIX, PhysicalParams, Robot, arm_model_name
+from .arm.params import FrictionStep, PhysicalParams, Robot, arm_model_name, friction_model_name
 from .io import ensure_dir, write_csv, write_json, write_npz
 from .model import Model, check_dt, load_model
 from .mpc import ClosedLoopRun, MPCOptions, NonFiniteStateError, RecedingHorizonController, run_closed_loop
@@ -93,6 +93,9 @@ class SwingupConfig:
     control_dt: float | None = None
     replan_every: int = 1
     plan_interpolation: str = "model"
+    # the arm's friction model's step (arm.params.FrictionStep): explicit RK4 (*_friction) or the
+    # Coulomb torque linearly implicit (*_friction_implicit; [run] friction_step, --friction-step)
+    friction_step: FrictionStep = FrictionStep.EXPLICIT
 
     def __post_init__(self):
         try:
@@ -175,6 +178,11 @@ class SwingupConfig:
                 from None
         if n > 1 and self.delay_compensation_steps:
             raise ConfigError("a compensated actuation delay (--compensate-delay) needs control_dt = dt")
+        try:
+            object.__setattr__(self, "friction_step", FrictionStep(self.friction_step))
+        except ValueError:
+            raise ConfigError(f"unknown friction step {self.friction_step!r}; choose from "
+                              f"{', '.join(s.value for s in FrictionStep)}") from None
 
     @property
     def robot(self) -> str:
@@ -224,7 +232,7 @@ class SwingupConfig:
 # -- configuration files ---------------------------------------------------------------------
 _MODEL_KEYS = {"u_max", "P", "R", "P_N", "hold_P", "hold_enter", "hold_exit", "x0"}
 _RUN_KEYS = {"horizon", "dt", "duration", "first_iterations", "step_iterations", "second_order", "terminal_slide",
-             "control_dt", "replan_every", "plan_interpolation"}
+             "control_dt", "replan_every", "plan_interpolation", "friction_step"}
 _PLANT_KEYS = {"substeps"}
 _ESTIMATION_KEYS = {"enabled"} | {f.name for f in fields(EstimationOptions)}
 
@@ -329,7 +337,7 @@ def make_config(robot, method, cfg: dict | None = None, *, generated_dir=None, *
               first_iterations=run["first_iterations"], step_iterations=run["step_iterations"],
               second_order=run["second_order"], terminal_slide=run["terminal_slide"],
               substeps=cfg["plant"]["substeps"], x0=tuple(rt["x0"]))
-    for key in ("control_dt", "replan_every", "plan_interpolation"):
+    for key in ("control_dt", "replan_every", "plan_interpolation", "friction_step"):
         if key in run:
             kw[key] = run[key]
     try:
@@ -432,11 +440,11 @@ def build_controller(config: SwingupConfig, generated_dir=None) -> Controller:
     """The whole controller of a configuration: model, problem, solver and MPC options, estimator."""
     params = config.controller_params
     if config.is_arm:
-        name = arm_model_name(config.model, params)
+        name = arm_model_name(config.model, params, config.friction_step)
         if config.estimation is not None and config.estimation.identify and config.estimation.friction:
-            # friction identification: the *_friction model from the start, with the controller's law
+            # friction identification: the friction model from the start, with the controller's law
             params = replace(params, kf=config.estimation.friction_slope)
-            name = name if name.endswith(FRICTION_SUFFIX) else name + FRICTION_SUFFIX
+            name = friction_model_name(name, config.friction_step)
     else:
         name = config.model
     model = load_model(name, config.integrator, params, config.dt, generated_dir)

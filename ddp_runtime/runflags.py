@@ -54,6 +54,9 @@ def add_run_flags(p: argparse.ArgumentParser, system_flag: bool = True) -> None:
     p.add_argument("--first-iters", type=positive_int, help="DDP iteration cap of the first solve (default 200)")
     p.add_argument("--step-iters", type=positive_int, help="DDP iteration cap per control step (default 5)")
     p.add_argument("--ilqr", action="store_true", help="drop the second-order dynamics terms (iLQR)")
+    p.add_argument("--friction-step", choices=("explicit", "implicit"), default=None,
+                   help="the arm's friction model's step: one RK4 step per knot (explicit, default) or the Coulomb "
+                        "torque linearly implicit (implicit: stable with a steep law; docs/friction.md)")
     p.add_argument("--terminal-slide", action="store_true",
                    help="time-varying stage weights: P_N/30 on knots past the first horizon's end")
     p.add_argument("--backend", choices=("compiled", "python"), default=None,
@@ -105,6 +108,7 @@ def overrides(args) -> dict:
                 estimation_enabled=False if args.no_estimation else None, hold=False if args.no_hold else None,
                 time_budget_s=args.time_budget, delay_compensation_steps=args.compensate_delay,
                 control_dt=args.control_dt, replan_every=args.replan_every, plan_interpolation=args.plan_interp,
+                friction_step=args.friction_step,
                 robot_file=args.robot_file, plant_robot_file=args.plant_robot_file, plant_sim=args.plant,
                 mjcf=None if args.mjcf is None else str(args.mjcf),
                 mjcf_joints=None if args.mjcf_joints is None else tuple(args.mjcf_joints),

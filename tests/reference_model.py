@@ -29,7 +29,8 @@ EPS = np.finfo(float).eps
 
 #: Order of the parameter vector p (SI units), as in the paper's Table 4.1 plus damping.
 #: cf1, cf2 (Coulomb friction), Ir, gr (rotor), kf (friction slope) are the generated arm's further parameters; this
-#: reference covers the rigid, viscously damped arm (cf = Ir = 0), which the samples below keep.
+#: reference covers the rigid, viscously damped arm (cf = Ir = 0), which random_params keeps, and the
+#: *_friction_implicit models' step (section "Linearly implicit Coulomb friction" below).
 PARAM_ORDER = ("g", "m1", "m2", "l1", "l2", "d1", "d2", "I1", "I2", "b1", "b2", "cf1", "cf2", "Ir", "gr", "kf")
 _IDX = {name: i for i, name in enumerate(PARAM_ORDER)}
 
@@ -43,7 +44,11 @@ ACTUATION = {
     "acrobot": np.array([[0.0], [1.0]]),  # elbow only
     "full": np.eye(2),
     "arm_full": np.eye(2),
+    "pendubot_friction_implicit": np.array([[1.0], [0.0]]),
+    "acrobot_friction_implicit": np.array([[0.0], [1.0]]),
 }
+#: the models whose step treats the Coulomb friction linearly implicitly (implicit_step)
+IMPLICIT_MODELS = ("pendubot_friction_implicit", "acrobot_friction_implicit")
 
 
 def nu_of(robot: str) -> int:
@@ -126,7 +131,12 @@ def f(x, tau, p, paper_sign: bool = False):
 
 
 def step(x, u, p, dt, robot: str, integrator: str, paper_sign: bool = False):
-    """x_next = F(x, u): forward Euler (eq. 2.1) or classical RK4 with u held over the step."""
+    """x_next = F(x, u): forward Euler (eq. 2.1) or classical RK4 with u held over the step (the
+    IMPLICIT_MODELS: implicit_step)."""
+    if robot in IMPLICIT_MODELS:
+        if integrator != "rk4":
+            raise ValueError(integrator)
+        return implicit_step(x, u, p, dt, robot)
     tau = torques(u, robot)
     dt = np.asarray(dt, dtype=float)[..., None]
     x = np.asarray(x, dtype=float)
@@ -140,6 +150,85 @@ def step(x, u, p, dt, robot: str, integrator: str, paper_sign: bool = False):
     k3 = rhs(x + 0.5 * dt * k2)
     k4 = rhs(x + dt * k3)
     return x + dt * (k1 + 2.0 * k2 + 2.0 * k3 + k4) / 6.0
+
+
+# ---------------------------------------------------------------------------------------------
+# Linearly implicit Coulomb friction (the *_friction_implicit models)
+# ---------------------------------------------------------------------------------------------
+#
+# Written from the equations of docs/friction.md, not from codegen/: the rotor inertia Ir with
+# gear ratio gr adds [[gr^2 Ir + Ir, -gr Ir], [-gr Ir, gr^2 Ir]] to M(q); the Coulomb torque is
+# F(qd) = (cf1 atan(kf qd1), cf2 atan(kf qd2)). One step of length h: x* = RK4 of the dynamics
+# without F, then (M(q*) + h D) delta = -h F(qd*) with D = diag(cf kf / (1 + (kf qd*)^2)),
+# qd+ = qd* + delta, q+ = q* + h delta.
+
+def inertia_rotor(q, p):
+    """M(q) with the reflected rotor inertia, shape (..., 2, 2)."""
+    Ir, gr = _par(p, "Ir"), _par(p, "gr")
+    R = np.stack([np.stack([gr**2 * Ir + Ir, -gr * Ir], axis=-1), np.stack([-gr * Ir, gr**2 * Ir], axis=-1)], axis=-2)
+    return inertia(q, p) + R
+
+
+def coulomb(qd, p):
+    """(cf1 atan(kf qd1), cf2 atan(kf qd2)), shape (..., 2)."""
+    cf = np.stack([_par(p, "cf1"), _par(p, "cf2")], axis=-1)
+    return cf * np.arctan(_par(p, "kf")[..., None] * qd)
+
+
+def coulomb_slope(qd, p):
+    """dF_i/dqd_i = cf_i kf / (1 + (kf qd_i)^2), shape (..., 2)."""
+    cf, kf = np.stack([_par(p, "cf1"), _par(p, "cf2")], axis=-1), _par(p, "kf")[..., None]
+    return cf * kf / (1 + (kf * qd) ** 2)
+
+
+def f_rest(x, tau, p):
+    """The dynamics with the rotor and without the Coulomb torque, (..., 4)."""
+    x = np.asarray(x, dtype=float)
+    q, qd = x[..., :2], x[..., 2:]
+    rhs = np.asarray(tau, dtype=float) - damping(p) * qd - coriolis(q, qd, p) - gravity(q, p)
+    M = inertia_rotor(q, p)
+    shape = np.broadcast_shapes(M.shape[:-2], rhs.shape[:-1])
+    qdd = np.linalg.solve(np.broadcast_to(M, shape + (2, 2)), np.broadcast_to(rhs, shape + (2,))[..., None])[..., 0]
+    return np.concatenate(np.broadcast_arrays(qd, qdd), axis=-1)
+
+
+def f_friction(x, tau, p):
+    """The continuous dynamics with the rotor and the Coulomb torque, (..., 4)."""
+    x = np.asarray(x, dtype=float)
+    q, qd = x[..., :2], x[..., 2:]
+    return f_rest(x, np.asarray(tau, dtype=float) - coulomb(qd, p), p)
+
+
+def implicit_step(x, u, p, dt, robot: str):
+    """One step of the *_friction_implicit model (above)."""
+    tau = torques(u, robot)
+    h = np.asarray(dt, dtype=float)[..., None]
+    x = np.asarray(x, dtype=float)
+    rhs = lambda xx: f_rest(xx, tau, p)  # noqa: E731
+    k1 = rhs(x)
+    k2 = rhs(x + 0.5 * h * k1)
+    k3 = rhs(x + 0.5 * h * k2)
+    k4 = rhs(x + h * k3)
+    xs = x + h * (k1 + 2.0 * k2 + 2.0 * k3 + k4) / 6.0
+    qs, vs = xs[..., :2], xs[..., 2:]
+    A = inertia_rotor(qs, p) + h[..., None] * coulomb_slope(vs, p)[..., None, :] * np.eye(2)
+    b = -h * coulomb(vs, p)
+    shape = np.broadcast_shapes(A.shape[:-2], b.shape[:-1])
+    delta = np.linalg.solve(np.broadcast_to(A, shape + (2, 2)), np.broadcast_to(b, shape + (2,))[..., None])[..., 0]
+    return np.concatenate([qs + h * delta, vs + delta], axis=-1)
+
+
+def random_friction_params(rng, n):
+    """(n, 16) parameter vectors of random_params plus Coulomb friction cf1, cf2 U(0, 0.2) N m, a
+    rotor Ir U(0, 1e-4) kg m^2 with gear ratio U(1, 8), and the slope kf = 100 s/rad (the
+    benchmark's) in the even samples, U(10, 100) in the odd ones."""
+    p = random_params(rng, n)
+    p[:, _IDX["cf1"]] = rng.uniform(0.0, 0.2, n)
+    p[:, _IDX["cf2"]] = rng.uniform(0.0, 0.2, n)
+    p[:, _IDX["Ir"]] = rng.uniform(0.0, 1e-4, n)
+    p[:, _IDX["gr"]] = rng.uniform(1.0, 8.0, n)
+    p[:, _IDX["kf"]] = np.where(np.arange(n) % 2 == 0, 100.0, rng.uniform(10.0, 100.0, n))
+    return p
 
 
 def squash(v, u_min, u_max):

@@ -1,7 +1,10 @@
 """CI reference check: the generated functions against the independent NumPy model of eq. 4.1.
 
-For every robot (pendubot, acrobot, full) and integrator (euler, rk4), at N_SAMPLES seeded
-random (state, input, parameter vector, dt) samples:
+For every robot (pendubot, acrobot, full) and integrator (euler, rk4), and for the models whose
+step treats the Coulomb friction linearly implicitly (pendubot_friction_implicit,
+acrobot_friction_implicit; rk4, with friction, a rotor and the slope kf = 100 in half the samples,
+half the states with |qd| <= 0.01 rad/s where the law is steep), at N_SAMPLES seeded random
+(state, input, parameter vector, dt) samples:
   * x_next (step, knot) against the reference step;
   * F_x, F_u against central differences of the reference step;
   * l, l_x, l_u, l_xx, l_uu, l_ux against central differences of the reference cost;
@@ -31,8 +34,8 @@ from ddp_runtime.arm.params import PhysicalParams
 
 ROBOTS = ("pendubot", "acrobot", "full")
 INTEGRATORS = ("euler", "rk4")
-COMBOS = [(r, i) for r in ROBOTS for i in INTEGRATORS]
-N_SAMPLES = 200  # per (robot, integrator): 1200 samples in all
+COMBOS = [(r, i) for r in ROBOTS for i in INTEGRATORS] + [(r, "rk4") for r in ref.IMPLICIT_MODELS]
+N_SAMPLES = 200  # per (robot, integrator): 1600 samples in all
 HORIZON = 300  # the compiled horizon (codegen.fingerprint.DEFAULT_HORIZONS)
 #: The generated derivatives' own round-off relative to their size (a few ulps, times SAFETY).
 ANALYTIC_RTOL = ref.SAFETY * ref.EVAL_ULPS * ref.EPS
@@ -45,6 +48,39 @@ pytestmark = pytest.mark.parametrize("robot,integrator", COMBOS, ids=[f"{r}-{i}"
 
 def _params(p) -> PhysicalParams:
     return PhysicalParams(**dict(zip(ref.PARAM_ORDER, map(float, p))))
+
+
+#: Richardson's coarse steps H for the implicit models: the atan law varies on the scale 1/kf = 0.01
+#: rad/s in the rates (everything else on ~1), and the truncation estimate needs H well inside
+#: that scale: H / 10 gives H kf = 0.01 (Jacobians) and 0.03 (Hessians), where the error
+#: expansion holds, while the coarse differences' round-off (eps |g| / H^2 <= 3e-9 |g|) stays small.
+IMPLICIT_COARSE = dict(jac=ref.COARSE_JAC / 10, hess=ref.COARSE_HESS / 10)
+
+
+def _jac_fd(robot, F, z):
+    if robot in ref.IMPLICIT_MODELS:
+        return ref.jacobian_fd(F, z, coarse=IMPLICIT_COARSE["jac"])
+    return ref.jacobian_fd(F, z)
+
+
+def _hess_fd(robot, F, z, lam):
+    if robot in ref.IMPLICIT_MODELS:
+        return ref.hessian_contracted_fd(F, z, lam, coarse=IMPLICIT_COARSE["hess"])
+    return ref.hessian_contracted_fd(F, z, lam)
+
+
+def _random_params(robot, rng, n):
+    """(n, 16) parameter vectors: the rigid arm's, or with friction and a rotor for the implicit models."""
+    return ref.random_friction_params(rng, n) if robot in ref.IMPLICIT_MODELS else ref.random_params(rng, n)
+
+
+def _random_states(robot, rng, n, **kw):
+    """ref.random_states; for the implicit models every other state's rates in [-0.01, 0.01] rad/s
+    (the atan law's steep part at kf = 100)."""
+    x = ref.random_states(rng, n, **kw)
+    if robot in ref.IMPLICIT_MODELS:
+        x[1::2, 2:] = rng.uniform(-0.01, 0.01, (len(x[1::2]), 2))
+    return x
 
 
 @functools.lru_cache(maxsize=None)
@@ -97,9 +133,9 @@ def samples(robot, integrator) -> Samples:
     S, nu = N_SAMPLES, ref.nu_of(robot)
     return Samples(
         robot, integrator, nu,
-        x=ref.random_states(rng, S),  # angles in [-4 pi, 4 pi], rates in [-20, 20] rad/s
+        x=_random_states(robot, rng, S),  # angles in [-4 pi, 4 pi], rates in [-20, 20] rad/s
         u=rng.uniform(-10.0, 10.0, (S, nu)),  # N m
-        p=ref.random_params(rng, S),
+        p=_random_params(robot, rng, S),
         dt=rng.uniform(0.005, 0.02, S),
         P=ref.random_spd(rng, S, 4), R=ref.random_spd(rng, S, nu), P_N=ref.random_spd(rng, S, 4),
         x_ref=np.array([np.pi, 0, 0, 0]) + ref.random_states(rng, S, angle=0.5, rate=1.0),
@@ -160,14 +196,14 @@ def _blocks_xu(H, nu):
 def test_step_matches_reference(robot, integrator):
     s, m = samples(robot, integrator), _model(robot, integrator)
     xn_ref = s.F(s.z)
-    J = ref.jacobian_fd(s.F, s.z).value
+    J = _jac_fd(robot, s.F, s.z).value
     tol = ref.value_tol(np.abs(xn_ref), J, s.z)
     gen = np.array([m.step(s.x[i], s.u[i], params=_params(s.p[i]), dt=s.dt[i]) for i in range(N_SAMPLES)])
     _check_values("step x_next", gen, xn_ref, tol)
     _check_values("knot x_next", generated_knots(robot, integrator, False)[0], xn_ref, tol)
     # squashed: x_next = F(x, S(v))
     xn_sq = s.F_sq(s.z)
-    J_sq = ref.jacobian_fd(s.F_sq, s.z).value
+    J_sq = _jac_fd(robot, s.F_sq, s.z).value
     _check_values("knot_sq x_next", generated_knots(robot, integrator, True)[0], xn_sq,
                   ref.value_tol(np.abs(xn_sq), J_sq, s.z))
 
@@ -175,7 +211,7 @@ def test_step_matches_reference(robot, integrator):
 def test_dynamics_jacobians(robot, integrator):
     s = samples(robot, integrator)
     _, F_x, F_u, *_ = generated_knots(robot, integrator, False)
-    fd = ref.jacobian_fd(s.F, s.z)
+    fd = _jac_fd(robot, s.F, s.z)
     _check("knot F_x", F_x, ref.FDResult(fd.value[..., :4], fd.tol[..., :4]))
     _check("knot F_u", F_u, ref.FDResult(fd.value[..., 4:], fd.tol[..., 4:]))
 
@@ -200,7 +236,7 @@ def _check_cost(s, tag, cost, l, l_x, l_u, l_xx, l_uu, l_ux):
 
 def test_dynamics_hessians(robot, integrator):
     s = samples(robot, integrator)
-    H = ref.hessian_contracted_fd(s.F, s.z, s.lam)
+    H = _hess_fd(robot, s.F, s.z, s.lam)
     for name, a, v, t in zip(("H_xx", "H_uu", "H_ux"), generated_hess(robot, integrator, False),
                              _blocks_xu(H.value, s.nu), _blocks_xu(H.tol, s.nu)):
         _check(f"knot_hess {name}", a, ref.FDResult(v, t))
@@ -210,7 +246,7 @@ def test_squashed_knot(robot, integrator):
     """knot_sq: derivatives wrt v of F(x, S(v)), cost on v (eq. 3.2 and the remark after it)."""
     s = samples(robot, integrator)
     _, F_x, F_v, l, l_x, l_v, l_xx, l_vv, l_vx = generated_knots(robot, integrator, True)
-    fd = ref.jacobian_fd(s.F_sq, s.z)
+    fd = _jac_fd(robot, s.F_sq, s.z)
     _check("knot_sq F_x", F_x, ref.FDResult(fd.value[..., :4], fd.tol[..., :4]))
     _check("knot_sq F_v", F_v, ref.FDResult(fd.value[..., 4:], fd.tol[..., 4:]))
     _check_cost(s, "knot_sq", s.cost, l, l_x, l_v, l_xx, l_vv, l_vx)
@@ -218,14 +254,14 @@ def test_squashed_knot(robot, integrator):
     width = s.u_max - s.u_min
     dS = 1 - np.tanh(2 * s.u / width) ** 2
     z_u = np.concatenate([s.x, ref.squash(s.u, s.u_min, s.u_max)], axis=-1)
-    F_u = ref.jacobian_fd(s.F, z_u)
+    F_u = _jac_fd(robot, s.F, z_u)
     _check("knot_sq F_v = F_u S'", F_v, ref.FDResult(F_u.value[..., 4:] * dS[..., None, :],
                                                    F_u.tol[..., 4:] * dS[..., None, :]))
 
 
 def test_squashed_hessians(robot, integrator):
     s = samples(robot, integrator)
-    H = ref.hessian_contracted_fd(s.F_sq, s.z, s.lam)
+    H = _hess_fd(robot, s.F_sq, s.z, s.lam)
     for name, a, v, t in zip(("H_xx", "H_vv", "H_vx"), generated_hess(robot, integrator, True),
                              _blocks_xu(H.value, s.nu), _blocks_xu(H.tol, s.nu)):
         _check(f"knot_hess_sq {name}", a, ref.FDResult(v, t))
@@ -304,9 +340,9 @@ def _trajectory(robot, integrator, seed):
     nu, N = ref.nu_of(robot), HORIZON
     return dict(
         rng=rng,
-        X=ref.random_states(rng, N + 1, angle=2 * np.pi, rate=10.0),
+        X=_random_states(robot, rng, N + 1, angle=2 * np.pi, rate=10.0),
         U=rng.uniform(-10, 10, (N, nu)),
-        p=ref.random_params(rng, 1)[0],
+        p=_random_params(robot, rng, 1)[0],
         dt=float(rng.uniform(0.005, 0.02)),
         P_seq=ref.random_spd(rng, N, 4),
         w=CostWeights(ref.random_spd(rng, 1, 4)[0], ref.random_spd(rng, 1, nu)[0], ref.random_spd(rng, 1, 4)[0],
@@ -393,7 +429,7 @@ def test_rollout_matches_reference_loop(robot, integrator, mode):
     m = _model(robot, integrator)
     N, nu = HORIZON, ref.nu_of(robot)
     rng = np.random.default_rng(900 + 3 * COMBOS.index((robot, integrator)) + ["clamp", "unbounded", "squash"].index(mode))
-    p, dt = ref.random_params(rng, 1)[0], float(rng.uniform(0.005, 0.02))
+    p, dt = _random_params(robot, rng, 1)[0], float(rng.uniform(0.005, 0.02))
     limit = rng.uniform(2.0, 6.0, nu)
     lo, hi = (-limit, limit) if mode != "unbounded" else (np.full(nu, -np.inf), np.full(nu, np.inf))
     t = np.arange(N) * dt

@@ -2,7 +2,10 @@
 ``pendubot`` (torque on joint 1), ``acrobot`` (joint 2), ``arm_full`` (both joints; the plant of
 the realistic setting) and ``arm_linear`` (the pendubot linearised about upright: an LQ test),
 each rigid with viscous damping; and ``pendubot_friction``, ``acrobot_friction``,
-``arm_full_friction`` with Coulomb friction and rotor inertia as well.
+``arm_full_friction`` with Coulomb friction and rotor inertia as well, and
+``pendubot_friction_implicit``, ``acrobot_friction_implicit``: the same dynamics, whose discrete
+step treats the Coulomb torque linearly implicitly (codegen.spec.StiffForce; stable at the
+benchmark's slope kf = 100 with h = 10 ms, where one explicit RK4 step is not).
 
     M(q) qdd + B qd + F_c(qd) + c(q, qd) + e(q) = S u
 
@@ -28,7 +31,7 @@ import math
 
 import casadi as ca
 
-from ..spec import Control, ModelSpec, Param, State, Task
+from ..spec import Control, ModelSpec, Param, State, StiffForce, StiffScheme, Task
 
 #: Order of the physical parameter vector p (SI units).
 PARAMS = (
@@ -44,6 +47,8 @@ RIGID_PARAMS = tuple(Param(p.name, p.default, p.unit, fixed=p.name in ("cf1", "c
 PARAM_NAMES = tuple(p.name for p in PARAMS)
 #: suffix of the models with Coulomb friction and rotor inertia
 FRICTION_SUFFIX = "_friction"
+#: suffix of those models whose discrete step treats the Coulomb friction linearly implicitly
+IMPLICIT_SUFFIX = "_friction_implicit"
 NP = len(PARAMS)
 NQ = 2
 #: default steepness kf of the smooth Coulomb law cf atan(kf qd) (s/rad), the benchmark's
@@ -83,10 +88,13 @@ def dynamics_terms(q, qd, p, friction: bool = True):
     return M, c, e, B, Fc
 
 
-def joint_dynamics(x, tau, p, friction: bool = True):
-    """f(x, tau) of section 4.3.1 with joint torques tau (2,)."""
+def joint_dynamics(x, tau, p, friction: bool = True, coulomb: bool = True):
+    """f(x, tau) of section 4.3.1 with joint torques tau (2,) (coulomb False with friction: the
+    rotor terms but not the Coulomb torque, the explicit part of the *_friction_implicit models)."""
     q, qd = x[0:2], x[2:4]
     M, c, e, B, Fc = dynamics_terms(q, qd, p, friction)
+    if not coulomb:
+        Fc = None
     # M is 2x2 SPD: solve explicitly (closed-form inverse keeps the expression graph small).
     det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
     Minv = ca.vertcat(ca.horzcat(M[1, 1], -M[0, 1]), ca.horzcat(-M[1, 0], M[0, 0])) / det
@@ -143,17 +151,37 @@ def _task(u_max, R):
                 success_tol=_SUCCESS, **_HOLD)
 
 
-def _spec(name, S, task, description, dynamics=rigid_dynamics, friction=False):
+def coulomb_torque(x, p):
+    """The Coulomb friction torques cf atan(kf qd) (2,) (N m): the stiff force of the
+    *_friction_implicit models (slope cf kf at rest, 16 N m s/rad for the benchmark's elbow)."""
+    return dynamics_terms(x[0:2], x[2:4], p, True)[4]
+
+
+def mass_matrix(x, p):
+    """M(q) (2, 2) with the reflected rotor inertia (kg m^2)."""
+    return dynamics_terms(x[0:2], x[2:4], p, True)[0]
+
+
+def _spec(name, S, task, description, dynamics=rigid_dynamics, friction=False, implicit=False):
     Sm = ca.DM(S)
     controls = tuple(Control(f"u{j + 1}" if len(S[0]) > 1 else "u", "N m") for j in range(len(S[0])))
-    if friction:  # RK4 only: the paper setting's Euler model is the rigid arm's
+    stiff = None
+    if implicit:  # the Coulomb torque in a linearly implicit step (codegen.bundle), the rest RK4
+        name, dynamics, description = name + IMPLICIT_SUFFIX, joint_dynamics, description + \
+            ", with Coulomb friction cf atan(kf qd) (linearly implicit in the step) and rotor inertia"
+        stiff = StiffForce(force=coulomb_torque, mass=mass_matrix,
+                           rest=lambda x, u, p: joint_dynamics(x, Sm @ u, p, coulomb=False),
+                           scheme=StiffScheme.LINEARLY_IMPLICIT)
+    elif friction:  # RK4 only: the paper setting's Euler model is the rigid arm's
         name, dynamics, description = name + FRICTION_SUFFIX, joint_dynamics, description + \
             ", with Coulomb friction cf atan(100 qd) and rotor inertia"
+    friction = friction or implicit
+    kw = {} if stiff is None else {"stiff": stiff}
     return ModelSpec(name=name, states=STATES, controls=controls, params=PARAMS if friction else RIGID_PARAMS,
                      dynamics=lambda x, u, p: dynamics(x, Sm @ u, p), task=task,
                      energy=lambda x, p: energy(x, p, friction), kinematics=kinematics,
                      actuation=tuple(tuple(r) for r in S), description=description, source=__file__,
-                     integrators=("rk4",) if friction else ("euler", "rk4"))
+                     integrators=("rk4",) if friction else ("euler", "rk4"), **kw)
 
 
 _ARMS = (
@@ -165,4 +193,5 @@ _ARMS = (
 SPECS = (*(_spec(*a) for a in _ARMS),
          _spec("arm_linear", [[1.0], [0.0]], _task((5.0,), (3e-2,)),
                "the pendubot linearised about upright (an LQ test problem)", dynamics=_linearised),
-         *(_spec(*a, friction=True) for a in _ARMS))
+         *(_spec(*a, friction=True) for a in _ARMS),
+         *(_spec(*a, implicit=True) for a in _ARMS[:2]))
