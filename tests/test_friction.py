@@ -300,3 +300,70 @@ def test_friction_identification_swings_up_the_pendubot_where_the_default_fails(
     default = _swingup("pendubot", faults, seed)
     assert with_friction["success"] and max(with_friction["final_q_error"]) < 0.05, with_friction["final_q_error"]
     assert not default["success"], default["final_q_error"]
+
+
+def _online_updates(X, tau, dt, **opts):
+    """(time s, PhysicalParams) of every model update of an OnlineEstimator fed the run (X, tau)
+    (both joints' torques given: the arm_full model)."""
+    kw = dict(friction=True, filter=False, identification_slope=100.0, friction_prior_std=1.0,
+              prior_rel_std=1e-4, damping_prior_std=1e-4, qd_std=0.0, torque_std=1e-3)
+    kw.update(opts)
+    est = OnlineEstimator(load_model("arm_full_friction", "rk4"), NOMINAL, dt, EstimationOptions(**kw))
+    out = []
+    for s in range(len(tau)):
+        est.observe(X[s])
+        est.applied(tau[s])
+        p = est.params_update()
+        if p is not None:
+            out.append((s * dt, p))
+    return out
+
+
+def test_friction_rate_limits_how_fast_identified_friction_enters_the_model():
+    """friction_rate = 0.02 N m/s: the model's cf moves toward the estimate by at most 0.02 N m per
+    second of the run (each update at most rate x the time since the previous one), so the
+    0.1 N m of the plant is reached after ~5 s instead of within the first updates; freeze_after =
+    1 s: no model update after the first second."""
+    truth = replace(NOMINAL, cf1=0.1, cf2=0.1)
+    dt = 0.01
+    X, tau = _excited_run(truth, dt, 8.0, seed=5)
+    free = _online_updates(X, tau, dt)
+    limited = _online_updates(X, tau, dt, friction_rate=0.02)
+    assert max(abs(p.cf2 - 0.1) for t, p in free if t > 1.0) < 0.02  # the free estimate is there early
+    prev_t, prev = 0.0, np.zeros(2)
+    for t, p in limited:
+        cf = np.array([p.cf1, p.cf2])
+        assert (np.abs(cf - prev) <= 0.02 * (t - prev_t) + 0.02 * dt + 1e-12).all(), (t, cf, prev)
+        prev_t, prev = t, cf
+    assert max(p.cf2 for t, p in limited if t < 2.0) <= 0.02 * 2.0 + 1e-12
+    assert abs(limited[-1][1].cf2 - 0.1) < 0.02
+    frozen = _online_updates(X, tau, dt, freeze_after=1.0)
+    assert frozen and max(t for t, _ in frozen) <= 1.0 + dt
+    for bad in (dict(friction_rate=-0.1), dict(freeze_after=-1.0), dict(freeze_after=float("nan"))):
+        with pytest.raises(ValueError, match="estimation") as exc:
+            EstimationOptions(**bad)
+        assert "\n" not in str(exc.value)
+
+
+def test_identify_base_false_holds_the_base_parameters_and_learns_friction():
+    """identify_base = false: on noise-free data of a plant with the nominal base parameters and
+    cf 0.05 / 0.08 N m the base parameters stay nominal (to 1e-6 relative) and cf is learnt as
+    well as with the base parameters free (within 10 % of that error plus 1e-4 N m); the filter
+    keeps its trust in the model (prior_rel_std) through the model updates."""
+    truth = replace(NOMINAL, cf1=0.05, cf2=0.08)
+    dt = 0.005
+    X, tau = _excited_run(truth, dt, 6.0, seed=4)
+    common = dict(friction=True, friction_slope=100.0, friction_prior_std=10.0)
+    held = _identify(X, tau, dt, identify_base=False, **common)
+    free = _identify(X, tau, dt, **common)
+    theta = base_parameters(NOMINAL)
+    assert np.abs(held.theta()[:7] - theta[:7]).max() <= 1e-6 * np.abs(theta[:5]).max()
+    err = lambda e: np.abs(e.theta()[7:] - [0.05, 0.08]).max()  # noqa: E731
+    assert err(held) <= 1.1 * err(free) + 1e-4, (err(held), err(free))
+    est = OnlineEstimator(load_model("arm_full_friction", "rk4"), NOMINAL, dt,
+                          EstimationOptions(friction=True, identify_base=False, qd_std=0.0, torque_std=1e-3))
+    for s in range(200):
+        est.observe(X[s])
+        est.applied(tau[s])
+        est.params_update()
+    assert est.updates and est.filter.model_rel_std == est.options.prior_rel_std

@@ -146,6 +146,15 @@ class EstimationOptions:
     friction_prior_std [N m] > 0: prior std of cf1, cf2 about their nominal values;
     identification_slope [s/rad] >= 0: the slope of the friction columns (the law the identification
         assumes the plant has, e.g. the benchmark's 100); 0: friction_slope, the model's;
+    identify_base: false holds the base parameters a1..a5, b1, b2 at their nominal values (prior std
+        BASE_FROZEN_REL_STD relative, i.e. only friction / bias are identified: the controller was
+        given its rigid-body parameters), and the filter keeps its own trust in the model
+        (prior_rel_std) instead of taking the identification's;
+    friction_rate [N m/s] >= 0: the most the model's cf1, cf2 may change per second of the run (each
+        update moves them toward the estimate by at most friction_rate times the time since the
+        previous one); 0: no limit, the model takes the estimate;
+    freeze_after [s] >= 0: the model takes no new parameters after this much of the run (the
+        identification of the start of the swing-up, then a fixed model); 0: never frozen;
     bias: also estimate a constant torque bias [N m] on the actuated joint (a random walk: integral
         action), cancelled at the input while the controller holds the target (mpc.py);
     bias_walk_std [N m per window]: the random walk's std per identification window;
@@ -167,6 +176,9 @@ class EstimationOptions:
     friction_slope: float = 10.0
     friction_prior_std: float = 0.1
     identification_slope: float = 0.0
+    identify_base: bool = True
+    friction_rate: float = 0.0
+    freeze_after: float = 0.0
     bias: bool = False
     bias_walk_std: float = 0.02
     bias_prior_std: float = 0.5
@@ -196,6 +208,11 @@ class EstimationOptions:
 
 
 # -- base-parameter identification ----------------------------------------------------------
+#: prior std of the base parameters relative to their nominal values (b1, b2: in N m s/rad) with
+#: identify_base = false: they then move by ~1e-8 of themselves. Their prior precision dominates
+#: their rows of the information matrix, so the solve for the others is not harmed (tested in
+#: tests/test_friction.py: cf as with the base parameters known)
+BASE_FROZEN_REL_STD = 1e-8
 #: names of the optional features after the base parameters: Coulomb friction (N m) and the
 #: torque bias on the actuated joint (N m)
 FRICTION_NAMES = ("cf1", "cf2")
@@ -242,7 +259,10 @@ class ParameterEstimator:
         names = BASE_NAMES + (FRICTION_NAMES if options.friction else ())
         self.names = names + ((BIAS_NAME,) if self.bias_joint is not None else ())
         theta0 = [base_parameters(prior)]
-        std = [options.prior_rel_std * np.abs(theta0[0][:5]), [options.damping_prior_std] * 2]
+        if options.identify_base:
+            std = [options.prior_rel_std * np.abs(theta0[0][:5]), [options.damping_prior_std] * 2]
+        else:
+            std = [BASE_FROZEN_REL_STD * np.abs(theta0[0][:5]), [BASE_FROZEN_REL_STD] * 2]
         if options.friction:
             theta0.append([prior.cf1, prior.cf2])
             std.append([options.friction_prior_std] * 2)
@@ -433,6 +453,9 @@ class OnlineEstimator:
         self._u_prev: np.ndarray | None = None
         self._since_update = 0
         self._offset = np.zeros(self.actuation.shape[1])
+        self._dt = float(dt)
+        self._cf_model = np.array([params.cf1, params.cf2], dtype=float)  # what the model has (friction_rate)
+        self._last_update_intervals = 0
         self.updates: list[tuple[int, np.ndarray]] = []  # (intervals seen, theta) at each model update
 
     def reset(self) -> None:
@@ -465,15 +488,23 @@ class OnlineEstimator:
         idf, o = self.identifier, self.options
         if idf is None or idf.intervals < o.min_intervals or self._since_update < o.update_every:
             return None
+        if o.freeze_after > 0 and idf.intervals * self._dt > o.freeze_after:
+            return None
         self._since_update = 0
         theta = idf.theta()
         if idf.bias_joint is not None:
             self._offset = self.actuation[idf.bias_joint] * idf.bias(theta)
         p = idf.params(theta)
+        if p is not None and o.friction and o.friction_rate > 0:
+            step = o.friction_rate * (idf.intervals - self._last_update_intervals) * self._dt
+            target = np.array([p.cf1, p.cf2])
+            self._cf_model = self._cf_model + np.clip(target - self._cf_model, -step, step)
+            p = replace(p, cf1=float(self._cf_model[0]), cf2=float(self._cf_model[1]))
+        self._last_update_intervals = idf.intervals
         if p is not None:
             self.updates.append((idf.intervals, theta))
             if self.filter is not None:
                 self.filter.params = p
-                # the filter trusts the model as much as the identification does
-                self.filter.model_rel_std = min(idf.relative_std(theta), o.prior_rel_std)
+                if o.identify_base:  # the filter trusts the model as much as the identification does
+                    self.filter.model_rel_std = min(idf.relative_std(theta), o.prior_rel_std)
         return p
