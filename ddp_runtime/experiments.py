@@ -441,9 +441,11 @@ def build_controller(config: SwingupConfig, generated_dir=None) -> Controller:
     params = config.controller_params
     if config.is_arm:
         name = arm_model_name(config.model, params, config.friction_step)
-        if config.estimation is not None and config.estimation.identify and config.estimation.friction:
-            # friction identification: the friction model from the start, with the controller's law
-            params = replace(params, kf=config.estimation.friction_slope)
+        est = config.estimation
+        if est is not None and est.identify and (est.friction or est.rotor):
+            # friction (or rotor) identification: the friction model from the start, with the controller's law
+            if est.friction:
+                params = replace(params, kf=est.friction_slope)
             name = friction_model_name(name, config.friction_step)
     else:
         name = config.model

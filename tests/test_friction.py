@@ -367,3 +367,28 @@ def test_identify_base_false_holds_the_base_parameters_and_learns_friction():
         est.applied(tau[s])
         est.params_update()
     assert est.updates and est.filter.model_rel_std == est.options.prior_rel_std
+
+
+def test_rotor_identification_recovers_the_reflected_inertia():
+    """rotor = true: on noise-free data of a plant with a geared rotor (Ir 1e-3 kg m^2, gr 6:
+    gr^2 Ir = 0.036 kg m^2 on the elbow, which no base parameters represent, its M12 share being
+    -gr Ir) and friction, the estimate with the base parameters held recovers Ir to 1 % and cf to
+    1e-3 N m; the controller then plans with a friction model (the rotor terms are only there)."""
+    from ddp_runtime.experiments import build_controller, make_config
+    truth = replace(NOMINAL, cf1=0.05, cf2=0.08, Ir=1e-3, gr=6.0)
+    dt = 0.005
+    X, tau = _excited_run(truth, dt, 6.0, seed=4)
+    est = ParameterEstimator(replace(NOMINAL, gr=6.0), dt, EstimationOptions(
+        prior_rel_std=1e3, damping_prior_std=1e3, qd_std=0.0, torque_std=1e-3, window=1, friction=True,
+        friction_slope=100.0, friction_prior_std=10.0, rotor=True, identify_base=False))
+    for s in range(len(tau)):
+        est.add(X[s], tau[s], X[s + 1])
+    assert est.names[-3:] == FRICTION_NAMES + ("Ir",)
+    th = est.theta()
+    assert abs(th[-1] - 1e-3) < 1e-5 and np.abs(th[7:9] - [0.05, 0.08]).max() < 1e-3, th[7:]
+    assert est.params().Ir == pytest.approx(th[-1])
+    ctrl = build_controller(make_config("acrobot", "boxqp", duration=0.05, friction_step="implicit",
+                                        estimation=EstimationOptions(rotor=True)))
+    assert ctrl.model.name == "acrobot_friction_implicit" and ctrl.estimator.identifier.names[-1] == "Ir"
+    with pytest.raises(ValueError, match="rotor_prior_std"):
+        EstimationOptions(rotor_prior_std=0.0)

@@ -146,6 +146,10 @@ class EstimationOptions:
     friction_prior_std [N m] > 0: prior std of cf1, cf2 about their nominal values;
     identification_slope [s/rad] >= 0: the slope of the friction columns (the law the identification
         assumes the plant has, e.g. the benchmark's 100); 0: friction_slope, the model's;
+    rotor: also identify the rotor inertia Ir [kg m^2] (the gear ratio gr is the controller's), whose
+        reflected inertia gr^2 Ir + Ir, -gr Ir, gr^2 Ir the base parameters cannot represent (the
+        controller then plans with a friction model, which has the rotor terms); rotor_prior_std
+        [kg m^2] > 0: its prior std about the controller's Ir;
     identify_base: false holds the base parameters a1..a5, b1, b2 at their nominal values (prior std
         BASE_FROZEN_REL_STD relative, i.e. only friction / bias are identified: the controller was
         given its rigid-body parameters), and the filter keeps its own trust in the model
@@ -176,6 +180,8 @@ class EstimationOptions:
     friction_slope: float = 10.0
     friction_prior_std: float = 0.1
     identification_slope: float = 0.0
+    rotor: bool = False
+    rotor_prior_std: float = 1e-3
     identify_base: bool = True
     friction_rate: float = 0.0
     freeze_after: float = 0.0
@@ -196,7 +202,7 @@ class EstimationOptions:
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                     raise ValueError(f"estimation {f.name} must be a finite number >= 0, got {v!r}")
         for name in ("accel_std", "prior_rel_std", "damping_prior_std", "friction_slope", "friction_prior_std",
-                     "bias_prior_std"):
+                     "bias_prior_std", "rotor_prior_std"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"estimation {name} must be > 0, got {getattr(self, name)!r}")
         if self.qd_std == 0 and self.torque_std == 0:
@@ -216,7 +222,15 @@ BASE_FROZEN_REL_STD = 1e-8
 #: names of the optional features after the base parameters: Coulomb friction (N m) and the
 #: torque bias on the actuated joint (N m)
 FRICTION_NAMES = ("cf1", "cf2")
+ROTOR_NAME = "Ir"
 BIAS_NAME = "bias"
+
+
+def rotor_column(qdd: np.ndarray, gr: float) -> np.ndarray:
+    """(2, 1) column of the rotor inertia Ir in Y theta = tau: its reflected inertia
+    [[gr^2 + 1, -gr], [-gr, gr^2]] times the joint accelerations qdd (2,)."""
+    w1, w2 = (float(v) for v in qdd)
+    return np.array([[(gr ** 2 + 1) * w1 - gr * w2], [-gr * w1 + gr ** 2 * w2]])
 
 
 def friction_columns(qd: np.ndarray, slope: float) -> np.ndarray:
@@ -256,7 +270,7 @@ class ParameterEstimator:
         self.dt = float(dt)
         self.options = options
         self.bias_joint = bias_joint if options.bias else None
-        names = BASE_NAMES + (FRICTION_NAMES if options.friction else ())
+        names = BASE_NAMES + (FRICTION_NAMES if options.friction else ()) + ((ROTOR_NAME,) if options.rotor else ())
         self.names = names + ((BIAS_NAME,) if self.bias_joint is not None else ())
         theta0 = [base_parameters(prior)]
         if options.identify_base:
@@ -266,6 +280,9 @@ class ParameterEstimator:
         if options.friction:
             theta0.append([prior.cf1, prior.cf2])
             std.append([options.friction_prior_std] * 2)
+        if options.rotor:
+            theta0.append([prior.Ir])
+            std.append([options.rotor_prior_std])
         if self.bias_joint is not None:
             theta0.append([0.0])
             std.append([options.bias_prior_std])
@@ -288,6 +305,8 @@ class ParameterEstimator:
         if self.options.friction:
             o = self.options
             cols.append(friction_columns(0.5 * (x0[2:] + x1[2:]), o.identification_slope or o.friction_slope))
+        if self.options.rotor:
+            cols.append(rotor_column((x1[2:] - x0[2:]) / self.dt, self.prior.gr))
         if self.bias_joint is not None:
             cols.append(bias_column(self.bias_joint))
         return np.hstack(cols) if len(cols) > 1 else Y
@@ -354,6 +373,8 @@ class ParameterEstimator:
         if self.options.friction:
             p = replace(p, cf1=max(float(theta[N_BASE]), 0.0), cf2=max(float(theta[N_BASE + 1]), 0.0),
                         kf=self.options.friction_slope)
+        if self.options.rotor:
+            p = replace(p, Ir=max(float(theta[self.names.index(ROTOR_NAME)]), 0.0))
         return p
 
 
