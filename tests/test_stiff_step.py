@@ -158,3 +158,24 @@ def test_friction_step_picks_the_model_and_bad_values_are_refused():
     assert build_controller(cfg).model.name == "pendubot_friction_implicit"
     with pytest.raises(ConfigError, match="unknown friction step 'semi'; choose from explicit, implicit"):
         make_config("pendubot", "boxqp", friction_step="semi")
+
+
+def test_benchmark_friction_config_identifies_friction_and_rotor_in_the_first_second():
+    """examples/friction_benchmark.toml (docs/friction.md): the benchmark's robot with its friction
+    in the plant, the controller given the rigid-body parameters: it plans with the implicit model
+    by iLQR, and after 1 s of a noise-free swing-up the model's cf1, cf2 and Ir are within 15 % of
+    the plant's (0.16, 0.12 N m, 6.3e-5 kg m^2; measured: within 6 %)."""
+    from pathlib import Path
+    from ddp_runtime.experiments import build_controller, load_config, make_config, run_swingup
+    cfg = load_config(Path(__file__).resolve().parent.parent / "examples" / "friction_benchmark.toml")
+    c = make_config("acrobot", "boxqp", cfg, robot_file="realaigym_c1_rigid", plant_robot_file="realaigym_c1",
+                    control_dt=0.002, duration=1.0)
+    assert not c.second_order and c.friction_step is FrictionStep.IMPLICIT
+    ctrl = build_controller(c)
+    assert ctrl.model.name == "acrobot_friction_implicit" and ctrl.problem.params.kf == 20.0
+    assert ctrl.estimator.identifier.names[-3:] == ("cf1", "cf2", "Ir")
+    res = run_swingup(c)
+    cf1, cf2, Ir = res.run.plans["plan_params"][-1][[11, 12, 13]]
+    truth = c.plant_params
+    for got, want in ((cf1, truth.cf1), (cf2, truth.cf2), (Ir, truth.Ir)):
+        assert abs(got - want) <= 0.15 * want, (cf1, cf2, Ir)
