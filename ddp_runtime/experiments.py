@@ -591,6 +591,7 @@ def summarize(config: SwingupConfig, run: ClosedLoopRun, model: Model) -> dict:
         "second_order": config.second_order, "backend": config.backend.value,
         "control_dt": config.period, "replan_every": config.replan_every,
         "plan_interpolation": config.plan_interpolation, "replans": len(replans),
+        "friction_step": config.friction_step.value,
         "policy_us": {k: (None if v is None else v * 1e3) for k, v in percentiles_ms(policy_times).items()},
     })
     if run.plans is not None and len(run.plans.get("replan_steps", ())) and config.control_ratio > 1:

@@ -246,7 +246,8 @@ def _config_dict(config) -> dict:
             "steps": config.steps, "first_iterations": config.first_iterations,
             "step_iterations": config.step_iterations, "second_order": config.second_order,
             "terminal_slide": config.terminal_slide, "substeps": config.substeps,
-            "controller_model": config.integrator.value, "plant": config.plant_kind.value}
+            "controller_model": config.integrator.value, "plant": config.plant_kind.value,
+            "friction_step": config.friction_step.value}
 
 
 def deterministic_view(report: dict) -> dict:

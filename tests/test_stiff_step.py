@@ -164,7 +164,7 @@ def test_benchmark_friction_config_identifies_friction_and_rotor_in_the_first_se
     """examples/friction_benchmark.toml (docs/friction.md): the benchmark's robot with its friction
     in the plant, the controller given the rigid-body parameters: it plans with the implicit model
     by iLQR, and after 1 s of a noise-free swing-up the model's cf1, cf2 and Ir are within 15 % of
-    the plant's (0.16, 0.12 N m, 6.3e-5 kg m^2; measured: within 6 %)."""
+    the plant's (0.16, 0.12 N m, 6.3e-5 kg m^2; measured: within 3 %)."""
     from pathlib import Path
     from ddp_runtime.experiments import build_controller, load_config, make_config, run_swingup
     cfg = load_config(Path(__file__).resolve().parent.parent / "examples" / "friction_benchmark.toml")
