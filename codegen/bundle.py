@@ -81,6 +81,8 @@ def build_functions(spec: ModelSpec, integrator: Integrator, horizons: tuple[int
     def F(xx, uu):
         return discrete_step(f, xx, uu, p, dt, integrator, spec.substeps)
 
+    per = spec.periodic_states  # None for the quadratic cost (the expressions of before)
+
     dt = ca.SX.sym("dt")
     x_ref = ca.SX.sym("x_ref", NX)
     P = ca.SX.sym("P", NX, NX)
@@ -94,7 +96,7 @@ def build_functions(spec: ModelSpec, integrator: Integrator, horizons: tuple[int
 
     def knot_exprs(u_applied, ctrl):
         xn = F(x, u_applied)
-        l = stage_cost(x, ctrl, x_ref, P, R)
+        l = stage_cost(x, ctrl, x_ref, P, R, per)
         out = [xn, ca.jacobian(xn, x), ca.jacobian(xn, ctrl), l, ca.gradient(l, x), ca.gradient(l, ctrl)]
         l_xx, _ = ca.hessian(l, x)
         l_uu, _ = ca.hessian(l, ctrl)
@@ -124,7 +126,7 @@ def build_functions(spec: ModelSpec, integrator: Integrator, horizons: tuple[int
                           ["x", "v", "p", "dt", "x_ref", "P", "R", "u_min", "u_max"], knot_out_names)
     knot_hess_sq = ca.Function("knot_hess_sq", [x, v, p, dt, lam, u_min, u_max], hess_exprs(xn_sq, v),
                                ["x", "v", "p", "dt", "lam", "u_min", "u_max"], hess_out_names)
-    lf = terminal_cost(x, x_ref, P_N)
+    lf = terminal_cost(x, x_ref, P_N, per)
     lf_xx, lf_x = ca.hessian(lf, x)
     terminal = ca.Function("terminal", [x, x_ref, P_N], [lf, _dense(lf_x), _dense(lf_xx)],
                            ["x", "x_ref", "P_N"], ["l_f", "l_f_x", "l_f_xx"])
@@ -147,11 +149,11 @@ def build_functions(spec: ModelSpec, integrator: Integrator, horizons: tuple[int
     fwd_names = ["x", "xbar", "ubar", "k", "K", "alpha", "p", "dt", "x_ref", "P", "R", "u_min", "u_max"]
     fwd_clamp = ca.Function("fwd_step", fwd_in,
                             [F(x, clamped), clamped,
-                             stage_cost(x, clamped, x_ref, P, R)], fwd_names, ["x_next", "u", "l"])
+                             stage_cost(x, clamped, x_ref, P, R, per)], fwd_names, ["x_next", "u", "l"])
     applied = squash(ctrl, u_min, u_max)
     fwd_sq = ca.Function("fwd_step_sq", fwd_in,
                          [F(x, applied), ctrl, applied,
-                          stage_cost(x, ctrl, x_ref, P, R)], fwd_names, ["x_next", "v", "u", "l"])
+                          stage_cost(x, ctrl, x_ref, P, R, per)], fwd_names, ["x_next", "v", "u", "l"])
     fns += [fwd_clamp, fwd_sq]
 
     for N in horizons:

@@ -1,7 +1,18 @@
-"""Quadratic stage and terminal costs of section 4.3.2, weights and target as runtime inputs.
+"""Stage and terminal costs of section 4.3.2, weights and target as runtime inputs.
 
-    l(x, u)  = (x - x*)' P (x - x*) + u' R u
-    l_f(x)   = (x - x*)' P_N (x - x*)
+    l(x, u)  = e' P e + u' R u
+    l_f(x)   = e' P_N e
+
+with the error e = x - x* (the paper's quadratic form, ``CostForm.QUADRATIC``), or, for a model of
+``CostForm.PERIODIC``, the error of every angle state i replaced by its chord on the unit circle,
+
+    e_i = 2 sin((x_i - x*_i) / 2),   so that   P_ii e_i^2 = 2 P_ii (1 - cos(x_i - x*_i)),
+
+which agrees with the quadratic form to second order at the target (same gradient 0 and Hessian
+2 P_ii there) and is 2 pi periodic in each angle for a diagonal P: a whole turn costs nothing, so
+a plan heads for the nearest upright instead of unwinding turns. Far from the target its Hessian
+2 P_ii cos(x_i - x*_i) is indefinite (|x_i - x*_i| > pi / 2): the solver's regularization (2.19)
+handles it as it handles the dynamics' second-order terms.
 
 P, R, P_N enter as dense matrices (column-major), so a time-varying P^i (remark under 4.3.2) is a
 per-knot input of the horizon-wide functions.
@@ -11,11 +22,20 @@ from __future__ import annotations
 import casadi as ca
 
 
-def stage_cost(x, u, x_ref, P, R):
+def state_error(x, x_ref, periodic: tuple | None = None):
+    """e (nx,): x - x_ref; with ``periodic`` (nx booleans: the angle states of a PERIODIC model),
+    those entries are the chords 2 sin((x_i - x_ref_i) / 2)."""
     dx = x - x_ref
+    if periodic is None or not any(periodic):
+        return dx
+    return ca.vertcat(*[2 * ca.sin(dx[i] / 2) if a else dx[i] for i, a in enumerate(periodic)])
+
+
+def stage_cost(x, u, x_ref, P, R, periodic: tuple | None = None):
+    dx = state_error(x, x_ref, periodic)
     return ca.dot(dx, P @ dx) + ca.dot(u, R @ u)
 
 
-def terminal_cost(x, x_ref, P_N):
-    dx = x - x_ref
+def terminal_cost(x, x_ref, P_N, periodic: tuple | None = None):
+    dx = state_error(x, x_ref, periodic)
     return ca.dot(dx, P_N @ dx)

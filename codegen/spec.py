@@ -23,6 +23,7 @@ import math
 import re
 import sys
 from dataclasses import dataclass, field
+from enum import Enum
 from pathlib import Path
 from typing import Callable
 
@@ -92,6 +93,14 @@ class Task:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
 
 
+class CostForm(str, Enum):
+    """How the state error enters the cost (codegen.cost): QUADRATIC e = x - x* (the paper's 4.3.2);
+    PERIODIC: the angle states' errors as chords 2 sin((x_i - x*_i) / 2) (2 pi periodic)."""
+
+    QUADRATIC = "quadratic"
+    PERIODIC = "periodic"
+
+
 @dataclass(frozen=True)
 class ModelSpec:
     """A system for the toolchain. ``dynamics(x, u, p)`` returns xdot as CasADi SX; optional
@@ -111,6 +120,7 @@ class ModelSpec:
     description: str = ""
     integrators: tuple = ("euler", "rk4")  # discretizations generated (codegen.bundle.Integrator values)
     substeps: int = 1  # integrator steps of dt / substeps per model step (for stiff dynamics)
+    cost_form: CostForm = CostForm.QUADRATIC  # PERIODIC: angle errors as chords (codegen.cost)
     source: str | None = None  # file that defines the spec (hashed into the library)
     extra_sources: tuple = field(default=())  # further files the spec's expressions come from
 
@@ -130,6 +140,14 @@ class ModelSpec:
     def param_names(self) -> tuple:
         return tuple(p.name for p in self.params)
 
+    @property
+    def periodic_states(self) -> tuple | None:
+        """(nx,) booleans: the states whose cost error is a chord (PERIODIC: the angle states); None
+        for the quadratic cost."""
+        if self.cost_form is not CostForm.PERIODIC:
+            return None
+        return tuple(s.angle for s in self.states)
+
     def defaults(self) -> ca.DM:
         return ca.DM([p.default for p in self.params])
 
@@ -147,6 +165,7 @@ class ModelSpec:
             "has_energy": self.energy is not None,
             "has_kinematics": self.kinematics is not None,
             "substeps": self.substeps,
+            "cost_form": self.cost_form.value,
         }
 
 
@@ -226,6 +245,10 @@ def validate(spec: ModelSpec) -> ModelSpec:
         _fail(name, f"integrators must be a non-empty subset of ('euler', 'rk4'), got {spec.integrators!r}")
     if isinstance(spec.substeps, bool) or not isinstance(spec.substeps, int) or not 1 <= spec.substeps <= MAX_SUBSTEPS:
         _fail(name, f"substeps must be an integer in [1, {MAX_SUBSTEPS}], got {spec.substeps!r}")
+    if not isinstance(spec.cost_form, CostForm):
+        _fail(name, f"cost_form must be a codegen.spec.CostForm, got {spec.cost_form!r}")
+    if spec.cost_form is CostForm.PERIODIC and not any(s.angle for s in spec.states):
+        _fail(name, "cost_form PERIODIC needs at least one angle state (State(..., angle=True))")
     if spec.actuation is not None:
         rows = [list(r) for r in spec.actuation]
         if not rows or any(len(r) != nu for r in rows):

@@ -133,6 +133,9 @@ class Model:
         self.param_names = tuple(p["name"] for p in self.info["params"])
         self.state_names = tuple(s["name"] for s in self.info["states"])
         self.angles = np.array([bool(s["angle"]) for s in self.info["states"]])
+        #: the states whose cost error is 2 pi periodic (the angles of a cost_form "periodic" model;
+        #: libraries built before the field existed are quadratic): (nx,) booleans
+        self.periodic = self.angles & (self.info.get("cost_form", "quadratic") == "periodic")
         self.task = Task.from_manifest(self.info["task"])
         self.params = self.default_params() if params is None else self.check_params(params)
         self.dt = check_dt(dt)

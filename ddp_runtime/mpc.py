@@ -220,12 +220,16 @@ class RecedingHorizonController:
         self.problem = self.solver.problem
 
     def _update_hold(self, x: np.ndarray) -> None:
-        """Enter or leave hold mode from the state x the plan starts from (errors unwrapped, as the
-        cost sees them)."""
+        """Enter or leave hold mode from the state x the plan starts from (errors as the cost sees
+        them: unwrapped, except the angles of a model whose cost is periodic, wrapped into [-pi, pi))."""
         o = self.options
         if o.hold_P is None:
             return
-        e = np.abs(x - self.problem.weights.x_ref)
+        e = x - self.problem.weights.x_ref
+        per = self.problem.model.periodic
+        if per.any():
+            e = np.where(per, (e + np.pi) % (2.0 * np.pi) - np.pi, e)
+        e = np.abs(e)
         if not self.holding:
             change = bool((e < np.asarray(o.hold_enter)).all())
         else:

@@ -43,7 +43,11 @@ ACTUATION = {
     "acrobot": np.array([[0.0], [1.0]]),  # elbow only
     "full": np.eye(2),
     "arm_full": np.eye(2),
+    "pendubot_periodic": np.array([[1.0], [0.0]]),  # the rigid pendubot with the periodic cost
+    "acrobot_periodic": np.array([[0.0], [1.0]]),
 }
+#: models whose cost error of the angles (q1, q2) is the chord 2 sin(e / 2) (codegen CostForm.PERIODIC)
+PERIODIC = {"pendubot_periodic", "acrobot_periodic"}
 
 
 def nu_of(robot: str) -> int:
@@ -173,13 +177,21 @@ def quad(dx, W):
     return np.einsum("...i,...ij,...j->...", dx, W, dx)
 
 
-def stage_cost(x, u, x_ref, P, R):
-    """l(x, u) = (x - x*)'P(x - x*) + u'R u (section 4.3.2, no 1/2)."""
-    return quad(np.asarray(x) - x_ref, P) + quad(np.asarray(u), R)
+def state_error(x, x_ref, periodic: bool = False):
+    """x - x*; periodic: the angles' (q1, q2) errors as chords 2 sin((q - q*) / 2) of the unit circle."""
+    e = np.asarray(x, dtype=float) - x_ref
+    if periodic:
+        e = np.concatenate([2.0 * np.sin(e[..., :2] / 2.0), e[..., 2:]], axis=-1)
+    return e
 
 
-def terminal_cost(x, x_ref, P_N):
-    return quad(np.asarray(x) - x_ref, P_N)
+def stage_cost(x, u, x_ref, P, R, periodic: bool = False):
+    """l(x, u) = e'P e + u'R u (section 4.3.2, no 1/2), e = state_error(x, x*, periodic)."""
+    return quad(state_error(x, x_ref, periodic), P) + quad(np.asarray(u), R)
+
+
+def terminal_cost(x, x_ref, P_N, periodic: bool = False):
+    return quad(state_error(x, x_ref, periodic), P_N)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -1,6 +1,7 @@
 """CI reference check: the generated functions against the independent NumPy model of eq. 4.1.
 
-For every robot (pendubot, acrobot, full) and integrator (euler, rk4), at N_SAMPLES seeded
+For every robot (pendubot, acrobot, full) and integrator (euler, rk4), and the RK4 pendubot and
+acrobot with the cost periodic in the angles (pendubot_periodic, acrobot_periodic), at N_SAMPLES seeded
 random (state, input, parameter vector, dt) samples:
   * x_next (step, knot) against the reference step;
   * F_x, F_u against central differences of the reference step;
@@ -31,7 +32,8 @@ from ddp_runtime.arm.params import PhysicalParams
 
 ROBOTS = ("pendubot", "acrobot", "full")
 INTEGRATORS = ("euler", "rk4")
-COMBOS = [(r, i) for r in ROBOTS for i in INTEGRATORS]
+#: the rigid arms with the cost periodic in the angles (RK4 only): same dynamics, chord errors
+COMBOS = [(r, i) for r in ROBOTS for i in INTEGRATORS] + [("pendubot_periodic", "rk4"), ("acrobot_periodic", "rk4")]
 N_SAMPLES = 200  # per (robot, integrator): 1200 samples in all
 HORIZON = 300  # the compiled horizon (codegen.fingerprint.DEFAULT_HORIZONS)
 #: The generated derivatives' own round-off relative to their size (a few ulps, times SAFETY).
@@ -88,7 +90,11 @@ class Samples:
         return ref.step(z[..., :4], u, self.p, self.dt, self.robot, self.integrator)
 
     def cost(self, z):
-        return ref.stage_cost(z[..., :4], z[..., 4:], self.x_ref, self.P, self.R)
+        return ref.stage_cost(z[..., :4], z[..., 4:], self.x_ref, self.P, self.R, self.periodic)
+
+    @property
+    def periodic(self) -> bool:
+        return self.robot in ref.PERIODIC
 
 
 @functools.lru_cache(maxsize=None)
@@ -235,7 +241,7 @@ def test_terminal_cost(robot, integrator):
     s, m = samples(robot, integrator), _model(robot, integrator)
     out = [m.terminal(s.x[i], s.weights(i)) for i in range(N_SAMPLES)]
     lf, lf_x, lf_xx = (np.array(a) for a in zip(*out))
-    phi = lambda xx: ref.terminal_cost(xx, s.x_ref, s.P_N)  # noqa: E731
+    phi = lambda xx: ref.terminal_cost(xx, s.x_ref, s.P_N, s.periodic)  # noqa: E731
     g = ref.gradient_fd(phi, s.x)
     _check_values("terminal l_f", lf, phi(s.x), ref.value_tol(np.abs(phi(s.x))[..., None], g.value[..., None, :], s.x)[..., 0])
     _check("terminal l_f_x", lf_x, g)
@@ -274,7 +280,7 @@ def test_forward_steps(robot, integrator):
             np.abs(ubar) + np.abs(alpha[:, None] * kff) + np.einsum("sij,sj->si", np.abs(K), np.abs(s.x) + np.abs(xbar)))
         xn_tol = ref.value_tol(np.abs(xn), J, z) + np.einsum("sij,sj->si", np.abs(J[..., 4:]), u_tol)
         _check_values(f"{name} x_next", outs[0], xn, xn_tol)
-        l_ref = ref.stage_cost(s.x, u_cost, s.x_ref, s.P, s.R)
+        l_ref = ref.stage_cost(s.x, u_cost, s.x_ref, s.P, s.R, s.periodic)
         l_tol = 2 * ref.SAFETY * ref.EVAL_ULPS * ref.EPS * (
             ref.quad(np.abs(s.x - s.x_ref), np.abs(s.P)) + ref.quad(np.abs(u_cost), np.abs(s.R))
             + 2 * np.einsum("si,sij,sj->s", np.abs(u_cost), np.abs(s.R), u_tol))
@@ -368,9 +374,9 @@ def _reference_rollout(x0, Xbar, Ubar, kff, K, alpha, p, dt, x_ref, Ps, R, P_N, 
         ctrl = Ubar[i] + alpha * kff[i] + K[i] @ (X[i] - Xbar[i])
         u = ref.squash(ctrl, lo, hi) if squash else ref.clamp(ctrl, lo, hi)
         V[i], Uapp[i] = ctrl, u
-        J += ref.stage_cost(X[i], ctrl if squash else u, x_ref, Ps[i], R)
+        J += ref.stage_cost(X[i], ctrl if squash else u, x_ref, Ps[i], R, robot in ref.PERIODIC)
         X[i + 1] = ref.step(X[i], u, p, dt, robot, integrator)
-    J += ref.terminal_cost(X[N], x_ref, P_N)
+    J += ref.terminal_cost(X[N], x_ref, P_N, robot in ref.PERIODIC)
     return X, V, Uapp, J
 
 

@@ -1,8 +1,10 @@
 """The 2R planar arm in the vertical plane (paper eq. 4.1, Table 4.1) as model specifications:
 ``pendubot`` (torque on joint 1), ``acrobot`` (joint 2), ``arm_full`` (both joints; the plant of
 the realistic setting) and ``arm_linear`` (the pendubot linearised about upright: an LQ test),
-each rigid with viscous damping; and ``pendubot_friction``, ``acrobot_friction``,
-``arm_full_friction`` with Coulomb friction and rotor inertia as well.
+each rigid with viscous damping; ``pendubot_friction``, ``acrobot_friction``,
+``arm_full_friction`` with Coulomb friction and rotor inertia as well; and ``pendubot_periodic``,
+``acrobot_periodic``: the rigid pendubot and acrobot with the cost periodic in both angles
+(codegen.cost, CostForm.PERIODIC; RK4), for recoveries from any state (the RealAIGym v3 board).
 
     M(q) qdd + B qd + F_c(qd) + c(q, qd) + e(q) = S u
 
@@ -28,7 +30,7 @@ import math
 
 import casadi as ca
 
-from ..spec import Control, ModelSpec, Param, State, Task
+from ..spec import Control, CostForm, ModelSpec, Param, State, Task
 
 #: Order of the physical parameter vector p (SI units).
 PARAMS = (
@@ -44,6 +46,8 @@ RIGID_PARAMS = tuple(Param(p.name, p.default, p.unit, fixed=p.name in ("cf1", "c
 PARAM_NAMES = tuple(p.name for p in PARAMS)
 #: suffix of the models with Coulomb friction and rotor inertia
 FRICTION_SUFFIX = "_friction"
+#: suffix of the rigid models whose cost is periodic in the angles (codegen.cost, CostForm.PERIODIC)
+PERIODIC_SUFFIX = "_periodic"
 NP = len(PARAMS)
 NQ = 2
 #: default steepness kf of the smooth Coulomb law cf atan(kf qd) (s/rad), the benchmark's
@@ -143,17 +147,20 @@ def _task(u_max, R):
                 success_tol=_SUCCESS, **_HOLD)
 
 
-def _spec(name, S, task, description, dynamics=rigid_dynamics, friction=False):
+def _spec(name, S, task, description, dynamics=rigid_dynamics, friction=False, periodic=False):
     Sm = ca.DM(S)
     controls = tuple(Control(f"u{j + 1}" if len(S[0]) > 1 else "u", "N m") for j in range(len(S[0])))
     if friction:  # RK4 only: the paper setting's Euler model is the rigid arm's
         name, dynamics, description = name + FRICTION_SUFFIX, joint_dynamics, description + \
             ", with Coulomb friction cf atan(100 qd) and rotor inertia"
+    if periodic:  # RK4 only: the RealAIGym entry's models (global v3: recoveries from any state)
+        name, description = name + PERIODIC_SUFFIX, description + ", cost periodic in the angles"
     return ModelSpec(name=name, states=STATES, controls=controls, params=PARAMS if friction else RIGID_PARAMS,
                      dynamics=lambda x, u, p: dynamics(x, Sm @ u, p), task=task,
                      energy=lambda x, p: energy(x, p, friction), kinematics=kinematics,
                      actuation=tuple(tuple(r) for r in S), description=description, source=__file__,
-                     integrators=("rk4",) if friction else ("euler", "rk4"))
+                     integrators=("rk4",) if friction or periodic else ("euler", "rk4"),
+                     cost_form=CostForm.PERIODIC if periodic else CostForm.QUADRATIC)
 
 
 _ARMS = (
@@ -165,4 +172,5 @@ _ARMS = (
 SPECS = (*(_spec(*a) for a in _ARMS),
          _spec("arm_linear", [[1.0], [0.0]], _task((5.0,), (3e-2,)),
                "the pendubot linearised about upright (an LQ test problem)", dynamics=_linearised),
-         *(_spec(*a, friction=True) for a in _ARMS))
+         *(_spec(*a, friction=True) for a in _ARMS),
+         *(_spec(*a, periodic=True) for a in _ARMS[:2]))

@@ -87,6 +87,7 @@ class DDPFactory:
     hold_exit: tuple | None = None
     rewrap: float | None = None  # h > 0 [rad]: re-choose the whole-turn offset when the arm is more than pi + h from its target (None: only at a start)
     cold_multistart: bool = False  # a cold start also tries iLQR (+ DDP polish) and keeps the cheaper finite plan
+    periodic_cost: bool = False  # plan with the cost periodic in the angles (models *_periodic, codegen/cost.py)
 
     def __post_init__(self):
         if not isinstance(self.between, Between):
@@ -146,7 +147,7 @@ def validate_factory(f: DDPFactory) -> None:
             _vec(name, getattr(f, name), 4, positive=True)
     if f.rewrap is not None:
         num("rewrap", 0.0, True)
-    for name in ("filter_plan", "hold_mode", "wrap_on_start", "ff_interp", "cold_multistart"):
+    for name in ("filter_plan", "hold_mode", "wrap_on_start", "ff_interp", "cold_multistart", "periodic_cost"):
         if not isinstance(getattr(f, name), bool):
             raise ValueError(f"{name} must be true or false, got {getattr(f, name)!r}")
 
@@ -161,13 +162,20 @@ class DDPController:
         from ddp_runtime.types import Backend, Bounds, CostWeights, InputMode, SolverOptions
         self.f = f
         run = _defaults()["run"]
-        key = (f.robot, f.knot_dt)
-        if key not in _CACHE:  # one loaded model per process, robot and knot spacing
-            _CACHE[key] = load_model(f.robot, "rk4", project_params(leaderboard_params(f.robot)), f.knot_dt)
-        model = _CACHE[key]
+        def model_of(name):
+            key = (name, f.knot_dt)
+            if key not in _CACHE:  # one loaded model per process, model and knot spacing
+                _CACHE[key] = load_model(name, "rk4", project_params(leaderboard_params(f.robot)), f.knot_dt)
+            return _CACHE[key]
+
+        model = model_of(f.robot + ("_periodic" if f.periodic_cost else ""))
         t = model.task  # the paper's weights and hold mode (codegen/models/arm2r.py)
         w = CostWeights.diagonal(f.P or t.P, f.R or t.R, f.P_N or t.P_N)
-        self.problem = Problem(model, X_HANGING, f.horizon, w, Bounds.symmetric(f.u_max, 1))
+        bounds = Bounds.symmetric(f.u_max, 1)
+        self.problem = Problem(model, X_HANGING, f.horizon, w, bounds)
+        # the periodic cost is stationary at rest hanging (its angle gradients 2 P sin(e) vanish at
+        # e = pi): a cold start also tries the quadratic cost's plan as the periodic solve's start
+        self.seed_problem = Problem(model_of(f.robot), X_HANGING, f.horizon, w, bounds) if f.periodic_cost else None
         self.sopt = SolverOptions(input_mode=InputMode.BOXQP, backend=Backend.COMPILED)
         hold_P = tuple(f.hold_P or t.hold_P) if (f.hold_mode and (f.hold_P or t.hold_P) is not None) else None
         self.mopt = MPCOptions(first_iterations=f.first_iterations or run["first_iterations"],
@@ -179,8 +187,9 @@ class DDPController:
 
     def reset(self) -> None:
         from ddp_runtime.mpc import RecedingHorizonController
-        if self.f.cold_multistart:
-            self.rhc = _MultiStartRHC(self.problem, self.sopt, self.mopt)
+        if self.f.cold_multistart or self.seed_problem is not None:
+            self.rhc = _MultiStartRHC(self.problem, self.sopt, self.mopt, seed_problem=self.seed_problem,
+                                      multistart=self.f.cold_multistart)
         else:
             self.rhc = RecedingHorizonController(self.problem, self.sopt, self.mopt)
         self.plan = None
@@ -301,7 +310,15 @@ def _multistart_class():
         discards the plan and applies 0, solving cold again at the next call. Here the first solve
         runs (a) DDP from zeros, (b) iLQR (Gauss-Newton, always convex) from zeros followed by DDP
         from its result; the cheapest finite plan is kept even when its solve stopped at mu_max
-        (its regularization is then reset for the warm-started solves)."""
+        (its regularization is then reset for the warm-started solves). With a ``seed_problem`` (the
+        same model with another cost, e.g. the quadratic one for a periodic cost) its DDP plan from
+        zeros is also tried as the start of a DDP solve; without ``multistart`` only DDP from zeros
+        and that seeded solve run."""
+
+        def __init__(self, *args, seed_problem=None, multistart=True, **kw):
+            super().__init__(*args, **kw)
+            self.seed_solver = DDPSolver(seed_problem, self.solver_options) if seed_problem is not None else None
+            self.runs = (("ddp", "ilqr") if multistart else ("ddp",)) + (("seeded",) if seed_problem is not None else ())
 
         def _solve(self, x):
             if self.plan is not None:
@@ -309,13 +326,16 @@ def _multistart_class():
             o = self.options
             gn = DDPSolver(self.solver.problem, replace(self.solver_options, second_order=False))
             cands = []
-            for run in ("ddp", "ilqr"):
+            for run in self.runs:
                 try:
                     if run == "ddp":
                         plan = self.solver.solve(None, x0=x, max_iterations=o.first_iterations, budget=False)
-                    else:
+                    elif run == "ilqr":
                         pre = gn.solve(None, x0=x, max_iterations=o.first_iterations, budget=False)
                         cands.append(pre)
+                        plan = self.solver.solve(pre.controls, x0=x, max_iterations=o.first_iterations, budget=False)
+                    else:
+                        pre = self.seed_solver.solve(None, x0=x, max_iterations=o.first_iterations, budget=False)
                         plan = self.solver.solve(pre.controls, x0=x, max_iterations=o.first_iterations, budget=False)
                 except SOLVE_FAILURES:
                     continue
