@@ -17,12 +17,15 @@ ROBOTS = ("pendubot", "acrobot")
 
 @pytest.mark.parametrize("robot", ROBOTS)
 def test_shipped_presets_load_and_validate(robot):
-    assert {"baseline", "tuned"} <= set(preset_names())
+    assert {"baseline", "tuned", "tuned_10ms"} <= set(preset_names())
     assert load_preset("baseline", robot) == DDPFactory(robot=robot)  # the entry as first measured
     t = load_preset("tuned", robot)
     validate_factory(t)
     assert t.robot == robot and t.ff_interp and t != DDPFactory(robot=robot)
     assert len(t.P) == 4 and len(t.R) == 1
+    assert t.periodic_cost and t.knot_dt == 0.004 and t.replan_knots == 2 and t.delay_max_steps == 25
+    old = load_preset("tuned_10ms", robot)  # the same weights with 10 ms knots, no periodic cost, no delay estimate
+    assert (old.P, old.R, old.observer_gain) == (t.P, t.R, t.observer_gain) and old.knot_dt == 0.01
 
 
 def _write(tmp_path, text):
@@ -43,6 +46,9 @@ def _write(tmp_path, text):
     ("[x.pendubot]\nff_interp = 1\n", "ff_interp must be true or false"),
     ("[x.pendubot]\nrewrap = -1.0\n", "rewrap must be a finite number > 0"),
     ("[x.pendubot]\ndelay = 0.01\n", "unknown key 'delay'"),
+    ("[x.pendubot]\ndelay_max_steps = -2\n", "delay_max_steps must be an integer >= 0"),
+    ("[x.pendubot]\nreplan_knots = 0\n", "replan_knots must be an integer >= 1"),
+    ("[x.pendubot]\nperiodic_cost = \"yes\"\n", "periodic_cost must be true or false"),
     ("[x.robot3]\n", "unknown robot table"),
     ("[x.acrobot]\n", "no table for robot 'pendubot'"),
     ("[x.pendubot\n", "not valid TOML"),
@@ -76,12 +82,12 @@ def test_cli_bad_preset_is_one_line_and_writes_nothing(tmp_path):
 
 # Recorded with `python -m ddp_runtime realaigym performance --robot R --out D` (preset tuned) on
 # this machine (docs/realaigym.md). The episode is deterministic: same inputs, same operations.
-RECORDED = {"pendubot": 0.6972692140092328, "acrobot": 0.6583095439062682}
+RECORDED = {"pendubot": 0.6901692042267638, "acrobot": 0.6953712615640932}
 # Tolerance: perturbing one component of the start state by +-1e-9 (far above the ~1e-16 relative
 # round-off another BLAS / compiler could introduce per operation) moved the score by at most
-# 3.9e-10 (pendubot) and 6.6e-10 (acrobot) (measured, docs/realaigym.md); the test allows 10 times
-# the larger.
-SENSITIVITY = 6.6e-10
+# 7.7e-11 (pendubot) and 1.9e-11 (acrobot) (measured for this preset, docs/realaigym.md; the
+# 10 ms-knot preset before it: 3.9e-10 and 6.6e-10); the test allows 10 times the larger.
+SENSITIVITY = 7.7e-11
 
 
 @pytest.mark.slow

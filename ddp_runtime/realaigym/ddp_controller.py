@@ -7,13 +7,20 @@ d = r: I_com = I_joint - m r^2; no damping, as the leaderboard's rigid plant), P
 COMPILED), MPCOptions (iteration caps and hold mode of defaults.toml) and
 RecedingHorizonController. No online estimation (the benchmark's nominal model is exact).
 
-Knots stay 10 ms apart. The benchmark calls every 2 ms: the controller replans on the call at
-which 10 ms have passed since the last plan, and in between applies the current knot's policy
+Knots are ``knot_dt`` apart (10 ms by default, a multiple of 2 ms). The benchmark calls every 2 ms:
+the controller replans on the call at which ``replan_knots`` knots have passed since the last plan
+(the MPC's warm start shifted by as many knots), and in between applies the current knot's policy
 u = clip(u_ff + K (x - x_plan(t))) with x_plan(t) linear between the plan's knots
 (``between="policy"``), or holds the last plan's first control (``between="hold"``, the 100 Hz
 controller). Optionally the measured velocities are low-pass filtered (first order, time constant
 ``vel_filter_tau`` s) before the 2 ms feedback; with ``filter_plan`` the plans start from the
 filtered state too (else from the raw measurement).
+With ``periodic_cost`` the plans use the models ``*_periodic`` (codegen/cost.py: the angle errors
+as chords, a whole turn costs nothing; the hold mode wraps the angles); their cost is stationary at
+rest hanging, so a cold start also solves the quadratic cost's problem and starts a periodic solve
+from its plan. With ``delay_max_steps`` d_max > 0 the measurement's delay (0..d_max calls, not
+known) is estimated online from one-step residuals of the model under the torques sent, and the
+state is predicted forward by it (delay.py) before anything else sees the measurement.
 With ``observer_gain`` g > 0 the velocities are estimated instead: predict the state over 2 ms
 with the controller's model (the project's generated RK4 at dt 0.002) under the torque it sent,
 then v = v_pred + g (v_meas - v_pred) + h (q_meas - q_pred) / 2 ms (h = ``observer_q_gain``);
@@ -38,6 +45,7 @@ import numpy as np
 from .params import PendulumParams, leaderboard_params
 
 KNOT_DT = 0.01
+CALL_DT = 0.002  # s: the benchmark asks for a control every 2 ms
 _CACHE: dict = {}
 
 
@@ -81,6 +89,7 @@ class DDPFactory:
     cold_gap: float = 0.05
     wrap_on_start: bool = True  # at a (cold) start, shift the angles by multiples of 2 pi (see below)
     knot_dt: float = KNOT_DT  # s between the plan's knots (a multiple of the benchmark's 2 ms)
+    replan_knots: int = 1  # replan every this many knots (the policy of the plan in between)
     ff_interp: bool = False  # "policy": interpolate the feedforward linearly between knots (else held)
     hold_P: tuple | None = None  # hold-mode stage weight (None: the model task's)
     hold_enter: tuple | None = None
@@ -88,6 +97,7 @@ class DDPFactory:
     rewrap: float | None = None  # h > 0 [rad]: re-choose the whole-turn offset when the arm is more than pi + h from its target (None: only at a start)
     cold_multistart: bool = False  # a cold start also tries iLQR (+ DDP polish) and keeps the cheaper finite plan
     periodic_cost: bool = False  # plan with the cost periodic in the angles (models *_periodic, codegen/cost.py)
+    delay_max_steps: int = 0  # > 0: estimate a measurement delay of up to this many 2 ms calls and predict it away (delay.py)
 
     def __post_init__(self):
         if not isinstance(self.between, Between):
@@ -131,12 +141,16 @@ def validate_factory(f: DDPFactory) -> None:
     steps = f.knot_dt / 0.002
     if abs(steps - round(steps)) > 1e-9 * steps:
         raise ValueError(f"knot_dt must be a multiple of the benchmark's 2 ms, got {f.knot_dt!r}")
-    for name in ("horizon", "first_iterations", "step_iterations"):
+    if isinstance(f.delay_max_steps, bool) or not isinstance(f.delay_max_steps, int) or f.delay_max_steps < 0:
+        raise ValueError(f"delay_max_steps must be an integer >= 0, got {f.delay_max_steps!r}")
+    for name in ("horizon", "first_iterations", "step_iterations", "replan_knots"):
         v = getattr(f, name)
         if v is None and name != "horizon":
             continue
         if isinstance(v, bool) or not isinstance(v, int) or v < (2 if name == "horizon" else 1):
             raise ValueError(f"{name} must be an integer >= {2 if name == 'horizon' else 1}, got {v!r}")
+    if f.replan_knots >= f.horizon:
+        raise ValueError(f"replan_knots must be below the horizon ({f.horizon} knots), got {f.replan_knots!r}")
     for name in ("P", "P_N", "hold_P"):
         if getattr(f, name) is not None:
             _vec(name, getattr(f, name), 4)
@@ -181,8 +195,12 @@ class DDPController:
         self.mopt = MPCOptions(first_iterations=f.first_iterations or run["first_iterations"],
                                step_iterations=f.step_iterations or run["step_iterations"],
                                hold_P=hold_P, hold_enter=tuple(f.hold_enter or t.hold_enter),
-                               hold_exit=tuple(f.hold_exit or t.hold_exit))
+                               hold_exit=tuple(f.hold_exit or t.hold_exit), replan_every=f.replan_knots)
         self.j = 0 if f.robot == "pendubot" else 1
+        self.delay = None
+        if f.delay_max_steps > 0:
+            from .delay import DelayEstimator
+            self.delay = DelayEstimator(model, self.problem.params, CALL_DT, max_steps=f.delay_max_steps)
         self.reset()
 
     def reset(self) -> None:
@@ -202,6 +220,8 @@ class DDPController:
         self.offset = None
         self.replans = 0
         self.rewraps = 0
+        if self.delay is not None:
+            self.delay.reset()
 
     def _out(self, u: float) -> np.ndarray:
         out = np.zeros(2)
@@ -209,6 +229,12 @@ class DDPController:
         return out
 
     def control(self, t: float, x: np.ndarray) -> np.ndarray:
+        out = self._control(t, x)
+        if self.delay is not None:
+            self.delay.sent_torque(self.u_sent)
+        return out
+
+    def _control(self, t: float, x: np.ndarray) -> np.ndarray:
         f = self.f
         x = np.asarray(x, dtype=float)
         if self.t_last is not None and t - self.t_last > f.cold_gap:
@@ -222,6 +248,9 @@ class DDPController:
             x = x - self.offset
             if f.rewrap is not None:
                 x = self._rewrap(x)
+        if self.delay is not None:
+            self.delay.update(x)
+            x = self.delay.predict(x)
         if f.vel_filter_tau > 0.0:
             if self.v_filt is None:
                 self.v_filt = x[2:].copy()
@@ -231,7 +260,7 @@ class DDPController:
         xf = x if self.v_filt is None else np.concatenate([x[:2], self.v_filt])
         if f.observer_gain > 0.0:
             xf = x = self._observe(x, dt_call)
-        if self.plan is None or t - self.t_plan >= f.knot_dt - 1e-9:
+        if self.plan is None or t - self.t_plan >= f.replan_knots * f.knot_dt - 1e-9:
             u, plan, _, _ = self.rhc.control(xf if f.filter_plan else x)
             lo, hi = self.problem.bounds.u_min[0], self.problem.bounds.u_max[0]
             self.u_hold = float(np.clip(u[0], lo, hi)) if np.isfinite(u).all() else 0.0

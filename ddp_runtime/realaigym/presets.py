@@ -30,7 +30,7 @@ _KINDS = {"u_max": "float", "horizon": "int", "between": "str", "vel_filter_tau"
           "observer_gain": "float", "observer_q_gain": "float", "P": "vec4", "R": "vec1", "P_N": "vec4",
           "hold_mode": "bool", "first_iterations": "int", "step_iterations": "int", "cold_gap": "float",
           "wrap_on_start": "bool", "knot_dt": "float", "ff_interp": "bool", "hold_P": "vec4", "hold_enter": "vec4",
-          "hold_exit": "vec4", "cold_multistart": "bool", "rewrap": "float", "periodic_cost": "bool"}
+          "hold_exit": "vec4", "cold_multistart": "bool", "rewrap": "float", "periodic_cost": "bool", "replan_knots": "int", "delay_max_steps": "int"}
 assert set(_KINDS) == {f.name for f in fields(DDPFactory)} - {"robot"}, "presets: _KINDS out of date"
 
 
