@@ -1,7 +1,8 @@
 """CI reference check: the generated functions against the independent NumPy model of eq. 4.1.
 
-For every robot (pendubot, acrobot, full) and integrator (euler, rk4), and for the models whose
-step treats the Coulomb friction linearly implicitly (pendubot_friction_implicit,
+For every robot (pendubot, acrobot, full) and integrator (euler, rk4), the RK4 pendubot and
+acrobot with the cost periodic in the angles (pendubot_periodic, acrobot_periodic), and the models
+whose step treats the Coulomb friction linearly implicitly (pendubot_friction_implicit,
 acrobot_friction_implicit; rk4, with friction, a rotor and the slope kf = 100 in half the samples,
 half the states with |qd| <= 0.01 rad/s where the law is steep), at N_SAMPLES seeded random
 (state, input, parameter vector, dt) samples:
@@ -34,8 +35,11 @@ from ddp_runtime.arm.params import PhysicalParams
 
 ROBOTS = ("pendubot", "acrobot", "full")
 INTEGRATORS = ("euler", "rk4")
-COMBOS = [(r, i) for r in ROBOTS for i in INTEGRATORS] + [(r, "rk4") for r in ref.IMPLICIT_MODELS]
-N_SAMPLES = 200  # per (robot, integrator): 1600 samples in all
+#: the rigid arms with the cost periodic in the angles (RK4 only): same dynamics, chord errors; and
+#: the implicit friction models (RK4 only)
+COMBOS = ([(r, i) for r in ROBOTS for i in INTEGRATORS] + [("pendubot_periodic", "rk4"), ("acrobot_periodic", "rk4")]
+          + [(r, "rk4") for r in ref.IMPLICIT_MODELS])
+N_SAMPLES = 200  # per (robot, integrator): 2000 samples in all
 HORIZON = 300  # the compiled horizon (codegen.fingerprint.DEFAULT_HORIZONS)
 #: The generated derivatives' own round-off relative to their size (a few ulps, times SAFETY).
 ANALYTIC_RTOL = ref.SAFETY * ref.EVAL_ULPS * ref.EPS
@@ -124,7 +128,11 @@ class Samples:
         return ref.step(z[..., :4], u, self.p, self.dt, self.robot, self.integrator)
 
     def cost(self, z):
-        return ref.stage_cost(z[..., :4], z[..., 4:], self.x_ref, self.P, self.R)
+        return ref.stage_cost(z[..., :4], z[..., 4:], self.x_ref, self.P, self.R, self.periodic)
+
+    @property
+    def periodic(self) -> bool:
+        return self.robot in ref.PERIODIC
 
 
 @functools.lru_cache(maxsize=None)
@@ -271,7 +279,7 @@ def test_terminal_cost(robot, integrator):
     s, m = samples(robot, integrator), _model(robot, integrator)
     out = [m.terminal(s.x[i], s.weights(i)) for i in range(N_SAMPLES)]
     lf, lf_x, lf_xx = (np.array(a) for a in zip(*out))
-    phi = lambda xx: ref.terminal_cost(xx, s.x_ref, s.P_N)  # noqa: E731
+    phi = lambda xx: ref.terminal_cost(xx, s.x_ref, s.P_N, s.periodic)  # noqa: E731
     g = ref.gradient_fd(phi, s.x)
     _check_values("terminal l_f", lf, phi(s.x), ref.value_tol(np.abs(phi(s.x))[..., None], g.value[..., None, :], s.x)[..., 0])
     _check("terminal l_f_x", lf_x, g)
@@ -310,7 +318,7 @@ def test_forward_steps(robot, integrator):
             np.abs(ubar) + np.abs(alpha[:, None] * kff) + np.einsum("sij,sj->si", np.abs(K), np.abs(s.x) + np.abs(xbar)))
         xn_tol = ref.value_tol(np.abs(xn), J, z) + np.einsum("sij,sj->si", np.abs(J[..., 4:]), u_tol)
         _check_values(f"{name} x_next", outs[0], xn, xn_tol)
-        l_ref = ref.stage_cost(s.x, u_cost, s.x_ref, s.P, s.R)
+        l_ref = ref.stage_cost(s.x, u_cost, s.x_ref, s.P, s.R, s.periodic)
         l_tol = 2 * ref.SAFETY * ref.EVAL_ULPS * ref.EPS * (
             ref.quad(np.abs(s.x - s.x_ref), np.abs(s.P)) + ref.quad(np.abs(u_cost), np.abs(s.R))
             + 2 * np.einsum("si,sij,sj->s", np.abs(u_cost), np.abs(s.R), u_tol))
@@ -404,9 +412,9 @@ def _reference_rollout(x0, Xbar, Ubar, kff, K, alpha, p, dt, x_ref, Ps, R, P_N, 
         ctrl = Ubar[i] + alpha * kff[i] + K[i] @ (X[i] - Xbar[i])
         u = ref.squash(ctrl, lo, hi) if squash else ref.clamp(ctrl, lo, hi)
         V[i], Uapp[i] = ctrl, u
-        J += ref.stage_cost(X[i], ctrl if squash else u, x_ref, Ps[i], R)
+        J += ref.stage_cost(X[i], ctrl if squash else u, x_ref, Ps[i], R, robot in ref.PERIODIC)
         X[i + 1] = ref.step(X[i], u, p, dt, robot, integrator)
-    J += ref.terminal_cost(X[N], x_ref, P_N)
+    J += ref.terminal_cost(X[N], x_ref, P_N, robot in ref.PERIODIC)
     return X, V, Uapp, J
 
 
