@@ -27,7 +27,7 @@ from .model import Model, check_dt, load_model
 from .mpc import ClosedLoopRun, MPCOptions, NonFiniteStateError, RecedingHorizonController, run_closed_loop
 from .plant import PlantConfig, PlantKind, SimulatedPlant
 from .problem import Problem
-from .types import Backend, Bounds, CostWeights, InputMode, Integrator, SolverOptions
+from .types import Backend, Bounds, CostWeights, InputMode, Integrator, SolverOptions, wrap_angles
 
 #: the arm's models with a swing-up task (its own estimation, faults and drawings apply)
 ARM_MODELS = ("pendubot", "acrobot")
@@ -378,9 +378,7 @@ def robot_description(name_or_file):
 # -- judging a run ---------------------------------------------------------------------------
 def wrapped_error(X: np.ndarray, target: np.ndarray, angles: np.ndarray) -> np.ndarray:
     """(S, nx) errors X - target with the angle states wrapped into [-pi, pi)."""
-    E = np.array(X, dtype=float) - target
-    E[:, angles] = (E[:, angles] + math.pi) % (2 * math.pi) - math.pi
-    return E
+    return wrap_angles(np.asarray(X, dtype=float) - target, angles)
 
 
 def in_goal_set(X: np.ndarray, task, angles: np.ndarray) -> np.ndarray:

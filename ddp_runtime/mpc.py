@@ -32,7 +32,7 @@ from .ddp import DDPSolver, NonFiniteRolloutError, SolveResult
 from .functions import CallError
 from .plant import Plant
 from .problem import Problem
-from .types import SolverOptions, StopReason
+from .types import SolverOptions, StopReason, wrap_angles
 
 
 @runtime_checkable
@@ -225,11 +225,7 @@ class RecedingHorizonController:
         o = self.options
         if o.hold_P is None:
             return
-        e = x - self.problem.weights.x_ref
-        per = self.problem.model.periodic
-        if per.any():
-            e = np.where(per, (e + np.pi) % (2.0 * np.pi) - np.pi, e)
-        e = np.abs(e)
+        e = np.abs(wrap_angles(x - self.problem.weights.x_ref, self.problem.model.periodic))
         if not self.holding:
             change = bool((e < np.asarray(o.hold_enter)).all())
         else:

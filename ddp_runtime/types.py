@@ -27,6 +27,14 @@ class InputMode(str, Enum):
     BOXQP = "boxqp"  # box-constrained QP feedforward + free-subspace gains (3.3, 3.4)
 
 
+def wrap_angles(E: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """A copy of the errors E (..., nx) with the entries of the angle states (``angles``, (nx,)
+    booleans) wrapped into [-pi, pi)."""
+    E = np.array(E, dtype=float)
+    E[..., angles] = (E[..., angles] + math.pi) % (2 * math.pi) - math.pi
+    return E
+
+
 def as_array(name: str, value, shape: tuple[int, ...], *, allow_inf: bool = False) -> np.ndarray:
     """Float copy of ``value`` with the given shape; ValueError naming ``name`` otherwise."""
     try:

@@ -5,7 +5,7 @@ PhysicalParams of the benchmark's arm (the project takes inertias about the cent
 d = r: I_com = I_joint - m r^2; no damping, as the leaderboard's rigid plant), Problem (horizon
 300 knots, the weights of ddp_runtime/defaults.toml, |u| <= 6 N m), SolverOptions(BOXQP,
 COMPILED), MPCOptions (iteration caps and hold mode of defaults.toml) and
-RecedingHorizonController. No online estimation (the benchmark's nominal model is exact).
+RecedingHorizonController. No online parameter estimation (the benchmark's nominal model is exact).
 
 Knots are ``knot_dt`` apart (10 ms by default, a multiple of 2 ms). The benchmark calls every 2 ms:
 the controller replans on the call at which ``replan_knots`` knots have passed since the last plan
