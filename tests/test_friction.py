@@ -392,3 +392,31 @@ def test_rotor_identification_recovers_the_reflected_inertia():
     assert ctrl.model.name == "acrobot_friction_implicit" and ctrl.estimator.identifier.names[-1] == "Ir"
     with pytest.raises(ValueError, match="rotor_prior_std"):
         EstimationOptions(rotor_prior_std=0.0)
+
+
+def _config_swingup(robot, config_file, faults: FaultConfig, seed: int):
+    from pathlib import Path
+
+    from ddp_runtime.experiments import load_config, make_config, run_swingup
+    root = Path(__file__).resolve().parent.parent
+    cfg = make_config(robot, "boxqp", load_config(root / config_file))
+    return run_swingup(cfg, faults=faults.realize(seed, robot, cfg.dt, cfg.steps)).summary
+
+
+@pytest.mark.slow
+def test_the_plants_law_with_a_trusting_filter_holds_the_pendubot_offset_free_at_0_2_N_m():
+    """Coulomb friction of 0.2 N m on both joints of the pendubot, not told to the controller, and
+    the target noise (first seed of the campaign of docs/friction.md): examples/friction_exact.toml
+    (cf identified with the plant's law atan(100 qd) and planned with it, the rigid-body parameters
+    held, a filter that trusts the model, iLQR) ends upright within the issue's 0.01 rad (0.0025 rad
+    measured) with cf within 10 % of the plant's (0.8 % measured; the campaign's window noise puts
+    about 20 % on one window-sum estimate of a run without this much excitation, docs/friction.md);
+    the gentle law of examples/friction.toml does not get it up."""
+    seed = int(np.random.SeedSequence(0).generate_state(1)[0])
+    faults = FaultConfig(q_noise=1e-3, qd_noise=1e-2, friction=0.2)
+    exact = _config_swingup("pendubot", "examples/friction_exact.toml", faults, seed)
+    gentle = _config_swingup("pendubot", "examples/friction.toml", faults, seed)
+    assert exact["success"] and max(exact["final_q_error"]) < 0.01, exact["final_q_error"]
+    cf = np.array(exact["estimation"]["theta_final"][7:9])
+    np.testing.assert_allclose(cf, 0.2 * 2 / math.pi, rtol=0.1)
+    assert not gentle["success"], gentle["final_q_error"]
