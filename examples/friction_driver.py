@@ -7,8 +7,9 @@ SETTING: ``B`` (the benchmark's robot realaigym_c1 as the plant, 500 Hz, 10 s) o
 (the paper arm with Coulomb friction LEVEL N m on both joints, 5 s); noise 1e-3 rad / 1e-2 rad/s,
 no mismatch, no impulse, in both. Keys: fs=explicit|implicit (the friction step), kf=S (the
 controller's friction law, s/rad), ilqr=1, known=1 (B: the controller's robot file is
-realaigym_c1, i.e. it knows cf and the rotor; default realaigym_c1_rigid), est.FIELD=VALUE
-(EstimationOptions fields). Writes OUT/TAG_ROBOT/robustness.json (OUT: $FRICTION_OUT, default
+realaigym_c1, i.e. it knows cf and the rotor; default realaigym_c1_rigid; A: the controller is told
+the plant's cf = LEVEL 2/pi on both joints), config=FILE (a --config file, e.g.
+examples/friction_exact.toml), est.FIELD=VALUE (EstimationOptions fields). Writes OUT/TAG_ROBOT/robustness.json (OUT: $FRICTION_OUT, default
 results/friction) and prints successes, the benchmark rule's successes, the median final max
 joint error and the solver fallbacks. Runs with one worker."""
 import os
@@ -41,9 +42,14 @@ def main(argv) -> int:
     else:
         ov.update(duration=5.0)
         faults = FaultConfig(q_noise=1e-3, qd_noise=1e-2, friction=float(setting[1:]))
-    cfg = load_config()
+    cfg = load_config(kv["config"]) if "config" in kv else load_config()
+    if "ilqr" not in kv:  # the config file's solver unless the flag says otherwise
+        ov.pop("second_order")
     base = make_config(robot, "boxqp", cfg, **ov)
     params = base.controller_params
+    if setting != "B" and kv.get("known") == "1":
+        cf = float(setting[1:]) * 2 / np.pi
+        params = replace(params, cf1=cf, cf2=cf)
     if "kf" in kv:
         params = replace(params, kf=float(kv["kf"]))
         est.setdefault("friction_slope", float(kv["kf"]))

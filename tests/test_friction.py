@@ -420,3 +420,31 @@ def test_the_plants_law_with_a_trusting_filter_holds_the_pendubot_offset_free_at
     cf = np.array(exact["estimation"]["theta_final"][7:9])
     np.testing.assert_allclose(cf, 0.2 * 2 / math.pi, rtol=0.1)
     assert not gentle["success"], gentle["final_q_error"]
+
+
+@pytest.mark.slow
+def test_friction_driver_tells_the_controller_the_plants_friction_with_known(tmp_path):
+    """examples/friction_driver.py (the docs/friction.md cells the command line cannot express),
+    setting A0.1: the pendubot's first campaign run with a controller told the plant's cf
+    (known=1; the plant's law, filter only, trusting it, iLQR) ends upright within 0.01 rad; the
+    same controller not told it (a rigid model) does not succeed. Each call prints its line and
+    writes TAG_ROBOT/robustness.json under $FRICTION_OUT."""
+    import json
+    import os
+    from pathlib import Path
+    root = Path(__file__).resolve().parent.parent
+    common = ["pendubot", "0", "1", "A0.1", "kf=100", "est.identify=false", "est.prior_rel_std=0.001",
+              "est.accel_std=0.001", "ilqr=1"]
+    env = dict(os.environ, FRICTION_OUT=str(tmp_path))
+    lines = {}
+    for tag, extra in (("known", ["known=1"]), ("unknown", [])):
+        proc = subprocess.run([sys.executable, str(root / "examples" / "friction_driver.py"), tag, *common, *extra],
+                              capture_output=True, text=True, env=env, cwd=root, timeout=300)
+        assert proc.returncode == 0, proc.stderr
+        lines[tag] = proc.stdout
+        report = json.loads((tmp_path / f"{tag}_pendubot" / "robustness.json").read_text())
+        assert len(report["per_run"]) == 1 and report["faults"]["friction"] == 0.1
+    known = json.loads((tmp_path / "known_pendubot" / "robustness.json").read_text())["per_run"][0]
+    unknown = json.loads((tmp_path / "unknown_pendubot" / "robustness.json").read_text())["per_run"][0]
+    assert "success 1/1" in lines["known"] and known["success"] and known["final_q_error"] < 0.01, lines["known"]
+    assert "success 0/1" in lines["unknown"] and not unknown["success"], lines["unknown"]
