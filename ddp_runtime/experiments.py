@@ -551,6 +551,8 @@ def _estimation_summary(config: SwingupConfig, estimator: OnlineEstimator | None
                    model_updates=len(estimator.updates), unrealisable_estimates=idf.rejected)
     if estimator.filter is not None:
         out["filter_inflations"] = estimator.filter.inflations
+        if estimator.filter.estimate_friction:  # the filter's cf1, cf2 (N m) at the end
+            out["filter_cf"] = estimator.filter.cf.tolist()
     return out
 
 

@@ -394,12 +394,16 @@ def test_rotor_identification_recovers_the_reflected_inertia():
         EstimationOptions(rotor_prior_std=0.0)
 
 
-def _config_swingup(robot, config_file, faults: FaultConfig, seed: int):
+def _config_swingup(robot, config_file, faults: FaultConfig, seed: int, **estimation):
+    """One swing-up with a --config file (and EstimationOptions fields over its [estimation])."""
     from pathlib import Path
 
     from ddp_runtime.experiments import load_config, make_config, run_swingup
     root = Path(__file__).resolve().parent.parent
     cfg = make_config(robot, "boxqp", load_config(root / config_file))
+    if estimation:
+        cfg = make_config(robot, "boxqp", load_config(root / config_file),
+                          estimation=replace(cfg.estimation, **estimation))
     return run_swingup(cfg, faults=faults.realize(seed, robot, cfg.dt, cfg.steps)).summary
 
 
@@ -407,17 +411,16 @@ def _config_swingup(robot, config_file, faults: FaultConfig, seed: int):
 def test_the_plants_law_with_a_trusting_filter_holds_the_pendubot_offset_free_at_0_2_N_m():
     """Coulomb friction of 0.2 N m on both joints of the pendubot, not told to the controller, and
     the target noise (first seed of the campaign of docs/friction.md): examples/friction_exact.toml
-    (cf identified with the plant's law atan(100 qd) and planned with it, the rigid-body parameters
-    held, a filter that trusts the model, iLQR) ends upright within the issue's 0.01 rad (0.0025 rad
-    measured) with cf within 10 % of the plant's (0.8 % measured; the campaign's window noise puts
-    about 20 % on one window-sum estimate of a run without this much excitation, docs/friction.md);
-    the gentle law of examples/friction.toml does not get it up."""
+    (cf estimated in the filter's state and planned with the plant's law atan(100 qd), the
+    rigid-body parameters held, a filter that trusts the model, iLQR) ends upright within the
+    issue's 0.01 rad with cf within 10 % of the plant's; the gentle law of examples/friction.toml
+    does not get it up."""
     seed = int(np.random.SeedSequence(0).generate_state(1)[0])
     faults = FaultConfig(q_noise=1e-3, qd_noise=1e-2, friction=0.2)
     exact = _config_swingup("pendubot", "examples/friction_exact.toml", faults, seed)
     gentle = _config_swingup("pendubot", "examples/friction.toml", faults, seed)
     assert exact["success"] and max(exact["final_q_error"]) < 0.01, exact["final_q_error"]
-    cf = np.array(exact["estimation"]["theta_final"][7:9])
+    cf = np.array(exact["estimation"]["filter_cf"])
     np.testing.assert_allclose(cf, 0.2 * 2 / math.pi, rtol=0.1)
     assert not gentle["success"], gentle["final_q_error"]
 
@@ -448,3 +451,54 @@ def test_friction_driver_tells_the_controller_the_plants_friction_with_known(tmp
     unknown = json.loads((tmp_path / "unknown_pendubot" / "robustness.json").read_text())["per_run"][0]
     assert "success 1/1" in lines["known"] and known["success"] and known["final_q_error"] < 0.01, lines["known"]
     assert "success 0/1" in lines["unknown"] and not unknown["success"], lines["unknown"]
+
+
+def test_state_filter_estimates_friction_consistently_with_its_covariance():
+    """filter_friction: the Kalman filter's state carries cf1, cf2. On 5 s of the fully actuated
+    arm under random torques with Coulomb friction 0.1 N m (cf 0.064) and the target noise, from a
+    prior of 0: each estimate lies within 4 of its posterior standard deviations of the truth, and
+    those are below 1.5e-3 N m (2.4 % of cf)."""
+    from ddp_runtime.arm.estimation import StateFilter
+    cf = 0.1 * 2 / math.pi
+    truth = replace(NOMINAL, cf1=cf, cf2=cf)
+    dt = 0.01
+    X, tau = _excited_run(truth, dt, 5.0, seed=1)
+    rng = np.random.default_rng(101)
+    Z = X + rng.normal(size=X.shape) * np.array([1e-3, 1e-3, 1e-2, 1e-2])
+    opts = EstimationOptions(friction=True, friction_slope=100.0, filter_friction=True, identify_base=False,
+                             accel_std=1e-3, prior_rel_std=1e-3)
+    filt = StateFilter(load_model("arm_full_friction", "rk4"), replace(NOMINAL, kf=100.0), dt, opts)
+    for s in range(len(tau) + 1):
+        filt.update(Z[s], tau[s - 1] if s > 0 else None)
+    sd = np.sqrt(np.diag(filt.P)[4:])
+    assert filt.P.shape == (6, 6) and (sd < 1.5e-3).all(), sd
+    assert (np.abs(filt.cf - cf) < 4 * sd).all(), (filt.cf - cf, sd)
+    assert filt.model_params().cf1 == max(filt.cf[0], 0.0) and filt.model_params().kf == 100.0
+
+
+def test_filter_friction_needs_the_friction_model_and_the_filter():
+    """filter_friction without friction, the filter or the identification: a one-line error."""
+    for bad in (dict(filter_friction=True), dict(filter_friction=True, friction=True, filter=False),
+                dict(filter_friction=True, friction=True, identify=False)):
+        with pytest.raises(ValueError, match="filter_friction needs identify, friction and filter"):
+            EstimationOptions(**bad)
+    with pytest.raises(ValueError, match="filter_friction_walk must be > 0"):
+        EstimationOptions(friction=True, filter_friction=True, filter_friction_walk=0.0)
+
+
+@pytest.mark.slow
+def test_friction_in_the_filter_holds_the_acrobot_where_the_window_regression_fails():
+    """The acrobot with 0.1 N m of Coulomb friction on both joints, the target noise (the first run
+    of campaign seed 1, the run docs/friction.md examines): examples/friction_exact.toml with the
+    window regression instead (filter_friction = false) identifies the shoulder's cf 16 % high and
+    falls; as shipped (filter_friction) the filter's shoulder cf is within 5 % and the arm ends
+    upright within 0.01 rad."""
+    from ddp_runtime.robustness import run_seeds
+    seed = int(run_seeds(1, 1)[0])
+    faults = FaultConfig(q_noise=1e-3, qd_noise=1e-2, friction=0.1)
+    regression = _config_swingup("acrobot", "examples/friction_exact.toml", faults, seed, filter_friction=False)
+    filtered = _config_swingup("acrobot", "examples/friction_exact.toml", faults, seed)
+    cf = 0.1 * 2 / math.pi
+    assert not regression["success"], regression["final_q_error"]
+    assert filtered["success"] and max(filtered["final_q_error"]) < 0.01, filtered["final_q_error"]
+    assert abs(filtered["estimation"]["filter_cf"][0] - cf) < 0.05 * cf, filtered["estimation"]["filter_cf"]

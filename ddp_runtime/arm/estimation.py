@@ -146,6 +146,12 @@ class EstimationOptions:
     friction_prior_std [N m] > 0: prior std of cf1, cf2 about their nominal values;
     identification_slope [s/rad] >= 0: the slope of the friction columns (the law the identification
         assumes the plant has, e.g. the benchmark's 100); 0: friction_slope, the model's;
+    filter_friction: estimate cf1, cf2 in the Kalman filter's state (a joint state and parameter
+        EKF: the positions' trajectory tells the friction apart far better than the window sums of
+        noisy velocities, docs/friction.md) instead of the identification's window regression;
+        needs identify, friction and filter; the model takes the filter's cf at every update;
+    filter_friction_walk [N m/sqrt(s)] > 0: the random walk of cf1, cf2 in that filter (how fast it
+        lets the friction change); their prior std is friction_prior_std;
     rotor: also identify the rotor inertia Ir [kg m^2] (the gear ratio gr is the controller's), whose
         reflected inertia gr^2 Ir + Ir, -gr Ir, gr^2 Ir the base parameters cannot represent (the
         controller then plans with a friction model, which has the rotor terms); rotor_prior_std
@@ -180,6 +186,8 @@ class EstimationOptions:
     friction_slope: float = 10.0
     friction_prior_std: float = 0.1
     identification_slope: float = 0.0
+    filter_friction: bool = False
+    filter_friction_walk: float = 1e-4
     rotor: bool = False
     rotor_prior_std: float = 1e-3
     identify_base: bool = True
@@ -202,9 +210,11 @@ class EstimationOptions:
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                     raise ValueError(f"estimation {f.name} must be a finite number >= 0, got {v!r}")
         for name in ("accel_std", "prior_rel_std", "damping_prior_std", "friction_slope", "friction_prior_std",
-                     "bias_prior_std", "rotor_prior_std"):
+                     "bias_prior_std", "rotor_prior_std", "filter_friction_walk"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"estimation {name} must be > 0, got {getattr(self, name)!r}")
+        if self.filter_friction and not (self.identify and self.friction and self.filter):
+            raise ValueError("estimation filter_friction needs identify, friction and filter to be true")
         if self.qd_std == 0 and self.torque_std == 0:
             raise ValueError("estimation needs qd_std > 0 or torque_std > 0 (the identification's noise model)")
 
@@ -270,14 +280,15 @@ class ParameterEstimator:
         self.dt = float(dt)
         self.options = options
         self.bias_joint = bias_joint if options.bias else None
-        names = BASE_NAMES + (FRICTION_NAMES if options.friction else ()) + ((ROTOR_NAME,) if options.rotor else ())
+        self.friction = options.friction and not options.filter_friction  # cf in the regression
+        names = BASE_NAMES + (FRICTION_NAMES if self.friction else ()) + ((ROTOR_NAME,) if options.rotor else ())
         self.names = names + ((BIAS_NAME,) if self.bias_joint is not None else ())
         theta0 = [base_parameters(prior)]
         if options.identify_base:
             std = [options.prior_rel_std * np.abs(theta0[0][:5]), [options.damping_prior_std] * 2]
         else:
             std = [BASE_FROZEN_REL_STD * np.abs(theta0[0][:5]), [BASE_FROZEN_REL_STD] * 2]
-        if options.friction:
+        if self.friction:
             theta0.append([prior.cf1, prior.cf2])
             std.append([options.friction_prior_std] * 2)
         if options.rotor:
@@ -302,7 +313,7 @@ class ParameterEstimator:
         """Y (2, len(names)) of one interval from x0 to x1 (nx,)."""
         Y = interval_regressor(x0, x1, self.dt)
         cols = [Y]
-        if self.options.friction:
+        if self.friction:
             o = self.options
             cols.append(friction_columns(0.5 * (x0[2:] + x1[2:]), o.identification_slope or o.friction_slope))
         if self.options.rotor:
@@ -370,9 +381,11 @@ class ParameterEstimator:
         except UnrealizableParameters:
             self.rejected += 1
             return None
-        if self.options.friction:
+        if self.friction:
             p = replace(p, cf1=max(float(theta[N_BASE]), 0.0), cf2=max(float(theta[N_BASE + 1]), 0.0),
                         kf=self.options.friction_slope)
+        elif self.options.friction:  # cf from the state filter (OnlineEstimator), the law's slope here
+            p = replace(p, kf=self.options.friction_slope)
         if self.options.rotor:
             p = replace(p, Ir=max(float(theta[self.names.index(ROTOR_NAME)]), 0.0))
         return p
@@ -389,7 +402,14 @@ class StateFilter:
     where model_rel_std is how wrong the model's accelerations may be, relative (set by the
     identification as its estimate sharpens: see OnlineEstimator). An innovation beyond the
     0.999 chi-square gate (NIS > 18.47: a disturbance the model does not know, e.g. a torque
-    impulse) inflates the predicted covariance by NIS / gate, so the filter does not lag it."""
+    impulse) inflates the predicted covariance by NIS / gate, so the filter does not lag it.
+
+    With options.filter_friction the filter's state also holds the Coulomb coefficients cf (2,)
+    [N m] (``cf``; prior: the params' cf with std friction_prior_std; a random walk of
+    filter_friction_walk sqrt(dt) per period): the prediction runs the model with max(cf, 0), its
+    sensitivity to cf by forward differences of the model's step (cf enters the continuous
+    dynamics linearly), and the NIS gate inflates the state's block only (the friction is not a
+    disturbance)."""
 
     def __init__(self, model: Model, params: PhysicalParams, dt: float,
                  options: EstimationOptions = EstimationOptions()):
@@ -408,6 +428,11 @@ class StateFilter:
         self.x: np.ndarray | None = None
         self.P = self._R.copy()
         self.inflations = 0  # updates whose innovation failed the NIS gate
+        self.estimate_friction = o.filter_friction
+        if self.estimate_friction:
+            self.cf = np.array([params.cf1, params.cf2], dtype=float)
+            self._P_cf = np.eye(2) * o.friction_prior_std ** 2  # cf's covariance until the first prediction
+            self._Q_cf = np.eye(2) * o.filter_friction_walk ** 2 * self.dt
 
     def update(self, z: np.ndarray, u_prev: np.ndarray | None) -> np.ndarray:
         z = np.asarray(z, dtype=float)
@@ -417,6 +442,8 @@ class StateFilter:
         if self.x is None or u_prev is None:
             self.x, self.P = z.copy(), self._R.copy()
             return self.x.copy()
+        if self.estimate_friction:
+            return self._update_with_friction(z, u_prev)
         d = self.model.knot(self.x, u_prev, self._weights, self.params, self.dt)
         x_pred = d.x_next
         qdd = (x_pred[2:] - self.x[2:]) / self.dt
@@ -440,6 +467,57 @@ class StateFilter:
             self.x, self.P = z.copy(), self._R.copy()
         return self.x.copy()
 
+    def model_params(self) -> PhysicalParams:
+        """The parameters the prediction uses: ``params``, with the filter's cf (>= 0) if it estimates them."""
+        if not self.estimate_friction:
+            return self.params
+        return replace(self.params, cf1=max(float(self.cf[0]), 0.0), cf2=max(float(self.cf[1]), 0.0))
+
+    def _update_with_friction(self, z: np.ndarray, u_prev: np.ndarray) -> np.ndarray:
+        """update() for the state (x, cf) (6,): covariance self.P (6, 6), observation H = [I 0]."""
+        n = NX + 2
+        if self.P.shape != (n, n):  # the first prediction: cf's prior beside the state's
+            P = np.zeros((n, n))
+            P[:NX, :NX], P[NX:, NX:] = self.P, self._P_cf
+            self.P = P
+        p = self.model_params()
+        d = self.model.knot(self.x, u_prev, self._weights, p, self.dt)
+        x_pred = d.x_next
+        J = np.empty((NX, 2))  # d x_next / d cf by forward differences (cf enters the dynamics linearly)
+        for i, name in enumerate(("cf1", "cf2")):
+            h = 1e-6
+            p_i = replace(p, **{name: getattr(p, name) + h})
+            J[:, i] = (self.model.step(self.x, u_prev, p_i, self.dt) - x_pred) / h
+        F = np.eye(n)
+        F[:NX, :NX], F[:NX, NX:] = d.F_x, J
+        qdd = (x_pred[2:] - self.x[2:]) / self.dt
+        Gw = self._G * (self.accel_std + self.model_rel_std * np.abs(qdd))
+        Q = np.zeros((n, n))
+        Q[:NX, :NX], Q[NX:, NX:] = Gw @ Gw.T, self._Q_cf
+        P_pred = F @ self.P @ F.T + Q
+        S = P_pred[:NX, :NX] + self._R
+        nu = z - x_pred
+        nis = float(nu @ np.linalg.solve(S, nu))
+        if nis > NIS_GATE:  # inflate the state's block (and its cross terms), not cf's
+            D = np.ones(n)
+            D[:NX] = math.sqrt(nis / NIS_GATE)
+            P_pred = P_pred * np.outer(D, D)
+            S = P_pred[:NX, :NX] + self._R
+            self.inflations += 1
+        K = np.linalg.solve(S, P_pred[:NX, :]).T  # (n, NX): P_pred H' S^-1
+        state = np.concatenate([x_pred, self.cf]) + K @ nu
+        I_KH = np.eye(n)
+        I_KH[:, :NX] -= K
+        self.P = I_KH @ P_pred @ I_KH.T + K @ self._R @ K.T  # Joseph form
+        if not np.isfinite(state).all():  # a diverged prediction: restart the state from the measurement
+            self.x = z.copy()
+            self.P[:NX, :] = 0.0
+            self.P[:, :NX] = 0.0
+            self.P[:NX, :NX] = self._R
+            return self.x.copy()
+        self.x, self.cf = state[:NX], state[NX:]
+        return self.x.copy()
+
 
 # -- both, as the controller uses them ------------------------------------------------------
 class OnlineEstimator:
@@ -451,7 +529,8 @@ class OnlineEstimator:
     the target (zeros without options.bias).
 
     With options.friction the prior's friction law takes options.friction_slope (the model must
-    be a *_friction one: experiments.build_controller picks it). With options.bias (the pendubot and
+    be a *_friction one: experiments.build_controller picks it); with options.filter_friction the
+    model's cf come from the state filter (StateFilter.cf) at every update. With options.bias (the pendubot and
     the acrobot: one actuated joint) the filter predicts with u + bias, the torque the model
     believes reached the plant."""
 
@@ -516,6 +595,9 @@ class OnlineEstimator:
         if idf.bias_joint is not None:
             self._offset = self.actuation[idf.bias_joint] * idf.bias(theta)
         p = idf.params(theta)
+        if p is not None and o.filter_friction:  # cf from the state filter
+            cf = self.filter.model_params()
+            p = replace(p, cf1=cf.cf1, cf2=cf.cf2)
         if p is not None and o.friction and o.friction_rate > 0:
             step = o.friction_rate * (idf.intervals - self._last_update_intervals) * self._dt
             target = np.array([p.cf1, p.cf2])
