@@ -477,13 +477,16 @@ def test_state_filter_estimates_friction_consistently_with_its_covariance():
 
 
 def test_filter_friction_needs_the_friction_model_and_the_filter():
-    """filter_friction without friction, the filter or the identification: a one-line error."""
+    """filter_friction without friction, the filter or the identification, or with an exact sensor
+    (whose states the filter passes through): a one-line error; its random walk must be > 0."""
     for bad in (dict(filter_friction=True), dict(filter_friction=True, friction=True, filter=False),
                 dict(filter_friction=True, friction=True, identify=False)):
         with pytest.raises(ValueError, match="filter_friction needs identify, friction and filter"):
             EstimationOptions(**bad)
     with pytest.raises(ValueError, match="filter_friction_walk must be > 0"):
         EstimationOptions(friction=True, filter_friction=True, filter_friction_walk=0.0)
+    with pytest.raises(ValueError, match="filter_friction needs a sensor noise model"):
+        EstimationOptions(friction=True, filter_friction=True, q_std=0.0, qd_std=0.0, torque_std=0.1)
 
 
 @pytest.mark.slow

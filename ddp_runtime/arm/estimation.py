@@ -215,6 +215,9 @@ class EstimationOptions:
                 raise ValueError(f"estimation {name} must be > 0, got {getattr(self, name)!r}")
         if self.filter_friction and not (self.identify and self.friction and self.filter):
             raise ValueError("estimation filter_friction needs identify, friction and filter to be true")
+        if self.filter_friction and self.q_std == 0 and self.qd_std == 0:
+            raise ValueError("estimation filter_friction needs a sensor noise model (q_std or qd_std > 0): "
+                             "the filter passes an exact sensor's states through")
         if self.qd_std == 0 and self.torque_std == 0:
             raise ValueError("estimation needs qd_std > 0 or torque_std > 0 (the identification's noise model)")
 
@@ -484,8 +487,8 @@ class StateFilter:
         d = self.model.knot(self.x, u_prev, self._weights, p, self.dt)
         x_pred = d.x_next
         J = np.empty((NX, 2))  # d x_next / d cf by forward differences (cf enters the dynamics linearly)
+        h = 1e-6  # N m: cf ~ 0.01-0.2, the step is smooth in cf; round-off ~1e-10 relative
         for i, name in enumerate(("cf1", "cf2")):
-            h = 1e-6
             p_i = replace(p, **{name: getattr(p, name) + h})
             J[:, i] = (self.model.step(self.x, u_prev, p_i, self.dt) - x_pred) / h
         F = np.eye(n)
@@ -530,9 +533,9 @@ class OnlineEstimator:
 
     With options.friction the prior's friction law takes options.friction_slope (the model must
     be a *_friction one: experiments.build_controller picks it); with options.filter_friction the
-    model's cf come from the state filter (StateFilter.cf) at every update. With options.bias (the pendubot and
-    the acrobot: one actuated joint) the filter predicts with u + bias, the torque the model
-    believes reached the plant."""
+    model's cf come from the state filter (StateFilter.cf) at every update. With options.bias (the
+    pendubot and the acrobot: one actuated joint) the filter predicts with u + bias, the torque the
+    model believes reached the plant."""
 
     def __init__(self, model: Model, params: PhysicalParams, dt: float,
                  options: EstimationOptions = EstimationOptions()):
