@@ -1,8 +1,9 @@
 """Unmodelled Coulomb friction and a torque bias (issue 11, item 3; docs/friction.md): the fault
 levels and their flags, the friction slope kf of the arm models (derivatives against the
 independent reference), the identification of cf1, cf2 and of a bias, the controller's choice
-of model, and (slow) closed loops: a constant torque bias ends upright only with the bias
-estimate."""
+of model, cf1, cf2 in the Kalman filter's state (filter_friction), and (slow) closed loops: a
+constant torque bias ends upright only with the bias estimate; the plant's law with a trusting
+filter holds the pendubot at 0.2 N m and, with the filter's friction, the acrobot at 0.1 N m."""
 from __future__ import annotations
 
 import math
@@ -503,5 +504,6 @@ def test_friction_in_the_filter_holds_the_acrobot_where_the_window_regression_fa
     filtered = _config_swingup("acrobot", "examples/friction_exact.toml", faults, seed)
     cf = 0.1 * 2 / math.pi
     assert not regression["success"], regression["final_q_error"]
+    assert abs(regression["estimation"]["theta_final"][7] - cf) > 0.1 * cf, regression["estimation"]["theta_final"]
     assert filtered["success"] and max(filtered["final_q_error"]) < 0.01, filtered["final_q_error"]
     assert abs(filtered["estimation"]["filter_cf"][0] - cf) < 0.05 * cf, filtered["estimation"]["filter_cf"]
