@@ -96,6 +96,10 @@ class SwingupConfig:
     # the arm's friction model's step (arm.params.FrictionStep): explicit RK4 (*_friction) or the
     # Coulomb torque linearly implicit (*_friction_implicit; [run] friction_step, --friction-step)
     friction_step: FrictionStep = FrictionStep.EXPLICIT
+    # warm-start rescue (mpc.MPCOptions.rescue_ratio; [run] warm_start_rescue, rescue_iterations):
+    # a diverged warm start is also re-simulated through the LQR gain at the target (rescue_gain)
+    warm_start_rescue: float = 0.0
+    rescue_iterations: int = 50
 
     def __post_init__(self):
         try:
@@ -155,7 +159,9 @@ class SwingupConfig:
             raise ConfigError(f"hold_P must have {self.weights.nx} entries (one per state), got {self.hold_P!r}")
         try:
             MPCOptions(hold_P=self.hold_P, hold_enter=self.hold_enter, hold_exit=self.hold_exit,
-                       terminal_slide=self.terminal_slide, delay_steps=self.delay_compensation_steps)
+                       terminal_slide=self.terminal_slide, delay_steps=self.delay_compensation_steps,
+                       rescue_ratio=self.warm_start_rescue, rescue_iterations=self.rescue_iterations,
+                       rescue_gain=((0.0,),) if self.warm_start_rescue else None)
         except (TypeError, ValueError) as exc:
             raise ConfigError(str(exc)) from None
         if self.estimation is not None and not isinstance(self.estimation, EstimationOptions):
@@ -232,7 +238,8 @@ class SwingupConfig:
 # -- configuration files ---------------------------------------------------------------------
 _MODEL_KEYS = {"u_max", "P", "R", "P_N", "hold_P", "hold_enter", "hold_exit", "x0"}
 _RUN_KEYS = {"horizon", "dt", "duration", "first_iterations", "step_iterations", "second_order", "terminal_slide",
-             "control_dt", "replan_every", "plan_interpolation", "friction_step"}
+             "control_dt", "replan_every", "plan_interpolation", "friction_step", "warm_start_rescue",
+             "rescue_iterations"}
 _PLANT_KEYS = {"substeps"}
 _ESTIMATION_KEYS = {"enabled"} | {f.name for f in fields(EstimationOptions)}
 
@@ -337,7 +344,8 @@ def make_config(robot, method, cfg: dict | None = None, *, generated_dir=None, *
               first_iterations=run["first_iterations"], step_iterations=run["step_iterations"],
               second_order=run["second_order"], terminal_slide=run["terminal_slide"],
               substeps=cfg["plant"]["substeps"], x0=tuple(rt["x0"]))
-    for key in ("control_dt", "replan_every", "plan_interpolation", "friction_step"):
+    for key in ("control_dt", "replan_every", "plan_interpolation", "friction_step", "warm_start_rescue",
+                "rescue_iterations"):
         if key in run:
             kw[key] = run[key]
     try:
@@ -455,15 +463,33 @@ def build_controller(config: SwingupConfig, generated_dir=None) -> Controller:
     problem = Problem(model, x0, config.horizon, config.weights, bounds)
     sopt = SolverOptions(input_mode=config.method, second_order=config.second_order, backend=config.backend,
                          time_budget_s=config.time_budget_s)
+    rescue = None
+    if config.warm_start_rescue > 0:
+        rigid = replace(params, cf1=0.0, cf2=0.0) if config.is_arm else params
+        rescue = rescue_gain(model, rigid, problem, config.hold_P)
     mopt = MPCOptions(first_iterations=config.first_iterations, step_iterations=config.step_iterations,
                       terminal_slide=config.terminal_slide, hold_P=config.hold_P, hold_enter=config.hold_enter,
                       hold_exit=config.hold_exit, delay_steps=config.delay_compensation_steps,
-                      replan_every=config.replan_every)
+                      replan_every=config.replan_every, rescue_ratio=config.warm_start_rescue,
+                      rescue_gain=rescue, rescue_iterations=config.rescue_iterations)
     estimator = None
     if config.estimation is not None and config.estimation.active:
         estimator = OnlineEstimator(model, params, config.dt, config.estimation)
     mpc = RecedingHorizonController(problem, sopt, mopt, estimator=estimator, generated_dir=generated_dir)
     return Controller(mpc, model, problem, estimator)
+
+
+def rescue_gain(model: Model, params, problem: Problem, hold_P=None) -> np.ndarray:
+    """(nu, nx) infinite-horizon discrete LQR gain (u = K (x - x*)) of ``model`` linearised at the
+    target x* = problem.weights.x_ref with zero control and ``params`` (for the arm its rigid-body
+    part: a gain that does not lean on the steep friction law's damping near rest, docs/friction.md),
+    state weight diag(hold_P) (default: the stage weight P) and the control weight R; scipy's DARE."""
+    from scipy.linalg import solve_discrete_are
+    w = problem.weights
+    d = model.knot(w.x_ref, np.zeros(problem.nu), w, params, problem.dt)
+    Q = np.diag(hold_P) if hold_P is not None else w.P
+    S = solve_discrete_are(d.F_x, d.F_u, Q, w.R)
+    return -np.linalg.solve(w.R + d.F_u.T @ S @ d.F_u, d.F_u.T @ S @ d.F_x)
 
 
 def build_plant(config: SwingupConfig, plant_params=None, generated_dir=None):
@@ -524,6 +550,7 @@ def run_swingup(config: SwingupConfig, progress: bool = False, generated_dir=Non
     if faults is not None:
         summary["faults"] = faults.describe()
     summary["hold_steps"] = int(sum(r.holding for r in run.steps))
+    summary["warm_start_rescues"] = int(ctrl.mpc.rescues)
     summary["estimation"] = _estimation_summary(config, ctrl.estimator)
     if config.is_arm:  # the benchmark's rule too, on the simulated robot's links
         from .arm.height_rule import height_rule

@@ -20,6 +20,7 @@ unit of every delay, window and period).
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, replace
 from typing import Callable, Protocol, runtime_checkable
@@ -72,9 +73,17 @@ class MPCOptions:
     # knots between solves (the warm start shifts the previous plan by that many knots); the rate
     # controller (ddp_runtime.controller) follows the plan's local policy in between
     replan_every: int = 1
+    # warm-start rescue (docs/friction.md): when the re-simulated warm start costs more than
+    # rescue_ratio x the previous plan's cost + 1 (its closed loop diverged from the new state), also
+    # re-simulate the shifted plan through the time-invariant gain rescue_gain (nu, nx) (u = u_k +
+    # rescue_gain (x - x_k)), keep the cheaper, and give that solve rescue_iterations iterations.
+    # rescue_ratio 0: off.
+    rescue_ratio: float = 0.0
+    rescue_gain: tuple | None = None
+    rescue_iterations: int = 50
 
     def __post_init__(self):
-        for name in ("first_iterations", "step_iterations", "replan_every"):
+        for name in ("first_iterations", "step_iterations", "replan_every", "rescue_iterations"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
@@ -103,6 +112,16 @@ class MPCOptions:
                 raise ValueError(f"hold_exit {self.hold_exit} must not be tighter than hold_enter {self.hold_enter}")
         if not (self.slide_weight >= 0 and np.isfinite(self.slide_weight)):
             raise ValueError("slide_weight must be finite and >= 0")
+        if isinstance(self.rescue_ratio, bool) or not isinstance(self.rescue_ratio, (int, float)) \
+                or not (math.isfinite(self.rescue_ratio) and self.rescue_ratio >= 0):
+            raise ValueError(f"rescue_ratio must be a finite number >= 0 (0: no rescue), got {self.rescue_ratio!r}")
+        if self.rescue_ratio > 0:
+            if self.rescue_gain is None:
+                raise ValueError("rescue_ratio > 0 needs a rescue_gain (nu, nx)")
+            K = np.asarray(self.rescue_gain, dtype=float)
+            if K.ndim != 2 or not np.isfinite(K).all():
+                raise ValueError(f"rescue_gain must be a finite (nu, nx) matrix, got shape {K.shape}")
+            object.__setattr__(self, "rescue_gain", tuple(tuple(float(v) for v in row) for row in K))
 
 
 @dataclass(frozen=True)
@@ -175,6 +194,9 @@ class RecedingHorizonController:
             raise TypeError(f"estimator must implement observe / applied / params_update, got {type(estimator).__name__}")
         if options.hold_P is not None and len(options.hold_P) != problem.nx:
             raise ValueError(f"hold_P has {len(options.hold_P)} entries but the model has nx = {problem.nx}")
+        if options.rescue_ratio > 0 and np.shape(options.rescue_gain) != (problem.nu, problem.nx):
+            raise ValueError(f"rescue_gain has shape {np.shape(options.rescue_gain)}, the model needs "
+                             f"(nu, nx) = ({problem.nu}, {problem.nx})")
         self.estimator = estimator
         self.problem = problem
         self.options = options
@@ -201,6 +223,8 @@ class RecedingHorizonController:
         self._mu = self.solver_options.mu_init
         self._dmu = 1.0
         self.holding = False
+        self.rescues = 0  # warm starts above the rescue limit (MPCOptions.rescue_ratio)
+        self._rescue = False  # the current solve starts from a rescued warm start
         # controls sent but not yet applied (a known actuation delay), oldest first
         self._pending = [np.zeros(self.problem.nu) for _ in range(self.options.delay_steps)]
 
@@ -315,7 +339,9 @@ class RecedingHorizonController:
         """The shifted previous plan re-simulated from x (RolloutResult). With
         ``warm_start_choice`` the open-loop shift (no feedback) is also rolled out and the cheaper
         of the two is kept: far from the plan (model mismatch, disturbances) saturated feedback
-        can make the closed-loop re-simulation diverge."""
+        can make the closed-loop re-simulation diverge. With ``rescue_ratio`` a warm start that
+        costs more than rescue_ratio x the previous plan's cost + 1 is also re-simulated through
+        ``rescue_gain``; if the kept one is still above that, the solve gets rescue_iterations."""
         Xs, Cs, Ks = shift_plan(self.plan, self.options.replan_every)
         zeros = np.zeros_like(Cs)
         warm = self.solver.rollout(x, Xs, Cs, zeros, Ks, 0.0)
@@ -323,6 +349,16 @@ class RecedingHorizonController:
             plain = self.solver.rollout(x, Xs, Cs, zeros, np.zeros_like(Ks), 0.0)
             if plain.finite and (not warm.finite or plain.J < warm.J):
                 warm = plain
+        self._rescue = False
+        o = self.options
+        limit = o.rescue_ratio * self.plan.cost + 1.0
+        if o.rescue_ratio > 0 and (not warm.finite or warm.J > limit):
+            self.rescues += 1
+            K = np.broadcast_to(np.asarray(o.rescue_gain), Ks.shape)
+            rescued = self.solver.rollout(x, Xs, Cs, zeros, K, 0.0)
+            if rescued.finite and (not warm.finite or rescued.J < warm.J):
+                warm = rescued
+            self._rescue = not warm.finite or warm.J > limit  # still far: the solve gets more iterations
         if not warm.finite:
             raise NonFiniteRolloutError(f"the shifted plan is not finite from x = {x}")
         return warm
@@ -339,7 +375,8 @@ class RecedingHorizonController:
             warm = self.warm_start(x)
             mu = self._mu if o.carry_regularization else None
             dmu = self._dmu if o.carry_regularization else 1.0
-            plan = self.solver.solve(warm.controls, x0=x, mu=mu, mu_factor=dmu, max_iterations=o.step_iterations)
+            iterations = o.rescue_iterations if self._rescue else o.step_iterations
+            plan = self.solver.solve(warm.controls, x0=x, mu=mu, mu_factor=dmu, max_iterations=iterations)
         return plan.U[0].copy(), plan
 
 

@@ -395,16 +395,18 @@ def test_rotor_identification_recovers_the_reflected_inertia():
         EstimationOptions(rotor_prior_std=0.0)
 
 
-def _config_swingup(robot, config_file, faults: FaultConfig, seed: int, **estimation):
-    """One swing-up with a --config file (and EstimationOptions fields over its [estimation])."""
+def _config_swingup(robot, config_file, faults: FaultConfig, seed: int, overrides=None, **estimation):
+    """One swing-up with a --config file, SwingupConfig ``overrides`` and EstimationOptions fields
+    over its [estimation]."""
     from pathlib import Path
 
     from ddp_runtime.experiments import load_config, make_config, run_swingup
     root = Path(__file__).resolve().parent.parent
-    cfg = make_config(robot, "boxqp", load_config(root / config_file))
+    overrides = dict(overrides or {})
+    cfg = make_config(robot, "boxqp", load_config(root / config_file), **overrides)
     if estimation:
         cfg = make_config(robot, "boxqp", load_config(root / config_file),
-                          estimation=replace(cfg.estimation, **estimation))
+                          estimation=replace(cfg.estimation, **estimation), **overrides)
     return run_swingup(cfg, faults=faults.realize(seed, robot, cfg.dt, cfg.steps)).summary
 
 
@@ -507,3 +509,19 @@ def test_friction_in_the_filter_holds_the_acrobot_where_the_window_regression_fa
     assert abs(regression["estimation"]["theta_final"][7] - cf) > 0.1 * cf, regression["estimation"]["theta_final"]
     assert filtered["success"] and max(filtered["final_q_error"]) < 0.01, filtered["final_q_error"]
     assert abs(filtered["estimation"]["filter_cf"][0] - cf) < 0.05 * cf, filtered["estimation"]["filter_cf"]
+
+
+@pytest.mark.slow
+def test_warm_start_rescue_holds_the_acrobot_at_0_05_N_m():
+    """The acrobot with 0.05 N m of Coulomb friction and the target noise (run 2 of campaign seed
+    2, not the campaign's seed 0): examples/friction_exact.toml as shipped (warm_start_rescue 20)
+    rescues diverged warm starts through the rigid arm's LQR gain and ends upright within 0.01 rad;
+    with the rescue off the warm starts diverge and the arm falls."""
+    from ddp_runtime.robustness import run_seeds
+    seed = int(run_seeds(2, 2)[1])
+    faults = FaultConfig(q_noise=1e-3, qd_noise=1e-2, friction=0.05)
+    rescued = _config_swingup("acrobot", "examples/friction_exact.toml", faults, seed)
+    off = _config_swingup("acrobot", "examples/friction_exact.toml", faults, seed, overrides=dict(warm_start_rescue=0.0))
+    assert rescued["warm_start_rescues"] > 0 and off["warm_start_rescues"] == 0
+    assert rescued["success"] and max(rescued["final_q_error"]) < 0.01, rescued["final_q_error"]
+    assert not off["success"], off["final_q_error"]

@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -164,3 +165,68 @@ def test_config_merging_and_errors(tmp_path):
         make_config("pendubot", "boxqp", u_max=-1.0)
     with pytest.raises(ConfigError, match="unknown method"):
         make_config("pendubot", "magic")
+
+
+def _rescue_controller(**options):
+    from ddp_runtime.experiments import build_controller, make_config, rescue_gain
+    cfg = make_config("acrobot", "boxqp", estimation_enabled=False)
+    ctrl = build_controller(cfg)
+    K = rescue_gain(ctrl.model, cfg.controller_params, ctrl.problem, cfg.hold_P)
+    opts = replace(ctrl.mpc.options, rescue_gain=K, **options)
+    return RecedingHorizonController(ctrl.problem, ctrl.mpc.solver_options, opts), K
+
+
+def test_rescue_gain_stabilises_the_linearisation_at_the_target():
+    """experiments.rescue_gain: the DARE gain of the acrobot linearised at upright puts every
+    closed-loop eigenvalue of F_x + F_u K inside the unit circle (the open loop has one outside)."""
+    mpc, K = _rescue_controller()
+    p = mpc.problem
+    d = p.model.knot(p.weights.x_ref, np.zeros(p.nu), p.weights, p.params, p.dt)
+    assert np.abs(np.linalg.eigvals(d.F_x)).max() > 1.0
+    assert np.abs(np.linalg.eigvals(d.F_x + d.F_u @ K)).max() < 1.0
+    assert K.shape == (p.nu, p.nx)
+
+
+def test_warm_start_rescue_keeps_the_cheaper_rollout_and_counts_it():
+    """rescue_ratio: a warm start above rescue_ratio x the previous plan's cost + 1 (here forced by
+    a plan whose recorded cost is 0) is also re-simulated through rescue_gain; the cheaper of the
+    two is kept (checked against both rollouts), the rescue is counted, and the solve gets
+    rescue_iterations when the kept one is still above the limit. Off (ratio 0): nothing changes."""
+    from ddp_runtime.mpc import shift_plan
+    mpc, K = _rescue_controller(rescue_ratio=20.0, rescue_iterations=7)
+    x0 = mpc.problem.x0
+    mpc.control(x0)
+    mpc.plan = replace(mpc.plan, cost=0.0)  # limit = 1: any real warm start exceeds it
+    x = x0 + np.array([0.05, -0.05, 0.2, -0.2])
+    warm = mpc.warm_start(x)
+    Xs, Cs, Ks = shift_plan(mpc.plan, 1)
+    zeros = np.zeros_like(Cs)
+    plain_fb = mpc.solver.rollout(x, Xs, Cs, zeros, Ks, 0.0)
+    plain_ol = mpc.solver.rollout(x, Xs, Cs, zeros, np.zeros_like(Ks), 0.0)
+    rescued = mpc.solver.rollout(x, Xs, Cs, zeros, np.broadcast_to(K, Ks.shape), 0.0)
+    assert warm.J == min(plain_fb.J, plain_ol.J, rescued.J)
+    assert mpc.rescues == 1 and mpc._rescue == (warm.J > 1.0)
+    off, _ = _rescue_controller()
+    off.control(x0)
+    off.plan = replace(off.plan, cost=0.0)
+    assert off.warm_start(x).J == min(plain_fb.J, plain_ol.J) and off.rescues == 0
+
+
+def test_rescue_options_are_validated():
+    """Bad rescue settings are one-line errors: a negative ratio, a ratio without a gain, a
+    non-finite gain, a gain of the wrong shape for the problem, a [run] key of the wrong type."""
+    from ddp_runtime.experiments import ConfigError, make_config
+    with pytest.raises(ValueError, match="rescue_ratio must be a finite number >= 0"):
+        MPCOptions(rescue_ratio=-1.0)
+    with pytest.raises(ValueError, match="needs a rescue_gain"):
+        MPCOptions(rescue_ratio=5.0)
+    with pytest.raises(ValueError, match="rescue_gain must be a finite"):
+        MPCOptions(rescue_ratio=5.0, rescue_gain=((np.nan, 0.0, 0.0, 0.0),))
+    with pytest.raises(ValueError, match="rescue_iterations must be an integer >= 1"):
+        MPCOptions(rescue_iterations=0)
+    mpc, _ = _rescue_controller()
+    with pytest.raises(ValueError, match=r"rescue_gain has shape \(1, 3\)"):
+        RecedingHorizonController(mpc.problem, mpc.solver_options,
+                                  MPCOptions(rescue_ratio=5.0, rescue_gain=((0.0, 0.0, 0.0),)))
+    with pytest.raises(ConfigError, match="rescue_ratio must be a finite number"):
+        make_config("acrobot", "boxqp", warm_start_rescue="yes")
