@@ -97,7 +97,8 @@ class SwingupConfig:
     # Coulomb torque linearly implicit (*_friction_implicit; [run] friction_step, --friction-step)
     friction_step: FrictionStep = FrictionStep.EXPLICIT
     # warm-start rescue (mpc.MPCOptions.rescue_ratio; [run] warm_start_rescue, rescue_iterations):
-    # a diverged warm start is also re-simulated through the LQR gain at the target (rescue_gain)
+    # a diverged warm start is also re-simulated through the LQR gain at the target (rescue_gain,
+    # computed once from the controller's initial parameters: identified ones do not update it)
     warm_start_rescue: float = 0.0
     rescue_iterations: int = 50
 
