@@ -204,12 +204,17 @@ def test_warm_start_rescue_keeps_the_cheaper_rollout_and_counts_it():
     plain_fb = mpc.solver.rollout(x, Xs, Cs, zeros, Ks, 0.0)
     plain_ol = mpc.solver.rollout(x, Xs, Cs, zeros, np.zeros_like(Ks), 0.0)
     rescued = mpc.solver.rollout(x, Xs, Cs, zeros, np.broadcast_to(K, Ks.shape), 0.0)
-    assert warm.J == min(plain_fb.J, plain_ol.J, rescued.J)
-    assert mpc.rescues == 1 and mpc._rescue == (warm.J > 1.0)
+    assert warm.J == min(plain_fb.J, plain_ol.J, rescued.J) and warm.J > 1.0
+    assert mpc.rescues == 1
     off, _ = _rescue_controller()
     off.control(x0)
     off.plan = replace(off.plan, cost=0.0)
     assert off.warm_start(x).J == min(plain_fb.J, plain_ol.J) and off.rescues == 0
+    # the solve from the still-far warm start runs rescue_iterations (7) instead of step_iterations (5)
+    mpc.plan = replace(mpc.plan, cost=0.0)
+    off.plan = replace(off.plan, cost=0.0)
+    rescued_plan, plain_plan = mpc.control(x)[1], off.control(x)[1]
+    assert (rescued_plan.iterations, plain_plan.iterations) == (7, 5) and mpc.rescues == 2
 
 
 def test_rescue_options_are_validated():

@@ -432,10 +432,10 @@ class StateFilter:
         self.P = self._R.copy()
         self.inflations = 0  # updates whose innovation failed the NIS gate
         self.estimate_friction = o.filter_friction
-        if self.estimate_friction:
-            self.cf = np.array([params.cf1, params.cf2], dtype=float)
-            self._P_cf = np.eye(2) * o.friction_prior_std ** 2  # cf's covariance until the first prediction
-            self._Q_cf = np.eye(2) * o.filter_friction_walk ** 2 * self.dt
+        # the parameters in the filter's state: cf1, cf2 with filter_friction, else none
+        self.cf = np.array([params.cf1, params.cf2] if self.estimate_friction else [], dtype=float)
+        self._P_cf = np.eye(self.cf.size) * o.friction_prior_std ** 2  # cf's covariance before the first prediction
+        self._Q_cf = np.eye(self.cf.size) * o.filter_friction_walk ** 2 * self.dt
 
     def update(self, z: np.ndarray, u_prev: np.ndarray | None) -> np.ndarray:
         z = np.asarray(z, dtype=float)
@@ -445,40 +445,7 @@ class StateFilter:
         if self.x is None or u_prev is None:
             self.x, self.P = z.copy(), self._R.copy()
             return self.x.copy()
-        if self.estimate_friction:
-            return self._update_with_friction(z, u_prev)
-        d = self.model.knot(self.x, u_prev, self._weights, self.params, self.dt)
-        x_pred = d.x_next
-        qdd = (x_pred[2:] - self.x[2:]) / self.dt
-        w = self.accel_std + self.model_rel_std * np.abs(qdd)
-        Gw = self._G * w
-        P_pred = d.F_x @ self.P @ d.F_x.T + Gw @ Gw.T
-        S = P_pred + self._R
-        nu = z - x_pred
-        nis = float(nu @ np.linalg.solve(S, nu))  # normalised innovation squared, chi2(nx) if consistent
-        if nis > NIS_GATE:
-            # the measurement is far from what the model expects (a disturbance it does not know):
-            # inflate the prediction's covariance so the estimate follows the measurement at once
-            P_pred = P_pred * (nis / NIS_GATE)
-            S = P_pred + self._R
-            self.inflations += 1
-        K = np.linalg.solve(S, P_pred).T  # P_pred S^-1 (both symmetric)
-        self.x = x_pred + K @ nu
-        I_K = np.eye(NX) - K
-        self.P = I_K @ P_pred @ I_K.T + K @ self._R @ K.T  # Joseph form
-        if not np.isfinite(self.x).all():  # a diverged prediction: restart from the measurement
-            self.x, self.P = z.copy(), self._R.copy()
-        return self.x.copy()
-
-    def model_params(self) -> PhysicalParams:
-        """The parameters the prediction uses: ``params``, with the filter's cf (>= 0) if it estimates them."""
-        if not self.estimate_friction:
-            return self.params
-        return replace(self.params, cf1=max(float(self.cf[0]), 0.0), cf2=max(float(self.cf[1]), 0.0))
-
-    def _update_with_friction(self, z: np.ndarray, u_prev: np.ndarray) -> np.ndarray:
-        """update() for the state (x, cf) (6,): covariance self.P (6, 6), observation H = [I 0]."""
-        n = NX + 2
+        n = NX + self.cf.size
         if self.P.shape != (n, n):  # the first prediction: cf's prior beside the state's
             P = np.zeros((n, n))
             P[:NX, :NX], P[NX:, NX:] = self.P, self._P_cf
@@ -486,28 +453,21 @@ class StateFilter:
         p = self.model_params()
         d = self.model.knot(self.x, u_prev, self._weights, p, self.dt)
         x_pred = d.x_next
-        J = np.empty((NX, 2))  # d x_next / d cf by forward differences (cf enters the dynamics linearly)
-        h = 1e-6  # N m: cf ~ 0.01-0.2, the step is smooth in cf; round-off ~1e-10 relative
-        for i, name in enumerate(("cf1", "cf2")):
-            p_i = replace(p, **{name: getattr(p, name) + h})
-            J[:, i] = (self.model.step(self.x, u_prev, p_i, self.dt) - x_pred) / h
-        F = np.eye(n)
-        F[:NX, :NX], F[:NX, NX:] = d.F_x, J
-        qdd = (x_pred[2:] - self.x[2:]) / self.dt
-        Gw = self._G * (self.accel_std + self.model_rel_std * np.abs(qdd))
-        Q = np.zeros((n, n))
-        Q[:NX, :NX], Q[NX:, NX:] = Gw @ Gw.T, self._Q_cf
+        F, Q = self._transition(d, p, u_prev, x_pred)
         P_pred = F @ self.P @ F.T + Q
         S = P_pred[:NX, :NX] + self._R
         nu = z - x_pred
-        nis = float(nu @ np.linalg.solve(S, nu))
-        if nis > NIS_GATE:  # inflate the state's block (and its cross terms), not cf's
-            D = np.ones(n)
-            D[:NX] = math.sqrt(nis / NIS_GATE)
-            P_pred = P_pred * np.outer(D, D)
+        nis = float(nu @ np.linalg.solve(S, nu))  # normalised innovation squared, chi2(nx) if consistent
+        if nis > NIS_GATE:
+            # the measurement is far from what the model expects (a disturbance it does not know):
+            # inflate the state's predicted covariance (not cf's) so the estimate follows it at once
+            f = nis / NIS_GATE
+            P_pred[:NX, :NX] *= f
+            P_pred[:NX, NX:] *= math.sqrt(f)
+            P_pred[NX:, :NX] *= math.sqrt(f)
             S = P_pred[:NX, :NX] + self._R
             self.inflations += 1
-        K = np.linalg.solve(S, P_pred[:NX, :]).T  # (n, NX): P_pred H' S^-1
+        K = np.linalg.solve(S, P_pred[:NX, :]).T  # (n, NX): P_pred H' S^-1, H = [I 0]
         state = np.concatenate([x_pred, self.cf]) + K @ nu
         I_KH = np.eye(n)
         I_KH[:, :NX] -= K
@@ -520,6 +480,31 @@ class StateFilter:
             return self.x.copy()
         self.x, self.cf = state[:NX], state[NX:]
         return self.x.copy()
+
+    def _transition(self, d, p: PhysicalParams, u_prev: np.ndarray, x_pred: np.ndarray):
+        """(F, Q) (n, n) of the prediction from the knot d: the state's F_x and the process noise of
+        an unexplained acceleration; with cf in the state also d x_next / d cf (forward differences:
+        cf enters the dynamics linearly) and cf's random walk."""
+        qdd = (x_pred[2:] - self.x[2:]) / self.dt
+        Gw = self._G * (self.accel_std + self.model_rel_std * np.abs(qdd))
+        if not self.estimate_friction:
+            return d.F_x, Gw @ Gw.T
+        n = NX + 2
+        J = np.empty((NX, 2))
+        h = 1e-6  # N m: cf ~ 0.01-0.2, the step is smooth in cf; round-off ~1e-10 relative
+        for i, name in enumerate(("cf1", "cf2")):
+            p_i = replace(p, **{name: getattr(p, name) + h})
+            J[:, i] = (self.model.step(self.x, u_prev, p_i, self.dt) - x_pred) / h
+        F, Q = np.eye(n), np.zeros((n, n))
+        F[:NX, :NX], F[:NX, NX:] = d.F_x, J
+        Q[:NX, :NX], Q[NX:, NX:] = Gw @ Gw.T, self._Q_cf
+        return F, Q
+
+    def model_params(self) -> PhysicalParams:
+        """The parameters the prediction uses: ``params``, with the filter's cf (>= 0) if it estimates them."""
+        if not self.estimate_friction:
+            return self.params
+        return replace(self.params, cf1=max(float(self.cf[0]), 0.0), cf2=max(float(self.cf[1]), 0.0))
 
 
 # -- both, as the controller uses them ------------------------------------------------------
