@@ -98,9 +98,11 @@ class SwingupConfig:
     friction_step: FrictionStep = FrictionStep.EXPLICIT
     # warm-start rescue (mpc.MPCOptions.rescue_ratio; [run] warm_start_rescue, rescue_iterations):
     # a diverged warm start is also re-simulated through the LQR gain at the target (rescue_gain,
-    # computed once from the controller's initial parameters: identified ones do not update it)
+    # computed once from the controller's initial parameters: identified ones do not update it) and
+    # through the plan's gains scaled by each of rescue_scales ([run] rescue_scales)
     warm_start_rescue: float = 0.0
     rescue_iterations: int = 50
+    rescue_scales: tuple = (0.5, 0.25, 0.1)
 
     def __post_init__(self):
         try:
@@ -159,12 +161,14 @@ class SwingupConfig:
         if self.hold_P is not None and len(self.hold_P) != self.weights.nx:
             raise ConfigError(f"hold_P must have {self.weights.nx} entries (one per state), got {self.hold_P!r}")
         try:
-            MPCOptions(hold_P=self.hold_P, hold_enter=self.hold_enter, hold_exit=self.hold_exit,
-                       terminal_slide=self.terminal_slide, delay_steps=self.delay_compensation_steps,
-                       rescue_ratio=self.warm_start_rescue, rescue_iterations=self.rescue_iterations,
-                       rescue_gain=((0.0,),) if self.warm_start_rescue else None)
+            mopt = MPCOptions(hold_P=self.hold_P, hold_enter=self.hold_enter, hold_exit=self.hold_exit,
+                              terminal_slide=self.terminal_slide, delay_steps=self.delay_compensation_steps,
+                              rescue_ratio=self.warm_start_rescue, rescue_iterations=self.rescue_iterations,
+                              rescue_gain=((0.0,),) if self.warm_start_rescue else None,
+                              rescue_scales=self.rescue_scales)
         except (TypeError, ValueError) as exc:
             raise ConfigError(str(exc)) from None
+        object.__setattr__(self, "rescue_scales", mopt.rescue_scales)
         if self.estimation is not None and not isinstance(self.estimation, EstimationOptions):
             raise ConfigError(f"estimation must be an EstimationOptions or None, got {type(self.estimation).__name__}")
         from .controller import PlanInterpolation, control_ratio
@@ -240,7 +244,7 @@ class SwingupConfig:
 _MODEL_KEYS = {"u_max", "P", "R", "P_N", "hold_P", "hold_enter", "hold_exit", "x0"}
 _RUN_KEYS = {"horizon", "dt", "duration", "first_iterations", "step_iterations", "second_order", "terminal_slide",
              "control_dt", "replan_every", "plan_interpolation", "friction_step", "warm_start_rescue",
-             "rescue_iterations"}
+             "rescue_iterations", "rescue_scales"}
 _PLANT_KEYS = {"substeps"}
 _ESTIMATION_KEYS = {"enabled"} | {f.name for f in fields(EstimationOptions)}
 
@@ -346,7 +350,7 @@ def make_config(robot, method, cfg: dict | None = None, *, generated_dir=None, *
               second_order=run["second_order"], terminal_slide=run["terminal_slide"],
               substeps=cfg["plant"]["substeps"], x0=tuple(rt["x0"]))
     for key in ("control_dt", "replan_every", "plan_interpolation", "friction_step", "warm_start_rescue",
-                "rescue_iterations"):
+                "rescue_iterations", "rescue_scales"):
         if key in run:
             kw[key] = run[key]
     try:
@@ -472,7 +476,8 @@ def build_controller(config: SwingupConfig, generated_dir=None) -> Controller:
                       terminal_slide=config.terminal_slide, hold_P=config.hold_P, hold_enter=config.hold_enter,
                       hold_exit=config.hold_exit, delay_steps=config.delay_compensation_steps,
                       replan_every=config.replan_every, rescue_ratio=config.warm_start_rescue,
-                      rescue_gain=rescue, rescue_iterations=config.rescue_iterations)
+                      rescue_gain=rescue, rescue_iterations=config.rescue_iterations,
+                      rescue_scales=config.rescue_scales)
     estimator = None
     if config.estimation is not None and config.estimation.active:
         estimator = OnlineEstimator(model, params, config.dt, config.estimation)

@@ -76,11 +76,13 @@ class MPCOptions:
     # warm-start rescue (docs/friction.md): when the re-simulated warm start costs more than
     # rescue_ratio x the previous plan's cost + 1 (its closed loop diverged from the new state), also
     # re-simulate the shifted plan through the time-invariant gain rescue_gain (nu, nx) (u = u_k +
-    # rescue_gain (x - x_k)), keep the cheaper, and give that solve rescue_iterations iterations.
-    # rescue_ratio 0: off.
+    # rescue_gain (x - x_k)) and through the plan's own gains scaled by each of rescue_scales
+    # (u = u_k + s K_k (x - x_k)), keep the cheapest, and give that solve rescue_iterations
+    # iterations if it is still above the limit. rescue_ratio 0: off.
     rescue_ratio: float = 0.0
     rescue_gain: tuple | None = None
     rescue_iterations: int = 50
+    rescue_scales: tuple = (0.5, 0.25, 0.1)
 
     def __post_init__(self):
         for name in ("first_iterations", "step_iterations", "replan_every", "rescue_iterations"):
@@ -122,6 +124,15 @@ class MPCOptions:
             if K.ndim != 2 or not np.isfinite(K).all():
                 raise ValueError(f"rescue_gain must be a finite (nu, nx) matrix, got shape {K.shape}")
             object.__setattr__(self, "rescue_gain", tuple(tuple(float(v) for v in row) for row in K))
+        try:
+            scales = tuple(float(v) for v in self.rescue_scales)
+        except (TypeError, ValueError):
+            scales = None
+        if scales is None or any(isinstance(v, bool) for v in self.rescue_scales) \
+                or not all(math.isfinite(v) and v >= 0 for v in scales):
+            raise ValueError(f"rescue_scales must be a list of finite numbers >= 0 (gain factors), "
+                             f"got {self.rescue_scales!r}")
+        object.__setattr__(self, "rescue_scales", scales)
 
 
 @dataclass(frozen=True)
@@ -341,7 +352,8 @@ class RecedingHorizonController:
         of the two is kept: far from the plan (model mismatch, disturbances) saturated feedback
         can make the closed-loop re-simulation diverge. With ``rescue_ratio`` a warm start that
         costs more than rescue_ratio x the previous plan's cost + 1 is also re-simulated through
-        ``rescue_gain``; if the kept one is still above that, the solve gets rescue_iterations."""
+        ``rescue_gain`` and through the plan's gains times each of ``rescue_scales``; the cheapest
+        is kept, and if it is still above that limit, the solve gets rescue_iterations."""
         Xs, Cs, Ks = shift_plan(self.plan, self.options.replan_every)
         zeros = np.zeros_like(Cs)
         warm = self.solver.rollout(x, Xs, Cs, zeros, Ks, 0.0)
@@ -354,10 +366,11 @@ class RecedingHorizonController:
         limit = o.rescue_ratio * self.plan.cost + 1.0
         if o.rescue_ratio > 0 and (not warm.finite or warm.J > limit):
             self.rescues += 1
-            K = np.broadcast_to(np.asarray(o.rescue_gain), Ks.shape)
-            rescued = self.solver.rollout(x, Xs, Cs, zeros, K, 0.0)
-            if rescued.finite and (not warm.finite or rescued.J < warm.J):
-                warm = rescued
+            gains = [np.broadcast_to(np.asarray(o.rescue_gain), Ks.shape)] + [s * Ks for s in o.rescue_scales]
+            for K in gains:
+                rescued = self.solver.rollout(x, Xs, Cs, zeros, K, 0.0)
+                if rescued.finite and (not warm.finite or rescued.J < warm.J):
+                    warm = rescued
             self._rescue = not warm.finite or warm.J > limit  # still far: the solve gets more iterations
         if not warm.finite:
             raise NonFiniteRolloutError(f"the shifted plan is not finite from x = {x}")
