@@ -525,3 +525,20 @@ def test_warm_start_rescue_holds_the_acrobot_at_0_05_N_m():
     assert rescued["warm_start_rescues"] > 0 and off["warm_start_rescues"] == 0
     assert rescued["success"] and max(rescued["final_q_error"]) < 0.01, rescued["final_q_error"]
     assert not off["success"], off["final_q_error"]
+
+
+@pytest.mark.slow
+def test_scaled_gain_warm_starts_keep_the_acrobot_swing_up_at_0_2_N_m():
+    """The acrobot with 0.2 N m of Coulomb friction and the target noise (run 4 of campaign seed 1,
+    the run docs/friction.md examines; not the campaign's seed 0): in the final approach the warm
+    start through the plan's gains diverges (cost 14 -> 3e3) and, without rescue_scales, neither the
+    open-loop shift nor the LQR gain nor the 50-iteration solve recovers it: the arm falls (cost
+    160) and is not up at 5 s. As shipped (the plan's gains x 0.5, 0.25, 0.1 as further candidates)
+    it ends upright within 0.01 rad."""
+    from ddp_runtime.robustness import run_seeds
+    seed = int(run_seeds(1, 5)[4])
+    faults = FaultConfig(q_noise=1e-3, qd_noise=1e-2, friction=0.2)
+    scaled = _config_swingup("acrobot", "examples/friction_exact.toml", faults, seed)
+    unscaled = _config_swingup("acrobot", "examples/friction_exact.toml", faults, seed, overrides=dict(rescue_scales=()))
+    assert scaled["success"] and max(scaled["final_q_error"]) < 0.01, scaled["final_q_error"]
+    assert not unscaled["success"] and unscaled["warm_start_rescues"] > 0, unscaled["final_q_error"]

@@ -189,11 +189,12 @@ def test_rescue_gain_stabilises_the_linearisation_at_the_target():
 
 def test_warm_start_rescue_keeps_the_cheaper_rollout_and_counts_it():
     """rescue_ratio: a warm start above rescue_ratio x the previous plan's cost + 1 (here forced by
-    a plan whose recorded cost is 0) is also re-simulated through rescue_gain; the cheaper of the
-    two is kept (checked against both rollouts), the rescue is counted, and the solve gets
-    rescue_iterations when the kept one is still above the limit. Off (ratio 0): nothing changes."""
+    a plan whose recorded cost is 0) is also re-simulated through rescue_gain and through the plan's
+    gains times each of rescue_scales; the cheapest is kept (checked against every rollout), the
+    rescue is counted, and the solve gets rescue_iterations when the kept one is still above the
+    limit. Off (ratio 0): nothing changes."""
     from ddp_runtime.mpc import shift_plan
-    mpc, K = _rescue_controller(rescue_ratio=20.0, rescue_iterations=7)
+    mpc, K = _rescue_controller(rescue_ratio=20.0, rescue_iterations=7, rescue_scales=(0.5, 0.1))
     x0 = mpc.problem.x0
     mpc.control(x0)
     mpc.plan = replace(mpc.plan, cost=0.0)  # limit = 1: any real warm start exceeds it
@@ -204,7 +205,9 @@ def test_warm_start_rescue_keeps_the_cheaper_rollout_and_counts_it():
     plain_fb = mpc.solver.rollout(x, Xs, Cs, zeros, Ks, 0.0)
     plain_ol = mpc.solver.rollout(x, Xs, Cs, zeros, np.zeros_like(Ks), 0.0)
     rescued = mpc.solver.rollout(x, Xs, Cs, zeros, np.broadcast_to(K, Ks.shape), 0.0)
-    assert warm.J == min(plain_fb.J, plain_ol.J, rescued.J) and warm.J > 1.0
+    scaled = [mpc.solver.rollout(x, Xs, Cs, zeros, s * Ks, 0.0).J for s in (0.5, 0.1)]
+    assert warm.J == min(plain_fb.J, plain_ol.J, rescued.J, *scaled) and warm.J > 1.0
+    assert len({plain_fb.J, plain_ol.J, rescued.J, *scaled}) == 5  # five different candidates
     assert mpc.rescues == 1
     off, _ = _rescue_controller()
     off.control(x0)
@@ -235,3 +238,9 @@ def test_rescue_options_are_validated():
                                   MPCOptions(rescue_ratio=5.0, rescue_gain=((0.0, 0.0, 0.0),)))
     with pytest.raises(ConfigError, match="rescue_ratio must be a finite number"):
         make_config("acrobot", "boxqp", warm_start_rescue="yes")
+    for bad in (-0.5, float("nan"), "0.5", 0.5, (True,)):
+        with pytest.raises(ValueError, match="rescue_scales must be a list of finite numbers >= 0"):
+            MPCOptions(rescue_scales=bad)
+    with pytest.raises(ConfigError, match="rescue_scales must be a list"):
+        make_config("acrobot", "boxqp", rescue_scales=[0.5, -1.0])
+    assert make_config("acrobot", "boxqp", rescue_scales=[0.5, 0]).rescue_scales == (0.5, 0.0)
