@@ -102,7 +102,7 @@ class SwingupConfig:
     # through the plan's gains scaled by each of rescue_scales ([run] rescue_scales)
     warm_start_rescue: float = 0.0
     rescue_iterations: int = 50
-    rescue_scales: tuple = (0.5, 0.25, 0.1)
+    rescue_scales: tuple = MPCOptions.rescue_scales
 
     def __post_init__(self):
         try:

@@ -21,6 +21,7 @@ unit of every delay, window and period).
 from __future__ import annotations
 
 import math
+import numbers
 import time
 from dataclasses import dataclass, replace
 from typing import Callable, Protocol, runtime_checkable
@@ -124,15 +125,12 @@ class MPCOptions:
             if K.ndim != 2 or not np.isfinite(K).all():
                 raise ValueError(f"rescue_gain must be a finite (nu, nx) matrix, got shape {K.shape}")
             object.__setattr__(self, "rescue_gain", tuple(tuple(float(v) for v in row) for row in K))
-        try:
-            scales = tuple(float(v) for v in self.rescue_scales)
-        except (TypeError, ValueError):
-            scales = None
-        if scales is None or any(isinstance(v, bool) for v in self.rescue_scales) \
-                or not all(math.isfinite(v) and v >= 0 for v in scales):
-            raise ValueError(f"rescue_scales must be a list of finite numbers >= 0 (gain factors), "
-                             f"got {self.rescue_scales!r}")
-        object.__setattr__(self, "rescue_scales", scales)
+        scales = self.rescue_scales
+        if not isinstance(scales, (list, tuple, np.ndarray)) or np.ndim(scales) != 1 or not all(
+                isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v) and v >= 0
+                for v in scales):
+            raise ValueError(f"rescue_scales must be a list of finite numbers >= 0 (gain factors), got {scales!r}")
+        object.__setattr__(self, "rescue_scales", tuple(float(v) for v in scales))
 
 
 @dataclass(frozen=True)

@@ -238,7 +238,7 @@ def test_rescue_options_are_validated():
                                   MPCOptions(rescue_ratio=5.0, rescue_gain=((0.0, 0.0, 0.0),)))
     with pytest.raises(ConfigError, match="rescue_ratio must be a finite number"):
         make_config("acrobot", "boxqp", warm_start_rescue="yes")
-    for bad in (-0.5, float("nan"), "0.5", 0.5, (True,)):
+    for bad in ((-0.5,), (float("nan"),), "05", 0.5, (True,), ("0.5",)):
         with pytest.raises(ValueError, match="rescue_scales must be a list of finite numbers >= 0"):
             MPCOptions(rescue_scales=bad)
     with pytest.raises(ConfigError, match="rescue_scales must be a list"):
