@@ -198,7 +198,7 @@ def test_warm_start_rescue_keeps_the_cheaper_rollout_and_counts_it():
     x0 = mpc.problem.x0
     mpc.control(x0)
     mpc.plan = replace(mpc.plan, cost=0.0)  # limit = 1: any real warm start exceeds it
-    x = x0 + np.array([0.05, -0.05, 0.2, -0.2])
+    x = x0 + np.array([-0.3, 0.3, -2.0, 2.0])  # a deviation where the plan's gains x 0.5 do best
     warm = mpc.warm_start(x)
     Xs, Cs, Ks = shift_plan(mpc.plan, 1)
     zeros = np.zeros_like(Cs)
@@ -207,7 +207,7 @@ def test_warm_start_rescue_keeps_the_cheaper_rollout_and_counts_it():
     rescued = mpc.solver.rollout(x, Xs, Cs, zeros, np.broadcast_to(K, Ks.shape), 0.0)
     scaled = [mpc.solver.rollout(x, Xs, Cs, zeros, s * Ks, 0.0).J for s in (0.5, 0.1)]
     assert warm.J == min(plain_fb.J, plain_ol.J, rescued.J, *scaled) and warm.J > 1.0
-    assert len({plain_fb.J, plain_ol.J, rescued.J, *scaled}) == 5  # five different candidates
+    assert warm.J == scaled[0] < min(plain_fb.J, plain_ol.J, rescued.J, scaled[1])  # a scaled one is kept
     assert mpc.rescues == 1
     off, _ = _rescue_controller()
     off.control(x0)
