@@ -101,7 +101,7 @@ class SwingupConfig:
     # computed once from the controller's initial parameters: identified ones do not update it) and
     # through the plan's gains scaled by each of rescue_scales ([run] rescue_scales)
     warm_start_rescue: float = 0.0
-    rescue_iterations: int = 50
+    rescue_iterations: int = MPCOptions.rescue_iterations
     rescue_scales: tuple = MPCOptions.rescue_scales
 
     def __post_init__(self):
