@@ -244,7 +244,7 @@ class SwingupConfig:
 _MODEL_KEYS = {"u_max", "P", "R", "P_N", "hold_P", "hold_enter", "hold_exit", "x0"}
 _RUN_KEYS = {"horizon", "dt", "duration", "first_iterations", "step_iterations", "second_order", "terminal_slide",
              "control_dt", "replan_every", "plan_interpolation", "friction_step", "warm_start_rescue",
-             "rescue_iterations", "rescue_scales"}
+             "rescue_iterations", "rescue_scales", "time_budget"}
 _PLANT_KEYS = {"substeps"}
 _ESTIMATION_KEYS = {"enabled"} | {f.name for f in fields(EstimationOptions)}
 
@@ -353,6 +353,11 @@ def make_config(robot, method, cfg: dict | None = None, *, generated_dir=None, *
                 "rescue_iterations", "rescue_scales"):
         if key in run:
             kw[key] = run[key]
+    if "time_budget" in run:  # seconds per control step's solve (--time-budget wins)
+        v = run["time_budget"]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
+            raise ConfigError(f"[run] time_budget must be a positive number of seconds, got {v!r}")
+        kw["time_budget_s"] = float(v)
     try:
         realistic = Setting(overrides.get("setting") or Setting.REALISTIC) is Setting.REALISTIC
     except ValueError:

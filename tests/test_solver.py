@@ -261,3 +261,17 @@ def test_time_budget_can_be_waived_for_one_solve_and_mpc_waives_it_for_the_first
     assert first.stop_reason is not StopReason.TIME_BUDGET and first.iterations > 1
     _, step, _, _ = ctl.control(first.X[1])
     assert step.stop_reason is StopReason.TIME_BUDGET
+
+
+def test_time_budget_from_a_config_file_reaches_the_solver_and_the_flag_wins(tmp_path):
+    """[run] time_budget (s) sets SwingupConfig.time_budget_s and the controller's solver option;
+    a flag (make_config's time_budget_s, --time-budget) overrides it; absent, there is none."""
+    from ddp_runtime.experiments import build_controller, load_config, make_config
+    f = tmp_path / "budget.toml"
+    f.write_text("[run]\ntime_budget = 0.004\n")
+    cfg = load_config(f)
+    config = make_config("acrobot", "boxqp", cfg)
+    assert config.time_budget_s == 0.004
+    assert build_controller(config).mpc.solver_options.time_budget_s == 0.004
+    assert make_config("acrobot", "boxqp", cfg, time_budget_s=0.5).time_budget_s == 0.5
+    assert make_config("acrobot", "boxqp", load_config()).time_budget_s is None

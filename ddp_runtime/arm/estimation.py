@@ -419,8 +419,10 @@ class StateFilter:
         self.model = model
         self.params = params
         self.dt = float(dt)
-        # model.knot gives F_x with a cost expansion; the filter needs no cost: a placeholder weight
-        self._weights = CostWeights.diagonal(np.zeros(NX), np.ones(model.nu), np.ones(NX))
+        # model.knot gives F_x with a cost expansion; the filter needs no cost: a placeholder weight,
+        # its target set once (else every knot call builds and validates a CostWeights with it)
+        self._weights = CostWeights.diagonal(np.zeros(NX), np.ones(model.nu), np.ones(NX)).with_target(
+            model.task.target)
         o = options
         self.accel_std = o.accel_std
         self.model_rel_std = o.prior_rel_std
