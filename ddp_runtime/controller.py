@@ -20,13 +20,17 @@ are computed at the replan, so a policy call is an index, a mat-vec and a clip.
 
 At a replan period the control is the plan's first control (the plan starts from the state the
 controller planned from: the estimate, if it estimates), exactly as with one rate; in between the
-policy sees the measurement x given to ``control``.
+policy sees the measurement x given to ``control`` (or, see below, the filter's estimate).
 
 Estimation (the arm's OnlineEstimator assumes its dt): it stays at the knot rate. It observes the
 measurement at every knot (also at knots without a replan) and is told, as the control held over
 the previous knot, the mean of the controls applied during it (the zero-order-hold control the
 knot-rate identification and filter model; exact for the identification's integrated equation,
-an O(dt^2) approximation in the filter's prediction). Between knots it is not fed.
+an O(dt^2) approximation in the filter's prediction). Between knots it is not fed, unless it has
+``filters_every_period`` true (the arm's with ``[estimation] filter_every_period``): then its
+state filter takes every control period's measurement (``period_input(u, control_dt)`` after each
+control, ``observe_between(x)`` between knots, its knot update over the last period), and the
+policy uses the filtered state, at knots without a replan too; the identification stays at the knots.
 
 Units once the rates differ:
   t, control_dt, dt                                  seconds;
@@ -220,14 +224,19 @@ class Controller:
             raise ValueError(f"control period {k} is not after the previous one ({self._k_last}); "
                              "call reset() to start a new run")
         self._k_last = k
+        every = self._filters_every_period()
         if not self._started or k >= self._next_replan:
             out = self._replan(x, k)
         else:
             t0 = time.perf_counter()
             j = k - self._anchor
-            if j % self.n == 0 and self.mpc.estimator is not None:
+            est = self.mpc.estimator
+            if j % self.n == 0 and est is not None:
                 self._feed_estimator()
-                self.mpc.observe(x)  # the estimator runs at the knot rate (see the module docstring)
+                x_est = self.mpc.observe(x)  # the estimator runs at the knot rate (see the module docstring)
+                x = x_est if every else x
+            elif every:
+                x = est.observe_between(x)  # the filter takes every period's measurement
             u_raw = self._policy(x, j) if self._policy is not None else np.zeros(self.problem.nu)
             finite = bool(np.isfinite(u_raw).all())
             # the policy saturates itself (clip, or squash into the bounds): only finiteness is left
@@ -235,6 +244,8 @@ class Controller:
             out = ControlStep(u, False, None, time.perf_counter() - t0, False, not finite)
             if self.record:
                 self._log["policy_x"].append(x.copy())
+        if every:
+            self.mpc.estimator.period_input(out.u, self.control_dt)
         self._u_sum += out.u
         self._n_sum += 1
         if self.record:
@@ -256,6 +267,12 @@ class Controller:
         return out
 
     # -- inside -----------------------------------------------------------------------------
+    def _filters_every_period(self) -> bool:
+        """The estimator's filter takes the measurements between knots too (its optional
+        ``filters_every_period``; only with more than one control period per knot)."""
+        est = self.mpc.estimator
+        return self.n > 1 and est is not None and bool(getattr(est, "filters_every_period", False))
+
     def _feed_estimator(self) -> None:
         """Tell the estimator the mean control held over the knot that just ended (n > 1)."""
         if self.n > 1 and self._n_sum:

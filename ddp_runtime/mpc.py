@@ -45,7 +45,9 @@ class Estimator(Protocol):
       applied(u (nu,))                        the control that reached the plant this period;
       params_update() -> params or None       new model parameters (the model's Params type), if any;
       reset() (optional)                      forget everything (RecedingHorizonController.reset).
-    It is fed once per knot (dt), also when the control rate is faster (ddp_runtime.controller)."""
+    It is fed once per knot (dt), also when the control rate is faster (ddp_runtime.controller),
+    unless its optional ``filters_every_period`` is true: then the rate controller also calls
+    period_input(u, control_dt) after every control and observe_between(x_meas) -> x_est between knots."""
 
     def observe(self, x: np.ndarray) -> np.ndarray: ...
 

@@ -116,6 +116,40 @@ def test_saved_500_hz_run_controls_recomputed_from_saved_plans_and_gains(tmp_pat
     assert np.array_equal(d["controls"][d["replan_steps"]], d["plan_U"][:, 0])
 
 
+def _noisy_pendubot(control_dt, every: bool, duration=1.0):
+    from dataclasses import replace
+
+    from ddp_runtime.arm.faults import FaultConfig
+    cfg = make_config("pendubot", "boxqp", control_dt=control_dt, duration=duration)
+    cfg = make_config("pendubot", "boxqp", control_dt=control_dt, duration=duration,
+                      estimation=replace(cfg.estimation, filter_every_period=every))
+    faults = FaultConfig(q_noise=1e-3, qd_noise=1e-2).realize(5, "pendubot", cfg.period, cfg.control_steps)
+    return run_swingup(cfg, faults=faults)
+
+
+def test_filter_every_period_feeds_the_policy_filtered_states_and_recomputes(tmp_path):
+    """[estimation] filter_every_period at 500 Hz: between knots the local policy uses the state
+    filter's estimate (it took every period's measurement) instead of the raw measurement, so
+    its state error is below the measurement noise in every component, and the saved plans and
+    gains still recompute every control. At one period per knot the option changes nothing
+    (bit-identical)."""
+    runs = {every: _noisy_pendubot(0.002, every) for every in (False, True)}
+    err = {}
+    for every, res in runs.items():
+        save_run(res, tmp_path / str(every), figures=False)
+        d = np.load(tmp_path / str(every) / "trajectory.npz")
+        between = np.setdiff1d(np.arange(len(d["controls"])), np.arange(0, len(d["controls"]), 5))
+        err[every] = np.sqrt(np.mean(np.square(d["policy_x"][between] - d["X"][between]), axis=0))
+        U, xref_err = recompute_controls(d, res.model)
+        assert xref_err <= 1e-12 and np.abs(U - d["controls"]).max() <= 1e-12
+    assert (err[False] > 0.8 * np.array([1e-3, 1e-3, 1e-2, 1e-2])).all(), err[False]  # the noise itself
+    # filtered: every component closer to the truth (measured 0.17, 0.26, 0.43, 0.72 of the raw
+    # error over this swing-up's first second, where the identification's trust is still low)
+    assert (err[True] < 0.9 * err[False]).all(), err
+    one = [_noisy_pendubot(None, every, duration=0.5).run for every in (False, True)]
+    assert np.array_equal(one[0].X, one[1].X) and np.array_equal(one[0].U, one[1].U)
+
+
 def test_replan_every_two_knots_logs_two_knots_and_recomputes(tmp_path):
     cfg = make_config("pendubot", "boxqp", control_dt=0.005, duration=1.0, replan_every=2)
     res = run_swingup(cfg)

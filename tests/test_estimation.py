@@ -144,9 +144,54 @@ def test_state_filter_reduces_velocity_noise_and_passes_an_exact_sensor():
     assert (rms_f[:2] < rms_raw[:2]).all(), (rms_raw, rms_f)
 
 
+def test_filter_every_period_uses_the_measurements_between_knots():
+    """filter_every_period: the state filter also takes the 4 measurements between the knots of a
+    500 Hz loop (period_input, observe_between; its knot update is over the last control period),
+    and at the knots its speed error is lower than the knot-only filter's. With 5x the measurements
+    the steady-state error std falls to between 5^-1/2 = 0.45 (no process noise: plain averaging)
+    and 5^-1/4 = 0.67 (process noise dominating: P ~ sqrt(q R dt) for a random walk seen through
+    white noise) of the knot-only filter's; asserted below 0.75, the upper end plus the ratio's
+    scatter (two RMS over 200 knots: about 1/sqrt(400) = 5 % each). Measured here: 0.55 and 0.40.
+    Without the option observe_between is z."""
+    model = load_model("pendubot", "rk4")
+    dt, n = 0.01, 5
+    cdt = dt / n
+    rng = np.random.default_rng(11)
+    plant = Plant(PlantConfig(params=NOMINAL))
+    std = np.array([1e-3, 1e-3, 1e-2, 1e-2])
+    opts = dict(identify=False, filter=True, prior_rel_std=1e-3)  # the default accel_std (0.1 rad/s^2)
+    every = OnlineEstimator(model, NOMINAL, dt, EstimationOptions(filter_every_period=True, **opts))
+    knots = OnlineEstimator(model, NOMINAL, dt, EstimationOptions(**opts))
+    assert every.filters_every_period and not knots.filters_every_period
+    x = X_HANGING + np.array([0.3, -0.2, 0.0, 0.0])
+    err_every, err_knots, u_sum = [], [], np.zeros(1)
+    for k in range(300 * n):
+        z = x + rng.standard_normal(NX) * std
+        if k % n == 0:
+            if k:
+                every.applied(u_sum / n)
+                knots.applied(u_sum / n)
+            x_every, x_knots = every.observe(z), knots.observe(z)
+            if k >= 100 * n:
+                err_every.append(x_every - x)
+                err_knots.append(x_knots - x)
+            u_sum[:] = 0.0
+        else:
+            np.testing.assert_array_equal(knots.observe_between(z), z)
+            assert not np.array_equal(every.observe_between(z), z)
+        u = np.array([0.3 * np.sin(0.01 * k)])  # held over this control period
+        every.period_input(u, cdt)
+        u_sum += u
+        x = plant.step_from(x, np.array([u[0], 0.0]), cdt)
+    rms_every = np.sqrt(np.mean(np.square(err_every), axis=0))
+    rms_knots = np.sqrt(np.mean(np.square(err_knots), axis=0))
+    assert (rms_every[2:] < 0.75 * rms_knots[2:]).all(), (rms_every, rms_knots)
+
+
 @pytest.mark.parametrize("bad", [dict(q_std=-1.0), dict(qd_std=float("nan")), dict(accel_std=0.0),
                                  dict(window=0), dict(update_every=1.5), dict(identify="yes"),
-                                 dict(prior_rel_std=0.0), dict(qd_std=0.0, torque_std=0.0)])
+                                 dict(prior_rel_std=0.0), dict(qd_std=0.0, torque_std=0.0),
+                                 dict(filter=False, filter_every_period=True), dict(filter_every_period=1)])
 def test_estimation_options_reject_bad_values(bad):
     with pytest.raises(ValueError, match="estimation"):
         EstimationOptions(**bad)

@@ -273,7 +273,7 @@ def test_bias_estimate_is_cancelled_at_the_input_only_while_holding():
 def _swingup(robot, faults: FaultConfig, seed: int, **estimation):
     from ddp_runtime.experiments import make_config, run_swingup
     cfg = make_config(robot, "boxqp", estimation=EstimationOptions(**estimation))
-    return run_swingup(cfg, faults=faults.realize(seed, robot, cfg.dt, cfg.steps)).summary
+    return run_swingup(cfg, faults=faults.realize(seed, robot, cfg.period, cfg.control_steps)).summary
 
 
 @pytest.mark.slow
@@ -407,7 +407,7 @@ def _config_swingup(robot, config_file, faults: FaultConfig, seed: int, override
     if estimation:
         cfg = make_config(robot, "boxqp", load_config(root / config_file),
                           estimation=replace(cfg.estimation, **estimation), **overrides)
-    return run_swingup(cfg, faults=faults.realize(seed, robot, cfg.dt, cfg.steps)).summary
+    return run_swingup(cfg, faults=faults.realize(seed, robot, cfg.period, cfg.control_steps)).summary
 
 
 @pytest.mark.slow
@@ -542,3 +542,23 @@ def test_scaled_gain_warm_starts_keep_the_acrobot_swing_up_at_0_2_N_m():
     unscaled = _config_swingup("acrobot", "examples/friction_exact.toml", faults, seed, overrides=dict(rescue_scales=()))
     assert scaled["success"] and max(scaled["final_q_error"]) < 0.01, scaled["final_q_error"]
     assert not unscaled["success"] and unscaled["warm_start_rescues"] > 0, unscaled["final_q_error"]
+
+
+@pytest.mark.slow
+def test_a_filter_fed_every_period_stops_the_acrobots_kicks_at_0_05_N_m():
+    """The acrobot with 0.05 N m of Coulomb friction and the target noise at 500 Hz (run 7 of
+    campaign seed 1, not the campaign's seed 0; noise drawn per control period):
+    examples/friction_exact.toml as shipped, whose filter takes every period's measurement
+    (filter_every_period), ends upright within 0.01 rad and calm (joint speeds below 0.2 rad/s at
+    the end); with the filter at the knots only (the local policy between knots then
+    sees the raw measurement) the hold kicks the elbow past the success rule's 0.5 rad/s."""
+    from ddp_runtime.robustness import run_seeds
+    seed = int(run_seeds(1, 7)[6])
+    faults = FaultConfig(q_noise=1e-3, qd_noise=1e-2, friction=0.05)
+    rate = dict(control_dt=0.002)
+    every = _config_swingup("acrobot", "examples/friction_exact.toml", faults, seed, overrides=rate)
+    knots = _config_swingup("acrobot", "examples/friction_exact.toml", faults, seed, overrides=rate,
+                            filter_every_period=False)
+    assert every["success"] and max(every["final_q_error"]) < 0.01, every["final_q_error"]
+    assert max(every["final_qd_error"]) < 0.2, every["final_qd_error"]
+    assert not knots["success"], knots["final_q_error"]

@@ -168,7 +168,12 @@ class EstimationOptions:
     bias: also estimate a constant torque bias [N m] on the actuated joint (a random walk: integral
         action), cancelled at the input while the controller holds the target (mpc.py);
     bias_walk_std [N m per window]: the random walk's std per identification window;
-    bias_prior_std [N m] > 0: prior std of the bias about 0.
+    bias_prior_std [N m] > 0: prior std of the bias about 0;
+    filter_every_period: with a control rate faster than the knots (control_dt < dt, the rate
+        controller of ddp_runtime.controller) the state filter also takes the measurements between
+        knots, one update per control period (``OnlineEstimator.observe_between``), and the plan's
+        local policy between knots uses its estimate instead of the raw measurement; false: the
+        filter runs at the knots only (the identification does either way). Needs filter.
     """
 
     identify: bool = True
@@ -196,6 +201,7 @@ class EstimationOptions:
     bias: bool = False
     bias_walk_std: float = 0.02
     bias_prior_std: float = 0.5
+    filter_every_period: bool = False
 
     def __post_init__(self):
         for f in fields(self):
@@ -215,6 +221,8 @@ class EstimationOptions:
                 raise ValueError(f"estimation {name} must be > 0, got {getattr(self, name)!r}")
         if self.filter_friction and not (self.identify and self.friction and self.filter):
             raise ValueError("estimation filter_friction needs identify, friction and filter to be true")
+        if self.filter_every_period and not self.filter:
+            raise ValueError("estimation filter_every_period needs filter to be true")
         if self.filter_friction and self.q_std == 0 and self.qd_std == 0:
             raise ValueError("estimation filter_friction needs a sensor noise model (q_std or qd_std > 0): "
                              "the filter passes an exact sensor's states through")
@@ -395,6 +403,11 @@ class ParameterEstimator:
 
 
 # -- state filter ----------------------------------------------------------------------------
+def _noise_gain(dt: float) -> np.ndarray:
+    """(4, 2): how an acceleration held over dt s moves the state [q, qd] (dt^2/2, dt)."""
+    return np.array([[0.5 * dt ** 2, 0.0], [0.0, 0.5 * dt ** 2], [dt, 0.0], [0.0, dt]])
+
+
 class StateFilter:
     """Extended Kalman filter: prediction by the controller's discrete model, observation of the
     full state. ``update(z, u_prev)`` -> the filtered state (nx,) after measuring z (nx,), where
@@ -429,7 +442,7 @@ class StateFilter:
         self.exact_sensor = o.q_std == 0 and o.qd_std == 0  # nothing to filter: update() returns z
         # a floor (std 1e-6) keeps S = P_pred + R well conditioned: the process noise has rank 2
         self._R = np.diag([o.q_std ** 2, o.q_std ** 2, o.qd_std ** 2, o.qd_std ** 2]) + 1e-12 * np.eye(NX)
-        self._G = np.array([[0.5 * self.dt ** 2, 0.0], [0.0, 0.5 * self.dt ** 2], [self.dt, 0.0], [0.0, self.dt]])
+        self._G = _noise_gain(self.dt)
         self.x: np.ndarray | None = None
         self.P = self._R.copy()
         self.inflations = 0  # updates whose innovation failed the NIS gate
@@ -439,8 +452,11 @@ class StateFilter:
         self._P_cf = np.eye(self.cf.size) * o.friction_prior_std ** 2  # cf's covariance before the first prediction
         self._Q_cf = np.eye(self.cf.size) * o.filter_friction_walk ** 2 * self.dt
 
-    def update(self, z: np.ndarray, u_prev: np.ndarray | None) -> np.ndarray:
+    def update(self, z: np.ndarray, u_prev: np.ndarray | None, dt: float | None = None) -> np.ndarray:
+        """dt [s]: the time since the previous measurement, over which u_prev was held (default: the
+        filter's dt, one knot; the control period when it also takes the measurements between knots)."""
         z = np.asarray(z, dtype=float)
+        dt = self.dt if dt is None else float(dt)
         if self.exact_sensor:
             self.x = z.copy()
             return z.copy()
@@ -453,9 +469,9 @@ class StateFilter:
             P[:NX, :NX], P[NX:, NX:] = self.P, self._P_cf
             self.P = P
         p = self.model_params()
-        d = self.model.knot(self.x, u_prev, self._weights, p, self.dt)
+        d = self.model.knot(self.x, u_prev, self._weights, p, dt)
         x_pred = d.x_next
-        F, Q = self._transition(d, p, u_prev, x_pred)
+        F, Q = self._transition(d, p, u_prev, x_pred, dt)
         P_pred = F @ self.P @ F.T + Q
         S = P_pred[:NX, :NX] + self._R
         nu = z - x_pred
@@ -483,12 +499,13 @@ class StateFilter:
         self.x, self.cf = state[:NX], state[NX:]
         return self.x.copy()
 
-    def _transition(self, d, p: PhysicalParams, u_prev: np.ndarray, x_pred: np.ndarray):
-        """(F, Q) (n, n) of the prediction from the knot d: the state's F_x and the process noise of
-        an unexplained acceleration; with cf in the state also d x_next / d cf (forward differences:
-        cf enters the dynamics linearly) and cf's random walk."""
-        qdd = (x_pred[2:] - self.x[2:]) / self.dt
-        Gw = self._G * (self.accel_std + self.model_rel_std * np.abs(qdd))
+    def _transition(self, d, p: PhysicalParams, u_prev: np.ndarray, x_pred: np.ndarray, dt: float):
+        """(F, Q) (n, n) of the prediction over dt s from the knot d: the state's F_x and the process
+        noise of an unexplained acceleration; with cf in the state also d x_next / d cf (forward
+        differences: cf enters the dynamics linearly) and cf's random walk."""
+        qdd = (x_pred[2:] - self.x[2:]) / dt
+        G = self._G if dt == self.dt else _noise_gain(dt)
+        Gw = G * (self.accel_std + self.model_rel_std * np.abs(qdd))
         if not self.estimate_friction:
             return d.F_x, Gw @ Gw.T
         n = NX + 2
@@ -496,10 +513,10 @@ class StateFilter:
         h = 1e-6  # N m: cf ~ 0.01-0.2, the step is smooth in cf; round-off ~1e-10 relative
         for i, name in enumerate(("cf1", "cf2")):
             p_i = replace(p, **{name: getattr(p, name) + h})
-            J[:, i] = (self.model.step(self.x, u_prev, p_i, self.dt) - x_pred) / h
+            J[:, i] = (self.model.step(self.x, u_prev, p_i, dt) - x_pred) / h
         F, Q = np.eye(n), np.zeros((n, n))
         F[:NX, :NX], F[:NX, NX:] = d.F_x, J
-        Q[:NX, :NX], Q[NX:, NX:] = Gw @ Gw.T, self._Q_cf
+        Q[:NX, :NX], Q[NX:, NX:] = Gw @ Gw.T, self._Q_cf * (dt / self.dt)
         return F, Q
 
     def model_params(self) -> PhysicalParams:
@@ -547,6 +564,29 @@ class OnlineEstimator:
         self._cf_model = np.array([params.cf1, params.cf2], dtype=float)  # what the model has (friction_rate)
         self._last_update_intervals = 0
         self.updates: list[tuple[int, np.ndarray]] = []  # (intervals seen, theta) at each model update
+        # filter_every_period: the control held over the current control period and its length (s)
+        self._period_input: tuple[np.ndarray, float] | None = None
+
+    @property
+    def filters_every_period(self) -> bool:
+        """The state filter takes every control period's measurement (options.filter_every_period):
+        the rate controller then calls period_input and observe_between between knots."""
+        return self.filter is not None and self.options.filter_every_period
+
+    def period_input(self, u: np.ndarray, dt: float) -> None:
+        """The control u (nu,) held over the coming control period of dt s (filters_every_period):
+        the filter's input up to the next measurement, between knots or at one."""
+        self._period_input = (np.asarray(u, dtype=float).copy(), float(dt))
+
+    def observe_between(self, z: np.ndarray) -> np.ndarray:
+        """A measurement z (nx,) between knots (filters_every_period): the state filter's update
+        over the last control period -> the filtered state (nx,); no identification row (those
+        are the knots'). Without filters_every_period (or before period_input) z itself."""
+        z = np.asarray(z, dtype=float)
+        if not self.filters_every_period or self._period_input is None:
+            return z.copy()
+        u, dt = self._period_input
+        return self.filter.update(z, u + self._offset, dt)
 
     def reset(self) -> None:
         """Forget everything: the estimator as constructed (a new run)."""
@@ -557,8 +597,12 @@ class OnlineEstimator:
         if self.identifier is not None and self._z_prev is not None and self._u_prev is not None:
             self.identifier.add(self._z_prev, self.actuation @ self._u_prev, z)
         self._z_prev = z.copy()
-        u_model = None if self._u_prev is None else self._u_prev + self._offset
-        x = self.filter.update(z, u_model) if self.filter is not None else z.copy()
+        if self.filters_every_period and self._period_input is not None:  # over the last control period
+            u, dt = self._period_input
+            x = self.filter.update(z, u + self._offset, dt)
+        else:
+            u_model = None if self._u_prev is None else self._u_prev + self._offset
+            x = self.filter.update(z, u_model) if self.filter is not None else z.copy()
         self._since_update += 1
         return x
 
