@@ -151,8 +151,9 @@ def test_filter_every_period_uses_the_measurements_between_knots():
     the steady-state error std falls to between 5^-1/2 = 0.45 (no process noise: plain averaging)
     and 5^-1/4 = 0.67 (process noise dominating: P ~ sqrt(q R dt) for a random walk seen through
     white noise) of the knot-only filter's; asserted below 0.75, the upper end plus the ratio's
-    scatter (two RMS over 200 knots: about 1/sqrt(400) = 5 % each). Measured here: 0.55 and 0.40.
-    Without the option observe_between is z."""
+    scatter (two RMS over 200 knots: about 1/sqrt(400) = 5 % each). Measured here: 0.55 and 0.40
+    (below 0.45 for the elbow: the knot-only filter also carries the O(dt^2) error of predicting
+    with the knot's mean control). Without the option observe_between is z."""
     model = load_model("pendubot", "rk4")
     dt, n = 0.01, 5
     cdt = dt / n

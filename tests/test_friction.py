@@ -551,7 +551,8 @@ def test_a_filter_fed_every_period_stops_the_acrobots_kicks_at_0_05_N_m():
     examples/friction_exact.toml as shipped, whose filter takes every period's measurement
     (filter_every_period), ends upright within 0.01 rad and calm (joint speeds below 0.2 rad/s at
     the end); with the filter at the knots only (the local policy between knots then
-    sees the raw measurement) the hold kicks the elbow past the success rule's 0.5 rad/s."""
+    sees the raw measurement) it fails the success rule (measured: a kick of 0.96 rad/s in the
+    last 0.5 s, past the rule's 0.5)."""
     from ddp_runtime.robustness import run_seeds
     seed = int(run_seeds(1, 7)[6])
     faults = FaultConfig(q_noise=1e-3, qd_noise=1e-2, friction=0.05)
