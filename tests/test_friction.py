@@ -546,7 +546,7 @@ def test_scaled_gain_warm_starts_keep_the_acrobot_swing_up_at_0_2_N_m():
 
 @pytest.mark.slow
 def test_a_filter_fed_every_period_stops_the_acrobots_kicks_at_0_05_N_m():
-    """The acrobot with 0.05 N m of Coulomb friction and the target noise at 500 Hz (run 7 of
+    """The acrobot with 0.05 N m of Coulomb friction and the target noise at 500 Hz (run 6 of
     campaign seed 1, not the campaign's seed 0; noise drawn per control period):
     examples/friction_exact.toml as shipped, whose filter takes every period's measurement
     (filter_every_period), ends upright within 0.01 rad and calm (joint speeds below 0.2 rad/s at
