@@ -535,3 +535,21 @@ def test_one_step_swingup_prints_its_summary(tmp_path):
     r = _run(["-m", "ddp_runtime"], ["swingup", "--out", str(tmp_path), "--duration", "0.01", "--first-iters", "1",
                                       "--no-figures", "--no-progress"])
     assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
+
+
+@pytest.mark.slow
+def test_swingup_prints_its_figures_rounded(tmp_path):
+    """The swing-up's printed line rounds its figures (issue 11: it printed
+    t_upright=3.5100000000000002): t_upright and the step times to two decimals, max|u| to three,
+    wall to one. A 4 s pendubot run, upright before its end, so t_upright is a number."""
+    import re
+    r = _run(["-m", "ddp_runtime"], ["swingup", "--robot", "pendubot", "--duration", "4", "--out", str(tmp_path),
+                                      "--no-figures", "--no-progress"])
+    assert r.returncode == 0, r.stderr
+    line = r.stdout.strip().splitlines()[-1]
+    m = re.search(r"t_upright=(\S+) s max\|u\|=(\S+) violations=\d+ step p50=(\S+) ms p99=(\S+) ms wall=(\S+) s", line)
+    assert m, line
+    t_up, max_u, p50, p99, wall = m.groups()
+    assert re.fullmatch(r"\d+\.\d\d", t_up) and re.fullmatch(r"\d+\.\d{3}", max_u), line
+    assert re.fullmatch(r"\d+\.\d", wall), line
+    assert all(re.fullmatch(r"\d+\.\d\d", v) for v in (p50, p99)), line
