@@ -179,6 +179,7 @@ class Controller:
         if mpc.options.replan_every != self.replan_every:
             mpc.options = replace(mpc.options, replan_every=self.replan_every)
         self.mpc = mpc
+        self._every = self._filters_every_period()  # fixed for this controller: its estimator and n
         self.record = record
         self.squash = mpc.solver_options.input_mode is InputMode.SQUASH
         self.reset(_fresh=True)
@@ -224,7 +225,7 @@ class Controller:
             raise ValueError(f"control period {k} is not after the previous one ({self._k_last}); "
                              "call reset() to start a new run")
         self._k_last = k
-        every = self._filters_every_period()
+        every = self._every
         if not self._started or k >= self._next_replan:
             out = self._replan(x, k)
         else:

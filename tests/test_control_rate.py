@@ -121,8 +121,7 @@ def _noisy_pendubot(control_dt, every: bool, duration=1.0):
 
     from ddp_runtime.arm.faults import FaultConfig
     cfg = make_config("pendubot", "boxqp", control_dt=control_dt, duration=duration)
-    cfg = make_config("pendubot", "boxqp", control_dt=control_dt, duration=duration,
-                      estimation=replace(cfg.estimation, filter_every_period=every))
+    cfg = replace(cfg, estimation=replace(cfg.estimation, filter_every_period=every))
     faults = FaultConfig(q_noise=1e-3, qd_noise=1e-2).realize(5, "pendubot", cfg.period, cfg.control_steps)
     return run_swingup(cfg, faults=faults)
 

@@ -585,6 +585,10 @@ class OnlineEstimator:
         z = np.asarray(z, dtype=float)
         if not self.filters_every_period or self._period_input is None:
             return z.copy()
+        return self._filter_over_period(z)
+
+    def _filter_over_period(self, z: np.ndarray) -> np.ndarray:
+        """The state filter's update from the control held over the last control period."""
         u, dt = self._period_input
         return self.filter.update(z, u + self._offset, dt)
 
@@ -598,8 +602,7 @@ class OnlineEstimator:
             self.identifier.add(self._z_prev, self.actuation @ self._u_prev, z)
         self._z_prev = z.copy()
         if self.filters_every_period and self._period_input is not None:  # over the last control period
-            u, dt = self._period_input
-            x = self.filter.update(z, u + self._offset, dt)
+            x = self._filter_over_period(z)
         else:
             u_model = None if self._u_prev is None else self._u_prev + self._offset
             x = self.filter.update(z, u_model) if self.filter is not None else z.copy()
