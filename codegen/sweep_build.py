@@ -1,4 +1,5 @@
-"""Build the compiled backward sweep (codegen/sweep/backward_sweep.cpp) into the generated directory,
+"""Build the compiled solver (codegen/sweep/ddp_solve.cpp: the whole DDP solve, with the backward sweep of
+codegen/sweep/backward_sweep.cpp in the same translation unit) into the generated directory,
 one library per model size (nx, nu): the sizes are compile-time constants (-DDDP_NX, -DDDP_NU).
 
     python -m codegen.sweep_build [--out generated] [--sizes 4x1 6x1] [--force]
@@ -32,13 +33,15 @@ from pathlib import Path
 from . import fingerprint
 
 SWEEP_DIR = Path(__file__).resolve().parent / "sweep"
-SOURCES = ("backward_sweep.cpp", "ddp_sweep.h")
+SOURCES = ("ddp_solve.cpp", "backward_sweep.cpp", "ddp_sweep.h")
+#: the one translation unit compiled (it includes backward_sweep.cpp)
+MAIN_SOURCE = "ddp_solve.cpp"
 CXX = "g++"
 CXXFLAGS = ("-O2", "-std=c++17", "-fPIC", "-shared", "-DNDEBUG")
 MANIFEST = "sweep_manifest.json"
 LIB_PREFIX = "libddp_sweep_"
 #: must equal ABI_VERSION in backward_sweep.cpp (checked at load time)
-ABI_VERSION = 2
+ABI_VERSION = 3
 
 
 def proxsuite_version() -> str:
@@ -100,12 +103,12 @@ def read_manifest(out_dir: Path) -> dict:
 
 
 def compile_sweep(so_file: Path, nx: int, nu: int, compiler: str = CXX) -> list[str]:
-    """Compile backward_sweep.cpp for size (nx, nu) to so_file (via a temporary file); CompilerError on failure."""
+    """Compile ddp_solve.cpp (with the backward sweep) for size (nx, nu) to so_file (via a temporary file); CompilerError on failure."""
     tmp = so_file.with_name(so_file.name + ".tmp")
     incs = [f"-I{SWEEP_DIR}"] + [f"-I{d}" for d in include_dirs()]
-    cmd = [compiler, *CXXFLAGS, f"-DDDP_NX={nx}", f"-DDDP_NU={nu}", *incs, str(SWEEP_DIR / "backward_sweep.cpp"),
+    cmd = [compiler, *CXXFLAGS, f"-DDDP_NX={nx}", f"-DDDP_NU={nu}", *incs, str(SWEEP_DIR / MAIN_SOURCE),
            "-o", str(tmp)]
-    fingerprint.run_compiler(cmd, tmp, so_file, f"backward_sweep.cpp (nx = {nx}, nu = {nu})")
+    fingerprint.run_compiler(cmd, tmp, so_file, f"{MAIN_SOURCE} (nx = {nx}, nu = {nu})")
     return cmd
 
 

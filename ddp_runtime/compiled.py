@@ -250,34 +250,39 @@ class CompiledBackwardSweep:
                               self._Qu.copy(), self._Quu.copy(), self._Qux.copy())
 
     def _raise(self, rc: int):
-        a, nu, c = self._args, self.nu, self._lib
-        i = a.fail_knot
-        data = [a.fail_data[j] for j in range(max(nu * nu, 2 * nu, 3))]
-        msg = self._ffi.string(a.message).decode(errors="replace")
-        if rc == c.DDP_FAIL_QUU_NOT_POSITIVE:
-            raise BackwardFailure(i, f"Q_uu + mu I = {data[0]:.3g} is not positive")
-        if rc == c.DDP_FAIL_QUU_NOT_PD:
-            raise BackwardFailure(i, "Q_uu + mu I is not positive definite")
-        if rc in (c.DDP_FAIL_QP_H_NOT_PD, c.DDP_FAIL_QP_FREE_NOT_PD):
-            m = a.fail_status
-            M = np.array(data[: m * m]).reshape(m, m)
-            what = "H" if rc == c.DDP_FAIL_QP_H_NOT_PD else "free block H_ff of H"
-            raise BackwardFailure(i, f"{what} is not positive definite (Cholesky failed; "
-                                     f"eigenvalues {np.linalg.eigvalsh(M)}); regularise Q_uu first")
-        if rc == c.DDP_FAIL_QP_H_NONFINITE:
-            raise BackwardFailure(i, "H: Cholesky factor is not finite")
-        if rc == c.DDP_FAIL_QP_FREE_NONFINITE:
-            raise BackwardFailure(i, "free block H_ff of H: Cholesky factor is not finite")
-        if rc == c.DDP_FAIL_QP_STATUS:
-            s = a.fail_status
-            name = _QP_STATUS[s] if 0 <= s < len(_QP_STATUS) else f"status {s}"
-            raise BackwardFailure(i, f"ProxSuite returned {name} after {a.fail_iter} iterations "
-                                     f"(pri_res={data[0]:.3e}, dua_res={data[1]:.3e}, gap={data[2]:.3e})")
-        if rc == c.DDP_FAIL_QP_NONFINITE:
-            raise BackwardFailure(i, f"ProxSuite returned a non-finite answer x={np.array(data[:nu])}, "
-                                     f"z={np.array(data[nu:2 * nu])}")
-        if rc == c.DDP_FAIL_NONFINITE_GAINS:
-            raise BackwardFailure(0, "non-finite gains")
-        if rc == c.DDP_FAIL_INVALID_INPUT:
-            raise ValueError(f"box QP at knot {i}: {msg}")
-        raise RuntimeError(f"compiled backward sweep failed at knot {i} (code {rc}): {msg}")
+        raise_sweep_failure(self._ffi, self._lib, self._args, self.nu, rc)
+
+
+def raise_sweep_failure(ffi, c, a, nu: int, rc: int):
+    """Raise what the Python sweep raises for the failure code rc recorded in the ddp_sweep_args a:
+    BackwardFailure (the caller raises mu), ValueError (invalid input) or RuntimeError."""
+    i = a.fail_knot
+    data = [a.fail_data[j] for j in range(max(nu * nu, 2 * nu, 3))]
+    msg = ffi.string(a.message).decode(errors="replace")
+    if rc == c.DDP_FAIL_QUU_NOT_POSITIVE:
+        raise BackwardFailure(i, f"Q_uu + mu I = {data[0]:.3g} is not positive")
+    if rc == c.DDP_FAIL_QUU_NOT_PD:
+        raise BackwardFailure(i, "Q_uu + mu I is not positive definite")
+    if rc in (c.DDP_FAIL_QP_H_NOT_PD, c.DDP_FAIL_QP_FREE_NOT_PD):
+        m = a.fail_status
+        M = np.array(data[: m * m]).reshape(m, m)
+        what = "H" if rc == c.DDP_FAIL_QP_H_NOT_PD else "free block H_ff of H"
+        raise BackwardFailure(i, f"{what} is not positive definite (Cholesky failed; "
+                                 f"eigenvalues {np.linalg.eigvalsh(M)}); regularise Q_uu first")
+    if rc == c.DDP_FAIL_QP_H_NONFINITE:
+        raise BackwardFailure(i, "H: Cholesky factor is not finite")
+    if rc == c.DDP_FAIL_QP_FREE_NONFINITE:
+        raise BackwardFailure(i, "free block H_ff of H: Cholesky factor is not finite")
+    if rc == c.DDP_FAIL_QP_STATUS:
+        s = a.fail_status
+        name = _QP_STATUS[s] if 0 <= s < len(_QP_STATUS) else f"status {s}"
+        raise BackwardFailure(i, f"ProxSuite returned {name} after {a.fail_iter} iterations "
+                                 f"(pri_res={data[0]:.3e}, dua_res={data[1]:.3e}, gap={data[2]:.3e})")
+    if rc == c.DDP_FAIL_QP_NONFINITE:
+        raise BackwardFailure(i, f"ProxSuite returned a non-finite answer x={np.array(data[:nu])}, "
+                                 f"z={np.array(data[nu:2 * nu])}")
+    if rc == c.DDP_FAIL_NONFINITE_GAINS:
+        raise BackwardFailure(0, "non-finite gains")
+    if rc == c.DDP_FAIL_INVALID_INPUT:
+        raise ValueError(f"box QP at knot {i}: {msg}")
+    raise RuntimeError(f"compiled backward sweep failed at knot {i} (code {rc}): {msg}")

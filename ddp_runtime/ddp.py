@@ -3,6 +3,10 @@ regularization schedule (eq. 2.19) and the stopping rules, for all four input mo
 
     solver = DDPSolver(problem, SolverOptions(input_mode=InputMode.BOXQP))
     result = solver.solve(U_init)          # SolveResult (frozen)
+
+The iterations below are the reference (Backend.PYTHON, and Backend.SWEEP with the compiled
+backward sweep); Backend.COMPILED runs the same algorithm in one C++ call (compiled_solve.py) and
+this class only validates, calls it and wraps the result.
 """
 from __future__ import annotations
 
@@ -13,14 +17,12 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .backward import BackwardFailure, BackwardResult, BackwardSweep, Gains
-from .forward import Rollout, RolloutResult
+from .forward import NonFiniteRolloutError, Rollout, RolloutResult
 from .model import HorizonDerivatives, blocks
 from .problem import Problem
 from .types import Backend, InputMode, LineSearchRule, SolverOptions, StopReason, as_array
 
-
-class NonFiniteRolloutError(ValueError):
-    """The initial rollout (x0 with U_init) is not finite."""
+__all__ = ["DDPSolver", "IterationRecord", "NonFiniteRolloutError", "SolveResult"]
 
 
 @dataclass(frozen=True)
@@ -95,14 +97,19 @@ class DDPSolver:
             lo, hi = np.full(problem.nu, -np.inf), np.full(problem.nu, np.inf)
         else:
             lo, hi = b.u_min, b.u_max
-        self.rollout = Rollout(problem, lo, hi, self.squash)
-        if options.backend is Backend.COMPILED:
+        self._compiled = None
+        if options.backend in (Backend.SWEEP, Backend.COMPILED):
             from .compiled import CompiledBackwardSweep  # loads generated/libddp_sweep_<hash>.so
             gdir = generated_dir if generated_dir is not None else problem.model.library.directory
             self.backward = CompiledBackwardSweep(problem, mode, options.second_order, options.qp_eps_abs,
                                                   qp_route=options.qp_route.value, generated_dir=gdir)
+            if options.backend is Backend.COMPILED:
+                from .compiled_solve import CompiledSolve
+                self._compiled = CompiledSolve(problem, options, gdir)
         else:
             self.backward = BackwardSweep(problem, mode, options.second_order, options.qp_eps_abs)
+        #: the forward sweep rollout(x0, Xbar, Ubar, k, K, alpha) -> RolloutResult (in C for COMPILED)
+        self.rollout = self._compiled.rollout if self._compiled is not None else Rollout(problem, lo, hi, self.squash)
         lib = problem.model.library
         N = problem.N
         name = (f"horizon_sq_{N}" if self.squash else f"horizon_{N}")
@@ -132,7 +139,10 @@ class DDPSolver:
         self.problem = replace(self.problem, params=params)
         if self._hfn is not None:
             self._hfn.inp["p"][:] = params.vector()
-        self.rollout.set_params(self.problem)
+        if self._compiled is not None:
+            self._compiled.set_params(self.problem)
+        else:
+            self.rollout.set_params(self.problem)
         self.backward.set_params(self.problem)
 
     def set_stage_weights(self, P_seq: np.ndarray | None) -> None:
@@ -141,7 +151,10 @@ class DDPSolver:
         self.problem = replace(self.problem, P_seq=P_seq)  # validates shape and semidefiniteness
         if self._hfn is not None:
             self._hfn.inp["P"][:] = self.problem.stage_weights().transpose(0, 2, 1).ravel()
-        self.rollout.set_stage_weights(self.problem)
+        if self._compiled is not None:
+            self._compiled.set_stage_weights(self.problem)
+        else:
+            self.rollout.set_stage_weights(self.problem)
 
     # -- pieces --------------------------------------------------------------------------
     def derivatives(self, X: np.ndarray, U: np.ndarray) -> HorizonDerivatives:
@@ -260,9 +273,11 @@ class DDPSolver:
             raise ValueError(f"max_iterations must be >= 1, got {max_it}")
         if mu is not None and not (math.isfinite(mu) and mu >= 0):
             raise ValueError(f"mu must be finite and >= 0, got {mu}")
-        t_start = time.perf_counter()
         mu = o.mu_init if mu is None else float(mu)
         dmu = float(mu_factor)
+        if self._compiled is not None:
+            return self._solve_compiled(x0, U_init, mu, dmu, max_it, budget)
+        t_start = time.perf_counter()
         t0 = time.perf_counter()
         cur = self.initial_rollout(U_init, x0)
         t_fwd = time.perf_counter() - t0
@@ -330,3 +345,16 @@ class DDPSolver:
             t_bwd += time.perf_counter() - tb
         return SolveResult(cur.X, cur.U, cur.V, gains, cur.J, J0, it, stop, min(mu, o.mu_max), dmu,
                            tuple(history), time.perf_counter() - t_start, t_bwd, t_fwd)
+
+    def _solve_compiled(self, x0, U_init, mu, dmu, max_it, budget) -> SolveResult:
+        """The solve in one C++ call (compiled_solve.py), wrapped as the Python solve's result."""
+        o = self.options
+        out = self._compiled(x0, U_init, mu, dmu, max_it, o.time_budget_s if budget else None)
+        h = out.history
+        history = tuple(IterationRecord(i + 1, float(h["cost"][i]), float(h["mu"][i]), float(h["alpha"][i]),
+                                        float(h["expected"][i]), float(h["actual"][i]), bool(h["accepted"][i]),
+                                        int(h["failures"][i]), int(h["clamped"][i]), float(h["backward_s"][i]),
+                                        float(h["forward_s"][i])) for i in range(len(h["cost"])))
+        return SolveResult(out.X, out.U, out.V, out.gains, out.cost, out.initial_cost, out.iterations,
+                           out.stop_reason, out.mu, out.mu_factor, history, out.total_s, out.backward_s,
+                           out.forward_s)

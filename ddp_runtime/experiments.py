@@ -108,7 +108,7 @@ class SwingupConfig:
         try:
             object.__setattr__(self, "backend", Backend(self.backend))
         except ValueError:
-            raise ConfigError(f"unknown backend {self.backend!r}; choose from compiled, python") from None
+            raise ConfigError(f"unknown backend {self.backend!r}; choose from compiled, sweep, python") from None
         try:
             object.__setattr__(self, "plant_sim", PlantSim(self.plant_sim))
         except ValueError:

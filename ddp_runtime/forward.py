@@ -13,6 +13,10 @@ import numpy as np
 from .problem import Problem
 
 
+class NonFiniteRolloutError(ValueError):
+    """The initial rollout (x0 with U_init) is not finite."""
+
+
 @dataclass(frozen=True)
 class RolloutResult:
     """X (N+1, nx) states; U (N, nu) controls applied to the model; V (N, nu) the unsquashed

@@ -59,8 +59,8 @@ def add_run_flags(p: argparse.ArgumentParser, system_flag: bool = True) -> None:
                         "torque linearly implicit (implicit: stable with a steep law; docs/friction.md)")
     p.add_argument("--terminal-slide", action="store_true",
                    help="time-varying stage weights: P_N/30 on knots past the first horizon's end")
-    p.add_argument("--backend", choices=("compiled", "python"), default=None,
-                   help="backward sweep: compiled C++ (default) or the Python reference (same results, ~100x slower)")
+    p.add_argument("--backend", choices=("compiled", "sweep", "python"), default=None,
+                   help="the solve: compiled (default: the whole solve in one C++ call), sweep (the compiled backward sweep in a Python loop) or python (the reference; same results, ~100x slower)")
     p.add_argument("--substeps", type=positive_int, help="RK4 substeps per period of the true-physics plant (10)")
     p.add_argument("--time-budget", type=positive_float, metavar="S",
                    help="time budget of each control step's solve in s (not of the first plan): a solve past "

@@ -196,10 +196,14 @@ class Bounds:
 
 
 class Backend(str, Enum):
-    """Implementation of the backward sweep: backward.BackwardSweep (Python reference) or
-    compiled.CompiledBackwardSweep (one C++ call, same results; needs `make codegen`)."""
+    """Implementation of the solve. PYTHON: ddp.py's iterations with backward.BackwardSweep (the
+    reference); SWEEP: ddp.py's iterations with the compiled backward sweep (compiled.py);
+    COMPILED: the whole solve in one C++ call (compiled_solve.py: rollouts, derivatives, sweep, line
+    search, regularization, stopping rules and time budget; the GIL released). Same results to 1e-9;
+    the compiled ones need `make codegen`."""
 
     PYTHON = "python"
+    SWEEP = "sweep"
     COMPILED = "compiled"
 
 
@@ -260,7 +264,7 @@ class SolverOptions:
     time_budget_s: float | None = None
     final_gains: bool = False  # recompute the gains at the returned trajectory (one extra backward sweep)
     verbose: bool = False
-    backend: Backend = Backend.PYTHON  # backward sweep: Python reference or compiled (same results)
+    backend: Backend = Backend.PYTHON  # see Backend: Python reference, compiled sweep, or the whole solve compiled
     qp_route: QPRoute = QPRoute.EXACT  # compiled backend only, see QPRoute
 
     def __post_init__(self):

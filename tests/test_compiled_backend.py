@@ -331,8 +331,8 @@ def test_compiler_upgrade_makes_the_sweep_stale(tmp_path, monkeypatch):
 
 def test_sweep_build_reports_compiler_errors(tmp_path, monkeypatch):
     from codegen import fingerprint
-    (tmp_path / "backward_sweep.cpp").write_text("int broken = ;\n")
+    (tmp_path / sweep_build.MAIN_SOURCE).write_text("int broken = ;\n")
     monkeypatch.setattr(sweep_build, "SWEEP_DIR", tmp_path)
-    with pytest.raises(fingerprint.CompilerError, match=r"(?s)backward_sweep.cpp \(nx = 4, nu = 1\) failed.*expected primary-expression"):
+    with pytest.raises(fingerprint.CompilerError, match=r"(?s)ddp_solve.cpp \(nx = 4, nu = 1\) failed.*expected primary-expression"):
         sweep_build.compile_sweep(tmp_path / "libddp_sweep_test.so", 4, 1)
     assert not list(tmp_path.glob("libddp_sweep_test.so*"))

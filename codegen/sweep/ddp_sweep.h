@@ -91,6 +91,105 @@ typedef struct ddp_sweep_args {
     char message[256];
 } ddp_sweep_args;
 
+/* ---- the whole solve (codegen/sweep/ddp_solve.cpp): ddp_runtime/ddp.py DDPSolver.solve in one call ---- */
+enum ddp_stop {
+    DDP_STOP_MAX_ITERATIONS = 0, DDP_STOP_COST_CONVERGED = 1, DDP_STOP_SMALL_FEEDFORWARD = 2,
+    DDP_STOP_ALPHA_MIN = 3, DDP_STOP_MAX_REGULARIZATION = 4, DDP_STOP_TIME_BUDGET = 5
+};
+enum ddp_line_search { DDP_LS_EXPECTED_REDUCTION = 0, DDP_LS_DECREASE = 1 };
+/* ddp_solve's own return codes (besides DDP_OK and the DDP_FAIL_INVALID_INPUT / DDP_FAIL_INTERNAL of
+   the sweep, which abort the solve; the sweep's other failures raise mu as in ddp.py) */
+enum ddp_solve_fail { DDP_SOLVE_NONFINITE_ROLLOUT = 20 };
+
+/* One generated function (CasADi signature): its pointer, arg / res pointer arrays of at least its
+   sz_arg / sz_res entries and its iw / w work arrays. The caller binds the ports by name and
+   passes them in the order ddp_solve.cpp documents for each function. */
+typedef struct ddp_fn {
+    ddp_casadi_fn fn;
+    const double** arg;
+    double** res;
+    long long* iw;
+    double* w;
+} ddp_fn;
+
+typedef struct ddp_solve_args {
+    /* problem (set once; the arrays stay owned by the caller) */
+    int N;
+    int nu;
+    int mode;               /* enum ddp_mode */
+    int second_order;
+    int qp_route;           /* enum ddp_qp_route */
+    const double* u_min;    /* (nu) problem bounds: box QP, squash */
+    const double* u_max;
+    const double* roll_min; /* (nu) what the rollout clamps to (+-inf for mode none) or squashes into */
+    const double* roll_max;
+    const double* p;        /* parameter vector */
+    double dt;
+    const double* x_ref;    /* (nx) */
+    const double* P_seq;    /* (N, nx, nx) stage weights (symmetric) */
+    const double* R;        /* (nu, nu) column-major */
+    const double* P_N;      /* (nx, nx) column-major */
+    ddp_fn knot;            /* knot [x,u,p,dt,x_ref,P,R] or knot_sq [+u_min,u_max] -> [x_next,F_x,F_u,l,l_x,l_u,l_xx,l_uu,l_ux] */
+    ddp_fn fwd;             /* fwd_step [x,xbar,ubar,k,K,alpha,p,dt,x_ref,P,R,u_min,u_max] -> [x_next,u,l] (_sq: [x_next,v,u,l]) */
+    ddp_fn hess;            /* knot_hess [x,u,p,dt,lam] or knot_hess_sq [+u_min,u_max] -> [H_xx,H_uu,H_ux]; fn NULL for iLQR */
+    ddp_fn term;            /* terminal [x,x_ref,P_N] -> [l_f,l_f_x,l_f_xx] */
+    /* options (SolverOptions) */
+    int max_iterations;
+    double mu_init;         /* the mu this solve starts from */
+    double mu_factor_init;  /* the carried-over factor (1 for a fresh solve) */
+    double mu_factor;       /* SolverOptions.mu_factor */
+    double mu_min;
+    double mu_max;
+    double alpha_min;
+    int line_search;        /* enum ddp_line_search */
+    double accept_ratio;
+    double cost_rtol;
+    double feedforward_tol;
+    int stop_on_line_search_failure;
+    double time_budget_s;   /* < 0: none */
+    int final_gains;
+    /* per call: inputs */
+    const double* x0;       /* (nx) */
+    const double* U_init;   /* (N, nu) (V in squash mode) */
+    /* outputs (arrays of the caller) */
+    double* X;              /* (N+1, nx) */
+    double* U;              /* (N, nu) applied controls */
+    double* V;              /* (N, nu) squash mode (else untouched) */
+    double* k;              /* (N, nu) gains of the last accepted backward sweep */
+    double* K;              /* (N, nu, nx) */
+    double cost;
+    double initial_cost;
+    int iterations;
+    int n_history;          /* history entries written (<= iterations: a time-budget stop writes none) */
+    int stop;               /* enum ddp_stop */
+    double mu;
+    double mu_factor_out;
+    double total_s;
+    double backward_s;
+    double forward_s;
+    /* history, one entry per iteration (arrays of max_iterations entries) */
+    double* h_cost;
+    double* h_mu;
+    double* h_alpha;
+    double* h_expected;
+    double* h_actual;
+    int* h_accepted;
+    int* h_failures;
+    int* h_clamped;
+    double* h_backward_s;
+    double* h_forward_s;
+    /* failure (return value != 0): the sweep's failure record of the aborting call */
+    ddp_sweep_args fail;
+    char message[256];
+} ddp_solve_args;
+
+void* ddp_solver_create(int nu, double eps_abs, int max_iter, char* err, int errlen);
+void ddp_solver_destroy(void* handle);
+int ddp_solve(void* handle, ddp_solve_args* s);
+/* one rollout (forward sweep, eq. 2.20 + 3.1 / 3.2) with the problem of s: X (N+1,nx), U, V (N,nu), J */
+int ddp_rollout(void* handle, ddp_solve_args* s, const double* x0, const double* Xbar, const double* Ubar,
+                const double* k, const double* K, double alpha, double* X, double* U, double* V, double* J);
+
 int ddp_sweep_abi_version(void);
 int ddp_sweep_nx(void);
 int ddp_sweep_nu(void);
