@@ -1,7 +1,11 @@
-"""Benchmark: per-iteration times of both solver backends, the MPC step time over the 5 s box-QP
-swing-up, the real-time factor, `make codegen` time from scratch, peak memory.
+"""Benchmark: per-iteration times of the three solver backends (python, sweep, compiled), the
+per-knot time of a horizon with and without generated horizon-wide functions (N = 300 vs 347),
+the MPC step time over the 5 s box-QP swing-up (sweep and compiled), the real-time factor,
+`make codegen` time from scratch, peak memory.
 
-    python -m ddp_runtime bench --out DIR      (or `make bench`)
+    python -m ddp_runtime bench --out DIR              (or `make bench`)
+    python -m ddp_runtime bench realtime --out DIR     per-call times at 500 Hz / 1 kHz on one core
+                                                       (ddp_runtime/bench_realtime.py)
 
 Times are medians / percentiles over many iterations measured in one run (the machines are
 shared and noisy: compare ratios within one run).
@@ -34,12 +38,14 @@ def _pct(a) -> dict:
     return {"p50": float(np.percentile(a, 50)), "p95": float(np.percentile(a, 95)), "n": int(a.size)}
 
 
-def iteration_times(robot: str, backend: Backend, iterations: int = 60, repeats: int = 1) -> dict:
+def iteration_times(robot: str, backend: Backend, iterations: int = 60, repeats: int = 1,
+                    horizon: int | None = None) -> dict:
     """Backward / forward (line search) / whole-iteration times (ms) of box-QP DDP on the RK4
-    swing-up problem from zero controls, N = 300."""
+    swing-up problem from zero controls, N = horizon (default the configuration's, 300)."""
     config = make_config(robot, InputMode.BOXQP, load_config())
     model = load_model(robot, "rk4")
-    prob = Problem(model, model.task.x0, config.horizon, config.weights, config.bounds)
+    N = config.horizon if horizon is None else horizon
+    prob = Problem(model, model.task.x0, N, config.weights, config.bounds)
     solver = DDPSolver(prob, SolverOptions(input_mode=InputMode.BOXQP, backend=backend, max_iterations=iterations,
                                            cost_rtol=1e-12, feedforward_tol=1e-12))
     bwd, fwd, tot = [], [], []
@@ -50,6 +56,21 @@ def iteration_times(robot: str, backend: Backend, iterations: int = 60, repeats:
             fwd.append(r.forward_s)
             tot.append(r.backward_s + r.forward_s)
     return {"backward_ms": _pct(bwd), "forward_ms": _pct(fwd), "iteration_ms": _pct(tot)}
+
+
+#: a horizon without generated horizon-wide functions (the models are generated for 300 and 200)
+UNGENERATED_HORIZON = 347
+
+
+def horizon_times(robot: str, backend: Backend, horizon: int, iterations: int = 60) -> dict:
+    """Whole-iteration p50 (ms) and per knot (us) at ``horizon`` knots; whether the model has its
+    generated horizon-wide functions for it (the sweep backend's fast path; the compiled solve
+    calls the per-knot functions at any N)."""
+    t = iteration_times(robot, backend, iterations, horizon=horizon)
+    it = t["iteration_ms"]
+    has = load_model(robot, "rk4").library.has(f"horizon_{horizon}")
+    return {"N": horizon, "backend": backend.value, "generated_horizon_functions": bool(has),
+            "iteration_ms": it, "per_knot_us": it["p50"] * 1e3 / horizon}
 
 
 def mpc_times(robot: str, backend: Backend) -> dict:
@@ -92,13 +113,23 @@ def machine() -> dict:
             "cffi": v("cffi")}
 
 
-def run_bench(out_dir, robots=("pendubot", "acrobot"), backends=(Backend.PYTHON, Backend.COMPILED),
-              mpc_backends=(Backend.COMPILED,), iterations: int = 60, with_codegen: bool = True) -> dict:
+def run_bench(out_dir, robots=("pendubot", "acrobot"), backends=(Backend.PYTHON, Backend.SWEEP, Backend.COMPILED),
+              mpc_backends=(Backend.SWEEP, Backend.COMPILED), iterations: int = 60, with_codegen: bool = True,
+              horizons=(300, UNGENERATED_HORIZON), horizon_backends=(Backend.SWEEP, Backend.COMPILED),
+              slow_iterations: int = 10) -> dict:
+    """The whole benchmark into out_dir/bench.json (and the table printed). The horizons' table:
+    each backend at each of ``horizons`` (the sweep backend without generated horizon-wide
+    functions with ``slow_iterations`` iterations only: it is 100x slower there)."""
     out = ensure_dir(out_dir)
-    result = {"machine": machine(), "N": 300, "dt": 0.01, "solver": {}, "mpc": {}}
+    result = {"machine": machine(), "N": 300, "dt": 0.01, "solver": {}, "horizons": {}, "mpc": {}}
     for robot in robots:
         for b in backends:
             result["solver"][f"{robot}/{b.value}"] = iteration_times(robot, b, iterations)
+        for N in horizons:
+            for b in horizon_backends:
+                generated = load_model(robot, "rk4").library.has(f"horizon_{N}")
+                its = iterations if (generated or b is Backend.COMPILED) else min(iterations, slow_iterations)
+                result["horizons"][f"{robot}/N{N}/{b.value}"] = horizon_times(robot, b, N, its)
         for b in mpc_backends:
             result["mpc"][f"{robot}/{b.value}"] = mpc_times(robot, b)
     if with_codegen:
@@ -120,6 +151,15 @@ def format_table(r: dict) -> str:
     for key, v in r["solver"].items():
         lines.append(f"| {key} | {v['backward_ms']['p50']:.3f} | {v['forward_ms']['p50']:.3f} | "
                      f"{v['iteration_ms']['p50']:.3f} / {v['iteration_ms']['p95']:.3f} |")
+    if r.get("horizons"):
+        lines += ["", "| robot / N / backend | generated horizon functions | iteration p50 [ms] | per knot p50 [us] | "
+                      "per knot vs N = 300 |", "|---|---|---|---|---|"]
+        for key, v in r["horizons"].items():
+            robot = key.split("/")[0]
+            base = r["horizons"].get(f"{robot}/N300/{v['backend']}")
+            rel = f"{v['per_knot_us'] / base['per_knot_us']:.2f}" if base else "-"
+            lines.append(f"| {key} | {'yes' if v['generated_horizon_functions'] else 'no'} | "
+                         f"{v['iteration_ms']['p50']:.3f} | {v['per_knot_us']:.2f} | {rel} |")
     lines += ["", "| MPC 5 s swing-up | step mean / p50 / p95 / p99 / max [ms] | real-time factor | success |",
               "|---|---|---|---|"]
     for key, v in r["mpc"].items():
@@ -133,13 +173,23 @@ def format_table(r: dict) -> str:
 
 
 def add_bench_parser(sub) -> None:
-    bp = sub.add_parser("bench", help="benchmark both solver backends and the MPC loop; writes bench.json")
-    bp.add_argument("--out", type=Path, required=True, help="output directory for bench.json")
+    bp = sub.add_parser("bench", help="benchmark the solver backends and the MPC loop; writes bench.json "
+                                      "(bench realtime: per-call times at the control rate)")
+    # not required here: `bench realtime --out DIR` gives it to the subcommand (checked in cmd_bench)
+    bp.add_argument("--out", type=Path, default=None, help="output directory for bench.json (required)")
     bp.add_argument("--iterations", type=positive_int, default=60, help="DDP iterations timed per robot and backend (60)")
     bp.add_argument("--no-codegen", action="store_true", help="skip timing `make codegen` from scratch")
+    bsub = bp.add_subparsers(dest="bench_command", metavar="{realtime}")
+    from .bench_realtime import add_realtime_parser
+    add_realtime_parser(bsub)
 
 
 def cmd_bench(args) -> int:
+    if getattr(args, "bench_command", None) == "realtime":
+        from .bench_realtime import cmd_realtime
+        return cmd_realtime(args)
+    if args.out is None:
+        raise ValueError("the following arguments are required: --out")
     if args.iterations < 1:
         raise ValueError(f"--iterations must be >= 1, got {args.iterations}")
     run_bench(args.out, iterations=args.iterations, with_codegen=not args.no_codegen)

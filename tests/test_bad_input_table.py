@@ -100,6 +100,7 @@ def _cli_cases(f: dict[str, Path]) -> list[tuple[str, list[str], str]]:
     sw = ["swingup", "--out", out, *fast]
     rp = ["reproduce", "--out", out, *fast]
     rb = ["robustness", "--out", out, "--runs", "1", "--workers", "1", *fast]
+    bt = ["bench", "realtime", "--out", out, "--duration", "0.05", "--cases", "swingup_pendubot", "--rates", "500"]
     cases = [
         ("swingup: unknown robot", sw + ["--robot", "crane"], "invalid choice: 'crane'"),
         ("swingup: unknown method", sw + ["--method", "magic"], "invalid choice: 'magic'"),
@@ -197,6 +198,20 @@ def _cli_cases(f: dict[str, Path]) -> list[tuple[str, list[str], str]]:
         ("robustness: malformed TOML", rb + ["--config", str(f["malformed"])], "malformed TOML"),
         ("robustness: unknown key", rb + ["--config", str(f["unknown_key"])], "unknown key"),
         ("robustness: unwritable --out", rb + ["--out", "/proc/forbidden/x"], "cannot create output directory"),
+        ("bench: missing --out", ["bench", "--no-codegen"], "the following arguments are required: --out"),
+        ("bench realtime: missing --out", ["bench", "realtime"], "the following arguments are required: --out"),
+        ("bench realtime: unknown case", bt + ["--cases", "crane"], "invalid choice: 'crane'"),
+        ("bench realtime: unknown backend", bt + ["--backends", "fast"], "invalid choice: 'fast'"),
+        ("bench realtime: zero rate", bt + ["--rates", "0"], "argument --rates: expected a positive integer"),
+        ("bench realtime: 250 Hz", bt + ["--rates", "250"], "250 Hz does not divide the 10 ms knot spacing"),
+        ("bench realtime: negative --duration", bt + ["--duration", "-1"], "expected a positive finite number"),
+        ("bench realtime: --duration below two knots", bt + ["--duration", "0.001"],
+         "--duration must be at least 0.02 s (two knots)"),
+        ("bench realtime: negative --cpu", bt + ["--cpu=-1"], "argument --cpu: expected a non-negative integer"),
+        ("bench realtime: --cpu not allowed", bt + ["--cpu", "999"], "--cpu 999 is not among the CPUs"),
+        ("bench realtime: entry at 1 kHz only", bt + ["--cases", "entry", "--rates", "1000"],
+         "nothing to run: entry_pendubot at 1000 Hz"),
+        ("bench realtime: unwritable --out", bt + ["--out", "/proc/forbidden/x"], "cannot create output directory"),
     ]
     return cases
 

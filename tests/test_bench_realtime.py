@@ -1,0 +1,99 @@
+"""`python -m ddp_runtime bench realtime` (ddp_runtime/bench_realtime.py): a short run writes its
+JSON with the expected structure and self-consistent numbers, the calls' arrays and the figure;
+`bench --out DIR` still parses as before. The benchmark itself asserts nothing about speed, and
+neither does this test."""
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from ddp_runtime import bench_realtime as br
+from ddp_runtime.cli import build_parser, main
+
+
+def _check_run(r: dict, backends: list[str]) -> None:
+    assert r["backend"] in backends
+    assert r["control_dt"] == pytest.approx(1.0 / r["rate_hz"])
+    k = r["kinds"]
+    assert set(k) == {"replan", "policy", "all"}
+    # the first call is excluded: replan + policy = all = every call but the first
+    assert k["replan"]["n"] + k["policy"]["n"] == k["all"]["n"] == r["calls"] - 1
+    assert r["first_ms"] is not None and r["first_ms"] > 0
+    for name, s in k.items():
+        if s["n"] == 0:
+            continue
+        assert 0 < s["p50"] <= s["p99"] <= s["max"], (name, s)
+        assert s["p50"] <= s["mean"] * 10  # a sanity bound only
+        assert 0 <= s["over_2ms"] <= s["over_1ms"] <= s["n"]
+        assert 0 <= s["over_period"] <= s["n"]
+        c = r["cpu"][name]
+        assert c["n"] == s["n"] and c["p50"] <= c["p99"] <= c["max"]
+    for kind in ("over_period", "over_1ms", "over_2ms"):
+        assert k["replan"][kind] + k["policy"][kind] == k["all"][kind]
+    assert len(r["load_start"]) == 3 and len(r["load_end"]) == 3
+
+
+def test_short_run_writes_consistent_json_and_figure(tmp_path, capsys):
+    """0.3 s of the default pendubot swing-up at 500 Hz with both backends: one replan per knot
+    (every 5th call), 150 calls per backend; the CPU affinity is restored afterwards."""
+    before = os.sched_getaffinity(0)
+    out = tmp_path / "rt"
+    assert main(["bench", "realtime", "--out", str(out), "--cases", "swingup_pendubot", "--rates", "500",
+                 "--duration", "0.3"]) == 0
+    assert os.sched_getaffinity(0) == before
+    printed = capsys.readouterr().out
+    assert "pinned to CPU" in printed and "synchronous" in printed and "sweep / compiled p50 / p99" in printed
+    rep = json.loads((out / br.JSON_NAME).read_text())
+    assert rep["synchronous"] is True
+    assert rep["cpu"] == max(before) and rep["affinity"] == [rep["cpu"]]
+    assert rep["backends"] == ["sweep", "compiled"] and rep["rates_hz"] == [500]
+    assert [(r["case"], r["backend"]) for r in rep["runs"]] == [("swingup_pendubot", "sweep"),
+                                                                ("swingup_pendubot", "compiled")]
+    for r in rep["runs"]:
+        _check_run(r, rep["backends"])
+        assert r["calls"] == 150 and r["kinds"]["replan"]["n"] == 29 and r["kinds"]["policy"]["n"] == 120
+    assert {(x["kind"]) for x in rep["ratios"]} == {"first", "replan", "policy", "all"}
+    for x in rep["ratios"]:
+        if x["kind"] != "first":
+            old = next(r for r in rep["runs"] if r["backend"] == "sweep")["kinds"][x["kind"]]
+            new = next(r for r in rep["runs"] if r["backend"] == "compiled")["kinds"][x["kind"]]
+            assert x["p50"] == pytest.approx(old["p50"] / new["p50"])
+            assert x["p99"] == pytest.approx(old["p99"] / new["p99"])
+    assert len(rep["load_start"]) == 3 and len(rep["load_end"]) == 3
+    calls = np.load(out / br.NPZ_NAME)
+    for r in rep["runs"]:
+        key = f"{r['case']}/{r['rate_hz']}/{r['backend']}"
+        wall, kind = calls[f"{key}/wall_s"], calls[f"{key}/kind"]
+        assert wall.shape == kind.shape == (r["calls"],)
+        assert kind[0] == br.FIRST and (kind[1:] != br.FIRST).all()
+        assert wall[0] * 1e3 == pytest.approx(r["first_ms"])
+        assert np.percentile(wall[kind == br.REPLAN] * 1e3, 99) == pytest.approx(r["kinds"]["replan"]["p99"])
+    fig = out / br.FIGURE_NAME
+    assert fig.is_file() and fig.stat().st_size > 1000 and fig.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_entry_at_another_rate_is_skipped_with_its_reason():
+    todo, skipped = br.plan_runs(br.expand_cases(["entry", "swingup_acrobot"]), [500, 1000])
+    assert [(c.name, r) for c, r in todo] == [("entry_pendubot", 500), ("entry_acrobot", 500),
+                                              ("swingup_acrobot", 500), ("swingup_acrobot", 1000)]
+    assert [(s["case"], s["rate_hz"]) for s in skipped] == [("entry_pendubot", 1000), ("entry_acrobot", 1000)]
+    assert "2 ms" in skipped[0]["reason"]
+
+
+def test_kind_stats_counts():
+    s = br.kind_stats(np.array([0.5e-3, 1.5e-3, 2.5e-3, 0.1e-3]), 0.002)
+    assert s["n"] == 4 and s["over_1ms"] == 2 and s["over_2ms"] == 1 and s["over_period"] == 1
+    assert s["max"] == pytest.approx(2.5)
+    assert br.kind_stats(np.array([]), 0.002)["p50"] is None
+
+
+def test_plain_bench_still_parses():
+    """`bench --out DIR` keeps its flags; `bench realtime` is a subcommand of it."""
+    a = build_parser().parse_args(["bench", "--out", "x", "--iterations", "5", "--no-codegen"])
+    assert a.bench_command is None and str(a.out) == "x" and a.iterations == 5 and a.no_codegen
+    b = build_parser().parse_args(["bench", "realtime", "--out", "y", "--cases", "entry", "--cpu", "0"])
+    assert b.bench_command == "realtime" and str(b.out) == "y" and b.cases == ["entry"] and b.cpu == 0
+    assert b.rates == [500, 1000] and b.backends == ["sweep", "compiled"] and b.duration is None
