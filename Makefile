@@ -17,10 +17,12 @@ codegen: venv
 	$(VPY) -m codegen
 
 test: codegen
+	$(VPY) -m codegen check
 	$(VPY) -m pytest -q -rs
 
 # the suite without the tests marked slow (closed loops, campaigns, packaging): under 3 minutes
 test-fast: codegen
+	$(VPY) -m codegen check
 	$(VPY) -m pytest -q -rs -m "not slow"
 
 swingup: codegen

@@ -1,5 +1,6 @@
 """`python -m codegen [--model NAME_OR_FILE ...] [--generated-dir DIR] [--horizons 300 ...] [--force]`
-(what `make codegen` runs: every shipped model).
+(what `make codegen` runs: every shipped model); `python -m codegen check [--generated-dir DIR]`
+reports libraries that are stale against today's sources (codegen/check.py).
 
 --model takes a shipped model's name (pendubot, acrobot, arm_full, arm_linear, cartpole,
 cart_double_pendulum) or the path of a Python file defining SPEC / SPECS (codegen.spec); the
@@ -49,6 +50,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["check"]:
+        from .check import main as check_main
+        return check_main(argv[1:])
     ap = build_parser()
     args = ap.parse_args(argv)
     if any(n < 1 for n in args.horizons):

@@ -80,7 +80,8 @@ def generate_library(spec: ModelSpec, integrator: Integrator, out_dir: Path, hor
     so_name = f"lib{base}_{digest}.so"
     old = read_manifest(out_dir)["libraries"].get(key)
     so_path = out_dir / so_name
-    if (not force and old and old["hash"] == digest and so_path.exists()
+    if (not force and old and old["hash"] == digest and so_path.exists() and old.get("abi") == fingerprint.MODEL_ABI
+            and old.get("platform") == fingerprint.platform_tag()
             and fingerprint.file_sha256(so_path) == old["library_sha256"]):
         log(f"  {key}: up to date ({digest})")
         return old
@@ -98,6 +99,8 @@ def generate_library(spec: ModelSpec, integrator: Integrator, out_dir: Path, hor
         "source": f"{base}.c",
         "header": f"{base}.h",
         "library": so_name,
+        "abi": fingerprint.MODEL_ABI,
+        "platform": fingerprint.platform_tag(),
         "functions": {fn.name(): {"inputs": _shapes(fn, "in"), "outputs": _shapes(fn, "out")} for fn in fns},
     }
 
@@ -139,6 +142,7 @@ def generate(specs, out_dir: Path, horizons: tuple[int, ...] = fingerprint.DEFAU
             if job is not None:
                 job.result()  # re-raises a CompilerError
     manifest = {
+        "schema": fingerprint.MANIFEST_SCHEMA,
         "generator": "codegen",
         "casadi": fingerprint.casadi_version(),
         "compiler": compiler_id,

@@ -1,9 +1,11 @@
-"""Hash of everything that produces a generated library (no CasADi import: the runtime uses it).
+"""Hash of everything that produces a generated library (no CasADi import).
 
 The hash covers the generator's source files, the file that defines the model specification
 (a shipped model's module or a user's model file), the generation options, the CasADi version,
-the compiler's identity and the compiler flags. The library file is named by it, and the runtime
-refuses a library whose recorded hash differs from the one computed from the current tree.
+the compiler's identity and the compiler flags. The library file is named by it; ``make codegen``
+rebuilds a library whose hash differs from the one of the current tree, and ``python -m codegen
+check`` reports it (codegen/check.py). The runtime does not recompute it: it verifies what it
+loads against the manifest (ddp_runtime/artifacts.py, whose layout constants this package uses).
 """
 from __future__ import annotations
 
@@ -15,6 +17,9 @@ import subprocess
 import tempfile
 from importlib import metadata
 from pathlib import Path
+
+from ddp_runtime.artifacts import (GENERATED_ENV, MANIFEST_SCHEMA, MODEL_ABI, default_generated_dir,  # noqa: F401
+                                   file_sha256, platform_tag, resolve_spec_source)
 
 CODEGEN_DIR = Path(__file__).resolve().parent
 SOURCE_FILES = ("spec.py", "cost.py", "bundle.py", "emit.py", "fingerprint.py", "models/lagrange.py")
@@ -63,14 +68,6 @@ def spec_source_record(source: str | None) -> dict:
     return {"path": shown, "sha256": file_sha256(path)}
 
 
-def resolve_spec_source(record: dict) -> Path:
-    """The file a manifest's spec_source record names."""
-    path = record["path"]
-    if path.startswith("codegen:"):
-        return CODEGEN_DIR / path[len("codegen:"):]
-    return Path(path)
-
-
 def library_hash(key: str, horizons: tuple[int, ...], compiler_id: str, spec_source: dict) -> str:
     """16 hex digits identifying one generated library (key = <model>_<integrator>)."""
     payload = {
@@ -97,10 +94,6 @@ def read_libraries_manifest(path: Path) -> dict:
     return data
 
 
-def file_sha256(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
 def atomic_write_text(path: Path, text: str) -> None:
     """Write text to path through a temporary file in the same directory (mode 0644)."""
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".")
@@ -121,21 +114,3 @@ def run_compiler(cmd: list[str], tmp: Path, target: Path, what: str) -> None:
         tmp.unlink(missing_ok=True)
         raise CompilerError(f"compiling {what} failed (exit {proc.returncode}): {' '.join(cmd)}\n{proc.stderr}")
     os.replace(tmp, target)
-
-
-#: environment variable naming the generated directory (overrides the default below)
-GENERATED_ENV = "DDP_GENERATED_DIR"
-
-
-def default_generated_dir() -> Path:
-    """Where generated code lives: $DDP_GENERATED_DIR if set; else the checkout's generated/ when
-    this package runs from a checkout (a pyproject.toml and generated/ beside codegen/); else a
-    per-user cache directory ($XDG_CACHE_HOME or ~/.cache, /ddp2r/generated)."""
-    env = os.environ.get(GENERATED_ENV)
-    if env:
-        return Path(env).expanduser().resolve()
-    checkout = CODEGEN_DIR.parent
-    if (checkout / "pyproject.toml").is_file() and (checkout / "generated").is_dir():
-        return checkout / "generated"
-    cache = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(cache).expanduser().resolve() / "ddp2r" / "generated"

@@ -7,7 +7,9 @@ one library per model size (nx, nu): the sizes are compile-time constants (-DDDP
 
 generated/
   libddp_sweep_nx<nx>_nu<nu>_<hash>.so   one library per size, named by its hash
-  sweep_manifest.json                    per size: hash, library name and sha256; compiler, flags, versions
+  ddp_sweep.h                            the C declarations the runtime hands to cffi
+  sweep_manifest.json                    per size: hash, library name, sha256, ABI, platform; compiler, flags,
+                                         versions; the header's sha256 (layout: ddp_runtime/artifacts.py)
 
 The hash covers the C++ source and header, the size, the compiler flags, the compiler identity,
 the ProxSuite version (its header-only solver is compiled in) and the CasADi version (whose wheel
@@ -16,7 +18,7 @@ compiling the header-only ProxSuite solver takes about 20-30 s per size; missing
 compiled in parallel (one compiler process per core).
 
 Like codegen.fingerprint, this module does not import CasADi or ProxSuite (only their package
-metadata), so the runtime (ddp_runtime/compiled.py) imports it to recompute the hash.
+metadata); ``python -m codegen check`` recomputes the hash with it (the runtime does not).
 """
 from __future__ import annotations
 
@@ -30,6 +32,9 @@ from concurrent.futures import ThreadPoolExecutor
 from importlib import metadata
 from pathlib import Path
 
+from ddp_runtime.artifacts import (MANIFEST_SCHEMA, SWEEP_ABI_VERSION, SWEEP_HEADER, SWEEP_LIB_PREFIX, SWEEP_MANIFEST,
+                                   platform_tag, size_key)
+
 from . import fingerprint
 
 SWEEP_DIR = Path(__file__).resolve().parent / "sweep"
@@ -38,10 +43,10 @@ SOURCES = ("ddp_solve.cpp", "backward_sweep.cpp", "ddp_sweep.h")
 MAIN_SOURCE = "ddp_solve.cpp"
 CXX = "g++"
 CXXFLAGS = ("-O2", "-std=c++17", "-fPIC", "-shared", "-DNDEBUG")
-MANIFEST = "sweep_manifest.json"
-LIB_PREFIX = "libddp_sweep_"
-#: must equal ABI_VERSION in backward_sweep.cpp (checked at load time)
-ABI_VERSION = 3
+MANIFEST = SWEEP_MANIFEST
+LIB_PREFIX = SWEEP_LIB_PREFIX
+#: must equal ABI_VERSION in backward_sweep.cpp (the runtime asks the library at load time)
+ABI_VERSION = SWEEP_ABI_VERSION
 
 
 def proxsuite_version() -> str:
@@ -79,10 +84,6 @@ def source_digest() -> str:
     return h.hexdigest()
 
 
-def size_key(nx: int, nu: int) -> str:
-    return f"nx{nx}_nu{nu}"
-
-
 def sweep_hash(compiler_id: str, nx: int, nu: int) -> str:
     """16 hex digits identifying the sweep library of size (nx, nu) built by ``compiler_id``."""
     payload = {
@@ -113,7 +114,7 @@ def compile_sweep(so_file: Path, nx: int, nu: int, compiler: str = CXX) -> list[
 
 
 def _up_to_date(old: dict | None, digest: str, so_path: Path) -> bool:
-    return bool(old and old.get("hash") == digest and so_path.exists()
+    return bool(old and old.get("hash") == digest and so_path.exists() and old.get("platform") == platform_tag()
                 and fingerprint.file_sha256(so_path) == old.get("library_sha256"))
 
 
@@ -147,10 +148,14 @@ def build_sweep(out_dir: Path, sizes=((4, 1),), force: bool = False, log=print) 
                 if stale.name != so_path.name:
                     stale.unlink()
             libs[key] = {"hash": digest, "nx": nx, "nu": nu, "library": so_path.name,
-                         "library_sha256": fingerprint.file_sha256(so_path), "command": cmd,
-                         "build_seconds": round(seconds, 1)}
+                         "library_sha256": fingerprint.file_sha256(so_path), "abi": ABI_VERSION,
+                         "platform": platform_tag(), "command": cmd, "build_seconds": round(seconds, 1)}
             log(f"  sweep {key}: built {so_path.name} in {seconds:.1f} s")
+    header = out_dir / SWEEP_HEADER  # the runtime's cffi declarations travel with the libraries
+    fingerprint.atomic_write_text(header, (SWEEP_DIR / "ddp_sweep.h").read_text())
     manifest = {
+        "schema": MANIFEST_SCHEMA,
+        "header_sha256": fingerprint.file_sha256(header),
         "libraries": libs,
         "compiler": compiler_id,
         "cxxflags": list(CXXFLAGS),

@@ -6,11 +6,11 @@ libddp_sweep_nx<nx>_nu<nu>_<hash>.so, one library per model size).
     sweep = CompiledBackwardSweep(problem, InputMode.BOXQP, second_order=True)
     result = sweep(D, lf_x, lf_xx, X, U, mu)      # BackwardResult, or raises BackwardFailure
 
-The library is loaded with cffi (ABI mode) and refused, with the advice to run ``make codegen``,
-when it is missing, when its recorded hash differs from the hash of the current C++ source /
-size / flags / ProxSuite and CasADi (Eigen) versions / compiler (asked now, not read from the
-manifest), or when its checksum does not match
-(GeneratedLibraryError / StaleLibraryError, as for the generated model libraries).
+The library is loaded with cffi (ABI mode) from the declarations of the generated directory's
+ddp_sweep.h and refused, with the advice to run ``make codegen``, when it is missing, built for
+another ABI or platform, or when its checksum does not match (GeneratedLibraryError /
+StaleLibraryError, as for the generated model libraries; artifacts.py). Whether it is fresh
+against the C++ sources is checked by ``python -m codegen check``, not at load.
 
 The generated ``knot_hess`` / ``knot_hess_sq`` is called from C through its function pointer, with
 the work arrays of this instance's own CompiledFunction. All buffers are made once per instance;
@@ -38,11 +38,9 @@ from pathlib import Path
 import cffi
 import numpy as np
 
-from codegen import sweep_build
-
+from .artifacts import (HINT as _MODEL_HINT, SWEEP_ABI_VERSION, SWEEP_HEADER, SWEEP_MANIFEST, GeneratedLibraryError,
+                        StaleLibraryError, check_manifest_schema, file_sha256, generated_dir, size_key, verify_library)
 from .backward import BackwardFailure, BackwardResult, Gains
-from .functions import HINT as _MODEL_HINT
-from .functions import GeneratedLibraryError, StaleLibraryError, compiler_identity, generated_dir
 from .model import HorizonDerivatives
 from .problem import Problem
 from .types import InputMode
@@ -53,30 +51,31 @@ _QP_STATUS = ("PROXQP_SOLVED", "PROXQP_MAX_ITER_REACHED", "PROXQP_PRIMAL_INFEASI
               "PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE", "PROXQP_DUAL_INFEASIBLE", "PROXQP_NOT_RUN")
 
 
-def _cdef() -> str:
-    text = (sweep_build.SWEEP_DIR / "ddp_sweep.h").read_text()
-    m = re.search(r"/\* BEGIN CDEF \*/(.*)/\* END CDEF \*/", text, re.S)
+def _cdef(header: Path) -> str:
+    """The C declarations between the BEGIN/END CDEF markers of the generated directory's copy of
+    ddp_sweep.h (written beside the libraries by codegen.sweep_build)."""
+    m = re.search(r"/\* BEGIN CDEF \*/(.*)/\* END CDEF \*/", header.read_text(), re.S)
     if m is None:
-        raise GeneratedLibraryError("codegen/sweep/ddp_sweep.h has no BEGIN/END CDEF block")
+        raise GeneratedLibraryError(f"{header} has no BEGIN/END CDEF block; {_HINT}")
     return m.group(1)
 
 
 class SweepLibrary:
     """The loaded sweep library (cffi ABI mode)."""
 
-    def __init__(self, manifest: dict, path: Path):
+    def __init__(self, manifest: dict, path: Path, header: Path):
         self.manifest = manifest
         self.path = path
         self.ffi = cffi.FFI()
-        self.ffi.cdef(_cdef())
+        self.ffi.cdef(_cdef(header))
         try:
             self.lib = self.ffi.dlopen(str(path))
         except OSError as exc:
             raise GeneratedLibraryError(f"cannot load {path}: {exc}; {_HINT}") from exc
         abi = self.lib.ddp_sweep_abi_version()
-        if abi != sweep_build.ABI_VERSION:
+        if abi != SWEEP_ABI_VERSION:
             raise StaleLibraryError(f"sweep library {path.name} has ABI version {abi}, the runtime expects "
-                                    f"{sweep_build.ABI_VERSION}; {_HINT}")
+                                    f"{SWEEP_ABI_VERSION}; {_HINT}")
         self.nx, self.nu = self.lib.ddp_sweep_nx(), self.lib.ddp_sweep_nu()
         if (self.nx, self.nu) != (manifest["nx"], manifest["nu"]):
             raise StaleLibraryError(f"sweep library {path.name} is built for nx = {self.nx}, nu = {self.nu}, its "
@@ -90,36 +89,35 @@ class SweepLibrary:
 _LOADED: dict[tuple, SweepLibrary] = {}
 
 
-def load_sweep_library(nx: int, nu: int, directory: Path | None = None, *,
-                       check_hash: bool = True) -> SweepLibrary:
-    """Load (once per process) the sweep library of size (nx, nu), refusing a missing or stale one."""
+def load_sweep_library(nx: int, nu: int, directory: Path | None = None, *, verify: bool = True) -> SweepLibrary:
+    """Load (once per process) the compiled solver of size (nx, nu), refusing a missing, corrupt or
+    foreign one (manifest schema, ABI, platform, sha256 of the library and of its header; the
+    library's own ABI version is asked again at load). Freshness against the C++ sources is
+    ``python -m codegen check``'s."""
     directory = generated_dir(directory)
-    mpath = directory / sweep_build.MANIFEST
+    mpath = directory / SWEEP_MANIFEST
     if not mpath.exists():
         raise GeneratedLibraryError(f"no compiled backward sweep: {mpath} is missing; {_HINT}")
-    key = sweep_build.size_key(nx, nu)
+    key = size_key(nx, nu)
     try:
-        entry = json.loads(mpath.read_text())["libraries"].get(key)
+        manifest = json.loads(mpath.read_text())
+        entry = manifest["libraries"].get(key)
     except (json.JSONDecodeError, KeyError, TypeError, AttributeError) as exc:
         raise GeneratedLibraryError(f"corrupt sweep manifest {mpath}: {exc!r}; {_HINT}") from exc
+    check_manifest_schema(manifest, mpath, _HINT)
     if entry is None:
         raise GeneratedLibraryError(f"no compiled backward sweep for nx = {nx}, nu = {nu} in {mpath}; {_HINT}")
-    name, recorded = entry["library"], entry["hash"]
-    path = directory / name
-    if not path.exists():
+    path = directory / entry["library"]
+    header = directory / SWEEP_HEADER
+    if verify:
+        verify_library(entry, path, "compiled backward sweep", SWEEP_ABI_VERSION, _HINT)
+        if not header.is_file() or file_sha256(header) != manifest.get("header_sha256"):
+            raise StaleLibraryError(f"{header} is missing or does not match its manifest checksum; {_HINT}")
+    elif not path.exists():
         raise GeneratedLibraryError(f"compiled backward sweep {path} is missing; {_HINT}")
-    if check_hash:
-        expected = sweep_build.sweep_hash(compiler_identity(sweep_build.CXX), nx, nu)
-        if recorded != expected or name != f"{sweep_build.LIB_PREFIX}{key}_{expected}.so":
-            raise StaleLibraryError(
-                f"compiled backward sweep {name} is stale (built from hash {recorded}, current C++ source/"
-                f"flags/ProxSuite/CasADi/compiler give {expected}); {_HINT}")
-        from codegen import fingerprint
-        if fingerprint.file_sha256(path) != entry.get("library_sha256"):
-            raise StaleLibraryError(f"compiled backward sweep {name} does not match its manifest checksum; {_HINT}")
-    cache = (str(directory), key, recorded)
+    cache = (str(directory), key, entry.get("library_sha256"))
     if cache not in _LOADED:
-        _LOADED[cache] = SweepLibrary(entry, path)
+        _LOADED[cache] = SweepLibrary(entry, path, header)
     return _LOADED[cache]
 
 

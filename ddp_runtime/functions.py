@@ -1,13 +1,13 @@
 """Load a generated library named in the generated directory's manifest.json and call its
 functions through cffi.
 
-cffi ABI mode (``ffi.dlopen``) on the library file named by its hash. Each ``CompiledFunction``
+cffi ABI mode (``ffi.dlopen``) on the library file the manifest names. Each ``CompiledFunction``
 owns its input, output and work buffers, made once and bound by port name (``fn.inp["p"]``,
 ``fn.out["x_next"]``); a call copies the inputs in (dense, column-major) and runs the C function.
-The library is refused, with an error saying to run ``make codegen``, when it is missing, when
-its recorded hash differs from the hash of the current generator sources / model specification
-file / CasADi version / compiler (asked now, not read from the manifest) and flags, or when its
-checksum does not match. The generated directory: ``generated_dir()`` (codegen.fingerprint).
+Before loading, the library is verified (artifacts.py: manifest schema, ABI, platform, sha256);
+no compiler is asked and no codegen module is imported, so a prebuilt generated directory runs
+where there is no build environment. Freshness against the sources: ``python -m codegen check``.
+The generated directory: ``generated_dir()`` (artifacts.default_generated_dir).
 """
 from __future__ import annotations
 
@@ -18,25 +18,13 @@ from pathlib import Path
 import cffi
 import numpy as np
 
-from codegen import fingerprint
+from .artifacts import (GENERATED_ENV, HINT, MODEL_ABI, MODEL_MANIFEST, GeneratedLibraryError,  # noqa: F401
+                        StaleLibraryError, check_manifest_schema, default_generated_dir, generated_dir,
+                        resolve_spec_source, verify_library)
 
 #: the default generated directory at import time (generated_dir() re-reads the environment)
-GENERATED_DIR = fingerprint.default_generated_dir()
-HINT = "run `make codegen` (or `python -m codegen`) to regenerate it"
+GENERATED_DIR = default_generated_dir()
 _HINT = HINT
-
-
-def generated_dir(directory: Path | str | None = None) -> Path:
-    """``directory`` if given, else the default generated directory (codegen.fingerprint)."""
-    return Path(directory).expanduser().resolve() if directory is not None else fingerprint.default_generated_dir()
-
-
-class GeneratedLibraryError(RuntimeError):
-    """The generated library is missing, corrupt or inconsistent with its manifest."""
-
-
-class StaleLibraryError(GeneratedLibraryError):
-    """The generated library was produced by other sources, options, CasADi or compiler."""
 
 
 class CallError(RuntimeError):
@@ -160,13 +148,17 @@ class Library:
 
 
 def read_manifest(directory: Path | None = None) -> dict:
-    path = generated_dir(directory) / "manifest.json"
+    path = generated_dir(directory) / MODEL_MANIFEST
     if not path.exists():
-        raise GeneratedLibraryError(f"no generated code: {path} is missing; {_HINT}")
+        raise GeneratedLibraryError(f"no generated code: {path} is missing (the generated directory is "
+                                    f"${GENERATED_ENV} if set, else the checkout's generated/, else "
+                                    f"~/.cache/ddp2r/generated); {_HINT}")
     try:
-        return json.loads(path.read_text())
+        manifest = json.loads(path.read_text())
     except json.JSONDecodeError as exc:
         raise GeneratedLibraryError(f"corrupt manifest {path}: {exc}; {_HINT}") from exc
+    check_manifest_schema(manifest, path)
+    return manifest
 
 
 def available_models(directory: Path | None = None) -> dict:
@@ -176,18 +168,20 @@ def available_models(directory: Path | None = None) -> dict:
 
 
 _LOADED: dict[tuple, Library] = {}
-_COMPILERS: dict[str, str] = {}
 
 
-def compiler_identity(compiler: str = fingerprint.COMPILER) -> str:
-    """The installed compiler's identity (part of every hash), asked once per process."""
-    if compiler not in _COMPILERS:
-        _COMPILERS[compiler] = fingerprint.compiler_identity(compiler)
-    return _COMPILERS[compiler]
+def rebuild_hint(entry: dict) -> str:
+    """How to rebuild the library of a manifest entry: `make codegen` for a shipped model, the
+    model file's own command for a user's model."""
+    source = entry.get("spec_source", {}).get("path", "")
+    if source and not source.startswith("codegen:"):
+        return f"run `python -m codegen --model {source}` to regenerate it"
+    return _HINT
 
 
-def load_library(model: str, integrator: str, directory: Path | None = None, *, check_hash: bool = True) -> Library:
-    """Load (once per process) the library of (model, integrator), refusing a stale or corrupt one."""
+def load_library(model: str, integrator: str, directory: Path | None = None, *, verify: bool = True) -> Library:
+    """Load (once per process) the library of (model, integrator), refusing a missing, corrupt or
+    foreign one (artifacts.verify_library); ``verify=False`` skips the checksum and ABI checks."""
     directory = generated_dir(directory)
     model = {"full": "arm_full", "linear": "arm_linear"}.get(model, model)  # the arm's earlier names
     key = f"{model}_{integrator}"
@@ -195,37 +189,18 @@ def load_library(model: str, integrator: str, directory: Path | None = None, *, 
     entry = manifest.get("libraries", {}).get(key)
     if entry is None or "model" not in entry:
         known = sorted({e["model"]["name"] for e in manifest.get("libraries", {}).values() if "model" in e})
-        raise GeneratedLibraryError(f"{directory}/manifest.json has no library {key!r} (models: {', '.join(known)}); "
-                                    f"{_HINT}, with --model for a model of your own")
+        raise GeneratedLibraryError(f"{directory}/{MODEL_MANIFEST} has no library {key!r} (models: {', '.join(known)}; "
+                                    f"directory from ${GENERATED_ENV} or the default); {_HINT}, with --model for "
+                                    f"a model of your own")
     path = directory / entry["library"]
-    if not path.exists():
-        raise GeneratedLibraryError(f"generated library {path} is missing; {_HINT}")
-    if check_hash:
-        _check_fresh(entry, key, path)
-    cache_key = (str(directory), key, entry["hash"])
+    if verify:
+        verify_library(entry, path, "generated library", MODEL_ABI, rebuild_hint(entry))
+    elif not path.exists():
+        raise GeneratedLibraryError(f"generated library {path} is missing; {rebuild_hint(entry)}")
+    cache_key = (str(directory), key, entry["library_sha256"] if verify else entry["library"])
     if cache_key not in _LOADED:
         _LOADED[cache_key] = Library(entry, directory)
     return _LOADED[cache_key]
-
-
-def _check_fresh(entry: dict, key: str, path: Path) -> None:
-    """StaleLibraryError unless the library's hash is the one today's sources, model file, CasADi
-    and compiler (asked now) give, and its checksum matches."""
-    spec_file = fingerprint.resolve_spec_source(entry["spec_source"])
-    if not spec_file.is_file():
-        raise StaleLibraryError(f"the model file {spec_file} that library {key!r} was built from is missing; {_HINT}")
-    record = {"path": entry["spec_source"]["path"], "sha256": fingerprint.file_sha256(spec_file)}
-    try:
-        compiler_id = compiler_identity()
-    except fingerprint.CompilerError as exc:
-        raise StaleLibraryError(f"cannot check library {key!r} against the compiler: {exc}") from None
-    expected = fingerprint.library_hash(key, tuple(entry["horizons"]), compiler_id, record)
-    if entry["hash"] != expected or not entry["library"].endswith(f"_{expected}.so"):
-        raise StaleLibraryError(
-            f"generated library {entry['library']} is stale (built from hash {entry['hash']}, current "
-            f"generator/model file/CasADi/compiler give {expected}); {_HINT}")
-    if fingerprint.file_sha256(path) != entry["library_sha256"]:
-        raise StaleLibraryError(f"generated library {path.name} does not match its manifest checksum; {_HINT}")
 
 
 def model_name_for_file(path, directory: Path | None = None) -> str:
@@ -233,6 +208,6 @@ def model_name_for_file(path, directory: Path | None = None) -> str:
     target = Path(path).expanduser().resolve()
     for entry in read_manifest(directory).get("libraries", {}).values():
         rec = entry.get("spec_source")
-        if rec and fingerprint.resolve_spec_source(rec).resolve() == target:
+        if rec and resolve_spec_source(rec).resolve() == target:
             return entry["model"]["name"]
     raise GeneratedLibraryError(f"no generated model was built from {target}; run `python -m codegen --model {path}`")

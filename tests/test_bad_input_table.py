@@ -498,17 +498,22 @@ def test_loader_bad_inputs(tmp_path):
         del m["libraries"]["pendubot_rk4"]
         (d / "manifest.json").write_text(json.dumps(m))
 
-    def stale_hash(d):
+    def foreign_platform(d):
         m = json.loads((d / "manifest.json").read_text())
-        m["libraries"]["pendubot_rk4"]["hash"] = "0" * 16
+        m["libraries"]["pendubot_rk4"]["platform"] = "linux-riscv64"
+        (d / "manifest.json").write_text(json.dumps(m))
+
+    def old_schema(d):
+        m = json.loads((d / "manifest.json").read_text())
+        del m["schema"]
         (d / "manifest.json").write_text(json.dumps(m))
 
     cfg = make_config("pendubot", "boxqp", duration=0.01, first_iterations=1)
     cases = [
         ("corrupt .so: load_model", corrupt_so, lambda d: load_model("pendubot", "rk4", generated_dir=d),
          StaleLibraryError, "does not match its manifest checksum"),
-        ("corrupt .so, no hash check: dlopen", corrupt_so,
-         lambda d: load_library("pendubot", "rk4", d, check_hash=False), GeneratedLibraryError, "cannot load"),
+        ("corrupt .so, not verified: dlopen", corrupt_so,
+         lambda d: load_library("pendubot", "rk4", d, verify=False), GeneratedLibraryError, "cannot load"),
         ("missing manifest: load_model", missing_manifest, lambda d: load_model("pendubot", "rk4", generated_dir=d),
          GeneratedLibraryError, "manifest.json is missing"),
         ("missing manifest: run_swingup", missing_manifest, lambda d: run_swingup(cfg, generated_dir=d),
@@ -524,8 +529,10 @@ def test_loader_bad_inputs(tmp_path):
          GeneratedLibraryError, "is missing"),
         ("manifest without the library", missing_entry, lambda d: load_model("pendubot", "rk4", generated_dir=d),
          GeneratedLibraryError, "has no library 'pendubot_rk4'"),
-        ("stale hash in manifest", stale_hash, lambda d: load_model("pendubot", "rk4", generated_dir=d),
-         StaleLibraryError, "is stale"),
+        ("library built for another platform", foreign_platform,
+         lambda d: load_model("pendubot", "rk4", generated_dir=d), StaleLibraryError, "is built for linux-riscv64"),
+        ("manifest of an older layout", old_schema, lambda d: load_model("pendubot", "rk4", generated_dir=d),
+         StaleLibraryError, "manifest schema None, this runtime reads schema 2"),
     ]
     rows, failures = [], []
     for i, (name, damage, call, exc_type, msg) in enumerate(cases):

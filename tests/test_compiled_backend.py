@@ -282,51 +282,70 @@ KEY = sweep_build.size_key(4, 1)
 def _copy_generated(tmp_path):
     manifest = json.loads((GENERATED_DIR / sweep_build.MANIFEST).read_text())
     shutil.copy(GENERATED_DIR / sweep_build.MANIFEST, tmp_path / sweep_build.MANIFEST)
+    shutil.copy(GENERATED_DIR / "ddp_sweep.h", tmp_path / "ddp_sweep.h")
     entry = manifest["libraries"][KEY]
     shutil.copy(GENERATED_DIR / entry["library"], tmp_path / entry["library"])
     return manifest, entry
 
 
-def test_missing_or_stale_sweep_library_is_refused(tmp_path, monkeypatch):
-    load_sweep_library(4, 1)  # the real one is up to date
+def test_missing_corrupt_or_foreign_sweep_library_is_refused(tmp_path, monkeypatch):
+    load_sweep_library(4, 1)  # the real one
     with pytest.raises(GeneratedLibraryError, match="make codegen"):
         load_sweep_library(4, 1, tmp_path)  # no manifest
     with pytest.raises(GeneratedLibraryError, match="make codegen"):
         CompiledBackwardSweep(problem("pendubot"), InputMode.BOXQP, True, generated_dir=tmp_path)
     manifest, entry = _copy_generated(tmp_path)
-    load_sweep_library(4, 1, tmp_path, check_hash=True)
+    load_sweep_library(4, 1, tmp_path, verify=True)
     with pytest.raises(GeneratedLibraryError, match="nx = 5, nu = 1"):
         load_sweep_library(5, 1, tmp_path)  # no library of that size
     path = tmp_path / sweep_build.MANIFEST
 
-    def write(e):
-        path.write_text(json.dumps({**manifest, "libraries": {KEY: e}}))
+    def write(e, **top):
+        path.write_text(json.dumps({**manifest, **top, "libraries": {KEY: e}}))
 
-    # built from other sources / flags / versions: the recorded hash differs
-    stale = {**entry, "hash": "0" * 16, "library": f"{sweep_build.LIB_PREFIX}{KEY}_{'0' * 16}.so"}
-    shutil.copy(tmp_path / entry["library"], tmp_path / stale["library"])
-    write(stale)
-    with pytest.raises(StaleLibraryError, match="stale.*make codegen"):
-        load_sweep_library(4, 1, tmp_path)
     # the library file does not match its checksum
     write({**entry, "library_sha256": "0" * 64})
     with pytest.raises(StaleLibraryError, match="checksum"):
         load_sweep_library(4, 1, tmp_path)
+    # built for another ABI, platform or manifest layout
+    write({**entry, "abi": 2})
+    with pytest.raises(StaleLibraryError, match="has ABI 2, this runtime calls 3"):
+        load_sweep_library(4, 1, tmp_path)
+    write({**entry, "platform": "darwin-arm64"})
+    with pytest.raises(StaleLibraryError, match="built for darwin-arm64"):
+        load_sweep_library(4, 1, tmp_path)
+    write(entry, schema=1)
+    with pytest.raises(StaleLibraryError, match="schema 1"):
+        load_sweep_library(4, 1, tmp_path)
+    # the header the declarations are read from was altered
+    write(entry)
+    (tmp_path / "ddp_sweep.h").write_text("/* BEGIN CDEF */ int x; /* END CDEF */")
+    with pytest.raises(StaleLibraryError, match="ddp_sweep.h is missing or does not match"):
+        load_sweep_library(4, 1, tmp_path)
     # the manifest names a library that is not there
     (tmp_path / entry["library"]).unlink()
-    write(entry)
     with pytest.raises(GeneratedLibraryError, match="missing"):
         load_sweep_library(4, 1, tmp_path)
 
 
-def test_compiler_upgrade_makes_the_sweep_stale(tmp_path, monkeypatch):
-    """The freshness check asks the installed compiler (not the one the manifest recorded)."""
+def test_codegen_check_reports_a_stale_sweep(tmp_path, monkeypatch):
+    """Freshness against the C++ sources is `python -m codegen check`'s (it asks the installed
+    compiler, not the one the manifest recorded); the runtime still loads the library."""
+    from codegen.check import stale_libraries
     _copy_generated(tmp_path)
-    from ddp_runtime import compiled, functions
+    shutil.copy(GENERATED_DIR / "manifest.json", tmp_path / "manifest.json")
+    for so in GENERATED_DIR.glob("*.so"):
+        shutil.copy(so, tmp_path / so.name)
+    assert stale_libraries(tmp_path) == []
+    from codegen import fingerprint
+    real = fingerprint.compiler_identity
+    monkeypatch.setattr(fingerprint, "compiler_identity",
+                        lambda c="gcc": "g++ (upgraded) 99.0" if c == sweep_build.CXX else real(c))
+    sizes = json.loads((tmp_path / sweep_build.MANIFEST).read_text())["libraries"]
+    assert [s.split(":")[0] for s in stale_libraries(tmp_path)] == [f"sweep {k}" for k in sorted(sizes)]
+    from ddp_runtime import compiled
     compiled._LOADED.clear()
-    monkeypatch.setitem(functions._COMPILERS, sweep_build.CXX, "g++ (upgraded) 99.0")
-    with pytest.raises(StaleLibraryError, match="stale"):
-        load_sweep_library(4, 1, tmp_path)
+    assert load_sweep_library(4, 1, tmp_path).nx == 4
 
 
 def test_sweep_build_reports_compiler_errors(tmp_path, monkeypatch):

@@ -70,28 +70,71 @@ def test_corrupt_library_bytes(gen_copy):
     assert HINT in str(exc.value)
 
 
-def test_edited_manifest_hash(gen_copy):
+def _fresh_check(d: Path) -> list[str]:
+    from codegen.check import stale_libraries
+    return [line for line in stale_libraries(d) if not line.startswith("sweep ")]  # the copy has no sweep
+
+
+def test_edited_manifest_hash_is_reported_by_codegen_check_not_by_the_runtime(gen_copy):
+    """Freshness against the sources is a check of a checkout (`python -m codegen check`); the
+    runtime verifies integrity and ABI only, so a prebuilt directory loads without the build."""
+    assert _fresh_check(gen_copy) == []
     m = _manifest(gen_copy)
     m["libraries"][KEY]["hash"] = "0" * 16
     (gen_copy / "manifest.json").write_text(json.dumps(m))
-    with pytest.raises(StaleLibraryError, match=HINT) as exc:
-        load_library(ROBOT, INTEGRATOR, gen_copy)
-    assert "stale" in str(exc.value)
+    stale = _fresh_check(gen_copy)
+    assert len(stale) == 1 and stale[0].startswith(f"{KEY}: stale"), stale
+    assert load_library(ROBOT, INTEGRATOR, gen_copy).nx == 4
 
 
-def test_changed_generator_sources_make_library_stale(gen_copy, monkeypatch):
-    """Editing codegen/*.py changes the source digest, hence the expected hash."""
+def test_changed_generator_sources_are_reported_stale(gen_copy, monkeypatch):
+    """Editing codegen/*.py changes the source digest, hence the expected hash of every library."""
     monkeypatch.setattr(fingerprint, "source_digest", lambda: "edited generator sources")
-    with pytest.raises(StaleLibraryError, match=HINT):
+    stale = _fresh_check(gen_copy)
+    assert len(stale) == len(_manifest(gen_copy)["libraries"]) and all("stale" in s for s in stale)
+
+
+def test_other_compiler_is_reported_stale(gen_copy, monkeypatch):
+    # the check hashes with the compiler installed now, not the one recorded in the manifest
+    monkeypatch.setattr(fingerprint, "compiler_identity", lambda compiler="gcc": "cc (Other) 1.0")
+    assert _fresh_check(gen_copy) and all("stale" in s for s in _fresh_check(gen_copy))
+
+
+def test_codegen_check_command_exit_codes(gen_copy, capsys):
+    from codegen.check import main
+    shutil.copy2(GENERATED_DIR / "sweep_manifest.json", gen_copy / "sweep_manifest.json")
+    assert main(["--generated-dir", str(gen_copy)]) == 0
+    m = _manifest(gen_copy)
+    m["libraries"][KEY]["hash"] = "0" * 16
+    (gen_copy / "manifest.json").write_text(json.dumps(m))
+    assert main(["--generated-dir", str(gen_copy)]) == 1
+    assert f"{KEY}: stale" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("field,value,message", [
+    ("abi", "fortran-77", "has ABI 'fortran-77'"),
+    ("platform", "linux-riscv64", "is built for linux-riscv64, this machine is"),
+])
+def test_foreign_library_is_refused_at_load(gen_copy, field, value, message):
+    m = _manifest(gen_copy)
+    m["libraries"][KEY][field] = value
+    (gen_copy / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(StaleLibraryError, match=message):
         load_library(ROBOT, INTEGRATOR, gen_copy)
 
 
-def test_other_compiler_makes_library_stale(gen_copy, monkeypatch):
-    # the loader hashes with the compiler installed now, not the one recorded in the manifest
-    import ddp_runtime.functions as functions
-    monkeypatch.setitem(functions._COMPILERS, "gcc", "cc (Other) 1.0")
-    with pytest.raises(StaleLibraryError, match=HINT):
+def test_manifest_of_another_schema_is_refused(gen_copy):
+    m = _manifest(gen_copy)
+    m["schema"] = 1
+    (gen_copy / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(StaleLibraryError, match="manifest schema 1, this runtime reads schema 2"):
         load_library(ROBOT, INTEGRATOR, gen_copy)
+
+
+def test_the_shipped_generated_directory_is_fresh():
+    """What CI runs: every library of the generated directory matches today's sources."""
+    from codegen.check import stale_libraries
+    assert stale_libraries(GENERATED_DIR) == []
 
 
 def test_missing_manifest(gen_copy):

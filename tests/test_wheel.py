@@ -34,7 +34,7 @@ def test_wheel_installs_and_runs_outside_the_checkout(tmp_path):
     _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(dist), str(src)])
     wheel = next(dist.glob("*.whl"))
     names = zipfile.ZipFile(wheel).namelist()
-    for needed in ("codegen/sweep/backward_sweep.cpp", "codegen/sweep/ddp_sweep.h", "codegen/models/arm2r.py",
+    for needed in ("codegen/sweep/ddp_solve.cpp", "codegen/sweep/backward_sweep.cpp", "codegen/sweep/ddp_sweep.h", "codegen/models/arm2r.py",
                    "ddp_runtime/defaults.toml", "ddp_runtime/arm/robots/paper_arm.toml", "ddp_runtime/arm/params.py"):
         assert needed in names, needed
     venv = tmp_path / "venv"
@@ -62,8 +62,13 @@ def test_wheel_installs_and_runs_outside_the_checkout(tmp_path):
     gen = tmp_path / "cache" / "ddp2r" / "generated"
     assert (gen / "manifest.json").is_file()
     out = work / "run"
-    _run([str(py), "-m", "ddp_runtime", "swingup", "--robot", "pendubot", "--backend", "python", "--duration", "0.1",
-          "--no-estimation", "--first-iters", "3", "--out", str(out), "--no-progress", "--no-figures"], cwd=work, env=env)
+    # the run itself needs no build environment: no compiler on PATH, and no codegen module imported
+    no_cc = dict(env, PATH=str(tmp_path / "empty-bin"))
+    proc = _run([str(py), "-X", "importtime", "-m", "ddp_runtime", "swingup", "--robot", "pendubot", "--backend",
+                 "python", "--duration", "0.1", "--no-estimation", "--first-iters", "3", "--out", str(out),
+                 "--no-progress", "--no-figures"], cwd=work, env=no_cc)
+    imported = [line.rsplit("|", 1)[-1].strip() for line in proc.stderr.splitlines() if line.startswith("import time:")]
+    assert "ddp_runtime.ddp" in imported and not [m for m in imported if m.split(".")[0] == "codegen"]
     s = json.loads((out / "summary.json").read_text())
     assert s["steps"] == 10 and s["bound_violations"] == 0 and s["nonfinite_controls"] == 0
     # --generated-dir and the environment variable choose another directory
