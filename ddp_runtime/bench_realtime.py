@@ -552,10 +552,10 @@ def plot_histograms(rep: dict, arrays: dict, path) -> Path:
         period_ms = 1e3 / rate
         marks = {1.0: "1 ms", 2.0: "2 ms"}
         marks[period_ms] = marks[period_ms] + " = period" if period_ms in marks else "period"
-        for x, lab in marks.items():
+        for j, (x, lab) in enumerate(sorted(marks.items())):
             ax.axvline(x, color="0.3" if "period" in lab else "0.7", linestyle=":", linewidth=1.0)
-            ax.text(x, 0.99, f" {lab}", transform=ax.get_xaxis_transform(), fontsize=6, va="top", ha="left",
-                    color="0.3")
+            ax.text(x, 0.99 - 0.06 * j, f" {lab}", transform=ax.get_xaxis_transform(), fontsize=6, va="top",
+                    ha="left", color="0.3")
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_title(f"{case}, {rate} Hz (period {period_ms:g} ms)", fontsize=9)
