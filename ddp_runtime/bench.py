@@ -12,14 +12,11 @@ shared and noisy: compare ratios within one run).
 """
 from __future__ import annotations
 
-import os
-import platform
 import resource
 import subprocess
 import sys
 import tempfile
 import time
-from importlib import metadata
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +25,7 @@ from .argtypes import positive_int
 from .ddp import DDPSolver
 from .experiments import load_config, make_config, run_swingup
 from .io import ensure_dir, write_json
+from .machine_info import machine
 from .model import load_model
 from .problem import Problem
 from .types import Backend, InputMode, SolverOptions
@@ -92,25 +90,6 @@ def codegen_time() -> float:
     if proc.returncode != 0:
         raise RuntimeError(f"codegen failed ({proc.returncode}):\n{proc.stderr}")
     return dt
-
-
-def machine() -> dict:
-    def v(p):
-        try:
-            return metadata.version(p)
-        except metadata.PackageNotFoundError:
-            return None
-    cpu = ""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {"python": platform.python_version(), "platform": platform.platform(), "cpu": cpu,
-            "cpus": os.cpu_count(), "numpy": v("numpy"), "casadi": v("casadi"), "proxsuite": v("proxsuite"),
-            "cffi": v("cffi")}
 
 
 def run_bench(out_dir, robots=("pendubot", "acrobot"), backends=(Backend.PYTHON, Backend.SWEEP, Backend.COMPILED),

@@ -388,7 +388,7 @@ def run_realtime(out_dir, cases=None, rates=(500, 1000), backends=("sweep", "com
         raise ValueError("nothing to run: " + "; ".join(f"{s['case']} at {s['rate_hz']} Hz: {s['reason']}"
                                                         for s in skipped))
     out = ensure_dir(out_dir)
-    from .bench import machine
+    from .machine_info import machine
     report = {"what": "per-call time of the controller, synchronous: the simulation waited for the controller",
               "synchronous": True, "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
               "command": [Path(sys.argv[0]).name, *sys.argv[1:]], "machine": machine(), "cpu": cpu,
