@@ -22,7 +22,7 @@ import casadi as ca
 
 from . import fingerprint
 from .bundle import Integrator, build_functions
-from .spec import ModelSpec, validate
+from .spec import ModelSpec, SpecError, validate
 
 MANIFEST = "manifest.json"
 
@@ -116,6 +116,16 @@ def generate_library(spec: ModelSpec, integrator: Integrator, out_dir: Path, hor
     return entry
 
 
+def _check_no_name_clash(spec: ModelSpec, libs: dict, force: bool) -> None:
+    """SpecError (one line) when a library of the same model name was built from another file:
+    a second model file must not replace the first without a word (--force replaces it)."""
+    new = fingerprint.spec_source_record(spec.source)["path"]
+    for entry in libs.values():
+        if entry["model"]["name"] == spec.name and entry["spec_source"]["path"] != new and not force:
+            raise SpecError(f"model {spec.name!r} is already built from {entry['spec_source']['path']}; {new} defines "
+                            f"the same name: rename one of them (or pass --force to replace the built one)")
+
+
 def generate(specs, out_dir: Path, horizons: tuple[int, ...] = fingerprint.DEFAULT_HORIZONS,
              force: bool = False, log=print) -> dict:
     """Build the libraries of ``specs`` (each of its integrators; horizon-wide functions for
@@ -127,6 +137,8 @@ def generate(specs, out_dir: Path, horizons: tuple[int, ...] = fingerprint.DEFAU
     out_dir.mkdir(parents=True, exist_ok=True)
     compiler_id = fingerprint.compiler_identity()
     libs = {k: v for k, v in read_manifest(out_dir)["libraries"].items() if "model" in v}  # drop old layouts
+    for spec in specs:
+        _check_no_name_clash(spec, libs, force)
     with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
         for spec in specs:
             for dropped in set(Integrator) - {Integrator(i) for i in spec.integrators}:  # no longer generated

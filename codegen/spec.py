@@ -213,6 +213,10 @@ def _fail(spec_name: str, msg: str) -> None:
     raise SpecError(f"model {spec_name!r}: {msg}")
 
 
+#: the task vectors that have one entry per control (the others: one per state)
+PER_CONTROL = ("u_max", "R")
+
+
 def _check_vector(name: str, what: str, value, n: int, *, positive=False, allow_inf=False, optional=False):
     if value is None and optional:
         return
@@ -221,7 +225,8 @@ def _check_vector(name: str, what: str, value, n: int, *, positive=False, allow_
     except (TypeError, ValueError):
         _fail(name, f"task.{what} must be a sequence of {n} numbers, got {value!r}")
     if len(vals) != n:
-        _fail(name, f"task.{what} must have {n} entries (one per {'state' if n else ''}), got {len(vals)}")
+        per = "control" if what in PER_CONTROL else "state"
+        _fail(name, f"task.{what} must have {n} entries (one per {per}), got {len(vals)}")
     for v in vals:
         if math.isnan(v) or (math.isinf(v) and not allow_inf):
             _fail(name, f"task.{what} must be finite, got {value!r}")
@@ -370,6 +375,10 @@ def _expression(name, what, build, shape, inputs):
     free = set(str(s) for s in ca.symvar(e)) - set(str(s) for i in inputs for s in ca.symvar(i))
     if free:
         _fail(name, f"{what} depends on symbols other than x, u, p: {sorted(free)}")
+    nan = [i for i in range(e.numel()) if e.nz[i].is_constant() and math.isnan(float(e.nz[i]))]
+    if nan:
+        _fail(name, f"{what} entry {nan[0]} is a constant NaN: a function of the math module applied to a CasADi "
+                    f"symbol gives NaN; use casadi.sin, casadi.cos, casadi.sqrt, ... (or numpy's, which dispatch)")
     return ca.reshape(e, -1, 1) if shape is not None and shape[1] == 1 else e
 
 

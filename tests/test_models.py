@@ -194,12 +194,20 @@ def test_user_model_file_builds_solves_and_goes_stale_when_edited(tmp_path):
                           capture_output=True, text=True, cwd=ROOT, env=_env(gen))
     assert proc.returncode == 0, proc.stderr
     assert json.loads((out / "summary.json").read_text())["success"]
-    # an edited model file makes its library stale
+    # an edited model file makes its library stale: `python -m codegen check` says so (the runtime
+    # verifies integrity and ABI only), naming the command that rebuilds it
+    proc = _codegen("check", "--generated-dir", str(gen))
+    assert proc.returncode == 0, proc.stderr
     model_file.write_text(USER_MODEL.replace('Param("b", 0.05', 'Param("b", 0.06'))
-    from ddp_runtime import functions
-    functions._LOADED.clear()
-    with pytest.raises(functions.StaleLibraryError, match="stale"):
-        load_model("pendulum", "rk4", generated_dir=gen)
+    proc = _codegen("check", "--generated-dir", str(gen))
+    assert proc.returncode == 1 and "pendulum_rk4: stale" in proc.stderr and "Traceback" not in proc.stderr
+    # a second model file defining the same name is refused, not silently built over the first
+    other = tmp_path / "other_pendulum.py"
+    other.write_text(USER_MODEL)
+    proc = _codegen("--model", str(other), "--generated-dir", str(gen), "--skip-sweep")
+    assert proc.returncode == 1 and "already built from" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert json.loads((gen / "manifest.json").read_text())["libraries"]["pendulum_rk4"]["spec_source"]["path"] == \
+        str(model_file)
 
 
 def _env(gen):
@@ -214,7 +222,9 @@ BAD_SPECS = [
     ("return ca.vertcat(thd, thdd)", "return ca.vertcat(thd, thdd, thd)", "must have shape"),
     ("return ca.vertcat(thd, thdd)", "return ca.vertcat(thd, thdd + ca.SX.sym('k'))", "other than x, u, p"),
     ("return ca.vertcat(thd, thdd)", "return ca.vertcat(thd, thdd / (x[0] - x[0]))", "not finite"),
-    ("u_max=(2.0,)", "u_max=(2.0, 1.0)", "task.u_max must have 1 entries"),
+    ("u_max=(2.0,)", "u_max=(2.0, 1.0)", "task.u_max must have 1 entries (one per control)"),
+    ("return ca.vertcat(thd, thdd)", "import math; return ca.vertcat(thd, math.sin(x[0]))",
+     "is a constant NaN: a function of the math module"),
 ]
 
 
