@@ -151,6 +151,7 @@ def build_functions(spec: ModelSpec, integrator: Integrator, horizons: tuple[int
     x_ref = ca.SX.sym("x_ref", NX)
     P = ca.SX.sym("P", NX, NX)
     R = ca.SX.sym("R", nu, nu)
+    u_ref = ca.SX.sym("u_ref", nu)
     P_N = ca.SX.sym("P_N", NX, NX)
     lam = ca.SX.sym("lam", NX)
     u_min = ca.SX.sym("u_min", nu)
@@ -160,7 +161,7 @@ def build_functions(spec: ModelSpec, integrator: Integrator, horizons: tuple[int
 
     def knot_exprs(u_applied, ctrl):
         xn = F(x, u_applied)
-        l = stage_cost(x, ctrl, x_ref, P, R, per)
+        l = stage_cost(x, ctrl, x_ref, P, R, u_ref, per)
         out = [xn, ca.jacobian(xn, x), ca.jacobian(xn, ctrl), l, ca.gradient(l, x), ca.gradient(l, ctrl)]
         l_xx, _ = ca.hessian(l, x)
         l_uu, _ = ca.hessian(l, ctrl)
@@ -180,14 +181,14 @@ def build_functions(spec: ModelSpec, integrator: Integrator, horizons: tuple[int
     step = ca.Function("step", [x, u, p, dt], [F(x, u)],
                        ["x", "u", "p", "dt"], ["x_next"])
     outs, xn = knot_exprs(u, u)
-    knot = ca.Function("knot", [x, u, p, dt, x_ref, P, R], outs,
-                       ["x", "u", "p", "dt", "x_ref", "P", "R"], knot_out_names)
+    knot = ca.Function("knot", [x, u, p, dt, x_ref, P, R, u_ref], outs,
+                       ["x", "u", "p", "dt", "x_ref", "P", "R", "u_ref"], knot_out_names)
     knot_hess = ca.Function("knot_hess", [x, u, p, dt, lam], hess_exprs(xn, u),
                             ["x", "u", "p", "dt", "lam"], hess_out_names)
     v = u  # in the squashed functions the decision variable is the unsquashed v
     outs_sq, xn_sq = knot_exprs(squash(v, u_min, u_max), v)
-    knot_sq = ca.Function("knot_sq", [x, v, p, dt, x_ref, P, R, u_min, u_max], outs_sq,
-                          ["x", "v", "p", "dt", "x_ref", "P", "R", "u_min", "u_max"], knot_out_names)
+    knot_sq = ca.Function("knot_sq", [x, v, p, dt, x_ref, P, R, u_ref, u_min, u_max], outs_sq,
+                          ["x", "v", "p", "dt", "x_ref", "P", "R", "u_ref", "u_min", "u_max"], knot_out_names)
     knot_hess_sq = ca.Function("knot_hess_sq", [x, v, p, dt, lam, u_min, u_max], hess_exprs(xn_sq, v),
                                ["x", "v", "p", "dt", "lam", "u_min", "u_max"], hess_out_names)
     lf = terminal_cost(x, x_ref, P_N, per)
@@ -209,15 +210,15 @@ def build_functions(spec: ModelSpec, integrator: Integrator, horizons: tuple[int
     alpha = ca.SX.sym("alpha")
     ctrl = ubar + alpha * kff + ca.reshape(Kfb, nu, NX) @ (x - xbar)
     clamped = ca.fmin(ca.fmax(ctrl, u_min), u_max)
-    fwd_in = [x, xbar, ubar, kff, Kfb, alpha, p, dt, x_ref, P, R, u_min, u_max]
-    fwd_names = ["x", "xbar", "ubar", "k", "K", "alpha", "p", "dt", "x_ref", "P", "R", "u_min", "u_max"]
+    fwd_in = [x, xbar, ubar, kff, Kfb, alpha, p, dt, x_ref, P, R, u_ref, u_min, u_max]
+    fwd_names = ["x", "xbar", "ubar", "k", "K", "alpha", "p", "dt", "x_ref", "P", "R", "u_ref", "u_min", "u_max"]
     fwd_clamp = ca.Function("fwd_step", fwd_in,
                             [F(x, clamped), clamped,
-                             stage_cost(x, clamped, x_ref, P, R, per)], fwd_names, ["x_next", "u", "l"])
+                             stage_cost(x, clamped, x_ref, P, R, u_ref, per)], fwd_names, ["x_next", "u", "l"])
     applied = squash(ctrl, u_min, u_max)
     fwd_sq = ca.Function("fwd_step_sq", fwd_in,
                          [F(x, applied), ctrl, applied,
-                          stage_cost(x, ctrl, x_ref, P, R, per)], fwd_names, ["x_next", "v", "u", "l"])
+                          stage_cost(x, ctrl, x_ref, P, R, u_ref, per)], fwd_names, ["x_next", "v", "u", "l"])
     fns += [fwd_clamp, fwd_sq]
 
     for N in horizons:
@@ -233,6 +234,7 @@ def _horizon_functions(N, NX, nu, NP, knot, knot_sq, knot_hess, fwd_clamp, fwd_s
     x_ref = ca.MX.sym("x_ref", NX)
     P = ca.MX.sym("P", NX, NX * N)
     R = ca.MX.sym("R", nu, nu)
+    u_ref = ca.MX.sym("u_ref", nu)
     P_N = ca.MX.sym("P_N", NX, NX)
     LAM = ca.MX.sym("LAM", NX, N)
     u_min = ca.MX.sym("u_min", nu)
@@ -241,13 +243,13 @@ def _horizon_functions(N, NX, nu, NP, knot, knot_sq, knot_hess, fwd_clamp, fwd_s
 
     out = []
     hm = knot.map(N)
-    res = hm(X, U, rep(p), rep(dt), rep(x_ref), P, ca.repmat(R, 1, N))
-    out.append(ca.Function(f"horizon_{N}", [X, U, p, dt, x_ref, P, R], res,
-                           ["X", "U", "p", "dt", "x_ref", "P", "R"], knot.name_out()))
+    res = hm(X, U, rep(p), rep(dt), rep(x_ref), P, ca.repmat(R, 1, N), rep(u_ref))
+    out.append(ca.Function(f"horizon_{N}", [X, U, p, dt, x_ref, P, R, u_ref], res,
+                           ["X", "U", "p", "dt", "x_ref", "P", "R", "u_ref"], knot.name_out()))
     hm = knot_sq.map(N)
-    res = hm(X, U, rep(p), rep(dt), rep(x_ref), P, ca.repmat(R, 1, N), rep(u_min), rep(u_max))
-    out.append(ca.Function(f"horizon_sq_{N}", [X, U, p, dt, x_ref, P, R, u_min, u_max], res,
-                           ["X", "V", "p", "dt", "x_ref", "P", "R", "u_min", "u_max"], knot_sq.name_out()))
+    res = hm(X, U, rep(p), rep(dt), rep(x_ref), P, ca.repmat(R, 1, N), rep(u_ref), rep(u_min), rep(u_max))
+    out.append(ca.Function(f"horizon_sq_{N}", [X, U, p, dt, x_ref, P, R, u_ref, u_min, u_max], res,
+                           ["X", "V", "p", "dt", "x_ref", "P", "R", "u_ref", "u_min", "u_max"], knot_sq.name_out()))
     hm = knot_hess.map(N)
     res = hm(X, U, rep(p), rep(dt), LAM)
     out.append(ca.Function(f"horizon_hess_{N}", [X, U, p, dt, LAM], res,
@@ -258,8 +260,8 @@ def _horizon_functions(N, NX, nu, NP, knot, knot_sq, knot_hess, fwd_clamp, fwd_s
     kff = ca.MX.sym("k", nu, N)
     Kfb = ca.MX.sym("K", nu * NX, N)
     alpha = ca.MX.sym("alpha")
-    ins = [x0, Xbar, U, kff, Kfb, alpha, p, dt, x_ref, P, R, P_N, u_min, u_max]
-    names = ["x0", "Xbar", "Ubar", "k", "K", "alpha", "p", "dt", "x_ref", "P", "R", "P_N", "u_min", "u_max"]
+    ins = [x0, Xbar, U, kff, Kfb, alpha, p, dt, x_ref, P, R, u_ref, P_N, u_min, u_max]
+    names = ["x0", "Xbar", "Ubar", "k", "K", "alpha", "p", "dt", "x_ref", "P", "R", "u_ref", "P_N", "u_min", "u_max"]
     Rs = [ca.reshape(P, NX * NX, N)]  # per-knot P as columns of 16
     # fwd_* take P as (4,4); mapaccum needs one column per knot: wrap with a reshape.
     for fwd, tag in ((fwd_clamp, "rollout"), (fwd_sq, "rollout_sq")):
@@ -274,13 +276,14 @@ def _horizon_functions(N, NX, nu, NP, knot, knot_sq, knot_hess, fwd_clamp, fwd_s
         xr = ca.MX.sym("xr", NX)
         Pc = ca.MX.sym("Pc", NX * NX)
         RR = ca.MX.sym("RR", nu * nu)
+        ur = ca.MX.sym("ur", nu)
         lo = ca.MX.sym("lo", nu)
         hi = ca.MX.sym("hi", nu)
-        step_res = fwd(xs, xb, ub, kk, KK, al, pp, dd, xr, ca.reshape(Pc, NX, NX), ca.reshape(RR, nu, nu), lo, hi)
-        col = ca.Function(f"{tag}_col", [xs, xb, ub, kk, KK, al, pp, dd, xr, Pc, RR, lo, hi], step_res)
+        step_res = fwd(xs, xb, ub, kk, KK, al, pp, dd, xr, ca.reshape(Pc, NX, NX), ca.reshape(RR, nu, nu), ur, lo, hi)
+        col = ca.Function(f"{tag}_col", [xs, xb, ub, kk, KK, al, pp, dd, xr, Pc, RR, ur, lo, hi], step_res)
         acc = col.mapaccum(f"{tag}_acc_{N}", N)
         res = acc(x0, Xbar[:, :N], U, kff, Kfb, rep(alpha), rep(p), rep(dt), rep(x_ref), Rs[0],
-                  rep(ca.reshape(R, nu * nu, 1)), rep(u_min), rep(u_max))
+                  rep(ca.reshape(R, nu * nu, 1)), rep(u_ref), rep(u_min), rep(u_max))
         Xn = ca.horzcat(x0, res[0])
         J = ca.sum2(res[-1]) + terminal(Xn[:, N], x_ref, P_N)[0]
         if tag == "rollout":

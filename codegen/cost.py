@@ -1,7 +1,10 @@
 """Stage and terminal costs of section 4.3.2, weights and target as runtime inputs.
 
-    l(x, u)  = e' P e + u' R u
+    l(x, u)  = e' P e + (u - u_ref)' R (u - u_ref)
     l_f(x)   = e' P_N e
+
+(u_ref: the control reference, a runtime input; zero gives the paper's u' R u bit for bit, since
+u - 0 = u exactly in floating point),
 
 with the error e = x - x* (the paper's quadratic form, ``CostForm.QUADRATIC``), or, for a model of
 ``CostForm.PERIODIC``, the error of every angle state i replaced by its chord on the unit circle,
@@ -14,7 +17,7 @@ a plan heads for the nearest upright instead of unwinding turns. Far from the ta
 2 P_ii cos(x_i - x*_i) is indefinite (|x_i - x*_i| > pi / 2): the solver's regularization (2.19)
 handles it as it handles the dynamics' second-order terms.
 
-P, R, P_N enter as dense matrices (column-major), so a time-varying P^i (remark under 4.3.2) is a
+P, R, P_N enter as dense matrices, x_ref and u_ref as vectors (column-major), so a time-varying P^i (remark under 4.3.2) is a
 per-knot input of the horizon-wide functions.
 """
 from __future__ import annotations
@@ -31,9 +34,10 @@ def state_error(x, x_ref, periodic: tuple | None = None):
     return ca.vertcat(*[2 * ca.sin(dx[i] / 2) if a else dx[i] for i, a in enumerate(periodic)])
 
 
-def stage_cost(x, u, x_ref, P, R, periodic: tuple | None = None):
+def stage_cost(x, u, x_ref, P, R, u_ref, periodic: tuple | None = None):
     dx = state_error(x, x_ref, periodic)
-    return ca.dot(dx, P @ dx) + ca.dot(u, R @ u)
+    du = u - u_ref
+    return ca.dot(dx, P @ dx) + ca.dot(du, R @ du)
 
 
 def terminal_cost(x, x_ref, P_N, periodic: tuple | None = None):

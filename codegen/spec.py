@@ -68,7 +68,9 @@ class Param:
 class Task:
     """The default swing-up task of a model (diagonal weights, the paper's cost form 4.3.2).
 
-    x0, target (nx,); u_max (nu,) symmetric torque / force limits; horizon (knots) and dt (s) of
+    x0, target (nx,); u_max (nu,) the upper control limits, u_min (nu,) the lower ones (None:
+    -u_max, a symmetric box; a box need not contain zero, e.g. a thrust 0 <= T <= T_max); u_ref
+    (nu,) the control the cost pulls toward (None: zero; e.g. the hover thrust); horizon (knots) and dt (s) of
     the controller's model; duration (s) of a closed-loop run; P, P_N (nx,), R (nu,) diagonals;
     success_tol (nx,): a run succeeds when every |x - target| (angles wrapped) stays below these
     over the last ``success_window`` s (inf: not judged); hold_P (nx,) or None: the stage weight
@@ -89,9 +91,15 @@ class Task:
     hold_P: tuple | None = None
     hold_enter: tuple | None = None
     hold_exit: tuple | None = None
+    u_min: tuple | None = None
+    u_ref: tuple | None = None
 
     def as_dict(self) -> dict:
-        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
+        """The manifest's task: u_min and u_ref resolved (-u_max and zeros when not given)."""
+        d = {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
+        d["u_min"] = [-float(v) for v in self.u_max] if self.u_min is None else [float(v) for v in self.u_min]
+        d["u_ref"] = [0.0] * len(self.u_max) if self.u_ref is None else [float(v) for v in self.u_ref]
+        return d
 
 
 class CostForm(str, Enum):
@@ -214,10 +222,11 @@ def _fail(spec_name: str, msg: str) -> None:
 
 
 #: the task vectors that have one entry per control (the others: one per state)
-PER_CONTROL = ("u_max", "R")
+PER_CONTROL = ("u_max", "u_min", "u_ref", "R")
 
 
-def _check_vector(name: str, what: str, value, n: int, *, positive=False, allow_inf=False, optional=False):
+def _check_vector(name: str, what: str, value, n: int, *, positive=False, allow_inf=False, optional=False,
+                  signed=False):
     if value is None and optional:
         return
     try:
@@ -232,7 +241,7 @@ def _check_vector(name: str, what: str, value, n: int, *, positive=False, allow_
             _fail(name, f"task.{what} must be finite, got {value!r}")
         if positive and not v > 0:
             _fail(name, f"task.{what} entries must be > 0, got {value!r}")
-        if not positive and v < 0 and what not in ("x0", "target"):
+        if not positive and not signed and v < 0 and what not in ("x0", "target"):
             _fail(name, f"task.{what} entries must be >= 0, got {value!r}")
 
 
@@ -266,7 +275,19 @@ def validate(spec: ModelSpec) -> ModelSpec:
         _fail(name, f"task must be a codegen.spec.Task, got {type(t).__name__}")
     _check_vector(name, "x0", t.x0, nx)
     _check_vector(name, "target", t.target, nx)
-    _check_vector(name, "u_max", t.u_max, nu, positive=True)
+    if t.u_min is None:
+        _check_vector(name, "u_max", t.u_max, nu, positive=True)
+    else:
+        _check_vector(name, "u_max", t.u_max, nu, signed=True)
+        _check_vector(name, "u_min", t.u_min, nu, signed=True)
+        if not all(lo < hi for lo, hi in zip(t.u_min, t.u_max)):
+            _fail(name, f"task.u_min must be below task.u_max for every control (an empty box), got u_min = "
+                        f"{t.u_min!r}, u_max = {t.u_max!r}")
+    if t.u_ref is not None:
+        _check_vector(name, "u_ref", t.u_ref, nu, signed=True)
+        lo = [-v for v in t.u_max] if t.u_min is None else t.u_min
+        if not all(a <= r <= b for a, r, b in zip(lo, t.u_ref, t.u_max)):
+            _fail(name, f"task.u_ref {t.u_ref!r} must lie in the control box [u_min, u_max]")
     _check_vector(name, "P", t.P, nx)
     _check_vector(name, "R", t.R, nu, positive=True)
     _check_vector(name, "P_N", t.P_N, nx, positive=True)

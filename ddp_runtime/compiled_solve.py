@@ -35,10 +35,11 @@ from .types import InputMode, LineSearchRule, SolverOptions, StopReason
 
 #: the generated functions the solve calls and the port order ddp_solve.cpp passes (ddp_sweep.h)
 PORTS = {
-    "knot": ["x", "u", "p", "dt", "x_ref", "P", "R"],
-    "knot_sq": ["x", "v", "p", "dt", "x_ref", "P", "R", "u_min", "u_max"],
-    "fwd_step": ["x", "xbar", "ubar", "k", "K", "alpha", "p", "dt", "x_ref", "P", "R", "u_min", "u_max"],
-    "fwd_step_sq": ["x", "xbar", "ubar", "k", "K", "alpha", "p", "dt", "x_ref", "P", "R", "u_min", "u_max"],
+    "knot": ["x", "u", "p", "dt", "x_ref", "P", "R", "u_ref"],
+    "knot_sq": ["x", "v", "p", "dt", "x_ref", "P", "R", "u_ref", "u_min", "u_max"],
+    "fwd_step": ["x", "xbar", "ubar", "k", "K", "alpha", "p", "dt", "x_ref", "P", "R", "u_ref", "u_min", "u_max"],
+    "fwd_step_sq": ["x", "xbar", "ubar", "k", "K", "alpha", "p", "dt", "x_ref", "P", "R", "u_ref", "u_min",
+                    "u_max"],
     "knot_hess": ["x", "u", "p", "dt", "lam"],
     "knot_hess_sq": ["x", "v", "p", "dt", "lam", "u_min", "u_max"],
     "terminal": ["x", "x_ref", "P_N"],
@@ -141,6 +142,7 @@ class CompiledSolve:
             "roll_min": _contiguous(lo, (nu,)), "roll_max": _contiguous(hi, (nu,)),
             "p": np.array(problem.params.vector(), dtype=np.float64),
             "x_ref": _contiguous(problem.weights.x_ref, (NX,)),
+            "u_ref": _contiguous(problem.control_reference(self.squash), (nu,)),
             "P_seq": _contiguous(problem.stage_weights().transpose(0, 2, 1), (N, NX, NX)).copy(),  # column-major per knot
             "R": _contiguous(problem.weights.R.T, (nu, nu)),  # column-major = the transpose, row-major
             "P_N": _contiguous(problem.weights.P_N.T, (NX, NX)),

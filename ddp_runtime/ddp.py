@@ -121,6 +121,7 @@ class DDPSolver:
             hb["x_ref"][:] = problem.weights.x_ref
             hb["P"][:] = problem.stage_weights().transpose(0, 2, 1).ravel()
             hb["R"][:] = problem.weights.R.ravel(order="F")
+            hb["u_ref"][:] = problem.control_reference(self.squash)
             if self.squash:
                 hb["u_min"][:] = b.u_min
                 hb["u_max"][:] = b.u_max

@@ -67,6 +67,7 @@ class Rollout:
         b["dt"][:] = problem.dt
         b["x_ref"][:] = w.x_ref
         b["R"][:] = w.R.ravel(order="F")
+        b["u_ref"][:] = problem.control_reference(squash)
         b["u_min"][:] = u_min
         b["u_max"][:] = u_max
         self.nx = problem.nx

@@ -84,8 +84,9 @@ def stack_blocks(B: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True)
 class Task:
     """A model's default task (codegen.spec.Task, read from the manifest): x0, target (nx,),
-    u_max (nu,), weights P, R, P_N (diagonals), success_tol (nx,), horizon, dt, duration,
-    success_window and the hold mode's hold_P / hold_enter / hold_exit (nx,) or None."""
+    the control box u_min, u_max (nu,) and the control reference u_ref (nu,), weights P, R, P_N
+    (diagonals), success_tol (nx,), horizon, dt, duration, success_window and the hold mode's
+    hold_P / hold_enter / hold_exit (nx,) or None."""
 
     x0: np.ndarray
     target: np.ndarray
@@ -101,6 +102,8 @@ class Task:
     hold_P: np.ndarray | None
     hold_enter: np.ndarray | None
     hold_exit: np.ndarray | None
+    u_min: np.ndarray
+    u_ref: np.ndarray
 
     @classmethod
     def from_manifest(cls, t: dict) -> "Task":
@@ -108,13 +111,14 @@ class Task:
         return cls(arr(t["x0"]), arr(t["target"]), arr(t["u_max"]), arr(t["P"]), arr(t["R"]), arr(t["P_N"]),
                    arr(t["success_tol"]), int(t["horizon"]), float(t["dt"]), float(t["duration"]),
                    float(t["success_window"]), arr(t.get("hold_P")), arr(t.get("hold_enter")),
-                   arr(t.get("hold_exit")))
+                   arr(t.get("hold_exit")), arr(t["u_min"]), arr(t["u_ref"]))
 
     def weights(self) -> CostWeights:
-        return CostWeights.diagonal(self.P, self.R, self.P_N, self.target)
+        """The task's cost; its control reference only when the task has one (not all zero)."""
+        return CostWeights.diagonal(self.P, self.R, self.P_N, self.target, self.u_ref if self.u_ref.any() else None)
 
     def bounds(self) -> Bounds:
-        return Bounds(-self.u_max, self.u_max.copy())
+        return Bounds(self.u_min.copy(), self.u_max.copy())
 
 
 class Model:
@@ -223,8 +227,8 @@ class Model:
         args = [self._x(x), self._u(u), self._p(params), self._dt(dt), w.x_ref, Pk, w.R]
         if squash is not None:
             b = self._squash_bounds(squash)
-            return _knot(self.fn("knot_sq")(*args, b.u_min, b.u_max))
-        return _knot(self.fn("knot")(*args))
+            return _knot(self.fn("knot_sq")(*args, cost_reference(w, b), b.u_min, b.u_max))
+        return _knot(self.fn("knot")(*args, cost_reference(w, None)))
 
     def knot_hess(self, x, u, lam, params=None, dt=None, squash: Bounds | None = None) -> SecondOrder:
         """Hessians of lam'F(x, u) (the V_x' F_xx, V_x' F_uu, V_x' F_ux terms of eqs. 2.9-2.11)."""
@@ -266,7 +270,7 @@ class Model:
         nu = self.nu
         name = f"horizon_sq_{N}" if squash is not None else f"horizon_{N}"
         if self.library.has(name):
-            extra = (b.u_min, b.u_max) if squash is not None else ()
+            extra = (cost_reference(w, b), b.u_min, b.u_max) if squash is not None else (cost_reference(w, None),)
             out = self.fn(name)(X.T, U.T, p, dtv, w.x_ref, stack_blocks(Ps), w.R, *extra)
             xn, Fx, Fu, l, lx, lu, lxx, luu, lux = out
             return HorizonDerivatives(xn.T.copy(), blocks(Fx, NX, NX, N), blocks(Fu, NX, nu, N), l.ravel(),
@@ -275,6 +279,27 @@ class Model:
         knots = [self.knot(X[k], U[k], w, params, dt, Ps[k], squash) for k in range(N)]
         return HorizonDerivatives(*(np.array([getattr(d, f) for d in knots]) for f in
                                     ("x_next", "F_x", "F_u", "l", "l_x", "l_u", "l_xx", "l_uu", "l_ux")))
+
+
+def cost_reference(weights: CostWeights, squash: Bounds | None) -> np.ndarray:
+    """(nu,) the generated cost's u_ref input: weights.u_ref (zero without one); in squash mode
+    (squash = the bounds) v_ref = S^-1(u_ref), and zero without a reference (the paper's v'Rv)."""
+    if weights.u_ref is None:
+        return np.zeros(weights.nu)
+    return unsquash(weights.u_ref, squash) if squash is not None else weights.u_ref
+
+
+def unsquash(u: np.ndarray, bounds: Bounds) -> np.ndarray:
+    """v with S(v) = u (the inverse of eq. 3.2's S(v) = h tanh(v / h) + m, h = (u_max - u_min) / 2,
+    m = (u_max + u_min) / 2): the squash mode's cost reference for the control reference u. u must
+    lie strictly inside the box (ValueError otherwise); u = 0 in a symmetric box gives v = 0."""
+    h = (bounds.u_max - bounds.u_min) / 2
+    m = (bounds.u_max + bounds.u_min) / 2
+    s = (np.asarray(u, dtype=float) - m) / h
+    if not (np.abs(s) < 1).all():
+        raise ValueError(f"squashing needs the control reference u_ref = {u} strictly inside the box "
+                         f"[{bounds.u_min}, {bounds.u_max}]")
+    return h * np.arctanh(s)
 
 
 def check_fixed(info: dict, vector) -> None:

@@ -64,6 +64,11 @@ class Problem:
     def nx(self) -> int:
         return self.model.nx
 
+    def control_reference(self, squash: bool) -> np.ndarray:
+        """(nu,) what the stage cost's (u - u_ref)'R(u - u_ref) takes as u_ref (model.cost_reference)."""
+        from .model import cost_reference
+        return cost_reference(self.weights, self.bounds if squash else None)
+
     def stage_weights(self) -> np.ndarray:
         """(N, nx, nx) stage weights P^i."""
         if self.P_seq is not None:

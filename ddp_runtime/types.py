@@ -110,17 +110,21 @@ class Params:
 
 @dataclass(frozen=True)
 class CostWeights:
-    """Quadratic cost of section 4.3.2 (the paper's form, no 1/2 factor).
+    """Quadratic cost of section 4.3.2 (the paper's form, no 1/2 factor), with a control reference.
 
-    l(x, u) = (x - x*)'P(x - x*) + u'Ru,  l_f(x) = (x - x*)'P_N(x - x*).
+    l(x, u) = (x - x*)'P(x - x*) + (u - u_ref)'R(u - u_ref),  l_f(x) = (x - x*)'P_N(x - x*).
     P: (nx, nx) positive semidefinite, R: (nu, nu) and P_N: (nx, nx) positive definite; x_ref
-    (nx,) the target x* (None: the model's task target, filled in by the Problem / Model).
+    (nx,) the target x* (None: the model's task target, filled in by the Problem / Model); u_ref
+    (nu,) the control the cost pulls toward, in the control's unit (e.g. a quadrotor's hover
+    thrust); None: no reference, the paper's u'Ru (and v'Rv in squash mode, eq. 3.2). With a
+    reference, squash mode's cost on the unsquashed v uses v_ref = S^-1(u_ref) (model.unsquash).
     """
 
     P: np.ndarray
     R: np.ndarray
     P_N: np.ndarray
     x_ref: np.ndarray | None = None
+    u_ref: np.ndarray | None = None
 
     def __post_init__(self):
         R = np.atleast_2d(np.array(self.R, dtype=float))
@@ -132,6 +136,8 @@ class CostWeights:
         object.__setattr__(self, "P_N", as_array("P_N", self.P_N, (nx, nx)))
         if self.x_ref is not None:
             object.__setattr__(self, "x_ref", as_array("x_ref", self.x_ref, (nx,)))
+        if self.u_ref is not None:
+            object.__setattr__(self, "u_ref", as_array("u_ref", np.atleast_1d(np.array(self.u_ref, dtype=float)), (nu,)))
         _check_psd("P", self.P, strict=False)
         _check_psd("R", self.R, strict=True)
         _check_psd("P_N", self.P_N, strict=True)
@@ -146,17 +152,18 @@ class CostWeights:
 
     def with_target(self, x_ref) -> "CostWeights":
         """These weights with x_ref set (kept if already set)."""
-        return self if self.x_ref is not None else CostWeights(self.P, self.R, self.P_N, x_ref)
+        return self if self.x_ref is not None else CostWeights(self.P, self.R, self.P_N, x_ref, self.u_ref)
 
     @classmethod
-    def diagonal(cls, P, R, P_N, x_ref=None) -> "CostWeights":
+    def diagonal(cls, P, R, P_N, x_ref=None, u_ref=None) -> "CostWeights":
         return cls(np.diag(np.atleast_1d(np.asarray(P, float))), np.diag(np.atleast_1d(np.asarray(R, float))),
-                   np.diag(np.atleast_1d(np.asarray(P_N, float))), x_ref)
+                   np.diag(np.atleast_1d(np.asarray(P_N, float))), x_ref, u_ref)
 
 
 @dataclass(frozen=True)
 class Bounds:
-    """Box on the input, u_min <= u <= u_max (eq. 4.2); u_min <= 0 <= u_max as section 4.2 requires."""
+    """Box on the input, u_min <= u <= u_max (eq. 4.2), per control. The box need not contain zero
+    (a rotor's thrust 0 <= T <= T_max; a brake's torque); the paper's section 4.2 boxes do."""
 
     u_min: np.ndarray
     u_max: np.ndarray
@@ -168,10 +175,8 @@ class Bounds:
         hi = as_array("u_max", hi, lo.shape, allow_inf=True)
         if (lo > hi).any():
             raise ValueError(f"u_min must not exceed u_max (u_min={lo}, u_max={hi})")
-        if (lo > 0).any():
-            raise ValueError(f"u_min must be non-positive (section 4.2), got {lo}")
-        if (hi < 0).any():
-            raise ValueError(f"u_max must be non-negative (section 4.2), got {hi}")
+        if (lo == np.inf).any() or (hi == -np.inf).any():
+            raise ValueError(f"the box [u_min, u_max] is empty (u_min={lo}, u_max={hi})")
         object.__setattr__(self, "u_min", lo)
         object.__setattr__(self, "u_max", hi)
 
@@ -193,6 +198,11 @@ class Bounds:
     @property
     def finite(self) -> bool:
         return bool(np.isfinite(self.u_min).all() and np.isfinite(self.u_max).all())
+
+    def neutral(self) -> np.ndarray:
+        """The control sent when nothing better is known (no plan yet, a non-finite control): the
+        point of the box nearest zero (zero itself for a box that contains it)."""
+        return np.clip(np.zeros(self.nu), self.u_min, self.u_max)
 
 
 class Backend(str, Enum):

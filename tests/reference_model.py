@@ -274,9 +274,17 @@ def state_error(x, x_ref, periodic: bool = False):
     return e
 
 
-def stage_cost(x, u, x_ref, P, R, periodic: bool = False):
-    """l(x, u) = e'P e + u'R u (section 4.3.2, no 1/2), e = state_error(x, x*, periodic)."""
-    return quad(state_error(x, x_ref, periodic), P) + quad(np.asarray(u), R)
+def stage_cost(x, u, x_ref, P, R, periodic: bool = False, u_ref=None):
+    """l(x, u) = e'P e + (u - u_ref)'R (u - u_ref) (section 4.3.2, no 1/2; u_ref None: zero),
+    e = state_error(x, x*, periodic)."""
+    du = np.asarray(u) if u_ref is None else np.asarray(u) - u_ref
+    return quad(state_error(x, x_ref, periodic), P) + quad(du, R)
+
+
+def unsquash(u, u_min, u_max):
+    """v with squash(v) = u: (u_max-u_min)/2 artanh((2 u - u_max - u_min)/(u_max - u_min))."""
+    width = np.asarray(u_max, dtype=float) - np.asarray(u_min, dtype=float)
+    return width / 2 * np.arctanh((2 * np.asarray(u, dtype=float) - u_max - u_min) / width)
 
 
 def terminal_cost(x, x_ref, P_N, periodic: bool = False):

@@ -318,7 +318,7 @@ def _api_cases():
          "hold_P must be finite numbers >= 0"),
         ("SwingupConfig time budget < 0", lambda: make_config("pendubot", "boxqp", time_budget_s=-1.0), ConfigError,
          "time_budget_s must be a positive number"),
-        ("Bounds u_min > 0", lambda: Bounds(0.5, 1.0), ValueError, "u_min must be non-positive"),
+        ("Bounds empty", lambda: Bounds(np.inf, np.inf), ValueError, "is empty"),
         ("Bounds NaN", lambda: Bounds([NAN], [1.0]), ValueError, "u_min contains NaN"),
         ("Bounds shapes differ", lambda: Bounds([-1.0, -1.0], [1.0]), ValueError, "u_max must have shape (2,)"),
         ("Bounds.symmetric negative limit", lambda: Bounds.symmetric(-1.0), ValueError,

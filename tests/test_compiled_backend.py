@@ -308,8 +308,9 @@ def test_missing_corrupt_or_foreign_sweep_library_is_refused(tmp_path, monkeypat
     with pytest.raises(StaleLibraryError, match="checksum"):
         load_sweep_library(4, 1, tmp_path)
     # built for another ABI, platform or manifest layout
-    write({**entry, "abi": 2})
-    with pytest.raises(StaleLibraryError, match="has ABI 2, this runtime calls 3"):
+    from ddp_runtime.artifacts import SWEEP_ABI_VERSION
+    write({**entry, "abi": SWEEP_ABI_VERSION - 1})
+    with pytest.raises(StaleLibraryError, match=f"has ABI {SWEEP_ABI_VERSION - 1}, this runtime calls {SWEEP_ABI_VERSION}"):
         load_sweep_library(4, 1, tmp_path)
     write({**entry, "platform": "darwin-arm64"})
     with pytest.raises(StaleLibraryError, match="built for darwin-arm64"):

@@ -108,13 +108,19 @@ class Samples:
     lam: np.ndarray  # (S, 4)
     u_min: np.ndarray  # (S, nu) < 0
     u_max: np.ndarray  # (S, nu) > 0
+    u_ref: np.ndarray  # (S, nu) the cost's control reference, inside (u_min, u_max)
+
+    @property
+    def v_ref(self):
+        """The squashed cost's reference: S^-1(u_ref) (the cost is on v)."""
+        return ref.unsquash(self.u_ref, self.u_min, self.u_max)
 
     @property
     def z(self):
         return np.concatenate([self.x, self.u], axis=-1)
 
     def weights(self, i) -> CostWeights:
-        return CostWeights(self.P[i], self.R[i], self.P_N[i], self.x_ref[i])
+        return CostWeights(self.P[i], self.R[i], self.P_N[i], self.x_ref[i], self.u_ref[i])
 
     def bounds(self, i) -> Bounds:
         return Bounds(self.u_min[i], self.u_max[i])
@@ -128,7 +134,11 @@ class Samples:
         return ref.step(z[..., :4], u, self.p, self.dt, self.robot, self.integrator)
 
     def cost(self, z):
-        return ref.stage_cost(z[..., :4], z[..., 4:], self.x_ref, self.P, self.R, self.periodic)
+        return ref.stage_cost(z[..., :4], z[..., 4:], self.x_ref, self.P, self.R, self.periodic, self.u_ref)
+
+    def cost_sq(self, z):
+        """The squashed functions' cost, on v: (v - v_ref)'R(v - v_ref)."""
+        return ref.stage_cost(z[..., :4], z[..., 4:], self.x_ref, self.P, self.R, self.periodic, self.v_ref)
 
     @property
     def periodic(self) -> bool:
@@ -139,7 +149,7 @@ class Samples:
 def samples(robot, integrator) -> Samples:
     rng = np.random.default_rng(1000 + COMBOS.index((robot, integrator)))
     S, nu = N_SAMPLES, ref.nu_of(robot)
-    return Samples(
+    s = Samples(
         robot, integrator, nu,
         x=_random_states(robot, rng, S),  # angles in [-4 pi, 4 pi], rates in [-20, 20] rad/s
         u=rng.uniform(-10.0, 10.0, (S, nu)),  # N m
@@ -148,8 +158,10 @@ def samples(robot, integrator) -> Samples:
         P=ref.random_spd(rng, S, 4), R=ref.random_spd(rng, S, nu), P_N=ref.random_spd(rng, S, 4),
         x_ref=np.array([np.pi, 0, 0, 0]) + ref.random_states(rng, S, angle=0.5, rate=1.0),
         lam=rng.normal(size=(S, 4)) * rng.uniform(0.1, 10.0, (S, 1)),
-        u_min=-rng.uniform(0.5, 10.0, (S, nu)), u_max=rng.uniform(0.5, 10.0, (S, nu)),
+        u_min=-rng.uniform(0.5, 10.0, (S, nu)), u_max=rng.uniform(0.5, 10.0, (S, nu)), u_ref=np.zeros((S, nu)),
     )
+    s.u_ref = s.u_min + (s.u_max - s.u_min) * rng.uniform(0.1, 0.9, (S, nu))
+    return s
 
 
 def _stack(outs):
@@ -257,7 +269,7 @@ def test_squashed_knot(robot, integrator):
     fd = _jac_fd(robot, s.F_sq, s.z)
     _check("knot_sq F_x", F_x, ref.FDResult(fd.value[..., :4], fd.tol[..., :4]))
     _check("knot_sq F_v", F_v, ref.FDResult(fd.value[..., 4:], fd.tol[..., 4:]))
-    _check_cost(s, "knot_sq", s.cost, l, l_x, l_v, l_xx, l_vv, l_vx)
+    _check_cost(s, "knot_sq", s.cost_sq, l, l_x, l_v, l_xx, l_vv, l_vx)
     # chain rule sanity: F_v = F_u(x, S(v)) S'(v), S'(v) = 1 - tanh^2(2 v / (u_max - u_min))
     width = s.u_max - s.u_min
     dS = 1 - np.tanh(2 * s.u / width) ** 2
@@ -304,11 +316,13 @@ def test_forward_steps(robot, integrator):
         if name == "fwd_step":
             bl, bh = lo, hi
             u_app, u_cost = ref.clamp(ctrl, bl, bh), ref.clamp(ctrl, bl, bh)
+            c_ref = s.u_ref
         else:
             bl, bh = s.u_min, s.u_max
             u_app, u_cost = ref.squash(ctrl, bl, bh), ctrl
+            c_ref = s.v_ref
         outs = [fn(s.x[i], xbar[i], ubar[i], kff[i], K[i].reshape(-1, order="F"), alpha[i], s.p[i], s.dt[i],
-                   s.x_ref[i], s.P[i], s.R[i], bl[i], bh[i]) for i in range(S)]
+                   s.x_ref[i], s.P[i], s.R[i], c_ref[i], bl[i], bh[i]) for i in range(S)]
         outs = [np.array([o[j] for o in outs])[..., 0] for j in range(len(outs[0]))]
         z = np.concatenate([s.x, u_app], axis=-1)
         xn = s.F(z)
@@ -318,10 +332,11 @@ def test_forward_steps(robot, integrator):
             np.abs(ubar) + np.abs(alpha[:, None] * kff) + np.einsum("sij,sj->si", np.abs(K), np.abs(s.x) + np.abs(xbar)))
         xn_tol = ref.value_tol(np.abs(xn), J, z) + np.einsum("sij,sj->si", np.abs(J[..., 4:]), u_tol)
         _check_values(f"{name} x_next", outs[0], xn, xn_tol)
-        l_ref = ref.stage_cost(s.x, u_cost, s.x_ref, s.P, s.R, s.periodic)
+        l_ref = ref.stage_cost(s.x, u_cost, s.x_ref, s.P, s.R, s.periodic, c_ref)
+        du = np.abs(u_cost - c_ref) + np.abs(u_cost) + np.abs(c_ref)  # the difference's own rounding
         l_tol = 2 * ref.SAFETY * ref.EVAL_ULPS * ref.EPS * (
-            ref.quad(np.abs(s.x - s.x_ref), np.abs(s.P)) + ref.quad(np.abs(u_cost), np.abs(s.R))
-            + 2 * np.einsum("si,sij,sj->s", np.abs(u_cost), np.abs(s.R), u_tol))
+            ref.quad(np.abs(s.x - s.x_ref), np.abs(s.P)) + ref.quad(du, np.abs(s.R))
+            + 2 * np.einsum("si,sij,sj->s", du, np.abs(s.R), u_tol))
         if name == "fwd_step":
             _check_values("fwd_step u", outs[1], u_cost, u_tol)
             _check_values("fwd_step l", outs[2][..., 0], l_ref, l_tol)
@@ -401,9 +416,10 @@ def test_horizon_hess_matches_knots(robot, integrator):
 # rollouts
 # ---------------------------------------------------------------------------------------------
 
-def _reference_rollout(x0, Xbar, Ubar, kff, K, alpha, p, dt, x_ref, Ps, R, P_N, lo, hi, robot, integrator, squash):
+def _reference_rollout(x0, Xbar, Ubar, kff, K, alpha, p, dt, x_ref, Ps, R, P_N, lo, hi, robot, integrator, squash,
+                       c_ref=None):
     """The forward sweep of eqs. 2.17-2.18 with 3.1 (clamp) or 3.2 (squash), cost on the applied
-    (resp. unsquashed) control, plus the terminal cost."""
+    (resp. unsquashed) control about c_ref (None: zero), plus the terminal cost."""
     N = Ubar.shape[0]
     X = np.empty((N + 1, 4))
     X[0] = x0
@@ -412,7 +428,7 @@ def _reference_rollout(x0, Xbar, Ubar, kff, K, alpha, p, dt, x_ref, Ps, R, P_N, 
         ctrl = Ubar[i] + alpha * kff[i] + K[i] @ (X[i] - Xbar[i])
         u = ref.squash(ctrl, lo, hi) if squash else ref.clamp(ctrl, lo, hi)
         V[i], Uapp[i] = ctrl, u
-        J += ref.stage_cost(X[i], ctrl if squash else u, x_ref, Ps[i], R, robot in ref.PERIODIC)
+        J += ref.stage_cost(X[i], ctrl if squash else u, x_ref, Ps[i], R, robot in ref.PERIODIC, c_ref)
         X[i + 1] = ref.step(X[i], u, p, dt, robot, integrator)
     J += ref.terminal_cost(X[N], x_ref, P_N, robot in ref.PERIODIC)
     return X, V, Uapp, J
@@ -456,14 +472,15 @@ def test_rollout_matches_reference_loop(robot, integrator, mode):
     Ps, R, P_N = ref.random_spd(rng, N, 4), ref.random_spd(rng, 1, nu)[0], ref.random_spd(rng, 1, 4)[0]
     x_ref = np.array([np.pi, 0.0, 0.0, 0.0])
     squash = mode == "squash"
+    c_ref = rng.uniform(-1.0, 1.0, nu)  # the cost's control reference (the u_ref port; v-space when squashed)
     Xr, Vr, Ur, Jr = _reference_rollout(x0, Xbar, Ubar, kff, K, alpha, p, dt, x_ref, Ps, R, P_N, lo, hi,
-                                        robot, integrator, squash)
+                                        robot, integrator, squash, c_ref)
     assert np.isfinite(Xr).all() and np.isfinite(Jr)
 
     name = f"rollout_sq_{N}" if squash else f"rollout_{N}"
     Kflat = np.stack([K[i].reshape(-1, order="F") for i in range(N)], axis=1)  # (nu*4, N)
     out = m.fn(name)(x0, Xbar.T, Ubar.T, kff.T, Kflat, alpha, p, dt, x_ref,
-                     np.concatenate(list(Ps), axis=1), R, P_N, lo, hi)
+                     np.concatenate(list(Ps), axis=1), R, c_ref, P_N, lo, hi)
     if squash:
         Xg, Vg, Ug, Jg = out
     else:

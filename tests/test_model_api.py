@@ -233,11 +233,13 @@ def test_bounds_min_above_max():
         Bounds([-1.0, 0.0], [1.0, -2.0])
 
 
-def test_bounds_sign_convention():
-    with pytest.raises(ValueError, match="u_min must be non-positive"):
-        Bounds([1.0], [2.0])
-    with pytest.raises(ValueError, match="u_max must be non-negative"):
-        Bounds([-2.0], [-1.0])
+def test_bounds_need_not_contain_zero():
+    """A box of any sign (a rotor's 0 <= T <= T_max; issue 21): the neutral control is the point
+    nearest zero; an empty box is refused."""
+    b = Bounds([1.0, -3.0, -1.0], [2.0, -2.0, 1.0])
+    assert b.neutral().tolist() == [1.0, -2.0, 0.0]
+    with pytest.raises(ValueError, match="is empty"):
+        Bounds([np.inf], [np.inf])
     with pytest.raises(ValueError, match="torque limit must be non-negative"):
         Bounds.symmetric(-5.0)
     with pytest.raises(ValueError, match="u_min contains NaN"):

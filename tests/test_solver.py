@@ -199,10 +199,6 @@ def test_bad_input_raises_clear_errors():
         Problem(**{**good, "N": 0})
     with pytest.raises(ValueError, match="u_min must not exceed u_max"):
         Bounds([1.0], [-1.0])
-    with pytest.raises(ValueError, match="u_min must be non-positive"):
-        Bounds([0.5], [1.0])
-    with pytest.raises(ValueError, match="u_max must be non-negative"):
-        Bounds([-1.0], [-0.5])
     with pytest.raises(ValueError, match="R must be positive definite"):
         CostWeights.diagonal([1, 1, 0, 0], [0.0], [1, 1, 1, 1])
     with pytest.raises(ValueError, match="P_N must be positive definite"):

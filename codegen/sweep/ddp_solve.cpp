@@ -119,8 +119,9 @@ int rollout(Solver& S, ddp_solve_args* s, const double* x0, const double* Xbar, 
     f.arg[7] = &s->dt;
     f.arg[8] = s->x_ref;
     f.arg[10] = s->R;
-    f.arg[11] = s->roll_min;
-    f.arg[12] = s->roll_max;
+    f.arg[11] = s->u_ref;
+    f.arg[12] = s->roll_min;
+    f.arg[13] = s->roll_max;
     f.arg[4] = S.K_cm;
     f.res[0] = S.fwd_x;
     if (squash) {
@@ -191,9 +192,10 @@ int derivatives(Solver& S, ddp_solve_args* s, const Traj& nom) {
     f.arg[3] = &s->dt;
     f.arg[4] = s->x_ref;
     f.arg[6] = s->R;
+    f.arg[7] = s->u_ref;
     if (squash) {
-        f.arg[7] = s->u_min;
-        f.arg[8] = s->u_max;
+        f.arg[8] = s->u_min;
+        f.arg[9] = s->u_max;
     }
     const double* C = nom.controls(squash);
     for (int i = 0; i < N; ++i) {

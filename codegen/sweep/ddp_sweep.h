@@ -126,11 +126,12 @@ typedef struct ddp_solve_args {
     const double* p;        /* parameter vector */
     double dt;
     const double* x_ref;    /* (nx) */
+    const double* u_ref;    /* (nu) the cost's control reference (v_ref = S^-1(u_ref) in squash mode) */
     const double* P_seq;    /* (N, nx, nx) stage weights (symmetric) */
     const double* R;        /* (nu, nu) column-major */
     const double* P_N;      /* (nx, nx) column-major */
-    ddp_fn knot;            /* knot [x,u,p,dt,x_ref,P,R] or knot_sq [+u_min,u_max] -> [x_next,F_x,F_u,l,l_x,l_u,l_xx,l_uu,l_ux] */
-    ddp_fn fwd;             /* fwd_step [x,xbar,ubar,k,K,alpha,p,dt,x_ref,P,R,u_min,u_max] -> [x_next,u,l] (_sq: [x_next,v,u,l]) */
+    ddp_fn knot;            /* knot [x,u,p,dt,x_ref,P,R,u_ref] or knot_sq [+u_min,u_max] -> [x_next,F_x,F_u,l,l_x,l_u,l_xx,l_uu,l_ux] */
+    ddp_fn fwd;             /* fwd_step [x,xbar,ubar,k,K,alpha,p,dt,x_ref,P,R,u_ref,u_min,u_max] -> [x_next,u,l] (_sq: [x_next,v,u,l]) */
     ddp_fn hess;            /* knot_hess [x,u,p,dt,lam] or knot_hess_sq [+u_min,u_max] -> [H_xx,H_uu,H_ux]; fn NULL for iLQR */
     ddp_fn term;            /* terminal [x,x_ref,P_N] -> [l_f,l_f_x,l_f_xx] */
     /* options (SolverOptions) */
