@@ -84,3 +84,12 @@ def window(text: str) -> tuple[float, float]:
     if lo > hi:
         raise argparse.ArgumentTypeError(f"expected T_LO <= T_HI, got {text!r}")
     return lo, hi
+
+
+def latency(text: str):
+    """'measured' or a number of seconds >= 0 (the compute time charged to each replan)."""
+    from .latency import Latency
+    try:
+        return Latency.parse(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected 'measured' or a number of seconds >= 0, got {text!r}") from None

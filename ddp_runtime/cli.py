@@ -67,11 +67,13 @@ def cmd_swingup(args) -> int:
               file=sys.stderr)
         return 1
     s = result.summary
+    from .latency import format_calls
     from .reproduce import _fmt
     t_up = "-" if s["t_upright"] is None else f"{s['t_upright']:.2f} s"
     print(f"{s['model']} {s['method']} ({s['setting']}, {s['backend']}): success={s['success']} t_upright={t_up} "
           f"max|u|={s['max_abs_u']:.3f} violations={s['bound_violations']} step p50={_fmt(s['step_ms']['p50'])} ms "
-          f"p99={_fmt(s['step_ms']['p99'])} ms wall={s['wall_s']:.1f} s -> {args.out}")
+          f"p99={_fmt(s['step_ms']['p99'])} ms wall={s['wall_s']:.1f} s latency={s['latency']} "
+          f"planner={s['planner']} [{format_calls(s['calls'])}] -> {args.out}")
     return 0
 
 

@@ -49,17 +49,48 @@ failed solve or a non-finite plan, becomes zero; clipping to the bounds happens 
 mpc.run_closed_loop keeps a last line of defence). A non-finite state raises ValueError (nothing
 sensible can be computed from it); a failing solve falls back to the shifted previous plan (mpc).
 
-Example: examples/drive_controller.py drives it against a hand-written NumPy simulation.
+Latency and the thread planner (issue 20, items 3 and 4; ddp_runtime.latency). With ``latency``
+("measured", or a fixed number of seconds) a plan computed from the measurement at control period
+s takes effect at s + d, d the replan's measured wall time (or the fixed time) rounded up to whole
+control periods; until then the previous plan's policy keeps running on the current measurements
+(at s too), and from s + d the new plan's policy is indexed from s (period s + j: index j). The
+policies therefore cover their whole plan (PlanPolicy: references of knots past the first
+replan_every computed on first use; past the plan's end its last knot held about X_N). One
+planner: the next replan starts at the first replan slot (first + i replan_every n) at or after the
+period the previous plan took effect, and its warm start shifts that plan by the knots in between
+(RecedingHorizonController.solve_from's ``knots``). The first plan of a run is computed before
+the robot moves (the benchmark's init allows that; a robot would plan before it starts): it takes
+effect at once and is reported apart ("first"), not charged. With ``planner="thread"`` the
+replans run on a worker thread (one at a time): at a replan slot the control call prepares the
+state (the estimator's update, on the control thread: the estimator is never used by the worker)
+and hands the solve over; the call returns at once with the active policy's control; a finished
+plan is swapped in at the first call after it finished (and not before s + d if a latency is also
+set), indexed from s. The solver is used by the worker only while it runs: parameters the
+estimator identifies meanwhile are adopted at the next replan (the solver is idle then), the
+policy side has its own generated ``step`` function (own buffers; the worker fills references with
+another), and build_controller gives the estimator its own Model (own function buffers). Thread
+runs are not reproducible (the solves' wall times decide when plans take effect): simulate with
+the synchronous planner and ``latency="measured"`` (the same swap, charged by the measured wall
+time); the thread planner is for a robot's loop (mpc.run_closed_loop paces itself in real time
+with it). With a latency or the thread planner the estimator is told, at each knot, the mean of
+the controls actually applied over the knot that ended (the policies', also at n = 1); a known,
+compensated actuation delay is refused with them. Latency 0 with the synchronous planner is the
+loop described above, bit-identical to before (tests/test_latency.py).
+
+Example: examples/drive_controller.py drives it against a hand-written NumPy simulation
+(``--planner thread``: in real time).
 """
 from __future__ import annotations
 
 import math
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from enum import Enum
 
 import numpy as np
 
+from .latency import CallTimes, Latency, PendingPlan, Planner, next_slot
 from .mpc import RecedingHorizonController, safe_control
 from .types import InputMode
 
@@ -84,30 +115,39 @@ def control_ratio(dt: float, control_dt: float | None) -> int:
     return n
 
 
+def _knot_rows(fn, X: np.ndarray, U: np.ndarray, i: int, n: int, dt: float, model_ref: bool,
+               R: np.ndarray, row: int) -> None:
+    """The references of knot i of a plan into R[row : row + n]: X_i, then (model_ref) the step
+    function ``fn`` (its p already set) from (X_i, U_i) over j dt / n, or the linear interpolation."""
+    R[row] = X[i]
+    if model_ref:
+        b, o = fn.inp, fn.out
+        b["x"][:] = X[i]
+        b["u"][:] = U[i]
+    for j in range(1, n):
+        if model_ref:
+            b["dt"][0] = j * dt / n
+            fn.run()
+            R[row + j] = o["x_next"]
+        else:
+            R[row + j] = X[i] + (j / n) * (X[i + 1] - X[i])
+
+
 def plan_reference(model, params, X: np.ndarray, U: np.ndarray, n: int, dt: float,
-                   interpolation: PlanInterpolation) -> np.ndarray:
+                   interpolation: PlanInterpolation, fn=None) -> np.ndarray:
     """x_plan at every control period of the knots 0..m-1 of a plan, (m n, nx): row i n + j is
     the reference j control periods into knot i (tau = j dt / n s). X (m+1, nx) the plan's knot
-    states, U (m, nu) its controls applied to the model (held over each knot)."""
+    states, U (m, nu) its controls applied to the model (held over each knot). fn: the generated
+    ``step`` CompiledFunction to use (default model.fn("step"), the model's own buffers; a caller
+    on another thread than the solver's passes its own, library.function("step"))."""
     m = U.shape[0]
     R = np.empty((m * n, X.shape[1]))
     model_ref = interpolation is PlanInterpolation.MODEL and n > 1
     if model_ref:  # the generated step through its buffers (what Model.step calls, without its checks)
-        fn = model.fn("step")
-        b, o = fn.inp, fn.out
-        b["p"][:] = params.vector()
+        fn = model.fn("step") if fn is None else fn
+        fn.inp["p"][:] = params.vector()
     for i in range(m):
-        R[i * n] = X[i]
-        if model_ref:
-            b["x"][:] = X[i]
-            b["u"][:] = U[i]
-        for j in range(1, n):
-            if model_ref:
-                b["dt"][0] = j * dt / n
-                fn.run()
-                R[i * n + j] = o["x_next"]
-            else:
-                R[i * n + j] = X[i] + (j / n) * (X[i + 1] - X[i])
+        _knot_rows(fn, X, U, i, n, dt, model_ref, R, i * n)
     return R
 
 
@@ -132,11 +172,63 @@ class LocalPolicy:
         return np.minimum(np.maximum(v, self.lo), self.hi)
 
 
+class PlanPolicy(LocalPolicy):
+    """The local policy of a whole plan (all its N knots), for a plan that may be followed past its
+    first replan_every knots (a latency, the thread planner): ``policy(x, j)`` for any j >= 0.
+    The references of the first ``eager`` knots are computed at construction, the others on first
+    use (n - 1 generated ``step`` calls per knot, through ``fn``: the caller's own CompiledFunction
+    with its own buffers, since the policy runs on the control thread). Past the plan's end (j >= N n)
+    it holds the last knot's control and gain about the plan's final state X_N (as the warm start's
+    shifted plan does). ``used``: the largest j evaluated (-1: none)."""
+
+    __slots__ = ("_X", "_U", "_p", "_dt", "_fn", "_model_ref", "_filled", "_m", "used")
+
+    def __init__(self, ff, K, X, U, n, lo, hi, squash: bool, params_vector, dt: float,
+                 interpolation: PlanInterpolation, fn, eager: int):
+        m = U.shape[0]
+        Xref = np.full(((m + 1) * n, X.shape[1]), np.nan)
+        Xref[m * n:] = X[m]
+        super().__init__(ff, K, Xref, n, lo, hi, squash)
+        self._X, self._U, self._m = X, U, m
+        self._p = np.array(params_vector, dtype=float)
+        self._dt, self._fn = dt, fn
+        self._model_ref = interpolation is PlanInterpolation.MODEL and n > 1
+        self._filled = 0  # knots whose references are in Xref
+        self.used = -1
+        self._fill(min(eager, m))
+
+    def _fill(self, knots: int) -> None:
+        if knots <= self._filled:
+            return
+        if self._model_ref:
+            self._fn.inp["p"][:] = self._p
+        for i in range(self._filled, knots):
+            _knot_rows(self._fn, self._X, self._U, i, self.n, self._dt, self._model_ref, self.Xref, i * self.n)
+        self._filled = knots
+
+    def __call__(self, x: np.ndarray, j: int) -> np.ndarray:
+        if j > self.used:
+            self.used = j
+        i = j // self.n
+        if i >= self._filled:
+            if i >= self._m:
+                i = self._m - 1
+                j = min(j, self.Xref.shape[0] - 1)
+            else:
+                self._fill(i + 1)
+        v = self.ff[i] + self.K[i] @ (x - self.Xref[j])
+        if self.squash:
+            return self._half * np.tanh(v / self._half) + self._mid
+        return np.minimum(np.maximum(v, self.lo), self.hi)
+
+
 @dataclass(frozen=True)
 class ControlStep:
     """What one control period did: u the (safe) control; replan: a solve happened (plan, solve_s
-    = the solve and policy build, fallback); else solve_s is the policy call; nonfinite: the raw
-    control was not finite (replaced by zero)."""
+    = the solve and policy build, fallback) or, with the thread planner, was started (plan None,
+    solve_s the call); else solve_s is the policy call; nonfinite: the raw control was not finite
+    (replaced by zero); call_s: the whole call's wall time (s); swapped: a plan computed earlier
+    took effect at this period (a latency or the thread planner)."""
 
     u: np.ndarray
     replan: bool
@@ -144,6 +236,21 @@ class ControlStep:
     solve_s: float
     fallback: bool
     nonfinite: bool
+    call_s: float = float("nan")
+    swapped: bool = False
+
+
+class _Plan:
+    """One computed plan of the charged path (latency or thread planner): its policy, the control
+    period ``origin`` of its measurement, ``swap`` (the period it took effect, -1: not yet / never),
+    the solve's result, the planned-from state, the parameters, wall time and fallback flag."""
+
+    __slots__ = ("policy", "origin", "swap", "plan", "x0", "params", "wall_s", "fallback", "X", "U", "V", "K")
+
+    def __init__(self, policy, origin, plan, x0, params, fallback, X, U, V, K):
+        self.policy, self.origin, self.swap, self.plan = policy, origin, -1, plan
+        self.x0, self.params, self.wall_s, self.fallback = x0, params, float("nan"), fallback
+        self.X, self.U, self.V, self.K = X, U, V, K
 
 
 class Controller:
@@ -151,14 +258,19 @@ class Controller:
 
     mpc: the RecedingHorizonController (knot spacing dt = its problem's dt); control_dt: the
     control period in s (None: dt); replan_every: knots between solves; interpolation: "model" or
-    "linear" (x_plan between knots); record: keep the log of plans and controls (``log_arrays``).
+    "linear" (x_plan between knots); record: keep the log of plans and controls (``log_arrays``);
+    latency: the compute time charged to each replan ("measured", seconds >= 0, or a
+    ddp_runtime.latency.Latency; 0: none, today's loop); planner: "sync" (replans in the call,
+    reproducible; default) or "thread" (replans on a worker thread beside the control calls).
 
     ``control(x, t) -> u`` for the state x (nx,) measured at time t (s, from the start of the run,
     on the control grid t = k control_dt; call it once per control period, t non-decreasing);
-    ``reset()`` starts a new run (fresh plan, estimator, hold state, log)."""
+    ``reset()`` starts a new run (fresh plan, estimator, hold state, log); ``timing()`` the calls'
+    wall times by kind (ddp_runtime.latency.CallTimes.report); ``close()`` stops the thread planner."""
 
     def __init__(self, mpc: RecedingHorizonController, control_dt: float | None = None, replan_every: int = 1,
-                 interpolation: PlanInterpolation | str = PlanInterpolation.MODEL, record: bool = True):
+                 interpolation: PlanInterpolation | str = PlanInterpolation.MODEL, record: bool = True,
+                 latency=0, planner: Planner | str = Planner.SYNC):
         if not isinstance(mpc, RecedingHorizonController):
             raise TypeError(f"mpc must be a RecedingHorizonController, got {type(mpc).__name__}")
         p = mpc.problem
@@ -174,14 +286,26 @@ class Controller:
             self.interpolation = PlanInterpolation(interpolation)
         except ValueError:
             raise ValueError(f"unknown plan interpolation {interpolation!r}; choose from model, linear") from None
+        self.latency = Latency.parse(latency)
+        self.planner = Planner.parse(planner)
         if self.n > 1 and mpc.options.delay_steps:
             raise ValueError("a compensated actuation delay needs control_dt = dt (one control period per knot)")
+        #: the charged path: plans may take effect after the period they were planned from
+        self.charged = not self.latency.zero or self.planner is Planner.THREAD
+        if self.charged and mpc.options.delay_steps:
+            raise ValueError("a compensated actuation delay is not combined with a latency or the thread planner")
         if mpc.options.replan_every != self.replan_every:
             mpc.options = replace(mpc.options, replan_every=self.replan_every)
         self.mpc = mpc
         self._every = self._filters_every_period()  # fixed for this controller: its estimator and n
         self.record = record
         self.squash = mpc.solver_options.input_mode is InputMode.SQUASH
+        lib = p.model.library
+        # the policy side's own step function (own buffers: never the solver's, nor the model's cache)
+        self._step_fn = lib.function("step")
+        self._worker_step_fn = lib.function("step") if self.planner is Planner.THREAD else self._step_fn
+        self._executor = None
+        self._future = None
         self.reset(_fresh=True)
 
     # -- public -----------------------------------------------------------------------------
@@ -198,18 +322,41 @@ class Controller:
         return self.mpc.estimator
 
     def reset(self, _fresh: bool = False) -> None:
-        """A new run from the next call on: no plan, fresh estimator, no hold mode, empty log."""
+        """A new run from the next call on: no plan, fresh estimator, no hold mode, empty log (a
+        replan still running on the thread planner is waited for and dropped)."""
+        self._drop_running()
         if not _fresh:
             self.mpc.reset()
         self._policy: LocalPolicy | None = None
-        self._anchor = 0  # control period of the last replan
+        self._anchor = 0  # control period of the last replan (charged path: the active plan's origin)
         self._next_replan = 0
         self._started = False
         self._k_last = -1
+        self._first = 0  # control period of the first plan (the replan slots are first + i m n)
+        self._pending: PendingPlan | None = None
+        self._active: _Plan | None = None
+        self._plans: list[_Plan] = []
+        self._deferred_params = None
         self._u_sum = np.zeros(self.problem.nu)
         self._n_sum = 0
+        self.calls = CallTimes()
+        self._solve_iterations: list[int] = []
+        self._solve_fallbacks = 0
         self._log = {"replan_steps": [], "plan_X": [], "plan_U": [], "plan_V": [], "plan_K": [], "plan_xref": [],
                      "plan_params": [], "policy_x": [], "controller_u": []}
+
+    def close(self) -> None:
+        """Stop the thread planner's worker (waits for a running replan); a later call starts it again."""
+        self._drop_running()
+        if self._executor is not None:
+            self._executor.shutdown(wait=True)
+            self._executor = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     def control(self, x: np.ndarray, t: float) -> np.ndarray:
         """The control u (nu,) to hold over [t, t + control_dt): finite and within the bounds."""
@@ -218,6 +365,7 @@ class Controller:
 
     def step(self, x: np.ndarray, k: int) -> ControlStep:
         """control() for the k-th control period, with what it did (for the closed loop's records)."""
+        t_call = time.perf_counter()
         x = np.asarray(x, dtype=float)
         if x.shape != (self.problem.nx,) or not np.isfinite(x).all():
             raise ValueError(f"the state must be finite with shape ({self.problem.nx},), got {x}")
@@ -226,9 +374,13 @@ class Controller:
                              "call reset() to start a new run")
         self._k_last = k
         every = self._every
-        if not self._started or k >= self._next_replan:
+        if self.charged:
+            out, kind = self._step_charged(x, k)
+        elif not self._started or k >= self._next_replan:
+            kind = "replan" if self._started else "first"
             out = self._replan(x, k)
         else:
+            kind = "policy"
             t0 = time.perf_counter()
             j = k - self._anchor
             est = self.mpc.estimator
@@ -242,27 +394,58 @@ class Controller:
             finite = bool(np.isfinite(u_raw).all())
             # the policy saturates itself (clip, or squash into the bounds): only finiteness is left
             u = u_raw if finite else np.zeros(self.problem.nu)
-            out = ControlStep(u, False, None, time.perf_counter() - t0, False, not finite)
+            out = (u, False, None, time.perf_counter() - t0, False, not finite, False)
             if self.record:
                 self._log["policy_x"].append(x.copy())
+        u = out[0]
         if every:
-            self.mpc.estimator.period_input(out.u, self.control_dt)
-        self._u_sum += out.u
+            self.mpc.estimator.period_input(u, self.control_dt)
+        self._u_sum += u
         self._n_sum += 1
         if self.record:
-            self._log["controller_u"].append(out.u)
+            self._log["controller_u"].append(u)
+        call_s = time.perf_counter() - t_call
+        self.calls.add(kind, call_s)
+        return ControlStep(*out[:6], call_s, out[6])
+
+    def timing(self) -> dict:
+        """The run's call times by kind (ddp_runtime.latency.CallTimes.report at control_dt):
+        first (the first plan, computed before the robot moves: not a replan), replan, policy and,
+        with the thread planner, solve (the worker's solves) with solve_iterations and
+        solve_fallbacks; latency_periods: the periods between each plan's measurement and the
+        period it took effect; latency and planner as set."""
+        out = self.calls.report(self.control_dt)
+        out["latency"] = self.latency.describe()
+        out["planner"] = self.planner.value
+        if self.planner is Planner.THREAD:
+            it = np.asarray(self._solve_iterations, dtype=float)
+            out["solve_iterations"] = {"mean": float(it.mean()) if it.size else None,
+                                       "max": int(it.max()) if it.size else None}
+            out["solve_fallbacks"] = int(self._solve_fallbacks)
         return out
 
     def log_arrays(self) -> dict:
-        """The run's log as arrays: replan_steps (R,) control periods of the replans; plan_X
-        (R, m+1, nx), plan_U (R, m, nu) (controls applied to the model), plan_K (R, m, nu, nx), and
-        plan_V (R, m, nu) in squash mode: the first m = replan_every knots of each plan (NaN where
-        there was none); plan_xref (R, m n, nx) the references x_plan; plan_params (R, n_params);
-        policy_x (S, nx) the state the policy used each period (the planned-from state at replans),
-        controller_u (S, nu) what control() returned; control_dt, dt (s), replan_every (knots)."""
+        """The run's log as arrays: replan_steps (R,) control periods of the replans (the periods
+        their measurements were taken); plan_X (R, m+1, nx), plan_U (R, m, nu) (controls applied
+        to the model), plan_K (R, m, nu, nx), and plan_V (R, m, nu) in squash mode: the first m
+        knots of each plan (m = replan_every; with a latency or the thread planner the most knots
+        any plan was followed over, NaN past a plan's own); plan_xref (R, m n, nx) the references
+        x_plan; plan_params (R, n_params); policy_x (S, nx) the state the policy used each period
+        (the planned-from state at replans without latency), controller_u (S, nu) what control()
+        returned; control_dt, dt (s), replan_every (knots); with a latency or the thread planner
+        also swap_steps (R,) the period each plan took effect (-1: never), plan_wall_s (R,) the
+        wall time charged to it (s: the replan in the call, or the worker's solve), latency and
+        planner."""
+        if self.charged:
+            self._charged_log()
         L = self._log
         out = {k: np.array(v) for k, v in L.items() if k != "plan_V" or self.squash}
         out["replan_steps"] = np.array(L["replan_steps"], dtype=int)
+        if self.charged:
+            out["swap_steps"] = np.array(L["swap_steps"], dtype=int)
+            out["plan_wall_s"] = np.array(L["plan_wall_s"], dtype=float)
+            out["latency"] = np.array(self.latency.describe())
+            out["planner"] = np.array(self.planner.value)
         out.update(control_dt=np.array(self.control_dt), dt=np.array(self.dt), replan_every=np.array(self.replan_every),
                    interpolation=np.array(self.interpolation.value))
         return out
@@ -281,7 +464,8 @@ class Controller:
         self._u_sum[:] = 0.0
         self._n_sum = 0
 
-    def _replan(self, x: np.ndarray, k: int) -> ControlStep:
+    def _replan(self, x: np.ndarray, k: int) -> tuple:
+        """A replan without latency: the solve's first control now (ControlStep's fields but call_s)."""
         mpc = self.mpc
         if mpc.estimator is not None:
             self._feed_estimator()
@@ -296,6 +480,7 @@ class Controller:
         u = safe_control(u_raw, b.u_min, b.u_max)
         m, n = self.replan_every, self.n
         self._anchor, self._next_replan = k, k + m * n
+        self.calls.add_latency(0)
         if plan is None:
             self._policy = None
             X = np.full((m + 1, p.nx), np.nan)
@@ -307,7 +492,7 @@ class Controller:
         else:
             X, U, K = plan.X[:m + 1], plan.U[:m], plan.gains.K[:m]
             V = plan.V[:m] if plan.V is not None else U
-            Xref = plan_reference(p.model, p.params, X, U, n, self.dt, self.interpolation)
+            Xref = plan_reference(p.model, p.params, X, U, n, self.dt, self.interpolation, self._step_fn)
             lo, hi = b.u_min, b.u_max
             self._policy = LocalPolicy(V if self.squash else U, K, Xref, n, lo, hi, self.squash)
             x_used = X[0]
@@ -321,14 +506,207 @@ class Controller:
             L["plan_xref"].append(np.array(Xref))
             L["plan_params"].append(np.asarray(p.params.vector(), dtype=float).copy())
             L["policy_x"].append(np.array(x_used))
-        return ControlStep(u, True, plan, solve_s + (time.perf_counter() - t0), fallback,
-                           not np.isfinite(u_raw).all())
+        return (u, True, plan, solve_s + (time.perf_counter() - t0), fallback, not np.isfinite(u_raw).all(), False)
+
+    # -- the charged path: a latency or the thread planner ---------------------------------------
+    def _step_charged(self, x: np.ndarray, k: int) -> tuple[tuple, str]:
+        """One control period when plans may take effect after the period they were planned from
+        (see the module docstring, "Latency and the thread planner"): ControlStep's fields but
+        call_s, and the kind of call."""
+        t0 = time.perf_counter()
+        swapped = self._try_swap(k)
+        mpc, est, every = self.mpc, self.mpc.estimator, self._every
+        m, n = self.replan_every, self.n
+        knot = (k - self._first) % n == 0 if self._started else True
+        if knot:
+            self._feed_estimator_charged()
+        if not self._started:  # the first plan: computed before the robot moves, in effect at once
+            self._started = True
+            self._first = k
+            x0 = mpc.prepare(x)
+            u_raw, plan, fallback = mpc.solve_from(x0)
+            entry = self._build(plan, fallback, k, x0, self._step_fn)
+            entry.wall_s = time.perf_counter() - t0
+            self._log_plan(entry)
+            self._activate(entry, k)
+            self.calls.add_latency(0)
+            x_pol = x0
+            kind, replan, plan_out, fb = "first", True, plan, fallback
+        elif k >= self._next_replan and self._pending is None:
+            kind, replan = "replan", True
+            if self._deferred_params is not None:  # identified while the planner ran (thread planner)
+                mpc.set_params(self._deferred_params)
+                self._deferred_params = None
+            x0 = mpc.prepare(x)
+            x_pol = x0 if every else x
+            self._next_replan = math.inf  # set when this plan takes effect
+            # the previous solve's plan is the active one: the warm start shifts it by the knots since
+            knots = (k - self._active.origin) // n
+            if self.planner is Planner.THREAD:
+                self._submit(x0, k, knots)
+                plan_out, fb = None, False
+            else:
+                u_raw, plan, fallback = mpc.solve_from(x0, knots)
+                entry = self._build(plan, fallback, k, x0, self._step_fn)
+                entry.wall_s = time.perf_counter() - t0
+                self._log_plan(entry)
+                d = self.latency.periods(entry.wall_s, self.control_dt)
+                self._pending = PendingPlan(entry, k, k + d)
+                plan_out, fb = plan, fallback
+                if d == 0:
+                    swapped = self._try_swap(k) or swapped
+        else:
+            kind, replan, plan_out, fb = "policy", False, None, False
+            if knot and est is not None:
+                if self.planner is Planner.THREAD:  # the solver may be busy: adopt parameters at the next replan
+                    x_est = est.observe(x)
+                    params = est.params_update()
+                    if params is not None:
+                        self._deferred_params = params
+                else:
+                    x_est = mpc.observe(x)
+                x_pol = x_est if every else x
+            elif every:
+                x_pol = est.observe_between(x)
+            else:
+                x_pol = x
+        a = self._active
+        if a is None or a.policy is None:
+            u_raw = np.zeros(self.problem.nu)
+        else:
+            u_raw = a.policy(x_pol, k - a.origin)
+        finite = bool(np.isfinite(u_raw).all())
+        u = u_raw if finite else np.zeros(self.problem.nu)
+        if self.record:
+            self._log["policy_x"].append(np.array(x_pol))
+        return (u, replan, plan_out, time.perf_counter() - t0, fb, not finite, swapped), kind
+
+    def _feed_estimator_charged(self) -> None:
+        """At a knot: tell the estimator the mean control held over the knot that ended (any n;
+        the outputs are the policies', so the replan does not tell it)."""
+        if self._n_sum and self.mpc.estimator is not None:
+            self.mpc.estimator.applied(self._u_sum / self._n_sum)
+        self._u_sum[:] = 0.0
+        self._n_sum = 0
+
+    def _build(self, plan, fallback: bool, k: int, x0: np.ndarray, fn) -> _Plan:
+        """The _Plan of a solve's result (its policy over the whole plan, the first replan_every
+        knots' references computed now, through ``fn``)."""
+        p = self.mpc.problem
+        b = p.bounds
+        params = np.asarray(p.params.vector(), dtype=float).copy()
+        if plan is None:
+            return _Plan(None, k, None, np.array(x0), params, fallback, None, None, None, None)
+        X, U, K = plan.X, plan.U, plan.gains.K
+        V = plan.V if plan.V is not None else U
+        pol = PlanPolicy(V if self.squash else U, K, X, U, self.n, b.u_min, b.u_max, self.squash, params, self.dt,
+                         self.interpolation, fn, self.replan_every)
+        return _Plan(pol, k, plan, np.array(x0), params, fallback, X, U, V, K)
+
+    def _activate(self, entry: _Plan, k: int) -> None:
+        """entry takes effect at period k: its policy from now on, indexed from its origin."""
+        entry.swap = k
+        if entry.policy is not None and entry.policy._fn is not self._step_fn:
+            entry.policy._fn = self._step_fn  # from now on the control thread fills its references
+        self._active = entry
+        self._anchor = entry.origin
+        m, n = self.replan_every, self.n
+        self._next_replan = next_slot(self._first, m * n, max(entry.origin + m * n, k))
+
+    def _try_swap(self, k: int) -> bool:
+        """Swap in the pending plan if it is finished and its time (origin + latency) has come."""
+        pend = self._pending
+        if pend is None:
+            return False
+        if self.planner is Planner.THREAD:
+            fut = self._future
+            if fut is None or not fut.done():
+                return False
+            if isinstance(pend.payload, Future):  # finished: its latency from its wall time
+                entry, wall = fut.result()  # a worker exception propagates here, as in the sync planner
+                entry.wall_s = wall
+                self.calls.add("solve", wall)
+                self._solve_iterations.append(int(entry.plan.iterations) if entry.plan is not None else 0)
+                self._solve_fallbacks += int(entry.fallback)
+                self._log_plan(entry)
+                ready = max(pend.ready, pend.origin + self.latency.periods(wall, self.control_dt))
+                pend = self._pending = PendingPlan(entry, pend.origin, ready)
+            if k < pend.ready:
+                return False
+            self._future = None
+        elif k < pend.ready:
+            return False
+        self._pending = None
+        self._activate(pend.payload, k)
+        self.calls.add_latency(k - pend.origin)
+        return True
+
+    def _submit(self, x0: np.ndarray, k: int, knots: int) -> None:
+        """Start a replan from the prepared state x0 (measured at period k) on the worker thread."""
+        if self._executor is None:
+            # (the interpreter's switch interval stays at its default: shortened to control_dt / 20 it
+            # did not make the control calls faster, measured; the worker releases the lock in its C calls)
+            self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ddp-planner")
+        fut = self._executor.submit(self._job, np.array(x0), k, knots)
+        self._future = fut
+        d = self.latency.periods(0.0, self.control_dt) if not self.latency.measured else 0
+        self._pending = PendingPlan(fut, k, k + d)
+
+    def _job(self, x0: np.ndarray, k: int, knots: int):
+        """On the worker: the solve and the plan's policy (its own step function's buffers)."""
+        t0 = time.perf_counter()
+        u_raw, plan, fallback = self.mpc.solve_from(x0, knots)
+        entry = self._build(plan, fallback, k, x0, self._worker_step_fn)
+        return entry, time.perf_counter() - t0
+
+    def _drop_running(self) -> None:
+        fut = getattr(self, "_future", None)
+        if fut is not None:
+            fut.exception()  # waits for it; its result (or exception) is dropped with the run
+            self._future = None
+
+    def _log_plan(self, entry: _Plan) -> None:
+        if self.record:  # (the plan's arrays, sliced when the log is read)
+            self._plans.append(entry)
+
+    def _charged_log(self) -> None:
+        """The plan log of the charged path, each plan over the most knots any plan was followed."""
+        p = self.mpc.problem
+        m, n = self.replan_every, self.n
+        used = [e.policy.used for e in self._plans if e.policy is not None]
+        w = max([m] + [u // n + 1 for u in used])
+        L = self._log
+        for key in ("replan_steps", "swap_steps", "plan_wall_s", "plan_X", "plan_U", "plan_V", "plan_K", "plan_xref",
+                    "plan_params"):
+            L[key] = []
+        for e in self._plans:
+            L["replan_steps"].append(e.origin)
+            L["swap_steps"].append(e.swap)
+            L["plan_wall_s"].append(e.wall_s)
+            L["plan_params"].append(e.params)
+            X = np.full((w + 1, p.nx), np.nan)
+            U = np.full((w, p.nu), np.nan)
+            V = np.full((w, p.nu), np.nan)
+            K = np.full((w, p.nu, p.nx), np.nan)
+            R = np.full((w * n, p.nx), np.nan)
+            if e.policy is not None:
+                N = e.U.shape[0]
+                c = min(w, N)
+                X[:c + 1], U[:c], V[:c], K[:c] = e.X[:c + 1], e.U[:c], e.V[:c], e.K[:c]
+                f = min(w, e.policy._filled)  # every knot a policy was evaluated at is filled
+                R[:f * n] = e.policy.Xref[:f * n]
+            L["plan_X"].append(X)
+            L["plan_U"].append(U)
+            L["plan_V"].append(V)
+            L["plan_K"].append(K)
+            L["plan_xref"].append(R)
 
 
 def make_controller(config, generated_dir=None, record: bool = False) -> Controller:
     """The rate controller of a SwingupConfig (experiments.build_controller around it): control
-    period config.control_dt (None: config.dt), config.replan_every, config.plan_interpolation.
-    record: keep the log of plans (the closed loop of run_swingup does)."""
+    period config.control_dt (None: config.dt), config.replan_every, config.plan_interpolation,
+    config.latency, config.planner. record: keep the log of plans (the closed loop of run_swingup does)."""
     from .experiments import build_controller
     parts = build_controller(config, generated_dir)
-    return Controller(parts.mpc, config.control_dt, config.replan_every, config.plan_interpolation, record=record)
+    return Controller(parts.mpc, config.control_dt, config.replan_every, config.plan_interpolation, record=record,
+                      latency=config.latency, planner=config.planner)

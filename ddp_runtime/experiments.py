@@ -23,6 +23,7 @@ import numpy as np
 from .arm.estimation import BASE_NAMES, EstimationOptions, OnlineEstimator, base_parameters
 from .arm.params import FrictionStep, PhysicalParams, Robot, arm_model_name, friction_model_name
 from .io import ensure_dir, write_csv, write_json, write_npz
+from .latency import Latency, Planner
 from .model import Model, check_dt, load_model
 from .mpc import ClosedLoopRun, MPCOptions, NonFiniteStateError, RecedingHorizonController, run_closed_loop
 from .plant import PlantConfig, PlantKind, SimulatedPlant
@@ -103,6 +104,10 @@ class SwingupConfig:
     warm_start_rescue: float = 0.0
     rescue_iterations: int = MPCOptions.rescue_iterations
     rescue_scales: tuple = MPCOptions.rescue_scales
+    # the compute time charged to each replan (ddp_runtime.latency; [run] latency, --latency):
+    # "measured", seconds >= 0 or a Latency; 0: none. planner: "sync" (default) or "thread"
+    latency: Latency | str | float = Latency()
+    planner: Planner | str = Planner.SYNC
 
     def __post_init__(self):
         try:
@@ -190,6 +195,14 @@ class SwingupConfig:
         if n > 1 and self.delay_compensation_steps:
             raise ConfigError("a compensated actuation delay (--compensate-delay) needs control_dt = dt")
         try:
+            object.__setattr__(self, "latency", Latency.parse(self.latency))
+            object.__setattr__(self, "planner", Planner.parse(self.planner))
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+        if self.delay_compensation_steps and (not self.latency.zero or self.planner is Planner.THREAD):
+            raise ConfigError("a compensated actuation delay (--compensate-delay) is not combined with a latency "
+                              "or the thread planner")
+        try:
             object.__setattr__(self, "friction_step", FrictionStep(self.friction_step))
         except ValueError:
             raise ConfigError(f"unknown friction step {self.friction_step!r}; choose from "
@@ -244,7 +257,7 @@ class SwingupConfig:
 _MODEL_KEYS = {"u_max", "P", "R", "P_N", "hold_P", "hold_enter", "hold_exit", "x0"}
 _RUN_KEYS = {"horizon", "dt", "duration", "first_iterations", "step_iterations", "second_order", "terminal_slide",
              "control_dt", "replan_every", "plan_interpolation", "friction_step", "warm_start_rescue",
-             "rescue_iterations", "rescue_scales", "time_budget"}
+             "rescue_iterations", "rescue_scales", "time_budget", "latency", "planner"}
 _PLANT_KEYS = {"substeps"}
 _ESTIMATION_KEYS = {"enabled"} | {f.name for f in fields(EstimationOptions)}
 
@@ -358,6 +371,16 @@ def make_config(robot, method, cfg: dict | None = None, *, generated_dir=None, *
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
             raise ConfigError(f"[run] time_budget must be a positive number of seconds, got {v!r}")
         kw["time_budget_s"] = float(v)
+    if "latency" in run:  # "measured" or seconds (--latency wins)
+        try:
+            kw["latency"] = Latency.parse(run["latency"])
+        except ValueError as exc:
+            raise ConfigError(f"[run] {exc}") from None
+    if "planner" in run:  # sync or thread (--planner wins)
+        try:
+            kw["planner"] = Planner.parse(run["planner"])
+        except ValueError as exc:
+            raise ConfigError(f"[run] {exc}") from None
     try:
         realistic = Setting(overrides.get("setting") or Setting.REALISTIC) is Setting.REALISTIC
     except ValueError:
@@ -485,7 +508,10 @@ def build_controller(config: SwingupConfig, generated_dir=None) -> Controller:
                       rescue_scales=config.rescue_scales)
     estimator = None
     if config.estimation is not None and config.estimation.active:
-        estimator = OnlineEstimator(model, params, config.dt, config.estimation)
+        # its own Model (the same library, its own function buffers): the estimator runs on the
+        # control thread, also while the thread planner's solver runs
+        own = Model(model.library, model.integrator, model.params, model.dt)
+        estimator = OnlineEstimator(own, params, config.dt, config.estimation)
     mpc = RecedingHorizonController(problem, sopt, mopt, estimator=estimator, generated_dir=generated_dir)
     return Controller(mpc, model, problem, estimator)
 
@@ -532,7 +558,7 @@ def run_swingup(config: SwingupConfig, progress: bool = False, generated_dir=Non
     ctrl = build_controller(config, generated_dir)
     model = ctrl.model
     controller = RateController(ctrl.mpc, config.control_dt, config.replan_every, config.plan_interpolation,
-                                record=True)
+                                record=True, latency=config.latency, planner=config.planner)
     plant_params = config.plant_params if faults is None else faults.plant_params
     plant = build_plant(config, plant_params, generated_dir)
     hooks = {} if faults is None else dict(measure=faults.measure, disturbance=faults.disturbance,
@@ -551,6 +577,7 @@ def run_swingup(config: SwingupConfig, progress: bool = False, generated_dir=Non
     finally:
         if bar is not None:
             bar.close()
+        controller.close()
     S = generalized_actuation(model)
     U_full = np.full((len(run.t), S.shape[0]), np.nan)
     U_full[:-1] = run.U @ S.T
@@ -631,7 +658,18 @@ def summarize(config: SwingupConfig, run: ClosedLoopRun, model: Model) -> dict:
         "plan_interpolation": config.plan_interpolation, "replans": len(replans),
         "friction_step": config.friction_step.value,
         "policy_us": {k: (None if v is None else v * 1e3) for k, v in percentiles_ms(policy_times).items()},
+        "latency": config.latency.describe(), "planner": config.planner.value,
     })
+    if run.calls is not None:
+        # each kind of call's wall time (p50, p99, max in ms) and its overruns of the control period;
+        # the first plan ("first") is computed before the robot moves and is not among the replans
+        out["calls"] = run.calls
+        if config.planner is Planner.THREAD:
+            # the replan records are the calls that started a solve: its iterations, fallbacks and
+            # times are the worker's (calls.solve)
+            out["iterations_per_step"] = run.calls.get("solve_iterations", out["iterations_per_step"])
+            out["fallbacks"] += int(run.calls.get("solve_fallbacks", 0))
+            out["late_periods"] = int(run.late_periods)
     if run.plans is not None and len(run.plans.get("replan_steps", ())) and config.control_ratio > 1:
         out["plan_gap"] = plan_gap(run)
     return out
@@ -644,7 +682,15 @@ def plan_gap(run: ClosedLoopRun) -> dict:
     steps = P["replan_steps"]
     n_ref = P["plan_xref"].shape[1]
     E = []
-    for r, k0 in enumerate(steps):
+    if "swap_steps" in P:  # a latency or the thread planner: plan r is followed from its swap, indexed from its origin
+        swaps = P["swap_steps"]
+        order = [r for r in np.argsort(swaps, kind="stable") if swaps[r] >= 0]
+        S = len(P["policy_x"])
+        for a, r in enumerate(order):
+            k1 = swaps[order[a + 1]] if a + 1 < len(order) else S
+            for k in range(max(swaps[r], steps[r] + 1), min(k1, steps[r] + n_ref, S)):
+                E.append(P["policy_x"][k] - P["plan_xref"][r, k - steps[r]])
+    for r, k0 in enumerate(steps if "swap_steps" not in P else ()):
         k1 = steps[r + 1] if r + 1 < len(steps) else len(P["policy_x"])
         for k in range(k0 + 1, min(k1, k0 + n_ref, len(P["policy_x"]))):
             E.append(P["policy_x"][k] - P["plan_xref"][r, k - k0])

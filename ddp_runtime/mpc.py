@@ -149,6 +149,7 @@ class StepRecord:
     nonfinite: bool = False  # the controller produced a non-finite control (replaced, never applied)
     holding: bool = False  # the step planned with the hold-mode stage weights
     replan: bool = True  # the period started with a solve (else the plan's local policy: solve_s is its call)
+    call_s: float = float("nan")  # the controller call's whole wall time (s)
 
 
 class NonFiniteStateError(RuntimeError):
@@ -178,6 +179,8 @@ class ClosedLoopRun:
     first_solve: SolveResult
     wall_s: float
     plans: dict | None = None
+    calls: dict | None = None  # the controller's call times by kind (Controller.timing())
+    late_periods: int = 0  # paced loop (thread planner): periods whose call started after their time
 
 
 def safe_control(u: np.ndarray, u_min: np.ndarray, u_max: np.ndarray) -> np.ndarray:
@@ -236,6 +239,7 @@ class RecedingHorizonController:
         self.holding = False
         self.rescues = 0  # warm starts above the rescue limit (MPCOptions.rescue_ratio)
         self._rescue = False  # the current solve starts from a rescued warm start
+        self._shift = None  # knots since the previous solve when not replan_every (solve_from)
         # controls sent but not yet applied (a known actuation delay), oldest first
         self._pending = [np.zeros(self.problem.nu) for _ in range(self.options.delay_steps)]
 
@@ -284,6 +288,42 @@ class RecedingHorizonController:
             self.set_params(params)
         return x
 
+    def prepare(self, x: np.ndarray) -> np.ndarray:
+        """The state the next solve starts from, for the measured x (nx,): the estimator's
+        estimate (and its newest parameters adopted), predicted over a known actuation delay, with
+        the hold mode entered or left from it. The first part of ``control``; the rate
+        controller's thread planner calls it on the control thread, while the solver is idle."""
+        est = self.estimator
+        if est is not None:
+            x = est.observe(x)
+            params = est.params_update()
+            if params is not None:
+                self.set_params(params)
+        p = self.problem
+        for u_sent in self._pending:
+            x = p.model.step(x, u_sent, p.params, p.dt)
+        self._update_hold(x)
+        return x
+
+    def solve_from(self, x: np.ndarray, knots: int | None = None) -> tuple[np.ndarray, SolveResult | None, bool]:
+        """The solve of ``control`` from a prepared state x (``prepare``): (u, plan, fallback),
+        with the same fallbacks; nothing of the estimator is touched (a worker thread may run it).
+        knots: the knots since the previous solve's state (its plan is shifted by as many for the
+        warm start; default ``options.replan_every``, more when a latency made replans skip a slot;
+        at most the horizon)."""
+        if knots is not None:
+            if isinstance(knots, bool) or not isinstance(knots, (int, np.integer)) or knots < 1:
+                raise ValueError(f"knots must be an integer >= 1, got {knots!r}")
+            self._shift = min(int(knots), self.problem.N)
+        try:
+            return self._control(x)
+        finally:
+            self._shift = None
+
+    def _knots(self) -> int:
+        """Knots between the previous solve and this one (the warm start's shift)."""
+        return self.options.replan_every if self._shift is None else self._shift
+
     def control(self, x: np.ndarray) -> tuple[np.ndarray, SolveResult | None, float, bool]:
         """One step of Algorithm 4 from the measured state x (nx,).
 
@@ -298,15 +338,8 @@ class RecedingHorizonController:
         """
         t0 = time.perf_counter()
         est = self.estimator
-        if est is not None:
-            x = est.observe(x)
-            params = est.params_update()
-            if params is not None:
-                self.set_params(params)
+        x = self.prepare(x)
         p = self.problem
-        for u_sent in self._pending:
-            x = p.model.step(x, u_sent, p.params, p.dt)
-        self._update_hold(x)
         u, plan, fallback = self._control(x)
         if self.holding and est is not None and hasattr(est, "input_offset"):
             # a torque bias the estimator knows of, cancelled at the input near the target only
@@ -331,15 +364,15 @@ class RecedingHorizonController:
         if not failed:
             self.plan = plan
             self._mu, self._dmu = plan.mu, plan.mu_factor
-            self.step_index += self.options.replan_every
+            self.step_index += self._knots()
             return u, plan, False
-        self.step_index += self.options.replan_every
+        self.step_index += self._knots()
         # the next step starts from fresh regularization: carrying a mu that ran away (or raising
         # it further) made every later solve stop at mu_max at once, a cascade of fallbacks
         self._mu, self._dmu = self.solver_options.mu_init, 1.0
         if self.plan is None:
             return np.zeros(self.problem.nu), None, True
-        Xs, Cs, Ks = shift_plan(self.plan, self.options.replan_every)
+        Xs, Cs, Ks = shift_plan(self.plan, self._knots())
         warm = self.solver.rollout(x, Xs, Cs, np.zeros_like(Cs), Ks, 0.0)
         if warm.finite:
             self.plan = _as_plan(self.plan, warm, Ks)
@@ -354,7 +387,7 @@ class RecedingHorizonController:
         costs more than rescue_ratio x the previous plan's cost + 1 is also re-simulated through
         ``rescue_gain`` and through the plan's gains times each of ``rescue_scales``; the cheapest
         is kept, and if it is still above that limit, the solve gets rescue_iterations."""
-        Xs, Cs, Ks = shift_plan(self.plan, self.options.replan_every)
+        Xs, Cs, Ks = shift_plan(self.plan, self._knots())
         zeros = np.zeros_like(Cs)
         warm = self.solver.rollout(x, Xs, Cs, zeros, Ks, 0.0)
         if self.options.warm_start_choice or not warm.finite:
@@ -418,7 +451,11 @@ def run_closed_loop(controller, plant: Plant, x0: np.ndarray, steps: int,
     controller's output is already finite and within the bounds; the loop clips again (the last
     line of defence). A non-finite measured state raises NonFiniteStateError with the run so far.
     The records (one per period) say whether the period replanned; ``plans`` is the controller's
-    log (Controller.log_arrays) when it records one.
+    log (Controller.log_arrays) when it records one; ``calls`` its call times (Controller.timing()).
+    With the thread planner the loop runs in real time (paced: period s starts s dt s of wall time
+    after the first plan), as the worker's solves take wall time; periods whose call started late
+    (the loop behind its clock) are counted in ``late_periods``. Such runs are not reproducible:
+    simulate with the synchronous planner and a latency (``--latency measured``) instead.
     """
     from .controller import Controller
     if isinstance(controller, RecedingHorizonController):
@@ -438,14 +475,22 @@ def run_closed_loop(controller, plant: Plant, x0: np.ndarray, steps: int,
     first = None
     queue = [np.zeros(prob.nu)] * delay_steps
     t_wall = time.perf_counter()
+    from .latency import Planner
+    paced = controller.planner is Planner.THREAD
+    clock0, late = None, 0
     for s in range(steps):
+        if paced and clock0 is not None:
+            late += _wait_until(clock0 + s * dt)
         x_seen = X[s] if measure is None else measure(X[s], s)
         if not (np.isfinite(X[s]).all() and np.isfinite(x_seen).all()):
             partial = ClosedLoopRun(np.arange(s + 1) * dt, X[:s + 1].copy(), U[:s].copy(), tuple(records), first,
-                                    time.perf_counter() - t_wall, controller.log_arrays() if controller.record else None)
+                                    time.perf_counter() - t_wall, controller.log_arrays() if controller.record else None,
+                                    controller.timing(), late)
             raise NonFiniteStateError(f"measured state at step {s} (t = {s * dt:.2f} s) is not finite: {x_seen}",
                                       partial)
         c = controller.step(x_seen, s)
+        if paced and clock0 is None:  # the clock starts once the first plan exists
+            clock0 = time.perf_counter() - s * dt
         if c.replan:
             plan = c.plan
             if first is None:
@@ -457,13 +502,25 @@ def run_closed_loop(controller, plant: Plant, x0: np.ndarray, steps: int,
         X[s + 1] = plant.step(u_apply, dt, None if disturbance is None else disturbance(s))
         if c.replan:
             records.append(StepRecord(s * dt, X[s].copy(), u_apply, plan.iterations if plan else 0,
-                                      plan.cost if plan else float("nan"), None if c.fallback else plan.stop_reason,
+                                      plan.cost if plan else float("nan"),
+                                      None if c.fallback or plan is None else plan.stop_reason,
                                       plan.mu if plan else float("nan"), c.solve_s, c.fallback, c.nonfinite,
-                                      controller.holding))
+                                      controller.holding, call_s=c.call_s))
         else:
             records.append(StepRecord(s * dt, X[s].copy(), u_apply, 0, float("nan"), None, float("nan"), c.solve_s,
-                                      False, c.nonfinite, controller.holding, replan=False))
+                                      False, c.nonfinite, controller.holding, replan=False, call_s=c.call_s))
         if progress is not None:
             progress(s)
     return ClosedLoopRun(np.arange(steps + 1) * dt, X, U, tuple(records), first, time.perf_counter() - t_wall,
-                         controller.log_arrays() if controller.record else None)
+                         controller.log_arrays() if controller.record else None, controller.timing(), late)
+
+
+def _wait_until(target: float) -> int:
+    """Sleep until perf_counter() reaches target (s): 1 if it was already past (late), else 0."""
+    now = time.perf_counter()
+    if now >= target:
+        return 1
+    while now < target:
+        time.sleep(target - now)  # (no busy wait: it would take the interpreter lock from the planner)
+        now = time.perf_counter()
+    return 0

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field, replace
 
 from .arm.faults import FaultConfig
 from .io import ensure_dir, write_json
+from .latency import merge_reports
 from .stats import check_int as _check_int
 from .stats import distribution, run_seeds, wilson_interval
 
@@ -41,7 +42,7 @@ QD_RATIO = 10.0  # (rad/s) / rad
 #: measurement noise, one 0.5 N m pulse of 0.05 s at a random time; no torque noise, no delay.
 TARGET_FAULTS = FaultConfig(mismatch=0.1, q_noise=1e-3, qd_noise=1e-2, impulse=0.5, impulse_duration=0.05)
 #: Per-run fields that measure the machine, not the controller (excluded from determinism checks).
-TIMING_FIELDS = ("wall_s", "step_ms")
+TIMING_FIELDS = ("wall_s", "step_ms", "calls")
 
 
 # -- one run ---------------------------------------------------------------------------------
@@ -70,7 +71,8 @@ def run_one(args) -> dict:
     seed, success, t_upright, final_q_error (max |wrapped joint error| at the end, rad),
     final_qd_error (max |joint speed| at the end, rad/s), max_abs_u, bound_violations,
     nonfinite_controls, fallbacks, steps, error (None, or why the run stopped / crashed),
-    step_ms {p50, p99}, wall_s, faults (FaultRealization.describe()).
+    step_ms {p50, p99}, wall_s, faults (FaultRealization.describe()), calls (the controller's call
+    times by kind, experiments.summarize's "calls"; None for a crashed run).
     A run that raises is reported with its error (success False) instead of ending the campaign."""
     from .experiments import run_swingup
     spec = args if isinstance(args, RunSpec) else RunSpec(**args)
@@ -84,7 +86,7 @@ def run_one(args) -> dict:
         out.update(success=False, t_upright=None, final_q_error=None, final_qd_error=None, max_abs_u=None,
                    bound_violations=0, nonfinite_controls=0, fallbacks=0, steps=0,
                    error=f"{type(exc).__name__}: {exc}", step_ms={"p50": None, "p99": None}, wall_s=None,
-                   faults=real.describe())
+                   faults=real.describe(), calls=None)
         return out
     s = res.summary
     out.update(success=bool(s["success"]), t_upright=s["t_upright"], final_q_error=float(max(s["final_q_error"])),
@@ -92,7 +94,7 @@ def run_one(args) -> dict:
                bound_violations=int(s["bound_violations"]), nonfinite_controls=int(s["nonfinite_controls"]),
                fallbacks=int(s["fallbacks"]), steps=int(s["steps"]), error=s.get("error"),
                step_ms={"p50": s["step_ms"]["p50"], "p99": s["step_ms"]["p99"]}, wall_s=s["wall_s"],
-               faults=real.describe())
+               faults=real.describe(), calls=s.get("calls"))
     if "height_rule" in s:  # the arm: the public benchmark's rule as well (ddp_runtime.arm.height_rule)
         out["height_rule"] = s["height_rule"]
     return out
@@ -194,7 +196,10 @@ def aggregate(results: list[dict]) -> dict:
                    "wall_s": distribution(r["wall_s"] for r in results),
                    "step_ms_p50": distribution(timing_p50),
                    "step_ms_p99_max": max((r["step_ms"]["p99"] for r in results if r["step_ms"]["p99"] is not None),
-                                          default=None)},
+                                          default=None),
+                   # each kind of call's time over the runs (ddp_runtime.latency.merge_reports): median p50,
+                   # largest p99 and max in ms, overruns of the control period summed
+                   "calls": merge_reports(r.get("calls") for r in results)},
     }
 
 
@@ -247,7 +252,8 @@ def _config_dict(config) -> dict:
             "step_iterations": config.step_iterations, "second_order": config.second_order,
             "terminal_slide": config.terminal_slide, "substeps": config.substeps,
             "controller_model": config.integrator.value, "plant": config.plant_kind.value,
-            "friction_step": config.friction_step.value}
+            "friction_step": config.friction_step.value, "control_dt": config.period,
+            "latency": config.latency.describe(), "planner": config.planner.value}
 
 
 def deterministic_view(report: dict) -> dict:
@@ -307,7 +313,9 @@ def sweep(robots=("pendubot", "acrobot"), method="boxqp", runs: int = 20, seed: 
               "setting": next(iter(prepared.values()))[1].setting.value, "seed": int(seed), "runs_per_level": runs,
               "seed_derivation": "run i: numpy.random.SeedSequence(seed).generate_state(runs)[i], same at every level",
               "base_faults": base.as_dict(), "qd_ratio": qd_ratio, "unique_runs": len(specs),
-              "config": _config_dict(next(iter(prepared.values()))[1]), "axes": {}}
+              "config": _config_dict(next(iter(prepared.values()))[1]), "axes": {},
+              # each kind of call's time over the sweep's unique runs (merge_reports; machine timing)
+              "timing": {"calls": merge_reports(r.get("calls") for r in done)}}
     for axis, levels in axes.items():
         ax = {"levels": [lv for lv, _ in levels],
               "field": "mismatch" if axis == "mismatch" else "q_noise (qd_noise = qd_ratio * q_noise)",

@@ -83,6 +83,7 @@ def cmd_robustness(args) -> int:
     """Run the ``robustness`` subcommand; raises ConfigError / ValueError / OutputDirError /
     GeneratedLibraryError for cli.main to report in one line."""
     from .experiments import load_config
+    from .latency import format_calls
     from .runflags import overrides as run_overrides
     faults = _faults_from(args)
     cfg = load_config(args.config)
@@ -111,6 +112,7 @@ def cmd_robustness(args) -> int:
               f"{rep['success_rate']:.2f} [95% CI {lo:.2f}, {hi:.2f}] violations={rep['bound_violations']} "
               f"nonfinite={rep['nonfinite_controls']} fallbacks={rep['fallbacks']} errors={rep['errors']} "
               f"t_upright p50={'-' if t is None else f'{t:.2f} s'}{_height_rule_text(rep)} "
+              f"latency={rep['config']['latency']} [{format_calls(rep['timing']['calls'], merged=True)}] "
               f"-> {out / 'robustness.json'}")
     return 0
 

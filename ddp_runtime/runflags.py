@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .argtypes import nonnegative_int, number, positive_float, positive_int
+from .argtypes import latency, nonnegative_int, number, positive_float, positive_int
 from .types import InputMode, Integrator
 
 ROBOTS = ("pendubot", "acrobot")
@@ -65,6 +65,16 @@ def add_run_flags(p: argparse.ArgumentParser, system_flag: bool = True) -> None:
     p.add_argument("--time-budget", type=positive_float, metavar="S",
                    help="time budget of each control step's solve in s (not of the first plan): a solve past "
                         "it returns its best plan so far (default: none, the iteration caps only)")
+    p.add_argument("--latency", type=latency, metavar="measured|SECONDS",
+                   help="charge each replan its compute time: its plan takes effect only that many control periods "
+                        "after the measurement it was planned from, the previous plan's policy running until then; "
+                        "measured: the replan's wall time rounded up to control periods (not reproducible), SECONDS: "
+                        "a fixed time in s rounded up to control periods (reproducible; 0.002 at 500 Hz = 1 period); "
+                        "default 0: none (config [run] latency)")
+    p.add_argument("--planner", choices=("sync", "thread"), default=None,
+                   help="sync: replan inside the control call (default, reproducible); thread: replan on a worker "
+                        "thread beside the control calls, the simulation then paced in real time (not reproducible; "
+                        "for a robot; simulate with sync and --latency measured) (config [run] planner)")
     p.add_argument("--compensate-delay", type=nonnegative_int, metavar="K",
                    help="actuation delay of the robot in control periods that the controller compensates "
                         "(plans from the state predicted K periods ahead; default 0)")
@@ -107,6 +117,7 @@ def overrides(args) -> dict:
                 substeps=args.substeps, backend=args.backend,
                 estimation_enabled=False if args.no_estimation else None, hold=False if args.no_hold else None,
                 time_budget_s=args.time_budget, delay_compensation_steps=args.compensate_delay,
+                latency=args.latency, planner=args.planner,
                 control_dt=args.control_dt, replan_every=args.replan_every, plan_interpolation=args.plan_interp,
                 friction_step=args.friction_step,
                 robot_file=args.robot_file, plant_robot_file=args.plant_robot_file, plant_sim=args.plant,

@@ -19,7 +19,7 @@ from ddp_runtime.ddp import DDPSolver
 from ddp_runtime.experiments import make_config, run_swingup, save_run
 from ddp_runtime.arm.faults import MISMATCH_PARAMS, FaultConfig
 from ddp_runtime.mpc import RecedingHorizonController
-from ddp_runtime.robustness import campaign, deterministic_view, run_one, RunSpec, sweep
+from ddp_runtime.robustness import TIMING_FIELDS, campaign, deterministic_view, run_one, RunSpec, sweep
 from ddp_runtime.stats import run_seeds, wilson_interval
 from ddp_runtime.arm.params import PhysicalParams, Robot
 
@@ -303,8 +303,9 @@ def test_run_one_takes_a_dict_and_matches_the_campaign():
     spec = dict(robot="acrobot", method="clamp", seed=99, faults=CAMPAIGN_FAULTS, overrides=TINY)
     a = run_one(spec)
     b = run_one(RunSpec(**spec))
-    strip = lambda r: {k: v for k, v in r.items() if k not in ("wall_s", "step_ms")}  # noqa: E731
+    strip = lambda r: {k: v for k, v in r.items() if k not in TIMING_FIELDS}  # noqa: E731
     assert strip(a) == strip(b) and a["seed"] == 99
+    assert a["calls"]["replan"]["n"] == b["calls"]["replan"]["n"] > 0  # each kind of call timed
     assert a["bound_violations"] == 0 and a["nonfinite_controls"] == 0 and a["max_abs_u"] <= 3.5
 
 

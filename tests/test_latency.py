@@ -1,0 +1,262 @@
+"""Charging the controller for its compute time and planning beside the control loop (issue 20,
+items 3 and 4): ddp_runtime.latency, Controller(latency=..., planner=...), the benchmark entry's
+latency, the per-call timing in the summaries."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ddp_runtime.controller import Controller
+from ddp_runtime.experiments import ConfigError, build_controller, build_plant, make_config, run_swingup
+from ddp_runtime.latency import CallTimes, Latency, LatencyKind, Planner, call_stats, merge_reports, next_slot
+from ddp_runtime.mpc import run_closed_loop
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+# -- the latency value and its rounding --------------------------------------------------------
+def test_latency_parses_measured_seconds_and_zero():
+    assert Latency.parse("measured") == Latency(LatencyKind.MEASURED) and Latency.parse(" Measured ").measured
+    assert Latency.parse("0.002") == Latency(LatencyKind.FIXED, 0.002) == Latency.parse(0.002)
+    assert Latency.parse(0).zero and Latency.parse(None).zero and Latency.parse("0").zero
+    assert not Latency.parse("measured").zero and not Latency.parse(1e-6).zero
+    assert str(Latency.parse("measured")) == "measured" and str(Latency.parse(0.002)) == "0.002"
+    for bad in (-1, "-1", "soon", "nan", float("inf"), True, [0.1]):
+        with pytest.raises(ValueError, match="latency must be 'measured' or a number of seconds >= 0"):
+            Latency.parse(bad)
+
+
+def test_latency_rounds_up_to_whole_control_periods():
+    fixed = Latency.parse
+    assert fixed(0.002).periods(0.0, 0.002) == 1  # the brief's example: 2 ms at 500 Hz
+    assert fixed(0.0021).periods(0.0, 0.002) == 2
+    assert fixed(1e-6).periods(0.0, 0.002) == 1
+    assert fixed(0.0).periods(5.0, 0.002) == 0  # a fixed value ignores the wall time
+    # 0.07 / 0.01 = 7.000000000000001 in floating point: 7 periods, not 8 (PERIOD_TOL)
+    assert 0.07 / 0.01 > 7 and fixed(0.07).periods(0.0, 0.01) == 7
+    assert fixed(0.006).periods(0.0, 0.002) == 3
+    m = Latency.parse("measured")
+    assert m.periods(1e-7, 0.002) == 1 and m.periods(0.002, 0.002) == 1 and m.periods(0.00201, 0.002) == 2
+    assert m.periods(0.0041, 0.002) == 3
+
+
+def test_next_slot_is_the_first_slot_at_or_after():
+    assert [next_slot(0, 5, e) for e in (0, 1, 5, 6, 11, 15)] == [0, 5, 5, 10, 15, 15]
+    assert next_slot(3, 4, 2) == 3 and next_slot(3, 4, 8) == 11
+
+
+def test_call_stats_count_overruns_of_the_period():
+    s = call_stats([0.001, 0.002, 0.0021, 0.01], 0.002)
+    assert s["n"] == 4 and s["overruns"] == 2 and s["max_ms"] == pytest.approx(10.0)
+    assert s["p50_ms"] == pytest.approx(float(np.percentile([1, 2, 2.1, 10], 50)))
+    assert call_stats([], 0.002) == {"n": 0, "p50_ms": None, "p99_ms": None, "max_ms": None, "overruns": 0}
+    c = CallTimes()
+    c.add("replan", 0.003)
+    c.add("policy", 0.0001)
+    c.add_latency(2)
+    r = c.report(0.002)
+    assert r["replan"]["overruns"] == 1 and r["policy"]["overruns"] == 0 and "first" not in r
+    assert r["latency_periods"]["counts"] == {"2": 1}
+    m = merge_reports([r, None, r])
+    assert m["runs"] == 2 and m["replan"]["n"] == 2 and m["replan"]["overruns"] == 2
+    assert m["latency_periods"]["counts"] == {"2": 2}
+
+
+# -- latency 0: the loop of before --------------------------------------------------------------
+def test_latency_zero_given_explicitly_is_bit_identical_to_the_default():
+    """--latency 0 / [run] latency = 0 / planner sync are today's loop: the same arrays, to the
+    bit, as the default (whose one-rate case equals the loop of before issue 11:
+    test_control_rate.py::test_default_control_dt_reproduces_the_one_rate_loop_bit_identically)."""
+    base = make_config("acrobot", "boxqp", control_dt=0.002, duration=0.6)
+    zero = make_config("acrobot", "boxqp", control_dt=0.002, duration=0.6, latency=0, planner="sync")
+    cfg = {"run": {"latency": 0, "planner": "sync"}}
+    from ddp_runtime.experiments import load_config
+    full = load_config()
+    full["run"].update(cfg["run"])
+    keyed = make_config("acrobot", "boxqp", full, control_dt=0.002, duration=0.6)
+    assert zero.latency.zero and keyed.latency.zero and keyed.planner is Planner.SYNC
+    runs = [run_swingup(c) for c in (base, zero, keyed)]
+    for r in runs[1:]:
+        assert np.array_equal(r.run.X, runs[0].run.X) and np.array_equal(r.run.U, runs[0].run.U)
+        assert "swap_steps" not in r.run.plans  # the uncharged path
+    s = runs[0].summary
+    assert s["latency"] == "0" and s["planner"] == "sync"
+    assert s["calls"]["latency_periods"]["counts"] == {"0": s["replans"]}
+
+
+def test_latency_zero_at_one_rate_is_the_legacy_loop():
+    from test_control_rate import legacy_loop
+    cfg = make_config("pendubot", "boxqp", duration=0.5, latency=0)
+    res = run_swingup(cfg)
+    parts = build_controller(cfg)
+    X, U, iters = legacy_loop(parts.mpc, build_plant(cfg), parts.problem.x0, cfg.steps, cfg.dt)
+    assert np.array_equal(res.run.X, X) and np.array_equal(res.run.U, U)
+    assert np.array_equal([r.iterations for r in res.run.steps], iters)
+
+
+# -- a fixed latency: recomputed --------------------------------------------------------------
+def recompute(d, lo=-5.0, hi=5.0):
+    """Every control of a charged run from its log: at period s the plan r that took effect last
+    (swap_steps[r] <= s) at index j = s - replan_steps[r] (its measurement's period as origin)."""
+    n = int(round(float(d["dt"]) / float(d["control_dt"])))
+    swaps, origins = d["swap_steps"], d["replan_steps"]
+    S = len(d["controller_u"])
+    U, active = np.empty((S, d["plan_U"].shape[2])), np.empty(S, dtype=int)
+    for s in range(S):
+        r = max(q for q in range(len(swaps)) if 0 <= swaps[q] <= s)
+        j = s - origins[r]
+        i = j // n
+        u = d["plan_U"][r, i] + d["plan_K"][r, i] @ (d["policy_x"][s] - d["plan_xref"][r, j])
+        U[s], active[s] = np.clip(u, lo, hi), r
+    return U, active
+
+
+def _charged_run(robot, latency, control_dt=0.002, duration=0.6, **kw):
+    cfg = make_config(robot, "boxqp", control_dt=control_dt, duration=duration, latency=latency, **kw)
+    parts = build_controller(cfg)
+    ctrl = Controller(parts.mpc, cfg.control_dt, cfg.replan_every, cfg.plan_interpolation, record=True,
+                      latency=cfg.latency)
+    run = run_closed_loop(ctrl, build_plant(cfg), parts.problem.x0, cfg.control_steps, cfg.period)
+    return cfg, parts, ctrl, run
+
+
+def test_fixed_latency_of_one_period_runs_the_previous_policy_then_the_new_one_at_index_1():
+    """0.002 s at 500 Hz (knots 10 ms, a replan every knot): the plan measured at a replan period
+    s takes effect at s + 1; at s the control is the previous plan's policy (index s - s_prev = 5)
+    on the current measurement, from s + 1 the new plan's policy from index 1. Recomputed from the
+    log to the bit (the same operations)."""
+    cfg, parts, ctrl, run = _charged_run("pendubot", 0.002)
+    d = run.plans
+    S = cfg.control_steps
+    assert np.array_equal(d["replan_steps"], np.arange(0, S, 5))
+    assert d["swap_steps"][0] == 0 and np.array_equal(d["swap_steps"][1:], np.arange(5, S, 5) + 1)
+    assert np.array_equal(d["controller_u"], run.U)  # no plant-side delay: what the plant got
+    U, active = recompute(d)
+    assert np.array_equal(U, d["controller_u"])
+    for r, s in enumerate(d["replan_steps"][1:], start=1):
+        assert active[s] == r - 1 and s - d["replan_steps"][r - 1] == 5  # the previous plan at index 5
+        assert active[s + 1] == r  # the new plan from index 1
+    # the first plan (computed before the robot moves) is in effect at once: its first control
+    assert np.array_equal(run.U[0], d["plan_U"][0, 0])
+    # the references recomputed by the model's step (knot i of plan r over j control periods)
+    from ddp_runtime.types import Params
+    model = parts.model
+    r, j = 7, 3
+    x = model.step(d["plan_X"][r, 0], d["plan_U"][r, 0], Params(model.param_names, d["plan_params"][r]),
+                   j * cfg.control_dt)
+    assert np.abs(x - d["plan_xref"][r, j]).max() <= 1e-12
+    assert run.calls["latency_periods"]["counts"] == {"0": 1, "1": S // 5 - 1}
+
+
+def test_the_next_replan_waits_for_the_previous_plan():
+    """0.012 s = 6 periods at 500 Hz, more than a knot (5 periods): the plan measured at 5 takes
+    effect at 11, the next replan starts at the first slot at or after it (15), and so on; its
+    warm start shifts the previous plan by the knots in between (2)."""
+    cfg = make_config("pendubot", "boxqp", control_dt=0.002, duration=0.3, latency=0.012)
+    parts = build_controller(cfg)
+    knots = []
+    orig = parts.mpc.solve_from
+
+    def solve_from(x, k=None):
+        knots.append(k)
+        return orig(x, k)
+    parts.mpc.solve_from = solve_from
+    ctrl = Controller(parts.mpc, cfg.control_dt, latency=cfg.latency)
+    run = run_closed_loop(ctrl, build_plant(cfg), parts.problem.x0, cfg.control_steps, cfg.period)
+    d = run.plans
+    assert list(d["replan_steps"][:4]) == [0, 5, 15, 25] and list(d["swap_steps"][:4]) == [0, 11, 21, 31]
+    assert all(d["swap_steps"][r] < d["replan_steps"][r + 1] for r in range(len(d["replan_steps"]) - 1))
+    assert knots[:4] == [None, 1, 2, 2]  # the first solve is cold
+    assert [r.replan for r in run.steps[:16]].count(True) == 3
+    U, _ = recompute(d)
+    assert np.array_equal(U, d["controller_u"])
+
+
+def test_measured_latency_is_the_wall_time_rounded_up():
+    """Each plan takes effect ceil(wall / control_dt) periods after its measurement; a solve made
+    slower by 2.5 ms (sleep) is charged at least 2 periods of 2 ms."""
+    cfg = make_config("pendubot", "boxqp", control_dt=0.002, duration=0.3, latency="measured")
+    parts = build_controller(cfg)
+    orig = parts.mpc.solve_from
+
+    def slow(x, k=None):
+        if k is not None:
+            time.sleep(0.0025)
+        return orig(x, k)
+    parts.mpc.solve_from = slow
+    ctrl = Controller(parts.mpc, cfg.control_dt, latency=cfg.latency)
+    run = run_closed_loop(ctrl, build_plant(cfg), parts.problem.x0, cfg.control_steps, cfg.period)
+    d = run.plans
+    took = d["swap_steps"] - d["replan_steps"]
+    charged = np.ceil(d["plan_wall_s"] / cfg.control_dt).astype(int)
+    done = d["swap_steps"] >= 0
+    assert took[0] == 0 and np.array_equal(took[1:][done[1:]], charged[1:][done[1:]])
+    assert (took[1:][done[1:]] >= 2).all() and done.sum() >= 4
+    U, _ = recompute(d)
+    assert np.array_equal(U, d["controller_u"])
+
+
+def test_a_latency_is_refused_with_a_compensated_delay_and_bad_planner_names():
+    with pytest.raises(ConfigError, match="not combined with a latency or the thread planner"):
+        make_config("pendubot", "boxqp", latency=0.01, delay_compensation_steps=1)
+    with pytest.raises(ConfigError, match="unknown planner 'fast'; choose from sync, thread"):
+        make_config("pendubot", "boxqp", planner="fast")
+    parts = build_controller(make_config("pendubot", "boxqp", duration=0.1))
+    with pytest.raises(ValueError, match="unknown planner 'fast'"):
+        Controller(parts.mpc, planner="fast")
+    with pytest.raises(ValueError, match="latency must be 'measured' or a number of seconds >= 0, got 'soon'"):
+        Controller(parts.mpc, latency="soon")
+
+
+def test_swingup_cli_with_a_latency_reports_each_kind_of_call(tmp_path):
+    """The README's command with --latency (shortened): summary.json and the printed line carry
+    each kind of call's p50 / p99 / max and the overruns of the 2 ms period."""
+    r = subprocess.run([sys.executable, "-m", "ddp_runtime", "swingup", "--robot", "pendubot", "--control-dt", "0.002",
+                        "--latency", "measured", "--duration", "0.5", "--out", str(tmp_path), "--no-figures",
+                        "--no-progress"], capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["latency"] == "measured" and s["planner"] == "sync"
+    c = s["calls"]
+    assert c["control_dt_ms"] == 2.0 and c["first"]["n"] == 1
+    assert c["replan"]["n"] + c["policy"]["n"] == 249 and c["replan"]["n"] >= 1
+    for kind in ("replan", "policy"):
+        assert set(c[kind]) == {"n", "p50_ms", "p99_ms", "max_ms", "overruns"}
+        assert 0 < c[kind]["p50_ms"] <= c[kind]["p99_ms"] <= c[kind]["max_ms"]
+    assert all(int(d) >= 1 for d in c["latency_periods"]["counts"] if d != "0")
+    assert "latency=measured" in r.stdout and "replan p50/p99/max" in r.stdout and "overruns" in r.stdout
+    d = np.load(tmp_path / "trajectory.npz")
+    assert "swap_steps" in d and str(d["latency"]) == "measured"
+
+
+# -- the thread planner ---------------------------------------------------------------------------
+def test_thread_planner_swaps_plans_in_from_their_origin():
+    """Driven as fast as it goes (not in real time): plans are solved on the worker, swapped in at a
+    later call and indexed from the period they were measured at; every control recomputes from the
+    log; the control thread never waits for a solve (calls between are policy calls)."""
+    cfg = make_config("pendubot", "boxqp", control_dt=0.002, duration=0.4, planner="thread")
+    parts = build_controller(cfg)
+    ctrl = Controller(parts.mpc, cfg.control_dt, record=True, planner="thread")
+    assert ctrl.charged and ctrl._worker_step_fn is not ctrl._step_fn
+    x = parts.problem.x0.copy()
+    plant = build_plant(cfg)
+    plant.reset(x)
+    with ctrl:
+        for k in range(cfg.control_steps):
+            u = ctrl.control(plant.state(), k * cfg.control_dt)
+            plant.step(u, cfg.control_dt, None)
+            time.sleep(0.0005)  # give the worker time to finish some plans
+        d = ctrl.log_arrays()
+        t = ctrl.timing()
+    assert ctrl._executor is None  # closed
+    done = d["swap_steps"] >= 0
+    assert done.sum() >= 5 and (d["swap_steps"][done][1:] > d["replan_steps"][done][1:]).all()
+    U, _ = recompute(d)
+    assert np.array_equal(U, d["controller_u"])
+    assert t["planner"] == "thread" and t["solve"]["n"] >= 5 and t["solve_iterations"]["max"] >= 1
