@@ -260,3 +260,74 @@ def test_thread_planner_swaps_plans_in_from_their_origin():
     U, _ = recompute(d)
     assert np.array_equal(U, d["controller_u"])
     assert t["planner"] == "thread" and t["solve"]["n"] >= 5 and t["solve_iterations"]["max"] >= 1
+
+
+# -- the benchmark entry ----------------------------------------------------------------------------
+def _entry(latency, robot="pendubot"):
+    from ddp_runtime.realaigym.presets import load_preset, with_overrides
+    return with_overrides(load_preset("tuned", robot), latency=Latency.parse(latency))()
+
+
+def test_benchmark_entry_latency_zero_unchanged_and_fixed_latency_schedule():
+    """The entry (8 ms between replans, 2 ms calls): latency 0 gives the same torques as before
+    (every call); 0.002 s delays each plan by one call (every slot used); 0.010 s = 5 calls, more
+    than the 4 calls between slots, makes each replan wait for the next slot (16 ms apart)."""
+    from ddp_runtime.realaigym.simulate import run_episode
+    ep0 = run_episode(_entry(0), t_final=0.3)
+    assert ep0.extra["calls"]["latency_periods"]["counts"] == {"0": 38}
+    assert ep0.extra["calls"]["first"]["n"] == 1 and ep0.extra["calls"]["replan"]["n"] == 37
+    ep1 = run_episode(_entry(0.002), t_final=0.3)
+    c1 = ep1.extra["calls"]
+    assert c1["latency_periods"]["counts"] == {"0": 1, "1": 37} and c1["replan"]["n"] == 37
+    assert not np.array_equal(ep1.U, ep0.U) and np.array_equal(ep1.U[:4], ep0.U[:4])  # the first plan at once
+    ep5 = run_episode(_entry(0.010), t_final=0.3)
+    c5 = ep5.extra["calls"]
+    # replans at 0, 8, 24, 40, ... ms (0 exempt; 8 -> ready 18 -> slot 24 -> ready 34 -> slot 40 ...)
+    assert c5["latency_periods"]["counts"] == {"0": 1, "5": 18} and c5["replan"]["n"] == 19
+    assert c5["policy"]["n"] == 150 - 1 - 19
+
+
+def test_benchmark_entry_charges_a_cold_start_after_a_gap_not_the_first_plan():
+    c = _entry(0.01)
+    c.reset()
+    x0 = np.zeros(4)
+    c.control(0.0, x0)
+    assert c.last_call == "first" and c.plan is not None and c.pending is None
+    c.control(0.002, x0)
+    assert c.last_call == "policy"
+    u = c.control(0.2, x0)  # a gap of more than cold_gap: a cold start, charged 5 calls
+    assert c.last_call == "cold" and c.plan is None and c.pending is not None
+    assert np.array_equal(u, np.zeros(2))  # no plan in effect yet: the safe output
+    for k in range(1, 5):
+        assert np.array_equal(c.control(0.2 + 0.002 * k, x0), np.zeros(2)) and c.plan is None
+    c.control(0.2 + 0.010, x0)
+    assert c.plan is not None and c.pending is None and c.t_plan == 0.2
+    rep = c.timing()
+    assert rep["cold"]["n"] == 1 and rep["first"]["n"] == 1 and rep["latency"] == "0.01"
+
+
+def test_benchmark_cli_with_a_fixed_latency_holds_its_v2_performance(tmp_path):
+    """The README's command: realaigym performance of the acrobot with every plan one 2 ms call late
+    (measured: 0.6953, against 0.6954 without); scores.json has each kind of call's timing."""
+    r = subprocess.run([sys.executable, "-m", "ddp_runtime", "realaigym", "performance", "--robot", "acrobot",
+                        "--latency", "0.002", "--out", str(tmp_path), "--no-progress"],
+                       capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    s = json.loads((tmp_path / "scores.json").read_text())
+    assert s["success"] and s["score"] >= 0.69, s["score"]
+    c = s["calls"]
+    assert c["latency"] == "0.002" and c["latency_periods"]["counts"] == {"0": 1, "1": 1249}
+    assert c["first"]["n"] == 1 and c["replan"]["n"] == 1249 and c["policy"]["n"] == 3750
+    assert "overruns" in r.stdout and s["controller_config"]["latency"] == {"kind": "fixed", "seconds": 0.002}
+
+
+def test_benchmark_preset_latency_key(tmp_path):
+    from ddp_runtime.realaigym.presets import PresetError, load_preset
+    f = tmp_path / "p.toml"
+    f.write_text('[m.pendubot]\nlatency = "measured"\n[z.pendubot]\nlatency = 0.004\n[b.pendubot]\nlatency = "soon"\n'
+                 '[n.pendubot]\nlatency = -1\n')
+    assert load_preset("m", "pendubot", f).latency.measured
+    assert load_preset("z", "pendubot", f).latency == Latency(LatencyKind.FIXED, 0.004)
+    for name in ("b", "n"):
+        with pytest.raises(PresetError, match=f"preset {name}.pendubot: latency must be 'measured' or a number"):
+            load_preset(name, "pendubot", f)

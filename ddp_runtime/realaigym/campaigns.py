@@ -156,7 +156,7 @@ def run_job(job: Job) -> dict:
     out = {"key": spec.key, "robot": spec.robot, "test": spec.test, "param": spec.param, "level": spec.level,
            "value": spec.value, "rep": spec.rep, "error": ep.error, "steps": len(ep.U),
            "x_final": [float(v) for v in x_final], "wall_s": None,
-           "controller_s": ep.controller_s, "plant_s": ep.plant_s}
+           "controller_s": ep.controller_s, "plant_s": ep.plant_s, "calls": ep.extra.get("calls")}
     finished = ep.error is None
     T, X, U = ep.saved_rows()
     lb = leaderboard_params(spec.robot)
@@ -223,4 +223,6 @@ def robustness_scores(results: list[dict]) -> dict:
                             for r in rs]
     complete = all(t in scores for t in TESTS)
     overall = sum(scores[t] for t in TESTS) / len(TESTS) if complete else None
-    return {"overall": overall, "tests": scores, "levels": levels, "complete": complete}
+    from ..latency import merge_reports
+    calls = merge_reports(r.get("calls") for r in results if r is not None)
+    return {"overall": overall, "tests": scores, "levels": levels, "complete": complete, "calls": calls}

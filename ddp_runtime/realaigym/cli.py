@@ -21,7 +21,7 @@ import sys
 import time
 from pathlib import Path
 
-from ..argtypes import nonnegative_float, nonnegative_int, positive_int
+from ..argtypes import latency, nonnegative_float, nonnegative_int, positive_int
 from . import reference
 
 ROBOTS = ("pendubot", "acrobot")
@@ -60,6 +60,12 @@ def add_realaigym_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--observer", type=nonnegative_float, default=None, metavar="G",
                    help="override the preset: model-based velocity observer with measurement weight G in (0, 1] "
                         "(0: off)")
+    p.add_argument("--latency", type=latency, default=None, metavar="measured|SECONDS",
+                   help="override the preset: charge each replan its compute time, its plan taking effect that many "
+                        "2 ms calls after its measurement (the previous plan's policy until then); measured: its wall "
+                        "time rounded up to calls (not reproducible); SECONDS: fixed, rounded up to calls (0.002: one "
+                        "call); 0: none (default); the episode's first plan (t = 0) is exempt, a cold start after a "
+                        "gap is charged")
     p.add_argument("--controller", choices=("ddp", "zero"), default="ddp",
                    help="the entry: the project's DDP controller (default) or zero torque (a harness check)")
     p.add_argument("--tests", type=_tests, default=None, metavar="T1,T2",
@@ -85,7 +91,7 @@ def _factory(args):
     from .presets import load_preset, with_overrides
     f = load_preset(args.preset, args.robot, args.preset_file)
     return with_overrides(f, between=args.between, vel_filter_tau=args.vel_filter, filter_plan=args.filter_plan,
-                          observer_gain=args.observer)
+                          observer_gain=args.observer, latency=getattr(args, "latency", None))
 
 
 def cmd_realaigym(args) -> int:
@@ -103,6 +109,7 @@ def cmd_realaigym(args) -> int:
 
 
 def _run(args) -> int:
+    from ..latency import format_calls
     from ..campaign import run_campaign
     from ..io import ensure_dir, write_csv, write_json, write_text
     from . import campaigns as C
@@ -142,7 +149,7 @@ def _run(args) -> int:
         rows = r.pop("trajectory", None)
         if rows is not None:
             write_csv(out / "trajectory.csv", list(C.TRAJECTORY_COLUMNS), _np(rows))
-        scores = dict(meta, score=r["score"], success=r["success"], error=r["error"])
+        scores = dict(meta, score=r["score"], success=r["success"], error=r["error"], calls=r.get("calls"))
         if args.benchmark == "performance":
             scores["criteria"] = r["criteria"]
             if r["criteria"]:
@@ -155,8 +162,9 @@ def _run(args) -> int:
         if rows is not None:
             _figure_timeseries(out / "figure.png", _np(rows), args)
         write_text(out / "comparison.md", _comparison(args, scores, factory))
+        calls = f" [{format_calls(r['calls'])}]" if r.get("calls") else ""
         print(f"realaigym {args.benchmark} {args.robot}: score {r['score']:.4f} "
-              f"(success {r['success']}) wall {wall:.1f} s -> {out}")
+              f"(success {r['success']}) wall {wall:.1f} s{calls} -> {out}")
         return 0
     agg = C.robustness_scores(results)
     scores = dict(meta, **agg)
@@ -165,7 +173,8 @@ def _run(args) -> int:
     write_text(out / "comparison.md", _comparison(args, scores, factory))
     tests = " ".join(f"{k} {v:.3f}" for k, v in agg["tests"].items())
     ov = "incomplete" if agg["overall"] is None else f"{agg['overall']:.3f}"
-    print(f"realaigym robustness {args.robot}: overall {ov} ({tests}) wall {wall:.1f} s -> {out}")
+    calls = f" [{format_calls(agg['calls'], merged=True)}]" if agg["calls"].get("runs") else ""
+    print(f"realaigym robustness {args.robot}: overall {ov} ({tests}) wall {wall:.1f} s{calls} -> {out}")
     return 0
 
 

@@ -37,6 +37,7 @@ The controller is never told which test runs.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 from enum import Enum
 
@@ -98,6 +99,10 @@ class DDPFactory:
     cold_multistart: bool = False  # a cold start also tries iLQR (+ DDP polish) and keeps the cheaper finite plan
     periodic_cost: bool = False  # plan with the cost periodic in the angles (models *_periodic, codegen/cost.py)
     delay_max_steps: int = 0  # > 0: estimate a measurement delay of up to this many 2 ms calls and predict it away (delay.py)
+    # the compute time charged to each replan (ddp_runtime.latency): "measured", seconds >= 0, or a
+    # Latency; 0: none. A plan takes effect that many 2 ms calls after its measurement, the previous
+    # plan's policy (or held control) running until then; the episode's first plan (t = 0) is exempt
+    latency: object = 0.0
 
     def __post_init__(self):
         if not isinstance(self.between, Between):
@@ -105,6 +110,8 @@ class DDPFactory:
                 object.__setattr__(self, "between", Between(self.between))
             except ValueError:
                 raise ValueError(f"between must be 'policy' or 'hold', got {self.between!r}") from None
+        from ddp_runtime.latency import Latency
+        object.__setattr__(self, "latency", Latency.parse(self.latency))
 
     def __call__(self) -> "DDPController":
         return DDPController(self)
@@ -161,6 +168,9 @@ def validate_factory(f: DDPFactory) -> None:
             _vec(name, getattr(f, name), 4, positive=True)
     if f.rewrap is not None:
         num("rewrap", 0.0, True)
+    from ddp_runtime.latency import Latency
+    if not isinstance(f.latency, Latency):
+        raise ValueError(f"latency must be 'measured' or a number of seconds >= 0, got {f.latency!r}")
     for name in ("filter_plan", "hold_mode", "wrap_on_start", "ff_interp", "cold_multistart", "periodic_cost"):
         if not isinstance(getattr(f, name), bool):
             raise ValueError(f"{name} must be true or false, got {getattr(f, name)!r}")
@@ -204,6 +214,21 @@ class DDPController:
         self.reset()
 
     def reset(self) -> None:
+        """A new episode: fresh controller state and an empty timing record."""
+        from ddp_runtime.latency import CallTimes
+        self.calls = CallTimes()
+        self._reset_state()
+
+    def timing(self) -> dict:
+        """The episode's call times by kind (ddp_runtime.latency.CallTimes.report at 2 ms): first
+        (the episode's first plan, t = 0: computed before the start, not a replan), cold (a cold
+        start after a gap in the calls), replan, policy (the calls between replans); the latency
+        charged, in calls (latency_periods), and the latency setting."""
+        out = self.calls.report(CALL_DT)
+        out["latency"] = self.f.latency.describe()
+        return out
+
+    def _reset_state(self) -> None:
         from ddp_runtime.mpc import RecedingHorizonController
         if self.f.cold_multistart or self.seed_problem is not None:
             self.rhc = _MultiStartRHC(self.problem, self.sopt, self.mopt, seed_problem=self.seed_problem,
@@ -222,6 +247,18 @@ class DDPController:
         self.rewraps = 0
         if self.delay is not None:
             self.delay.reset()
+        # latency (ddp_runtime.latency): a plan not yet in effect, (plan, t of its measurement, its
+        # first control clipped), and the time it takes effect; the time of the next replan slot
+        self.pending = None
+        self.t_ready = math.inf
+        self.t_next = -math.inf
+        self.exempt = True  # the next cold plan is the episode's first (t = 0): computed before the start
+        self.last_call = None  # what the last call did: first, cold, replan or policy (for the timing report)
+
+    def _restart(self) -> None:
+        """After a gap in the calls: a new start, whose cold plan is charged (not the episode's first)."""
+        self._reset_state()
+        self.exempt = False
 
     def _out(self, u: float) -> np.ndarray:
         out = np.zeros(2)
@@ -229,16 +266,18 @@ class DDPController:
         return out
 
     def control(self, t: float, x: np.ndarray) -> np.ndarray:
+        c0 = time.perf_counter()
         out = self._control(t, x)
         if self.delay is not None:
             self.delay.sent_torque(self.u_sent)
+        self.calls.add(self.last_call, time.perf_counter() - c0)
         return out
 
     def _control(self, t: float, x: np.ndarray) -> np.ndarray:
         f = self.f
         x = np.asarray(x, dtype=float)
         if self.t_last is not None and t - self.t_last > f.cold_gap:
-            self.reset()
+            self._restart()
         dt_call = 0.0 if self.t_last is None else t - self.t_last
         self.t_last = t
         if f.wrap_on_start:
@@ -260,20 +299,72 @@ class DDPController:
         xf = x if self.v_filt is None else np.concatenate([x[:2], self.v_filt])
         if f.observer_gain > 0.0:
             xf = x = self._observe(x, dt_call)
+        if not f.latency.zero:
+            return self._charged(t, x, xf)
         if self.plan is None or t - self.t_plan >= f.replan_knots * f.knot_dt - 1e-9:
+            self.last_call = "first" if self.exempt else ("cold" if self.plan is None else "replan")
+            self.exempt = False
             u, plan, _, _ = self.rhc.control(xf if f.filter_plan else x)
             lo, hi = self.problem.bounds.u_min[0], self.problem.bounds.u_max[0]
             self.u_hold = float(np.clip(u[0], lo, hi)) if np.isfinite(u).all() else 0.0
             self.plan, self.t_plan = plan, t
             self.replans += 1
+            self.calls.add_latency(0)
             self.u_sent = self.u_hold
             return self._out(self.u_hold)
+        self.last_call = "policy"
+        return self._out(self._between(t, xf))
+
+    def _charged(self, t: float, x: np.ndarray, xf: np.ndarray) -> np.ndarray:
+        """A call with a latency (ddp_runtime.latency): a plan takes effect ceil(latency / 2 ms)
+        calls after its measurement (measured: its wall time), used from then on with its
+        measurement's time as its origin; the next replan starts at the first replan slot (every
+        replan_knots knots) at or after that; the episode's first plan is exempt (at once)."""
+        f = self.f
+        interval = f.replan_knots * f.knot_dt
+        eps = 1e-9
+        if self.pending is not None and t >= self.t_ready - eps:
+            self.plan, self.t_plan, self.u_hold = self.pending
+            self.pending = None
+            self.calls.add_latency(int(round((t - self.t_plan) / CALL_DT)))
+            # the first slot t_plan + i interval at or after max(t_plan + interval, t)
+            i = max(1, math.ceil((t - self.t_plan) / interval - eps))
+            self.t_next = self.t_plan + i * interval
+        if self.pending is None and (self.plan is None or t >= self.t_next - eps):
+            first = self.exempt
+            self.last_call = "first" if first else ("cold" if self.rhc.plan is None else "replan")
+            self.exempt = False
+            knots = None
+            if self.rhc.plan is not None:
+                knots = max(1, int(round((t - self.t_plan) / f.knot_dt)))
+            w0 = time.perf_counter()
+            u, plan, _ = self.rhc.solve_from(self.rhc.prepare(xf if f.filter_plan else x), knots)
+            wall = time.perf_counter() - w0
+            lo, hi = self.problem.bounds.u_min[0], self.problem.bounds.u_max[0]
+            u_new = float(np.clip(u[0], lo, hi)) if np.isfinite(u).all() else 0.0
+            self.replans += 1
+            d = 0 if first else f.latency.periods(wall, CALL_DT)
+            if d == 0:  # in effect at once: the plan's first control, as without a latency
+                self.plan, self.t_plan, self.u_hold = plan, t, u_new
+                self.calls.add_latency(0)
+                self.t_next = t + interval
+                self.u_sent = self.u_hold
+                return self._out(self.u_hold)
+            self.pending = (plan, t, u_new)
+            self.t_ready = t + d * CALL_DT
+        else:
+            self.last_call = "policy"
+        return self._out(self._between(t, xf))
+
+    def _between(self, t: float, xf: np.ndarray) -> float:
+        """The control of the plan in effect at t (its policy, or its held first control), sent."""
+        f = self.f
         if f.between is Between.HOLD or self.plan is None:
             self.u_sent = self.u_hold
-            return self._out(self.u_hold)
+            return self.u_hold
         tau = (t - self.t_plan) / f.knot_dt
         i = min(int(tau), len(self.plan.U) - 1)
-        s = tau - i
+        s = min(tau - i, 1.0)  # past the plan's end (a latency): its final state (no extrapolation)
         X = self.plan.X
         x_ref = (1.0 - s) * X[i] + s * X[i + 1]
         u_ff = self.plan.U[i, 0]
@@ -283,7 +374,7 @@ class DDPController:
         if not np.isfinite(u):
             u = self.u_hold
         self.u_sent = float(np.clip(u, -f.u_max, f.u_max))
-        return self._out(self.u_sent)
+        return self.u_sent
 
     def _rewrap(self, x: np.ndarray) -> np.ndarray:
         """Move the target to the nearest upright (whole turns of q1, q2) once the arm is more than
@@ -302,10 +393,14 @@ class DDPController:
         self.offset = self.offset + d
         self.rewraps += 1
         same = self.plan is self.rhc.plan
+        pending_same = self.pending is not None and self.pending[0] is self.rhc.plan
         if self.rhc.plan is not None:
             self.rhc.plan = replace(self.rhc.plan, X=self.rhc.plan.X - d)
         if self.plan is not None:
             self.plan = self.rhc.plan if same else replace(self.plan, X=self.plan.X - d)
+        if self.pending is not None and self.pending[0] is not None:
+            plan, t0, u0 = self.pending
+            self.pending = (self.rhc.plan if pending_same else replace(plan, X=plan.X - d), t0, u0)
         if self.x_est is not None:
             self.x_est = self.x_est - d
         return x - d

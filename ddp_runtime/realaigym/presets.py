@@ -25,12 +25,13 @@ class PresetError(ValueError):
     pass
 
 
-# key -> kind: "vec4" / "vec1" (nonnegative finite numbers), "int", "float", "bool", "str"
+# key -> kind: "vec4" / "vec1" (nonnegative finite numbers), "int", "float", "bool", "str", "latency"
 _KINDS = {"u_max": "float", "horizon": "int", "between": "str", "vel_filter_tau": "float", "filter_plan": "bool",
           "observer_gain": "float", "observer_q_gain": "float", "P": "vec4", "R": "vec1", "P_N": "vec4",
           "hold_mode": "bool", "first_iterations": "int", "step_iterations": "int", "cold_gap": "float",
           "wrap_on_start": "bool", "knot_dt": "float", "ff_interp": "bool", "hold_P": "vec4", "hold_enter": "vec4",
-          "hold_exit": "vec4", "cold_multistart": "bool", "rewrap": "float", "periodic_cost": "bool", "replan_knots": "int", "delay_max_steps": "int"}
+          "hold_exit": "vec4", "cold_multistart": "bool", "rewrap": "float", "periodic_cost": "bool", "replan_knots": "int", "delay_max_steps": "int",
+          "latency": "latency"}
 assert set(_KINDS) == {f.name for f in fields(DDPFactory)} - {"robot"}, "presets: _KINDS out of date"
 
 
@@ -50,6 +51,14 @@ def _convert(where: str, key: str, value):
         if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
             raise PresetError(f"{where}: {key} must be a finite number, got {value!r}")
         return float(value)
+    if kind == "latency":  # "measured" or seconds >= 0
+        from ..latency import Latency
+        if isinstance(value, bool):
+            raise PresetError(f"{where}: latency must be 'measured' or a number of seconds >= 0, got {value!r}")
+        try:
+            return Latency.parse(value)
+        except ValueError as exc:
+            raise PresetError(f"{where}: {exc}") from None
     if kind == "bool":
         if not isinstance(value, bool):
             raise PresetError(f"{where}: {key} must be true or false, got {value!r}")

@@ -228,8 +228,11 @@ def run_episode(controller: Controller, params: PendulumParams | None = None, fa
         if not all(math.isfinite(v) for v in x):
             error = f"non-finite state at t = {t:.3f} s"
             break
+    extra = {}
+    if callable(getattr(controller, "timing", None)):  # the controller's own call times by kind (the DDP entry's)
+        extra["calls"] = controller.timing()
     return Episode(np.array(Ts), np.array(history), np.array(Us).reshape(-1, 2), np.array(Xm).reshape(-1, 4),
-                   np.array(Uc).reshape(-1, 2), ctrl_s, plant_s, error)
+                   np.array(Uc).reshape(-1, 2), ctrl_s, plant_s, error, extra)
 
 
 @dataclass(frozen=True)
