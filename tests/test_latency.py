@@ -262,6 +262,37 @@ def test_thread_planner_swaps_plans_in_from_their_origin():
     assert t["planner"] == "thread" and t["solve"]["n"] >= 5 and t["solve_iterations"]["max"] >= 1
 
 
+def test_thread_planner_in_real_time_swings_up_and_answers_fast():
+    """A robot's loop (examples/drive_controller.py --planner thread): 5 s of a pendubot swing-up at
+    500 Hz in real time (time.sleep to each 2 ms tick, a hand-written NumPy simulation, 10 % heavier
+    second link, sensor noise), the solves on the worker thread. It swings up, and the control calls
+    answer within the period: their median below a tenth of it, their p95 below it. Measured on this
+    2-core machine (unpinned): quiet (load 0.8) all calls p50 0.07 ms, p95 ~0.5 ms, p99 0.87-1.16
+    ms, the policy calls' p99 0.10-0.16 ms; with other work on the machine (load 2.4) p95 0.75-0.93
+    ms but p99 2.9-3.9 ms (the control thread waits for a core), so the p99 is not asserted. The
+    slowest calls are the replan calls (the state estimate before the solve is handed over); the
+    solves themselves (p50 2.7-2.9 ms) mostly outlast the period, which is what the worker is for."""
+    sys.path.insert(0, str(ROOT / "examples"))
+    try:
+        import drive_controller as D
+    finally:
+        sys.path.pop(0)
+    stats = {}
+    t, X, U, cfg = D.run("pendubot", 0.002, 5.0, planner="thread", stats=stats)
+    e = np.abs(D.upright_error(X))
+    last = t >= t[-1] - 0.5 - 1e-9
+    assert (e[last] < 0.1).all() and (np.abs(X[last, 2:]) < 0.5).all(), e[-1]
+    tm = stats["timing"]
+    period_ms = 2.0
+    calls = stats["call_s"][1:] * 1e3  # after the first call (the first plan, before the robot moves)
+    p50, p95 = np.percentile(calls, [50, 95])
+    assert p50 < period_ms / 10 and p95 < period_ms, np.percentile(calls, [50, 95, 99, 100])
+    # the solves ran beside the loop: as many as the replan calls that started them, most longer than
+    # a period, each plan in effect at least one period after its measurement
+    assert tm["solve"]["n"] >= 200 and tm["solve"]["n"] <= tm["replan"]["n"] <= tm["solve"]["n"] + 1
+    assert tm["first"]["n"] == 1 and tm["latency_periods"]["counts"].get("0") == 1
+
+
 # -- the benchmark entry ----------------------------------------------------------------------------
 def _entry(latency, robot="pendubot"):
     from ddp_runtime.realaigym.presets import load_preset, with_overrides
