@@ -80,6 +80,9 @@ def files(tmp_path_factory) -> dict[str, Path]:
         "est_unknown": "[estimation]\nsmoothing = 3\n",
         "hold_short": "[acrobot]\nhold_P = [1.0, 1.0, 0.1]\n",
         "hold_exit_tight": "[pendubot]\nhold_exit = [0.1, 0.1, 2.0, 2.0]\n",
+        "latency_str": "[run]\nlatency = \"soon\"\n",
+        "latency_neg": "[run]\nlatency = -1\n",
+        "planner_bad": "[run]\nplanner = \"fast\"\n",
     }
     out = {}
     for name, text in texts.items():
@@ -125,6 +128,27 @@ def _cli_cases(f: dict[str, Path]) -> list[tuple[str, list[str], str]]:
         ("swingup: --time-budget 0", sw + ["--time-budget", "0"], "argument --time-budget: expected a positive"),
         ("swingup: --compensate-delay -1", sw + ["--compensate-delay=-1"],
          "argument --compensate-delay: expected a non-negative integer"),
+        ("swingup: --latency soon", sw + ["--latency", "soon"],
+         "argument --latency: expected 'measured' or a number of seconds >= 0, got 'soon'"),
+        ("swingup: --latency -1", sw + ["--latency", "-1"],
+         "argument --latency: expected 'measured' or a number of seconds >= 0, got '-1'"),
+        ("swingup: --latency nan", sw + ["--latency", "nan"], "argument --latency: expected 'measured' or a number"),
+        ("swingup: unknown --planner", sw + ["--planner", "fast"], "argument --planner: invalid choice: 'fast'"),
+        ("swingup: --latency with --compensate-delay", sw + ["--latency", "0.01", "--compensate-delay", "1"],
+         "a compensated actuation delay (--compensate-delay) is not combined with a latency or the thread planner"),
+        ("config: latency = \"soon\"", sw + ["--config", str(f["latency_str"])],
+         "[run] latency must be 'measured' or a number of seconds >= 0, got 'soon'"),
+        ("config: latency = -1", sw + ["--config", str(f["latency_neg"])],
+         "[run] latency must be 'measured' or a number of seconds >= 0, got -1"),
+        ("config: planner = \"fast\"", sw + ["--config", str(f["planner_bad"])],
+         "[run] unknown planner 'fast'; choose from sync, thread"),
+        ("robustness: --latency soon", rb + ["--latency", "soon"], "argument --latency: expected 'measured'"),
+        ("robustness: unknown --planner", rb + ["--planner", "fast"], "invalid choice: 'fast'"),
+        ("realaigym: --latency soon", ["realaigym", "performance", "--robot", "pendubot", "--out", out, "--no-progress",
+                                       "--latency", "soon"], "argument --latency: expected 'measured'"),
+        ("realaigym: --latency=-0.002", ["realaigym", "performance", "--robot", "pendubot", "--out", out,
+                                         "--no-progress", "--latency=-0.002"],
+         "argument --latency: expected 'measured' or a number of seconds >= 0, got '-0.002'"),
         ("swingup: missing --out", ["swingup"], "the following arguments are required: --out"),
         ("swingup: unwritable --out", ["swingup", "--out", "/proc/forbidden/x", *fast],
          "cannot create output directory /proc/forbidden/x"),
@@ -269,6 +293,11 @@ def test_robustness_parser_in_process(files, capsys):
 
 
 # -- public API ------------------------------------------------------------------------------
+def _ddp_factory(**kw):
+    from ddp_runtime.realaigym.ddp_controller import DDPFactory
+    return DDPFactory(**kw)
+
+
 def _api_cases():
     model = load_model("pendubot", "rk4")
     x0 = np.zeros(4)
@@ -303,6 +332,14 @@ def _api_cases():
          "hold_P must be finite numbers >= 0"),
         ("SwingupConfig time budget < 0", lambda: make_config("pendubot", "boxqp", time_budget_s=-1.0), ConfigError,
          "time_budget_s must be a positive number"),
+        ("SwingupConfig latency < 0", lambda: make_config("pendubot", "boxqp", latency=-0.002), ConfigError,
+         "latency must be 'measured' or a number of seconds >= 0, got -0.002"),
+        ("SwingupConfig latency 'soon'", lambda: make_config("pendubot", "boxqp", latency="soon"), ConfigError,
+         "latency must be 'measured' or a number of seconds >= 0, got 'soon'"),
+        ("SwingupConfig unknown planner", lambda: make_config("pendubot", "boxqp", planner="fast"), ConfigError,
+         "unknown planner 'fast'; choose from sync, thread"),
+        ("DDPFactory latency 'soon'", lambda: _ddp_factory(latency="soon"), ValueError,
+         "latency must be 'measured' or a number of seconds >= 0, got 'soon'"),
         ("Bounds u_min > 0", lambda: Bounds(0.5, 1.0), ValueError, "u_min must be non-positive"),
         ("Bounds NaN", lambda: Bounds([NAN], [1.0]), ValueError, "u_min contains NaN"),
         ("Bounds shapes differ", lambda: Bounds([-1.0, -1.0], [1.0]), ValueError, "u_max must have shape (2,)"),
