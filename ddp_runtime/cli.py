@@ -6,7 +6,6 @@ import sys
 from pathlib import Path
 
 from .argtypes import floats as _floats
-from .argtypes import positive_float as _positive_float
 from .functions import GeneratedLibraryError
 from .io import OutputDirError
 from .runflags import METHODS, ROBOTS, add_run_flags, overrides, resolve_model
@@ -26,8 +25,12 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--method", choices=METHODS, default="boxqp",
                     help="input-constraint handling: none, clamp (3.1), squash (3.2), boxqp (3.3-3.4)")
     sw.add_argument("--out", type=Path, required=True, help="output directory")
-    sw.add_argument("--umax", type=_positive_float,
-                    help="limit |u| <= umax in the control's unit (N m / N; default: the model's task)")
+    sw.add_argument("--umax", type=_floats, metavar="V[,V...]",
+                    help="upper control limit(s) in the control's unit (N m / N): one number or one per control, "
+                         "comma-separated; without --umin the box is symmetric, |u| <= umax (default: the model's task)")
+    sw.add_argument("--umin", type=_floats, metavar="V[,V...]",
+                    help="lower control limit(s), one number or one per control (a box need not contain zero, "
+                         "e.g. --umin 0 for a thrust; default: the model's task, else -umax). Negative: --umin=-2")
     sw.add_argument("--P", type=_floats, help="diagonal of the stage weight P (nx numbers)")
     sw.add_argument("--R", type=_floats, help="input weight R (nu numbers)")
     sw.add_argument("--PN", type=_floats, help="diagonal of the terminal weight P_N (nx numbers)")
@@ -56,7 +59,11 @@ def cmd_swingup(args) -> int:
         if flag is not None:
             table[key] = flag
     if args.umax is not None:
-        table["u_max"] = args.umax
+        table["u_max"] = args.umax[0] if len(args.umax) == 1 else args.umax
+        if args.umin is None:
+            table.pop("u_min", None)  # --umax alone: the symmetric box |u| <= umax
+    if args.umin is not None:
+        table["u_min"] = args.umin[0] if len(args.umin) == 1 else args.umin
     config = make_config(name, args.method, cfg, **overrides(args))
     from .io import ensure_dir
     ensure_dir(args.out)  # fail before the run, not after

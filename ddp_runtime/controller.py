@@ -45,7 +45,7 @@ Units once the rates differ:
   success_window, duration, impulse windows          seconds.
 
 Safety: ``control`` always returns a finite u within the bounds (a non-finite raw control, from a
-failed solve or a non-finite plan, becomes zero; clipping to the bounds happens here, and
+failed solve or a non-finite plan, becomes the point of the box nearest zero (zero itself for the usual boxes); clipping to the bounds happens here, and
 mpc.run_closed_loop keeps a last line of defence). A non-finite state raises ValueError (nothing
 sensible can be computed from it); a failing solve falls back to the shifted previous plan (mpc).
 
@@ -390,10 +390,10 @@ class Controller:
                 x = x_est if every else x
             elif every:
                 x = est.observe_between(x)  # the filter takes every period's measurement
-            u_raw = self._policy(x, j) if self._policy is not None else np.zeros(self.problem.nu)
+            u_raw = self._policy(x, j) if self._policy is not None else self.problem.bounds.neutral()
             finite = bool(np.isfinite(u_raw).all())
             # the policy saturates itself (clip, or squash into the bounds): only finiteness is left
-            u = u_raw if finite else np.zeros(self.problem.nu)
+            u = u_raw if finite else self.problem.bounds.neutral()
             out = (u, False, None, time.perf_counter() - t0, False, not finite, False)
             if self.record:
                 self._log["policy_x"].append(x.copy())
@@ -572,11 +572,11 @@ class Controller:
                 x_pol = x
         a = self._active
         if a is None or a.policy is None:
-            u_raw = np.zeros(self.problem.nu)
+            u_raw = self.problem.bounds.neutral()
         else:
             u_raw = a.policy(x_pol, k - a.origin)
         finite = bool(np.isfinite(u_raw).all())
-        u = u_raw if finite else np.zeros(self.problem.nu)
+        u = u_raw if finite else self.problem.bounds.neutral()
         if self.record:
             self._log["policy_x"].append(np.array(x_pol))
         return (u, replan, plan_out, time.perf_counter() - t0, fb, not finite, swapped), kind

@@ -54,10 +54,22 @@ class PlantSim(str, Enum):
     MUJOCO = "mujoco"
 
 
+def _per_control(name: str, value, nu: int) -> np.ndarray:
+    """value as (nu,) finite floats (a number or one per control); ConfigError (one line) otherwise."""
+    try:
+        v = np.atleast_1d(np.asarray(value, dtype=float)) if not isinstance(value, bool) else np.array([])
+    except (TypeError, ValueError):
+        v = np.array([])
+    if v.ndim != 1 or v.size not in (1, nu) or not np.isfinite(v).all():
+        raise ConfigError(f"{name} must be a number (N m / N) or one per control ({nu}), got {value!r}")
+    return np.broadcast_to(v, (nu,)).copy()
+
+
 @dataclass(frozen=True)
 class SwingupConfig:
-    """One closed-loop run: the model (a generated model's name), the input mode, weights, the
-    symmetric limit u_max (N m or N; a number or one per control) and the rest of the run.
+    """One closed-loop run: the model (a generated model's name), the input mode, weights (with the
+    task's control reference, if any), the control box [u_min, u_max] (N m or N; each a number or
+    one per control; u_min None: -u_max, the symmetric box) and the rest of the run.
     controller_params / plant_params: the model's parameter type (the arm's PhysicalParams,
     otherwise Params); None: the model's defaults."""
 
@@ -66,6 +78,7 @@ class SwingupConfig:
     weights: CostWeights
     u_max: object
     setting: Setting = Setting.REALISTIC
+    u_min: object = None  # None: -u_max
     controller_integrator: Integrator | None = None  # None: from the setting
     horizon: int = 300
     dt: float = 0.01
@@ -139,9 +152,16 @@ class SwingupConfig:
             um = np.atleast_1d(np.asarray(self.u_max, dtype=float)) if not isinstance(self.u_max, bool) else np.array([])
         except (TypeError, ValueError):
             um = np.array([])
-        if um.ndim != 1 or um.size != self.weights.nu or not (np.isfinite(um).all() and (um > 0).all()):
-            raise ConfigError(f"u_max must be a positive number (N m / N) or one per control "
-                              f"({self.weights.nu}), got {self.u_max!r}")
+        if self.u_min is None:
+            if um.ndim != 1 or um.size != self.weights.nu or not (np.isfinite(um).all() and (um > 0).all()):
+                raise ConfigError(f"u_max must be a positive number (N m / N) or one per control "
+                                  f"({self.weights.nu}), got {self.u_max!r}")
+        else:
+            lo, hi = _per_control("u_min", self.u_min, self.weights.nu), _per_control("u_max", self.u_max, self.weights.nu)
+            if not (lo < hi).all():
+                raise ConfigError(f"the control box is empty: u_min {self.u_min!r} must be below u_max {self.u_max!r} "
+                                  f"for every control")
+            object.__setattr__(self, "u_min", float(lo[0]) if lo.size == 1 else tuple(float(v) for v in lo))
         object.__setattr__(self, "u_max", float(um[0]) if um.size == 1 else tuple(float(v) for v in um))
         if not isinstance(self.horizon, int) or isinstance(self.horizon, bool) or self.horizon < 1:
             raise ConfigError(f"horizon must be a positive integer number of knots, got {self.horizon!r}")
@@ -250,11 +270,15 @@ class SwingupConfig:
 
     @property
     def bounds(self) -> Bounds:
-        return Bounds.symmetric(self.u_max, self.weights.nu)
+        if self.u_min is None:
+            return Bounds.symmetric(self.u_max, self.weights.nu)
+        nu = self.weights.nu
+        return Bounds(np.broadcast_to(np.asarray(self.u_min, float), (nu,)).copy(),
+                      np.broadcast_to(np.asarray(self.u_max, float), (nu,)).copy())
 
 
 # -- configuration files ---------------------------------------------------------------------
-_MODEL_KEYS = {"u_max", "P", "R", "P_N", "hold_P", "hold_enter", "hold_exit", "x0"}
+_MODEL_KEYS = {"u_max", "u_min", "u_ref", "P", "R", "P_N", "hold_P", "hold_enter", "hold_exit", "x0"}
 _RUN_KEYS = {"horizon", "dt", "duration", "first_iterations", "step_iterations", "second_order", "terminal_slide",
              "control_dt", "replan_every", "plan_interpolation", "friction_step", "warm_start_rescue",
              "rescue_iterations", "rescue_scales", "time_budget", "latency", "planner"}
@@ -302,7 +326,7 @@ def weights_from(table: dict, model: str, nx: int | None = None) -> CostWeights:
             if n != nx:
                 raise ConfigError(f"[{model}] weights: {key} must have shape ({nx}, {nx}) (nx numbers), got {n}")
     try:
-        return CostWeights.diagonal(table["P"], table["R"], table["P_N"])
+        return CostWeights.diagonal(table["P"], table["R"], table["P_N"], u_ref=table.get("u_ref"))
     except (ValueError, TypeError) as exc:
         raise ConfigError(f"[{model}] weights: {exc}") from None
 
@@ -314,6 +338,10 @@ def model_table(model: Model, cfg: dict) -> dict:
              "hold_P": None if t.hold_P is None else t.hold_P.tolist(),
              "hold_enter": None if t.hold_enter is None else t.hold_enter.tolist(),
              "hold_exit": None if t.hold_exit is None else t.hold_exit.tolist(), "x0": t.x0.tolist()}
+    if (t.u_min != -t.u_max).any():  # a box that is not symmetric (e.g. 0 <= T <= T_max)
+        table["u_min"] = t.u_min.tolist()
+    if t.u_ref.any():  # a control reference (e.g. the hover thrust)
+        table["u_ref"] = t.u_ref.tolist()
     table.update(cfg.get(model.name, {}))
     return table
 
@@ -358,6 +386,7 @@ def make_config(robot, method, cfg: dict | None = None, *, generated_dir=None, *
     run = cfg["run"]
     t = model.task
     kw = dict(model=name, method=method, weights=weights_from(rt, name, model.nx), u_max=rt["u_max"],
+              u_min=rt.get("u_min"),
               horizon=run.get("horizon", t.horizon), dt=run.get("dt", t.dt), duration=run.get("duration", t.duration),
               first_iterations=run["first_iterations"], step_iterations=run["step_iterations"],
               second_order=run["second_order"], terminal_slide=run["terminal_slide"],
@@ -651,7 +680,7 @@ def summarize(config: SwingupConfig, run: ClosedLoopRun, model: Model) -> dict:
         "iterations_per_step": {"mean": float(iters.mean()), "max": int(iters.max())},
         "weights": {"P": np.diag(config.weights.P).tolist(), "R": np.diag(config.weights.R).tolist(),
                     "P_N": np.diag(config.weights.P_N).tolist()},
-        "u_max": config.u_max, "horizon": config.horizon, "dt": config.dt, "duration": config.duration,
+        "u_max": config.u_max, "u_min": config.u_min, "horizon": config.horizon, "dt": config.dt, "duration": config.duration,
         "first_iterations": config.first_iterations, "step_iterations": config.step_iterations,
         "second_order": config.second_order, "backend": config.backend.value,
         "control_dt": config.period, "replan_every": config.replan_every,

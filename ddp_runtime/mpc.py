@@ -184,9 +184,10 @@ class ClosedLoopRun:
 
 
 def safe_control(u: np.ndarray, u_min: np.ndarray, u_max: np.ndarray) -> np.ndarray:
-    """What may reach the plant for the controller's u: u clipped to the bounds, zero if u is not
-    finite (the last line of defence; a no-op for every mode's own output)."""
-    return np.clip(u, u_min, u_max) if np.isfinite(u).all() else np.zeros_like(u)
+    """What may reach the plant for the controller's u: u clipped to the bounds; if u is not finite,
+    the point of the box nearest zero (zero for a box that contains it; Bounds.neutral) (the last
+    line of defence; a no-op for every mode's own output)."""
+    return np.clip(u, u_min, u_max) if np.isfinite(u).all() else np.clip(np.zeros_like(u), u_min, u_max)
 
 
 def shift_plan(plan: SolveResult, knots: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -371,13 +372,13 @@ class RecedingHorizonController:
         # it further) made every later solve stop at mu_max at once, a cascade of fallbacks
         self._mu, self._dmu = self.solver_options.mu_init, 1.0
         if self.plan is None:
-            return np.zeros(self.problem.nu), None, True
+            return self.problem.bounds.neutral(), None, True
         Xs, Cs, Ks = shift_plan(self.plan, self._knots())
         warm = self.solver.rollout(x, Xs, Cs, np.zeros_like(Cs), Ks, 0.0)
         if warm.finite:
             self.plan = _as_plan(self.plan, warm, Ks)
             return warm.U[0].copy(), self.plan, True
-        return np.zeros(self.problem.nu), self.plan, True
+        return self.problem.bounds.neutral(), self.plan, True
 
     def warm_start(self, x: np.ndarray):
         """The shifted previous plan re-simulated from x (RolloutResult). With

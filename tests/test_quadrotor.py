@@ -117,3 +117,28 @@ def test_the_solve_holds_a_box_without_zero_inside(mode):
     assert free.U.min() < -0.1  # without the box the plan pushes with negative thrust
     assert res.U.min() >= 0.0 and res.U.max() <= 5.0
     assert np.abs(res.X[-1] - t.target).max() < 0.05 and res.cost < 0.5 * res.initial_cost
+
+
+def test_closed_loop_flight_holds_the_thrust_box(tmp_path):
+    """The command line as a user runs it: the task's box 0 <= T <= 5 N and hover reference come
+    from the manifest; --umin / --umax override the box per control."""
+    import json
+    import subprocess
+    import sys
+    out = tmp_path / "fly"
+    cmd = [sys.executable, "-m", "ddp_runtime", "swingup", "--model", NAME, "--method", "boxqp", "--out", str(out),
+           "--no-figures", "--no-progress"]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["success"] and s["bound_violations"] == 0 and s["u_min"] == [0.0, 0.0] and s["u_max"] == [5.0, 5.0]
+    U = np.load(out / "trajectory.npz")["U"][:-1]  # the last row (the final state's) has no control
+    assert U.min() >= 0.0 and U.max() <= 5.0 and U.max() > 4.0  # the box is active
+    proc = subprocess.run(cmd[:-4] + ["--out", str(tmp_path / "b"), "--umin", "0.5", "--umax", "4,4.5", "--no-figures",
+                                      "--no-progress"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    s = json.loads((tmp_path / "b" / "summary.json").read_text())
+    U = np.load(tmp_path / "b" / "trajectory.npz")["U"][:-1]
+    assert s["u_min"] == [0.5, 0.5] and s["u_max"] == [4.0, 4.5] and U.min() >= 0.5 and U[:, 0].max() <= 4.0
+    proc = subprocess.run(cmd[:-4] + ["--out", str(tmp_path / "c"), "--umin", "6"], capture_output=True, text=True)
+    assert proc.returncode != 0 and "control box is empty" in proc.stderr and "Traceback" not in proc.stderr
