@@ -52,12 +52,16 @@ def _compare(what: str, entry: dict, expected: str, directory: Path) -> list[str
     return []
 
 
-def main(argv=None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m codegen check", description=__doc__.splitlines()[0])
     ap.add_argument("--generated-dir", type=Path, default=None,
                     help=f"the generated directory (default: ${fingerprint.GENERATED_ENV}, else the checkout's "
                          "generated/, else ~/.cache/ddp2r/generated)")
-    args = ap.parse_args(argv)
+    return ap
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
     directory = args.generated_dir if args.generated_dir is not None else fingerprint.default_generated_dir()
     try:
         problems = stale_libraries(directory)

@@ -33,6 +33,9 @@ def _parse(argv: list[str]):
     if argv[:2] == ["-m", "ddp_runtime"]:
         from ddp_runtime.cli import build_parser
         return build_parser().parse_args(argv[2:])
+    if argv[:3] == ["-m", "codegen", "check"]:
+        from codegen.check import build_parser
+        return build_parser().parse_args(argv[3:])
     if argv[:2] == ["-m", "codegen"]:
         from codegen.__main__ import build_parser, resolve_models
         args = build_parser().parse_args(argv[2:])
