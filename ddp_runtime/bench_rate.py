@@ -20,7 +20,8 @@ import time
 
 import numpy as np
 
-from .controller import LocalPolicy, PlanInterpolation, make_controller, plan_reference
+from .controller import LocalPolicy, PlanInterpolation, plan_reference
+from .factory import make_controller
 from .experiments import make_config, run_swingup
 
 

@@ -244,10 +244,10 @@ def _faults(case: Case):
 
 
 def run_swingup_case(case: Case, control_dt: float, backend: Backend, duration: float) -> tuple[_Calls, dict]:
-    """One closed loop of the swing-up or a friction configuration (mpc.run_closed_loop, as
+    """One closed loop of the swing-up or a friction configuration (closed_loop.run_closed_loop, as
     experiments.run_swingup builds it) with the controller's step timed."""
     from .experiments import build_controller, build_plant, summarize
-    from .mpc import NonFiniteStateError, run_closed_loop
+    from .closed_loop import NonFiniteStateError, run_closed_loop
     from .stats import run_seeds
     config = _swingup_config(case, control_dt, backend, duration)
     parts = build_controller(config)

@@ -46,7 +46,7 @@ Units once the rates differ:
 
 Safety: ``control`` always returns a finite u within the bounds (a non-finite raw control, from a
 failed solve or a non-finite plan, becomes the point of the box nearest zero (zero itself for the usual boxes); clipping to the bounds happens here, and
-mpc.run_closed_loop keeps a last line of defence). A non-finite state raises ValueError (nothing
+closed_loop.run_closed_loop keeps a last line of defence). A non-finite state raises ValueError (nothing
 sensible can be computed from it); a failing solve falls back to the shifted previous plan (mpc).
 
 Latency and the thread planner (issue 20, items 3 and 4; ddp_runtime.latency). With ``latency``
@@ -68,16 +68,17 @@ plan is swapped in at the first call after it finished (and not before s + d if 
 set), indexed from s. The solver is used by the worker only while it runs: parameters the
 estimator identifies meanwhile are adopted at the next replan (the solver is idle then), the
 policy side has its own generated ``step`` function (own buffers; the worker fills references with
-another), and build_controller gives the estimator its own Model (own function buffers). Thread
+another), and factory.build_controller gives the estimator its own Model (own function buffers). Thread
 runs are not reproducible (the solves' wall times decide when plans take effect): simulate with
 the synchronous planner and ``latency="measured"`` (the same swap, charged by the measured wall
-time); the thread planner is for a robot's loop (mpc.run_closed_loop paces itself in real time
+time); the thread planner is for a robot's loop (closed_loop.run_closed_loop paces itself in real time
 with it). With a latency or the thread planner the estimator is told, at each knot, the mean of
 the controls actually applied over the knot that ended (the policies', also at n = 1); a known,
 compensated actuation delay is refused with them. Latency 0 with the synchronous planner is the
 loop described above, bit-identical to before (tests/test_latency.py).
 
-Example: examples/drive_controller.py drives it against a hand-written NumPy simulation
+Built from a configuration by ddp_runtime.factory.make_controller (one factory; this module
+imports none of the experiments). Example: examples/drive_controller.py drives it against a hand-written NumPy simulation
 (``--planner thread``: in real time).
 """
 from __future__ import annotations
@@ -700,13 +701,3 @@ class Controller:
             L["plan_V"].append(V)
             L["plan_K"].append(K)
             L["plan_xref"].append(R)
-
-
-def make_controller(config, generated_dir=None, record: bool = False) -> Controller:
-    """The rate controller of a SwingupConfig (experiments.build_controller around it): control
-    period config.control_dt (None: config.dt), config.replan_every, config.plan_interpolation,
-    config.latency, config.planner. record: keep the log of plans (the closed loop of run_swingup does)."""
-    from .experiments import build_controller
-    parts = build_controller(config, generated_dir)
-    return Controller(parts.mpc, config.control_dt, config.replan_every, config.plan_interpolation, record=record,
-                      latency=config.latency, planner=config.planner)

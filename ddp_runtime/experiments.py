@@ -14,21 +14,22 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, fields
 from enum import Enum
 from pathlib import Path
 
 import numpy as np
 
 from .arm.estimation import BASE_NAMES, EstimationOptions, OnlineEstimator, base_parameters
-from .arm.params import FrictionStep, PhysicalParams, Robot, arm_model_name, friction_model_name
+from .arm.params import FrictionStep, PhysicalParams, Robot, arm_model_name
 from .io import ensure_dir, write_csv, write_json, write_npz
 from .latency import Latency, Planner
 from .model import Model, check_dt, load_model
-from .mpc import ClosedLoopRun, MPCOptions, NonFiniteStateError, RecedingHorizonController, run_closed_loop
+from .closed_loop import ClosedLoopRun, NonFiniteStateError, run_closed_loop
+from .factory import ControllerParts, build_controller, make_controller, rate_controller, rescue_gain  # noqa: F401 (re-exported)
+from .mpc import MPCOptions
 from .plant import PlantConfig, PlantKind, SimulatedPlant
-from .problem import Problem
-from .types import Backend, Bounds, CostWeights, InputMode, Integrator, SolverOptions, wrap_angles
+from .types import Backend, Bounds, CostWeights, InputMode, Integrator, wrap_angles
 
 #: the arm's models with a swing-up task (its own estimation, faults and drawings apply)
 ARM_MODELS = ("pendubot", "acrobot")
@@ -493,71 +494,6 @@ class SwingupResult:
     model: Model | None = None  # the controller's model (names, task, kinematics for drawing)
 
 
-@dataclass(frozen=True)
-class Controller:
-    """What build_controller makes: the receding-horizon controller with its model, problem and
-    estimator (None without online estimation)."""
-
-    mpc: RecedingHorizonController
-    model: Model
-    problem: Problem
-    estimator: object | None
-
-
-def build_controller(config: SwingupConfig, generated_dir=None) -> Controller:
-    """The whole controller of a configuration: model, problem, solver and MPC options, estimator."""
-    params = config.controller_params
-    if config.is_arm:
-        name = arm_model_name(config.model, params, config.friction_step)
-        est = config.estimation
-        if est is not None and est.identify and (est.friction or est.rotor):
-            # friction (or rotor) identification: the friction model from the start, with the controller's law
-            if est.friction:
-                params = replace(params, kf=est.friction_slope)
-            name = friction_model_name(name, config.friction_step)
-    else:
-        name = config.model
-    model = load_model(name, config.integrator, params, config.dt, generated_dir)
-    # mode "none" ignores the limit entirely (the paper's unconstrained case): unbounded problem;
-    # its summary still counts the steps beyond the robot's limit as bound_violations
-    bounds = Bounds.unbounded(model.nu) if config.method is InputMode.NONE else config.bounds
-    x0 = model.task.x0 if config.x0 is None else config.x0
-    problem = Problem(model, x0, config.horizon, config.weights, bounds)
-    sopt = SolverOptions(input_mode=config.method, second_order=config.second_order, backend=config.backend,
-                         time_budget_s=config.time_budget_s)
-    rescue = None
-    if config.warm_start_rescue > 0:
-        rigid = replace(params, cf1=0.0, cf2=0.0) if config.is_arm else params
-        rescue = rescue_gain(model, rigid, problem, config.hold_P)
-    mopt = MPCOptions(first_iterations=config.first_iterations, step_iterations=config.step_iterations,
-                      terminal_slide=config.terminal_slide, hold_P=config.hold_P, hold_enter=config.hold_enter,
-                      hold_exit=config.hold_exit, delay_steps=config.delay_compensation_steps,
-                      replan_every=config.replan_every, rescue_ratio=config.warm_start_rescue,
-                      rescue_gain=rescue, rescue_iterations=config.rescue_iterations,
-                      rescue_scales=config.rescue_scales)
-    estimator = None
-    if config.estimation is not None and config.estimation.active:
-        # its own Model (the same library, its own function buffers): the estimator runs on the
-        # control thread, also while the thread planner's solver runs
-        own = Model(model.library, model.integrator, model.params, model.dt)
-        estimator = OnlineEstimator(own, params, config.dt, config.estimation)
-    mpc = RecedingHorizonController(problem, sopt, mopt, estimator=estimator, generated_dir=generated_dir)
-    return Controller(mpc, model, problem, estimator)
-
-
-def rescue_gain(model: Model, params, problem: Problem, hold_P=None) -> np.ndarray:
-    """(nu, nx) infinite-horizon discrete LQR gain (u = K (x - x*)) of ``model`` linearised at the
-    target x* = problem.weights.x_ref with zero control and ``params`` (for the arm its rigid-body
-    part: a gain that does not lean on the steep friction law's damping near rest, docs/friction.md),
-    state weight diag(hold_P) (default: the stage weight P) and the control weight R; scipy's DARE."""
-    from scipy.linalg import solve_discrete_are
-    w = problem.weights
-    d = model.knot(w.x_ref, np.zeros(problem.nu), w, params, problem.dt)
-    Q = np.diag(hold_P) if hold_P is not None else w.P
-    S = solve_discrete_are(d.F_x, d.F_u, Q, w.R)
-    return -np.linalg.solve(w.R + d.F_u.T @ S @ d.F_u, d.F_u.T @ S @ d.F_x)
-
-
 def build_plant(config: SwingupConfig, plant_params=None, generated_dir=None):
     """The simulated robot of a configuration: for the arm its fully actuated model (torque
     disturbances reach the passive joint), otherwise the model itself."""
@@ -583,11 +519,9 @@ def run_swingup(config: SwingupConfig, progress: bool = False, generated_dir=Non
     plant_params, measure, disturbance, delay_steps, describe()) injects mismatch, noise,
     disturbances, delay. A non-finite measured state ends the run early: the result then carries
     ``error`` and the trajectory so far (the summary says success = False)."""
-    from .controller import Controller as RateController
     ctrl = build_controller(config, generated_dir)
     model = ctrl.model
-    controller = RateController(ctrl.mpc, config.control_dt, config.replan_every, config.plan_interpolation,
-                                record=True, latency=config.latency, planner=config.planner)
+    controller = rate_controller(config, ctrl, record=True)
     plant_params = config.plant_params if faults is None else faults.plant_params
     plant = build_plant(config, plant_params, generated_dir)
     hooks = {} if faults is None else dict(measure=faults.measure, disturbance=faults.disturbance,

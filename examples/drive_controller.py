@@ -32,7 +32,7 @@ import time
 
 import numpy as np
 
-from ddp_runtime.controller import make_controller
+from ddp_runtime.factory import make_controller
 from ddp_runtime.experiments import make_config
 
 

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from ddp_runtime.boxqp import BoxQPError
-from ddp_runtime.controller import PlanInterpolation, control_ratio, make_controller
+from ddp_runtime.controller import PlanInterpolation, control_ratio
+from ddp_runtime.factory import make_controller
 from ddp_runtime.experiments import (ConfigError, build_controller, build_plant, make_config, run_swingup,
                                      save_run)
 from ddp_runtime.mpc import safe_control

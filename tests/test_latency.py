@@ -15,7 +15,7 @@ import pytest
 from ddp_runtime.controller import Controller
 from ddp_runtime.experiments import ConfigError, build_controller, build_plant, make_config, run_swingup
 from ddp_runtime.latency import CallTimes, Latency, LatencyKind, Planner, call_stats, merge_reports, next_slot
-from ddp_runtime.mpc import run_closed_loop
+from ddp_runtime.closed_loop import run_closed_loop
 
 ROOT = Path(__file__).resolve().parents[1]
 

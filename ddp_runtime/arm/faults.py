@@ -35,7 +35,7 @@ Where the faults act (the plant is the 2R arm with joint torques tau (2,)):
                 reports both the drawn and the applied start. A pulse drawn past the end of the
                 run does not happen (describe()["impulse"]["in_run"] is False);
   delay_steps   the plant receives the control computed delay_steps periods earlier (zero
-                torque before the first one arrives), see mpc.run_closed_loop.
+                torque before the first one arrives), see closed_loop.run_closed_loop.
 Torque noise and the impulse are disturbances added after the controller's clipping: they may
 take the joint torque past the input bounds (the controls themselves never do).
 """

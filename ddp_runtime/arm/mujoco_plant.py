@@ -49,7 +49,7 @@ What MuJoCo represents, and how closely (measured in tests/test_mujoco_plant.py)
     constraint forces.
 
 ``MujocoPlant`` owns its state: ``reset(x0)``, ``step(tau, dt) -> x_next``, ``state()``.
-``StatelessAdapter`` gives it the old ``plant.step(x, tau, dt)`` interface of mpc.run_closed_loop,
+``StatelessAdapter`` gives it the old ``plant.step(x, tau, dt)`` interface of closed_loop.run_closed_loop,
 resetting MuJoCo only when the x it is given differs from MuJoCo's own state (``resets`` counts).
 """
 from __future__ import annotations

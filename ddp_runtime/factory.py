@@ -1,0 +1,101 @@
+"""The controller factory (issue 20, item 1: one factory, in a module of its own).
+
+``build_controller(config)`` makes the parts of a configuration's controller (model, problem,
+solver and MPC options, estimator: ``ControllerParts``); ``make_controller(config)`` the rate
+controller ddp_runtime.controller.Controller around them, as the swing-up, the robustness
+campaign and the benchmark tools run it. ``config`` is a ddp_runtime.experiments.SwingupConfig
+(read by attribute; this module does not import the experiments, which import it: the
+dependencies go mpc -> controller -> factory -> experiments -> CLI).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .arm.estimation import OnlineEstimator
+from .arm.params import arm_model_name, friction_model_name
+from .controller import Controller
+from .model import Model, load_model
+from .mpc import MPCOptions, RecedingHorizonController
+from .problem import Problem
+from .types import Bounds, InputMode, SolverOptions
+
+
+@dataclass(frozen=True)
+class ControllerParts:
+    """What build_controller makes: the receding-horizon controller with its model, problem and
+    estimator (None without online estimation)."""
+
+    mpc: RecedingHorizonController
+    model: Model
+    problem: Problem
+    estimator: object | None
+
+
+def build_controller(config: SwingupConfig, generated_dir=None) -> ControllerParts:
+    """The whole controller of a configuration: model, problem, solver and MPC options, estimator."""
+    params = config.controller_params
+    if config.is_arm:
+        name = arm_model_name(config.model, params, config.friction_step)
+        est = config.estimation
+        if est is not None and est.identify and (est.friction or est.rotor):
+            # friction (or rotor) identification: the friction model from the start, with the controller's law
+            if est.friction:
+                params = replace(params, kf=est.friction_slope)
+            name = friction_model_name(name, config.friction_step)
+    else:
+        name = config.model
+    model = load_model(name, config.integrator, params, config.dt, generated_dir)
+    # mode "none" ignores the limit entirely (the paper's unconstrained case): unbounded problem;
+    # its summary still counts the steps beyond the robot's limit as bound_violations
+    bounds = Bounds.unbounded(model.nu) if config.method is InputMode.NONE else config.bounds
+    x0 = model.task.x0 if config.x0 is None else config.x0
+    problem = Problem(model, x0, config.horizon, config.weights, bounds)
+    sopt = SolverOptions(input_mode=config.method, second_order=config.second_order, backend=config.backend,
+                         time_budget_s=config.time_budget_s)
+    rescue = None
+    if config.warm_start_rescue > 0:
+        rigid = replace(params, cf1=0.0, cf2=0.0) if config.is_arm else params
+        rescue = rescue_gain(model, rigid, problem, config.hold_P)
+    mopt = MPCOptions(first_iterations=config.first_iterations, step_iterations=config.step_iterations,
+                      terminal_slide=config.terminal_slide, hold_P=config.hold_P, hold_enter=config.hold_enter,
+                      hold_exit=config.hold_exit, delay_steps=config.delay_compensation_steps,
+                      replan_every=config.replan_every, rescue_ratio=config.warm_start_rescue,
+                      rescue_gain=rescue, rescue_iterations=config.rescue_iterations,
+                      rescue_scales=config.rescue_scales)
+    estimator = None
+    if config.estimation is not None and config.estimation.active:
+        # its own Model (the same library, its own function buffers): the estimator runs on the
+        # control thread, also while the thread planner's solver runs
+        own = Model(model.library, model.integrator, model.params, model.dt)
+        estimator = OnlineEstimator(own, params, config.dt, config.estimation)
+    mpc = RecedingHorizonController(problem, sopt, mopt, estimator=estimator, generated_dir=generated_dir)
+    return ControllerParts(mpc, model, problem, estimator)
+
+
+def rescue_gain(model: Model, params, problem: Problem, hold_P=None) -> np.ndarray:
+    """(nu, nx) infinite-horizon discrete LQR gain (u = K (x - x*)) of ``model`` linearised at the
+    target x* = problem.weights.x_ref with zero control and ``params`` (for the arm its rigid-body
+    part: a gain that does not lean on the steep friction law's damping near rest, docs/friction.md),
+    state weight diag(hold_P) (default: the stage weight P) and the control weight R; scipy's DARE."""
+    from scipy.linalg import solve_discrete_are
+    w = problem.weights
+    d = model.knot(w.x_ref, np.zeros(problem.nu), w, params, problem.dt)
+    Q = np.diag(hold_P) if hold_P is not None else w.P
+    S = solve_discrete_are(d.F_x, d.F_u, Q, w.R)
+    return -np.linalg.solve(w.R + d.F_u.T @ S @ d.F_u, d.F_u.T @ S @ d.F_x)
+
+
+def rate_controller(config, parts: ControllerParts, record: bool = False) -> Controller:
+    """The rate controller of ``config`` around already built ``parts`` (build_controller):
+    control period config.control_dt (None: config.dt, s), config.replan_every (knots),
+    config.plan_interpolation, config.latency, config.planner; record: keep the log of plans."""
+    return Controller(parts.mpc, config.control_dt, config.replan_every, config.plan_interpolation, record=record,
+                      latency=config.latency, planner=config.planner)
+
+
+def make_controller(config, generated_dir=None, record: bool = False) -> Controller:
+    """The rate controller of a SwingupConfig: build_controller(config) wrapped by rate_controller.
+    record: keep the log of plans (the closed loop of run_swingup does)."""
+    return rate_controller(config, build_controller(config, generated_dir), record)
