@@ -30,7 +30,7 @@ from enum import Enum
 
 import casadi as ca
 
-from .cost import stage_cost, terminal_cost
+from .cost import stage_cost, state_bound_penalty, terminal_cost
 from .spec import ModelSpec, StiffForce, StiffScheme
 
 
@@ -156,12 +156,19 @@ def build_functions(spec: ModelSpec, integrator: Integrator, horizons: tuple[int
     lam = ca.SX.sym("lam", NX)
     u_min = ca.SX.sym("u_min", nu)
     u_max = ca.SX.sym("u_max", nu)
+    # state bounds and their augmented-Lagrangian multipliers and penalty (codegen/cost.py)
+    AL = [ca.SX.sym("x_min", NX), ca.SX.sym("x_max", NX), ca.SX.sym("mult_lo", NX), ca.SX.sym("mult_hi", NX),
+          ca.SX.sym("rho")]
+    AL_names = ["x_min", "x_max", "mult_lo", "mult_hi", "rho"]
+
+    def l_stage(xx, cc):
+        return stage_cost(xx, cc, x_ref, P, R, u_ref, per) + state_bound_penalty(xx, *AL)
 
     fns: list[ca.Function] = []
 
     def knot_exprs(u_applied, ctrl):
         xn = F(x, u_applied)
-        l = stage_cost(x, ctrl, x_ref, P, R, u_ref, per)
+        l = l_stage(x, ctrl)
         out = [xn, ca.jacobian(xn, x), ca.jacobian(xn, ctrl), l, ca.gradient(l, x), ca.gradient(l, ctrl)]
         l_xx, _ = ca.hessian(l, x)
         l_uu, _ = ca.hessian(l, ctrl)
@@ -181,20 +188,21 @@ def build_functions(spec: ModelSpec, integrator: Integrator, horizons: tuple[int
     step = ca.Function("step", [x, u, p, dt], [F(x, u)],
                        ["x", "u", "p", "dt"], ["x_next"])
     outs, xn = knot_exprs(u, u)
-    knot = ca.Function("knot", [x, u, p, dt, x_ref, P, R, u_ref], outs,
-                       ["x", "u", "p", "dt", "x_ref", "P", "R", "u_ref"], knot_out_names)
+    knot = ca.Function("knot", [x, u, p, dt, x_ref, P, R, u_ref] + AL, outs,
+                       ["x", "u", "p", "dt", "x_ref", "P", "R", "u_ref"] + AL_names, knot_out_names)
     knot_hess = ca.Function("knot_hess", [x, u, p, dt, lam], hess_exprs(xn, u),
                             ["x", "u", "p", "dt", "lam"], hess_out_names)
     v = u  # in the squashed functions the decision variable is the unsquashed v
     outs_sq, xn_sq = knot_exprs(squash(v, u_min, u_max), v)
-    knot_sq = ca.Function("knot_sq", [x, v, p, dt, x_ref, P, R, u_ref, u_min, u_max], outs_sq,
-                          ["x", "v", "p", "dt", "x_ref", "P", "R", "u_ref", "u_min", "u_max"], knot_out_names)
+    knot_sq = ca.Function("knot_sq", [x, v, p, dt, x_ref, P, R, u_ref] + AL + [u_min, u_max], outs_sq,
+                          ["x", "v", "p", "dt", "x_ref", "P", "R", "u_ref"] + AL_names + ["u_min", "u_max"],
+                          knot_out_names)
     knot_hess_sq = ca.Function("knot_hess_sq", [x, v, p, dt, lam, u_min, u_max], hess_exprs(xn_sq, v),
                                ["x", "v", "p", "dt", "lam", "u_min", "u_max"], hess_out_names)
-    lf = terminal_cost(x, x_ref, P_N, per)
+    lf = terminal_cost(x, x_ref, P_N, per) + state_bound_penalty(x, *AL)
     lf_xx, lf_x = ca.hessian(lf, x)
-    terminal = ca.Function("terminal", [x, x_ref, P_N], [lf, _dense(lf_x), _dense(lf_xx)],
-                           ["x", "x_ref", "P_N"], ["l_f", "l_f_x", "l_f_xx"])
+    terminal = ca.Function("terminal", [x, x_ref, P_N] + AL, [lf, _dense(lf_x), _dense(lf_xx)],
+                           ["x", "x_ref", "P_N"] + AL_names, ["l_f", "l_f_x", "l_f_xx"])
     dynamics = ca.Function("dynamics", [x, u, p], [f(x, u, p)], ["x", "u", "p"], ["xdot"])
     fns += [step, knot, knot_hess, knot_sq, knot_hess_sq, terminal, dynamics]
     if spec.energy is not None:
@@ -210,15 +218,16 @@ def build_functions(spec: ModelSpec, integrator: Integrator, horizons: tuple[int
     alpha = ca.SX.sym("alpha")
     ctrl = ubar + alpha * kff + ca.reshape(Kfb, nu, NX) @ (x - xbar)
     clamped = ca.fmin(ca.fmax(ctrl, u_min), u_max)
-    fwd_in = [x, xbar, ubar, kff, Kfb, alpha, p, dt, x_ref, P, R, u_ref, u_min, u_max]
-    fwd_names = ["x", "xbar", "ubar", "k", "K", "alpha", "p", "dt", "x_ref", "P", "R", "u_ref", "u_min", "u_max"]
+    fwd_in = [x, xbar, ubar, kff, Kfb, alpha, p, dt, x_ref, P, R, u_ref] + AL + [u_min, u_max]
+    fwd_names = ["x", "xbar", "ubar", "k", "K", "alpha", "p", "dt", "x_ref", "P", "R", "u_ref"] + AL_names + \
+        ["u_min", "u_max"]
     fwd_clamp = ca.Function("fwd_step", fwd_in,
                             [F(x, clamped), clamped,
-                             stage_cost(x, clamped, x_ref, P, R, u_ref, per)], fwd_names, ["x_next", "u", "l"])
+                             l_stage(x, clamped)], fwd_names, ["x_next", "u", "l"])
     applied = squash(ctrl, u_min, u_max)
     fwd_sq = ca.Function("fwd_step_sq", fwd_in,
                          [F(x, applied), ctrl, applied,
-                          stage_cost(x, ctrl, x_ref, P, R, u_ref, per)], fwd_names, ["x_next", "v", "u", "l"])
+                          l_stage(x, ctrl)], fwd_names, ["x_next", "v", "u", "l"])
     fns += [fwd_clamp, fwd_sq]
 
     for N in horizons:
@@ -237,19 +246,24 @@ def _horizon_functions(N, NX, nu, NP, knot, knot_sq, knot_hess, fwd_clamp, fwd_s
     u_ref = ca.MX.sym("u_ref", nu)
     P_N = ca.MX.sym("P_N", NX, NX)
     LAM = ca.MX.sym("LAM", NX, N)
+    x_min, x_max, rho = ca.MX.sym("x_min", NX), ca.MX.sym("x_max", NX), ca.MX.sym("rho")
+    M_LO, M_HI = ca.MX.sym("MULT_LO", NX, N + 1), ca.MX.sym("MULT_HI", NX, N + 1)  # knots 0..N (N: terminal)
     u_min = ca.MX.sym("u_min", nu)
     u_max = ca.MX.sym("u_max", nu)
     rep = lambda e: ca.repmat(e, 1, N)  # noqa: E731
 
     out = []
     hm = knot.map(N)
-    res = hm(X, U, rep(p), rep(dt), rep(x_ref), P, ca.repmat(R, 1, N), rep(u_ref))
-    out.append(ca.Function(f"horizon_{N}", [X, U, p, dt, x_ref, P, R, u_ref], res,
-                           ["X", "U", "p", "dt", "x_ref", "P", "R", "u_ref"], knot.name_out()))
+    al = [rep(x_min), rep(x_max), M_LO[:, :N], M_HI[:, :N], rep(rho)]
+    al_in, al_names = [x_min, x_max, M_LO, M_HI, rho], ["x_min", "x_max", "MULT_LO", "MULT_HI", "rho"]
+    res = hm(X, U, rep(p), rep(dt), rep(x_ref), P, ca.repmat(R, 1, N), rep(u_ref), *al)
+    out.append(ca.Function(f"horizon_{N}", [X, U, p, dt, x_ref, P, R, u_ref] + al_in, res,
+                           ["X", "U", "p", "dt", "x_ref", "P", "R", "u_ref"] + al_names, knot.name_out()))
     hm = knot_sq.map(N)
-    res = hm(X, U, rep(p), rep(dt), rep(x_ref), P, ca.repmat(R, 1, N), rep(u_ref), rep(u_min), rep(u_max))
-    out.append(ca.Function(f"horizon_sq_{N}", [X, U, p, dt, x_ref, P, R, u_ref, u_min, u_max], res,
-                           ["X", "V", "p", "dt", "x_ref", "P", "R", "u_ref", "u_min", "u_max"], knot_sq.name_out()))
+    res = hm(X, U, rep(p), rep(dt), rep(x_ref), P, ca.repmat(R, 1, N), rep(u_ref), *al, rep(u_min), rep(u_max))
+    out.append(ca.Function(f"horizon_sq_{N}", [X, U, p, dt, x_ref, P, R, u_ref] + al_in + [u_min, u_max], res,
+                           ["X", "V", "p", "dt", "x_ref", "P", "R", "u_ref"] + al_names + ["u_min", "u_max"],
+                           knot_sq.name_out()))
     hm = knot_hess.map(N)
     res = hm(X, U, rep(p), rep(dt), LAM)
     out.append(ca.Function(f"horizon_hess_{N}", [X, U, p, dt, LAM], res,
@@ -260,8 +274,9 @@ def _horizon_functions(N, NX, nu, NP, knot, knot_sq, knot_hess, fwd_clamp, fwd_s
     kff = ca.MX.sym("k", nu, N)
     Kfb = ca.MX.sym("K", nu * NX, N)
     alpha = ca.MX.sym("alpha")
-    ins = [x0, Xbar, U, kff, Kfb, alpha, p, dt, x_ref, P, R, u_ref, P_N, u_min, u_max]
-    names = ["x0", "Xbar", "Ubar", "k", "K", "alpha", "p", "dt", "x_ref", "P", "R", "u_ref", "P_N", "u_min", "u_max"]
+    ins = [x0, Xbar, U, kff, Kfb, alpha, p, dt, x_ref, P, R, u_ref] + al_in + [P_N, u_min, u_max]
+    names = ["x0", "Xbar", "Ubar", "k", "K", "alpha", "p", "dt", "x_ref", "P", "R", "u_ref"] + al_names + \
+        ["P_N", "u_min", "u_max"]
     Rs = [ca.reshape(P, NX * NX, N)]  # per-knot P as columns of 16
     # fwd_* take P as (4,4); mapaccum needs one column per knot: wrap with a reshape.
     for fwd, tag in ((fwd_clamp, "rollout"), (fwd_sq, "rollout_sq")):
@@ -270,22 +285,26 @@ def _horizon_functions(N, NX, nu, NP, knot, knot_sq, knot_hess, fwd_clamp, fwd_s
         ub = ca.MX.sym("ub", nu)
         kk = ca.MX.sym("kk", nu)
         KK = ca.MX.sym("KK", nu * NX)
-        al = ca.MX.sym("al")
+        a1 = ca.MX.sym("al")
         pp = ca.MX.sym("pp", NP)
         dd = ca.MX.sym("dd")
         xr = ca.MX.sym("xr", NX)
         Pc = ca.MX.sym("Pc", NX * NX)
         RR = ca.MX.sym("RR", nu * nu)
         ur = ca.MX.sym("ur", nu)
+        xl, xh, ml, mh = (ca.MX.sym(n, NX) for n in ("xl", "xh", "ml", "mh"))
+        rr = ca.MX.sym("rr")
         lo = ca.MX.sym("lo", nu)
         hi = ca.MX.sym("hi", nu)
-        step_res = fwd(xs, xb, ub, kk, KK, al, pp, dd, xr, ca.reshape(Pc, NX, NX), ca.reshape(RR, nu, nu), ur, lo, hi)
-        col = ca.Function(f"{tag}_col", [xs, xb, ub, kk, KK, al, pp, dd, xr, Pc, RR, ur, lo, hi], step_res)
+        step_res = fwd(xs, xb, ub, kk, KK, a1, pp, dd, xr, ca.reshape(Pc, NX, NX), ca.reshape(RR, nu, nu), ur,
+                       xl, xh, ml, mh, rr, lo, hi)
+        col = ca.Function(f"{tag}_col", [xs, xb, ub, kk, KK, a1, pp, dd, xr, Pc, RR, ur, xl, xh, ml, mh, rr, lo, hi],
+                          step_res)
         acc = col.mapaccum(f"{tag}_acc_{N}", N)
         res = acc(x0, Xbar[:, :N], U, kff, Kfb, rep(alpha), rep(p), rep(dt), rep(x_ref), Rs[0],
-                  rep(ca.reshape(R, nu * nu, 1)), rep(u_ref), rep(u_min), rep(u_max))
+                  rep(ca.reshape(R, nu * nu, 1)), rep(u_ref), *al, rep(u_min), rep(u_max))
         Xn = ca.horzcat(x0, res[0])
-        J = ca.sum2(res[-1]) + terminal(Xn[:, N], x_ref, P_N)[0]
+        J = ca.sum2(res[-1]) + terminal(Xn[:, N], x_ref, P_N, x_min, x_max, M_LO[:, N], M_HI[:, N], rho)[0]
         if tag == "rollout":
             out.append(ca.Function(f"rollout_{N}", ins, [Xn, res[1], J], names, ["X", "U", "J"]))
         else:

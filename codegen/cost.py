@@ -17,6 +17,16 @@ a plan heads for the nearest upright instead of unwinding turns. Far from the ta
 2 P_ii cos(x_i - x*_i) is indefinite (|x_i - x*_i| > pi / 2): the solver's regularization (2.19)
 handles it as it handles the dynamics' second-order terms.
 
+State bounds x_min <= x <= x_max (per state; +-inf: none) enter every stage and the terminal cost
+as the augmented-Lagrangian (Powell-Hestenes-Rockafellar) term of the inequalities
+g = (x_min - x, x - x_max) <= 0 with multipliers y = (y_lo, y_hi) >= 0 and penalty rho > 0,
+
+    phi(x; y, rho) = sum_j (max(0, y_j + rho g_j)^2 - y_j^2) / (2 rho),
+
+whose gradient (max(0, y + rho g)) g_x is the multiplier estimate's (ddp_runtime/constrained.py
+updates y between solves). An infinite bound and y = 0 give exactly 0 (value and derivatives), so
+a problem without state bounds computes what it computed before, bit for bit.
+
 P, R, P_N enter as dense matrices, x_ref and u_ref as vectors (column-major), so a time-varying P^i (remark under 4.3.2) is a
 per-knot input of the horizon-wide functions.
 """
@@ -43,3 +53,11 @@ def stage_cost(x, u, x_ref, P, R, u_ref, periodic: tuple | None = None):
 def terminal_cost(x, x_ref, P_N, periodic: tuple | None = None):
     dx = state_error(x, x_ref, periodic)
     return ca.dot(dx, P_N @ dx)
+
+
+def state_bound_penalty(x, x_min, x_max, y_lo, y_hi, rho):
+    """The augmented-Lagrangian term of x_min <= x <= x_max (see the module docstring); (nx,) each,
+    rho a scalar > 0."""
+    a_lo = ca.fmax(0, y_lo + rho * (x_min - x))
+    a_hi = ca.fmax(0, y_hi + rho * (x - x_max))
+    return (ca.sumsqr(a_lo) - ca.sumsqr(y_lo) + ca.sumsqr(a_hi) - ca.sumsqr(y_hi)) / (2 * rho)

@@ -34,15 +34,16 @@ from .types import InputMode, LineSearchRule, SolverOptions, StopReason
 
 
 #: the generated functions the solve calls and the port order ddp_solve.cpp passes (ddp_sweep.h)
+_AL = ["x_min", "x_max", "mult_lo", "mult_hi", "rho"]
 PORTS = {
-    "knot": ["x", "u", "p", "dt", "x_ref", "P", "R", "u_ref"],
-    "knot_sq": ["x", "v", "p", "dt", "x_ref", "P", "R", "u_ref", "u_min", "u_max"],
-    "fwd_step": ["x", "xbar", "ubar", "k", "K", "alpha", "p", "dt", "x_ref", "P", "R", "u_ref", "u_min", "u_max"],
-    "fwd_step_sq": ["x", "xbar", "ubar", "k", "K", "alpha", "p", "dt", "x_ref", "P", "R", "u_ref", "u_min",
-                    "u_max"],
+    "knot": ["x", "u", "p", "dt", "x_ref", "P", "R", "u_ref"] + _AL,
+    "knot_sq": ["x", "v", "p", "dt", "x_ref", "P", "R", "u_ref"] + _AL + ["u_min", "u_max"],
+    "fwd_step": ["x", "xbar", "ubar", "k", "K", "alpha", "p", "dt", "x_ref", "P", "R", "u_ref"] + _AL + ["u_min", "u_max"],
+    "fwd_step_sq": ["x", "xbar", "ubar", "k", "K", "alpha", "p", "dt", "x_ref", "P", "R", "u_ref"] + _AL +
+                   ["u_min", "u_max"],
     "knot_hess": ["x", "u", "p", "dt", "lam"],
     "knot_hess_sq": ["x", "v", "p", "dt", "lam", "u_min", "u_max"],
-    "terminal": ["x", "x_ref", "P_N"],
+    "terminal": ["x", "x_ref", "P_N"] + _AL,
 }
 OUTPUTS = {
     "knot": ["x_next", "F_x", "F_u", "l", "l_x", "l_u", "l_xx", "l_uu", "l_ux"],
@@ -143,6 +144,9 @@ class CompiledSolve:
             "p": np.array(problem.params.vector(), dtype=np.float64),
             "x_ref": _contiguous(problem.weights.x_ref, (NX,)),
             "u_ref": _contiguous(problem.control_reference(self.squash), (nu,)),
+            "x_min": _contiguous(problem.state_bounds.x_min, (NX,)),
+            "x_max": _contiguous(problem.state_bounds.x_max, (NX,)),
+            "mult_lo": np.zeros((N + 1, NX)), "mult_hi": np.zeros((N + 1, NX)),
             "P_seq": _contiguous(problem.stage_weights().transpose(0, 2, 1), (N, NX, NX)).copy(),  # column-major per knot
             "R": _contiguous(problem.weights.R.T, (nu, nu)),  # column-major = the transpose, row-major
             "P_N": _contiguous(problem.weights.P_N.T, (NX, NX)),
@@ -157,6 +161,7 @@ class CompiledSolve:
         s.second_order = int(options.second_order)
         s.qp_route = sl.route_code[options.qp_route.value]
         s.dt = float(problem.dt)
+        s.rho = 1.0
         o = options
         s.mu_factor, s.mu_min, s.mu_max, s.alpha_min = o.mu_factor, o.mu_min, o.mu_max, o.alpha_min
         s.line_search = (lib.DDP_LS_DECREASE if o.line_search is LineSearchRule.DECREASE
@@ -188,6 +193,12 @@ class CompiledSolve:
     def set_params(self, problem: Problem) -> None:
         """Adopt problem.params (read by the C solve through its pointer)."""
         self._arrays["p"][:] = problem.params.vector()
+
+    def set_multipliers(self, Y_lo: np.ndarray, Y_hi: np.ndarray, rho: float) -> None:
+        """The state bounds' multipliers (N+1, nx) and penalty (validated by DDPSolver.set_multipliers)."""
+        self._arrays["mult_lo"][:] = Y_lo
+        self._arrays["mult_hi"][:] = Y_hi
+        self._s.rho = float(rho)
 
     def set_stage_weights(self, problem: Problem) -> None:
         """Adopt problem.stage_weights() (N, nx, nx)."""

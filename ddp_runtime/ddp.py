@@ -130,6 +130,13 @@ class DDPSolver:
         self._term = lib.function("terminal")
         self._term.inp["x_ref"][:] = problem.weights.x_ref
         self._term.inp["P_N"][:] = problem.weights.P_N.ravel(order="F")
+        sb = problem.state_bounds
+        for fn in (self._hfn, self._term):
+            if fn is not None:
+                fn.inp["x_min"][:] = sb.x_min
+                fn.inp["x_max"][:] = sb.x_max
+        zeros = np.zeros((N + 1, problem.nx))
+        self.set_multipliers(zeros, zeros, 1.0)
         self._zeros_k = np.zeros((N, problem.nu))
         self._zeros_K = np.zeros((N, problem.nu, problem.nx))
 
@@ -145,6 +152,34 @@ class DDPSolver:
         else:
             self.rollout.set_params(self.problem)
         self.backward.set_params(self.problem)
+
+    def set_multipliers(self, Y_lo: np.ndarray, Y_hi: np.ndarray, rho: float) -> None:
+        """The state bounds' augmented-Lagrangian multipliers Y_lo, Y_hi (N+1, nx) >= 0 (knot N: the
+        terminal cost's) and penalty rho > 0 (codegen/cost.py), from the next solve on. Without
+        finite state bounds their terms are 0 whatever the multipliers. No reallocation."""
+        N, NX = self.problem.N, self.problem.nx
+        Y_lo, Y_hi = (np.ascontiguousarray(as_array(n, Y, (N + 1, NX))) for n, Y in (("Y_lo", Y_lo), ("Y_hi", Y_hi)))
+        if (Y_lo < 0).any() or (Y_hi < 0).any():
+            raise ValueError("the state bounds' multipliers must be >= 0")
+        if not (isinstance(rho, (int, float, np.floating)) and math.isfinite(rho) and rho > 0):
+            raise ValueError(f"the penalty rho must be a finite number > 0, got {rho!r}")
+        self._Y = (Y_lo.copy(), Y_hi.copy(), float(rho))
+        if self._hfn is not None:
+            self._hfn.inp["MULT_LO"][:] = Y_lo.ravel()
+            self._hfn.inp["MULT_HI"][:] = Y_hi.ravel()
+            self._hfn.inp["rho"][0] = rho
+        self._term.inp["mult_lo"][:] = Y_lo[N]
+        self._term.inp["mult_hi"][:] = Y_hi[N]
+        self._term.inp["rho"][0] = rho
+        if self._compiled is not None:
+            self._compiled.set_multipliers(Y_lo, Y_hi, rho)
+        else:
+            self.rollout.set_multipliers(Y_lo, Y_hi, rho)
+
+    @property
+    def multipliers(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """(Y_lo, Y_hi, rho) in use (copies)."""
+        return self._Y[0].copy(), self._Y[1].copy(), self._Y[2]
 
     def set_stage_weights(self, P_seq: np.ndarray | None) -> None:
         """Use the stage weights P_seq (N, nx, nx) from now on (None: weights.P at every knot);
@@ -164,7 +199,7 @@ class DDPSolver:
         if self._hfn is None:
             p = self.problem
             return p.model.horizon(X, U, p.weights, p.params, p.dt, p.stage_weights(),
-                                   p.bounds if self.squash else None)
+                                   p.bounds if self.squash else None, p.state_bounds, self._Y[0], self._Y[1], self._Y[2])
         hb = self._hfn.inp
         hb["X"][:] = X[:N].ravel()
         hb["V" if self.squash else "U"][:] = U.ravel()

@@ -71,6 +71,27 @@ class Rollout:
         b["u_min"][:] = u_min
         b["u_max"][:] = u_max
         self.nx = problem.nx
+        sb = problem.state_bounds
+        for fn in (self._fn, self._step, None if self._fn is not None else self._term):
+            if fn is not None:
+                fn.inp["x_min"][:] = sb.x_min
+                fn.inp["x_max"][:] = sb.x_max
+        zeros = np.zeros((self.N + 1, self.nx))
+        self.set_multipliers(zeros, zeros, 1.0)
+
+    def set_multipliers(self, Y_lo: np.ndarray, Y_hi: np.ndarray, rho: float) -> None:
+        """The state bounds' multipliers (N+1, nx) (knot N: the terminal cost's) and penalty rho > 0."""
+        if self._fn is not None:
+            b = self._fn.inp
+            b["MULT_LO"][:] = Y_lo.ravel()
+            b["MULT_HI"][:] = Y_hi.ravel()
+            b["rho"][0] = rho
+        else:
+            self._Y = (np.array(Y_lo, dtype=float), np.array(Y_hi, dtype=float))
+            self._step.inp["rho"][0] = rho
+            self._term.inp["mult_lo"][:] = Y_lo[self.N]
+            self._term.inp["mult_hi"][:] = Y_hi[self.N]
+            self._term.inp["rho"][0] = rho
 
     def set_params(self, problem: Problem) -> None:
         """Adopt ``problem.params`` (same problem otherwise): the model's physical parameters."""
@@ -122,6 +143,8 @@ class Rollout:
             b["k"][:] = k[i]
             b["K"][:] = K[i].ravel(order="F")
             b["P"][:] = self._Ps[i].ravel(order="F")
+            b["mult_lo"][:] = self._Y[0][i]
+            b["mult_hi"][:] = self._Y[1][i]
             self._step.run()
             X[i + 1] = o["x_next"]
             U[i] = o["u"]

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from .functions import CompiledFunction, Library, load_library
-from .types import Bounds, CostWeights, Integrator, Params, as_array, check_psd
+from .types import Bounds, CostWeights, Integrator, Params, StateBounds, as_array, check_psd
 
 
 def _knot(out) -> "KnotDerivatives":
@@ -217,18 +217,34 @@ class Model:
         return self.fn("kinematics")(self._x(x), self._p(params))[0].T.copy()
 
     def knot(self, x, u, weights: CostWeights, params=None, dt=None, P=None,
-             squash: Bounds | None = None) -> KnotDerivatives:
+             squash: Bounds | None = None, state_bounds: StateBounds | None = None, y_lo=None, y_hi=None,
+             rho: float = 1.0) -> KnotDerivatives:
         """Derivatives at one knot. P (nx, nx) overrides weights.P (time-varying stage weight).
 
-        With ``squash`` bounds, ``u`` is the unsquashed v and the dynamics see S(v) (eq. 3.2).
+        With ``squash`` bounds, ``u`` is the unsquashed v and the dynamics see S(v) (eq. 3.2). With
+        ``state_bounds`` the cost has their augmented-Lagrangian term (codegen/cost.py) with
+        multipliers y_lo, y_hi (nx,) >= 0 (None: zero) and penalty rho > 0.
         """
         w = self._w(weights)
         Pk = w.P if P is None else check_psd("P", as_array("P", P, (self.nx, self.nx)))
         args = [self._x(x), self._u(u), self._p(params), self._dt(dt), w.x_ref, Pk, w.R]
+        al = self._al(state_bounds, y_lo, y_hi, rho)
         if squash is not None:
             b = self._squash_bounds(squash)
-            return _knot(self.fn("knot_sq")(*args, cost_reference(w, b), b.u_min, b.u_max))
-        return _knot(self.fn("knot")(*args, cost_reference(w, None)))
+            return _knot(self.fn("knot_sq")(*args, cost_reference(w, b), *al, b.u_min, b.u_max))
+        return _knot(self.fn("knot")(*args, cost_reference(w, None), *al))
+
+    def _al(self, state_bounds, y_lo, y_hi, rho) -> list:
+        """The state-bound inputs of one knot: x_min, x_max, y_lo, y_hi, rho (validated)."""
+        sb = StateBounds.none(self.nx) if state_bounds is None else state_bounds
+        if not isinstance(sb, StateBounds) or sb.nx != self.nx:
+            raise ValueError(f"state_bounds must be a StateBounds with {self.nx} entries")
+        ys = [np.zeros(self.nx) if y is None else as_array(n, y, (self.nx,)) for n, y in (("y_lo", y_lo), ("y_hi", y_hi))]
+        if any((y < 0).any() for y in ys):
+            raise ValueError("the state bounds' multipliers y_lo, y_hi must be >= 0")
+        if not (isinstance(rho, (int, float, np.floating)) and np.isfinite(rho) and rho > 0):
+            raise ValueError(f"the penalty rho must be a finite number > 0, got {rho!r}")
+        return [sb.x_min, sb.x_max, ys[0], ys[1], float(rho)]
 
     def knot_hess(self, x, u, lam, params=None, dt=None, squash: Bounds | None = None) -> SecondOrder:
         """Hessians of lam'F(x, u) (the V_x' F_xx, V_x' F_uu, V_x' F_ux terms of eqs. 2.9-2.11)."""
@@ -238,17 +254,20 @@ class Model:
             return SecondOrder(*self.fn("knot_hess_sq")(*args, b.u_min, b.u_max))
         return SecondOrder(*self.fn("knot_hess")(*args))
 
-    def terminal(self, x, weights: CostWeights) -> tuple[float, np.ndarray, np.ndarray]:
-        """(l_f, l_f_x (nx,), l_f_xx (nx, nx)) of the terminal cost."""
+    def terminal(self, x, weights: CostWeights, state_bounds: StateBounds | None = None, y_lo=None, y_hi=None,
+                 rho: float = 1.0) -> tuple[float, np.ndarray, np.ndarray]:
+        """(l_f, l_f_x (nx,), l_f_xx (nx, nx)) of the terminal cost (with the state-bound term as in knot)."""
         w = self._w(weights)
-        lf, lf_x, lf_xx = self.fn("terminal")(self._x(x), w.x_ref, w.P_N)
+        lf, lf_x, lf_xx = self.fn("terminal")(self._x(x), w.x_ref, w.P_N, *self._al(state_bounds, y_lo, y_hi, rho))
         return float(lf[0, 0]), lf_x.ravel(), lf_xx
 
     # -- horizon-wide ----------------------------------------------------------------------
     def horizon(self, X, U, weights: CostWeights, params=None, dt=None, P_seq=None,
-                squash: Bounds | None = None) -> HorizonDerivatives:
+                squash: Bounds | None = None, state_bounds: StateBounds | None = None, Y_lo=None, Y_hi=None,
+                rho: float = 1.0) -> HorizonDerivatives:
         """KnotDerivatives at knots 0..N-1 in one generated call (or a per-knot loop if N was
-        not compiled). X (N+1, nx) or (N, nx), U (N, nu), P_seq optional (N, nx, nx)."""
+        not compiled). X (N+1, nx) or (N, nx), U (N, nu), P_seq optional (N, nx, nx); the state
+        bounds' multipliers Y_lo, Y_hi (N or N+1, nx) (None: zero), as in knot."""
         U = np.asarray(U, dtype=float)
         if U.ndim != 2 or U.shape[1] != self.nu:
             raise ValueError(f"U must be 2-D with shape (N, {self.nu}), got {U.shape}")
@@ -268,15 +287,23 @@ class Model:
         if squash is not None:
             b = self._squash_bounds(squash)
         nu = self.nu
+        Ys = [np.zeros((N + 1, NX)) if Y is None else np.asarray(Y, dtype=float) for Y in (Y_lo, Y_hi)]
+        Ys = [np.vstack([Y, np.zeros((1, NX))]) if Y.shape == (N, NX) else Y for Y in Ys]
+        for name_, Y in zip(("Y_lo", "Y_hi"), Ys):
+            as_array(name_, Y, (N + 1, NX))
+        al = [self._al(state_bounds, Ys[0][k], Ys[1][k], rho) for k in range(N)]
         name = f"horizon_sq_{N}" if squash is not None else f"horizon_{N}"
         if self.library.has(name):
-            extra = (cost_reference(w, b), b.u_min, b.u_max) if squash is not None else (cost_reference(w, None),)
+            hal = [al[0][0], al[0][1], Ys[0].T, Ys[1].T, al[0][4]]
+            extra = ((cost_reference(w, b), *hal, b.u_min, b.u_max) if squash is not None
+                     else (cost_reference(w, None), *hal))
             out = self.fn(name)(X.T, U.T, p, dtv, w.x_ref, stack_blocks(Ps), w.R, *extra)
             xn, Fx, Fu, l, lx, lu, lxx, luu, lux = out
             return HorizonDerivatives(xn.T.copy(), blocks(Fx, NX, NX, N), blocks(Fu, NX, nu, N), l.ravel(),
                                       lx.T.copy(), lu.T.copy(), blocks(lxx, NX, NX, N),
                                       blocks(luu, nu, nu, N), blocks(lux, nu, NX, N))
-        knots = [self.knot(X[k], U[k], w, params, dt, Ps[k], squash) for k in range(N)]
+        knots = [self.knot(X[k], U[k], w, params, dt, Ps[k], squash, state_bounds, Ys[0][k], Ys[1][k], rho)
+                 for k in range(N)]
         return HorizonDerivatives(*(np.array([getattr(d, f) for d in knots]) for f in
                                     ("x_next", "F_x", "F_u", "l", "l_x", "l_u", "l_xx", "l_uu", "l_ux")))
 

@@ -6,12 +6,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from .model import Model, check_dt
-from .types import Bounds, CostWeights, as_array, check_psd
+from .types import Bounds, CostWeights, StateBounds, as_array, check_psd
 
 
 @dataclass(frozen=True)
 class Problem:
-    """min_U sum_i l(x^i, u^i) + l_f(x^N)  s.t.  x^{i+1} = F(x^i, u^i), x^0 = x0, u_min <= u <= u_max.
+    """min_U sum_i l(x^i, u^i) + l_f(x^N)  s.t.  x^{i+1} = F(x^i, u^i), x^0 = x0, u_min <= u <= u_max
+    (and x_min <= x^i <= x_max with ``state_bounds``, held by ddp_runtime/constrained.py).
 
     model: the controller's model; x0 (nx,); N knots; weights (P may be overridden per knot by
     P_seq (N, nx, nx)); bounds (nu,) (may be +-inf, e.g. for InputMode.NONE); params and dt of
@@ -26,6 +27,7 @@ class Problem:
     params: object = None  # Params / the arm's PhysicalParams; None: the model's
     dt: float | None = None
     P_seq: np.ndarray | None = None
+    state_bounds: StateBounds | None = None  # None: none (every bound infinite)
 
     def __post_init__(self):
         if not isinstance(self.model, Model):
@@ -51,6 +53,10 @@ class Problem:
         else:
             self.model.check_params(self.params)
         object.__setattr__(self, "dt", self.model.dt if self.dt is None else check_dt(self.dt))
+        if self.state_bounds is None:
+            object.__setattr__(self, "state_bounds", StateBounds.none(NX))
+        elif not isinstance(self.state_bounds, StateBounds) or self.state_bounds.nx != NX:
+            raise ValueError(f"state_bounds must be a StateBounds with {NX} entries (one per state)")
         if self.P_seq is not None:
             Ps = as_array("P_seq", self.P_seq, (self.N, NX, NX))
             _check_psd_stack("P_seq", Ps)

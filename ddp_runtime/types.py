@@ -205,6 +205,47 @@ class Bounds:
         return np.clip(np.zeros(self.nu), self.u_min, self.u_max)
 
 
+@dataclass(frozen=True)
+class StateBounds:
+    """Bounds on the state, x_min <= x <= x_max per state (+-inf: none), in the states' units (rad,
+    rad/s, m, m/s): held by the constrained solve (ddp_runtime/constrained.py) as augmented-
+    Lagrangian terms of every stage and of the terminal cost (codegen/cost.py)."""
+
+    x_min: np.ndarray
+    x_max: np.ndarray
+
+    def __post_init__(self):
+        lo = np.atleast_1d(np.array(self.x_min, dtype=float))
+        hi = np.atleast_1d(np.array(self.x_max, dtype=float))
+        lo = as_array("x_min", lo, lo.shape, allow_inf=True)
+        hi = as_array("x_max", hi, lo.shape, allow_inf=True)
+        if not (lo < hi).all():
+            raise ValueError(f"state bounds: x_min must be below x_max for every state (an empty set), got "
+                             f"x_min={lo}, x_max={hi}")
+        if (lo == np.inf).any() or (hi == -np.inf).any():
+            raise ValueError(f"state bounds are empty (x_min={lo}, x_max={hi})")
+        object.__setattr__(self, "x_min", lo)
+        object.__setattr__(self, "x_max", hi)
+
+    @classmethod
+    def none(cls, nx: int) -> "StateBounds":
+        return cls(np.full(nx, -np.inf), np.full(nx, np.inf))
+
+    @property
+    def nx(self) -> int:
+        return self.x_min.shape[0]
+
+    @property
+    def active(self) -> bool:
+        """Some bound is finite."""
+        return bool(np.isfinite(self.x_min).any() or np.isfinite(self.x_max).any())
+
+    def violation(self, X: np.ndarray) -> np.ndarray:
+        """Per row of X (..., nx): the largest amount by which a bound is exceeded (0 inside), units of the state."""
+        X = np.asarray(X, dtype=float)
+        return np.maximum(np.maximum(self.x_min - X, X - self.x_max).max(axis=-1), 0.0)
+
+
 class Backend(str, Enum):
     """Implementation of the solve. PYTHON: ddp.py's iterations with backward.BackwardSweep (the
     reference); SWEEP: ddp.py's iterations with the compiled backward sweep (compiled.py);

@@ -321,8 +321,9 @@ def test_forward_steps(robot, integrator):
             bl, bh = s.u_min, s.u_max
             u_app, u_cost = ref.squash(ctrl, bl, bh), ctrl
             c_ref = s.v_ref
+        no_bounds = [np.full(4, -np.inf), np.full(4, np.inf), np.zeros(4), np.zeros(4), 1.0]  # tests/test_constrained.py
         outs = [fn(s.x[i], xbar[i], ubar[i], kff[i], K[i].reshape(-1, order="F"), alpha[i], s.p[i], s.dt[i],
-                   s.x_ref[i], s.P[i], s.R[i], c_ref[i], bl[i], bh[i]) for i in range(S)]
+                   s.x_ref[i], s.P[i], s.R[i], c_ref[i], *no_bounds, bl[i], bh[i]) for i in range(S)]
         outs = [np.array([o[j] for o in outs])[..., 0] for j in range(len(outs[0]))]
         z = np.concatenate([s.x, u_app], axis=-1)
         xn = s.F(z)
@@ -479,8 +480,9 @@ def test_rollout_matches_reference_loop(robot, integrator, mode):
 
     name = f"rollout_sq_{N}" if squash else f"rollout_{N}"
     Kflat = np.stack([K[i].reshape(-1, order="F") for i in range(N)], axis=1)  # (nu*4, N)
+    no_bounds = [np.full(4, -np.inf), np.full(4, np.inf), np.zeros((4, N + 1)), np.zeros((4, N + 1)), 1.0]
     out = m.fn(name)(x0, Xbar.T, Ubar.T, kff.T, Kflat, alpha, p, dt, x_ref,
-                     np.concatenate(list(Ps), axis=1), R, c_ref, P_N, lo, hi)
+                     np.concatenate(list(Ps), axis=1), R, c_ref, *no_bounds, P_N, lo, hi)
     if squash:
         Xg, Vg, Ug, Jg = out
     else:

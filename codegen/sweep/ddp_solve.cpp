@@ -99,6 +99,15 @@ void solve_message(ddp_solve_args* s, const char* fmt, ...) {
 
 inline int call(const ddp_fn& f) { return f.fn(f.arg, f.res, f.iw, f.w, 0); }
 
+// the terminal cost's state-bound term: the bounds, knot N's multipliers, the penalty
+void terminal_al(ddp_solve_args* s, const ddp_fn& t) {
+    t.arg[3] = s->x_min;
+    t.arg[4] = s->x_max;
+    t.arg[5] = s->mult_lo + size_t(s->N) * NX;
+    t.arg[6] = s->mult_hi + size_t(s->N) * NX;
+    t.arg[7] = &s->rho;
+}
+
 bool all_finite(const double* a, size_t n) {
     for (size_t j = 0; j < n; ++j)
         if (!std::isfinite(a[j])) return false;
@@ -120,8 +129,11 @@ int rollout(Solver& S, ddp_solve_args* s, const double* x0, const double* Xbar, 
     f.arg[8] = s->x_ref;
     f.arg[10] = s->R;
     f.arg[11] = s->u_ref;
-    f.arg[12] = s->roll_min;
-    f.arg[13] = s->roll_max;
+    f.arg[12] = s->x_min;
+    f.arg[13] = s->x_max;
+    f.arg[16] = &s->rho;
+    f.arg[17] = s->roll_min;
+    f.arg[18] = s->roll_max;
     f.arg[4] = S.K_cm;
     f.res[0] = S.fwd_x;
     if (squash) {
@@ -141,6 +153,8 @@ int rollout(Solver& S, ddp_solve_args* s, const double* x0, const double* Xbar, 
         f.arg[2] = Ubar + size_t(i) * nu;
         f.arg[3] = k + size_t(i) * nu;
         f.arg[9] = s->P_seq + size_t(i) * NX * NX;
+        f.arg[14] = s->mult_lo + size_t(i) * NX;
+        f.arg[15] = s->mult_hi + size_t(i) * NX;
         int st = call(f);
         if (st != 0) {
             solve_message(s, "generated fwd_step returned status %d at knot %d", st, i);
@@ -155,6 +169,7 @@ int rollout(Solver& S, ddp_solve_args* s, const double* x0, const double* Xbar, 
     t.arg[0] = out.X.data() + size_t(N) * NX;
     t.arg[1] = s->x_ref;
     t.arg[2] = s->P_N;
+    terminal_al(s, t);
     t.res[0] = &S.term_l;
     t.res[1] = S.term_x;
     t.res[2] = S.term_xx;
@@ -193,15 +208,20 @@ int derivatives(Solver& S, ddp_solve_args* s, const Traj& nom) {
     f.arg[4] = s->x_ref;
     f.arg[6] = s->R;
     f.arg[7] = s->u_ref;
+    f.arg[8] = s->x_min;
+    f.arg[9] = s->x_max;
+    f.arg[12] = &s->rho;
     if (squash) {
-        f.arg[8] = s->u_min;
-        f.arg[9] = s->u_max;
+        f.arg[13] = s->u_min;
+        f.arg[14] = s->u_max;
     }
     const double* C = nom.controls(squash);
     for (int i = 0; i < N; ++i) {
         f.arg[0] = nom.X.data() + size_t(i) * NX;
         f.arg[1] = C + size_t(i) * nu;
         f.arg[5] = s->P_seq + size_t(i) * NX * NX;
+        f.arg[10] = s->mult_lo + size_t(i) * NX;
+        f.arg[11] = s->mult_hi + size_t(i) * NX;
         int st = call(f);
         if (st != 0) {
             solve_message(s, "generated knot returned status %d at knot %d", st, i);
@@ -230,6 +250,7 @@ int derivatives(Solver& S, ddp_solve_args* s, const Traj& nom) {
     t.arg[0] = nom.X.data() + size_t(N) * NX;
     t.arg[1] = s->x_ref;
     t.arg[2] = s->P_N;
+    terminal_al(s, t);
     t.res[0] = &S.term_l;
     t.res[1] = S.lf_x;
     t.res[2] = S.lf_xx;

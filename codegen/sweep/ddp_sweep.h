@@ -127,13 +127,19 @@ typedef struct ddp_solve_args {
     double dt;
     const double* x_ref;    /* (nx) */
     const double* u_ref;    /* (nu) the cost's control reference (v_ref = S^-1(u_ref) in squash mode) */
+    const double* x_min;    /* (nx) state bounds (+-inf: none) of the augmented-Lagrangian term (codegen/cost.py) */
+    const double* x_max;
+    const double* mult_lo;  /* (N+1, nx) their multipliers per knot (knot N: the terminal cost's) */
+    const double* mult_hi;
+    double rho;             /* their penalty (> 0) */
     const double* P_seq;    /* (N, nx, nx) stage weights (symmetric) */
     const double* R;        /* (nu, nu) column-major */
     const double* P_N;      /* (nx, nx) column-major */
-    ddp_fn knot;            /* knot [x,u,p,dt,x_ref,P,R,u_ref] or knot_sq [+u_min,u_max] -> [x_next,F_x,F_u,l,l_x,l_u,l_xx,l_uu,l_ux] */
-    ddp_fn fwd;             /* fwd_step [x,xbar,ubar,k,K,alpha,p,dt,x_ref,P,R,u_ref,u_min,u_max] -> [x_next,u,l] (_sq: [x_next,v,u,l]) */
+    /* AL = [x_min, x_max, mult_lo, mult_hi, rho] (one knot's multipliers) */
+    ddp_fn knot;            /* knot [x,u,p,dt,x_ref,P,R,u_ref,AL] or knot_sq [+u_min,u_max] -> [x_next,F_x,F_u,l,l_x,l_u,l_xx,l_uu,l_ux] */
+    ddp_fn fwd;             /* fwd_step [x,xbar,ubar,k,K,alpha,p,dt,x_ref,P,R,u_ref,AL,u_min,u_max] -> [x_next,u,l] (_sq: [x_next,v,u,l]) */
     ddp_fn hess;            /* knot_hess [x,u,p,dt,lam] or knot_hess_sq [+u_min,u_max] -> [H_xx,H_uu,H_ux]; fn NULL for iLQR */
-    ddp_fn term;            /* terminal [x,x_ref,P_N] -> [l_f,l_f_x,l_f_xx] */
+    ddp_fn term;            /* terminal [x,x_ref,P_N,AL] -> [l_f,l_f_x,l_f_xx] */
     /* options (SolverOptions) */
     int max_iterations;
     double mu_init;         /* the mu this solve starts from */

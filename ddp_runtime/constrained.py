@@ -1,0 +1,134 @@
+"""State bounds held by the DDP: an augmented-Lagrangian outer loop around the box-QP DDP.
+
+    result = solve_constrained(solver, U_init, x0=x, options=ALOptions())   # ConstrainedResult
+    result.plan, result.max_violation, result.feasible, result.Y_lo, result.Y_hi, result.rho
+
+The problem's state bounds x_min <= x^i <= x_max (Problem.state_bounds, per state, +-inf: none)
+enter every stage and the terminal cost as the Powell-Hestenes-Rockafellar term of the
+inequalities g = (x_min - x, x - x_max) <= 0 (codegen/cost.py, generated with the rest of the
+cost, so its derivatives are exact and in the compiled solve too). Between inner solves the
+multipliers are updated, y <- max(0, y + rho g), and the penalty rho is multiplied by rho_factor
+when the largest violation did not fall below ``decrease`` times the previous one. The control box
+stays exact: it is the inner solve's box QP (eq. 3.3). Why this method: it reuses the unconstrained
+solver unchanged (iterates, regularization, line search, box QP, compiled backend), its multipliers
+warm-start a receding horizon by the same shift as the plan (ALTRO's argument), and a penalty that
+stays finite keeps the inner problems well conditioned; an interior-point or proximal DDP would need
+a new backward sweep with slack variables.
+
+The outer loop is this module's Python around either backend's inner solve, so the compiled and the
+Python oracle's constrained solves agree as their inner solves do (to 1e-9 per iterate).
+The violation is measured at knots 1..N (x^0 is the measurement, not a decision); ``feasible`` says
+whether it ended within ``tol``: a caller that cannot meet a bound gets the best plan found and a
+clear record of it (a finite plan, never NaN).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .ddp import DDPSolver, SolveResult
+
+
+@dataclass(frozen=True)
+class ALOptions:
+    """Augmented-Lagrangian settings: tol (states' units) the largest violation accepted; rho_init,
+    rho_factor, rho_max the penalty's start, growth and cap; max_outer outer iterations;
+    decrease the violation reduction that keeps rho (else it grows); inner_iterations per inner
+    solve (None: the caller's max_iterations); time_budget_s of the whole loop (None: none)."""
+
+    tol: float = 1e-3
+    rho_init: float = 10.0
+    rho_factor: float = 10.0
+    rho_max: float = 1e8
+    max_outer: int = 8
+    decrease: float = 0.25
+    inner_iterations: int | None = None
+    time_budget_s: float | None = None
+
+    def __post_init__(self):
+        for name in ("tol", "rho_init", "rho_max"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+        if not (isinstance(self.rho_factor, (int, float)) and self.rho_factor > 1):
+            raise ValueError(f"rho_factor must be > 1, got {self.rho_factor!r}")
+        if not (isinstance(self.decrease, (int, float)) and 0 < self.decrease < 1):
+            raise ValueError(f"decrease must be in (0, 1), got {self.decrease!r}")
+        if isinstance(self.max_outer, bool) or not isinstance(self.max_outer, int) or self.max_outer < 1:
+            raise ValueError(f"max_outer must be an integer >= 1, got {self.max_outer!r}")
+        if self.inner_iterations is not None and (not isinstance(self.inner_iterations, int)
+                                                  or self.inner_iterations < 1):
+            raise ValueError(f"inner_iterations must be an integer >= 1 or None, got {self.inner_iterations!r}")
+        if self.time_budget_s is not None and not (isinstance(self.time_budget_s, (int, float))
+                                                   and math.isfinite(self.time_budget_s) and self.time_budget_s > 0):
+            raise ValueError(f"time_budget_s must be a positive number of seconds or None, got {self.time_budget_s!r}")
+
+
+@dataclass(frozen=True)
+class ConstrainedResult:
+    """plan: the last inner solve's result (its cost includes the bound terms); Y_lo, Y_hi (N+1, nx)
+    the updated multipliers and rho the penalty (to warm-start the next solve); max_violation the
+    largest bound violation over knots 1..N (states' units); feasible: max_violation <= tol;
+    outer_iterations; inner_iterations (sum over the inner solves)."""
+
+    plan: SolveResult
+    Y_lo: np.ndarray
+    Y_hi: np.ndarray
+    rho: float
+    max_violation: float
+    feasible: bool
+    outer_iterations: int
+    inner_iterations: int
+
+
+def bound_residuals(solver: DDPSolver, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """g_lo = x_min - X, g_hi = X - x_max (N+1, nx); -inf where a bound is infinite."""
+    sb = solver.problem.state_bounds
+    return sb.x_min - X, X - sb.x_max
+
+
+def max_violation(solver: DDPSolver, X: np.ndarray) -> float:
+    """The largest violation of the state bounds over knots 1..N of X (N+1, nx), 0 if none."""
+    return float(solver.problem.state_bounds.violation(X[1:]).max(initial=0.0))
+
+
+def solve_constrained(solver: DDPSolver, U_init=None, *, x0=None, Y_lo=None, Y_hi=None, rho: float | None = None,
+                      mu: float | None = None, mu_factor: float = 1.0, max_iterations: int | None = None,
+                      budget: bool = True, options: ALOptions = ALOptions()) -> ConstrainedResult:
+    """The augmented-Lagrangian loop (module docstring) from U_init (N, nu) and multipliers Y_lo,
+    Y_hi (N+1, nx) (None: zero) with penalty rho (None: options.rho_init). Without finite state
+    bounds it is one ordinary solve."""
+    if not isinstance(options, ALOptions):
+        raise TypeError("options must be an ALOptions")
+    p = solver.problem
+    N, NX = p.N, p.nx
+    Ylo = np.zeros((N + 1, NX)) if Y_lo is None else np.array(Y_lo, dtype=float)
+    Yhi = np.zeros((N + 1, NX)) if Y_hi is None else np.array(Y_hi, dtype=float)
+    r = options.rho_init if rho is None else float(rho)
+    iters = options.inner_iterations if options.inner_iterations is not None else max_iterations
+    if not p.state_bounds.active:
+        solver.set_multipliers(Ylo, Yhi, r)
+        plan = solver.solve(U_init, x0=x0, mu=mu, mu_factor=mu_factor, max_iterations=max_iterations, budget=budget)
+        return ConstrainedResult(plan, Ylo, Yhi, r, 0.0, True, 1, plan.iterations)
+    t0 = time.perf_counter()
+    U, prev, total, outer = U_init, math.inf, 0, 0
+    while True:
+        outer += 1
+        solver.set_multipliers(Ylo, Yhi, r)
+        plan = solver.solve(U, x0=x0, mu=mu, mu_factor=mu_factor, max_iterations=iters, budget=budget)
+        total += plan.iterations
+        g_lo, g_hi = bound_residuals(solver, plan.X)
+        Ylo, Yhi = np.maximum(0.0, Ylo + r * g_lo), np.maximum(0.0, Yhi + r * g_hi)
+        Ylo[0] = Yhi[0] = 0.0  # x^0 is the measurement: its bound term is a constant
+        v = max_violation(solver, plan.X)
+        out_of_time = (budget and options.time_budget_s is not None
+                       and time.perf_counter() - t0 > options.time_budget_s)
+        if v <= options.tol or outer >= options.max_outer or out_of_time:
+            return ConstrainedResult(plan, Ylo, Yhi, r, v, v <= options.tol, outer, total)
+        if v > options.decrease * prev:
+            r = min(r * options.rho_factor, options.rho_max)
+        prev = v
+        U, mu, mu_factor = plan.controls, plan.mu, plan.mu_factor
