@@ -28,7 +28,7 @@ from .io import ensure_dir, write_json
 from .machine_info import machine
 from .model import load_model
 from .problem import Problem
-from .types import Backend, InputMode, SolverOptions
+from .types import Backend, InputMode, SolverOptions, StateBounds
 
 
 def _pct(a) -> dict:
@@ -80,6 +80,34 @@ def mpc_times(robot: str, backend: Backend) -> dict:
             "iterations_per_step": s["iterations_per_step"]}
 
 
+#: the joint-speed bound of issue 21's arm targets (rad/s), for the constrained iteration's cost
+SPEED_LIMIT = 16.0
+
+
+def constrained_iteration_times(robot: str, rounds: int = 7, iterations: int = 10) -> dict:
+    """Per-iteration time (backward + line search, ms, medians) of the compiled solve with active state
+    bounds |qd| <= SPEED_LIMIT and multipliers (one inner solve of the augmented-Lagrangian loop) and
+    without bounds, from the same warm start, interleaved in rounds; their ratio."""
+    model = load_model(robot, "rk4")
+    t = model.task
+    lim = np.array([np.inf, np.inf, SPEED_LIMIT, SPEED_LIMIT])
+    opts = SolverOptions(input_mode=InputMode.BOXQP, backend=Backend.COMPILED, max_iterations=iterations,
+                         cost_rtol=1e-300, feedforward_tol=1e-300)
+    free = DDPSolver(Problem(model, t.x0, 300, t.weights(), t.bounds()), opts)
+    con = DDPSolver(Problem(model, t.x0, 300, t.weights(), t.bounds(), state_bounds=StateBounds(-lim, lim)), opts)
+    Y = np.zeros((301, 4))
+    Y[100:200, 2:] = 0.5  # some multipliers nonzero, as in a later outer iteration
+    con.set_multipliers(Y, Y, 10.0)
+    U0 = free.solve(max_iterations=60).U
+    times: dict[str, list] = {"unconstrained": [], "constrained": []}
+    for _ in range(rounds):
+        for name, s in (("unconstrained", free), ("constrained", con)):
+            r = s.solve(U0)
+            times[name].append(float(np.median([h.backward_s + h.forward_s for h in r.history])) * 1e3)
+    a, b = float(np.median(times["unconstrained"])), float(np.median(times["constrained"]))
+    return {"unconstrained_ms": a, "constrained_ms": b, "ratio": b / a, "rounds": rounds}
+
+
 def codegen_time() -> float:
     """Wall time of `python -m codegen --force` into an empty directory."""
     with tempfile.TemporaryDirectory() as d:
@@ -111,6 +139,7 @@ def run_bench(out_dir, robots=("pendubot", "acrobot"), backends=(Backend.PYTHON,
                 result["horizons"][f"{robot}/N{N}/{b.value}"] = horizon_times(robot, b, N, its)
         for b in mpc_backends:
             result["mpc"][f"{robot}/{b.value}"] = mpc_times(robot, b)
+        result.setdefault("constrained", {})[robot] = constrained_iteration_times(robot)
     if with_codegen:
         result["codegen_from_scratch_s"] = codegen_time()
     result["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -130,6 +159,11 @@ def format_table(r: dict) -> str:
     for key, v in r["solver"].items():
         lines.append(f"| {key} | {v['backward_ms']['p50']:.3f} | {v['forward_ms']['p50']:.3f} | "
                      f"{v['iteration_ms']['p50']:.3f} / {v['iteration_ms']['p95']:.3f} |")
+    if r.get("constrained"):
+        lines += ["", "| robot | iteration p50, no state bounds [ms] | with |qd| <= 16 rad/s active [ms] | ratio |",
+                  "|---|---|---|---|"]
+        for robot, v in r["constrained"].items():
+            lines.append(f"| {robot} | {v['unconstrained_ms']:.3f} | {v['constrained_ms']:.3f} | {v['ratio']:.2f} |")
     if r.get("horizons"):
         lines += ["", "| robot / N / backend | generated horizon functions | iteration p50 [ms] | per knot p50 [us] | "
                       "per knot vs N = 300 |", "|---|---|---|---|---|"]

@@ -83,7 +83,7 @@ class Case:
     why_not: str = ""  # why the other rates are skipped
 
 
-_ENTRY_WHY = ("the entry runs at the benchmark's 2 ms calls only (knot_dt must be a multiple of 2 ms, its delay "
+_ENTRY_WHY = ("the entry runs at the benchmark's 2 ms calls only (its dt must be a multiple of 2 ms, its delay "
               "estimate counts 2 ms calls)")
 _FRICTION_WHY = "the friction configurations are run at 500 Hz, as docs/friction.md runs them"
 GROUPS = ("swingup", "entry", "friction_benchmark", "friction_exact")
@@ -179,7 +179,7 @@ def _timed_controller_class():
     class TimedController(Controller):
         """controller.Controller whose step (what the closed loop calls each control period) is timed."""
 
-        calls: _Calls
+        bench_calls: _Calls  # not `calls`: Controller's own call record (ddp_runtime.latency)
 
         def step(self, x, k):
             c0 = time.thread_time()
@@ -187,7 +187,7 @@ def _timed_controller_class():
             out = super().step(x, k)
             t1 = time.perf_counter()
             c1 = time.thread_time()
-            self.calls.add(t1 - t0, c1 - c0, out.replan)
+            self.bench_calls.add(t1 - t0, c1 - c0, out.replan)
             return out
 
     return TimedController
@@ -253,7 +253,7 @@ def run_swingup_case(case: Case, control_dt: float, backend: Backend, duration: 
     parts = build_controller(config)
     ctrl = _timed_controller_class()(parts.mpc, config.control_dt, config.replan_every, config.plan_interpolation,
                                      record=False)
-    ctrl.calls = _Calls()
+    ctrl.bench_calls = _Calls()
     fc = _faults(case)
     plant_params, hooks, faults_desc = config.plant_params, {}, None
     if fc is not None:  # the campaign's first run of seed 0 (robustness.run_one)
@@ -273,7 +273,7 @@ def run_swingup_case(case: Case, control_dt: float, backend: Backend, duration: 
                "fallbacks": s["fallbacks"], "warm_start_rescues": int(parts.mpc.rescues), "error": error,
                "horizon": config.horizon, "knot_dt": config.dt, "replan_every": config.replan_every,
                "faults": faults_desc}
-    return ctrl.calls, outcome
+    return ctrl.bench_calls, outcome
 
 
 def run_entry_case(case: Case, backend: Backend, duration: float) -> tuple[_Calls, dict]:
@@ -290,8 +290,8 @@ def run_entry_case(case: Case, backend: Backend, duration: float) -> tuple[_Call
     timer = _EntryTimer()
     lb = leaderboard_params(case.robot)
     ep = run_episode(ctrl, lb, Faults(), t_final=duration, dt=ENTRY_DT, robot=case.robot, wrapper=timer)
-    outcome = {"error": ep.error, "score": None, "success": None, "horizon": f.horizon, "knot_dt": f.knot_dt,
-               "replan_every": f.replan_knots, "preset": "tuned"}
+    outcome = {"error": ep.error, "score": None, "success": None, "horizon": f.horizon, "knot_dt": f.dt,
+               "replan_every": f.replan_every, "preset": "tuned"}
     if ep.error is None and abs(duration - T_FINAL) < 1e-9:
         from .realaigym import scoring
         T, X, U = ep.saved_rows()
