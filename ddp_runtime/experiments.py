@@ -26,7 +26,8 @@ from .io import ensure_dir, write_csv, write_json, write_npz
 from .latency import Latency, Planner
 from .model import Model, check_dt, load_model
 from .closed_loop import ClosedLoopRun, NonFiniteStateError, run_closed_loop
-from .factory import ControllerParts, build_controller, make_controller, rate_controller, rescue_gain  # noqa: F401 (re-exported)
+from .factory import (RENAMED, ControllerParts, build_controller, make_controller, rate_controller,  # noqa: F401
+                      renamed_error, rescue_gain)  # (re-exported: the factory's names where users had them)
 from .mpc import MPCOptions
 from .plant import PlantConfig, PlantKind, SimulatedPlant
 from .types import Backend, Bounds, CostWeights, InputMode, Integrator, wrap_angles
@@ -122,6 +123,11 @@ class SwingupConfig:
     # "measured", seconds >= 0 or a Latency; 0: none. planner: "sync" (default) or "thread"
     latency: Latency | str | float = Latency()
     planner: Planner | str = Planner.SYNC
+    # the cold solve (mpc.MPCOptions; [run] cold_multistart, keep_failed_cold_plan; --cold-multistart,
+    # --keep-failed-cold-plan): also iLQR + DDP from zeros, the cheapest finite plan; keep a cold plan
+    # whose solve stopped at mu_max (its stop reason stays max_regularization)
+    cold_multistart: bool = False
+    keep_failed_cold_plan: bool = False
 
     def __post_init__(self):
         try:
@@ -191,7 +197,8 @@ class SwingupConfig:
                               terminal_slide=self.terminal_slide, delay_steps=self.delay_compensation_steps,
                               rescue_ratio=self.warm_start_rescue, rescue_iterations=self.rescue_iterations,
                               rescue_gain=((0.0,),) if self.warm_start_rescue else None,
-                              rescue_scales=self.rescue_scales)
+                              rescue_scales=self.rescue_scales, cold_multistart=self.cold_multistart,
+                              keep_failed_cold_plan=self.keep_failed_cold_plan)
         except (TypeError, ValueError) as exc:
             raise ConfigError(str(exc)) from None
         object.__setattr__(self, "rescue_scales", mopt.rescue_scales)
@@ -282,7 +289,8 @@ class SwingupConfig:
 _MODEL_KEYS = {"u_max", "u_min", "u_ref", "P", "R", "P_N", "hold_P", "hold_enter", "hold_exit", "x0"}
 _RUN_KEYS = {"horizon", "dt", "duration", "first_iterations", "step_iterations", "second_order", "terminal_slide",
              "control_dt", "replan_every", "plan_interpolation", "friction_step", "warm_start_rescue",
-             "rescue_iterations", "rescue_scales", "time_budget", "latency", "planner"}
+             "rescue_iterations", "rescue_scales", "time_budget", "latency", "planner", "cold_multistart",
+             "keep_failed_cold_plan"}
 _PLANT_KEYS = {"substeps"}
 _ESTIMATION_KEYS = {"enabled"} | {f.name for f in fields(EstimationOptions)}
 
@@ -313,6 +321,9 @@ def load_config(path: Path | None = None, models=None) -> dict:
                                   f"name ({', '.join(sorted(models))})")
             if not isinstance(values, dict):
                 raise ConfigError(f"{path}: {table} must be a table ([{table}]), got the value {values!r}")
+            old = sorted(k for k in values if k in RENAMED and table == "run")
+            if old:
+                raise ConfigError(f"{path}: " + renamed_error(old[0], f"[{table}] "))
             unknown = set(values) - allowed[table]
             if unknown:
                 raise ConfigError(f"{path}: unknown key(s) {sorted(unknown)} in [{table}]")
@@ -393,7 +404,7 @@ def make_config(robot, method, cfg: dict | None = None, *, generated_dir=None, *
               second_order=run["second_order"], terminal_slide=run["terminal_slide"],
               substeps=cfg["plant"]["substeps"], x0=tuple(rt["x0"]))
     for key in ("control_dt", "replan_every", "plan_interpolation", "friction_step", "warm_start_rescue",
-                "rescue_iterations", "rescue_scales"):
+                "rescue_iterations", "rescue_scales", "cold_multistart", "keep_failed_cold_plan"):
         if key in run:
             kw[key] = run[key]
     if "time_budget" in run:  # seconds per control step's solve (--time-budget wins)

@@ -21,6 +21,16 @@ from .mpc import MPCOptions, RecedingHorizonController
 from .problem import Problem
 from .types import Bounds, InputMode, SolverOptions
 
+#: the old names of options (the benchmark entry's DDPFactory and presets named them apart from
+#: the swing-up configuration; issue 20, item 1): old -> the one name, in [run] tables, presets and
+#: DDPFactory keyword arguments alike; an old name is refused with ``renamed_error``
+RENAMED = {"knot_dt": "dt", "replan_knots": "replan_every"}
+
+
+def renamed_error(old: str, where: str = "") -> str:
+    """The one-line message refusing the old option name ``old`` (where: e.g. "[run] ")."""
+    return f"{where}{old} is the old name of {RENAMED[old]}: write {RENAMED[old]} instead"
+
 
 @dataclass(frozen=True)
 class ControllerParts:
@@ -63,7 +73,8 @@ def build_controller(config: SwingupConfig, generated_dir=None) -> ControllerPar
                       hold_exit=config.hold_exit, delay_steps=config.delay_compensation_steps,
                       replan_every=config.replan_every, rescue_ratio=config.warm_start_rescue,
                       rescue_gain=rescue, rescue_iterations=config.rescue_iterations,
-                      rescue_scales=config.rescue_scales)
+                      rescue_scales=config.rescue_scales, cold_multistart=config.cold_multistart,
+                      keep_failed_cold_plan=config.keep_failed_cold_plan)
     estimator = None
     if config.estimation is not None and config.estimation.active:
         # its own Model (the same library, its own function buffers): the estimator runs on the

@@ -85,8 +85,21 @@ class MPCOptions:
     rescue_gain: tuple | None = None
     rescue_iterations: int = 50
     rescue_scales: tuple = (0.5, 0.25, 0.1)
+    # the cold solve (the first plan, and every solve while no plan exists; issue 20, item 1). DDP
+    # from zero controls; with cold_multistart also iLQR (Gauss-Newton, convex) from zeros followed
+    # by DDP from its plan, and with a seed problem (RecedingHorizonController's seed_problem: the
+    # same model with another cost, e.g. the quadratic one for a periodic cost) DDP from the seed
+    # problem's plan; the cheapest finite plan is kept and the warm-started solves after it start
+    # from fresh regularization (mu_init). keep_failed_cold_plan: a cold plan whose solve stopped at
+    # mu_max is kept, with its true stop reason (max_regularization), instead of being discarded (then
+    # the neutral control is applied and the next replan solves cold again). Off: as before.
+    cold_multistart: bool = False
+    keep_failed_cold_plan: bool = False
 
     def __post_init__(self):
+        for name in ("cold_multistart", "keep_failed_cold_plan"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
         for name in ("first_iterations", "step_iterations", "replan_every", "rescue_iterations"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
@@ -158,10 +171,13 @@ def shift_plan(plan: SolveResult, knots: int = 1) -> tuple[np.ndarray, np.ndarra
 
 
 class RecedingHorizonController:
-    """Algorithm 4 around one DDPSolver. ``control(x)`` returns the control (nu,) to apply."""
+    """Algorithm 4 around one DDPSolver. ``control(x)`` returns the control (nu,) to apply.
+
+    seed_problem: a Problem of the same model, horizon and knot spacing with another cost, whose
+    DDP plan from zero controls also starts a cold solve (MPCOptions, "the cold solve"); None: none."""
 
     def __init__(self, problem: Problem, solver_options: SolverOptions, options: MPCOptions = MPCOptions(),
-                 estimator: Estimator | None = None, generated_dir=None):
+                 estimator: Estimator | None = None, generated_dir=None, seed_problem: Problem | None = None):
         if estimator is not None and not isinstance(estimator, Estimator):
             raise TypeError(f"estimator must implement observe / applied / params_update, got {type(estimator).__name__}")
         if options.hold_P is not None and len(options.hold_P) != problem.nx:
@@ -176,8 +192,23 @@ class RecedingHorizonController:
         self._base_P = problem.stage_weights().copy()
         self._initial_params = problem.params
         self._initial_P_seq = problem.P_seq
+        if seed_problem is not None:
+            if not isinstance(seed_problem, Problem):
+                raise TypeError(f"seed_problem must be a Problem, got {type(seed_problem).__name__}")
+            if (seed_problem.nx, seed_problem.nu, seed_problem.N) != (problem.nx, problem.nu, problem.N) \
+                    or seed_problem.dt != problem.dt:
+                raise ValueError(f"seed_problem must have the problem's nx, nu, N and dt ({problem.nx}, {problem.nu}, "
+                                 f"{problem.N}, {problem.dt:g} s), got ({seed_problem.nx}, {seed_problem.nu}, "
+                                 f"{seed_problem.N}, {seed_problem.dt:g} s)")
+        self._generated_dir = generated_dir
         self.solver = DDPSolver(problem, solver_options, generated_dir)
+        self.seed_solver = DDPSolver(seed_problem, solver_options, generated_dir) if seed_problem is not None else None
         self.reset()
+
+    @property
+    def multistart(self) -> bool:
+        """A cold solve tries more than DDP from zeros (cold_multistart, or a seed problem)."""
+        return self.options.cold_multistart or self.seed_solver is not None
 
     def reset(self) -> None:
         """Start a new run: no plan, knot counter 0, fresh regularization, no hold mode, the
@@ -314,14 +345,22 @@ class RecedingHorizonController:
         return u, plan, time.perf_counter() - t0, fallback
 
     def _control(self, x: np.ndarray) -> tuple[np.ndarray, SolveResult | None, bool]:
+        cold = self.plan is None
         try:
             u, plan = self._solve(x)
-            failed = plan.stop_reason in FAILED_STOPS or not (np.isfinite(plan.U).all() and np.isfinite(plan.cost))
+            stopped = plan.stop_reason in FAILED_STOPS
+            failed = (stopped and not (cold and self.options.keep_failed_cold_plan)) \
+                or not (np.isfinite(plan.U).all() and np.isfinite(plan.cost))
         except SOLVE_FAILURES:
             failed = True
         if not failed:
             self.plan = plan
-            self._mu, self._dmu = plan.mu, plan.mu_factor
+            if cold and (stopped or self.multistart):
+                # a kept plan that stopped at mu_max, or the winner of several starts: the warm-started
+                # solves start from fresh regularization (the plan keeps its own mu and stop reason)
+                self._mu, self._dmu = self.solver_options.mu_init, 1.0
+            else:
+                self._mu, self._dmu = plan.mu, plan.mu_factor
             self.step_index += self._knots()
             return u, plan, False
         self.step_index += self._knots()
@@ -373,8 +412,7 @@ class RecedingHorizonController:
             self.solver.set_stage_weights(self._slide_weights(self.step_index))
             self.problem = self.solver.problem
         if self.plan is None:
-            # the first plan is computed before the robot moves: the per-step time budget does not apply
-            plan = self.solver.solve(None, x0=x, max_iterations=o.first_iterations, budget=False)
+            plan = self._cold_solve(x)
         else:
             warm = self.warm_start(x)
             mu = self._mu if o.carry_regularization else None
@@ -382,6 +420,36 @@ class RecedingHorizonController:
             iterations = o.rescue_iterations if self._rescue else o.step_iterations
             plan = self.solver.solve(warm.controls, x0=x, mu=mu, mu_factor=dmu, max_iterations=iterations)
         return plan.U[0].copy(), plan
+
+    def _cold_solve(self, x: np.ndarray) -> SolveResult:
+        """The solve without a previous plan (MPCOptions, "the cold solve"): DDP from zeros, and
+        with the multistart the other starts; the cheapest finite plan (FloatingPointError: none).
+        The first plan is computed before the robot moves: the per-step time budget does not apply."""
+        o = self.options
+        its = o.first_iterations
+        if not self.multistart:
+            return self.solver.solve(None, x0=x, max_iterations=its, budget=False)
+        runs = (("ddp", "ilqr") if o.cold_multistart else ("ddp",)) + (("seeded",) if self.seed_solver is not None else ())
+        gn = DDPSolver(self.solver.problem, replace(self.solver_options, second_order=False), self._generated_dir)
+        cands = []
+        for run in runs:
+            try:
+                if run == "ddp":
+                    plan = self.solver.solve(None, x0=x, max_iterations=its, budget=False)
+                elif run == "ilqr":
+                    pre = gn.solve(None, x0=x, max_iterations=its, budget=False)
+                    cands.append(pre)
+                    plan = self.solver.solve(pre.controls, x0=x, max_iterations=its, budget=False)
+                else:
+                    pre = self.seed_solver.solve(None, x0=x, max_iterations=its, budget=False)
+                    plan = self.solver.solve(pre.controls, x0=x, max_iterations=its, budget=False)
+            except SOLVE_FAILURES:
+                continue
+            cands.append(plan)
+        cands = [c for c in cands if np.isfinite(c.U).all() and np.isfinite(c.cost)]
+        if not cands:
+            raise FloatingPointError("no finite cold plan")
+        return min(cands, key=lambda c: c.cost)
 
 
 def _as_plan(prev: SolveResult, roll, K: np.ndarray) -> SolveResult:

@@ -75,6 +75,12 @@ def add_run_flags(p: argparse.ArgumentParser, system_flag: bool = True) -> None:
                    help="sync: replan inside the control call (default, reproducible); thread: replan on a worker "
                         "thread beside the control calls, the simulation then paced in real time (not reproducible; "
                         "for a robot; simulate with sync and --latency measured) (config [run] planner)")
+    p.add_argument("--cold-multistart", action="store_true", default=None,
+                   help="the cold solve (the first plan) also runs iLQR from zero controls followed by DDP from "
+                        "its plan, and keeps the cheapest finite plan (config [run] cold_multistart)")
+    p.add_argument("--keep-failed-cold-plan", action="store_true", default=None,
+                   help="keep a cold plan whose solve stopped at mu_max (stop reason max_regularization) instead "
+                        "of applying the neutral control and solving cold again (config [run] keep_failed_cold_plan)")
     p.add_argument("--compensate-delay", type=nonnegative_int, metavar="K",
                    help="actuation delay of the robot in control periods that the controller compensates "
                         "(plans from the state predicted K periods ahead; default 0)")
@@ -117,7 +123,8 @@ def overrides(args) -> dict:
                 substeps=args.substeps, backend=args.backend,
                 estimation_enabled=False if args.no_estimation else None, hold=False if args.no_hold else None,
                 time_budget_s=args.time_budget, delay_compensation_steps=args.compensate_delay,
-                latency=args.latency, planner=args.planner,
+                latency=args.latency, planner=args.planner, cold_multistart=args.cold_multistart,
+                keep_failed_cold_plan=args.keep_failed_cold_plan,
                 control_dt=args.control_dt, replan_every=args.replan_every, plan_interpolation=args.plan_interp,
                 friction_step=args.friction_step,
                 robot_file=args.robot_file, plant_robot_file=args.plant_robot_file, plant_sim=args.plant,

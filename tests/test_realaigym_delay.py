@@ -91,8 +91,8 @@ def test_delay_max_steps_is_validated(value):
         validate_factory(DDPFactory(delay_max_steps=value))
 
 
-@pytest.mark.parametrize("kw, needle", [(dict(replan_knots=0), "replan_knots must be an integer >= 1"),
-                                         (dict(replan_knots=300), "replan_knots must be below the horizon")])
-def test_replan_knots_is_validated(kw, needle):
+@pytest.mark.parametrize("kw, needle", [(dict(replan_every=0), "replan_every must be an integer >= 1"),
+                                         (dict(replan_every=300), "replan_every must be below the horizon")])
+def test_replan_every_is_validated(kw, needle):
     with pytest.raises(ValueError, match=needle):
         validate_factory(DDPFactory(**kw))

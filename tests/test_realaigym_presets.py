@@ -23,9 +23,9 @@ def test_shipped_presets_load_and_validate(robot):
     validate_factory(t)
     assert t.robot == robot and t.ff_interp and t != DDPFactory(robot=robot)
     assert len(t.P) == 4 and len(t.R) == 1
-    assert t.periodic_cost and t.knot_dt == 0.004 and t.replan_knots == 2 and t.delay_max_steps == 25
+    assert t.periodic_cost and t.dt == 0.004 and t.replan_every == 2 and t.delay_max_steps == 25
     old = load_preset("tuned_10ms", robot)  # the same weights with 10 ms knots, no periodic cost, no delay estimate
-    assert (old.P, old.R, old.observer_gain) == (t.P, t.R, t.observer_gain) and old.knot_dt == 0.01
+    assert (old.P, old.R, old.observer_gain) == (t.P, t.R, t.observer_gain) and old.dt == 0.01
 
 
 def _write(tmp_path, text):
@@ -40,14 +40,16 @@ def _write(tmp_path, text):
     ("[x.pendubot]\nP = [1.0, 2.0, 3.0, -4.0]\n", "P must be 4 finite numbers >= 0"),
     ("[x.pendubot]\nhorizon = 1\n", "horizon must be an integer >= 2"),
     ("[x.pendubot]\nhorizon = 2.5\n", "horizon must be an integer"),
-    ("[x.pendubot]\nknot_dt = 0.005\n", "multiple of the benchmark's 2 ms"),
+    ("[x.pendubot]\ndt = 0.005\n", "dt must be a multiple of the benchmark's 2 ms"),
+    ("[x.pendubot]\nknot_dt = 0.004\n", "knot_dt is the old name of dt: write dt instead"),
+    ("[x.pendubot]\nreplan_knots = 2\n", "replan_knots is the old name of replan_every: write replan_every instead"),
     ("[x.pendubot]\nbetween = \"sometimes\"\n", "between must be"),
     ("[x.pendubot]\nobserver_gain = 1.5\n", "observer_gain must be a finite number >= 0.0 and <= 1.0"),
     ("[x.pendubot]\nff_interp = 1\n", "ff_interp must be true or false"),
     ("[x.pendubot]\nrewrap = -1.0\n", "rewrap must be a finite number > 0"),
     ("[x.pendubot]\ndelay = 0.01\n", "unknown key 'delay'"),
     ("[x.pendubot]\ndelay_max_steps = -2\n", "delay_max_steps must be an integer >= 0"),
-    ("[x.pendubot]\nreplan_knots = 0\n", "replan_knots must be an integer >= 1"),
+    ("[x.pendubot]\nreplan_every = 0\n", "replan_every must be an integer >= 1"),
     ("[x.pendubot]\nperiodic_cost = \"yes\"\n", "periodic_cost must be true or false"),
     ("[x.robot3]\n", "unknown robot table"),
     ("[x.acrobot]\n", "no table for robot 'pendubot'"),

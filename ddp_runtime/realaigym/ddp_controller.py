@@ -7,8 +7,8 @@ d = r: I_com = I_joint - m r^2; no damping, as the leaderboard's rigid plant), P
 COMPILED), MPCOptions (iteration caps and hold mode of defaults.toml) and
 RecedingHorizonController. No online parameter estimation (the benchmark's nominal model is exact).
 
-Knots are ``knot_dt`` apart (10 ms by default, a multiple of 2 ms). The benchmark calls every 2 ms:
-the controller replans on the call at which ``replan_knots`` knots have passed since the last plan
+Knots are ``dt`` apart (10 ms by default, a multiple of 2 ms). The benchmark calls every 2 ms:
+the controller replans on the call at which ``replan_every`` knots have passed since the last plan
 (the MPC's warm start shifted by as many knots), and in between applies the current knot's policy
 u = clip(u_ff + K (x - x_plan(t))) with x_plan(t) linear between the plan's knots
 (``between="policy"``), or holds the last plan's first control (``between="hold"``, the 100 Hz
@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import InitVar, dataclass
 from enum import Enum
 
 import numpy as np
@@ -89,8 +89,8 @@ class DDPFactory:
     step_iterations: int | None = None
     cold_gap: float = 0.05
     wrap_on_start: bool = True  # at a (cold) start, shift the angles by multiples of 2 pi (see below)
-    knot_dt: float = KNOT_DT  # s between the plan's knots (a multiple of the benchmark's 2 ms)
-    replan_knots: int = 1  # replan every this many knots (the policy of the plan in between)
+    dt: float = KNOT_DT  # s between the plan's knots (a multiple of the benchmark's 2 ms; SwingupConfig.dt)
+    replan_every: int = 1  # knots between replans (the policy of the plan in between; SwingupConfig.replan_every)
     ff_interp: bool = False  # "policy": interpolate the feedforward linearly between knots (else held)
     hold_P: tuple | None = None  # hold-mode stage weight (None: the model task's)
     hold_enter: tuple | None = None
@@ -103,8 +103,15 @@ class DDPFactory:
     # Latency; 0: none. A plan takes effect that many 2 ms calls after its measurement, the previous
     # plan's policy (or held control) running until then; the episode's first plan (t = 0) is exempt
     latency: object = 0.0
+    # the old names (issue 20, item 1: one name per knob), refused with the new one
+    knot_dt: InitVar[object] = None
+    replan_knots: InitVar[object] = None
 
-    def __post_init__(self):
+    def __post_init__(self, knot_dt=None, replan_knots=None):
+        from ddp_runtime.factory import renamed_error
+        for old, value in (("knot_dt", knot_dt), ("replan_knots", replan_knots)):
+            if value is not None:
+                raise ValueError(renamed_error(old))
         if not isinstance(self.between, Between):
             try:
                 object.__setattr__(self, "between", Between(self.between))
@@ -144,20 +151,20 @@ def validate_factory(f: DDPFactory) -> None:
     num("observer_gain", 0.0, hi=1.0)
     num("observer_q_gain", 0.0)
     num("cold_gap", 0.0, True)
-    num("knot_dt", 0.0, True)
-    steps = f.knot_dt / 0.002
+    num("dt", 0.0, True)
+    steps = f.dt / 0.002
     if abs(steps - round(steps)) > 1e-9 * steps:
-        raise ValueError(f"knot_dt must be a multiple of the benchmark's 2 ms, got {f.knot_dt!r}")
+        raise ValueError(f"dt must be a multiple of the benchmark's 2 ms, got {f.dt!r}")
     if isinstance(f.delay_max_steps, bool) or not isinstance(f.delay_max_steps, int) or f.delay_max_steps < 0:
         raise ValueError(f"delay_max_steps must be an integer >= 0, got {f.delay_max_steps!r}")
-    for name in ("horizon", "first_iterations", "step_iterations", "replan_knots"):
+    for name in ("horizon", "first_iterations", "step_iterations", "replan_every"):
         v = getattr(f, name)
         if v is None and name != "horizon":
             continue
         if isinstance(v, bool) or not isinstance(v, int) or v < (2 if name == "horizon" else 1):
             raise ValueError(f"{name} must be an integer >= {2 if name == 'horizon' else 1}, got {v!r}")
-    if f.replan_knots >= f.horizon:
-        raise ValueError(f"replan_knots must be below the horizon ({f.horizon} knots), got {f.replan_knots!r}")
+    if f.replan_every >= f.horizon:
+        raise ValueError(f"replan_every must be below the horizon ({f.horizon} knots), got {f.replan_every!r}")
     for name in ("P", "P_N", "hold_P"):
         if getattr(f, name) is not None:
             _vec(name, getattr(f, name), 4)
@@ -187,9 +194,9 @@ class DDPController:
         self.f = f
         run = _defaults()["run"]
         def model_of(name):
-            key = (name, f.knot_dt)
+            key = (name, f.dt)
             if key not in _CACHE:  # one loaded model per process, model and knot spacing
-                _CACHE[key] = load_model(name, "rk4", project_params(leaderboard_params(f.robot)), f.knot_dt)
+                _CACHE[key] = load_model(name, "rk4", project_params(leaderboard_params(f.robot)), f.dt)
             return _CACHE[key]
 
         model = model_of(f.robot + ("_periodic" if f.periodic_cost else ""))
@@ -205,12 +212,21 @@ class DDPController:
         self.mopt = MPCOptions(first_iterations=f.first_iterations or run["first_iterations"],
                                step_iterations=f.step_iterations or run["step_iterations"],
                                hold_P=hold_P, hold_enter=tuple(f.hold_enter or t.hold_enter),
-                               hold_exit=tuple(f.hold_exit or t.hold_exit), replan_every=f.replan_knots)
+                               hold_exit=tuple(f.hold_exit or t.hold_exit), replan_every=f.replan_every,
+                               # the multistart keeps its cheapest cold plan even when its solve stopped at mu_max
+                               cold_multistart=f.cold_multistart,
+                               keep_failed_cold_plan=f.cold_multistart or f.periodic_cost)
         self.j = 0 if f.robot == "pendubot" else 1
+        # the estimators (Estimator protocol, fed every call: ddp_runtime/estimators.py), in the order
+        # the measurement meets them: the delay predictor, then the velocity filter or the observer
+        from ddp_runtime.estimators import VelocityLowPass, VelocityObserver
         self.delay = None
         if f.delay_max_steps > 0:
             from .delay import DelayEstimator
             self.delay = DelayEstimator(model, self.problem.params, CALL_DT, max_steps=f.delay_max_steps)
+        self.vel_filter = VelocityLowPass(f.vel_filter_tau, 2) if f.vel_filter_tau > 0.0 else None
+        self.observer = VelocityObserver(model, self.problem.params, f.observer_gain, f.observer_q_gain) \
+            if f.observer_gain > 0.0 else None
         self.reset()
 
     def reset(self) -> None:
@@ -230,23 +246,18 @@ class DDPController:
 
     def _reset_state(self) -> None:
         from ddp_runtime.mpc import RecedingHorizonController
-        if self.f.cold_multistart or self.seed_problem is not None:
-            self.rhc = _MultiStartRHC(self.problem, self.sopt, self.mopt, seed_problem=self.seed_problem,
-                                      multistart=self.f.cold_multistart)
-        else:
-            self.rhc = RecedingHorizonController(self.problem, self.sopt, self.mopt)
+        self.rhc = RecedingHorizonController(self.problem, self.sopt, self.mopt, seed_problem=self.seed_problem)
         self.plan = None
         self.t_plan = -math.inf
         self.t_last = None
         self.u_hold = 0.0
-        self.v_filt = None
-        self.x_est = None
         self.u_sent = 0.0
         self.offset = None
         self.replans = 0
         self.rewraps = 0
-        if self.delay is not None:
-            self.delay.reset()
+        for est in (self.delay, self.vel_filter, self.observer):
+            if est is not None:
+                est.reset()
         # latency (ddp_runtime.latency): a plan not yet in effect, (plan, t of its measurement, its
         # first control clipped), and the time it takes effect; the time of the next replan slot
         self.pending = None
@@ -269,7 +280,7 @@ class DDPController:
         c0 = time.perf_counter()
         out = self._control(t, x)
         if self.delay is not None:
-            self.delay.sent_torque(self.u_sent)
+            self.delay.period_input(self.u_sent, CALL_DT)
         self.calls.add(self.last_call, time.perf_counter() - c0)
         return out
 
@@ -288,20 +299,17 @@ class DDPController:
             if f.rewrap is not None:
                 x = self._rewrap(x)
         if self.delay is not None:
-            self.delay.update(x)
-            x = self.delay.predict(x)
-        if f.vel_filter_tau > 0.0:
-            if self.v_filt is None:
-                self.v_filt = x[2:].copy()
-            else:
-                a = dt_call / (f.vel_filter_tau + dt_call)
-                self.v_filt = self.v_filt + a * (x[2:] - self.v_filt)
-        xf = x if self.v_filt is None else np.concatenate([x[:2], self.v_filt])
-        if f.observer_gain > 0.0:
-            xf = x = self._observe(x, dt_call)
+            x = self.delay.observe(x)
+        xf = x
+        if self.vel_filter is not None:  # the 2 ms feedback's state (and the plans' with filter_plan)
+            self.vel_filter.period_input(self.u_sent, dt_call)
+            xf = self.vel_filter.observe(x)
+        if self.observer is not None:  # instead: the observer's estimate for the plans and the feedback
+            self.observer.period_input(self.u_sent, dt_call)
+            xf = x = self.observer.observe(x)
         if not f.latency.zero:
             return self._charged(t, x, xf)
-        if self.plan is None or t - self.t_plan >= f.replan_knots * f.knot_dt - 1e-9:
+        if self.plan is None or t - self.t_plan >= f.replan_every * f.dt - 1e-9:
             self.last_call = "first" if self.exempt else ("cold" if self.plan is None else "replan")
             self.exempt = False
             u, plan, _, _ = self.rhc.control(xf if f.filter_plan else x)
@@ -319,9 +327,9 @@ class DDPController:
         """A call with a latency (ddp_runtime.latency): a plan takes effect ceil(latency / 2 ms)
         calls after its measurement (measured: its wall time), used from then on with its
         measurement's time as its origin; the next replan starts at the first replan slot (every
-        replan_knots knots) at or after that; the episode's first plan is exempt (at once)."""
+        replan_every knots) at or after that; the episode's first plan is exempt (at once)."""
         f = self.f
-        interval = f.replan_knots * f.knot_dt
+        interval = f.replan_every * f.dt
         eps = 1e-9
         if self.pending is not None and t >= self.t_ready - eps:
             self.plan, self.t_plan, self.u_hold = self.pending
@@ -336,7 +344,7 @@ class DDPController:
             self.exempt = False
             knots = None
             if self.rhc.plan is not None:
-                knots = max(1, int(round((t - self.t_plan) / f.knot_dt)))
+                knots = max(1, int(round((t - self.t_plan) / f.dt)))
             w0 = time.perf_counter()
             u, plan, _ = self.rhc.solve_from(self.rhc.prepare(xf if f.filter_plan else x), knots)
             wall = time.perf_counter() - w0
@@ -362,7 +370,7 @@ class DDPController:
         if f.between is Between.HOLD or self.plan is None:
             self.u_sent = self.u_hold
             return self.u_hold
-        tau = (t - self.t_plan) / f.knot_dt
+        tau = (t - self.t_plan) / f.dt
         i = min(int(tau), len(self.plan.U) - 1)
         s = min(tau - i, 1.0)  # past the plan's end (a latency): its final state (no extrapolation)
         X = self.plan.X
@@ -401,86 +409,6 @@ class DDPController:
         if self.pending is not None and self.pending[0] is not None:
             plan, t0, u0 = self.pending
             self.pending = (self.rhc.plan if pending_same else replace(plan, X=plan.X - d), t0, u0)
-        if self.x_est is not None:
-            self.x_est = self.x_est - d
+        if self.observer is not None:
+            self.observer.shift(d)
         return x - d
-
-    def _observe(self, x: np.ndarray, dt_call: float) -> np.ndarray:
-        f = self.f
-        if self.x_est is None or dt_call <= 0.0:
-            self.x_est = x.copy()
-            return self.x_est.copy()
-        p = self.problem
-        pred = p.model.step(self.x_est, np.array([self.u_sent]), p.params, dt_call)
-        v = pred[2:] + f.observer_gain * (x[2:] - pred[2:]) + f.observer_q_gain * (x[:2] - pred[:2]) / dt_call
-        est = np.concatenate([x[:2], v])
-        if not np.isfinite(est).all():
-            est = x.copy()
-        self.x_est = est
-        return est.copy()
-
-
-def _multistart_class():
-    from dataclasses import replace
-
-    from ddp_runtime.ddp import DDPSolver
-    from ddp_runtime.mpc import SOLVE_FAILURES, RecedingHorizonController
-    from ddp_runtime.types import StopReason
-
-    class MultiStartRHC(RecedingHorizonController):
-        """The receding-horizon controller with a more careful cold first solve: from a fast,
-        arbitrary state (the v3 resets) full DDP from zero controls often ends at mu_max (the
-        rollout under zero torque tumbles, the Hessian is indefinite) and the base controller then
-        discards the plan and applies 0, solving cold again at the next call. Here the first solve
-        runs (a) DDP from zeros, (b) iLQR (Gauss-Newton, always convex) from zeros followed by DDP
-        from its result; the cheapest finite plan is kept even when its solve stopped at mu_max
-        (its regularization is then reset for the warm-started solves). With a ``seed_problem`` (the
-        same model with another cost, e.g. the quadratic one for a periodic cost) its DDP plan from
-        zeros is also tried as the start of a DDP solve; without ``multistart`` only DDP from zeros
-        and that seeded solve run."""
-
-        def __init__(self, *args, seed_problem=None, multistart=True, **kw):
-            super().__init__(*args, **kw)
-            self.seed_solver = DDPSolver(seed_problem, self.solver_options) if seed_problem is not None else None
-            self.runs = (("ddp", "ilqr") if multistart else ("ddp",)) + (("seeded",) if seed_problem is not None else ())
-
-        def _solve(self, x):
-            if self.plan is not None:
-                return super()._solve(x)
-            o = self.options
-            gn = DDPSolver(self.solver.problem, replace(self.solver_options, second_order=False))
-            cands = []
-            for run in self.runs:
-                try:
-                    if run == "ddp":
-                        plan = self.solver.solve(None, x0=x, max_iterations=o.first_iterations, budget=False)
-                    elif run == "ilqr":
-                        pre = gn.solve(None, x0=x, max_iterations=o.first_iterations, budget=False)
-                        cands.append(pre)
-                        plan = self.solver.solve(pre.controls, x0=x, max_iterations=o.first_iterations, budget=False)
-                    else:
-                        pre = self.seed_solver.solve(None, x0=x, max_iterations=o.first_iterations, budget=False)
-                        plan = self.solver.solve(pre.controls, x0=x, max_iterations=o.first_iterations, budget=False)
-                except SOLVE_FAILURES:
-                    continue
-                cands.append(plan)
-            cands = [c for c in cands if np.isfinite(c.U).all() and np.isfinite(c.cost)]
-            if not cands:
-                raise FloatingPointError("no finite cold plan")
-            best = min(cands, key=lambda c: c.cost)
-            if best.stop_reason == StopReason.MAX_REGULARIZATION:
-                best = replace(best, stop_reason=StopReason.MAX_ITERATIONS)
-            best = replace(best, mu=self.solver_options.mu_init, mu_factor=1.0)
-            return best.U[0].copy(), best
-
-    return MultiStartRHC
-
-
-class _Lazy:
-    cls = None
-
-
-def _MultiStartRHC(*args, **kw):
-    if _Lazy.cls is None:
-        _Lazy.cls = _multistart_class()
-    return _Lazy.cls(*args, **kw)

@@ -30,7 +30,9 @@ import numpy as np
 
 
 class DelayEstimator:
-    """Online estimate of a measurement delay in whole calls and the predictor that removes it.
+    """Online estimate of a measurement delay in whole calls and the predictor that removes it;
+    an Estimator (mpc.py) that runs every call (``observe`` = ``update`` + ``predict``,
+    ``period_input`` = ``sent_torque``), so it can lead an estimators.EstimatorChain.
 
     model: the controller's model (ddp_runtime.model.Model, nu = 1, state (q1, q2, qd1, qd2));
     params: its physical parameters; dt [s]: the call period; max_steps: the largest delay
@@ -92,3 +94,24 @@ class DelayEstimator:
     def sent_torque(self, u: float) -> None:
         """Record the torque (actuated joint, N m) sent at this call."""
         self.sent.append(float(u))
+
+    # -- the Estimator protocol (mpc.Estimator, fed every period: ddp_runtime/estimators.py) -----
+    filters_every_period = True
+
+    def observe(self, y: np.ndarray) -> np.ndarray:
+        """update(y), then the state predicted from y over the estimated delay (4,)."""
+        self.update(y)
+        return self.predict(y)
+
+    def observe_between(self, y: np.ndarray) -> np.ndarray:
+        return self.observe(y)
+
+    def period_input(self, u, dt: float) -> None:
+        """The control (1,) (or the torque, N m) sent at this call; dt must be the call period."""
+        self.sent_torque(float(np.asarray(u, dtype=float).reshape(-1)[0]))
+
+    def applied(self, u) -> None:
+        """The knot's mean control: not used (period_input takes every call's torque)."""
+
+    def params_update(self):
+        return None

@@ -29,8 +29,8 @@ class PresetError(ValueError):
 _KINDS = {"u_max": "float", "horizon": "int", "between": "str", "vel_filter_tau": "float", "filter_plan": "bool",
           "observer_gain": "float", "observer_q_gain": "float", "P": "vec4", "R": "vec1", "P_N": "vec4",
           "hold_mode": "bool", "first_iterations": "int", "step_iterations": "int", "cold_gap": "float",
-          "wrap_on_start": "bool", "knot_dt": "float", "ff_interp": "bool", "hold_P": "vec4", "hold_enter": "vec4",
-          "hold_exit": "vec4", "cold_multistart": "bool", "rewrap": "float", "periodic_cost": "bool", "replan_knots": "int", "delay_max_steps": "int",
+          "wrap_on_start": "bool", "dt": "float", "ff_interp": "bool", "hold_P": "vec4", "hold_enter": "vec4",
+          "hold_exit": "vec4", "cold_multistart": "bool", "rewrap": "float", "periodic_cost": "bool", "replan_every": "int", "delay_max_steps": "int",
           "latency": "latency"}
 assert set(_KINDS) == {f.name for f in fields(DDPFactory)} - {"robot"}, "presets: _KINDS out of date"
 
@@ -100,7 +100,10 @@ def load_preset(name: str, robot: str, path: Path | str | None = None) -> DDPFac
         raise PresetError(f"preset {name!r} has no table for robot {robot!r}")
     where = f"preset {name}.{robot}"
     kw = {}
+    from ..factory import RENAMED, renamed_error
     for key, value in table[robot].items():
+        if key in RENAMED:
+            raise PresetError(f"{where}: " + renamed_error(key))
         if key not in _KINDS:
             raise PresetError(f"{where}: unknown key {key!r}; known: {', '.join(sorted(_KINDS))}")
         kw[key] = _convert(where, key, value)
