@@ -101,6 +101,13 @@ class PlanInterpolation(str, Enum):
     LINEAR = "linear"
 
 
+class Between(str, Enum):
+    """What the controller applies at the control periods between its replans."""
+
+    POLICY = "policy"  # the plan's local feedback policy u = sat(u_ff + K (x - x_plan(t)))
+    HOLD = "hold"  # the last plan's first control, held (a controller at the replan rate)
+
+
 def control_ratio(dt: float, control_dt: float | None) -> int:
     """n = dt / control_dt, an integer >= 1 (control_dt None: n = 1); ValueError (one line) otherwise."""
     if control_dt is None:
@@ -155,19 +162,29 @@ def plan_reference(model, params, X: np.ndarray, U: np.ndarray, n: int, dt: floa
 class LocalPolicy:
     """The local policy of one plan over its first m knots at the control rate:
     ``policy(x, j)`` -> u (nu,) for the j-th control period after the replan (0 <= j < m n).
-    ff (m, nu): U in the clip modes, V in squash mode; K (m, nu, nx); Xref (m n, nx)."""
+    ff (m, nu): U in the clip modes, V in squash mode; K (m, nu, nx); Xref (m n, nx).
+    ff_next (m, nu) or None: with it the feedforward is interpolated linearly between the knots,
+    (1 - s) ff_i + s ff_next_i at s = (j mod n) / n (``ff_interp``; ff_next_i = ff_{i+1}, the last
+    knot of a plan its own); None: held over the knot (the model's zero-order hold)."""
 
-    __slots__ = ("ff", "K", "Xref", "n", "lo", "hi", "squash", "_half", "_mid")
+    __slots__ = ("ff", "K", "Xref", "n", "lo", "hi", "squash", "_half", "_mid", "ff_next")
 
-    def __init__(self, ff, K, Xref, n, lo, hi, squash: bool):
+    def __init__(self, ff, K, Xref, n, lo, hi, squash: bool, ff_next=None):
         self.ff, self.K, self.Xref, self.n = ff, K, Xref, n
         self.lo, self.hi, self.squash = lo, hi, squash
         self._half = (hi - lo) / 2 if squash else None
         self._mid = (hi + lo) / 2 if squash else None
+        self.ff_next = ff_next
+
+    def _ff(self, i: int, j: int) -> np.ndarray:
+        if self.ff_next is None:
+            return self.ff[i]
+        s = (j - i * self.n) / self.n
+        return (1.0 - s) * self.ff[i] + s * self.ff_next[i]
 
     def __call__(self, x: np.ndarray, j: int) -> np.ndarray:
         i = j // self.n
-        v = self.ff[i] + self.K[i] @ (x - self.Xref[j])
+        v = self._ff(i, j) + self.K[i] @ (x - self.Xref[j])
         if self.squash:
             return self._half * np.tanh(v / self._half) + self._mid
         return np.minimum(np.maximum(v, self.lo), self.hi)
@@ -185,11 +202,11 @@ class PlanPolicy(LocalPolicy):
     __slots__ = ("_X", "_U", "_p", "_dt", "_fn", "_model_ref", "_filled", "_m", "used")
 
     def __init__(self, ff, K, X, U, n, lo, hi, squash: bool, params_vector, dt: float,
-                 interpolation: PlanInterpolation, fn, eager: int):
+                 interpolation: PlanInterpolation, fn, eager: int, ff_interp: bool = False):
         m = U.shape[0]
         Xref = np.full(((m + 1) * n, X.shape[1]), np.nan)
         Xref[m * n:] = X[m]
-        super().__init__(ff, K, Xref, n, lo, hi, squash)
+        super().__init__(ff, K, Xref, n, lo, hi, squash, _next_ff(ff) if ff_interp else None)
         self._X, self._U, self._m = X, U, m
         self._p = np.array(params_vector, dtype=float)
         self._dt, self._fn = dt, fn
@@ -217,10 +234,15 @@ class PlanPolicy(LocalPolicy):
                 j = min(j, self.Xref.shape[0] - 1)
             else:
                 self._fill(i + 1)
-        v = self.ff[i] + self.K[i] @ (x - self.Xref[j])
+        v = (self.ff[i] if j >= self._m * self.n else self._ff(i, j)) + self.K[i] @ (x - self.Xref[j])
         if self.squash:
             return self._half * np.tanh(v / self._half) + self._mid
         return np.minimum(np.maximum(v, self.lo), self.hi)
+
+
+def _next_ff(ff: np.ndarray) -> np.ndarray:
+    """ff_{i+1} for every knot i of a plan's feedforward (m, nu); the last knot its own."""
+    return np.concatenate([ff[1:], ff[-1:]])
 
 
 @dataclass(frozen=True)
@@ -246,12 +268,13 @@ class _Plan:
     period ``origin`` of its measurement, ``swap`` (the period it took effect, -1: not yet / never),
     the solve's result, the planned-from state, the parameters, wall time and fallback flag."""
 
-    __slots__ = ("policy", "origin", "swap", "plan", "x0", "params", "wall_s", "fallback", "X", "U", "V", "K")
+    __slots__ = ("policy", "origin", "swap", "plan", "x0", "params", "wall_s", "fallback", "X", "U", "V", "K", "u0")
 
-    def __init__(self, policy, origin, plan, x0, params, fallback, X, U, V, K):
+    def __init__(self, policy, origin, plan, x0, params, fallback, X, U, V, K, u0=None):
         self.policy, self.origin, self.swap, self.plan = policy, origin, -1, plan
         self.x0, self.params, self.wall_s, self.fallback = x0, params, float("nan"), fallback
         self.X, self.U, self.V, self.K = X, U, V, K
+        self.u0 = u0  # the plan's first control within the bounds (between = hold); None: no plan
 
 
 class Controller:
@@ -262,7 +285,14 @@ class Controller:
     "linear" (x_plan between knots); record: keep the log of plans and controls (``log_arrays``);
     latency: the compute time charged to each replan ("measured", seconds >= 0, or a
     ddp_runtime.latency.Latency; 0: none, today's loop); planner: "sync" (replans in the call,
-    reproducible; default) or "thread" (replans on a worker thread beside the control calls).
+    reproducible; default) or "thread" (replans on a worker thread beside the control calls);
+    ff_interp: the policy's feedforward interpolated linearly between the knots (else held over
+    each knot, as the model assumes); between: "policy" (the plan's local policy between replans,
+    default) or "hold" (the plan's first control held until the next plan takes effect);
+    cold_gap: seconds (> 0) or None: a gap of more than cold_gap s between two calls (another
+    controller had the robot, e.g. a reset) starts over: a fresh plan from the state then seen
+    (the MPC and its estimator reset; with a latency the cold plan is charged, the neutral control
+    applied until it takes effect), the log and call times kept (kind "cold").
 
     ``control(x, t) -> u`` for the state x (nx,) measured at time t (s, from the start of the run,
     on the control grid t = k control_dt; call it once per control period, t non-decreasing);
@@ -271,7 +301,8 @@ class Controller:
 
     def __init__(self, mpc: RecedingHorizonController, control_dt: float | None = None, replan_every: int = 1,
                  interpolation: PlanInterpolation | str = PlanInterpolation.MODEL, record: bool = True,
-                 latency=0, planner: Planner | str = Planner.SYNC):
+                 latency=0, planner: Planner | str = Planner.SYNC, ff_interp: bool = False,
+                 between: Between | str = Between.POLICY, cold_gap: float | None = None):
         if not isinstance(mpc, RecedingHorizonController):
             raise TypeError(f"mpc must be a RecedingHorizonController, got {type(mpc).__name__}")
         p = mpc.problem
@@ -289,6 +320,17 @@ class Controller:
             raise ValueError(f"unknown plan interpolation {interpolation!r}; choose from model, linear") from None
         self.latency = Latency.parse(latency)
         self.planner = Planner.parse(planner)
+        if not isinstance(ff_interp, (bool, np.bool_)):
+            raise ValueError(f"ff_interp must be true or false, got {ff_interp!r}")
+        self.ff_interp = bool(ff_interp)
+        try:
+            self.between = Between(between)
+        except ValueError:
+            raise ValueError(f"unknown between {between!r}; choose from policy, hold") from None
+        if cold_gap is not None and (isinstance(cold_gap, bool) or not isinstance(cold_gap, (int, float, np.floating))
+                                     or not math.isfinite(cold_gap) or cold_gap <= 0):
+            raise ValueError(f"cold_gap must be a positive number of seconds (or None: never), got {cold_gap!r}")
+        self.cold_gap = None if cold_gap is None else float(cold_gap)
         if self.n > 1 and mpc.options.delay_steps:
             raise ValueError("a compensated actuation delay needs control_dt = dt (one control period per knot)")
         #: the charged path: plans may take effect after the period they were planned from
@@ -332,6 +374,9 @@ class Controller:
         self._anchor = 0  # control period of the last replan (charged path: the active plan's origin)
         self._next_replan = 0
         self._started = False
+        self._cold = False  # the next plan is a cold start after a gap in the calls (cold_gap)
+        self.restarts = 0  # cold starts after a gap in the calls in this run
+        self._u_hold = None  # between = hold: the first control of the plan in effect
         self._k_last = -1
         self._first = 0  # control period of the first plan (the replan slots are first + i m n)
         self._pending: PendingPlan | None = None
@@ -345,6 +390,22 @@ class Controller:
         self._solve_fallbacks = 0
         self._log = {"replan_steps": [], "plan_X": [], "plan_U": [], "plan_V": [], "plan_K": [], "plan_xref": [],
                      "plan_params": [], "policy_x": [], "controller_u": []}
+
+    def _restart(self) -> None:
+        """After a gap in the calls (cold_gap): start over from the next state seen (the MPC and its
+        estimator reset, no plan in effect); the log, the call times and ``restarts`` are kept."""
+        self._drop_running()
+        self.mpc.reset()
+        self._policy = None
+        self._u_hold = None
+        self._started = False
+        self._cold = True
+        self._pending = None
+        self._active = None
+        self._deferred_params = None
+        self._u_sum[:] = 0.0
+        self._n_sum = 0
+        self.restarts += 1
 
     def close(self) -> None:
         """Stop the thread planner's worker (waits for a running replan); a later call starts it again."""
@@ -373,12 +434,14 @@ class Controller:
         if k <= self._k_last:
             raise ValueError(f"control period {k} is not after the previous one ({self._k_last}); "
                              "call reset() to start a new run")
+        if self._started and self.cold_gap is not None and (k - self._k_last) * self.control_dt > self.cold_gap + 1e-9:
+            self._restart()
         self._k_last = k
         every = self._every
         if self.charged:
             out, kind = self._step_charged(x, k)
         elif not self._started or k >= self._next_replan:
-            kind = "replan" if self._started else "first"
+            kind = "replan" if self._started else ("cold" if self._cold else "first")
             out = self._replan(x, k)
         else:
             kind = "policy"
@@ -391,7 +454,10 @@ class Controller:
                 x = x_est if every else x
             elif every:
                 x = est.observe_between(x)  # the filter takes every period's measurement
-            u_raw = self._policy(x, j) if self._policy is not None else self.problem.bounds.neutral()
+            if self.between is Between.HOLD:
+                u_raw = self._u_hold if self._u_hold is not None else self.problem.bounds.neutral()
+            else:
+                u_raw = self._policy(x, j) if self._policy is not None else self.problem.bounds.neutral()
             finite = bool(np.isfinite(u_raw).all())
             # the policy saturates itself (clip, or squash into the bounds): only finiteness is left
             u = u_raw if finite else self.problem.bounds.neutral()
@@ -474,11 +540,13 @@ class Controller:
             self._u_sum[:] = 0.0
             self._n_sum = 0
         self._started = True
+        self._cold = False
         u_raw, plan, solve_s, fallback = mpc.control(x)
         t0 = time.perf_counter()
         p = mpc.problem
         b = p.bounds
         u = safe_control(u_raw, b.u_min, b.u_max)
+        self._u_hold = u
         m, n = self.replan_every, self.n
         self._anchor, self._next_replan = k, k + m * n
         self.calls.add_latency(0)
@@ -495,7 +563,12 @@ class Controller:
             V = plan.V[:m] if plan.V is not None else U
             Xref = plan_reference(p.model, p.params, X, U, n, self.dt, self.interpolation, self._step_fn)
             lo, hi = b.u_min, b.u_max
-            self._policy = LocalPolicy(V if self.squash else U, K, Xref, n, lo, hi, self.squash)
+            ff = V if self.squash else U
+            ff_next = None
+            if self.ff_interp:
+                full = plan.V if self.squash else plan.U
+                ff_next = full[1:m + 1] if full.shape[0] > m else _next_ff(full)[:m]
+            self._policy = LocalPolicy(ff, K, Xref, n, lo, hi, self.squash, ff_next)
             x_used = X[0]
         if self.record:
             L = self._log
@@ -529,10 +602,22 @@ class Controller:
             entry = self._build(plan, fallback, k, x0, self._step_fn)
             entry.wall_s = time.perf_counter() - t0
             self._log_plan(entry)
-            self._activate(entry, k)
-            self.calls.add_latency(0)
             x_pol = x0
             kind, replan, plan_out, fb = "first", True, plan, fallback
+            if self._cold and self.planner is Planner.SYNC:
+                # a cold start after a gap in the calls: charged as a replan (the neutral control until then)
+                kind = "cold"
+                self._next_replan = math.inf
+                d = self.latency.periods(entry.wall_s, self.control_dt)
+                self._pending = PendingPlan(entry, k, k + d)
+                if d == 0:
+                    swapped = self._try_swap(k) or swapped
+            else:
+                if self._cold:
+                    kind = "cold"
+                self._activate(entry, k)
+                self.calls.add_latency(0)
+            self._cold = False
         elif k >= self._next_replan and self._pending is None:
             kind, replan = "replan", True
             if self._deferred_params is not None:  # identified while the planner ran (thread planner)
@@ -574,6 +659,8 @@ class Controller:
         a = self._active
         if a is None or a.policy is None:
             u_raw = self.problem.bounds.neutral()
+        elif self.between is Between.HOLD:
+            u_raw = a.u0
         else:
             u_raw = a.policy(x_pol, k - a.origin)
         finite = bool(np.isfinite(u_raw).all())
@@ -601,8 +688,8 @@ class Controller:
         X, U, K = plan.X, plan.U, plan.gains.K
         V = plan.V if plan.V is not None else U
         pol = PlanPolicy(V if self.squash else U, K, X, U, self.n, b.u_min, b.u_max, self.squash, params, self.dt,
-                         self.interpolation, fn, self.replan_every)
-        return _Plan(pol, k, plan, np.array(x0), params, fallback, X, U, V, K)
+                         self.interpolation, fn, self.replan_every, self.ff_interp)
+        return _Plan(pol, k, plan, np.array(x0), params, fallback, X, U, V, K, safe_control(U[0], b.u_min, b.u_max))
 
     def _activate(self, entry: _Plan, k: int) -> None:
         """entry takes effect at period k: its policy from now on, indexed from its origin."""

@@ -128,6 +128,12 @@ class SwingupConfig:
     # whose solve stopped at mu_max (its stop reason stays max_regularization)
     cold_multistart: bool = False
     keep_failed_cold_plan: bool = False
+    # between the replans (controller.Controller; [run] ff_interp, between, cold_gap; --ff-interp,
+    # --between, --cold-gap): the policy's feedforward linear between the knots; "policy" or "hold"
+    # (the plan's first control held); start over after a gap of more than cold_gap s in the calls
+    ff_interp: bool = False
+    between: str = "policy"
+    cold_gap: float | None = None
 
     def __post_init__(self):
         try:
@@ -204,7 +210,18 @@ class SwingupConfig:
         object.__setattr__(self, "rescue_scales", mopt.rescue_scales)
         if self.estimation is not None and not isinstance(self.estimation, EstimationOptions):
             raise ConfigError(f"estimation must be an EstimationOptions or None, got {type(self.estimation).__name__}")
-        from .controller import PlanInterpolation, control_ratio
+        from .controller import Between, PlanInterpolation, control_ratio
+        if not isinstance(self.ff_interp, bool):
+            raise ConfigError(f"ff_interp must be true or false, got {self.ff_interp!r}")
+        try:
+            object.__setattr__(self, "between", Between(self.between).value)
+        except ValueError:
+            raise ConfigError(f"unknown between {self.between!r}; choose from policy, hold") from None
+        if self.cold_gap is not None:
+            v = self.cold_gap
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise ConfigError(f"cold_gap must be a positive number of seconds, got {v!r}")
+            object.__setattr__(self, "cold_gap", float(v))
         try:
             n = control_ratio(self.dt, self.control_dt)
         except ValueError as exc:
@@ -290,7 +307,7 @@ _MODEL_KEYS = {"u_max", "u_min", "u_ref", "P", "R", "P_N", "hold_P", "hold_enter
 _RUN_KEYS = {"horizon", "dt", "duration", "first_iterations", "step_iterations", "second_order", "terminal_slide",
              "control_dt", "replan_every", "plan_interpolation", "friction_step", "warm_start_rescue",
              "rescue_iterations", "rescue_scales", "time_budget", "latency", "planner", "cold_multistart",
-             "keep_failed_cold_plan"}
+             "keep_failed_cold_plan", "ff_interp", "between", "cold_gap"}
 _PLANT_KEYS = {"substeps"}
 _ESTIMATION_KEYS = {"enabled"} | {f.name for f in fields(EstimationOptions)}
 
@@ -404,7 +421,8 @@ def make_config(robot, method, cfg: dict | None = None, *, generated_dir=None, *
               second_order=run["second_order"], terminal_slide=run["terminal_slide"],
               substeps=cfg["plant"]["substeps"], x0=tuple(rt["x0"]))
     for key in ("control_dt", "replan_every", "plan_interpolation", "friction_step", "warm_start_rescue",
-                "rescue_iterations", "rescue_scales", "cold_multistart", "keep_failed_cold_plan"):
+                "rescue_iterations", "rescue_scales", "cold_multistart", "keep_failed_cold_plan", "ff_interp", "between",
+                "cold_gap"):
         if key in run:
             kw[key] = run[key]
     if "time_budget" in run:  # seconds per control step's solve (--time-budget wins)

@@ -101,9 +101,11 @@ def rescue_gain(model: Model, params, problem: Problem, hold_P=None) -> np.ndarr
 def rate_controller(config, parts: ControllerParts, record: bool = False) -> Controller:
     """The rate controller of ``config`` around already built ``parts`` (build_controller):
     control period config.control_dt (None: config.dt, s), config.replan_every (knots),
-    config.plan_interpolation, config.latency, config.planner; record: keep the log of plans."""
+    config.plan_interpolation, config.latency, config.planner, config.ff_interp, config.between,
+    config.cold_gap (s); record: keep the log of plans."""
     return Controller(parts.mpc, config.control_dt, config.replan_every, config.plan_interpolation, record=record,
-                      latency=config.latency, planner=config.planner)
+                      latency=config.latency, planner=config.planner, ff_interp=config.ff_interp,
+                      between=config.between, cold_gap=config.cold_gap)
 
 
 def make_controller(config, generated_dir=None, record: bool = False) -> Controller:

@@ -75,6 +75,15 @@ def add_run_flags(p: argparse.ArgumentParser, system_flag: bool = True) -> None:
                    help="sync: replan inside the control call (default, reproducible); thread: replan on a worker "
                         "thread beside the control calls, the simulation then paced in real time (not reproducible; "
                         "for a robot; simulate with sync and --latency measured) (config [run] planner)")
+    p.add_argument("--ff-interp", action="store_true", default=None,
+                   help="between the knots, interpolate the policy's feedforward linearly (default: held over each "
+                        "knot) (config [run] ff_interp)")
+    p.add_argument("--between", choices=("policy", "hold"), default=None,
+                   help="between replans: the plan's local policy (policy, default) or its first control held (hold) "
+                        "(config [run] between)")
+    p.add_argument("--cold-gap", type=positive_float, metavar="S",
+                   help="start over with a cold solve after a gap of more than S s between two controller calls "
+                        "(default: never) (config [run] cold_gap)")
     p.add_argument("--cold-multistart", action="store_true", default=None,
                    help="the cold solve (the first plan) also runs iLQR from zero controls followed by DDP from "
                         "its plan, and keeps the cheapest finite plan (config [run] cold_multistart)")
@@ -124,7 +133,8 @@ def overrides(args) -> dict:
                 estimation_enabled=False if args.no_estimation else None, hold=False if args.no_hold else None,
                 time_budget_s=args.time_budget, delay_compensation_steps=args.compensate_delay,
                 latency=args.latency, planner=args.planner, cold_multistart=args.cold_multistart,
-                keep_failed_cold_plan=args.keep_failed_cold_plan,
+                keep_failed_cold_plan=args.keep_failed_cold_plan, ff_interp=True if args.ff_interp else None,
+                between=args.between, cold_gap=args.cold_gap,
                 control_dt=args.control_dt, replan_every=args.replan_every, plan_interpolation=args.plan_interp,
                 friction_step=args.friction_step,
                 robot_file=args.robot_file, plant_robot_file=args.plant_robot_file, plant_sim=args.plant,

@@ -1,0 +1,167 @@
+"""What the benchmark entry did alone, as options and parts of the one controller stack (issue 20,
+item 1): feedforward interpolation (ff_interp), the held control between replans (between =
+hold), the cold start after a gap in the calls (cold_gap), and the estimators of
+ddp_runtime/estimators.py (velocity filter, velocity observer, chains) driving Controller; their
+config keys and flags. The defaults stay the loop of before (tests/test_control_rate.py,
+tests/test_latency.py)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ddp_runtime.controller import Between, Controller
+from ddp_runtime.estimators import EstimatorChain, VelocityLowPass, VelocityObserver
+from ddp_runtime.experiments import ConfigError, build_controller, load_config, make_config
+from ddp_runtime.factory import make_controller
+from ddp_runtime.mpc import RecedingHorizonController
+
+X0 = np.zeros(4)
+
+
+def _parts(**kw):
+    cfg = make_config("pendubot", "boxqp", duration=0.1, estimation_enabled=False, hold=False,
+                      first_iterations=20, step_iterations=2, **kw)
+    return cfg, build_controller(cfg)
+
+
+@pytest.mark.parametrize("latency", [0, 0.002])
+def test_ff_interp_blends_the_knot_feedforwards(latency):
+    cfg, parts = _parts(u_max=100.0)  # a box the plan does not touch: the blend is not clipped away
+    c = Controller(parts.mpc, 0.002, replan_every=2, interpolation="linear", latency=latency, ff_interp=True)
+    c.control(X0, 0.0)  # the first plan (in effect at once, also with a latency)
+    plan = parts.mpc.plan
+    assert np.abs(plan.U[:3]).max() < 100.0 and abs(plan.U[1, 0] - plan.U[0, 0]) > 1e-3
+    for j in (1, 2, 3, 6, 8):  # inside knot 0 and knot 1
+        i, s = divmod(j, 5)
+        s /= 5
+        x = plan.X[i] + s * (plan.X[i + 1] - plan.X[i])  # on the plan's reference: no feedback
+        u = c.control(x, 0.002 * j)[0]
+        expect = (1 - s) * plan.U[i, 0] + s * plan.U[i + 1, 0]
+        assert abs(u - expect) <= 1e-12 * max(1.0, abs(expect)), (j, u, expect)
+    held = Controller(build_controller(cfg).mpc, 0.002, replan_every=2, interpolation="linear")
+    held.control(X0, 0.0)
+    plan = held.mpc.plan
+    x = plan.X[0] + 0.4 * (plan.X[1] - plan.X[0])
+    assert held.control(x, 0.004)[0] == pytest.approx(plan.U[0, 0], abs=1e-12)  # held over the knot
+
+
+@pytest.mark.parametrize("latency", [0, 0.002])
+def test_hold_applies_the_plan_s_first_control_between_replans(latency):
+    _, parts = _parts()
+    c = Controller(parts.mpc, 0.002, replan_every=1, between="hold", latency=latency)
+    assert c.between is Between.HOLD
+    u0 = c.control(X0, 0.0).copy()
+    rng = np.random.default_rng(0)
+    for k in (1, 2, 3, 4):  # the rest of the knot: whatever the state, the same control
+        assert np.array_equal(c.control(X0 + 0.3 * rng.standard_normal(4), 0.002 * k), u0)
+    u5 = c.control(X0, 0.010)  # the next replan
+    if latency == 0:
+        assert np.array_equal(u5, np.clip(parts.mpc.plan.U[0], -5, 5))
+
+
+def test_cold_gap_starts_over_from_the_state_after_the_gap():
+    _, parts = _parts()
+    c = Controller(parts.mpc, 0.002, replan_every=1, cold_gap=0.05)
+    c.control(X0, 0.0)
+    c.control(X0, 0.002)
+    assert c.restarts == 0
+    x_new = np.array([0.5, -0.2, 1.0, 0.0])
+    c.control(x_new, 0.002 + 0.04)  # a gap within cold_gap: the same run
+    assert c.restarts == 0
+    c.control(x_new, 0.2)  # 0.158 s without a call: a new start
+    assert c.restarts == 1 and np.array_equal(parts.mpc.plan.X[0], x_new)
+    assert parts.mpc.step_index == parts.mpc.options.replan_every  # the MPC was reset: one solve since
+    t = c.timing()
+    assert t["cold"]["n"] == 1 and t["first"]["n"] == 1, t
+
+
+def test_a_cold_start_with_a_latency_is_charged():
+    _, parts = _parts()
+    c = Controller(parts.mpc, 0.002, replan_every=1, cold_gap=0.05, latency=0.004)  # 2 periods
+    c.control(X0, 0.0)
+    x_new = np.array([0.5, -0.2, 1.0, 0.0])
+    u = c.control(x_new, 0.5)
+    assert c.restarts == 1 and np.all(u == 0.0)  # the neutral control until the cold plan takes effect
+    assert np.all(c.control(x_new, 0.502) == 0.0)
+    c.step(x_new, 252)  # 0.504 s: two periods after its measurement
+    assert c.timing()["latency_periods"]["max"] == 2
+
+
+def test_bad_options_are_one_line_errors():
+    _, parts = _parts()
+    for kw, msg in [(dict(between="sometimes"), "unknown between 'sometimes'; choose from policy, hold"),
+                    (dict(cold_gap=0.0), "cold_gap must be a positive number of seconds"),
+                    (dict(cold_gap=True), "cold_gap must be a positive number of seconds"),
+                    (dict(ff_interp="yes"), "ff_interp must be true or false")]:
+        with pytest.raises(ValueError, match=msg):
+            Controller(parts.mpc, 0.002, **kw)
+
+
+def test_the_options_from_a_config_file_and_flags(tmp_path):
+    f = tmp_path / "c.toml"
+    f.write_text('[run]\nff_interp = true\nbetween = "hold"\ncold_gap = 0.05\ncontrol_dt = 0.002\n')
+    cfg = make_config("pendubot", "boxqp", load_config(f), duration=0.02)
+    c = make_controller(cfg)
+    assert c.ff_interp and c.between is Between.HOLD and c.cold_gap == 0.05
+    d = make_controller(make_config("pendubot", "boxqp", duration=0.02))
+    assert not d.ff_interp and d.between is Between.POLICY and d.cold_gap is None
+    for text, msg in [('between = "never"', "unknown between 'never'"), ("cold_gap = -1", "cold_gap must be a positive"),
+                      ('ff_interp = "on"', "ff_interp must be true or false")]:
+        f.write_text(f"[run]\n{text}\n")
+        with pytest.raises(ConfigError, match=msg):
+            make_config("pendubot", "boxqp", load_config(f))
+    from ddp_runtime.cli import build_parser
+    from ddp_runtime.runflags import overrides
+    o = overrides(build_parser().parse_args(["swingup", "--out", str(tmp_path), "--ff-interp", "--between", "hold",
+                                              "--cold-gap", "0.05"]))
+    assert (o["ff_interp"], o["between"], o["cold_gap"]) == (True, "hold", 0.05)
+
+
+def test_the_velocity_observer_drives_the_controller_every_period():
+    """An estimators.VelocityObserver as the MPC's estimator: the controller (5 periods per knot)
+    feeds it every period (observe / observe_between, period_input), and plans and policy use its
+    estimate; the same observer fed by hand gives the same estimates."""
+    cfg, parts = _parts()
+    obs = VelocityObserver(parts.model, parts.problem.params, 0.1)
+    mpc = RecedingHorizonController(parts.problem, parts.mpc.solver_options, parts.mpc.options, estimator=obs)
+    c = Controller(mpc, 0.002, replan_every=1)
+    ref = VelocityObserver(parts.model, parts.problem.params, 0.1)
+    rng = np.random.default_rng(1)
+    u_prev = None
+    for k in range(8):
+        x = 0.05 * rng.standard_normal(4)
+        u = c.control(x, 0.002 * k)
+        if u_prev is not None:
+            ref.period_input(u_prev, 0.002)
+        est = ref.observe(x)
+        assert np.array_equal(obs.x, est), k
+        assert np.array_equal(c.log_arrays()["policy_x"][-1], est), k
+        u_prev = u.copy()
+
+
+def test_the_estimators_by_hand():
+    lp = VelocityLowPass(0.01, 2)
+    x1, x2 = np.array([0.1, 0.2, 1.0, -1.0]), np.array([0.2, 0.1, 3.0, 1.0])
+    assert np.array_equal(lp.observe(x1), x1)  # the first measurement as it is
+    lp.period_input(None, 0.002)
+    a = 0.002 / 0.012
+    assert np.allclose(lp.observe(x2), [0.2, 0.1, 1.0 + a * 2.0, -1.0 + a * 2.0], rtol=0, atol=1e-15)
+    chain = EstimatorChain(VelocityLowPass(0.01, 2), VelocityLowPass(0.02, 2))
+    chain.observe(x1)
+    chain.period_input(None, 0.002)
+    v1 = x1[2:] + a * (x2[2:] - x1[2:])
+    b = 0.002 / 0.022
+    assert np.allclose(chain.observe(x2)[2:], x1[2:] + b * (v1 - x1[2:]), rtol=0, atol=1e-15)
+    _, parts = _parts()
+    obs = VelocityObserver(parts.model, parts.problem.params, 0.5, q_gain=0.0)
+    obs.observe(x1)
+    obs.shift(np.array([2 * np.pi, 0, 0, 0]))
+    assert obs.x[0] == pytest.approx(0.1 - 2 * np.pi)
+    for make, msg in [(lambda: VelocityLowPass(0.0, 2), "vel_filter_tau must be a finite number > 0"),
+                      (lambda: VelocityObserver(parts.model, parts.problem.params, 1.5), "observer_gain must be"),
+                      (lambda: VelocityObserver(parts.model, parts.problem.params, 0.1, -1.0),
+                       "observer_q_gain must be a finite number >= 0"),
+                      (lambda: EstimatorChain(), "needs at least one estimator"),
+                      (lambda: EstimatorChain(object()), "does not run every period")]:
+        with pytest.raises(ValueError, match=msg):
+            make()
