@@ -165,3 +165,22 @@ def test_the_estimators_by_hand():
                       (lambda: EstimatorChain(object()), "does not run every period")]:
         with pytest.raises(ValueError, match=msg):
             make()
+
+
+def test_one_class_named_controller_and_no_controller_stack_in_the_entry():
+    """One class named Controller in the code base (the benchmark's interface is
+    realaigym.simulate.BenchmarkController); the entry subclasses no part of the controller stack
+    (its cold solve is the MPC's options) and shares the stack's Between."""
+    import ast
+    from pathlib import Path
+
+    from ddp_runtime.realaigym import ddp_controller
+    root = Path(__file__).resolve().parents[1]
+    named = [f"{p.relative_to(root)}" for pkg in ("ddp_runtime", "codegen", "examples")
+             for p in sorted((root / pkg).rglob("*.py"))
+             for node in ast.walk(ast.parse(p.read_text())) if isinstance(node, ast.ClassDef) and node.name == "Controller"]
+    assert named == ["ddp_runtime/controller.py"], named
+    tree = ast.parse(Path(ddp_controller.__file__).read_text())
+    bases = {ast.unparse(b) for node in ast.walk(tree) if isinstance(node, ast.ClassDef) for b in node.bases}
+    assert not bases & {"RecedingHorizonController", "Controller"}, bases
+    assert ddp_controller.Between is Between

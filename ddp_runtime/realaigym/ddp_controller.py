@@ -39,9 +39,10 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import InitVar, dataclass
-from enum import Enum
 
 import numpy as np
+
+from ddp_runtime.controller import Between  # what the entry does at the 2 ms calls between its replans
 
 from .params import PendulumParams, leaderboard_params
 
@@ -60,13 +61,6 @@ def project_params(p: PendulumParams):
 def _defaults() -> dict:
     from ddp_runtime.experiments import load_config
     return load_config()
-
-
-class Between(str, Enum):
-    """What the entry does at the benchmark's 2 ms calls between its replans."""
-
-    POLICY = "policy"  # the plan's local feedback policy u = clip(u_ff + K (x - x_plan(t)))
-    HOLD = "hold"  # hold the last plan's first control (the 100 Hz controller)
 
 
 @dataclass(frozen=True)

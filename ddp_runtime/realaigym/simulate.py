@@ -46,8 +46,9 @@ X0 = (0.0, 0.0, 0.0, 0.0)
 
 
 @runtime_checkable
-class Controller(Protocol):
-    """What the benchmark runs. ``reset()`` before each episode; ``control(t, x)`` is called every
+class BenchmarkController(Protocol):
+    """What the benchmark runs (the benchmark's interface, not ddp_runtime.controller.Controller:
+    its argument order is control(t, x)). ``reset()`` before each episode; ``control(t, x)`` is called every
     2 ms with the time t [s] (accumulated as t += 0.002) and the measured state x (4,) =
     (q1, q2, qd1, qd2) [rad, rad/s] and returns the commanded joint torques (2,) [N m] (the
     passive joint's entry is ignored; the benchmark clips to the limits)."""
@@ -57,9 +58,9 @@ class Controller(Protocol):
     def control(self, t: float, x: np.ndarray) -> np.ndarray: ...
 
 
-#: A picklable callable () -> Controller (e.g. a frozen dataclass with __call__), so that runs
+#: A picklable callable () -> BenchmarkController (e.g. a frozen dataclass with __call__), so that runs
 #: can be sent to worker processes.
-ControllerFactory = Callable[[], Controller]
+ControllerFactory = Callable[[], BenchmarkController]
 
 
 @dataclass(frozen=True)
@@ -165,7 +166,7 @@ class Episode:
         return self.T[:S], self.X[:S], self.U
 
 
-def run_episode(controller: Controller, params: PendulumParams | None = None, faults: Faults = Faults(),
+def run_episode(controller: BenchmarkController, params: PendulumParams | None = None, faults: Faults = Faults(),
                 t_final: float = T_FINAL, dt: float = DT, x0=X0, robot: str = "pendubot",
                 wrapper=None) -> Episode:
     """Simulate one episode. ``params``: the plant (default: the leaderboard's for ``robot``).
