@@ -134,6 +134,16 @@ class SwingupConfig:
     ff_interp: bool = False
     between: str = "policy"
     cold_gap: float | None = None
+    # estimators fed every control period (ddp_runtime/estimators.py, ddp_runtime/delay.py; [run] keys
+    # of the same names; --vel-filter, --observer, --delay-max-steps), in place of the arm's online
+    # estimation, with control_dt < dt: first-order velocity filter (time constant, s; 0: off) or the
+    # model-based velocity observer (gain in (0, 1], 0: off; q_gain weighs the position innovation),
+    # after an online estimate of a measurement delay of up to delay_max_steps control periods
+    # (0: off; one control) whose prediction removes it
+    vel_filter_tau: float = 0.0
+    observer_gain: float = 0.0
+    observer_q_gain: float = 0.5
+    delay_max_steps: int = 0
 
     def __post_init__(self):
         try:
@@ -217,6 +227,24 @@ class SwingupConfig:
             object.__setattr__(self, "between", Between(self.between).value)
         except ValueError:
             raise ConfigError(f"unknown between {self.between!r}; choose from policy, hold") from None
+        for name, hi in (("vel_filter_tau", None), ("observer_gain", 1.0), ("observer_q_gain", None)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0 \
+                    or (hi is not None and v > hi):
+                raise ConfigError(f"{name} must be a finite number >= 0{f' and <= {hi:g}' if hi else ''}, got {v!r}")
+            object.__setattr__(self, name, float(v))
+        v = self.delay_max_steps
+        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+            raise ConfigError(f"delay_max_steps must be an integer >= 0 (control periods), got {v!r}")
+        if self.vel_filter_tau > 0 and self.observer_gain > 0:
+            raise ConfigError("vel_filter_tau and observer_gain both estimate the velocities: choose one")
+        if self.period_estimation:
+            if self.estimation is not None and self.estimation.active:
+                raise ConfigError("the velocity filter / observer / delay estimate replace the arm's online "
+                                  "estimation: disable it ([estimation] enabled = false, --no-estimation)")
+            if self.control_dt is None or self.control_dt >= self.dt * (1 - 1e-9):
+                raise ConfigError("the velocity filter / observer / delay estimate run every control period: "
+                                  "they need control_dt < dt (--control-dt)")
         if self.cold_gap is not None:
             v = self.cold_gap
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
@@ -252,6 +280,11 @@ class SwingupConfig:
         except ValueError:
             raise ConfigError(f"unknown friction step {self.friction_step!r}; choose from "
                               f"{', '.join(s.value for s in FrictionStep)}") from None
+
+    @property
+    def period_estimation(self) -> bool:
+        """Estimators fed every control period are configured (filter, observer, delay estimate)."""
+        return self.vel_filter_tau > 0 or self.observer_gain > 0 or self.delay_max_steps > 0
 
     @property
     def robot(self) -> str:
@@ -307,7 +340,8 @@ _MODEL_KEYS = {"u_max", "u_min", "u_ref", "P", "R", "P_N", "hold_P", "hold_enter
 _RUN_KEYS = {"horizon", "dt", "duration", "first_iterations", "step_iterations", "second_order", "terminal_slide",
              "control_dt", "replan_every", "plan_interpolation", "friction_step", "warm_start_rescue",
              "rescue_iterations", "rescue_scales", "time_budget", "latency", "planner", "cold_multistart",
-             "keep_failed_cold_plan", "ff_interp", "between", "cold_gap"}
+             "keep_failed_cold_plan", "ff_interp", "between", "cold_gap",
+             "vel_filter_tau", "observer_gain", "observer_q_gain", "delay_max_steps"}
 _PLANT_KEYS = {"substeps"}
 _ESTIMATION_KEYS = {"enabled"} | {f.name for f in fields(EstimationOptions)}
 
@@ -422,7 +456,7 @@ def make_config(robot, method, cfg: dict | None = None, *, generated_dir=None, *
               substeps=cfg["plant"]["substeps"], x0=tuple(rt["x0"]))
     for key in ("control_dt", "replan_every", "plan_interpolation", "friction_step", "warm_start_rescue",
                 "rescue_iterations", "rescue_scales", "cold_multistart", "keep_failed_cold_plan", "ff_interp", "between",
-                "cold_gap"):
+                "cold_gap", "vel_filter_tau", "observer_gain", "observer_q_gain", "delay_max_steps"):
         if key in run:
             kw[key] = run[key]
     if "time_budget" in run:  # seconds per control step's solve (--time-budget wins)
@@ -600,6 +634,11 @@ def _estimation_summary(config: SwingupConfig, estimator: OnlineEstimator | None
     """What the online estimation did in one run (for summary.json)."""
     if estimator is None:
         return {"enabled": False}
+    if config.period_estimation:  # the estimators fed every control period (factory.period_estimator)
+        return {"enabled": False, "period_estimators": [type(p).__name__ for p in estimator.parts],
+                "vel_filter_tau": config.vel_filter_tau, "observer_gain": config.observer_gain,
+                "observer_q_gain": config.observer_q_gain, "delay_max_steps": config.delay_max_steps,
+                "delay_estimate": int(estimator.parts[0].d) if config.delay_max_steps > 0 else None}
     out = {"enabled": True, "options": asdict(config.estimation), "base_parameter_names": list(BASE_NAMES),
            "theta_nominal": base_parameters(config.controller_params).tolist(), "model_updates": 0}
     idf = estimator.identifier

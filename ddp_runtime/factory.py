@@ -16,6 +16,8 @@ import numpy as np
 from .arm.estimation import OnlineEstimator
 from .arm.params import arm_model_name, friction_model_name
 from .controller import Controller
+from .delay import DelayEstimator
+from .estimators import EstimatorChain, VelocityLowPass, VelocityObserver
 from .model import Model, load_model
 from .mpc import MPCOptions, RecedingHorizonController
 from .problem import Problem
@@ -76,7 +78,9 @@ def build_controller(config: SwingupConfig, generated_dir=None) -> ControllerPar
                       rescue_scales=config.rescue_scales, cold_multistart=config.cold_multistart,
                       keep_failed_cold_plan=config.keep_failed_cold_plan)
     estimator = None
-    if config.estimation is not None and config.estimation.active:
+    if config.period_estimation:
+        estimator = period_estimator(config, Model(model.library, model.integrator, model.params, model.dt), params)
+    elif config.estimation is not None and config.estimation.active:
         # its own Model (the same library, its own function buffers): the estimator runs on the
         # control thread, also while the thread planner's solver runs
         own = Model(model.library, model.integrator, model.params, model.dt)
@@ -96,6 +100,21 @@ def rescue_gain(model: Model, params, problem: Problem, hold_P=None) -> np.ndarr
     Q = np.diag(hold_P) if hold_P is not None else w.P
     S = solve_discrete_are(d.F_x, d.F_u, Q, w.R)
     return -np.linalg.solve(w.R + d.F_u.T @ S @ d.F_u, d.F_u.T @ S @ d.F_x)
+
+
+def period_estimator(config, model: Model, params):
+    """The estimators of ``config`` fed every control period (config.period s), in the order the
+    measurement meets them: the delay estimate and its prediction (config.delay_max_steps), then
+    the velocity observer (config.observer_gain, observer_q_gain) or the velocity filter
+    (config.vel_filter_tau); one EstimatorChain. model: the estimators' own Model (own buffers)."""
+    parts = []
+    if config.delay_max_steps > 0:
+        parts.append(DelayEstimator(model, params, config.period, max_steps=config.delay_max_steps))
+    if config.observer_gain > 0:
+        parts.append(VelocityObserver(model, params, config.observer_gain, config.observer_q_gain))
+    elif config.vel_filter_tau > 0:
+        parts.append(VelocityLowPass(config.vel_filter_tau, model.nx // 2))
+    return EstimatorChain(*parts)
 
 
 def rate_controller(config, parts: ControllerParts, record: bool = False) -> Controller:

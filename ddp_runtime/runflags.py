@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .argtypes import latency, nonnegative_int, number, positive_float, positive_int
+from .argtypes import latency, nonnegative_float, nonnegative_int, number, positive_float, positive_int
 from .types import InputMode, Integrator
 
 ROBOTS = ("pendubot", "acrobot")
@@ -84,6 +84,16 @@ def add_run_flags(p: argparse.ArgumentParser, system_flag: bool = True) -> None:
     p.add_argument("--cold-gap", type=positive_float, metavar="S",
                    help="start over with a cold solve after a gap of more than S s between two controller calls "
                         "(default: never) (config [run] cold_gap)")
+    p.add_argument("--vel-filter", type=nonnegative_float, metavar="TAU",
+                   help="first-order filter of the measured velocities every control period, time constant in s "
+                        "(needs --control-dt < --dt and --no-estimation; config [run] vel_filter_tau)")
+    p.add_argument("--observer", type=nonnegative_float, metavar="G",
+                   help="model-based velocity observer every control period with measurement weight G in (0, 1] "
+                        "(needs --control-dt < --dt and --no-estimation; config [run] observer_gain)")
+    p.add_argument("--delay-max-steps", type=nonnegative_int, metavar="K",
+                   help="estimate an unknown measurement delay of up to K control periods online and predict it "
+                        "away (one control; needs --control-dt < --dt and --no-estimation; config [run] "
+                        "delay_max_steps)")
     p.add_argument("--cold-multistart", action="store_true", default=None,
                    help="the cold solve (the first plan) also runs iLQR from zero controls followed by DDP from "
                         "its plan, and keeps the cheapest finite plan (config [run] cold_multistart)")
@@ -134,7 +144,8 @@ def overrides(args) -> dict:
                 time_budget_s=args.time_budget, delay_compensation_steps=args.compensate_delay,
                 latency=args.latency, planner=args.planner, cold_multistart=args.cold_multistart,
                 keep_failed_cold_plan=args.keep_failed_cold_plan, ff_interp=True if args.ff_interp else None,
-                between=args.between, cold_gap=args.cold_gap,
+                between=args.between, cold_gap=args.cold_gap, vel_filter_tau=args.vel_filter,
+                observer_gain=args.observer, delay_max_steps=args.delay_max_steps,
                 control_dt=args.control_dt, replan_every=args.replan_every, plan_interpolation=args.plan_interp,
                 friction_step=args.friction_step,
                 robot_file=args.robot_file, plant_robot_file=args.plant_robot_file, plant_sim=args.plant,

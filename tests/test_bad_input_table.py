@@ -88,6 +88,8 @@ def files(tmp_path_factory) -> dict[str, Path]:
         "multistart_str": "[run]\ncold_multistart = \"yes\"\n",
         "keep_int": "[run]\nkeep_failed_cold_plan = 1\n",
         "preset_old": "[mine.pendubot]\nreplan_knots = 2\n",
+        "observer_big": "[run]\nobserver_gain = 2.0\n",
+        "between_bad": "[run]\nbetween = \"never\"\n",
     }
     out = {}
     for name, text in texts.items():
@@ -156,6 +158,16 @@ def _cli_cases(f: dict[str, Path]) -> list[tuple[str, list[str], str]]:
          "cold_multistart must be true or false, got 'yes'"),
         ("config: keep_failed_cold_plan = 1", sw + ["--config", str(f["keep_int"])],
          "keep_failed_cold_plan must be true or false, got 1"),
+        ("config: observer_gain = 2", sw + ["--config", str(f["observer_big"])],
+         "observer_gain must be a finite number >= 0 and <= 1, got 2.0"),
+        ("config: between = \"never\"", sw + ["--config", str(f["between_bad"])],
+         "unknown between 'never'; choose from policy, hold"),
+        ("swingup: --observer without --control-dt", sw + ["--observer", "0.1", "--no-estimation"],
+         "they need control_dt < dt (--control-dt)"),
+        ("swingup: --observer with the arm's estimation", sw + ["--observer", "0.1", "--control-dt", "0.002"],
+         "replace the arm's online estimation: disable it"),
+        ("swingup: --cold-gap 0", sw + ["--cold-gap", "0"], "argument --cold-gap: expected a positive"),
+        ("swingup: --between sometimes", sw + ["--between", "sometimes"], "argument --between: invalid choice"),
         ("robustness: [run] replan_knots (old name)", rb + ["--config", str(f["replan_knots"])],
          "[run] replan_knots is the old name of replan_every"),
         ("realaigym: preset with replan_knots (old name)",

@@ -184,3 +184,47 @@ def test_one_class_named_controller_and_no_controller_stack_in_the_entry():
     bases = {ast.unparse(b) for node in ast.walk(tree) if isinstance(node, ast.ClassDef) for b in node.bases}
     assert not bases & {"RecedingHorizonController", "Controller"}, bases
     assert ddp_controller.Between is Between
+
+
+def test_period_estimators_from_the_configuration(tmp_path):
+    """[run] vel_filter_tau / observer_gain / observer_q_gain / delay_max_steps (the entry's names)
+    build one EstimatorChain fed every control period: the delay estimate first, then the observer
+    or the filter; they replace the arm's online estimation and need control_dt < dt."""
+    from ddp_runtime.delay import DelayEstimator
+    f = tmp_path / "c.toml"
+    f.write_text("[run]\ncontrol_dt = 0.002\nobserver_gain = 0.1\nobserver_q_gain = 0.25\ndelay_max_steps = 5\n"
+                 "[estimation]\nenabled = false\n")
+    cfg = make_config("pendubot", "boxqp", load_config(f), duration=0.02)
+    est = build_controller(cfg).estimator
+    assert isinstance(est, EstimatorChain) and [type(p) for p in est.parts] == [DelayEstimator, VelocityObserver]
+    assert est.parts[0].max_steps == 5 and est.parts[0].dt == 0.002 and est.parts[1].q_gain == 0.25
+    lp = build_controller(make_config("pendubot", "boxqp", duration=0.02, control_dt=0.002, estimation_enabled=False,
+                                      vel_filter_tau=0.01)).estimator
+    assert [type(p) for p in lp.parts] == [VelocityLowPass] and lp.parts[0].tau == 0.01
+    for kw, msg in [(dict(control_dt=0.002, observer_gain=0.1), "replace the arm's online estimation"),
+                    (dict(observer_gain=0.1, estimation_enabled=False), "need control_dt < dt"),
+                    (dict(control_dt=0.002, estimation_enabled=False, observer_gain=0.1, vel_filter_tau=0.01),
+                     "both estimate the velocities: choose one"),
+                    (dict(observer_gain=1.5), "observer_gain must be a finite number >= 0 and <= 1"),
+                    (dict(delay_max_steps=-1), "delay_max_steps must be an integer >= 0")]:
+        with pytest.raises(ConfigError, match=msg):
+            make_config("pendubot", "boxqp", **kw)
+
+
+def test_a_swingup_run_feeds_the_period_estimators():
+    from ddp_runtime.experiments import run_swingup
+    cfg = make_config("pendubot", "boxqp", duration=0.1, control_dt=0.002, estimation_enabled=False,
+                      observer_gain=0.1, delay_max_steps=5)
+    r = run_swingup(cfg)
+    e = r.summary["estimation"]
+    assert e["period_estimators"] == ["DelayEstimator", "VelocityObserver"] and e["delay_estimate"] == 0
+    # the policy between the knots used the observer's estimates, not the measurements
+    plans = r.run.plans
+    assert not np.array_equal(plans["policy_x"][1:], r.run.X[1:-1])
+
+
+@pytest.mark.slow
+def test_the_observer_swingup_succeeds():
+    from ddp_runtime.experiments import run_swingup
+    cfg = make_config("pendubot", "boxqp", control_dt=0.002, estimation_enabled=False, observer_gain=0.1)
+    assert run_swingup(cfg).summary["success"]

@@ -20,7 +20,7 @@ as chords, a whole turn costs nothing; the hold mode wraps the angles); their co
 rest hanging, so a cold start also solves the quadratic cost's problem and starts a periodic solve
 from its plan. With ``delay_max_steps`` d_max > 0 the measurement's delay (0..d_max calls, not
 known) is estimated online from one-step residuals of the model under the torques sent, and the
-state is predicted forward by it (delay.py) before anything else sees the measurement.
+state is predicted forward by it (ddp_runtime/delay.py) before anything else sees the measurement.
 With ``observer_gain`` g > 0 the velocities are estimated instead: predict the state over 2 ms
 with the controller's model (the project's generated RK4 at dt 0.002) under the torque it sent,
 then v = v_pred + g (v_meas - v_pred) + h (q_meas - q_pred) / 2 ms (h = ``observer_q_gain``);
@@ -216,7 +216,7 @@ class DDPController:
         from ddp_runtime.estimators import VelocityLowPass, VelocityObserver
         self.delay = None
         if f.delay_max_steps > 0:
-            from .delay import DelayEstimator
+            from ddp_runtime.delay import DelayEstimator
             self.delay = DelayEstimator(model, self.problem.params, CALL_DT, max_steps=f.delay_max_steps)
         self.vel_filter = VelocityLowPass(f.vel_filter_tau, 2) if f.vel_filter_tau > 0.0 else None
         self.observer = VelocityObserver(model, self.problem.params, f.observer_gain, f.observer_q_gain) \
