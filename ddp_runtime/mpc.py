@@ -30,6 +30,7 @@ import numpy as np
 
 from .backward import BackwardFailure, Gains
 from .boxqp import BoxQPError
+from .constrained import ALOptions, solve_constrained
 from .ddp import DDPSolver, NonFiniteRolloutError, SolveResult
 from .functions import CallError
 from .problem import Problem
@@ -95,8 +96,14 @@ class MPCOptions:
     # the neutral control is applied and the next replan solves cold again). Off: as before.
     cold_multistart: bool = False
     keep_failed_cold_plan: bool = False
+    # the problem's state bounds (Problem.state_bounds), held by the augmented-Lagrangian loop of
+    # constrained.py at every solve (its multipliers warm-started by the plan's shift); no effect
+    # without finite bounds. Its inner solves get the iteration caps above.
+    constraints: ALOptions = ALOptions()
 
     def __post_init__(self):
+        if not isinstance(self.constraints, ALOptions):
+            raise ValueError(f"constraints must be an ALOptions, got {type(self.constraints).__name__}")
         for name in ("cold_multistart", "keep_failed_cold_plan"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
@@ -229,6 +236,12 @@ class RecedingHorizonController:
         self.rescues = 0  # warm starts above the rescue limit (MPCOptions.rescue_ratio)
         self._rescue = False  # the current solve starts from a rescued warm start
         self._shift = None  # knots since the previous solve when not replan_every (solve_from)
+        # state bounds (constrained.py): the last solve's multipliers (N+1, nx) and penalty, its largest
+        # violation of the bounds over the plan (states' units), and the solves that ended above tol
+        self._Y: tuple | None = None
+        self.plan_violation = 0.0
+        self.max_plan_violation = 0.0
+        self.infeasible_solves = 0
         # controls sent but not yet applied (a known actuation delay), oldest first
         self._pending = [np.zeros(self.problem.nu) for _ in range(self.options.delay_steps)]
 
@@ -418,8 +431,28 @@ class RecedingHorizonController:
             mu = self._mu if o.carry_regularization else None
             dmu = self._dmu if o.carry_regularization else 1.0
             iterations = o.rescue_iterations if self._rescue else o.step_iterations
-            plan = self.solver.solve(warm.controls, x0=x, mu=mu, mu_factor=dmu, max_iterations=iterations)
+            plan = self._plan(self.solver, warm.controls, x, mu, dmu, iterations, True)
         return plan.U[0].copy(), plan
+
+    def _plan(self, solver: DDPSolver, U, x, mu, mu_factor, max_iterations, budget, warm: bool = True) -> SolveResult:
+        """One solve of ``solver``: without state bounds the plain solve; with them the augmented-
+        Lagrangian loop (constrained.py) from the previous solve's multipliers shifted like the plan
+        (warm), or from zero (a cold solve), and a record of its violation."""
+        if not solver.problem.state_bounds.active:
+            return solver.solve(U, x0=x, mu=mu, mu_factor=mu_factor, max_iterations=max_iterations, budget=budget)
+        Y_lo = Y_hi = rho = None
+        if warm and self._Y is not None:
+            r = self._knots()
+            Y_lo, Y_hi = (np.vstack([Y[r:]] + [Y[-1:]] * r) for Y in self._Y[:2])
+            rho = self._Y[2]
+        res = solve_constrained(solver, U, x0=x, Y_lo=Y_lo, Y_hi=Y_hi, rho=rho, mu=mu, mu_factor=mu_factor,
+                                max_iterations=max_iterations, budget=budget, options=self.options.constraints)
+        if solver is self.solver:
+            self._Y = (res.Y_lo, res.Y_hi, res.rho)
+            self.plan_violation = res.max_violation
+            self.max_plan_violation = max(self.max_plan_violation, res.max_violation)
+            self.infeasible_solves += not res.feasible
+        return res.plan
 
     def _cold_solve(self, x: np.ndarray) -> SolveResult:
         """The solve without a previous plan (MPCOptions, "the cold solve"): DDP from zeros, and
@@ -428,21 +461,21 @@ class RecedingHorizonController:
         o = self.options
         its = o.first_iterations
         if not self.multistart:
-            return self.solver.solve(None, x0=x, max_iterations=its, budget=False)
+            return self._plan(self.solver, None, x, None, 1.0, its, False, warm=False)
         runs = (("ddp", "ilqr") if o.cold_multistart else ("ddp",)) + (("seeded",) if self.seed_solver is not None else ())
         gn = DDPSolver(self.solver.problem, replace(self.solver_options, second_order=False), self._generated_dir)
         cands = []
         for run in runs:
             try:
                 if run == "ddp":
-                    plan = self.solver.solve(None, x0=x, max_iterations=its, budget=False)
+                    plan = self._plan(self.solver, None, x, None, 1.0, its, False, warm=False)
                 elif run == "ilqr":
-                    pre = gn.solve(None, x0=x, max_iterations=its, budget=False)
+                    pre = self._plan(gn, None, x, None, 1.0, its, False, warm=False)
                     cands.append(pre)
-                    plan = self.solver.solve(pre.controls, x0=x, max_iterations=its, budget=False)
+                    plan = self._plan(self.solver, pre.controls, x, None, 1.0, its, False, warm=False)
                 else:
                     pre = self.seed_solver.solve(None, x0=x, max_iterations=its, budget=False)
-                    plan = self.solver.solve(pre.controls, x0=x, max_iterations=its, budget=False)
+                    plan = self._plan(self.solver, pre.controls, x, None, 1.0, its, False, warm=False)
             except SOLVE_FAILURES:
                 continue
             cands.append(plan)
