@@ -292,7 +292,13 @@ class Controller:
     cold_gap: seconds (> 0) or None: a gap of more than cold_gap s between two calls (another
     controller had the robot, e.g. a reset) starts over: a fresh plan from the state then seen
     (the MPC and its estimator reset; with a latency the cold plan is charged, the neutral control
-    applied until it takes effect), the log and call times kept (kind "cold").
+    applied until it takes effect), the log and call times kept (kind "cold"); wrap_on_start:
+    at the first call of a run (and after a cold start) fix, for each angle of the state
+    (Model.angles), the whole turns o = 2 pi floor((x - x* + pi) / 2 pi) that bring the measured
+    angle within pi of its target x* (problem.weights.x_ref), and subtract them from every
+    measurement of the run (the dynamics are 2 pi periodic, the cost's target is not: the plan
+    heads for the nearest upright instead of unwinding turns; ``offset`` (nx,) rad; the logged
+    states are the shifted ones).
 
     ``control(x, t) -> u`` for the state x (nx,) measured at time t (s, from the start of the run,
     on the control grid t = k control_dt; call it once per control period, t non-decreasing);
@@ -302,7 +308,8 @@ class Controller:
     def __init__(self, mpc: RecedingHorizonController, control_dt: float | None = None, replan_every: int = 1,
                  interpolation: PlanInterpolation | str = PlanInterpolation.MODEL, record: bool = True,
                  latency=0, planner: Planner | str = Planner.SYNC, ff_interp: bool = False,
-                 between: Between | str = Between.POLICY, cold_gap: float | None = None):
+                 between: Between | str = Between.POLICY, cold_gap: float | None = None,
+                 wrap_on_start: bool = False):
         if not isinstance(mpc, RecedingHorizonController):
             raise TypeError(f"mpc must be a RecedingHorizonController, got {type(mpc).__name__}")
         p = mpc.problem
@@ -331,6 +338,10 @@ class Controller:
                                      or not math.isfinite(cold_gap) or cold_gap <= 0):
             raise ValueError(f"cold_gap must be a positive number of seconds (or None: never), got {cold_gap!r}")
         self.cold_gap = None if cold_gap is None else float(cold_gap)
+        if not isinstance(wrap_on_start, (bool, np.bool_)):
+            raise ValueError(f"wrap_on_start must be true or false, got {wrap_on_start!r}")
+        self.wrap_on_start = bool(wrap_on_start)
+        self._angles = np.asarray(p.model.angles, dtype=bool)
         if self.n > 1 and mpc.options.delay_steps:
             raise ValueError("a compensated actuation delay needs control_dt = dt (one control period per knot)")
         #: the charged path: plans may take effect after the period they were planned from
@@ -377,6 +388,7 @@ class Controller:
         self._cold = False  # the next plan is a cold start after a gap in the calls (cold_gap)
         self.restarts = 0  # cold starts after a gap in the calls in this run
         self._u_hold = None  # between = hold: the first control of the plan in effect
+        self.offset = None  # wrap_on_start: the whole turns (nx,) subtracted from the run's measurements
         self._k_last = -1
         self._first = 0  # control period of the first plan (the replan slots are first + i m n)
         self._pending: PendingPlan | None = None
@@ -398,6 +410,7 @@ class Controller:
         self.mpc.reset()
         self._policy = None
         self._u_hold = None
+        self.offset = None
         self._started = False
         self._cold = True
         self._pending = None
@@ -437,6 +450,11 @@ class Controller:
         if self._started and self.cold_gap is not None and (k - self._k_last) * self.control_dt > self.cold_gap + 1e-9:
             self._restart()
         self._k_last = k
+        if self.wrap_on_start:
+            if self.offset is None:
+                e = x - self.problem.weights.x_ref
+                self.offset = np.where(self._angles, 2.0 * math.pi * np.floor((e + math.pi) / (2.0 * math.pi)), 0.0)
+            x = x - self.offset
         every = self._every
         if self.charged:
             out, kind = self._step_charged(x, k)

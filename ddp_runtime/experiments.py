@@ -144,6 +144,12 @@ class SwingupConfig:
     observer_gain: float = 0.0
     observer_q_gain: float = 0.5
     delay_max_steps: int = 0
+    # whole turns off the measured angles at the start (controller.Controller; [run] wrap_on_start,
+    # --wrap-on-start); seed_model: a model of the same dynamics with another cost whose DDP plan from
+    # zeros also starts the cold solve (mpc seed_problem; e.g. pendubot for pendubot_periodic, whose
+    # cost is stationary at rest hanging; [run] seed_model, --seed-model)
+    wrap_on_start: bool = False
+    seed_model: str | None = None
 
     def __post_init__(self):
         try:
@@ -245,6 +251,10 @@ class SwingupConfig:
             if self.control_dt is None or self.control_dt >= self.dt * (1 - 1e-9):
                 raise ConfigError("the velocity filter / observer / delay estimate run every control period: "
                                   "they need control_dt < dt (--control-dt)")
+        if not isinstance(self.wrap_on_start, bool):
+            raise ConfigError(f"wrap_on_start must be true or false, got {self.wrap_on_start!r}")
+        if self.seed_model is not None and (not isinstance(self.seed_model, str) or not self.seed_model):
+            raise ConfigError(f"seed_model must be a generated model's name, got {self.seed_model!r}")
         if self.cold_gap is not None:
             v = self.cold_gap
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
@@ -341,7 +351,7 @@ _RUN_KEYS = {"horizon", "dt", "duration", "first_iterations", "step_iterations",
              "control_dt", "replan_every", "plan_interpolation", "friction_step", "warm_start_rescue",
              "rescue_iterations", "rescue_scales", "time_budget", "latency", "planner", "cold_multistart",
              "keep_failed_cold_plan", "ff_interp", "between", "cold_gap",
-             "vel_filter_tau", "observer_gain", "observer_q_gain", "delay_max_steps"}
+             "vel_filter_tau", "observer_gain", "observer_q_gain", "delay_max_steps", "wrap_on_start", "seed_model"}
 _PLANT_KEYS = {"substeps"}
 _ESTIMATION_KEYS = {"enabled"} | {f.name for f in fields(EstimationOptions)}
 
@@ -456,7 +466,8 @@ def make_config(robot, method, cfg: dict | None = None, *, generated_dir=None, *
               substeps=cfg["plant"]["substeps"], x0=tuple(rt["x0"]))
     for key in ("control_dt", "replan_every", "plan_interpolation", "friction_step", "warm_start_rescue",
                 "rescue_iterations", "rescue_scales", "cold_multistart", "keep_failed_cold_plan", "ff_interp", "between",
-                "cold_gap", "vel_filter_tau", "observer_gain", "observer_q_gain", "delay_max_steps"):
+                "cold_gap", "vel_filter_tau", "observer_gain", "observer_q_gain", "delay_max_steps", "wrap_on_start",
+                "seed_model"):
         if key in run:
             kw[key] = run[key]
     if "time_budget" in run:  # seconds per control step's solve (--time-budget wins)

@@ -85,7 +85,12 @@ def build_controller(config: SwingupConfig, generated_dir=None) -> ControllerPar
         # control thread, also while the thread planner's solver runs
         own = Model(model.library, model.integrator, model.params, model.dt)
         estimator = OnlineEstimator(own, params, config.dt, config.estimation)
-    mpc = RecedingHorizonController(problem, sopt, mopt, estimator=estimator, generated_dir=generated_dir)
+    seed = None
+    if config.seed_model is not None:  # the same dynamics with another cost (e.g. the quadratic one)
+        seed_model = load_model(config.seed_model, config.integrator, params, config.dt, generated_dir)
+        seed = Problem(seed_model, x0, config.horizon, config.weights, bounds)
+    mpc = RecedingHorizonController(problem, sopt, mopt, estimator=estimator, generated_dir=generated_dir,
+                                    seed_problem=seed)
     return ControllerParts(mpc, model, problem, estimator)
 
 
@@ -121,10 +126,10 @@ def rate_controller(config, parts: ControllerParts, record: bool = False) -> Con
     """The rate controller of ``config`` around already built ``parts`` (build_controller):
     control period config.control_dt (None: config.dt, s), config.replan_every (knots),
     config.plan_interpolation, config.latency, config.planner, config.ff_interp, config.between,
-    config.cold_gap (s); record: keep the log of plans."""
+    config.cold_gap (s), config.wrap_on_start; record: keep the log of plans."""
     return Controller(parts.mpc, config.control_dt, config.replan_every, config.plan_interpolation, record=record,
                       latency=config.latency, planner=config.planner, ff_interp=config.ff_interp,
-                      between=config.between, cold_gap=config.cold_gap)
+                      between=config.between, cold_gap=config.cold_gap, wrap_on_start=config.wrap_on_start)
 
 
 def make_controller(config, generated_dir=None, record: bool = False) -> Controller:

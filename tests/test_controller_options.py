@@ -228,3 +228,48 @@ def test_the_observer_swingup_succeeds():
     from ddp_runtime.experiments import run_swingup
     cfg = make_config("pendubot", "boxqp", control_dt=0.002, estimation_enabled=False, observer_gain=0.1)
     assert run_swingup(cfg).summary["success"]
+
+
+def test_wrap_on_start_takes_whole_turns_off_as_the_entry_does():
+    """Controller(wrap_on_start): the offset 2 pi floor((x - x* + pi) / 2 pi) on the angles, fixed
+    at the start, the plan made from the shifted state; the entry's rule (q1 in [0, 2 pi), q2 in
+    [-pi, pi] for the target (pi, 0)) gives the same turns."""
+    from ddp_runtime.realaigym.ddp_controller import DDPFactory
+    _, parts = _parts()
+    c = Controller(parts.mpc, 0.002, wrap_on_start=True, cold_gap=0.05)
+    x = np.array([2 * np.pi + 0.1, -2 * np.pi + 0.2, 0.3, -0.1])
+    c.control(x, 0.0)
+    assert np.allclose(c.offset, [2 * np.pi, -2 * np.pi, 0, 0], atol=0) and np.array_equal(parts.mpc.plan.X[0], x - c.offset)
+    c.control(x + 0.01, 0.002)
+    assert np.allclose(c.offset, [2 * np.pi, -2 * np.pi, 0, 0], atol=0)  # fixed for the run
+    c.control(np.array([-3.0, 7.0, 0, 0]), 1.0)  # after a gap: a new start, a new offset
+    assert c.restarts == 1 and np.allclose(c.offset, [-2 * np.pi, 2 * np.pi, 0, 0], atol=0)
+    entry = DDPFactory(robot="pendubot", horizon=20, first_iterations=1, step_iterations=1)()
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        x = np.concatenate([rng.uniform(-15, 15, 2), rng.normal(0, 1, 2)])
+        entry.reset()
+        entry.control(0.0, x)
+        c.reset()
+        c.control(x, 0.0)
+        assert np.array_equal(entry.offset, c.offset), (x, entry.offset, c.offset)
+    plain = Controller(build_controller(make_config("pendubot", "boxqp", duration=0.1)).mpc, 0.002)
+    plain.control(np.array([2 * np.pi + 0.1, 0, 0, 0]), 0.0)
+    assert plain.offset is None
+
+
+def test_a_seed_model_starts_the_cold_solve_of_a_periodic_cost():
+    """seed_model (config [run], --seed-model): the periodic-cost pendubot's cold solve also starts
+    from the quadratic model's plan, as the entry's periodic cost does (its cost is stationary at rest
+    hanging: DDP from zeros does not move)."""
+    cfg = make_config("pendubot_periodic", "boxqp", duration=0.02, seed_model="pendubot")
+    parts = build_controller(cfg)
+    assert parts.mpc.seed_solver is not None and parts.mpc.multistart
+    _, plan, _, _ = parts.mpc.control(parts.problem.x0)
+    alone = build_controller(make_config("pendubot_periodic", "boxqp", duration=0.02)).mpc
+    _, flat, _, _ = alone.control(parts.problem.x0)
+    assert plan.cost < flat.cost and np.abs(plan.U).max() > np.abs(flat.U).max()
+    with pytest.raises(ConfigError, match="seed_model must be a generated model's name"):
+        make_config("pendubot", "boxqp", seed_model="")
+    with pytest.raises(ValueError, match="but model 'cartpole' takes"):  # another family: one line
+        build_controller(make_config("pendubot", "boxqp", duration=0.02, seed_model="cartpole"))
