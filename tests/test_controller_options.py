@@ -273,3 +273,26 @@ def test_a_seed_model_starts_the_cold_solve_of_a_periodic_cost():
         make_config("pendubot", "boxqp", seed_model="")
     with pytest.raises(ValueError, match="but model 'cartpole' takes"):  # another family: one line
         build_controller(make_config("pendubot", "boxqp", duration=0.02, seed_model="cartpole"))
+
+
+def test_the_benchmark_flags_override_the_preset(tmp_path):
+    """realaigym's flags for the entry's knobs, with the names of the swing-up's (--dt,
+    --replan-every, --ff-interp, --cold-multistart, --wrap-on-start, --cold-gap,
+    --delay-max-steps): recorded in scores.json's controller_config; bad values one line."""
+    import json
+    import subprocess
+    import sys
+    out = tmp_path / "perf"
+    base = [sys.executable, "-m", "ddp_runtime", "realaigym", "performance", "--robot", "pendubot", "--no-progress"]
+    r = subprocess.run(base + ["--out", str(out), "--dt", "0.01", "--replan-every", "1", "--no-ff-interp",
+                               "--no-cold-multistart", "--no-wrap-on-start", "--cold-gap", "0.1",
+                               "--delay-max-steps", "0"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    cc = json.loads((out / "scores.json").read_text())["controller_config"]
+    assert (cc["dt"], cc["replan_every"], cc["ff_interp"], cc["cold_multistart"], cc["wrap_on_start"],
+            cc["cold_gap"], cc["delay_max_steps"]) == (0.01, 1, False, False, False, 0.1, 0)
+    r = subprocess.run(base + ["--out", str(tmp_path / "bad"), "--dt", "0.005"], capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert r.stderr.strip().splitlines()[-1] == \
+        "python -m ddp_runtime realaigym: error: dt must be a multiple of the benchmark's 2 ms, got 0.005"

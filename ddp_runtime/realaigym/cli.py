@@ -21,7 +21,7 @@ import sys
 import time
 from pathlib import Path
 
-from ..argtypes import latency, nonnegative_float, nonnegative_int, positive_int
+from ..argtypes import latency, nonnegative_float, nonnegative_int, positive_float, positive_int
 from . import reference
 
 ROBOTS = ("pendubot", "acrobot")
@@ -60,6 +60,21 @@ def add_realaigym_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--observer", type=nonnegative_float, default=None, metavar="G",
                    help="override the preset: model-based velocity observer with measurement weight G in (0, 1] "
                         "(0: off)")
+    p.add_argument("--dt", type=positive_float, default=None, metavar="S",
+                   help="override the preset: knot spacing of the plans in s, a multiple of the benchmark's 2 ms")
+    p.add_argument("--replan-every", type=positive_int, default=None, metavar="KNOTS",
+                   help="override the preset: knots between replans (the plan's policy at the 2 ms calls between)")
+    p.add_argument("--ff-interp", action=argparse.BooleanOptionalAction, default=None,
+                   help="override the preset: the policy's feedforward linear between the knots (or held)")
+    p.add_argument("--cold-multistart", action=argparse.BooleanOptionalAction, default=None,
+                   help="override the preset: a cold start also runs iLQR + DDP and keeps the cheapest plan")
+    p.add_argument("--wrap-on-start", action=argparse.BooleanOptionalAction, default=None,
+                   help="override the preset: take whole turns off the angles at a (cold) start")
+    p.add_argument("--cold-gap", type=positive_float, default=None, metavar="S",
+                   help="override the preset: start over with a cold plan after a gap of more than S s in the calls")
+    p.add_argument("--delay-max-steps", type=nonnegative_int, default=None, metavar="K",
+                   help="override the preset: estimate a measurement delay of up to K calls and predict it away "
+                        "(0: off)")
     p.add_argument("--latency", type=latency, default=None, metavar="measured|SECONDS",
                    help="override the preset: charge each replan its compute time, its plan taking effect that many "
                         "2 ms calls after its measurement (the previous plan's policy until then); measured: its wall "
@@ -91,7 +106,10 @@ def _factory(args):
     from .presets import load_preset, with_overrides
     f = load_preset(args.preset, args.robot, args.preset_file)
     return with_overrides(f, between=args.between, vel_filter_tau=args.vel_filter, filter_plan=args.filter_plan,
-                          observer_gain=args.observer, latency=getattr(args, "latency", None))
+                          observer_gain=args.observer, latency=getattr(args, "latency", None), dt=args.dt,
+                          replan_every=args.replan_every, ff_interp=args.ff_interp,
+                          cold_multistart=args.cold_multistart, wrap_on_start=args.wrap_on_start,
+                          cold_gap=args.cold_gap, delay_max_steps=args.delay_max_steps)
 
 
 def cmd_realaigym(args) -> int:
