@@ -298,7 +298,11 @@ class Controller:
     angle within pi of its target x* (problem.weights.x_ref), and subtract them from every
     measurement of the run (the dynamics are 2 pi periodic, the cost's target is not: the plan
     heads for the nearest upright instead of unwinding turns; ``offset`` (nx,) rad; the logged
-    states are the shifted ones).
+    states are the shifted ones); rewrap: h > 0 rad or None: once an angle is more than pi + h from
+    its target, re-choose its whole turns (the same rule) and shift the plans in effect (and the
+    MPC's plan, the estimator's state) by them, so the control of that call is the one without
+    the shift and the next plans head for the nearer target (``rewraps``; not with the thread
+    planner; the logged plans stay in the turns they were made in).
 
     ``control(x, t) -> u`` for the state x (nx,) measured at time t (s, from the start of the run,
     on the control grid t = k control_dt; call it once per control period, t non-decreasing);
@@ -309,7 +313,7 @@ class Controller:
                  interpolation: PlanInterpolation | str = PlanInterpolation.MODEL, record: bool = True,
                  latency=0, planner: Planner | str = Planner.SYNC, ff_interp: bool = False,
                  between: Between | str = Between.POLICY, cold_gap: float | None = None,
-                 wrap_on_start: bool = False):
+                 wrap_on_start: bool = False, rewrap: float | None = None):
         if not isinstance(mpc, RecedingHorizonController):
             raise TypeError(f"mpc must be a RecedingHorizonController, got {type(mpc).__name__}")
         p = mpc.problem
@@ -341,6 +345,13 @@ class Controller:
         if not isinstance(wrap_on_start, (bool, np.bool_)):
             raise ValueError(f"wrap_on_start must be true or false, got {wrap_on_start!r}")
         self.wrap_on_start = bool(wrap_on_start)
+        if rewrap is not None and (isinstance(rewrap, bool) or not isinstance(rewrap, (int, float, np.floating))
+                                   or not math.isfinite(rewrap) or rewrap <= 0):
+            raise ValueError(f"rewrap must be a positive angle in rad (or None: never), got {rewrap!r}")
+        if rewrap is not None and self.planner is Planner.THREAD:
+            raise ValueError("rewrap shifts the plans in effect: not with the thread planner (a running solve "
+                             "would return a plan in the old turns)")
+        self.rewrap = None if rewrap is None else float(rewrap)
         self._angles = np.asarray(p.model.angles, dtype=bool)
         if self.n > 1 and mpc.options.delay_steps:
             raise ValueError("a compensated actuation delay needs control_dt = dt (one control period per knot)")
@@ -389,6 +400,7 @@ class Controller:
         self.restarts = 0  # cold starts after a gap in the calls in this run
         self._u_hold = None  # between = hold: the first control of the plan in effect
         self.offset = None  # wrap_on_start: the whole turns (nx,) subtracted from the run's measurements
+        self.rewraps = 0  # rewrap: the calls at which the turns were re-chosen in this run
         self._k_last = -1
         self._first = 0  # control period of the first plan (the replan slots are first + i m n)
         self._pending: PendingPlan | None = None
@@ -402,6 +414,34 @@ class Controller:
         self._solve_fallbacks = 0
         self._log = {"replan_steps": [], "plan_X": [], "plan_U": [], "plan_V": [], "plan_K": [], "plan_xref": [],
                      "plan_params": [], "policy_x": [], "controller_u": []}
+
+    def _rewrap(self, x: np.ndarray) -> np.ndarray:
+        """x with the whole turns of the angles farther than pi + rewrap from their target re-chosen;
+        the plans in effect, the MPC's plan and the estimator's state shifted by the same turns."""
+        e = x - self.problem.weights.x_ref
+        far = self._angles & (np.abs(e) > math.pi + self.rewrap)
+        if not far.any():
+            return x
+        d = np.where(far, 2.0 * math.pi * np.floor((e + math.pi) / (2.0 * math.pi)), 0.0)
+        self.offset = d if self.offset is None else self.offset + d
+        self.rewraps += 1
+        mpc = self.mpc
+        if mpc.plan is not None:
+            mpc.plan = replace(mpc.plan, X=mpc.plan.X - d)
+        if self._policy is not None:
+            self._policy.Xref = self._policy.Xref - d
+        entries = [self._active] + ([self._pending.payload] if self._pending is not None else [])
+        for entry in entries:
+            if isinstance(entry, _Plan):
+                entry.x0 = entry.x0 - d
+                if entry.policy is not None:
+                    entry.policy.Xref = entry.policy.Xref - d
+                    entry.policy._X = entry.policy._X - d
+                    entry.X = entry.X - d
+        est = mpc.estimator
+        if est is not None and hasattr(est, "shift"):
+            est.shift(d)
+        return x - d
 
     def _restart(self) -> None:
         """After a gap in the calls (cold_gap): start over from the next state seen (the MPC and its
@@ -455,6 +495,8 @@ class Controller:
                 e = x - self.problem.weights.x_ref
                 self.offset = np.where(self._angles, 2.0 * math.pi * np.floor((e + math.pi) / (2.0 * math.pi)), 0.0)
             x = x - self.offset
+        if self.rewrap is not None and self._started:
+            x = self._rewrap(x)
         every = self._every
         if self.charged:
             out, kind = self._step_charged(x, k)

@@ -149,6 +149,7 @@ class SwingupConfig:
     # zeros also starts the cold solve (mpc seed_problem; e.g. pendubot for pendubot_periodic, whose
     # cost is stationary at rest hanging; [run] seed_model, --seed-model)
     wrap_on_start: bool = False
+    rewrap: float | None = None  # rad: re-choose the turns mid-run ([run] rewrap, --rewrap)
     seed_model: str | None = None
 
     def __post_init__(self):
@@ -253,6 +254,11 @@ class SwingupConfig:
                                   "they need control_dt < dt (--control-dt)")
         if not isinstance(self.wrap_on_start, bool):
             raise ConfigError(f"wrap_on_start must be true or false, got {self.wrap_on_start!r}")
+        if self.rewrap is not None:
+            v = self.rewrap
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise ConfigError(f"rewrap must be a positive angle in rad, got {v!r}")
+            object.__setattr__(self, "rewrap", float(v))
         if self.seed_model is not None and (not isinstance(self.seed_model, str) or not self.seed_model):
             raise ConfigError(f"seed_model must be a generated model's name, got {self.seed_model!r}")
         if self.cold_gap is not None:
@@ -351,7 +357,8 @@ _RUN_KEYS = {"horizon", "dt", "duration", "first_iterations", "step_iterations",
              "control_dt", "replan_every", "plan_interpolation", "friction_step", "warm_start_rescue",
              "rescue_iterations", "rescue_scales", "time_budget", "latency", "planner", "cold_multistart",
              "keep_failed_cold_plan", "ff_interp", "between", "cold_gap",
-             "vel_filter_tau", "observer_gain", "observer_q_gain", "delay_max_steps", "wrap_on_start", "seed_model"}
+             "vel_filter_tau", "observer_gain", "observer_q_gain", "delay_max_steps", "wrap_on_start", "seed_model",
+             "rewrap"}
 _PLANT_KEYS = {"substeps"}
 _ESTIMATION_KEYS = {"enabled"} | {f.name for f in fields(EstimationOptions)}
 
@@ -467,7 +474,7 @@ def make_config(robot, method, cfg: dict | None = None, *, generated_dir=None, *
     for key in ("control_dt", "replan_every", "plan_interpolation", "friction_step", "warm_start_rescue",
                 "rescue_iterations", "rescue_scales", "cold_multistart", "keep_failed_cold_plan", "ff_interp", "between",
                 "cold_gap", "vel_filter_tau", "observer_gain", "observer_q_gain", "delay_max_steps", "wrap_on_start",
-                "seed_model"):
+                "seed_model", "rewrap"):
         if key in run:
             kw[key] = run[key]
     if "time_budget" in run:  # seconds per control step's solve (--time-budget wins)

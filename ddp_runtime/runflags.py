@@ -97,6 +97,9 @@ def add_run_flags(p: argparse.ArgumentParser, system_flag: bool = True) -> None:
     p.add_argument("--wrap-on-start", action="store_true", default=None,
                    help="at the start, take whole turns off the measured angles so that each is within pi of its "
                         "target (the plan heads for the nearest upright) (config [run] wrap_on_start)")
+    p.add_argument("--rewrap", type=positive_float, metavar="H",
+                   help="re-choose an angle's whole turns once it is more than pi + H rad from its target, the plans "
+                        "shifted with it (config [run] rewrap)")
     p.add_argument("--seed-model", metavar="MODEL",
                    help="a model of the same dynamics with another cost whose plan also starts the cold solve (e.g. "
                         "pendubot for --model pendubot_periodic) (config [run] seed_model)")
@@ -152,7 +155,7 @@ def overrides(args) -> dict:
                 keep_failed_cold_plan=args.keep_failed_cold_plan, ff_interp=True if args.ff_interp else None,
                 between=args.between, cold_gap=args.cold_gap, vel_filter_tau=args.vel_filter,
                 observer_gain=args.observer, delay_max_steps=args.delay_max_steps,
-                wrap_on_start=True if args.wrap_on_start else None, seed_model=args.seed_model,
+                wrap_on_start=True if args.wrap_on_start else None, seed_model=args.seed_model, rewrap=args.rewrap,
                 control_dt=args.control_dt, replan_every=args.replan_every, plan_interpolation=args.plan_interp,
                 friction_step=args.friction_step,
                 robot_file=args.robot_file, plant_robot_file=args.plant_robot_file, plant_sim=args.plant,

@@ -286,13 +286,43 @@ def test_the_benchmark_flags_override_the_preset(tmp_path):
     base = [sys.executable, "-m", "ddp_runtime", "realaigym", "performance", "--robot", "pendubot", "--no-progress"]
     r = subprocess.run(base + ["--out", str(out), "--dt", "0.01", "--replan-every", "1", "--no-ff-interp",
                                "--no-cold-multistart", "--no-wrap-on-start", "--cold-gap", "0.1",
-                               "--delay-max-steps", "0"], capture_output=True, text=True, timeout=600)
+                               "--delay-max-steps", "0", "--rewrap", "0.5"], capture_output=True, text=True,
+                       timeout=600)
     assert r.returncode == 0, r.stderr
     cc = json.loads((out / "scores.json").read_text())["controller_config"]
     assert (cc["dt"], cc["replan_every"], cc["ff_interp"], cc["cold_multistart"], cc["wrap_on_start"],
-            cc["cold_gap"], cc["delay_max_steps"]) == (0.01, 1, False, False, False, 0.1, 0)
+            cc["cold_gap"], cc["delay_max_steps"], cc["rewrap"]) == (0.01, 1, False, False, False, 0.1, 0, 0.5)
     r = subprocess.run(base + ["--out", str(tmp_path / "bad"), "--dt", "0.005"], capture_output=True, text=True,
                        timeout=600)
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert r.stderr.strip().splitlines()[-1] == \
         "python -m ddp_runtime realaigym: error: dt must be a multiple of the benchmark's 2 ms, got 0.005"
+
+
+@pytest.mark.parametrize("latency", [0, 0.002])
+def test_rewrap_shifts_the_plans_with_the_turns(latency):
+    """rewrap h: an angle more than pi + h from its target gets its turns re-chosen at once; the
+    plans in effect move with it, so that call's control is the one without the shift, and the
+    MPC's plan (the next warm start) is the same plan one turn lower."""
+    _, pa = _parts(u_max=100.0)  # a box the controls do not reach: the feedback shows
+    _, pb = _parts(u_max=100.0)
+    a = Controller(pa.mpc, 0.002, replan_every=2, rewrap=0.5, latency=latency)
+    b = Controller(pb.mpc, 0.002, replan_every=2, latency=latency)
+    x = np.array([0.1, 0.0, 0.0, 0.0])
+    for k in range(3):
+        assert np.array_equal(a.control(x, 0.002 * k), b.control(x, 0.002 * k))
+    far = np.array([2 * np.pi + 0.7, 0.0, 0.5, 0.0])  # q1 - pi = pi + 0.7 > pi + 0.5 from the target
+    ua, ub = a.control(far, 0.006), b.control(far, 0.006)  # a policy period (a replan every 2 knots, 20 ms)
+    assert a.rewraps == 1 and np.allclose(a.offset, [2 * np.pi, 0, 0, 0], atol=0)
+    assert np.allclose(ua, ub, rtol=0, atol=1e-9), (ua, ub)
+    assert np.abs(ua).max() < 100.0 and abs(b.control(far - [2 * np.pi, 0, 0, 0], 0.008)[0] - ub[0]) > 1e-3
+    assert np.allclose(pa.mpc.plan.X, pb.mpc.plan.X - np.array([2 * np.pi, 0, 0, 0]), rtol=0, atol=1e-12)
+    assert b.rewraps == 0 and b.offset is None
+    with pytest.raises(ValueError, match="rewrap must be a positive angle"):
+        Controller(pa.mpc, 0.002, rewrap=0.0)
+    with pytest.raises(ValueError, match="not with the thread planner"):
+        Controller(pa.mpc, 0.002, rewrap=0.5, planner="thread")
+    cfg = make_config("pendubot", "boxqp", duration=0.02, rewrap=0.3)
+    assert make_controller(cfg).rewrap == 0.3
+    with pytest.raises(ConfigError, match="rewrap must be a positive angle in rad"):
+        make_config("pendubot", "boxqp", rewrap=-1.0)

@@ -70,6 +70,9 @@ def add_realaigym_parser(subparsers) -> argparse.ArgumentParser:
                    help="override the preset: a cold start also runs iLQR + DDP and keeps the cheapest plan")
     p.add_argument("--wrap-on-start", action=argparse.BooleanOptionalAction, default=None,
                    help="override the preset: take whole turns off the angles at a (cold) start")
+    p.add_argument("--rewrap", type=positive_float, default=None, metavar="H",
+                   help="override the preset: re-choose the whole turns once the arm is more than pi + H rad from "
+                        "its target")
     p.add_argument("--cold-gap", type=positive_float, default=None, metavar="S",
                    help="override the preset: start over with a cold plan after a gap of more than S s in the calls")
     p.add_argument("--delay-max-steps", type=nonnegative_int, default=None, metavar="K",
@@ -109,7 +112,7 @@ def _factory(args):
                           observer_gain=args.observer, latency=getattr(args, "latency", None), dt=args.dt,
                           replan_every=args.replan_every, ff_interp=args.ff_interp,
                           cold_multistart=args.cold_multistart, wrap_on_start=args.wrap_on_start,
-                          cold_gap=args.cold_gap, delay_max_steps=args.delay_max_steps)
+                          cold_gap=args.cold_gap, delay_max_steps=args.delay_max_steps, rewrap=args.rewrap)
 
 
 def cmd_realaigym(args) -> int:
