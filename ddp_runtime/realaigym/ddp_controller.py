@@ -4,8 +4,13 @@ Built only from the project's public API: ddp_runtime.model.load_model (RK4 mode
 PhysicalParams of the benchmark's arm (the project takes inertias about the centre of mass and
 d = r: I_com = I_joint - m r^2; no damping, as the leaderboard's rigid plant), Problem (horizon
 300 knots, the weights of ddp_runtime/defaults.toml, |u| <= 6 N m), SolverOptions(BOXQP,
-COMPILED), MPCOptions (iteration caps and hold mode of defaults.toml) and
-RecedingHorizonController. No online parameter estimation (the benchmark's nominal model is exact).
+COMPILED), MPCOptions (iteration caps and hold mode of defaults.toml; the cold solve's
+cold_multistart / keep_failed_cold_plan) and RecedingHorizonController (with the quadratic cost's
+seed_problem for the periodic cost), the estimators of ddp_runtime/estimators.py and
+ddp_runtime/delay.py, and controller.Between. No online parameter estimation (the benchmark's
+nominal model is exact). The same features for any model, in ddp_runtime.controller.Controller
+and its configuration (the same option names): docs/controller.md, which also lists what this
+entry still does in its own loop.
 
 Knots are ``dt`` apart (10 ms by default, a multiple of 2 ms). The benchmark calls every 2 ms:
 the controller replans on the call at which ``replan_every`` knots have passed since the last plan
