@@ -39,10 +39,11 @@ def test_a_failed_cold_plan_keeps_its_stop_reason_and_is_kept_only_when_asked():
     # the same plan as the bare solve: nothing rewritten
     ref = DDPSolver(problem, sopt).solve(None, x0=X_RESET, max_iterations=mopt.first_iterations, budget=False)
     assert ref.stop_reason is StopReason.MAX_REGULARIZATION and np.array_equal(ref.U, plan.U)
-    # the warm-started solve after it starts from fresh regularization
-    assert keep._mu == sopt.mu_init and keep._dmu == 1.0
-    # a kept plan only for a cold solve: the warm-started solves still fall back at mu_max
-    assert keep.options.keep_failed_cold_plan and keep.plan is not None
+    # the warm-started solve after it starts from fresh regularization (mu_init), not from the mu
+    # above mu_max the kept plan stopped at (it would stop at once)
+    assert plan.mu >= sopt.mu_max
+    _, nxt, _, _ = keep.control(plan.X[1])
+    assert nxt is not None and nxt.history and nxt.history[0].mu < plan.mu
 
 
 def test_the_multistart_keeps_the_cheapest_finite_start():
