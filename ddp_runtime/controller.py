@@ -101,6 +101,13 @@ class PlanInterpolation(str, Enum):
     LINEAR = "linear"
 
 
+class Clock(str, Enum):
+    """What the times of the calls are (Controller's ``clock``)."""
+
+    PERIODS = "periods"  # the control periods: t = k control_dt (the policy indexed by k; default)
+    CALLS = "calls"  # the times given to control(x, t) as they come (a benchmark's accumulated t)
+
+
 class Between(str, Enum):
     """What the controller applies at the control periods between its replans."""
 
@@ -302,7 +309,16 @@ class Controller:
     its target, re-choose its whole turns (the same rule) and shift the plans in effect (and the
     MPC's plan, the estimator's state) by them, so the control of that call is the one without
     the shift and the next plans head for the nearer target (``rewraps``; not with the thread
-    planner; the logged plans stay in the turns they were made in).
+    planner; the logged plans stay in the turns they were made in); clock: "periods" (default:
+    the policy between replans indexed by the control period k = round(t / control_dt), the
+    estimators told control_dt) or "calls" (the times t given to ``control`` as they come, e.g. the
+    benchmark's accumulated t += 0.002: the policy at tau = (t - t_replan) / dt, knot
+    i = min(floor(tau), N - 1), s = min(tau - i, 1), reference (1 - s) X_i + s X_{i+1} over the whole
+    plan, feedforward held or, with ff_interp, (1 - s) ff_i + s ff_{i+1}, a non-finite result
+    replaced by the plan's first control; an estimator fed every period is told the control and
+    the measured interval since the previous call at the start of the next one; needs
+    interpolation "linear", no latency and the synchronous planner: the RealAIGym entry's loop,
+    bit-identical to it, tests/test_controller_options.py).
 
     ``control(x, t) -> u`` for the state x (nx,) measured at time t (s, from the start of the run,
     on the control grid t = k control_dt; call it once per control period, t non-decreasing);
@@ -313,7 +329,7 @@ class Controller:
                  interpolation: PlanInterpolation | str = PlanInterpolation.MODEL, record: bool = True,
                  latency=0, planner: Planner | str = Planner.SYNC, ff_interp: bool = False,
                  between: Between | str = Between.POLICY, cold_gap: float | None = None,
-                 wrap_on_start: bool = False, rewrap: float | None = None):
+                 wrap_on_start: bool = False, rewrap: float | None = None, clock: Clock | str = Clock.PERIODS):
         if not isinstance(mpc, RecedingHorizonController):
             raise TypeError(f"mpc must be a RecedingHorizonController, got {type(mpc).__name__}")
         p = mpc.problem
@@ -352,11 +368,18 @@ class Controller:
             raise ValueError("rewrap shifts the plans in effect: not with the thread planner (a running solve "
                              "would return a plan in the old turns)")
         self.rewrap = None if rewrap is None else float(rewrap)
+        try:
+            self.clock = Clock(clock)
+        except ValueError:
+            raise ValueError(f"unknown clock {clock!r}; choose from periods, calls") from None
         self._angles = np.asarray(p.model.angles, dtype=bool)
         if self.n > 1 and mpc.options.delay_steps:
             raise ValueError("a compensated actuation delay needs control_dt = dt (one control period per knot)")
         #: the charged path: plans may take effect after the period they were planned from
         self.charged = not self.latency.zero or self.planner is Planner.THREAD
+        if self.clock is Clock.CALLS and (self.charged or self.interpolation is not PlanInterpolation.LINEAR):
+            raise ValueError("clock 'calls' is the synchronous loop with linear interpolation: no latency, no "
+                             "thread planner, interpolation 'linear'")
         if self.charged and mpc.options.delay_steps:
             raise ValueError("a compensated actuation delay is not combined with a latency or the thread planner")
         if mpc.options.replan_every != self.replan_every:
@@ -401,6 +424,11 @@ class Controller:
         self._u_hold = None  # between = hold: the first control of the plan in effect
         self.offset = None  # wrap_on_start: the whole turns (nx,) subtracted from the run's measurements
         self.rewraps = 0  # rewrap: the calls at which the turns were re-chosen in this run
+        self._t = None  # clock calls: the time given to this call (s); None: k control_dt
+        self._t_last = None  # the previous call's time and control (clock calls)
+        self._u_prev = None
+        self._plan_full = None  # clock calls: the plan in effect and the time of its replan call
+        self._t_plan = 0.0
         self._k_last = -1
         self._first = 0  # control period of the first plan (the replan slots are first + i m n)
         self._pending: PendingPlan | None = None
@@ -415,6 +443,27 @@ class Controller:
         self._log = {"replan_steps": [], "plan_X": [], "plan_U": [], "plan_V": [], "plan_K": [], "plan_xref": [],
                      "plan_params": [], "policy_x": [], "controller_u": []}
 
+    def _time_policy(self, x: np.ndarray, t: float) -> np.ndarray:
+        """The policy of the plan in effect at the time t (clock "calls", see the class docstring)."""
+        plan = self._plan_full
+        ff = plan.V if self.squash and plan.V is not None else plan.U
+        N = ff.shape[0]
+        tau = (t - self._t_plan) / self.dt
+        i = min(int(tau), N - 1)
+        s = min(tau - i, 1.0)  # past the plan's end: its final state (no extrapolation)
+        X = plan.X
+        x_ref = (1.0 - s) * X[i] + s * X[i + 1]
+        u_ff = ff[i]
+        if self.ff_interp and i + 1 < N:
+            u_ff = (1.0 - s) * u_ff + s * ff[i + 1]
+        K, e = plan.gains.K[i], x - x_ref
+        v = u_ff + np.array([K[r] @ e for r in range(K.shape[0])])
+        b = self.problem.bounds
+        if self.squash:
+            half, mid = (b.u_max - b.u_min) / 2, (b.u_max + b.u_min) / 2
+            return half * np.tanh(v / half) + mid
+        return np.minimum(np.maximum(v, b.u_min), b.u_max)
+
     def _rewrap(self, x: np.ndarray) -> np.ndarray:
         """x with the whole turns of the angles farther than pi + rewrap from their target re-chosen;
         the plans in effect, the MPC's plan and the estimator's state shifted by the same turns."""
@@ -426,8 +475,11 @@ class Controller:
         self.offset = d if self.offset is None else self.offset + d
         self.rewraps += 1
         mpc = self.mpc
+        same = self._plan_full is not None and self._plan_full is mpc.plan
         if mpc.plan is not None:
             mpc.plan = replace(mpc.plan, X=mpc.plan.X - d)
+        if self._plan_full is not None:
+            self._plan_full = mpc.plan if same else replace(self._plan_full, X=self._plan_full.X - d)
         if self._policy is not None:
             self._policy.Xref = self._policy.Xref - d
         entries = [self._active] + ([self._pending.payload] if self._pending is not None else [])
@@ -451,6 +503,9 @@ class Controller:
         self._policy = None
         self._u_hold = None
         self.offset = None
+        self._t_last = None
+        self._u_prev = None
+        self._plan_full = None
         self._started = False
         self._cold = True
         self._pending = None
@@ -476,7 +531,11 @@ class Controller:
     def control(self, x: np.ndarray, t: float) -> np.ndarray:
         """The control u (nu,) to hold over [t, t + control_dt): finite and within the bounds."""
         k = int(round(float(t) / self.control_dt))
-        return self.step(x, k).u
+        self._t = float(t)
+        try:
+            return self.step(x, k).u
+        finally:
+            self._t = None
 
     def step(self, x: np.ndarray, k: int) -> ControlStep:
         """control() for the k-th control period, with what it did (for the closed loop's records)."""
@@ -498,11 +557,17 @@ class Controller:
         if self.rewrap is not None and self._started:
             x = self._rewrap(x)
         every = self._every
+        calls = self.clock is Clock.CALLS
+        t_now = (k * self.control_dt if self._t is None else self._t) if calls else None
+        if calls and every and self._u_prev is not None:  # the control held since the previous call, its length
+            self.mpc.estimator.period_input(self._u_prev, t_now - self._t_last)
         if self.charged:
             out, kind = self._step_charged(x, k)
         elif not self._started or k >= self._next_replan:
             kind = "replan" if self._started else ("cold" if self._cold else "first")
             out = self._replan(x, k)
+            if calls:
+                self._plan_full, self._t_plan = out[2], t_now
         else:
             kind = "policy"
             t0 = time.perf_counter()
@@ -514,18 +579,22 @@ class Controller:
                 x = x_est if every else x
             elif every:
                 x = est.observe_between(x)  # the filter takes every period's measurement
-            if self.between is Between.HOLD:
+            if self.between is Between.HOLD or (calls and self._plan_full is None):
                 u_raw = self._u_hold if self._u_hold is not None else self.problem.bounds.neutral()
+            elif calls:
+                u_raw = self._time_policy(x, t_now)
             else:
                 u_raw = self._policy(x, j) if self._policy is not None else self.problem.bounds.neutral()
             finite = bool(np.isfinite(u_raw).all())
             # the policy saturates itself (clip, or squash into the bounds): only finiteness is left
-            u = u_raw if finite else self.problem.bounds.neutral()
+            u = u_raw if finite else (self._u_hold if calls else self.problem.bounds.neutral())
             out = (u, False, None, time.perf_counter() - t0, False, not finite, False)
             if self.record:
                 self._log["policy_x"].append(x.copy())
         u = out[0]
-        if every:
+        if calls:
+            self._t_last, self._u_prev = t_now, u
+        elif every:
             self.mpc.estimator.period_input(u, self.control_dt)
         self._u_sum += u
         self._n_sum += 1
