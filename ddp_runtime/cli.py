@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -59,6 +60,9 @@ def cmd_swingup(args) -> int:
         if flag is not None:
             table[key] = flag
     if args.umax is not None:
+        if args.umin is None and not all(v > 0 and math.isfinite(v) for v in args.umax):
+            raise ValueError(f"--umax: expected a positive finite number (or one per control) without --umin, "
+                             f"got {','.join(f'{v:g}' for v in args.umax)}")
         table["u_max"] = args.umax[0] if len(args.umax) == 1 else args.umax
         if args.umin is None:
             table.pop("u_min", None)  # --umax alone: the symmetric box |u| <= umax
@@ -80,7 +84,10 @@ def cmd_swingup(args) -> int:
     print(f"{s['model']} {s['method']} ({s['setting']}, {s['backend']}): success={s['success']} t_upright={t_up} "
           f"max|u|={s['max_abs_u']:.3f} violations={s['bound_violations']} step p50={_fmt(s['step_ms']['p50'])} ms "
           f"p99={_fmt(s['step_ms']['p99'])} ms wall={s['wall_s']:.1f} s latency={s['latency']} "
-          f"planner={s['planner']} [{format_calls(s['calls'])}] -> {args.out}")
+          f"planner={s['planner']} [{format_calls(s['calls'])}]"
+          + ("" if s.get("max_state_violation") is None else
+             f" state bounds: max violation {s['max_state_violation']:.2e} (plans {s['max_plan_violation']:.2e}, "
+             f"{s['infeasible_solves']} solves above tol)") + f" -> {args.out}")
     return 0
 
 

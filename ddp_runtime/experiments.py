@@ -30,7 +30,7 @@ from .factory import (RENAMED, ControllerParts, build_controller, make_controlle
                       renamed_error, rescue_gain)  # (re-exported: the factory's names where users had them)
 from .mpc import MPCOptions
 from .plant import PlantConfig, PlantKind, SimulatedPlant
-from .types import Backend, Bounds, CostWeights, InputMode, Integrator, wrap_angles
+from .types import Backend, Bounds, CostWeights, InputMode, Integrator, StateBounds, wrap_angles
 
 #: the arm's models with a swing-up task (its own estimation, faults and drawings apply)
 ARM_MODELS = ("pendubot", "acrobot")
@@ -81,6 +81,11 @@ class SwingupConfig:
     u_max: object
     setting: Setting = Setting.REALISTIC
     u_min: object = None  # None: -u_max
+    # state bounds held by the DDP (constrained.py; [constraints] in a config, --x-min / --x-max / --qd-max):
+    # (nx,) each in the states' units, +-inf: none; None: no bounds
+    x_min: tuple | None = None
+    x_max: tuple | None = None
+    constraint_tol: float = 1e-3  # the augmented-Lagrangian loop's tolerance (states' units)
     controller_integrator: Integrator | None = None  # None: from the setting
     horizon: int = 300
     dt: float = 0.01
@@ -153,6 +158,20 @@ class SwingupConfig:
     seed_model: str | None = None
 
     def __post_init__(self):
+        for key in ("x_min", "x_max"):
+            v = getattr(self, key)
+            if v is None:
+                continue
+            try:
+                arr = np.asarray(v, dtype=float)
+            except (TypeError, ValueError):
+                arr = np.array([])
+            if arr.shape != (self.weights.nx,) or np.isnan(arr).any():
+                raise ConfigError(f"{key} must be {self.weights.nx} numbers (one per state, +-inf: none), got {v!r}")
+            object.__setattr__(self, key, tuple(float(a) for a in arr))
+        if isinstance(self.constraint_tol, bool) or not isinstance(self.constraint_tol, (int, float)) \
+                or not (math.isfinite(self.constraint_tol) and self.constraint_tol > 0):
+            raise ConfigError(f"constraint_tol must be a positive number (the states' units), got {self.constraint_tol!r}")
         try:
             object.__setattr__(self, "backend", Backend(self.backend))
         except ValueError:
@@ -342,6 +361,17 @@ class SwingupConfig:
         """Control periods in the run (the closed loop's steps)."""
         return self.steps * self.control_ratio
 
+    def state_bounds(self, nx: int) -> StateBounds | None:
+        """The state bounds of the run (None: none)."""
+        if self.x_min is None and self.x_max is None:
+            return None
+        lo = np.full(nx, -np.inf) if self.x_min is None else np.asarray(self.x_min, dtype=float)
+        hi = np.full(nx, np.inf) if self.x_max is None else np.asarray(self.x_max, dtype=float)
+        try:
+            return StateBounds(lo, hi)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+
     @property
     def bounds(self) -> Bounds:
         if self.u_min is None:
@@ -360,6 +390,7 @@ _RUN_KEYS = {"horizon", "dt", "duration", "first_iterations", "step_iterations",
              "vel_filter_tau", "observer_gain", "observer_q_gain", "delay_max_steps", "wrap_on_start", "seed_model",
              "rewrap"}
 _PLANT_KEYS = {"substeps"}
+_CONSTRAINT_KEYS = {"x_min", "x_max", "qd_max", "tol"}
 _ESTIMATION_KEYS = {"enabled"} | {f.name for f in fields(EstimationOptions)}
 
 
@@ -381,11 +412,11 @@ def load_config(path: Path | None = None, models=None) -> dict:
                 models = set(available_models())
             except GeneratedLibraryError:
                 models = set(ARM_MODELS)
-        allowed = {"run": _RUN_KEYS, "plant": _PLANT_KEYS, "estimation": _ESTIMATION_KEYS}
+        allowed = {"run": _RUN_KEYS, "plant": _PLANT_KEYS, "estimation": _ESTIMATION_KEYS, "constraints": _CONSTRAINT_KEYS}
         allowed.update({m: _MODEL_KEYS for m in models})
         for table, values in user.items():
             if table not in allowed:
-                raise ConfigError(f"{path}: unknown table [{table}]; expected run, plant, estimation or a model "
+                raise ConfigError(f"{path}: unknown table [{table}]; expected run, plant, estimation, constraints or a model "
                                   f"name ({', '.join(sorted(models))})")
             if not isinstance(values, dict):
                 raise ConfigError(f"{path}: {table} must be a table ([{table}]), got the value {values!r}")
@@ -439,6 +470,7 @@ def make_config(robot, method, cfg: dict | None = None, *, generated_dir=None, *
     hold = overrides.pop("hold", None)
     robot_file = overrides.pop("robot_file", None)
     plant_robot_file = overrides.pop("plant_robot_file", None)
+    constraint_flags = overrides.pop("constraints", None)
     name = getattr(robot, "value", robot)
     from .model import ALIASES
     name = ALIASES.get(name, name)
@@ -511,8 +543,46 @@ def make_config(robot, method, cfg: dict | None = None, *, generated_dir=None, *
         ctrl_params = arm_desc.params() if arm_desc is not None else PhysicalParams()
         plant_params = plant_desc.params() if plant_desc is not None else ctrl_params
         kw.update(controller_params=ctrl_params, plant_params=plant_params)
+    kw.update(state_bound_fields(model, {**cfg.get("constraints", {}), **(constraint_flags or {})}))
     kw.update({k: v for k, v in overrides.items() if v is not None})
     return SwingupConfig(**kw)
+
+
+def state_bound_fields(model: Model, table: dict) -> dict:
+    """SwingupConfig's x_min, x_max, constraint_tol from a [constraints] table (x_min / x_max: tables
+    {state name: value}; qd_max: |rate| <= V on the second half of a state [q; qd]; tol). One-line
+    ConfigError naming the key for an unknown state or a bad value."""
+    nx, names = model.nx, model.state_names
+    lo, hi = np.full(nx, -np.inf), np.full(nx, np.inf)
+    out = {}
+    for key, arr in (("x_min", lo), ("x_max", hi)):
+        vals = table.get(key)
+        if vals is None:
+            continue
+        if not isinstance(vals, dict):
+            raise ConfigError(f"[constraints] {key} must be a table {{state = value}}, got {vals!r}")
+        for name, v in vals.items():
+            if name not in names:
+                raise ConfigError(f"[constraints] {key}: unknown state {name!r} of {model.name} (states: {', '.join(names)})")
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or math.isnan(v):
+                raise ConfigError(f"[constraints] {key}.{name} must be a number (the state's unit), got {v!r}")
+            arr[names.index(name)] = float(v)
+    if table.get("qd_max") is not None:
+        v = table["qd_max"]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (v > 0):
+            raise ConfigError(f"[constraints] qd_max must be a positive number (rad/s or m/s), got {v!r}")
+        if nx % 2:
+            raise ConfigError(f"[constraints] qd_max needs a state [q; qd] (even nx), {model.name} has nx = {nx}")
+        lo[nx // 2:] = np.maximum(lo[nx // 2:], -float(v))
+        hi[nx // 2:] = np.minimum(hi[nx // 2:], float(v))
+    if np.isfinite(lo).any() or np.isfinite(hi).any():
+        out.update(x_min=tuple(lo), x_max=tuple(hi))
+    if table.get("tol") is not None:
+        v = table["tol"]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
+            raise ConfigError(f"[constraints] tol must be a positive number (the states' units), got {v!r}")
+        out["constraint_tol"] = float(v)
+    return out
 
 
 def robot_description(name_or_file):
@@ -626,6 +696,8 @@ def run_swingup(config: SwingupConfig, progress: bool = False, generated_dir=Non
     U_full = np.full((len(run.t), S.shape[0]), np.nan)
     U_full[:-1] = run.U @ S.T
     summary = summarize(config, run, model)
+    summary["max_plan_violation"] = float(ctrl.mpc.max_plan_violation)  # of the state bounds, over the plans
+    summary["infeasible_solves"] = int(ctrl.mpc.infeasible_solves)
     if error is not None:
         summary["success"] = False
         summary["error"] = error
@@ -670,6 +742,20 @@ def _estimation_summary(config: SwingupConfig, estimator: OnlineEstimator | None
     return out
 
 
+def state_bound_summary(config: SwingupConfig, run: ClosedLoopRun, model: Model) -> dict:
+    """x_min, x_max (None without bounds) and the largest violation of them by the plant's state over
+    the run, max_state_violation (states' units; 0 inside), per bounded state as well."""
+    sb = config.state_bounds(model.nx)
+    if sb is None:
+        return {"x_min": None, "x_max": None, "max_state_violation": None}
+    excess = np.maximum(np.maximum(sb.x_min - run.X, run.X - sb.x_max), 0.0)
+    named = {n: float(excess[:, i].max()) for i, n in enumerate(model.state_names)
+             if np.isfinite(sb.x_min[i]) or np.isfinite(sb.x_max[i])}
+    as_list = lambda a: [float(v) if np.isfinite(v) else str(v) for v in a]  # noqa: E731  (JSON has no inf)
+    return {"x_min": as_list(sb.x_min), "x_max": as_list(sb.x_max), "max_state_violation": float(excess.max()),
+            "state_violation": named}
+
+
 def summarize(config: SwingupConfig, run: ClosedLoopRun, model: Model) -> dict:
     b = config.bounds
     constrained = config.method is not InputMode.NONE
@@ -686,6 +772,7 @@ def summarize(config: SwingupConfig, run: ClosedLoopRun, model: Model) -> dict:
         "max_abs_u": float(np.abs(run.U).max()) if len(run.U) else 0.0,
         "bound_violations": violations,
         "constrained": constrained,
+        **state_bound_summary(config, run, model),
         "steps": len(run.steps),
         "sim_s": float(run.t[-1]),
         "wall_s": float(run.wall_s),

@@ -15,6 +15,7 @@ import numpy as np
 
 from .arm.estimation import OnlineEstimator
 from .arm.params import arm_model_name, friction_model_name
+from .constrained import ALOptions
 from .controller import Controller
 from .delay import DelayEstimator
 from .estimators import EstimatorChain, VelocityLowPass, VelocityObserver
@@ -63,7 +64,7 @@ def build_controller(config: SwingupConfig, generated_dir=None) -> ControllerPar
     # its summary still counts the steps beyond the robot's limit as bound_violations
     bounds = Bounds.unbounded(model.nu) if config.method is InputMode.NONE else config.bounds
     x0 = model.task.x0 if config.x0 is None else config.x0
-    problem = Problem(model, x0, config.horizon, config.weights, bounds)
+    problem = Problem(model, x0, config.horizon, config.weights, bounds, state_bounds=config.state_bounds(model.nx))
     sopt = SolverOptions(input_mode=config.method, second_order=config.second_order, backend=config.backend,
                          time_budget_s=config.time_budget_s)
     rescue = None
@@ -76,7 +77,8 @@ def build_controller(config: SwingupConfig, generated_dir=None) -> ControllerPar
                       replan_every=config.replan_every, rescue_ratio=config.warm_start_rescue,
                       rescue_gain=rescue, rescue_iterations=config.rescue_iterations,
                       rescue_scales=config.rescue_scales, cold_multistart=config.cold_multistart,
-                      keep_failed_cold_plan=config.keep_failed_cold_plan)
+                      keep_failed_cold_plan=config.keep_failed_cold_plan,
+                      constraints=ALOptions(tol=config.constraint_tol))
     estimator = None
     if config.period_estimation:
         estimator = period_estimator(config, Model(model.library, model.integrator, model.params, model.dt), params)

@@ -3,6 +3,7 @@ so that no command module imports another (ddp_runtime.cli imports the commands)
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 from .argtypes import latency, nonnegative_float, nonnegative_int, number, positive_float, positive_int
@@ -62,6 +63,15 @@ def add_run_flags(p: argparse.ArgumentParser, system_flag: bool = True) -> None:
     p.add_argument("--backend", choices=("compiled", "sweep", "python"), default=None,
                    help="the solve: compiled (default: the whole solve in one C++ call), sweep (the compiled backward sweep in a Python loop) or python (the reference; same results, ~100x slower)")
     p.add_argument("--substeps", type=positive_int, help="RK4 substeps per period of the true-physics plant (10)")
+    p.add_argument("--x-min", action="append", type=state_value, metavar="STATE=V", default=None,
+                   help="a lower bound on a state, by its name, in its unit (repeatable; e.g. --x-min p=-0.2, "
+                        "--x-min z=0): held by the DDP (augmented Lagrangian, docs/constraints.md)")
+    p.add_argument("--x-max", action="append", type=state_value, metavar="STATE=V", default=None,
+                   help="an upper bound on a state, by its name, in its unit (repeatable; e.g. --x-max p=0.2)")
+    p.add_argument("--qd-max", type=positive_float, metavar="V",
+                   help="|rate| <= V on every rate state (the second half of a state [q; qd]; rad/s or m/s)")
+    p.add_argument("--constraint-tol", type=positive_float, metavar="V",
+                   help="largest state-bound violation a plan may keep, in the states' units (default 1e-3)")
     p.add_argument("--time-budget", type=positive_float, metavar="S",
                    help="time budget of each control step's solve in s (not of the first plan): a solve past "
                         "it returns its best plan so far (default: none, the iteration caps only)")
@@ -138,6 +148,31 @@ def resolve_model(model: str | None, robot: str | None, generated_dir=None) -> s
     return model or robot or "pendubot"
 
 
+def state_value(text: str) -> tuple[str, float]:
+    """STATE=V (a state's name and a number, inf allowed)."""
+    name, sep, value = text.partition("=")
+    try:
+        v = float(value)
+    except ValueError:
+        v = None
+    if not sep or not name.strip() or v is None or math.isnan(v):
+        raise argparse.ArgumentTypeError(f"expected STATE=NUMBER (a state's name, e.g. p=0.2), got {text!r}")
+    return name.strip(), v
+
+
+def constraint_overrides(args) -> dict | None:
+    """The [constraints] table the flags give ({} keys only for flags given), None if none."""
+    out = {}
+    for key, flag in (("x_min", getattr(args, "x_min", None)), ("x_max", getattr(args, "x_max", None))):
+        if flag:
+            out[key] = dict(flag)
+    if getattr(args, "qd_max", None) is not None:
+        out["qd_max"] = args.qd_max
+    if getattr(args, "constraint_tol", None) is not None:
+        out["tol"] = args.constraint_tol
+    return out or None
+
+
 def overrides(args) -> dict:
     """SwingupConfig overrides from the shared run flags (None: not given)."""
     model = getattr(args, "model", None)
@@ -161,6 +196,7 @@ def overrides(args) -> dict:
                 robot_file=args.robot_file, plant_robot_file=args.plant_robot_file, plant_sim=args.plant,
                 mjcf=None if args.mjcf is None else str(args.mjcf),
                 mjcf_joints=None if args.mjcf_joints is None else tuple(args.mjcf_joints),
-                mjcf_actuators=None if args.mjcf_actuators is None else tuple(args.mjcf_actuators))
+                mjcf_actuators=None if args.mjcf_actuators is None else tuple(args.mjcf_actuators),
+                constraints=constraint_overrides(args))
 
 

@@ -224,3 +224,48 @@ def test_bad_options_and_bounds_are_one_line_errors():
         s.set_multipliers(-np.ones((11, 4)), np.zeros((11, 4)), 1.0)
     with pytest.raises(ValueError, match="rho must be a finite number > 0"):
         s.set_multipliers(np.zeros((11, 4)), np.zeros((11, 4)), 0.0)
+
+
+# -- closed loop against the plant: the bound held at every plant step, the penalty-only run breaks it --
+def _run(model, tmp_path, tag, *flags):
+    import json
+    import subprocess
+    import sys
+    out = tmp_path / tag
+    proc = subprocess.run([sys.executable, "-m", "ddp_runtime", "swingup", "--model", model, "--method", "boxqp",
+                           "--out", str(out), "--no-figures", "--no-progress", *flags], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    return json.loads((out / "summary.json").read_text()), np.load(out / "trajectory.npz")["X"], proc.stdout
+
+
+def test_cartpole_keeps_the_cart_on_its_rail(tmp_path):
+    free, Xf, _ = _run("cartpole", tmp_path, "free")
+    held, Xh, line = _run("cartpole", tmp_path, "held", "--x-min", "p=-0.2", "--x-max", "p=0.2")
+    assert free["success"] and np.abs(Xf[:, 0]).max() > 0.25 and free["max_state_violation"] is None
+    assert held["success"] and np.abs(Xh[:, 0]).max() <= 0.2 + 1e-3
+    assert held["max_state_violation"] <= 1e-3 and held["state_violation"] == {"p": held["max_state_violation"]}
+    assert held["x_max"][0] == 0.2 and held["x_max"][1] == "inf" and "state bounds: max violation" in line
+
+
+def test_quadrotor_keeps_off_the_floor(tmp_path):
+    from pathlib import Path
+    cfg = str(Path(__file__).resolve().parent.parent / "examples" / "quadrotor_floor.toml")
+    free, Xf, _ = _run("planar_quadrotor", tmp_path, "free", "--config", cfg)
+    held, Xh, _ = _run("planar_quadrotor", tmp_path, "held", "--config", cfg, "--x-min", "z=0")
+    assert Xf[:, 1].min() < -0.01  # the plan that ignores the floor goes through it
+    assert held["success"] and Xh[:, 1].min() >= -1e-3 and held["max_state_violation"] <= 1e-3
+
+
+def test_constraints_table_of_a_config_file(tmp_path):
+    from ddp_runtime.experiments import ConfigError, load_config, make_config
+    f = tmp_path / "c.toml"
+    f.write_text("[constraints]\nqd_max = 16\nx_max = { q1 = 4.0 }\ntol = 1e-4\n")
+    cfg = make_config("acrobot", "boxqp", load_config(f))
+    assert cfg.x_min == (-np.inf, -np.inf, -16.0, -16.0) and cfg.x_max == (4.0, np.inf, 16.0, 16.0)
+    assert cfg.constraint_tol == 1e-4
+    for text, msg in (("x_max = { qq = 1.0 }", "unknown state 'qq' of acrobot"),
+                      ("x_max = 3.0", "x_max must be a table"), ("qd_max = -1", "qd_max must be a positive number"),
+                      ("x_min = { q1 = 2.0 }\nx_max = { q1 = 1.0 }", "x_min must be below x_max")):
+        f.write_text("[constraints]\n" + text + "\n")
+        with pytest.raises(ConfigError, match=msg):
+            make_config("acrobot", "boxqp", load_config(f)).state_bounds(4)
