@@ -18,12 +18,12 @@ codegen: venv
 
 test: codegen
 	$(VPY) -m codegen check
-	$(VPY) -m pytest -q -rs
+	$(VPY) -m pytest -q -rs --durations=15
 
 # the suite without the tests marked slow (closed loops, campaigns, packaging): under 3 minutes
 test-fast: codegen
 	$(VPY) -m codegen check
-	$(VPY) -m pytest -q -rs -m "not slow"
+	$(VPY) -m pytest -q -rs --durations=15 -m "not slow"
 
 swingup: codegen
 	$(VPY) -m ddp_runtime swingup --robot pendubot --method boxqp --out results/pendubot_boxqp
