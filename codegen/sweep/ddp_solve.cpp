@@ -99,13 +99,27 @@ void solve_message(ddp_solve_args* s, const char* fmt, ...) {
 
 inline int call(const ddp_fn& f) { return f.fn(f.arg, f.res, f.iw, f.w, 0); }
 
-// the terminal cost's state-bound term: the bounds, knot N's multipliers, the penalty
-void terminal_al(ddp_solve_args* s, const ddp_fn& t) {
+// The generated terminal cost at x_N (with the state-bound term: the bounds, knot N's multipliers,
+// the penalty): its value, gradient (nx) and Hessian (nx * nx, column-major as CasADi writes it).
+int terminal(ddp_solve_args* s, const double* xN, double* l, double* l_x, double* l_xx) {
+    const ddp_fn& t = s->term;
+    t.arg[0] = xN;
+    t.arg[1] = s->x_ref;
+    t.arg[2] = s->P_N;
     t.arg[3] = s->x_min;
     t.arg[4] = s->x_max;
     t.arg[5] = s->mult_lo + size_t(s->N) * NX;
     t.arg[6] = s->mult_hi + size_t(s->N) * NX;
     t.arg[7] = &s->rho;
+    t.res[0] = l;
+    t.res[1] = l_x;
+    t.res[2] = l_xx;
+    int st = call(t);
+    if (st != 0) {
+        solve_message(s, "generated terminal returned status %d", st);
+        return DDP_FAIL_INTERNAL;
+    }
+    return DDP_OK;
 }
 
 bool all_finite(const double* a, size_t n) {
@@ -165,19 +179,8 @@ int rollout(Solver& S, ddp_solve_args* s, const double* x0, const double* Xbar, 
         if (squash) std::memcpy(out.V.data() + size_t(i) * nu, S.fwd_v, sizeof S.fwd_v);
         J += S.fwd_l;
     }
-    const ddp_fn& t = s->term;
-    t.arg[0] = out.X.data() + size_t(N) * NX;
-    t.arg[1] = s->x_ref;
-    t.arg[2] = s->P_N;
-    terminal_al(s, t);
-    t.res[0] = &S.term_l;
-    t.res[1] = S.term_x;
-    t.res[2] = S.term_xx;
-    int st = call(t);
-    if (st != 0) {
-        solve_message(s, "generated terminal returned status %d", st);
-        return DDP_FAIL_INTERNAL;
-    }
+    int st = terminal(s, out.X.data() + size_t(N) * NX, &S.term_l, S.term_x, S.term_xx);
+    if (st) return st;
     out.J = J + S.term_l;
     out.finite = std::isfinite(out.J) && all_finite(out.X.data(), out.X.size()) &&
                  all_finite(out.U.data(), size_t(N) * nu);
@@ -246,20 +249,7 @@ int derivatives(Solver& S, ddp_solve_args* s, const Traj& nom) {
         std::memcpy(S.lx.data() + size_t(i) * NX, lx, sizeof(double) * NX);
         std::memcpy(S.lu.data() + size_t(i) * nu, lu, sizeof(double) * nu);
     }
-    const ddp_fn& t = s->term;
-    t.arg[0] = nom.X.data() + size_t(N) * NX;
-    t.arg[1] = s->x_ref;
-    t.arg[2] = s->P_N;
-    terminal_al(s, t);
-    t.res[0] = &S.term_l;
-    t.res[1] = S.lf_x;
-    t.res[2] = S.lf_xx;
-    int st = call(t);
-    if (st != 0) {
-        solve_message(s, "generated terminal returned status %d", st);
-        return DDP_FAIL_INTERNAL;
-    }
-    return DDP_OK;
+    return terminal(s, nom.X.data() + size_t(N) * NX, &S.term_l, S.lf_x, S.lf_xx);
 }
 
 // backward.BackwardSweep / compiled.CompiledBackwardSweep.__call__ into the scratch gains S.tk, S.tK.
