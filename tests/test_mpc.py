@@ -132,7 +132,7 @@ def test_cli_help_and_bad_arguments(tmp_path):
         (["swingup", "--robot", "crane", "--out", str(tmp_path)], "invalid choice"),
         (["swingup", "--method", "magic", "--out", str(tmp_path)], "invalid choice"),
         (["swingup", "--umax", "-1", "--out", str(tmp_path)], "positive"),
-        (["swingup", "--umax", "abc", "--out", str(tmp_path)], "expected a number"),
+        (["swingup", "--umax", "abc", "--out", str(tmp_path)], "expected comma-separated numbers"),
         (["swingup", "--dt", "0", "--out", str(tmp_path)], "positive"),
         (["swingup", "--horizon", "0", "--out", str(tmp_path)], "positive integer"),
         (["swingup", "--R", "-1", "--out", str(tmp_path), "--no-progress"], "R must be positive definite"),
