@@ -2,7 +2,7 @@
 library as the compiled backward sweep, see compiled.py), the Python solver of ddp.py line by line.
 
     solve = CompiledSolve(problem, options)       # what DDPSolver uses for Backend.COMPILED
-    out = solve(x0, U_init, mu, mu_factor, max_iterations, budget)   # CompiledOutcome
+    out = solve(x0, U_init, mu, mu_factor, max_iterations, budget)   # solve_result.SolveResult
     roll = solve.rollout(x0, Xbar, Ubar, k, K, alpha)                # forward.RolloutResult
 
 Inside the call: rollouts through the generated per-knot ``fwd_step`` (``fwd_step_sq``), the
@@ -21,7 +21,6 @@ reason) agrees to 1e-9 (tests/test_compiled_solve.py).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -30,6 +29,7 @@ from .compiled import load_sweep_library, raise_sweep_failure
 from .forward import NonFiniteRolloutError, RolloutResult
 from .functions import HINT, StaleLibraryError
 from .problem import Problem
+from .solve_result import IterationRecord, SolveResult
 from .types import InputMode, LineSearchRule, SolverOptions, StopReason
 
 
@@ -54,27 +54,6 @@ OUTPUTS = {
 }
 OUTPUTS["knot_sq"] = OUTPUTS["knot"]
 OUTPUTS["knot_hess_sq"] = OUTPUTS["knot_hess"]
-
-
-@dataclass(frozen=True)
-class CompiledOutcome:
-    """What one compiled solve returns (ddp.SolveResult's fields, history as arrays, one entry per
-    recorded iteration): X (N+1, nx), U (N, nu), V (N, nu) or None, k (N, nu), K (N, nu, nx)."""
-
-    X: np.ndarray
-    U: np.ndarray
-    V: np.ndarray | None
-    gains: Gains
-    cost: float
-    initial_cost: float
-    iterations: int
-    stop_reason: StopReason
-    mu: float
-    mu_factor: float
-    history: dict
-    total_s: float
-    backward_s: float
-    forward_s: float
 
 
 class _Bound:
@@ -205,7 +184,7 @@ class CompiledSolve:
         self._arrays["P_seq"][:] = problem.stage_weights().transpose(0, 2, 1)
 
     def __call__(self, x0: np.ndarray, U_init: np.ndarray, mu: float, mu_factor: float, max_iterations: int,
-                 time_budget_s: float | None) -> CompiledOutcome:
+                 time_budget_s: float | None) -> SolveResult:
         """One solve from x0 (nx,), U_init (N, nu) (V in squash mode), starting regularization mu and
         factor mu_factor; time_budget_s None: no budget. Raises NonFiniteRolloutError; the sweep's
         failures raise mu inside (as ddp.py), an aborting one raises as compiled.py does."""
@@ -220,13 +199,14 @@ class CompiledSolve:
         rc = self._lib.ddp_solve(self._handle, s)
         if rc != self._lib.DDP_OK:
             self._raise(rc)
-        n = s.n_history
-        hist = {f: arr[:n].copy() for f, arr in self._h_float.items()}
-        hist.update({f: arr[:n].copy() for f, arr in self._h_int.items()})
-        return CompiledOutcome(a["X"].copy(), a["U"].copy(), a["V"].copy() if self.squash else None,
-                               Gains(a["k"].copy(), a["K"].copy()), s.cost, s.initial_cost, s.iterations,
-                               self._stop[s.stop], s.mu, s.mu_factor_out, hist, s.total_s, s.backward_s,
-                               s.forward_s)
+        h_f, h_i = self._h_float, self._h_int
+        history = tuple(IterationRecord(i + 1, float(h_f["cost"][i]), float(h_f["mu"][i]), float(h_f["alpha"][i]),
+                                        float(h_f["expected"][i]), float(h_f["actual"][i]), bool(h_i["accepted"][i]),
+                                        int(h_i["failures"][i]), int(h_i["clamped"][i]), float(h_f["backward_s"][i]),
+                                        float(h_f["forward_s"][i])) for i in range(s.n_history))
+        return SolveResult(a["X"].copy(), a["U"].copy(), a["V"].copy() if self.squash else None,
+                           Gains(a["k"].copy(), a["K"].copy()), s.cost, s.initial_cost, s.iterations,
+                           self._stop[s.stop], s.mu, s.mu_factor_out, history, s.total_s, s.backward_s, s.forward_s)
 
     def rollout(self, x0, Xbar, Ubar, k, K, alpha: float) -> RolloutResult:
         """forward.Rollout.__call__ in C: x0 (nx,), Xbar (N+1, nx), Ubar (N, nu) (V in squash mode),

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import numpy as np
 
@@ -20,57 +20,10 @@ from .backward import BackwardFailure, BackwardResult, BackwardSweep, Gains
 from .forward import NonFiniteRolloutError, Rollout, RolloutResult
 from .model import HorizonDerivatives, blocks
 from .problem import Problem
+from .solve_result import IterationRecord, SolveResult
 from .types import Backend, InputMode, LineSearchRule, SolverOptions, StopReason, as_array
 
 __all__ = ["DDPSolver", "IterationRecord", "NonFiniteRolloutError", "SolveResult"]
-
-
-@dataclass(frozen=True)
-class IterationRecord:
-    """One DDP iteration: cost after it, mu used by its accepted backward sweep, alpha accepted
-    (0 if the line search failed), expected and actual reduction, timings (s)."""
-
-    iteration: int
-    cost: float
-    mu: float
-    alpha: float
-    expected: float
-    actual: float
-    accepted: bool
-    backward_failures: int
-    n_clamped: int
-    backward_s: float
-    forward_s: float
-
-
-@dataclass(frozen=True)
-class SolveResult:
-    """X (N+1, nx), U (N, nu) controls applied to the model, V (N, nu) unsquashed controls (squash
-    mode, else None), gains of the last backward sweep, final cost, per-iteration history."""
-
-    X: np.ndarray
-    U: np.ndarray
-    V: np.ndarray | None
-    gains: Gains
-    cost: float
-    initial_cost: float
-    iterations: int
-    stop_reason: StopReason
-    mu: float
-    mu_factor: float
-    history: tuple[IterationRecord, ...]
-    total_s: float
-    backward_s: float
-    forward_s: float
-
-    @property
-    def controls(self) -> np.ndarray:
-        """The solver's decision variable (V in squash mode, else U): the warm start to reuse."""
-        return self.U if self.V is None else self.V
-
-    @property
-    def costs(self) -> list[float]:
-        return [self.initial_cost] + [r.cost for r in self.history if r.accepted]
 
 
 class DDPSolver:
@@ -312,7 +265,7 @@ class DDPSolver:
         mu = o.mu_init if mu is None else float(mu)
         dmu = float(mu_factor)
         if self._compiled is not None:
-            return self._solve_compiled(x0, U_init, mu, dmu, max_it, budget)
+            return self._compiled(x0, U_init, mu, dmu, max_it, o.time_budget_s if budget else None)
         t_start = time.perf_counter()
         t0 = time.perf_counter()
         cur = self.initial_rollout(U_init, x0)
@@ -381,16 +334,3 @@ class DDPSolver:
             t_bwd += time.perf_counter() - tb
         return SolveResult(cur.X, cur.U, cur.V, gains, cur.J, J0, it, stop, min(mu, o.mu_max), dmu,
                            tuple(history), time.perf_counter() - t_start, t_bwd, t_fwd)
-
-    def _solve_compiled(self, x0, U_init, mu, dmu, max_it, budget) -> SolveResult:
-        """The solve in one C++ call (compiled_solve.py), wrapped as the Python solve's result."""
-        o = self.options
-        out = self._compiled(x0, U_init, mu, dmu, max_it, o.time_budget_s if budget else None)
-        h = out.history
-        history = tuple(IterationRecord(i + 1, float(h["cost"][i]), float(h["mu"][i]), float(h["alpha"][i]),
-                                        float(h["expected"][i]), float(h["actual"][i]), bool(h["accepted"][i]),
-                                        int(h["failures"][i]), int(h["clamped"][i]), float(h["backward_s"][i]),
-                                        float(h["forward_s"][i])) for i in range(len(h["cost"])))
-        return SolveResult(out.X, out.U, out.V, out.gains, out.cost, out.initial_cost, out.iterations,
-                           out.stop_reason, out.mu, out.mu_factor, history, out.total_s, out.backward_s,
-                           out.forward_s)

@@ -15,7 +15,8 @@ PACKAGES = ("ddp_runtime", "codegen")
 #: the solver core: what a user's own loop needs (model, problem, solve); it sits below the MPC
 SOLVER_CORE = ("ddp_runtime.artifacts", "ddp_runtime.functions", "ddp_runtime.types", "ddp_runtime.model",
                "ddp_runtime.problem", "ddp_runtime.forward", "ddp_runtime.backward", "ddp_runtime.boxqp",
-               "ddp_runtime.compiled", "ddp_runtime.compiled_solve", "ddp_runtime.ddp")
+               "ddp_runtime.compiled", "ddp_runtime.compiled_solve", "ddp_runtime.solve_result", "ddp_runtime.ddp",
+               "ddp_runtime.constrained")
 #: what the solver core must not import (prefixes)
 ABOVE_THE_SOLVER = ("ddp_runtime.experiments", "ddp_runtime.cli", "ddp_runtime.runflags", "ddp_runtime.bench",
                     "ddp_runtime.plots", "ddp_runtime.realaigym", "ddp_runtime.arm", "ddp_runtime.robustness",
