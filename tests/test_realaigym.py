@@ -437,3 +437,35 @@ def test_ddp_entry_wraps_whole_turns_at_start():
     c.reset()
     c.control(0.0, np.zeros(4))
     assert not c.offset.any()
+
+
+# ---- the entry's joint-speed bound (issue 21) ------------------------------------------------------
+
+def test_ddp_entry_speed_bound_is_validated():
+    from ddp_runtime.realaigym.ddp_controller import DDPFactory
+    for bad in (0.0, -1.0, float("inf"), True):
+        with pytest.raises(ValueError, match="qd_max must be a finite number > 0"):
+            DDPFactory(robot="pendubot", qd_max=bad)()
+    c = DDPFactory(robot="pendubot", qd_max=16.0)()
+    sb = c.problem.state_bounds
+    np.testing.assert_array_equal(sb.x_max, [np.inf, np.inf, 16.0, 16.0])
+    np.testing.assert_array_equal(sb.x_min, [-np.inf, -np.inf, -16.0, -16.0])
+
+
+@pytest.mark.slow
+def test_ddp_entry_holds_a_speed_bound_over_the_performance_run():
+    """v2 performance, pendubot, the entry as submitted (preset tuned): unbounded it reaches about
+    9.9 rad/s; with |qd| <= 8 the
+    plant's speed stays within 0.01 rad/s of 8 (the plans hold it to the constraint tolerance 1e-3
+    at their 10 ms knots; the plant between them may pass it by the change of qd over a 2 ms call)
+    and the score stays within 0.01."""
+    from dataclasses import replace
+    from ddp_runtime.realaigym.presets import load_preset
+    [spec] = C.performance_specs("pendubot")
+    tuned = load_preset("tuned", "pendubot")
+    free = C.run_job(C.Job(tuned, spec))
+    held = C.run_job(C.Job(replace(tuned, qd_max=8.0), spec))
+    assert free["success"] and held["success"]
+    assert free["max_abs_qd"] > 8.5
+    assert held["max_abs_qd"] < 8.0 + 0.01
+    assert abs(held["score"] - free["score"]) < 0.01

@@ -160,6 +160,8 @@ def run_job(job: Job) -> dict:
     finished = ep.error is None
     T, X, U = ep.saved_rows()
     lb = leaderboard_params(spec.robot)
+    # the plant's largest joint speed (rad/s) over the run (the hardware rules: a reset above 20, a stop at 25)
+    out["max_abs_qd"] = float(np.abs(X[:, 2:]).max()) if len(X) else None
     if spec.test == "performance":
         crit = scoring.performance_criteria(T, X, U, lb, spec.t_final) if finished else None
         out["criteria"] = crit

@@ -84,6 +84,9 @@ def add_realaigym_parser(subparsers) -> argparse.ArgumentParser:
                         "time rounded up to calls (not reproducible); SECONDS: fixed, rounded up to calls (0.002: one "
                         "call); 0: none (default); the episode's first plan (t = 0) is exempt, a cold start after a "
                         "gap is charged")
+    p.add_argument("--qd-max", type=positive_float, default=None, metavar="RAD_S",
+                   help="override the preset: hold |qd| <= RAD_S rad/s on both joints in the DDP (state bounds, "
+                        "docs/constraints.md); default: none")
     p.add_argument("--controller", choices=("ddp", "zero"), default="ddp",
                    help="the entry: the project's DDP controller (default) or zero torque (a harness check)")
     p.add_argument("--tests", type=_tests, default=None, metavar="T1,T2",
@@ -112,7 +115,8 @@ def _factory(args):
                           observer_gain=args.observer, latency=getattr(args, "latency", None), dt=args.dt,
                           replan_every=args.replan_every, ff_interp=args.ff_interp,
                           cold_multistart=args.cold_multistart, wrap_on_start=args.wrap_on_start,
-                          cold_gap=args.cold_gap, delay_max_steps=args.delay_max_steps, rewrap=args.rewrap)
+                          cold_gap=args.cold_gap, delay_max_steps=args.delay_max_steps, rewrap=args.rewrap,
+                          qd_max=args.qd_max)
 
 
 def cmd_realaigym(args) -> int:
@@ -170,7 +174,8 @@ def _run(args) -> int:
         rows = r.pop("trajectory", None)
         if rows is not None:
             write_csv(out / "trajectory.csv", list(C.TRAJECTORY_COLUMNS), _np(rows))
-        scores = dict(meta, score=r["score"], success=r["success"], error=r["error"], calls=r.get("calls"))
+        scores = dict(meta, score=r["score"], success=r["success"], error=r["error"], calls=r.get("calls"),
+                      max_abs_qd=r.get("max_abs_qd"))
         if args.benchmark == "performance":
             scores["criteria"] = r["criteria"]
             if r["criteria"]:
@@ -184,8 +189,9 @@ def _run(args) -> int:
             _figure_timeseries(out / "figure.png", _np(rows), args)
         write_text(out / "comparison.md", _comparison(args, scores, factory))
         calls = f" [{format_calls(r['calls'])}]" if r.get("calls") else ""
+        qd = f" max|qd| {r['max_abs_qd']:.2f} rad/s" if r.get("max_abs_qd") is not None else ""
         print(f"realaigym {args.benchmark} {args.robot}: score {r['score']:.4f} "
-              f"(success {r['success']}) wall {wall:.1f} s{calls} -> {out}")
+              f"(success {r['success']}){qd} wall {wall:.1f} s{calls} -> {out}")
         return 0
     agg = C.robustness_scores(results)
     scores = dict(meta, **agg)

@@ -102,6 +102,10 @@ class DDPFactory:
     # Latency; 0: none. A plan takes effect that many 2 ms calls after its measurement, the previous
     # plan's policy (or held control) running until then; the episode's first plan (t = 0) is exempt
     latency: object = 0.0
+    # |qd_i| <= qd_max rad/s on both joints, held by the DDP (the augmented-Lagrangian loop of
+    # ddp_runtime/constrained.py, multipliers warm-started by the plan's shift; docs/constraints.md);
+    # None: no state bound (the benchmark's hardware rules reset above 20 rad/s and stop at 25)
+    qd_max: float | None = None
     # the old names (issue 20, item 1: one name per knob), refused with the new one
     knot_dt: InitVar[object] = None
     replan_knots: InitVar[object] = None
@@ -174,6 +178,8 @@ def validate_factory(f: DDPFactory) -> None:
             _vec(name, getattr(f, name), 4, positive=True)
     if f.rewrap is not None:
         num("rewrap", 0.0, True)
+    if f.qd_max is not None:
+        num("qd_max", 0.0, True)
     from ddp_runtime.latency import Latency
     if not isinstance(f.latency, Latency):
         raise ValueError(f"latency must be 'measured' or a number of seconds >= 0, got {f.latency!r}")
@@ -189,7 +195,7 @@ class DDPController:
         from ddp_runtime.mpc import MPCOptions
         from ddp_runtime.problem import Problem
         from ddp_runtime.arm.params import X_HANGING
-        from ddp_runtime.types import Backend, Bounds, CostWeights, InputMode, SolverOptions
+        from ddp_runtime.types import Backend, Bounds, CostWeights, InputMode, SolverOptions, StateBounds
         self.f = f
         run = _defaults()["run"]
         def model_of(name):
@@ -202,7 +208,11 @@ class DDPController:
         t = model.task  # the paper's weights and hold mode (codegen/models/arm2r.py)
         w = CostWeights.diagonal(f.P or t.P, f.R or t.R, f.P_N or t.P_N)
         bounds = Bounds.symmetric(f.u_max, 1)
-        self.problem = Problem(model, X_HANGING, f.horizon, w, bounds)
+        state_bounds = None
+        if f.qd_max is not None:
+            inf, v = np.inf, float(f.qd_max)
+            state_bounds = StateBounds(np.array([-inf, -inf, -v, -v]), np.array([inf, inf, v, v]))
+        self.problem = Problem(model, X_HANGING, f.horizon, w, bounds, state_bounds=state_bounds)
         # the periodic cost is stationary at rest hanging (its angle gradients 2 P sin(e) vanish at
         # e = pi): a cold start also tries the quadratic cost's plan as the periodic solve's start
         self.seed_problem = Problem(model_of(f.robot), X_HANGING, f.horizon, w, bounds) if f.periodic_cost else None

@@ -31,7 +31,7 @@ _KINDS = {"u_max": "float", "horizon": "int", "between": "str", "vel_filter_tau"
           "hold_mode": "bool", "first_iterations": "int", "step_iterations": "int", "cold_gap": "float",
           "wrap_on_start": "bool", "dt": "float", "ff_interp": "bool", "hold_P": "vec4", "hold_enter": "vec4",
           "hold_exit": "vec4", "cold_multistart": "bool", "rewrap": "float", "periodic_cost": "bool", "replan_every": "int", "delay_max_steps": "int",
-          "latency": "latency"}
+          "latency": "latency", "qd_max": "float"}
 assert set(_KINDS) == {f.name for f in fields(DDPFactory)} - {"robot"}, "presets: _KINDS out of date"
 
 
