@@ -150,8 +150,12 @@ class CompiledSolve:
         s.final_gains = int(o.final_gains)
         s.max_iterations = int(o.max_iterations)
         self._stop = {getattr(lib, f"DDP_STOP_{r.name}"): r for r in StopReason}
-        # rollout outputs (ddp_rollout), separate from the solve's
+        # rollout inputs and outputs (ddp_rollout), separate from the solve's; their cffi views made once
+        self._roll_in = [np.zeros(NX), np.zeros((N + 1, NX)), np.zeros((N, nu)), np.zeros((N, nu)),
+                         np.zeros((N, nu, NX))]
         self._roll = {"X": np.zeros((N + 1, NX)), "U": np.zeros((N, nu)), "V": np.zeros((N, nu))}
+        self._roll_bufs = [ffi.from_buffer("double[]", a) for a in self._roll_in] + \
+            [ffi.from_buffer("double[]", self._roll[k]) for k in ("X", "U", "V")]
         self._roll_J = ffi.new("double*")
 
     def _history_arrays(self, n: int) -> None:
@@ -211,15 +215,13 @@ class CompiledSolve:
     def rollout(self, x0, Xbar, Ubar, k, K, alpha: float) -> RolloutResult:
         """forward.Rollout.__call__ in C: x0 (nx,), Xbar (N+1, nx), Ubar (N, nu) (V in squash mode),
         k (N, nu), K (N, nu, nx)."""
-        N, nu, NX = self.N, self.nu, self.nx
-        ffi, fb = self._ffi, self._ffi.from_buffer
-        ins = [_contiguous(x0, (NX,)), _contiguous(Xbar, (N + 1, NX)), _contiguous(Ubar, (N, nu)),
-               _contiguous(k, (N, nu)), _contiguous(K, (N, nu, NX))]
-        r = self._roll
-        bufs = [fb("double[]", v) for v in ins]
-        rc = self._lib.ddp_rollout(self._handle, self._s, *bufs, float(alpha), fb("double[]", r["X"]),
-                                   fb("double[]", r["U"]), fb("double[]", r["V"]), self._roll_J)
-        del bufs
+        for buf, v in zip(self._roll_in, (x0, Xbar, Ubar, k, K)):
+            v = np.asarray(v)
+            if v.shape != buf.shape:
+                raise ValueError(f"expected shape {buf.shape}, got {v.shape}")
+            buf[...] = v
+        r, b = self._roll, self._roll_bufs
+        rc = self._lib.ddp_rollout(self._handle, self._s, *b[:5], float(alpha), *b[5:], self._roll_J)
         if rc != self._lib.DDP_OK:
             self._raise(rc)
         return RolloutResult(r["X"].copy(), r["U"].copy(), r["V"].copy() if self.squash else None,

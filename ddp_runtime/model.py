@@ -144,6 +144,7 @@ class Model:
         self.params = self.default_params() if params is None else self.check_params(params)
         self.dt = check_dt(dt)
         self._fns: dict[str, CompiledFunction] = {}
+        self._jac_fn: CompiledFunction | None = None  # step_jacobians' own knot buffers
 
     def default_params(self) -> Params:
         return Params(self.param_names, [p["default"] for p in self.info["params"]])
@@ -199,6 +200,24 @@ class Model:
     def step(self, x, u, params=None, dt: float | None = None) -> np.ndarray:
         """x_next (nx,) = F(x, u) over dt seconds (Euler eq. 2.1 or RK4)."""
         return self.fn("step")(self._x(x), self._u(u), self._p(params), self._dt(dt))[0].ravel()
+
+    def step_jacobians(self, x, u, params=None, dt: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(x_next (nx,), F_x (nx, nx), F_u (nx, nu)) of the step over dt seconds, without a cost
+        expansion (for state filters): the generated knot function on its own buffers, its cost
+        inputs set once (zero weights, no state bounds), which these outputs do not depend on.
+        Bit-identical to ``knot(...)``'s x_next, F_x, F_u."""
+        f = self._jac_fn
+        if f is None:
+            f = self._jac_fn = self.library.function("knot")
+            f.inp["R"][:] = np.eye(self.nu).ravel()
+            f.inp["x_min"][:], f.inp["x_max"][:], f.inp["rho"][:] = -np.inf, np.inf, 1.0
+        f.inp["x"][:] = self._x(x)
+        f.inp["u"][:] = self._u(u)
+        f.inp["p"][:] = self._p(params)
+        f.inp["dt"][:] = self._dt(dt)
+        f.run()
+        return f.out["x_next"].copy(), f.out["F_x"].reshape(self.nx, self.nx, order="F").copy(), \
+            f.out["F_u"].reshape(self.nx, self.nu, order="F").copy()
 
     def continuous(self, x, u, params=None) -> np.ndarray:
         """xdot (nx,) = f(x, u) of section 4.3.1."""

@@ -236,6 +236,18 @@ def test_dynamics_jacobians(robot, integrator):
     _check("knot F_u", F_u, ref.FDResult(fd.value[..., 4:], fd.tol[..., 4:]))
 
 
+def test_step_jacobians_equal_the_knot(robot, integrator):
+    """Model.step_jacobians (the state filters' step without a cost expansion) returns the knot's
+    x_next, F_x, F_u bit for bit (the same generated function, its cost inputs fixed)."""
+    s, m = samples(robot, integrator), _model(robot, integrator)
+    xn, F_x, F_u, *_ = generated_knots(robot, integrator, False)
+    for i in range(N_SAMPLES):
+        a, b, c = m.step_jacobians(s.x[i], s.u[i], params=_params(s.p[i]), dt=s.dt[i])
+        np.testing.assert_array_equal(a, xn[i])
+        np.testing.assert_array_equal(b, F_x[i])
+        np.testing.assert_array_equal(c, F_u[i])
+
+
 def test_cost_derivatives(robot, integrator):
     s = samples(robot, integrator)
     _, _, _, l, l_x, l_u, l_xx, l_uu, l_ux = generated_knots(robot, integrator, False)

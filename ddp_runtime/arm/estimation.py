@@ -37,7 +37,7 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 
 from ..model import Model
-from ..types import CostWeights, as_array
+from ..types import as_array
 from .params import PhysicalParams, robot_of_model
 
 NX = 4  # the arm's state dimension
@@ -432,10 +432,6 @@ class StateFilter:
         self.model = model
         self.params = params
         self.dt = float(dt)
-        # model.knot gives F_x with a cost expansion; the filter needs no cost: a placeholder weight,
-        # its target set once (else every knot call builds and validates a CostWeights with it)
-        self._weights = CostWeights.diagonal(np.zeros(NX), np.ones(model.nu), np.ones(NX)).with_target(
-            model.task.target)
         o = options
         self.accel_std = o.accel_std
         self.model_rel_std = o.prior_rel_std
@@ -469,9 +465,8 @@ class StateFilter:
             P[:NX, :NX], P[NX:, NX:] = self.P, self._P_cf
             self.P = P
         p = self.model_params()
-        d = self.model.knot(self.x, u_prev, self._weights, p, dt)
-        x_pred = d.x_next
-        F, Q = self._transition(d, p, u_prev, x_pred, dt)
+        x_pred, F_x, _ = self.model.step_jacobians(self.x, u_prev, p, dt)
+        F, Q = self._transition(F_x, p, u_prev, x_pred, dt)
         P_pred = F @ self.P @ F.T + Q
         S = P_pred[:NX, :NX] + self._R
         nu = z - x_pred
@@ -499,15 +494,15 @@ class StateFilter:
         self.x, self.cf = state[:NX], state[NX:]
         return self.x.copy()
 
-    def _transition(self, d, p: PhysicalParams, u_prev: np.ndarray, x_pred: np.ndarray, dt: float):
-        """(F, Q) (n, n) of the prediction over dt s from the knot d: the state's F_x and the process
+    def _transition(self, F_x, p: PhysicalParams, u_prev: np.ndarray, x_pred: np.ndarray, dt: float):
+        """(F, Q) (n, n) of the prediction over dt s from the step's F_x (nx, nx): F_x and the process
         noise of an unexplained acceleration; with cf in the state also d x_next / d cf (forward
         differences: cf enters the dynamics linearly) and cf's random walk."""
         qdd = (x_pred[2:] - self.x[2:]) / dt
         G = self._G if dt == self.dt else _noise_gain(dt)
         Gw = G * (self.accel_std + self.model_rel_std * np.abs(qdd))
         if not self.estimate_friction:
-            return d.F_x, Gw @ Gw.T
+            return F_x, Gw @ Gw.T
         n = NX + 2
         J = np.empty((NX, 2))
         h = 1e-6  # N m: cf ~ 0.01-0.2, the step is smooth in cf; round-off ~1e-10 relative
@@ -515,7 +510,7 @@ class StateFilter:
             p_i = replace(p, **{name: getattr(p, name) + h})
             J[:, i] = (self.model.step(self.x, u_prev, p_i, dt) - x_pred) / h
         F, Q = np.eye(n), np.zeros((n, n))
-        F[:NX, :NX], F[:NX, NX:] = d.F_x, J
+        F[:NX, :NX], F[:NX, NX:] = F_x, J
         Q[:NX, :NX], Q[NX:, NX:] = Gw @ Gw.T, self._Q_cf * (dt / self.dt)
         return F, Q
 
