@@ -3,6 +3,7 @@
 Per knot (SX, dense outputs, column-major):
   step        (x, u, p, dt)                         -> x_next
   knot        (x, u, p, dt, x_ref, P, R)            -> x_next, F_x, F_u, l, l_x, l_u, l_xx, l_uu, l_ux
+  step_jac    (x, u, p, dt)                         -> x_next, F_x, F_u, F_p (no cost; F_p (nx, np))
   knot_hess   (x, u, p, dt, lam)                    -> H_xx, H_uu, H_ux   (Hessians of lam'F: the
                                                         second-order terms of eqs. 2.9-2.11)
   knot_sq     (x, v, p, dt, x_ref, P, R, u_min, u_max) -> as knot, for u = S(v) (eq. 3.2), cost on v
@@ -204,7 +205,13 @@ def build_functions(spec: ModelSpec, integrator: Integrator, horizons: tuple[int
     terminal = ca.Function("terminal", [x, x_ref, P_N] + AL, [lf, _dense(lf_x), _dense(lf_xx)],
                            ["x", "x_ref", "P_N"] + AL_names, ["l_f", "l_f_x", "l_f_xx"])
     dynamics = ca.Function("dynamics", [x, u, p], [f(x, u, p)], ["x", "u", "p"], ["xdot"])
-    fns += [step, knot, knot_hess, knot_sq, knot_hess_sq, terminal, dynamics]
+    # the step's Jacobians without a cost expansion, with respect to the named parameters too (state
+    # filters and online identification for any model: ddp_runtime/model_estimation.py)
+    xs = F(x, u)
+    step_jac = ca.Function("step_jac", [x, u, p, dt],
+                           [xs, _dense(ca.jacobian(xs, x)), _dense(ca.jacobian(xs, u)), _dense(ca.jacobian(xs, p))],
+                           ["x", "u", "p", "dt"], ["x_next", "F_x", "F_u", "F_p"])
+    fns += [step, knot, knot_hess, knot_sq, knot_hess_sq, terminal, dynamics, step_jac]
     if spec.energy is not None:
         fns.append(ca.Function("energy", [x, p], [ca.reshape(spec.energy(x, p), 1, 1)], ["x", "p"], ["E"]))
     if spec.kinematics is not None:

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .arm.estimation import BASE_NAMES, EstimationOptions, OnlineEstimator, base_parameters
+from .model_estimation import ModelEstimationOptions, ModelEstimator
 from .arm.params import FrictionStep, PhysicalParams, Robot, arm_model_name
 from .io import ensure_dir, write_csv, write_json, write_npz
 from .latency import Latency, Planner
@@ -156,6 +157,9 @@ class SwingupConfig:
     wrap_on_start: bool = False
     rewrap: float | None = None  # rad: re-choose the turns mid-run ([run] rewrap, --rewrap)
     seed_model: str | None = None
+    # the state filter and online identification of any model (ddp_runtime.model_estimation; the
+    # arm's own is ``estimation``): a ModelEstimationOptions, None: none
+    model_estimation: ModelEstimationOptions | None = None
 
     def __post_init__(self):
         for key in ("x_min", "x_max"):
@@ -246,6 +250,12 @@ class SwingupConfig:
         object.__setattr__(self, "rescue_scales", mopt.rescue_scales)
         if self.estimation is not None and not isinstance(self.estimation, EstimationOptions):
             raise ConfigError(f"estimation must be an EstimationOptions or None, got {type(self.estimation).__name__}")
+        if self.model_estimation is not None:
+            if not isinstance(self.model_estimation, ModelEstimationOptions):
+                raise ConfigError(f"model_estimation must be a ModelEstimationOptions or None, got "
+                                  f"{type(self.model_estimation).__name__}")
+            if self.estimation is not None and self.estimation.active:
+                raise ConfigError("model_estimation and the arm's estimation both estimate the state; choose one")
         from .controller import Between, PlanInterpolation, control_ratio
         if not isinstance(self.ff_interp, bool):
             raise ConfigError(f"ff_interp must be true or false, got {self.ff_interp!r}")
@@ -706,6 +716,8 @@ def run_swingup(config: SwingupConfig, progress: bool = False, generated_dir=Non
     summary["hold_steps"] = int(sum(r.holding for r in run.steps))
     summary["warm_start_rescues"] = int(ctrl.mpc.rescues)
     summary["estimation"] = _estimation_summary(config, ctrl.estimator)
+    if isinstance(ctrl.estimator, ModelEstimator):
+        summary["model_estimation"] = ctrl.estimator.summary()
     if config.is_arm:  # the benchmark's rule too, on the simulated robot's links
         from .arm.height_rule import height_rule
         summary["height_rule"] = height_rule(run.t, run.X, plant_params.l1, plant_params.l2).as_dict()
@@ -721,8 +733,9 @@ def generalized_actuation(model: Model) -> np.ndarray:
 
 
 def _estimation_summary(config: SwingupConfig, estimator: OnlineEstimator | None) -> dict:
-    """What the online estimation did in one run (for summary.json)."""
-    if estimator is None:
+    """What the arm's online estimation did in one run (for summary.json; any model's
+    ModelEstimator reports under "model_estimation")."""
+    if estimator is None or isinstance(estimator, ModelEstimator):
         return {"enabled": False}
     if config.period_estimation:  # the estimators fed every control period (factory.period_estimator)
         return {"enabled": False, "period_estimators": [type(p).__name__ for p in estimator.parts],

@@ -14,6 +14,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .arm.estimation import OnlineEstimator
+from .model_estimation import ModelEstimator
 from .arm.params import arm_model_name, friction_model_name
 from .constrained import ALOptions
 from .controller import Controller
@@ -82,6 +83,9 @@ def build_controller(config: SwingupConfig, generated_dir=None) -> ControllerPar
     estimator = None
     if config.period_estimation:
         estimator = period_estimator(config, Model(model.library, model.integrator, model.params, model.dt), params)
+    elif config.model_estimation is not None:  # any model's filter and identification, its own buffers
+        own = Model(model.library, model.integrator, model.params, model.dt)
+        estimator = ModelEstimator(own, model.params, config.dt, config.model_estimation)
     elif config.estimation is not None and config.estimation.active:
         # its own Model (the same library, its own function buffers): the estimator runs on the
         # control thread, also while the thread planner's solver runs

@@ -18,13 +18,24 @@ from pathlib import Path
 
 import numpy as np
 
-from .functions import CompiledFunction, Library, load_library
+from .functions import CompiledFunction, GeneratedLibraryError, Library, load_library
 from .types import Bounds, CostWeights, Integrator, Params, StateBounds, as_array, check_psd
 
 
 def _knot(out) -> "KnotDerivatives":
     xn, Fx, Fu, l, lx, lu, lxx, luu, lux = out
     return KnotDerivatives(xn.ravel(), Fx, Fu, float(l[0, 0]), lx.ravel(), lu.ravel(), lxx, luu, lux)
+
+
+@dataclass(frozen=True)
+class StepJacobians:
+    """One step x_next = F(x, u; p) (nx,) and its Jacobians F_x (nx, nx), F_u (nx, nu) and F_p
+    (nx, np) (columns in the model's parameter order), of the generated step_jac."""
+
+    x_next: np.ndarray
+    F_x: np.ndarray
+    F_u: np.ndarray
+    F_p: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -144,7 +155,7 @@ class Model:
         self.params = self.default_params() if params is None else self.check_params(params)
         self.dt = check_dt(dt)
         self._fns: dict[str, CompiledFunction] = {}
-        self._jac_fn: CompiledFunction | None = None  # step_jacobians' own knot buffers
+        self._jac_fn: CompiledFunction | None = None  # step_jacobians' own step_jac buffers
 
     def default_params(self) -> Params:
         return Params(self.param_names, [p["default"] for p in self.info["params"]])
@@ -201,23 +212,24 @@ class Model:
         """x_next (nx,) = F(x, u) over dt seconds (Euler eq. 2.1 or RK4)."""
         return self.fn("step")(self._x(x), self._u(u), self._p(params), self._dt(dt))[0].ravel()
 
-    def step_jacobians(self, x, u, params=None, dt: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(x_next (nx,), F_x (nx, nx), F_u (nx, nu)) of the step over dt seconds, without a cost
-        expansion (for state filters): the generated knot function on its own buffers, its cost
-        inputs set once (zero weights, no state bounds), which these outputs do not depend on.
-        Bit-identical to ``knot(...)``'s x_next, F_x, F_u."""
+    def step_jacobians(self, x, u, params=None, dt: float | None = None) -> "StepJacobians":
+        """The step over dt seconds and its Jacobians, without a cost expansion (state filters,
+        online identification): the generated step_jac (codegen.bundle), on its own buffers."""
         f = self._jac_fn
         if f is None:
-            f = self._jac_fn = self.library.function("knot")
-            f.inp["R"][:] = np.eye(self.nu).ravel()
-            f.inp["x_min"][:], f.inp["x_max"][:], f.inp["rho"][:] = -np.inf, np.inf, 1.0
+            if not self.library.has("step_jac"):
+                raise GeneratedLibraryError(f"model {self.name!r}: its library has no step_jac (built by an older "
+                                            f"version); rebuild it (python -m codegen --model {self.name})")
+            f = self._jac_fn = self.library.function("step_jac")
         f.inp["x"][:] = self._x(x)
         f.inp["u"][:] = self._u(u)
         f.inp["p"][:] = self._p(params)
         f.inp["dt"][:] = self._dt(dt)
         f.run()
-        return f.out["x_next"].copy(), f.out["F_x"].reshape(self.nx, self.nx, order="F").copy(), \
-            f.out["F_u"].reshape(self.nx, self.nu, order="F").copy()
+        o = f.out
+        return StepJacobians(o["x_next"].copy(), o["F_x"].reshape(self.nx, self.nx, order="F").copy(),
+                             o["F_u"].reshape(self.nx, self.nu, order="F").copy(),
+                             o["F_p"].reshape(self.nx, len(self.param_names), order="F").copy())
 
     def continuous(self, x, u, params=None) -> np.ndarray:
         """xdot (nx,) = f(x, u) of section 4.3.1."""

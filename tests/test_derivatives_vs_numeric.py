@@ -237,15 +237,42 @@ def test_dynamics_jacobians(robot, integrator):
 
 
 def test_step_jacobians_equal_the_knot(robot, integrator):
-    """Model.step_jacobians (the state filters' step without a cost expansion) returns the knot's
-    x_next, F_x, F_u bit for bit (the same generated function, its cost inputs fixed)."""
+    """Model.step_jacobians (step_jac: the state filters' step without a cost expansion) returns
+    the knot's x_next, F_x, F_u bit for bit (the same expressions, generated twice)."""
     s, m = samples(robot, integrator), _model(robot, integrator)
     xn, F_x, F_u, *_ = generated_knots(robot, integrator, False)
     for i in range(N_SAMPLES):
-        a, b, c = m.step_jacobians(s.x[i], s.u[i], params=_params(s.p[i]), dt=s.dt[i])
-        np.testing.assert_array_equal(a, xn[i])
-        np.testing.assert_array_equal(b, F_x[i])
-        np.testing.assert_array_equal(c, F_u[i])
+        d = m.step_jacobians(s.x[i], s.u[i], params=_params(s.p[i]), dt=s.dt[i])
+        np.testing.assert_array_equal(d.x_next, xn[i])
+        np.testing.assert_array_equal(d.F_x, F_x[i])
+        np.testing.assert_array_equal(d.F_u, F_u[i])
+
+
+def test_step_parameter_jacobian(robot, integrator):
+    """step_jac's F_p (nx, np) against central differences of the reference step in every
+    parameter the model's expressions use (the manifest's fixed ones are omitted: their columns
+    are zero by construction)."""
+    s, m = samples(robot, integrator), _model(robot, integrator)
+    names = m.param_names
+    free = [i for i, p in enumerate(m.info["params"]) if not p.get("fixed")]
+    ref_cols = [ref.PARAM_ORDER.index(names[i]) for i in free]
+    x, u, dt = s.x, s.u, s.dt
+    # the differences are taken in w = p / scale (scale: each parameter's largest sampled
+    # magnitude), so that the steps of ref.steps (absolute, sized for variables of order 1) suit
+    # a rotor inertia of 1e-4 kg m^2 as well as g; dF/dp = dF/dw / scale
+    scale = np.abs(s.p[:, ref_cols]).max(axis=0)
+    scale[scale == 0] = 1.0
+
+    def F_of_w(w):
+        full = np.broadcast_to(s.p, w.shape[:-1] + (s.p.shape[-1],)).copy()
+        full[..., ref_cols] = w * scale
+        return ref.step(x, u, full, dt, robot, integrator)
+
+    fd = _jac_fd(robot, F_of_w, s.p[:, ref_cols] / scale)
+    fd = ref.FDResult(fd.value / scale, fd.tol / scale)
+    gen = np.array([m.step_jacobians(s.x[i], s.u[i], params=_params(s.p[i]), dt=s.dt[i]).F_p[:, free]
+                    for i in range(N_SAMPLES)])
+    _check("step_jac F_p", gen, fd)
 
 
 def test_cost_derivatives(robot, integrator):

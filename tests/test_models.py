@@ -91,6 +91,29 @@ def test_step_derivatives_against_central_differences_of_the_reference(name):
 
 
 @pytest.mark.parametrize("name", list(CART_MODELS))
+def test_step_parameter_jacobian_against_central_differences_of_the_reference(name):
+    """step_jac's F_p (nx, np) (state filters, online identification) against central differences
+    of the reference's RK4 step in each parameter, at perturbed parameter vectors (damping > 0)."""
+    rm = CART_MODELS[name]
+    model = load_model(name, "rk4")
+    dt = model.dt
+    rng = np.random.default_rng(12)
+    for x in _random_states(rng, model.nx, 10):
+        u = rng.uniform(-5, 5, 1)
+        p = rm.default_vector() * rng.uniform(0.8, 1.2, len(rm.PARAM_NAMES))
+        p[-2:] = rng.uniform(0.05, 0.5, 2)  # the damping coefficients (defaults 0)
+        d = model.step_jacobians(x, u, model.default_params().replace(**dict(zip(rm.PARAM_NAMES, p))), dt)
+        assert np.array_equal(d.x_next, model.step(x, u, model.default_params().replace(**dict(zip(rm.PARAM_NAMES, p))), dt))
+
+        def F(pp):
+            return rm.rk4_step(rm.xdot, x, u, pp, dt)
+
+        for j in range(p.size):
+            D1, tol = _central_difference(F, p, j, 10, 1e-12)
+            assert (np.abs(d.F_p[:, j] - D1) <= tol).all(), (name, rm.PARAM_NAMES[j], np.abs(d.F_p[:, j] - D1).max())
+
+
+@pytest.mark.parametrize("name", list(CART_MODELS))
 def test_hessian_contraction_against_differences_of_the_jacobian(name):
     """knot_hess's H_xx, H_ux, H_uu (Hessians of lam'F) against central differences of the
     generated Jacobian lam'[F_x, F_u] (itself checked above against the reference)."""

@@ -465,8 +465,9 @@ class StateFilter:
             P[:NX, :NX], P[NX:, NX:] = self.P, self._P_cf
             self.P = P
         p = self.model_params()
-        x_pred, F_x, _ = self.model.step_jacobians(self.x, u_prev, p, dt)
-        F, Q = self._transition(F_x, p, u_prev, x_pred, dt)
+        d = self.model.step_jacobians(self.x, u_prev, p, dt)
+        x_pred = d.x_next
+        F, Q = self._transition(d.F_x, p, u_prev, x_pred, dt)
         P_pred = F @ self.P @ F.T + Q
         S = P_pred[:NX, :NX] + self._R
         nu = z - x_pred
