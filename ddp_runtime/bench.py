@@ -75,9 +75,10 @@ def mpc_times(robot: str, backend: Backend) -> dict:
     config = make_config(robot, InputMode.BOXQP, backend=backend)
     res = run_swingup(config)
     s = res.summary
-    return {"mpc_step_ms": s["step_ms"], "realtime_factor": s["realtime_factor"], "success": s["success"],
-            "t_upright": s["t_upright"], "wall_s": s["wall_s"], "first_solve_s": s["first_solve_s"],
-            "iterations_per_step": s["iterations_per_step"]}
+    return {"mpc_step_ms": s.step_ms.to_json(),
+            "realtime_factor": s.realtime_factor, "success": s.success,
+            "t_upright": s.t_upright, "wall_s": s.wall_s, "first_solve_s": s.first_solve_s,
+            "iterations_per_step": s.iterations_per_step.to_json()}
 
 
 #: the joint-speed bound of issue 21's arm targets (rad/s), for the constrained iteration's cost

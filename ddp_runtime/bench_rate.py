@@ -71,7 +71,7 @@ def swingup(robot: str, control_dt: float, interpolation: str, faults: bool, dur
         real = FaultConfig(mismatch=0.1, q_noise=1e-3, qd_noise=1e-2, impulse=0.5).realize(
             seed, robot, cfg.period, cfg.control_steps, cfg.plant_params)
     res = run_swingup(cfg, faults=real)
-    s = dict(res.summary)
+    s = res.summary.to_json()  # the summary's JSON dict, with two figures of this benchmark added
     U = res.run.U[:, 0]
     s["du_mean"] = float(np.abs(np.diff(U)).mean())  # mean |u_k - u_k-1| over the control periods
     s["final_err"] = float(np.linalg.norm(s["final_error"]))

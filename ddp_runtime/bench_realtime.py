@@ -268,9 +268,9 @@ def run_swingup_case(case: Case, control_dt: float, backend: Backend, duration: 
     except NonFiniteStateError as exc:
         run, error = exc.run, str(exc)
     s = summarize(config, run, parts.model)
-    outcome = {"success": bool(s["success"]) and error is None, "t_upright": s["t_upright"],
-               "final_error": float(np.linalg.norm(s["final_error"])) if s.get("final_error") is not None else None,
-               "fallbacks": s["fallbacks"], "warm_start_rescues": int(parts.mpc.rescues), "error": error,
+    outcome = {"success": bool(s.success) and error is None, "t_upright": s.t_upright,
+               "final_error": float(np.linalg.norm(s.final_error)),
+               "fallbacks": s.fallbacks, "warm_start_rescues": int(parts.mpc.rescues), "error": error,
                "horizon": config.horizon, "knot_dt": config.dt, "replan_every": config.replan_every,
                "faults": faults_desc}
     return ctrl.bench_calls, outcome

@@ -80,14 +80,14 @@ def cmd_swingup(args) -> int:
     s = result.summary
     from .latency import format_calls
     from .reproduce import _fmt
-    t_up = "-" if s["t_upright"] is None else f"{s['t_upright']:.2f} s"
-    print(f"{s['model']} {s['method']} ({s['setting']}, {s['backend']}): success={s['success']} t_upright={t_up} "
-          f"max|u|={s['max_abs_u']:.3f} violations={s['bound_violations']} step p50={_fmt(s['step_ms']['p50'])} ms "
-          f"p99={_fmt(s['step_ms']['p99'])} ms wall={s['wall_s']:.1f} s latency={s['latency']} "
-          f"planner={s['planner']} [{format_calls(s['calls'])}]"
-          + ("" if s.get("max_state_violation") is None else
-             f" state bounds: max violation {s['max_state_violation']:.2e} (plans {s['max_plan_violation']:.2e}, "
-             f"{s['infeasible_solves']} solves above tol)") + f" -> {args.out}")
+    t_up = "-" if s.t_upright is None else f"{s.t_upright:.2f} s"
+    print(f"{s.model} {s.method.value} ({s.setting.value}, {s.backend.value}): success={s.success} t_upright={t_up} "
+          f"max|u|={s.max_abs_u:.3f} violations={s.bound_violations} step p50={_fmt(s.step_ms.p50)} ms "
+          f"p99={_fmt(s.step_ms.p99)} ms wall={s.wall_s:.1f} s latency={s.latency} "
+          f"planner={s.planner.value} [{format_calls(s.calls)}]"
+          + ("" if s.max_state_violation is None else
+             f" state bounds: max violation {s.max_state_violation:.2e} (plans {s.max_plan_violation:.2e}, "
+             f"{s.infeasible_solves} solves above tol)") + f" -> {args.out}")
     return 0
 
 

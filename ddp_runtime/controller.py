@@ -93,12 +93,7 @@ import numpy as np
 
 from .latency import CallTimes, Latency, PendingPlan, Planner, next_slot
 from .mpc import RecedingHorizonController, safe_control
-from .types import InputMode
-
-
-class PlanInterpolation(str, Enum):
-    MODEL = "model"
-    LINEAR = "linear"
+from .types import InputMode, PlanInterpolation  # noqa: F401  (PlanInterpolation: re-exported)
 
 
 class Clock(str, Enum):

@@ -30,7 +30,8 @@ from .factory import (RENAMED, ControllerParts, build_controller, make_controlle
                       renamed_error, rescue_gain)  # (re-exported: the factory's names where users had them)
 from .mpc import MPCOptions
 from .plant import PlantConfig, PlantKind, SimulatedPlant
-from .types import Backend, Bounds, CostWeights, InputMode, Integrator, StateBounds, wrap_angles
+from .results import RunSummary
+from .types import Backend, Bounds, CostWeights, InputMode, Integrator, Setting, StateBounds, wrap_angles  # noqa: F401
 
 #: the arm's models with a swing-up task (its own estimation, faults and drawings apply)
 ARM_MODELS = ("pendubot", "acrobot")
@@ -42,11 +43,6 @@ METHOD_LABELS = {InputMode.NONE: "no constraints", InputMode.CLAMP: "naive clamp
 
 class ConfigError(ValueError):
     """A configuration file or value is malformed."""
-
-
-class Setting(str, Enum):
-    REALISTIC = "realistic"
-    PAPER = "paper"
 
 
 class PlantSim(str, Enum):
@@ -639,7 +635,7 @@ def percentiles_ms(times_s) -> dict:
 class SwingupResult:
     config: SwingupConfig
     run: ClosedLoopRun
-    summary: dict
+    summary: RunSummary  # what the run reports (summary.json)
     U_full: np.ndarray  # (S+1, nq) generalised forces (the arm: joint torques) per row, last row NaN
     error: str | None = None  # set when the run stopped early (non-finite measured state)
     model: Model | None = None  # the controller's model (names, task, kinematics for drawing)
@@ -695,7 +691,7 @@ def run_swingup(config: SwingupConfig, progress: bool = False, generated_dir=Non
     S = generalized_actuation(model)
     U_full = np.full((len(run.t), S.shape[0]), np.nan)
     U_full[:-1] = run.U @ S.T
-    summary = summarize(config, run, model)
+    summary = _summary_fields(config, run, model)
     summary["max_plan_violation"] = float(ctrl.mpc.max_plan_violation)  # of the state bounds, over the plans
     summary["infeasible_solves"] = int(ctrl.mpc.infeasible_solves)
     if error is not None:
@@ -711,6 +707,7 @@ def run_swingup(config: SwingupConfig, progress: bool = False, generated_dir=Non
         summary["height_rule"] = height_rule(run.t, run.X, plant_params.l1, plant_params.l2).as_dict()
         if error is not None:
             summary["height_rule"]["success"] = False
+    summary = RunSummary(**summary)
     return SwingupResult(config, run, summary, U_full, error, model)
 
 
@@ -756,7 +753,18 @@ def state_bound_summary(config: SwingupConfig, run: ClosedLoopRun, model: Model)
             "state_violation": named}
 
 
-def summarize(config: SwingupConfig, run: ClosedLoopRun, model: Model) -> dict:
+def summarize(config: SwingupConfig, run: ClosedLoopRun, model: Model, **extra) -> RunSummary:
+    """The RunSummary of a run (ddp_runtime.results), ``extra`` giving the fields that only
+    run_swingup knows (max_plan_violation, infeasible_solves, hold_steps, warm_start_rescues,
+    estimation; defaults 0 / {"enabled": False})."""
+    fields_ = _summary_fields(config, run, model)
+    fields_.update(dict(max_plan_violation=0.0, infeasible_solves=0, hold_steps=0, warm_start_rescues=0,
+                        estimation={"enabled": False}), **extra)
+    return RunSummary(**fields_)
+
+
+def _summary_fields(config: SwingupConfig, run: ClosedLoopRun, model: Model) -> dict:
+    """The RunSummary fields that the run, its configuration and the model give."""
     b = config.bounds
     constrained = config.method is not InputMode.NONE
     violations = int(((run.U < b.u_min) | (run.U > b.u_max)).any(axis=1).sum()) if len(run.U) else 0
@@ -849,7 +857,7 @@ def run_curves(result: SwingupResult, plotting):
         act = np.flatnonzero(Robot(cfg.model).actuation.any(axis=1))
         lo[act], hi[act] = cfg.bounds.u_min, cfg.bounds.u_max
     return plotting.RunCurves(METHOD_LABELS[cfg.method], result.run.t, result.run.X, result.U_full, lo, hi,
-                              result.summary["success"])
+                              result.summary.success)
 
 
 def trajectory_columns(model: Model, n_forces: int) -> list[str]:
@@ -879,7 +887,7 @@ def save_run(result: SwingupResult, out_dir, figures: bool = True) -> Path:
                        state_units=[st["unit"] for st in info["states"]],
                        control_units=[c["unit"] for c in info["controls"]],
                        u_min=None if b is None else b.u_min, u_max=None if b is None else b.u_max,
-                       title=title, success=result.summary["success"])
+                       title=title, success=result.summary.success)
         if cfg.is_arm:
             from .arm import plotting
             plotting.plot_frames_strip(run.t, run.X, out / "frames.png", title=title)

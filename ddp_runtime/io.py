@@ -43,6 +43,8 @@ def atomic_write(path, write: Callable[[str], None]) -> Path:
 
 
 def _jsonable(obj):
+    if callable(getattr(obj, "to_json", None)):  # a typed result (ddp_runtime.results): its JSON dict
+        return _jsonable(obj.to_json())
     if isinstance(obj, dict):
         return {str(k): _jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):

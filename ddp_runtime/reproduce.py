@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from .experiments import METHOD_LABELS, Setting, load_config, make_config, run_curves, run_swingup, save_run
 from .io import ensure_dir, write_json, write_text
+from .results import RunSummary
 from .types import InputMode, Integrator
 
 MODES = (InputMode.NONE, InputMode.CLAMP, InputMode.SQUASH, InputMode.BOXQP)
@@ -15,24 +16,24 @@ def _fmt(v, spec=".2f"):
     return "-" if v is None else format(v, spec)
 
 
-def results_table(summaries: list[dict]) -> str:
+def results_table(summaries: list[RunSummary]) -> str:
     head = ("| setting | model / plant | robot | method | success | t_upright [s] | final |q err| [rad] | "
             "max abs u [N m] | violations | step p50 / p99 / max [ms] | iters/step | wall [s] |\n")
     head += "|" + "---|" * 12 + "\n"
     rows = []
     for s in summaries:
-        qe = max(s["final_q_error"])
-        sm = s["step_ms"]
-        rows.append(f"| {s['setting']} | {s['controller_integrator']} / {s['plant']} | {s['robot']} | "
-                    f"{METHOD_LABELS[InputMode(s['method'])]} | {'yes' if s['success'] else 'no'} | "
-                    f"{_fmt(s['t_upright'])} | {qe:.2e} | {s['max_abs_u']:.3f} | {s['bound_violations']} | "
-                    f"{_fmt(sm['p50'])} / {_fmt(sm['p99'])} / {_fmt(sm['max'])} | "
-                    f"{s['iterations_per_step']['mean']:.2f} | {s['wall_s']:.1f} |")
+        qe = max(s.final_q_error)
+        sm = s.step_ms
+        rows.append(f"| {s.setting.value} | {s.controller_integrator.value} / {s.plant.value} | {s.robot} | "
+                    f"{METHOD_LABELS[s.method]} | {'yes' if s.success else 'no'} | "
+                    f"{_fmt(s.t_upright)} | {qe:.2e} | {s.max_abs_u:.3f} | {s.bound_violations} | "
+                    f"{_fmt(sm.p50)} / {_fmt(sm.p99)} / {_fmt(sm.max)} | "
+                    f"{s.iterations_per_step.mean:.2f} | {s.wall_s:.1f} |")
     return head + "\n".join(rows) + "\n"
 
 
 def reproduce(out_dir, robots=("pendubot", "acrobot"), settings=("realistic", "paper"), config_path=None,
-              overrides=None, figures=True, progress=True, euler_vs_true=True) -> list[dict]:
+              overrides=None, figures=True, progress=True, euler_vs_true=True) -> list[RunSummary]:
     out = ensure_dir(out_dir)
     cfg = load_config(config_path)
     overrides = {k: v for k, v in (overrides or {}).items() if k not in ("setting", "controller_integrator")}

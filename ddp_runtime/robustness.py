@@ -32,6 +32,7 @@ from dataclasses import dataclass, field, replace
 from .arm.faults import FaultConfig
 from .io import ensure_dir, write_json
 from .latency import merge_reports
+from .results import CampaignResult, CampaignRun
 from .stats import check_int as _check_int
 from .stats import distribution, run_seeds, wilson_interval
 
@@ -66,38 +67,28 @@ def _config(spec: RunSpec):
     return make_config(spec.robot, spec.method, spec.cfg, setting=spec.setting, **spec.overrides)
 
 
-def run_one(args) -> dict:
-    """One seeded run of a campaign (a RunSpec, or a dict of its fields) -> a small result dict:
-    seed, success, t_upright, final_q_error (max |wrapped joint error| at the end, rad),
-    final_qd_error (max |joint speed| at the end, rad/s), max_abs_u, bound_violations,
-    nonfinite_controls, fallbacks, steps, error (None, or why the run stopped / crashed),
-    step_ms {p50, p99}, wall_s, faults (FaultRealization.describe()), calls (the controller's call
-    times by kind, experiments.summarize's "calls"; None for a crashed run).
-    A run that raises is reported with its error (success False) instead of ending the campaign."""
+def run_one(args) -> CampaignRun:
+    """One seeded run of a campaign (a RunSpec, or a dict of its fields) -> its record
+    (ddp_runtime.results.CampaignRun): seed, success, t_upright, final_q_error (max |wrapped joint
+    error| at the end, rad), final_qd_error (max |joint speed| at the end, rad/s), max_abs_u,
+    bound_violations, nonfinite_controls, fallbacks, steps, error (None, or why the run stopped /
+    crashed), step_ms {p50, p99}, wall_s, faults (FaultRealization.describe()), calls (the
+    controller's call times by kind, RunSummary.calls; None for a crashed run), and for the arm
+    height_rule. A run that raises is reported with its error (success False) instead of ending
+    the campaign."""
     from .experiments import run_swingup
     spec = args if isinstance(args, RunSpec) else RunSpec(**args)
     config = _config(spec)
     # faults are drawn on the control grid (one measurement / disturbance row per control period)
     real = spec.faults.realize(spec.seed, config.robot, config.period, config.control_steps, config.plant_params)
-    out = {"seed": int(spec.seed)}
     try:
         res = run_swingup(config, progress=False, generated_dir=spec.generated_dir, faults=real)
     except Exception as exc:  # noqa: BLE001 -- one crashed run is a campaign result, not its end
-        out.update(success=False, t_upright=None, final_q_error=None, final_qd_error=None, max_abs_u=None,
-                   bound_violations=0, nonfinite_controls=0, fallbacks=0, steps=0,
-                   error=f"{type(exc).__name__}: {exc}", step_ms={"p50": None, "p99": None}, wall_s=None,
-                   faults=real.describe(), calls=None)
-        return out
-    s = res.summary
-    out.update(success=bool(s["success"]), t_upright=s["t_upright"], final_q_error=float(max(s["final_q_error"])),
-               final_qd_error=float(max(s["final_qd_error"])), max_abs_u=s["max_abs_u"],
-               bound_violations=int(s["bound_violations"]), nonfinite_controls=int(s["nonfinite_controls"]),
-               fallbacks=int(s["fallbacks"]), steps=int(s["steps"]), error=s.get("error"),
-               step_ms={"p50": s["step_ms"]["p50"], "p99": s["step_ms"]["p99"]}, wall_s=s["wall_s"],
-               faults=real.describe(), calls=s.get("calls"))
-    if "height_rule" in s:  # the arm: the public benchmark's rule as well (ddp_runtime.arm.height_rule)
-        out["height_rule"] = s["height_rule"]
-    return out
+        return CampaignRun(seed=int(spec.seed), success=False, t_upright=None, final_q_error=None,
+                           final_qd_error=None, max_abs_u=None, bound_violations=0, nonfinite_controls=0, fallbacks=0,
+                           steps=0, error=f"{type(exc).__name__}: {exc}", step_ms={"p50": None, "p99": None},
+                           wall_s=None, faults=real.describe(), calls=None)
+    return CampaignRun.from_summary(spec.seed, res.summary, real.describe())
 
 
 # -- execution -------------------------------------------------------------------------------
@@ -109,7 +100,7 @@ def _default_executor(workers: int):
 
 
 def execute(specs: list[RunSpec], executor: Executor | None = None, workers: int | None = None,
-            progress: bool = True, desc: str = "runs", scheduler: str | None = None) -> list[dict]:
+            progress: bool = True, desc: str = "runs", scheduler: str | None = None) -> list[CampaignRun]:
     """run_one over ``specs`` through ``executor`` (default: a ProcessPoolExecutor of ``workers``
     processes, default min(len(specs), cpu count)), or on the Dask distributed cluster whose
     scheduler is at ``scheduler`` ("tcp://HOST:PORT", ddp_runtime.campaign); results in the order
@@ -118,7 +109,8 @@ def execute(specs: list[RunSpec], executor: Executor | None = None, workers: int
         workers = _check_int("workers", workers, 1)
     if scheduler is not None:
         from .campaign import run_campaign
-        return run_campaign(run_one, specs, key=repr, scheduler=scheduler, progress=progress, desc=desc)
+        done = run_campaign(run_one, specs, key=repr, scheduler=scheduler, progress=progress, desc=desc)
+        return [CampaignRun.from_json(r) for r in done]  # run_campaign hands back JSON dicts
     if executor is not None and not isinstance(executor, Executor) and not hasattr(executor, "submit"):
         raise TypeError(f"executor must be a concurrent.futures.Executor, got {type(executor).__name__}")
     if not specs:
@@ -127,7 +119,7 @@ def execute(specs: list[RunSpec], executor: Executor | None = None, workers: int
     if own:
         executor = _default_executor(workers or max(1, min(len(specs), os.cpu_count() or 1)))
     from tqdm import tqdm
-    results: list[dict | None] = [None] * len(specs)
+    results: list[CampaignRun | None] = [None] * len(specs)
     bar = tqdm(total=len(specs), desc=desc, unit="run", disable=not progress, leave=False)
     ok = 0
     try:
@@ -135,7 +127,7 @@ def execute(specs: list[RunSpec], executor: Executor | None = None, workers: int
         for fut in as_completed(futures):
             r = fut.result()
             results[futures[fut]] = r
-            ok += bool(r["success"])
+            ok += bool(r.success)
             bar.update(1)
             bar.set_postfix(successes=ok, refresh=False)
     finally:
@@ -174,54 +166,55 @@ def _check_faults(faults) -> FaultConfig:
     return faults
 
 
-def aggregate(results: list[dict]) -> dict:
-    """Success count and rate with its 95 % Wilson interval, totals, distributions."""
+def aggregate(results: list[CampaignRun]) -> dict:
+    """Success count and rate with its 95 % Wilson interval, totals, distributions (the aggregate
+    fields of ddp_runtime.results.CampaignResult, as JSON data)."""
     n = len(results)
-    k = sum(bool(r["success"]) for r in results)
+    k = sum(bool(r.success) for r in results)
     lo, hi = wilson_interval(k, n)
-    timing_p50 = [r["step_ms"]["p50"] for r in results]
+    timing_p50 = [r.step_ms.p50 for r in results]
     return {
         "runs": n, "successes": k, "success_rate": k / n if n else None, "success_rate_ci95": [lo, hi],
-        "errors": sum(r.get("error") is not None for r in results),
-        "bound_violations": sum(r["bound_violations"] for r in results),
-        "nonfinite_controls": sum(r["nonfinite_controls"] for r in results),
-        "fallbacks": sum(r["fallbacks"] for r in results),
-        "runs_with_fallbacks": sum(r["fallbacks"] > 0 for r in results),
-        "max_abs_u": max((r["max_abs_u"] for r in results if r["max_abs_u"] is not None), default=None),
-        "t_upright": distribution(r["t_upright"] for r in results if r["success"]),
+        "errors": sum(r.error is not None for r in results),
+        "bound_violations": sum(r.bound_violations for r in results),
+        "nonfinite_controls": sum(r.nonfinite_controls for r in results),
+        "fallbacks": sum(r.fallbacks for r in results),
+        "runs_with_fallbacks": sum(r.fallbacks > 0 for r in results),
+        "max_abs_u": max((r.max_abs_u for r in results if r.max_abs_u is not None), default=None),
+        "t_upright": distribution(r.t_upright for r in results if r.success),
         **_height_rule_aggregate(results),
-        "final_q_error": distribution(r["final_q_error"] for r in results),
-        "final_qd_error": distribution(r["final_qd_error"] for r in results),
-        "timing": {"wall_s_total": float(sum(r["wall_s"] or 0.0 for r in results)),
-                   "wall_s": distribution(r["wall_s"] for r in results),
+        "final_q_error": distribution(r.final_q_error for r in results),
+        "final_qd_error": distribution(r.final_qd_error for r in results),
+        "timing": {"wall_s_total": float(sum(r.wall_s or 0.0 for r in results)),
+                   "wall_s": distribution(r.wall_s for r in results),
                    "step_ms_p50": distribution(timing_p50),
-                   "step_ms_p99_max": max((r["step_ms"]["p99"] for r in results if r["step_ms"]["p99"] is not None),
+                   "step_ms_p99_max": max((r.step_ms.p99 for r in results if r.step_ms.p99 is not None),
                                           default=None),
                    # each kind of call's time over the runs (ddp_runtime.latency.merge_reports): median p50,
                    # largest p99 and max in ms, overruns of the control period summed
-                   "calls": merge_reports(r.get("calls") for r in results)},
+                   "calls": merge_reports(r.calls for r in results)},
     }
 
 
-def _height_rule_aggregate(results: list[dict]) -> dict:
+def _height_rule_aggregate(results: list[CampaignRun]) -> dict:
     """The benchmark's rule over the runs that report it (the arm's): successes, rate, interval."""
-    rows = [r["height_rule"] for r in results if r.get("height_rule") is not None]
+    rows = [r.height_rule for r in results if r.height_rule is not None]
     if not rows:
         return {}
-    k = sum(bool(h["success"]) for h in rows)
+    k = sum(bool(h.success) for h in rows)
     lo, hi = wilson_interval(k, len(rows))
     return {"height_rule": {"runs": len(rows), "successes": k, "success_rate": k / len(rows),
-                            "success_rate_ci95": [lo, hi], "line_m": rows[0]["line_m"],
-                            "t_swingup": distribution(h["t_swingup"] for h in rows if h["success"])}}
+                            "success_rate_ci95": [lo, hi], "line_m": rows[0].line_m,
+                            "t_swingup": distribution(h.t_swingup for h in rows if h.success)}}
 
 
 # -- campaign --------------------------------------------------------------------------------
 def campaign(robot, method, runs: int, faults: FaultConfig | None = None, seed: int = 0,
              executor: Executor | None = None, workers: int | None = None, setting="realistic",
              overrides: dict | None = None, progress: bool = True, out=None, cfg: dict | None = None,
-             generated_dir=None, figures: bool = True, scheduler: str | None = None) -> dict:
+             generated_dir=None, figures: bool = True, scheduler: str | None = None) -> CampaignResult:
     """``runs`` seeded swing-ups of ``robot`` with ``method`` under ``faults``; returns the report
-    and, with ``out`` (a directory), writes robustness.json (atomically) and, with ``figures``,
+    (ddp_runtime.results.CampaignResult) and, with ``out`` (a directory), writes robustness.json (atomically) and, with ``figures``,
     robustness.png. ``overrides`` are experiments.make_config keywords (duration, horizon, ...);
     ``cfg`` a loaded config dict (experiments.load_config)."""
     runs = _check_int("runs", runs, 1)
@@ -234,15 +227,14 @@ def campaign(robot, method, runs: int, faults: FaultConfig | None = None, seed: 
     specs = [replace(base, seed=s, faults=faults) for s in seeds]
     results = execute(specs, executor, workers, progress, desc=f"{config.model} {config.method.value}",
                       scheduler=scheduler)
-    report = {"robot": config.model, "method": config.method.value, "setting": config.setting.value,
-              "seed": int(seed), "seed_derivation": "run i: numpy.random.SeedSequence(seed).generate_state(runs)[i]",
-              "faults": faults.as_dict(), "config": _config_dict(config)}
-    report.update(aggregate(results))
-    report["per_run"] = results
+    report = CampaignResult(
+        robot=config.model, method=config.method, setting=config.setting, seed=int(seed),
+        seed_derivation="run i: numpy.random.SeedSequence(seed).generate_state(runs)[i]",
+        faults=faults.as_dict(), config=_config_dict(config), **aggregate(results), per_run=tuple(results))
     if out_dir is not None:
         write_json(out_dir / "robustness.json", report)
         if figures:
-            _plots().plot_campaign(report, out_dir / "robustness.png")
+            _plots().plot_campaign(report.to_json(), out_dir / "robustness.png")
     return report
 
 
@@ -256,8 +248,11 @@ def _config_dict(config) -> dict:
             "latency": config.latency.describe(), "planner": config.planner.value}
 
 
-def deterministic_view(report: dict) -> dict:
-    """``report`` without the fields that measure the machine (timing), for comparisons."""
+def deterministic_view(report) -> dict:
+    """``report`` (a CampaignResult or its JSON dict) without the fields that measure the machine
+    (timing), for comparisons."""
+    if hasattr(report, "to_json"):
+        report = report.to_json()
     out = {k: v for k, v in report.items() if k != "timing"}
     if "per_run" in out:
         out["per_run"] = [{k: v for k, v in r.items() if k not in TIMING_FIELDS} for r in out["per_run"]]
@@ -315,7 +310,7 @@ def sweep(robots=("pendubot", "acrobot"), method="boxqp", runs: int = 20, seed: 
               "base_faults": base.as_dict(), "qd_ratio": qd_ratio, "unique_runs": len(specs),
               "config": _config_dict(next(iter(prepared.values()))[1]), "axes": {},
               # each kind of call's time over the sweep's unique runs (merge_reports; machine timing)
-              "timing": {"calls": merge_reports(r.get("calls") for r in done)}}
+              "timing": {"calls": merge_reports(r.calls for r in done)}}
     for axis, levels in axes.items():
         ax = {"levels": [lv for lv, _ in levels],
               "field": "mismatch" if axis == "mismatch" else "q_noise (qd_noise = qd_ratio * q_noise)",
@@ -323,14 +318,14 @@ def sweep(robots=("pendubot", "acrobot"), method="boxqp", runs: int = 20, seed: 
         for robot in prepared:
             rows = []
             for level, f in levels:
-                res = [dict(done[i], seed=s) for (r, a, lv, s, i) in keys if r == robot and a == axis and lv == level]
+                res = [replace(done[i], seed=s) for (r, a, lv, s, i) in keys if r == robot and a == axis and lv == level]
                 agg = aggregate(res)
                 rows.append({"level": level, "faults": f.as_dict(),
                              **{k: agg[k] for k in ("runs", "successes", "success_rate", "success_rate_ci95",
                                                     "errors", "bound_violations", "nonfinite_controls", "fallbacks",
                                                     "t_upright", "final_q_error")},
-                             "per_run": [{k: r[k] for k in ("seed", "success", "t_upright", "final_q_error",
-                                                            "fallbacks", "error")} for r in res]})
+                             "per_run": [{k: getattr(r, k) for k in ("seed", "success", "t_upright", "final_q_error",
+                                                                    "fallbacks", "error")} for r in res]})
             ax["robots"][robot] = rows
         report["axes"][axis] = ax
     if out_dir is not None:

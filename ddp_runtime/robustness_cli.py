@@ -106,22 +106,22 @@ def cmd_robustness(args) -> int:
         rep = campaign(robot, args.method, args.runs, faults, seed=args.seed, workers=args.workers,
                        setting=args.setting, overrides=overrides, progress=progress, out=out, cfg=cfg,
                        figures=figures, scheduler=args.scheduler)
-        lo, hi = rep["success_rate_ci95"]
-        t = rep["t_upright"]["p50"]
-        print(f"{rep['robot']} {rep['method']} ({rep['setting']}): {rep['successes']}/{rep['runs']} successes = "
-              f"{rep['success_rate']:.2f} [95% CI {lo:.2f}, {hi:.2f}] violations={rep['bound_violations']} "
-              f"nonfinite={rep['nonfinite_controls']} fallbacks={rep['fallbacks']} errors={rep['errors']} "
+        lo, hi = rep.success_rate_ci95
+        t = rep.t_upright.p50
+        print(f"{rep.robot} {rep.method.value} ({rep.setting.value}): {rep.successes}/{rep.runs} successes = "
+              f"{rep.success_rate:.2f} [95% CI {lo:.2f}, {hi:.2f}] violations={rep.bound_violations} "
+              f"nonfinite={rep.nonfinite_controls} fallbacks={rep.fallbacks} errors={rep.errors} "
               f"t_upright p50={'-' if t is None else f'{t:.2f} s'}{_height_rule_text(rep)} "
-              f"latency={rep['config']['latency']} [{format_calls(rep['timing']['calls'], merged=True)}] "
+              f"latency={rep.config['latency']} [{format_calls(rep.timing['calls'], merged=True)}] "
               f"-> {out / 'robustness.json'}")
     return 0
 
 
-def _height_rule_text(rep: dict) -> str:
-    h = rep.get("height_rule")
+def _height_rule_text(rep) -> str:
+    h = rep.height_rule
     if h is None:
         return ""
-    return f"; benchmark rule (tip above {h['line_m']:.2f} m): {h['successes']}/{h['runs']}"
+    return f"; benchmark rule (tip above {h.line_m:.2f} m): {h.successes}/{h.runs}"
 
 
 def main(argv=None) -> int:

@@ -18,6 +18,21 @@ class Integrator(str, Enum):
     RK4 = "rk4"
 
 
+class Setting(str, Enum):
+    """A swing-up experiment's setting (ddp_runtime.experiments): the controller's model RK4 against the
+    true physics (REALISTIC) or the paper's forward-Euler model as both controller and plant (PAPER)."""
+
+    REALISTIC = "realistic"
+    PAPER = "paper"
+
+
+class PlanInterpolation(str, Enum):
+    """x_plan between the knots (ddp_runtime.controller): the model's step (MODEL) or a straight line (LINEAR)."""
+
+    MODEL = "model"
+    LINEAR = "linear"
+
+
 class InputMode(str, Enum):
     """How the input bounds are handled (section 3.1)."""
 

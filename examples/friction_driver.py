@@ -58,11 +58,11 @@ def main(argv) -> int:
     t0 = time.time()
     rep = campaign(robot, "boxqp", runs, faults, seed=seed, workers=1, overrides=ov, cfg=cfg, progress=False,
                    out=out, figures=False)
-    pr = rep["per_run"]
-    rule = sum(bool(r.get("height_rule") and r["height_rule"]["success"]) for r in pr)
-    err = np.median([r["final_q_error"] for r in pr])
-    print(f"{tag} {robot} seed {seed} {setting} {kv}: success {rep['successes']}/{runs} rule {rule}/{runs} "
-          f"median final error {err:.4f} rad, fallbacks {rep['fallbacks']} ({time.time() - t0:.0f} s)", flush=True)
+    pr = rep.per_run
+    rule = sum(bool(r.height_rule is not None and r.height_rule.success) for r in pr)
+    err = np.median([r.final_q_error for r in pr])
+    print(f"{tag} {robot} seed {seed} {setting} {kv}: success {rep.successes}/{runs} rule {rule}/{runs} "
+          f"median final error {err:.4f} rad, fallbacks {rep.fallbacks} ({time.time() - t0:.0f} s)", flush=True)
     return 0
 
 

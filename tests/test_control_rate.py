@@ -56,12 +56,12 @@ def test_500_hz_boxqp_swingup_succeeds(robot):
     assert cfg.control_ratio == 5 and cfg.control_steps == 2500
     res = run_swingup(cfg)
     s = res.summary
-    assert s["success"], s
-    assert s["bound_violations"] == 0 and s["nonfinite_controls"] == 0
-    assert s["replans"] == 500 and len(res.run.U) == 2500
+    assert s.success, s
+    assert s.bound_violations == 0 and s.nonfinite_controls == 0
+    assert s.replans == 500 and len(res.run.U) == 2500
     assert res.run.t[1] == pytest.approx(0.002)
     # the plant tracks the plan's reference closely between replans (no noise here)
-    assert s["plan_gap"]["norm_max"] < 0.05
+    assert s.plan_gap.norm_max < 0.05
 
 
 def recompute_controls(d, model, squash=False):

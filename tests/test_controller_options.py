@@ -220,7 +220,7 @@ def test_a_swingup_run_feeds_the_period_estimators():
     cfg = make_config("pendubot", "boxqp", duration=0.1, control_dt=0.002, estimation_enabled=False,
                       observer_gain=0.1, delay_max_steps=5)
     r = run_swingup(cfg)
-    e = r.summary["estimation"]
+    e = r.summary.estimation
     assert e["period_estimators"] == ["DelayEstimator", "VelocityObserver"] and e["delay_estimate"] == 0
     # the policy between the knots used the observer's estimates, not the measurements
     plans = r.run.plans
@@ -231,7 +231,7 @@ def test_a_swingup_run_feeds_the_period_estimators():
 def test_the_observer_swingup_succeeds():
     from ddp_runtime.experiments import run_swingup
     cfg = make_config("pendubot", "boxqp", control_dt=0.002, estimation_enabled=False, observer_gain=0.1)
-    assert run_swingup(cfg).summary["success"]
+    assert run_swingup(cfg).summary.success
 
 
 def test_wrap_on_start_takes_whole_turns_off_as_the_entry_does():

@@ -370,5 +370,5 @@ def test_delay_compensation_swings_up_the_acrobot_with_a_delayed_actuator():
         real = FaultConfig(delay_steps=1, q_noise=1e-3, qd_noise=1e-2).realize(seed, "acrobot", 0.01, 500)
         plain = run_swingup(make_config("acrobot", "boxqp"), faults=real)
         compensated = run_swingup(make_config("acrobot", "boxqp", delay_compensation_steps=1), faults=real)
-        assert not plain.summary["success"]
-        assert compensated.summary["success"], compensated.summary
+        assert not plain.summary.success
+        assert compensated.summary.success, compensated.summary

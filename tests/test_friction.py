@@ -285,8 +285,8 @@ def test_constant_torque_bias_ends_upright_only_with_the_bias_estimate():
     faults = FaultConfig(q_noise=1e-3, qd_noise=1e-2, bias=0.3)
     with_bias = _swingup("pendubot", faults, seed, bias=True)
     without = _swingup("pendubot", faults, seed)
-    assert with_bias["success"] and max(with_bias["final_q_error"]) < 0.01, with_bias["final_q_error"]
-    assert not without["success"], without["final_q_error"]
+    assert with_bias.success and max(with_bias.final_q_error) < 0.01, with_bias.final_q_error
+    assert not without.success, without.final_q_error
 
 
 @pytest.mark.slow
@@ -299,8 +299,8 @@ def test_friction_identification_swings_up_the_pendubot_where_the_default_fails(
     faults = FaultConfig(q_noise=1e-3, qd_noise=1e-2, friction=0.1)
     with_friction = _swingup("pendubot", faults, seed, friction=True, friction_slope=10.0)
     default = _swingup("pendubot", faults, seed)
-    assert with_friction["success"] and max(with_friction["final_q_error"]) < 0.05, with_friction["final_q_error"]
-    assert not default["success"], default["final_q_error"]
+    assert with_friction.success and max(with_friction.final_q_error) < 0.05, with_friction.final_q_error
+    assert not default.success, default.final_q_error
 
 
 def _online_updates(X, tau, dt, **opts):
@@ -422,10 +422,10 @@ def test_the_plants_law_with_a_trusting_filter_holds_the_pendubot_offset_free_at
     faults = FaultConfig(q_noise=1e-3, qd_noise=1e-2, friction=0.2)
     exact = _config_swingup("pendubot", "examples/friction_exact.toml", faults, seed)
     gentle = _config_swingup("pendubot", "examples/friction.toml", faults, seed)
-    assert exact["success"] and max(exact["final_q_error"]) < 0.01, exact["final_q_error"]
-    cf = np.array(exact["estimation"]["filter_cf"])
+    assert exact.success and max(exact.final_q_error) < 0.01, exact.final_q_error
+    cf = np.array(exact.estimation["filter_cf"])
     np.testing.assert_allclose(cf, 0.2 * 2 / math.pi, rtol=0.1)
-    assert not gentle["success"], gentle["final_q_error"]
+    assert not gentle.success, gentle.final_q_error
 
 
 @pytest.mark.slow
@@ -505,10 +505,10 @@ def test_friction_in_the_filter_holds_the_acrobot_where_the_window_regression_fa
     regression = _config_swingup("acrobot", "examples/friction_exact.toml", faults, seed, filter_friction=False)
     filtered = _config_swingup("acrobot", "examples/friction_exact.toml", faults, seed)
     cf = 0.1 * 2 / math.pi
-    assert not regression["success"], regression["final_q_error"]
-    assert abs(regression["estimation"]["theta_final"][7] - cf) > 0.1 * cf, regression["estimation"]["theta_final"]
-    assert filtered["success"] and max(filtered["final_q_error"]) < 0.01, filtered["final_q_error"]
-    assert abs(filtered["estimation"]["filter_cf"][0] - cf) < 0.05 * cf, filtered["estimation"]["filter_cf"]
+    assert not regression.success, regression.final_q_error
+    assert abs(regression.estimation["theta_final"][7] - cf) > 0.1 * cf, regression.estimation["theta_final"]
+    assert filtered.success and max(filtered.final_q_error) < 0.01, filtered.final_q_error
+    assert abs(filtered.estimation["filter_cf"][0] - cf) < 0.05 * cf, filtered.estimation["filter_cf"]
 
 
 @pytest.mark.slow
@@ -522,9 +522,9 @@ def test_warm_start_rescue_holds_the_acrobot_at_0_05_N_m():
     faults = FaultConfig(q_noise=1e-3, qd_noise=1e-2, friction=0.05)
     rescued = _config_swingup("acrobot", "examples/friction_exact.toml", faults, seed)
     off = _config_swingup("acrobot", "examples/friction_exact.toml", faults, seed, overrides=dict(warm_start_rescue=0.0))
-    assert rescued["warm_start_rescues"] > 0 and off["warm_start_rescues"] == 0
-    assert rescued["success"] and max(rescued["final_q_error"]) < 0.01, rescued["final_q_error"]
-    assert not off["success"], off["final_q_error"]
+    assert rescued.warm_start_rescues > 0 and off.warm_start_rescues == 0
+    assert rescued.success and max(rescued.final_q_error) < 0.01, rescued.final_q_error
+    assert not off.success, off.final_q_error
 
 
 @pytest.mark.slow
@@ -540,8 +540,8 @@ def test_scaled_gain_warm_starts_keep_the_acrobot_swing_up_at_0_2_N_m():
     faults = FaultConfig(q_noise=1e-3, qd_noise=1e-2, friction=0.2)
     scaled = _config_swingup("acrobot", "examples/friction_exact.toml", faults, seed)
     unscaled = _config_swingup("acrobot", "examples/friction_exact.toml", faults, seed, overrides=dict(rescue_scales=()))
-    assert scaled["success"] and max(scaled["final_q_error"]) < 0.01, scaled["final_q_error"]
-    assert not unscaled["success"] and unscaled["warm_start_rescues"] > 0, unscaled["final_q_error"]
+    assert scaled.success and max(scaled.final_q_error) < 0.01, scaled.final_q_error
+    assert not unscaled.success and unscaled.warm_start_rescues > 0, unscaled.final_q_error
 
 
 @pytest.mark.slow
@@ -560,6 +560,6 @@ def test_a_filter_fed_every_period_stops_the_acrobots_kicks_at_0_05_N_m():
     every = _config_swingup("acrobot", "examples/friction_exact.toml", faults, seed, overrides=rate)
     knots = _config_swingup("acrobot", "examples/friction_exact.toml", faults, seed, overrides=rate,
                             filter_every_period=False)
-    assert every["success"] and max(every["final_q_error"]) < 0.01, every["final_q_error"]
-    assert max(every["final_qd_error"]) < 0.2, every["final_qd_error"]
-    assert not knots["success"], knots["final_q_error"]
+    assert every.success and max(every.final_q_error) < 0.01, every.final_q_error
+    assert max(every.final_qd_error) < 0.2, every.final_qd_error
+    assert not knots.success, knots.final_q_error

@@ -1,5 +1,6 @@
 """The benchmark's height rule for the project's own arm runs (ddp_runtime.arm.height_rule)."""
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -44,10 +45,11 @@ def test_bad_arguments_are_refused():
 
 
 def test_campaign_aggregate_counts_the_rule():
-    base = dict(success=False, t_upright=None, final_q_error=0.2, final_qd_error=0.1, max_abs_u=1.0,
-                bound_violations=0, nonfinite_controls=0, fallbacks=0, error=None,
-                step_ms={"p50": 1.0, "p99": 2.0}, wall_s=1.0)
-    rows = [dict(base, height_rule={"success": s, "t_swingup": t, "line_m": 0.45})
+    from ddp_runtime.results import CampaignRun
+    base = CampaignRun(seed=0, success=False, t_upright=None, final_q_error=0.2, final_qd_error=0.1, max_abs_u=1.0,
+                       bound_violations=0, nonfinite_controls=0, fallbacks=0, steps=10, error=None,
+                       step_ms={"p50": 1.0, "p99": 2.0}, wall_s=1.0, faults={}, calls=None)
+    rows = [replace(base, height_rule={"success": s, "t_swingup": t, "line_m": 0.45})
             for s, t in ((True, 1.0), (True, 2.0), (False, None))]
     agg = aggregate(rows)
     h = agg["height_rule"]

@@ -86,8 +86,8 @@ def test_latency_zero_given_explicitly_is_bit_identical_to_the_default():
         assert np.array_equal(r.run.X, runs[0].run.X) and np.array_equal(r.run.U, runs[0].run.U)
         assert "swap_steps" not in r.run.plans  # the uncharged path
     s = runs[0].summary
-    assert s["latency"] == "0" and s["planner"] == "sync"
-    assert s["calls"]["latency_periods"]["counts"] == {"0": s["replans"]}
+    assert s.latency == "0" and s.planner == "sync"
+    assert s.calls["latency_periods"]["counts"] == {"0": s.replans}
 
 
 def test_latency_zero_at_one_rate_is_the_legacy_loop():

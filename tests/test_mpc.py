@@ -65,10 +65,10 @@ def test_boxqp_swingup_succeeds_from_defaults(robot, setting, tmp_path):
     config = make_config(robot, InputMode.BOXQP, setting=setting)
     res = run_swingup(config)
     s = res.summary
-    print(f"{robot} {setting.value}: success {s['success']} t_upright {s['t_upright']} "
-          f"step p50 {s['step_ms']['p50']:.2f} ms p99 {s['step_ms']['p99']:.2f} ms wall {s['wall_s']:.1f} s")
-    assert s["success"], s
-    assert s["bound_violations"] == 0
+    print(f"{robot} {setting.value}: success {s.success} t_upright {s.t_upright} "
+          f"step p50 {s.step_ms.p50:.2f} ms p99 {s.step_ms.p99:.2f} ms wall {s.wall_s:.1f} s")
+    assert s.success, s
+    assert s.bound_violations == 0
     U = res.U_full[:-1]
     lim = config.u_max
     actuated = 0 if robot == "pendubot" else 1
@@ -99,7 +99,7 @@ def test_constrained_modes_respect_bounds_short_run(method):
     res = run_swingup(config)
     U = res.U_full[:-1]
     assert np.all(np.abs(U[:, 0]) <= config.u_max) and np.all(U[:, 1] == 0.0)
-    assert res.summary["bound_violations"] == 0
+    assert res.summary.bound_violations == 0
 
 
 @pytest.mark.slow

@@ -29,8 +29,8 @@ def test_default_controller_swings_up_in_mujoco(arm_name, robot, monkeypatch):
     result = experiments.run_swingup(cfg)
     s = result.summary
     assert len(plants) == 1 and isinstance(plants[0], MujocoArmPlant)
-    print(f"{arm_name} {robot} in MuJoCo: success {s['success']}, upright from {s['t_upright']} s, "
-          f"resets {plants[0].resets}, step p50 {s['step_ms']['p50']:.2f} ms, wall {s['wall_s']:.1f} s")
-    assert s["success"], s
-    assert plants[0].resets == 1 and s["plant"] == "mujoco"
-    assert s["bound_violations"] == 0
+    print(f"{arm_name} {robot} in MuJoCo: success {s.success}, upright from {s.t_upright} s, "
+          f"resets {plants[0].resets}, step p50 {s.step_ms.p50:.2f} ms, wall {s.wall_s:.1f} s")
+    assert s.success, s
+    assert plants[0].resets == 1 and s.plant == "mujoco"
+    assert s.bound_violations == 0

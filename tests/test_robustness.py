@@ -187,7 +187,7 @@ def test_nonfinite_measurement_ends_the_run_and_the_trajectory_is_saved(tmp_path
     res = run_swingup(config, faults=real)
     assert res.error is not None and "step 3" in res.error
     s = res.summary
-    assert s["success"] is False and "not finite" in s["error"] and s["steps"] == 3
+    assert s.success is False and "not finite" in s.error and s.steps == 3
     save_run(res, tmp_path, figures=False)
     data = np.load(tmp_path / "trajectory.npz")
     assert data["X"].shape == (4, 4) and data["U"].shape == (4, 2)
@@ -220,12 +220,12 @@ def test_failing_solver_falls_back_to_the_shifted_plan(monkeypatch):
     fell = [r.fallback for r in res.run.steps]
     assert calls["n"] == config.steps  # one solve per control step
     assert [i for i, f in enumerate(fell) if f] == [0, 3, 4, 6, 8]
-    assert s["fallbacks"] == 5 and s["nonfinite_controls"] == 0 and s["bound_violations"] == 0
+    assert s.fallbacks == 5 and s.nonfinite_controls == 0 and s.bound_violations == 0
     U = res.run.U
     assert np.isfinite(U).all() and np.all(np.abs(U) <= config.u_max)
     assert U[0, 0] == 0.0  # no plan before the first successful solve
     assert np.abs(U[3:5]).max() > 0  # later fallbacks apply the shifted plan, not zeros
-    assert s["first_solve_stop"] == "failed"
+    assert s.first_solve_stop == "failed"
 
 
 def test_nonfinite_control_is_counted_and_never_applied(monkeypatch):
@@ -239,7 +239,7 @@ def test_nonfinite_control_is_counted_and_never_applied(monkeypatch):
 
     monkeypatch.setattr(RecedingHorizonController, "control", bad)
     res = run_swingup(make_config("pendubot", "clamp", duration=0.06, first_iterations=3, step_iterations=1))
-    assert res.summary["nonfinite_controls"] == 1 and res.run.steps[2].nonfinite
+    assert res.summary.nonfinite_controls == 1 and res.run.steps[2].nonfinite
     assert res.run.U[2, 0] == 0.0 and np.isfinite(res.run.U).all()
 
 
@@ -303,10 +303,10 @@ def test_run_one_takes_a_dict_and_matches_the_campaign():
     spec = dict(robot="acrobot", method="clamp", seed=99, faults=CAMPAIGN_FAULTS, overrides=TINY)
     a = run_one(spec)
     b = run_one(RunSpec(**spec))
-    strip = lambda r: {k: v for k, v in r.items() if k not in TIMING_FIELDS}  # noqa: E731
-    assert strip(a) == strip(b) and a["seed"] == 99
-    assert a["calls"]["replan"]["n"] == b["calls"]["replan"]["n"] > 0  # each kind of call timed
-    assert a["bound_violations"] == 0 and a["nonfinite_controls"] == 0 and a["max_abs_u"] <= 3.5
+    strip = lambda r: {k: v for k, v in r.to_json().items() if k not in TIMING_FIELDS}  # noqa: E731
+    assert strip(a) == strip(b) and a.seed == 99
+    assert a.calls["replan"]["n"] == b.calls["replan"]["n"] > 0  # each kind of call timed
+    assert a.bound_violations == 0 and a.nonfinite_controls == 0 and a.max_abs_u <= 3.5
 
 
 @pytest.mark.slow
@@ -352,7 +352,7 @@ def test_campaign_on_a_dask_cluster_equals_the_process_pool(tmp_path):
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cl:
         das = campaign("pendubot", "boxqp", 3, scheduler=cl.scheduler_address, **kw)
     assert deterministic_view(das) == deterministic_view(pool)
-    assert [r["seed"] for r in das["per_run"]] == [r["seed"] for r in pool["per_run"]]
+    assert [r.seed for r in das.per_run] == [r.seed for r in pool.per_run]
 
 
 def test_bad_scheduler_is_a_one_line_error(tmp_path):

@@ -133,6 +133,7 @@ def _run(args) -> int:
     from ..latency import format_calls
     from ..campaign import run_campaign
     from ..io import ensure_dir, write_csv, write_json, write_text
+    from ..results import GlobalScore, PerformanceScore, RobustnessScore
     from . import campaigns as C
     factory = _factory(args)  # a bad preset fails before anything is written
     out = ensure_dir(args.out)
@@ -170,15 +171,16 @@ def _run(args) -> int:
         rows = r.pop("trajectory", None)
         if rows is not None:
             write_csv(out / "trajectory.csv", list(C.TRAJECTORY_COLUMNS), _np(rows))
-        scores = dict(meta, score=r["score"], success=r["success"], error=r["error"], calls=r.get("calls"))
         if args.benchmark == "performance":
-            scores["criteria"] = r["criteria"]
+            terms = None
             if r["criteria"]:
                 from .scoring import score_terms
-                scores["terms"] = score_terms(r["criteria"])
+                terms = score_terms(r["criteria"])
+            scores = PerformanceScore(**meta, score=r["score"], success=r["success"], error=r["error"],
+                                      calls=r.get("calls"), criteria=r["criteria"], terms=terms)
         else:
-            scores["uptime_s"] = r["uptime"]
-            scores["resets"] = r["resets"]
+            scores = GlobalScore(**meta, score=r["score"], success=r["success"], error=r["error"],
+                                 calls=r.get("calls"), uptime_s=r["uptime"], resets=r["resets"])
         write_json(out / "scores.json", scores)
         if rows is not None:
             _figure_timeseries(out / "figure.png", _np(rows), args)
@@ -188,7 +190,7 @@ def _run(args) -> int:
               f"(success {r['success']}) wall {wall:.1f} s{calls} -> {out}")
         return 0
     agg = C.robustness_scores(results)
-    scores = dict(meta, **agg)
+    scores = RobustnessScore(**meta, **agg)
     write_json(out / "scores.json", scores)
     _figure_robustness(out / "figure.png", agg, args)
     write_text(out / "comparison.md", _comparison(args, scores, factory))
@@ -204,7 +206,8 @@ def _np(rows):
     return np.asarray(rows, dtype=float)
 
 
-def _comparison(args, scores: dict, factory=None) -> str:
+def _comparison(args, scores, factory=None) -> str:
+    """comparison.md: the measured score (a ddp_runtime.results score) beside the published ones."""
     robot = args.robot
     if args.controller == "ddp":
         f = factory
@@ -216,29 +219,30 @@ def _comparison(args, scores: dict, factory=None) -> str:
     lines = [f"# RealAIGym {args.benchmark} ({robot})", ""]
     if args.benchmark == "performance":
         entries = dict(reference.PERFORMANCE_V2[robot])
-        entries[ours + " (measured here)"] = scores["score"]
+        entries[ours + " (measured here)"] = scores.score
         lines += ["| entry | v2 performance score |", "|---|---|"]
         for name, s in sorted(entries.items(), key=lambda kv: -kv[1]):
             lines.append(f"| {name} | {s:.4f} |")
-        c = scores.get("criteria")
+        c = scores.criteria
         if c:
             lines += ["", "| criterion | value | tanh(pi c / n) |", "|---|---|---|"]
-            for k, term in scores["terms"].items():
-                lines.append(f"| {k} | {c[k]:.6g} | {term:.4f} |")
+            for k, term in scores.terms.items():
+                v = getattr(c, k)
+                lines.append(f"| {k} | {float('inf') if v is None else v:.6g} | {term:.4f} |")
     elif args.benchmark == "global":
         entries = dict(reference.GLOBAL_V3[robot])
-        entries[ours + " (measured here)"] = scores["score"]
+        entries[ours + " (measured here)"] = scores.score
         lines += ["| entry | v3 global score |", "|---|---|"]
         for name, s in sorted(entries.items(), key=lambda kv: -kv[1]):
             lines.append(f"| {name} | {s:.4f} |")
     else:
         from .campaigns import TESTS
         (best_name, best), = reference.ROBUSTNESS_V2[robot].items()
-        t = scores["tests"]
+        t = scores.tests
         lines += [f"| test | {ours} | published best: {best_name} |", "|---|---|---|"]
         for k in TESTS:
             lines.append(f"| {k} | {t.get(k, float('nan')):.3f} | {best[k]:.3f} |")
-        ov = scores["overall"]
+        ov = scores.overall
         lines.append(f"| **overall** | {ov:.3f} | {best['overall']:.3f} |" if ov is not None else
                      f"| **overall** | incomplete | {best['overall']:.3f} |")
     lines += ["", f"Published figures: {reference.SOURCE}.", ""]
