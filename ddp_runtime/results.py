@@ -216,7 +216,8 @@ class _Record:
                     continue
                 raise ValueError(f"{where}: missing key {f.name!r}")
             codec = f.metadata.get("codec")
-            kw[f.name] = codec["decode"](d[f.name], key) if codec is not None else _decode(hints[f.name], d[f.name], key)
+            v = d[f.name]
+            kw[f.name] = codec["decode"](v, key) if codec is not None else _decode(hints[f.name], v, key)
         return cls(**kw)
 
 

@@ -214,8 +214,9 @@ def campaign(robot, method, runs: int, faults: FaultConfig | None = None, seed: 
              overrides: dict | None = None, progress: bool = True, out=None, cfg: dict | None = None,
              generated_dir=None, figures: bool = True, scheduler: str | None = None) -> CampaignResult:
     """``runs`` seeded swing-ups of ``robot`` with ``method`` under ``faults``; returns the report
-    (ddp_runtime.results.CampaignResult) and, with ``out`` (a directory), writes robustness.json (atomically) and, with ``figures``,
-    robustness.png. ``overrides`` are experiments.make_config keywords (duration, horizon, ...);
+    (ddp_runtime.results.CampaignResult) and, with ``out`` (a directory), writes robustness.json
+    (atomically) and, with ``figures``, robustness.png. ``overrides`` are experiments.make_config
+    keywords (duration, horizon, ...);
     ``cfg`` a loaded config dict (experiments.load_config)."""
     runs = _check_int("runs", runs, 1)
     seeds = run_seeds(seed, runs)
@@ -318,7 +319,8 @@ def sweep(robots=("pendubot", "acrobot"), method="boxqp", runs: int = 20, seed: 
         for robot in prepared:
             rows = []
             for level, f in levels:
-                res = [replace(done[i], seed=s) for (r, a, lv, s, i) in keys if r == robot and a == axis and lv == level]
+                res = [replace(done[i], seed=s) for (r, a, lv, s, i) in keys
+                       if r == robot and a == axis and lv == level]
                 agg = aggregate(res)
                 rows.append({"level": level, "faults": f.as_dict(),
                              **{k: agg[k] for k in ("runs", "successes", "success_rate", "success_rate_ci95",
