@@ -1,0 +1,106 @@
+"""Estimation for any model (ddp_runtime.model_estimation): the EKF's identification against a
+simulated plant (consistent with its own covariance), its validation, and the closed loop of a
+mismatched cart-pole with and without it."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ddp_runtime.model import load_model
+from ddp_runtime.model_estimation import ModelEstimationOptions, ModelEstimator
+from ddp_runtime.model_faults import ModelFaults
+
+MEAS_STD = np.array([1e-3, 1e-3, 1e-2, 1e-2])
+
+
+def _excite(model, plant, n, seed):
+    """n knots of the plant (RK4 of the model with ``plant``) under a seeded random force, and the
+    noisy measurements (n+1, nx) and forces (n, nu)."""
+    rng = np.random.default_rng(seed)
+    U = rng.uniform(-5.0, 5.0, (n, model.nu))
+    X = [np.zeros(model.nx)]
+    for u in U:
+        X.append(model.step(X[-1], u, plant))
+    X = np.array(X)
+    return X + MEAS_STD * rng.standard_normal(X.shape), U, X
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_identification_converges_within_its_own_uncertainty(seed):
+    """The pole's mass and the cart's damping of a cart-pole driven by a random force are found
+    from noisy measurements: each final estimate within 4 of its own standard deviations of the
+    truth (a consistency check: the filter's covariance, not a guessed tolerance, sets the bound),
+    and the standard deviation shrinks below 10 % of the prior's. The plant is the model itself
+    (no process noise): the filter is told a small process noise (1e-3 per sqrt(s)), as the truth
+    is; with the default 0.05 (for a real plant's mismatch) the state corrections absorb part of
+    the damping and its estimate is biased by about 6 of its std."""
+    model = load_model("cartpole", "rk4")
+    nominal = model.default_params()
+    plant = nominal.scaled(mp=1.3).replace(bc=2.0)
+    Z, U, X = _excite(model, plant, 1500, seed)
+    est = ModelEstimator(model, nominal, model.dt, ModelEstimationOptions(identify=("mp", "bc"), meas_std=MEAS_STD,
+                                                                         process_std=1e-3))
+    prior_std = est.std()
+    for k, z in enumerate(Z):
+        x_hat = est.observe(z)
+        if k < len(U):
+            est.applied(U[k])
+    truth = np.array([plant["mp"], plant["bc"]])
+    std = est.std()
+    assert (np.abs(est.theta - truth) <= 4 * std).all(), (est.theta, truth, std)
+    assert (std < 0.1 * prior_std).all(), (std, prior_std)
+    # the filtered state is closer to the truth than the measurement
+    assert np.abs(x_hat - X[-1]).max() < np.abs(Z[-1] - X[-1]).max() + 4 * MEAS_STD.max()
+    assert est.params_update() is not None  # adopted after min_knots
+    assert est.summary()["identify"] == ["mp", "bc"]
+
+
+def test_filter_only_changes_no_parameter_and_starts_from_the_measurement():
+    model = load_model("cartpole", "rk4")
+    est = ModelEstimator(model, model.default_params(), model.dt, ModelEstimationOptions(meas_std=1e-3))
+    z = np.array([0.1, 0.2, 0.0, 0.0])
+    np.testing.assert_array_equal(est.observe(z), z)  # the first measurement is taken as it is
+    est.applied(np.zeros(1))
+    est.observe(z)
+    assert est.params_update() is None and est.theta.size == 0
+
+
+@pytest.mark.parametrize("kw, needle", [
+    (dict(identify=("nope",)), "has no parameter 'nope'"),
+    (dict(identify=("mp", "mp")), "distinct parameter names"),
+    (dict(meas_std=(1e-3, 1e-3)), "meas_std must be a number >= 0 or one per state"),
+    (dict(update_every=0), "update_every must be an integer >= 1"),
+    (dict(param_rel_std=-1.0), "param_rel_std must be a finite number >= 0"),
+])
+def test_bad_options_are_one_line_errors(kw, needle):
+    model = load_model("cartpole", "rk4")
+    with pytest.raises(ValueError, match=needle) as exc:
+        ModelEstimator(model, model.default_params(), model.dt, ModelEstimationOptions(**kw))
+    assert "\n" not in str(exc.value)
+
+
+def test_a_fixed_parameter_cannot_be_identified():
+    model = load_model("pendubot", "rk4")  # the rigid arm: cf1 fixed at 0
+    with pytest.raises(ValueError, match="'cf1' of model 'pendubot' is fixed"):
+        ModelEstimator(model, model.params, model.dt, ModelEstimationOptions(identify=("cf1",)))
+
+
+def test_noise_is_seeded_per_period():
+    f = ModelFaults(meas_std=(1e-3, 1e-3, 1e-2, 1e-2), seed=3)
+    x = np.zeros(4)
+    np.testing.assert_array_equal(f.measure(x, 5), f.measure(x, 5))
+    assert not np.array_equal(f.measure(x, 5), f.measure(x, 6))
+    assert not np.array_equal(f.measure(x, 5), ModelFaults(meas_std=1e-3, seed=4).measure(x, 5))
+
+
+@pytest.mark.slow
+def test_mismatched_cartpole_swings_up_with_identification_only():
+    """A 30 % heavier pole and a cart damping of 5 N s/m unknown to the controller, noise
+    1e-3 / 1e-2: the nominal controller fails and identification of (mp, bc) succeeds, on the
+    same seeds (docs/estimation.md has 20 seeds of each)."""
+    from ddp_runtime.estimation_study import run_study
+    model = load_model("cartpole", "rk4")
+    plant = model.default_params().scaled(mp=1.3).replace(bc=5.0)
+    runs = run_study("cartpole", plant, tuple(MEAS_STD), ("mp", "bc"), 2, arms=("nominal", "identify"))
+    by = {a: [r.success for r in runs if r.arm == a] for a in ("nominal", "identify")}
+    assert by["identify"] == [True, True] and by["nominal"] == [False, False]
