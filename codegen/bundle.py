@@ -8,7 +8,9 @@ Per knot (SX, dense outputs, column-major):
                                                         second-order terms of eqs. 2.9-2.11)
   knot_sq     (x, v, p, dt, x_ref, P, R, u_min, u_max) -> as knot, for u = S(v) (eq. 3.2), cost on v
   knot_hess_sq(x, v, p, dt, lam, u_min, u_max)      -> as knot_hess, through S (chain rule)
-  terminal    (x, x_ref, P_N)                       -> l_f, l_f_x, l_f_xx
+  terminal    (x, x_ref, P_N, AL, mult_h, h_on, p)   -> l_f, l_f_x, l_f_xx
+  path_g      (x, u, p) -> g (ng)   terminal_h (x, p) -> h (nh)   (the model's inequalities, <= 0)
+  (every stage function above takes the path inequalities' mult_g, g_on (ng) as its last inputs)
   fwd_step    (x, xbar, ubar, k, K, alpha, p, dt, x_ref, P, R, u_min, u_max) -> x_next, u, l
               one forward-sweep knot, u = NC(ubar + alpha k + K (x - xbar)) (eqs. 2.20, 3.1)
   fwd_step_sq (same inputs) -> x_next, v, u = S(v), l   (eq. 3.2, cost on v)
@@ -31,7 +33,7 @@ from enum import Enum
 
 import casadi as ca
 
-from .cost import stage_cost, state_bound_penalty, terminal_cost
+from .cost import inequality_penalty, stage_cost, state_bound_penalty, terminal_cost
 from .spec import ModelSpec, StiffForce, StiffScheme
 
 
@@ -161,15 +163,29 @@ def build_functions(spec: ModelSpec, integrator: Integrator, horizons: tuple[int
     AL = [ca.SX.sym("x_min", NX), ca.SX.sym("x_max", NX), ca.SX.sym("mult_lo", NX), ca.SX.sym("mult_hi", NX),
           ca.SX.sym("rho")]
     AL_names = ["x_min", "x_max", "mult_lo", "mult_hi", "rho"]
+    # the model's own inequalities (codegen.spec path_g / terminal_h), their multipliers and switches:
+    # appended after every other input (GA to the stage functions, HA to the terminal cost)
+    ng, nh = spec.ng, spec.nh
+    GA = [ca.SX.sym("mult_g", ng), ca.SX.sym("g_on", ng)]
+    HA = [ca.SX.sym("mult_h", nh), ca.SX.sym("h_on", nh)]
+    GA_names, HA_names = ["mult_g", "g_on"], ["mult_h", "h_on"]
 
-    def l_stage(xx, cc):
-        return stage_cost(xx, cc, x_ref, P, R, u_ref, per) + state_bound_penalty(xx, *AL)
+    def g_of(xx, uu):
+        return ca.reshape(spec.path_g(xx, uu, p), ng, 1) if ng else ca.SX(0, 1)
+
+    def h_of(xx):
+        return ca.reshape(spec.terminal_h(xx, p), nh, 1) if nh else ca.SX(0, 1)
+
+    def l_stage(xx, cc, uu):
+        """stage cost of the decision cc (v in squash mode) with the control applied uu"""
+        return (stage_cost(xx, cc, x_ref, P, R, u_ref, per) + state_bound_penalty(xx, *AL)
+                + inequality_penalty(g_of(xx, uu), GA[0], GA[1], AL[4]))
 
     fns: list[ca.Function] = []
 
     def knot_exprs(u_applied, ctrl):
         xn = F(x, u_applied)
-        l = l_stage(x, ctrl)
+        l = l_stage(x, ctrl, u_applied)
         out = [xn, ca.jacobian(xn, x), ca.jacobian(xn, ctrl), l, ca.gradient(l, x), ca.gradient(l, ctrl)]
         l_xx, _ = ca.hessian(l, x)
         l_uu, _ = ca.hessian(l, ctrl)
@@ -189,21 +205,24 @@ def build_functions(spec: ModelSpec, integrator: Integrator, horizons: tuple[int
     step = ca.Function("step", [x, u, p, dt], [F(x, u)],
                        ["x", "u", "p", "dt"], ["x_next"])
     outs, xn = knot_exprs(u, u)
-    knot = ca.Function("knot", [x, u, p, dt, x_ref, P, R, u_ref] + AL, outs,
-                       ["x", "u", "p", "dt", "x_ref", "P", "R", "u_ref"] + AL_names, knot_out_names)
+    knot = ca.Function("knot", [x, u, p, dt, x_ref, P, R, u_ref] + AL + GA, outs,
+                       ["x", "u", "p", "dt", "x_ref", "P", "R", "u_ref"] + AL_names + GA_names, knot_out_names)
     knot_hess = ca.Function("knot_hess", [x, u, p, dt, lam], hess_exprs(xn, u),
                             ["x", "u", "p", "dt", "lam"], hess_out_names)
     v = u  # in the squashed functions the decision variable is the unsquashed v
     outs_sq, xn_sq = knot_exprs(squash(v, u_min, u_max), v)
-    knot_sq = ca.Function("knot_sq", [x, v, p, dt, x_ref, P, R, u_ref] + AL + [u_min, u_max], outs_sq,
-                          ["x", "v", "p", "dt", "x_ref", "P", "R", "u_ref"] + AL_names + ["u_min", "u_max"],
+    knot_sq = ca.Function("knot_sq", [x, v, p, dt, x_ref, P, R, u_ref] + AL + [u_min, u_max] + GA, outs_sq,
+                          ["x", "v", "p", "dt", "x_ref", "P", "R", "u_ref"] + AL_names + ["u_min", "u_max"] + GA_names,
                           knot_out_names)
     knot_hess_sq = ca.Function("knot_hess_sq", [x, v, p, dt, lam, u_min, u_max], hess_exprs(xn_sq, v),
                                ["x", "v", "p", "dt", "lam", "u_min", "u_max"], hess_out_names)
-    lf = terminal_cost(x, x_ref, P_N, per) + state_bound_penalty(x, *AL)
+    lf = terminal_cost(x, x_ref, P_N, per) + state_bound_penalty(x, *AL) + inequality_penalty(h_of(x), *HA, AL[4])
     lf_xx, lf_x = ca.hessian(lf, x)
-    terminal = ca.Function("terminal", [x, x_ref, P_N] + AL, [lf, _dense(lf_x), _dense(lf_xx)],
-                           ["x", "x_ref", "P_N"] + AL_names, ["l_f", "l_f_x", "l_f_xx"])
+    terminal = ca.Function("terminal", [x, x_ref, P_N] + AL + HA + [p], [lf, _dense(lf_x), _dense(lf_xx)],
+                           ["x", "x_ref", "P_N"] + AL_names + HA_names + ["p"], ["l_f", "l_f_x", "l_f_xx"])
+    # the inequalities themselves (the multiplier updates and the violation reports)
+    path_g = ca.Function("path_g", [x, u, p], [_dense(g_of(x, u))], ["x", "u", "p"], ["g"])
+    terminal_h = ca.Function("terminal_h", [x, p], [_dense(h_of(x))], ["x", "p"], ["h"])
     dynamics = ca.Function("dynamics", [x, u, p], [f(x, u, p)], ["x", "u", "p"], ["xdot"])
     # the step's Jacobians without a cost expansion, with respect to the named parameters too (state
     # filters and online identification for any model: ddp_runtime/model_estimation.py)
@@ -211,7 +230,7 @@ def build_functions(spec: ModelSpec, integrator: Integrator, horizons: tuple[int
     step_jac = ca.Function("step_jac", [x, u, p, dt],
                            [xs, _dense(ca.jacobian(xs, x)), _dense(ca.jacobian(xs, u)), _dense(ca.jacobian(xs, p))],
                            ["x", "u", "p", "dt"], ["x_next", "F_x", "F_u", "F_p"])
-    fns += [step, knot, knot_hess, knot_sq, knot_hess_sq, terminal, dynamics, step_jac]
+    fns += [step, knot, knot_hess, knot_sq, knot_hess_sq, terminal, dynamics, step_jac, path_g, terminal_h]
     if spec.energy is not None:
         fns.append(ca.Function("energy", [x, p], [ca.reshape(spec.energy(x, p), 1, 1)], ["x", "p"], ["E"]))
     if spec.kinematics is not None:
@@ -225,24 +244,24 @@ def build_functions(spec: ModelSpec, integrator: Integrator, horizons: tuple[int
     alpha = ca.SX.sym("alpha")
     ctrl = ubar + alpha * kff + ca.reshape(Kfb, nu, NX) @ (x - xbar)
     clamped = ca.fmin(ca.fmax(ctrl, u_min), u_max)
-    fwd_in = [x, xbar, ubar, kff, Kfb, alpha, p, dt, x_ref, P, R, u_ref] + AL + [u_min, u_max]
+    fwd_in = [x, xbar, ubar, kff, Kfb, alpha, p, dt, x_ref, P, R, u_ref] + AL + [u_min, u_max] + GA
     fwd_names = ["x", "xbar", "ubar", "k", "K", "alpha", "p", "dt", "x_ref", "P", "R", "u_ref"] + AL_names + \
-        ["u_min", "u_max"]
+        ["u_min", "u_max"] + GA_names
     fwd_clamp = ca.Function("fwd_step", fwd_in,
                             [F(x, clamped), clamped,
-                             l_stage(x, clamped)], fwd_names, ["x_next", "u", "l"])
+                             l_stage(x, clamped, clamped)], fwd_names, ["x_next", "u", "l"])
     applied = squash(ctrl, u_min, u_max)
     fwd_sq = ca.Function("fwd_step_sq", fwd_in,
                          [F(x, applied), ctrl, applied,
-                          l_stage(x, ctrl)], fwd_names, ["x_next", "v", "u", "l"])
+                          l_stage(x, ctrl, applied)], fwd_names, ["x_next", "v", "u", "l"])
     fns += [fwd_clamp, fwd_sq]
 
     for N in horizons:
-        fns += _horizon_functions(N, NX, nu, NP, knot, knot_sq, knot_hess, fwd_clamp, fwd_sq, terminal)
+        fns += _horizon_functions(N, NX, nu, NP, ng, nh, knot, knot_sq, knot_hess, fwd_clamp, fwd_sq, terminal)
     return fns
 
 
-def _horizon_functions(N, NX, nu, NP, knot, knot_sq, knot_hess, fwd_clamp, fwd_sq, terminal):
+def _horizon_functions(N, NX, nu, NP, ng, nh, knot, knot_sq, knot_hess, fwd_clamp, fwd_sq, terminal):
     X = ca.MX.sym("X", NX, N)
     U = ca.MX.sym("U", nu, N)
     p = ca.MX.sym("p", NP)
@@ -257,20 +276,24 @@ def _horizon_functions(N, NX, nu, NP, knot, knot_sq, knot_hess, fwd_clamp, fwd_s
     M_LO, M_HI = ca.MX.sym("MULT_LO", NX, N + 1), ca.MX.sym("MULT_HI", NX, N + 1)  # knots 0..N (N: terminal)
     u_min = ca.MX.sym("u_min", nu)
     u_max = ca.MX.sym("u_max", nu)
+    M_G, g_on = ca.MX.sym("MULT_G", ng, N), ca.MX.sym("g_on", ng)  # the path inequalities' (knots 0..N-1)
+    m_h, h_on = ca.MX.sym("mult_h", nh), ca.MX.sym("h_on", nh)
     rep = lambda e: ca.repmat(e, 1, N)  # noqa: E731
 
     out = []
     hm = knot.map(N)
     al = [rep(x_min), rep(x_max), M_LO[:, :N], M_HI[:, :N], rep(rho)]
     al_in, al_names = [x_min, x_max, M_LO, M_HI, rho], ["x_min", "x_max", "MULT_LO", "MULT_HI", "rho"]
-    res = hm(X, U, rep(p), rep(dt), rep(x_ref), P, ca.repmat(R, 1, N), rep(u_ref), *al)
-    out.append(ca.Function(f"horizon_{N}", [X, U, p, dt, x_ref, P, R, u_ref] + al_in, res,
-                           ["X", "U", "p", "dt", "x_ref", "P", "R", "u_ref"] + al_names, knot.name_out()))
+    res = hm(X, U, rep(p), rep(dt), rep(x_ref), P, ca.repmat(R, 1, N), rep(u_ref), *al, M_G, rep(g_on))
+    out.append(ca.Function(f"horizon_{N}", [X, U, p, dt, x_ref, P, R, u_ref] + al_in + [M_G, g_on], res,
+                           ["X", "U", "p", "dt", "x_ref", "P", "R", "u_ref"] + al_names + ["MULT_G", "g_on"],
+                           knot.name_out()))
     hm = knot_sq.map(N)
-    res = hm(X, U, rep(p), rep(dt), rep(x_ref), P, ca.repmat(R, 1, N), rep(u_ref), *al, rep(u_min), rep(u_max))
-    out.append(ca.Function(f"horizon_sq_{N}", [X, U, p, dt, x_ref, P, R, u_ref] + al_in + [u_min, u_max], res,
-                           ["X", "V", "p", "dt", "x_ref", "P", "R", "u_ref"] + al_names + ["u_min", "u_max"],
-                           knot_sq.name_out()))
+    res = hm(X, U, rep(p), rep(dt), rep(x_ref), P, ca.repmat(R, 1, N), rep(u_ref), *al, rep(u_min), rep(u_max),
+             M_G, rep(g_on))
+    out.append(ca.Function(f"horizon_sq_{N}", [X, U, p, dt, x_ref, P, R, u_ref] + al_in + [u_min, u_max, M_G, g_on],
+                           res, ["X", "V", "p", "dt", "x_ref", "P", "R", "u_ref"] + al_names +
+                           ["u_min", "u_max", "MULT_G", "g_on"], knot_sq.name_out()))
     hm = knot_hess.map(N)
     res = hm(X, U, rep(p), rep(dt), LAM)
     out.append(ca.Function(f"horizon_hess_{N}", [X, U, p, dt, LAM], res,
@@ -281,9 +304,9 @@ def _horizon_functions(N, NX, nu, NP, knot, knot_sq, knot_hess, fwd_clamp, fwd_s
     kff = ca.MX.sym("k", nu, N)
     Kfb = ca.MX.sym("K", nu * NX, N)
     alpha = ca.MX.sym("alpha")
-    ins = [x0, Xbar, U, kff, Kfb, alpha, p, dt, x_ref, P, R, u_ref] + al_in + [P_N, u_min, u_max]
+    ins = [x0, Xbar, U, kff, Kfb, alpha, p, dt, x_ref, P, R, u_ref] + al_in + [P_N, u_min, u_max, M_G, g_on, m_h, h_on]
     names = ["x0", "Xbar", "Ubar", "k", "K", "alpha", "p", "dt", "x_ref", "P", "R", "u_ref"] + al_names + \
-        ["P_N", "u_min", "u_max"]
+        ["P_N", "u_min", "u_max", "MULT_G", "g_on", "mult_h", "h_on"]
     Rs = [ca.reshape(P, NX * NX, N)]  # per-knot P as columns of 16
     # fwd_* take P as (4,4); mapaccum needs one column per knot: wrap with a reshape.
     for fwd, tag in ((fwd_clamp, "rollout"), (fwd_sq, "rollout_sq")):
@@ -303,15 +326,16 @@ def _horizon_functions(N, NX, nu, NP, knot, knot_sq, knot_hess, fwd_clamp, fwd_s
         rr = ca.MX.sym("rr")
         lo = ca.MX.sym("lo", nu)
         hi = ca.MX.sym("hi", nu)
+        mg, gn = ca.MX.sym("mg", ng), ca.MX.sym("gn", ng)
         step_res = fwd(xs, xb, ub, kk, KK, a1, pp, dd, xr, ca.reshape(Pc, NX, NX), ca.reshape(RR, nu, nu), ur,
-                       xl, xh, ml, mh, rr, lo, hi)
-        col = ca.Function(f"{tag}_col", [xs, xb, ub, kk, KK, a1, pp, dd, xr, Pc, RR, ur, xl, xh, ml, mh, rr, lo, hi],
-                          step_res)
+                       xl, xh, ml, mh, rr, lo, hi, mg, gn)
+        col = ca.Function(f"{tag}_col", [xs, xb, ub, kk, KK, a1, pp, dd, xr, Pc, RR, ur, xl, xh, ml, mh, rr, lo, hi,
+                                         mg, gn], step_res)
         acc = col.mapaccum(f"{tag}_acc_{N}", N)
         res = acc(x0, Xbar[:, :N], U, kff, Kfb, rep(alpha), rep(p), rep(dt), rep(x_ref), Rs[0],
-                  rep(ca.reshape(R, nu * nu, 1)), rep(u_ref), *al, rep(u_min), rep(u_max))
+                  rep(ca.reshape(R, nu * nu, 1)), rep(u_ref), *al, rep(u_min), rep(u_max), M_G, rep(g_on))
         Xn = ca.horzcat(x0, res[0])
-        J = ca.sum2(res[-1]) + terminal(Xn[:, N], x_ref, P_N, x_min, x_max, M_LO[:, N], M_HI[:, N], rho)[0]
+        J = ca.sum2(res[-1]) + terminal(Xn[:, N], x_ref, P_N, x_min, x_max, M_LO[:, N], M_HI[:, N], rho, m_h, h_on, p)[0]
         if tag == "rollout":
             out.append(ca.Function(f"rollout_{N}", ins, [Xn, res[1], J], names, ["X", "U", "J"]))
         else:

@@ -27,6 +27,10 @@ whose gradient (max(0, y + rho g)) g_x is the multiplier estimate's (ddp_runtime
 updates y between solves). An infinite bound and y = 0 give exactly 0 (value and derivatives), so
 a problem without state bounds computes what it computed before, bit for bit.
 
+A model's own inequalities c <= 0 (path_g(x, u, p) at every knot, terminal_h(x, p) at knot N;
+codegen.spec) enter the same way, each with its multiplier and a switch on_j in {0, 1}:
+sum_j on_j (max(0, y_j + rho c_j)^2 - y_j^2) / (2 rho); on_j = 0 (or no constraint) adds exactly 0.
+
 P, R, P_N enter as dense matrices, x_ref and u_ref as vectors (column-major), so a time-varying P^i (remark under 4.3.2) is a
 per-knot input of the horizon-wide functions.
 """
@@ -61,3 +65,12 @@ def state_bound_penalty(x, x_min, x_max, y_lo, y_hi, rho):
     a_lo = ca.fmax(0, y_lo + rho * (x_min - x))
     a_hi = ca.fmax(0, y_hi + rho * (x - x_max))
     return (ca.sumsqr(a_lo) - ca.sumsqr(y_lo) + ca.sumsqr(a_hi) - ca.sumsqr(y_hi)) / (2 * rho)
+
+
+def inequality_penalty(c, y, on, rho):
+    """The augmented-Lagrangian term of c <= 0 (n,), multipliers y (n,) >= 0, switches on (n,) in
+    {0, 1}, penalty rho > 0 (see the module docstring); 0 for n = 0."""
+    if c.numel() == 0:
+        return ca.SX(0)
+    a = on * ca.fmax(0, y + rho * c)
+    return (ca.sumsqr(a) - ca.sumsqr(on * y)) / (2 * rho)

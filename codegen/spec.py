@@ -54,6 +54,17 @@ class Control:
 
 
 @dataclass(frozen=True)
+class Constraint:
+    """One inequality of a model, c <= 0, in ``unit`` (ModelSpec.path_g / terminal_h): name, unit
+    and whether the controller holds it unless told otherwise (``enabled``; switched at run time:
+    Problem.constraints_on, [constraints] model in a config file)."""
+
+    name: str
+    unit: str
+    enabled: bool = True
+
+
+@dataclass(frozen=True)
 class Param:
     """A named physical parameter: an entry of the runtime parameter vector p (no rebuild to change
     it). ``fixed``: the model's expressions assume the default (the runtime refuses another value)."""
@@ -164,6 +175,14 @@ class ModelSpec:
     substeps: int = 1  # integrator steps of dt / substeps per model step (for stiff dynamics)
     cost_form: CostForm = CostForm.QUADRATIC  # PERIODIC: angle errors as chords (codegen.cost)
     stiff: StiffForce | None = None  # a stiff generalised force treated linearly implicitly (StiffForce)
+    # inequalities held by the DDP (ddp_runtime/constrained.py, augmented Lagrangian): path_g(x, u, p)
+    # -> SX (ng,) <= 0 at every knot 0..N-1 (u: the control applied), one Constraint (name, unit) per
+    # entry in path_constraints; terminal_h(x, p) -> SX (nh,) <= 0 at knot N, terminal_constraints.
+    # Their coefficients may be Params (changed at run time without a rebuild).
+    path_constraints: tuple = ()
+    path_g: Callable | None = None
+    terminal_constraints: tuple = ()
+    terminal_h: Callable | None = None
     source: str | None = None  # file that defines the spec (hashed into the library)
     extra_sources: tuple = field(default=())  # further files the spec's expressions come from
 
@@ -210,7 +229,19 @@ class ModelSpec:
             "substeps": self.substeps,
             "cost_form": self.cost_form.value,
             "stiff": self.stiff.manifest() if self.stiff is not None else None,
+            "path_constraints": [{"name": c.name, "unit": c.unit, "enabled": bool(c.enabled)}
+                                 for c in self.path_constraints],
+            "terminal_constraints": [{"name": c.name, "unit": c.unit, "enabled": bool(c.enabled)}
+                                     for c in self.terminal_constraints],
         }
+
+    @property
+    def ng(self) -> int:
+        return len(self.path_constraints)
+
+    @property
+    def nh(self) -> int:
+        return len(self.terminal_constraints)
 
 
 #: most integrator substeps per model step (each is unrolled in the generated code)
@@ -330,7 +361,47 @@ def validate(spec: ModelSpec) -> ModelSpec:
             _fail(name, f"dynamics are not finite at the {label} state with default parameters and u = 0")
     if spec.stiff is not None:
         _validate_stiff(spec, fn, x, u, p)
+    _validate_constraints(spec, x, u, p)
     return spec
+
+
+def _validate_constraints(spec: ModelSpec, x, u, p) -> None:
+    """path_g / terminal_h: declared with their Constraint entries, the declared shape, depending
+    on x or u (path) or x (terminal), finite, and satisfied at the task's target (with u_ref, or
+    the box's point nearest zero); path_g also at the start state with that control."""
+    name, t = spec.name, spec.task
+    for kind, items, fn_, args, what in (("path", spec.path_constraints, spec.path_g, [x, u, p], "path_g"),
+                                         ("terminal", spec.terminal_constraints, spec.terminal_h, [x, p], "terminal_h")):
+        if not isinstance(items, tuple) or not all(isinstance(c, Constraint) for c in items):
+            _fail(name, f"{kind}_constraints must be a tuple of codegen.spec.Constraint")
+        names = [c.name for c in items]
+        if not all(isinstance(c.enabled, bool) for c in items):
+            _fail(name, f"{kind}_constraints: enabled must be true or false")
+        if any(not _NAME.match(n) for n in names) or len(set(names)) != len(names):
+            _fail(name, f"{kind}_constraints: names must be distinct identifiers, got {names}")
+        if (fn_ is None) != (not items):
+            _fail(name, f"{what} and {kind}_constraints go together (a function and one Constraint per entry)")
+        if fn_ is None:
+            continue
+        n = len(items)
+        e = _expression(name, what, lambda: fn_(*args), (n, 1), args)
+        J = ca.jacobian(e, ca.vertcat(x, u) if kind == "path" else x)
+        for i in range(n):
+            if J[i, :].nnz() == 0 or all(J[i, j].is_zero() for j in range(J.shape[1])):
+                on = "x or u" if kind == "path" else "x"
+                _fail(name, f"{what} entry {i} ({names[i]}) does not depend on {on}: it cannot be held by the controls")
+        lo = [-v for v in t.u_max] if t.u_min is None else list(t.u_min)
+        u0 = list(t.u_ref) if t.u_ref is not None else [min(max(0.0, a), b) for a, b in zip(lo, t.u_max)]
+        f = ca.Function(what, args, [e])
+        points = [("target", t.target)] + ([("start", t.x0)] if kind == "path" else [])
+        for label, xs in points:
+            val = (f(ca.DM(list(xs)), ca.DM(u0), spec.defaults()) if kind == "path"
+                   else f(ca.DM(list(xs)), spec.defaults())).full().ravel()
+            if not all(math.isfinite(v) for v in val):
+                _fail(name, f"{what} is not finite at the {label} state")
+            bad = [names[i] for i, v in enumerate(val) if v > 0]
+            if bad:
+                _fail(name, f"the {label} state violates {what}: {', '.join(bad)} > 0 there (with u = {u0})")
 
 
 #: relative agreement of ModelSpec.dynamics with rest - [0; M^-1 F] that validate() demands: the

@@ -35,15 +35,17 @@ from .types import InputMode, LineSearchRule, SolverOptions, StopReason
 
 #: the generated functions the solve calls and the port order ddp_solve.cpp passes (ddp_sweep.h)
 _AL = ["x_min", "x_max", "mult_lo", "mult_hi", "rho"]
+_G, _H = ["mult_g", "g_on"], ["mult_h", "h_on"]  # the model's inequalities (appended last)
 PORTS = {
-    "knot": ["x", "u", "p", "dt", "x_ref", "P", "R", "u_ref"] + _AL,
-    "knot_sq": ["x", "v", "p", "dt", "x_ref", "P", "R", "u_ref"] + _AL + ["u_min", "u_max"],
-    "fwd_step": ["x", "xbar", "ubar", "k", "K", "alpha", "p", "dt", "x_ref", "P", "R", "u_ref"] + _AL + ["u_min", "u_max"],
+    "knot": ["x", "u", "p", "dt", "x_ref", "P", "R", "u_ref"] + _AL + _G,
+    "knot_sq": ["x", "v", "p", "dt", "x_ref", "P", "R", "u_ref"] + _AL + ["u_min", "u_max"] + _G,
+    "fwd_step": ["x", "xbar", "ubar", "k", "K", "alpha", "p", "dt", "x_ref", "P", "R", "u_ref"] + _AL +
+                ["u_min", "u_max"] + _G,
     "fwd_step_sq": ["x", "xbar", "ubar", "k", "K", "alpha", "p", "dt", "x_ref", "P", "R", "u_ref"] + _AL +
-                   ["u_min", "u_max"],
+                   ["u_min", "u_max"] + _G,
     "knot_hess": ["x", "u", "p", "dt", "lam"],
     "knot_hess_sq": ["x", "v", "p", "dt", "lam", "u_min", "u_max"],
-    "terminal": ["x", "x_ref", "P_N"] + _AL,
+    "terminal": ["x", "x_ref", "P_N"] + _AL + _H + ["p"],
 }
 OUTPUTS = {
     "knot": ["x_next", "F_x", "F_u", "l", "l_x", "l_u", "l_xx", "l_uu", "l_ux"],
@@ -93,6 +95,7 @@ class CompiledSolve:
         mode = options.input_mode
         self.squash = mode is InputMode.SQUASH
         self.N, self.nu, self.nx = N, nu, NX = problem.N, problem.nu, problem.nx
+        ng, nh = problem.model.ng, problem.model.nh
         self._sl = sl = load_sweep_library(NX, nu, generated_dir)
         ffi, lib = sl.ffi, sl.lib
         self._ffi, self._lib = ffi, lib
@@ -126,6 +129,8 @@ class CompiledSolve:
             "x_min": _contiguous(problem.state_bounds.x_min, (NX,)),
             "x_max": _contiguous(problem.state_bounds.x_max, (NX,)),
             "mult_lo": np.zeros((N + 1, NX)), "mult_hi": np.zeros((N + 1, NX)),
+            "mult_g": np.zeros((N, max(ng, 1))), "g_on": np.zeros(max(ng, 1)),  # >= 1 entry: a valid buffer
+            "mult_h": np.zeros(max(nh, 1)), "h_on": np.zeros(max(nh, 1)),
             "P_seq": _contiguous(problem.stage_weights().transpose(0, 2, 1), (N, NX, NX)).copy(),  # column-major per knot
             "R": _contiguous(problem.weights.R.T, (nu, nu)),  # column-major = the transpose, row-major
             "P_N": _contiguous(problem.weights.P_N.T, (NX, NX)),
@@ -136,7 +141,11 @@ class CompiledSolve:
         self._history_arrays(options.max_iterations)
         for name, arr in self._arrays.items():
             setattr(s, name, ffi.from_buffer("double[]", arr))
+        g_on, h_on = problem.switches
+        self._arrays["g_on"][:ng] = g_on
+        self._arrays["h_on"][:nh] = h_on
         s.N, s.nu, s.mode = N, nu, sl.mode_code[mode]
+        s.ng, s.nh = ng, nh
         s.second_order = int(options.second_order)
         s.qp_route = sl.route_code[options.qp_route.value]
         s.dt = float(problem.dt)
@@ -177,10 +186,14 @@ class CompiledSolve:
         """Adopt problem.params (read by the C solve through its pointer)."""
         self._arrays["p"][:] = problem.params.vector()
 
-    def set_multipliers(self, Y_lo: np.ndarray, Y_hi: np.ndarray, rho: float) -> None:
-        """The state bounds' multipliers (N+1, nx) and penalty (validated by DDPSolver.set_multipliers)."""
+    def set_multipliers(self, Y_lo: np.ndarray, Y_hi: np.ndarray, rho: float, Y_g: np.ndarray,
+                        y_h: np.ndarray) -> None:
+        """The state bounds' multipliers (N+1, nx), the model's inequalities' Y_g (N, ng), y_h (nh,)
+        and the penalty (validated by DDPSolver.set_multipliers)."""
         self._arrays["mult_lo"][:] = Y_lo
         self._arrays["mult_hi"][:] = Y_hi
+        self._arrays["mult_g"][:, :Y_g.shape[1]] = Y_g
+        self._arrays["mult_h"][:y_h.size] = y_h
         self._s.rho = float(rho)
 
     def set_stage_weights(self, problem: Problem) -> None:

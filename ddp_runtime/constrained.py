@@ -69,10 +69,13 @@ class ALOptions:
 
 @dataclass(frozen=True)
 class ConstrainedResult:
-    """plan: the last inner solve's result (its cost includes the bound terms); Y_lo, Y_hi (N+1, nx)
-    the updated multipliers and rho the penalty (to warm-start the next solve); max_violation the
-    largest bound violation over knots 1..N (states' units); feasible: max_violation <= tol;
-    outer_iterations; inner_iterations (sum over the inner solves)."""
+    """plan: the last inner solve's result (its cost includes the constraint terms); Y_lo, Y_hi
+    (N+1, nx) the state bounds' updated multipliers, Y_g (N, ng) and y_h (nh,) the model's
+    inequalities', rho the penalty (to warm-start the next solve); max_violation the largest
+    violation over the state bounds at knots 1..N, the path inequalities held at knots 0..N-1 and
+    the terminal ones at N (each in its own unit); path_violation (ng,) and terminal_violation
+    (nh,) per inequality (0 when switched off); feasible: max_violation <= tol; outer_iterations;
+    inner_iterations (sum over the inner solves)."""
 
     plan: SolveResult
     Y_lo: np.ndarray
@@ -82,6 +85,10 @@ class ConstrainedResult:
     feasible: bool
     outer_iterations: int
     inner_iterations: int
+    Y_g: np.ndarray | None = None
+    y_h: np.ndarray | None = None
+    path_violation: np.ndarray | None = None
+    terminal_violation: np.ndarray | None = None
 
 
 def bound_residuals(solver: DDPSolver, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -95,39 +102,57 @@ def max_violation(solver: DDPSolver, X: np.ndarray) -> float:
     return float(solver.problem.state_bounds.violation(X[1:]).max(initial=0.0))
 
 
+def inequality_residuals(solver: DDPSolver, X: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The model's inequalities along a trajectory: G (N, ng) = g(x^i, u^i) at knots 0..N-1 (U:
+    the controls applied) and h (nh,) = h(x^N), with the problem's parameters."""
+    p = solver.problem
+    m = p.model
+    G = np.array([m.path_g(X[i], U[i], p.params) for i in range(p.N)]) if m.ng else np.zeros((p.N, 0))
+    h = m.terminal_h(X[p.N], p.params) if m.nh else np.zeros(0)
+    return G.reshape(p.N, m.ng), h
+
+
 def solve_constrained(solver: DDPSolver, U_init=None, *, x0=None, Y_lo=None, Y_hi=None, rho: float | None = None,
                       mu: float | None = None, mu_factor: float = 1.0, max_iterations: int | None = None,
-                      budget: bool = True, options: ALOptions = ALOptions()) -> ConstrainedResult:
+                      budget: bool = True, options: ALOptions = ALOptions(), Y_g=None,
+                      y_h=None) -> ConstrainedResult:
     """The augmented-Lagrangian loop (module docstring) from U_init (N, nu) and multipliers Y_lo,
-    Y_hi (N+1, nx) (None: zero) with penalty rho (None: options.rho_init). Without finite state
-    bounds it is one ordinary solve."""
+    Y_hi (N+1, nx), Y_g (N, ng), y_h (nh,) (None: zero) with penalty rho (None: options.rho_init).
+    Without finite state bounds or held inequalities it is one ordinary solve."""
     if not isinstance(options, ALOptions):
         raise TypeError("options must be an ALOptions")
     p = solver.problem
-    N, NX = p.N, p.nx
+    N, NX, ng, nh = p.N, p.nx, p.model.ng, p.model.nh
     Ylo = np.zeros((N + 1, NX)) if Y_lo is None else np.array(Y_lo, dtype=float)
     Yhi = np.zeros((N + 1, NX)) if Y_hi is None else np.array(Y_hi, dtype=float)
+    g_on, h_on = p.switches
+    YG = np.zeros((N, ng)) if Y_g is None else np.array(Y_g, dtype=float) * g_on
+    yH = np.zeros(nh) if y_h is None else np.array(y_h, dtype=float) * h_on
     r = options.rho_init if rho is None else float(rho)
     iters = options.inner_iterations if options.inner_iterations is not None else max_iterations
-    if not p.state_bounds.active:
-        solver.set_multipliers(Ylo, Yhi, r)
+    if not p.constrained:
+        solver.set_multipliers(Ylo, Yhi, r, YG, yH)
         plan = solver.solve(U_init, x0=x0, mu=mu, mu_factor=mu_factor, max_iterations=max_iterations, budget=budget)
-        return ConstrainedResult(plan, Ylo, Yhi, r, 0.0, True, 1, plan.iterations)
+        return ConstrainedResult(plan, Ylo, Yhi, r, 0.0, True, 1, plan.iterations, YG, yH, np.zeros(ng), np.zeros(nh))
     t0 = time.perf_counter()
     U, prev, total, outer = U_init, math.inf, 0, 0
     while True:
         outer += 1
-        solver.set_multipliers(Ylo, Yhi, r)
+        solver.set_multipliers(Ylo, Yhi, r, YG, yH)
         plan = solver.solve(U, x0=x0, mu=mu, mu_factor=mu_factor, max_iterations=iters, budget=budget)
         total += plan.iterations
         g_lo, g_hi = bound_residuals(solver, plan.X)
         Ylo, Yhi = np.maximum(0.0, Ylo + r * g_lo), np.maximum(0.0, Yhi + r * g_hi)
         Ylo[0] = Yhi[0] = 0.0  # x^0 is the measurement: its bound term is a constant
-        v = max_violation(solver, plan.X)
+        G, h = inequality_residuals(solver, plan.X, plan.U)
+        YG, yH = np.maximum(0.0, YG + r * G) * g_on, np.maximum(0.0, yH + r * h) * h_on
+        path_v = np.maximum(G, 0.0).max(axis=0, initial=0.0) * g_on
+        term_v = np.maximum(h, 0.0) * h_on
+        v = max(max_violation(solver, plan.X), float(path_v.max(initial=0.0)), float(term_v.max(initial=0.0)))
         out_of_time = (budget and options.time_budget_s is not None
                        and time.perf_counter() - t0 > options.time_budget_s)
         if v <= options.tol or outer >= options.max_outer or out_of_time:
-            return ConstrainedResult(plan, Ylo, Yhi, r, v, v <= options.tol, outer, total)
+            return ConstrainedResult(plan, Ylo, Yhi, r, v, v <= options.tol, outer, total, YG, yH, path_v, term_v)
         if v > options.decrease * prev:
             r = min(r * options.rho_factor, options.rho_max)
         prev = v

@@ -88,6 +88,11 @@ class DDPSolver:
             if fn is not None:
                 fn.inp["x_min"][:] = sb.x_min
                 fn.inp["x_max"][:] = sb.x_max
+        g_on, h_on = problem.switches
+        if self._hfn is not None:
+            self._hfn.inp["g_on"][:] = g_on
+        self._term.inp["h_on"][:] = h_on
+        self._term.inp["p"][:] = problem.params.vector()
         zeros = np.zeros((N + 1, problem.nx))
         self.set_multipliers(zeros, zeros, 1.0)
         self._zeros_k = np.zeros((N, problem.nu))
@@ -100,39 +105,54 @@ class DDPSolver:
         self.problem = replace(self.problem, params=params)
         if self._hfn is not None:
             self._hfn.inp["p"][:] = params.vector()
+        self._term.inp["p"][:] = params.vector()
         if self._compiled is not None:
             self._compiled.set_params(self.problem)
         else:
             self.rollout.set_params(self.problem)
         self.backward.set_params(self.problem)
 
-    def set_multipliers(self, Y_lo: np.ndarray, Y_hi: np.ndarray, rho: float) -> None:
-        """The state bounds' augmented-Lagrangian multipliers Y_lo, Y_hi (N+1, nx) >= 0 (knot N: the
-        terminal cost's) and penalty rho > 0 (codegen/cost.py), from the next solve on. Without
-        finite state bounds their terms are 0 whatever the multipliers. No reallocation."""
-        N, NX = self.problem.N, self.problem.nx
+    def set_multipliers(self, Y_lo: np.ndarray, Y_hi: np.ndarray, rho: float, Y_g: np.ndarray | None = None,
+                        y_h: np.ndarray | None = None) -> None:
+        """The augmented-Lagrangian multipliers, >= 0, from the next solve on: the state bounds'
+        Y_lo, Y_hi (N+1, nx) (knot N: the terminal cost's), the model's path inequalities' Y_g
+        (N, ng) and terminal ones' y_h (nh,) (None: zero), and the penalty rho > 0 (codegen/cost.py).
+        Without finite state bounds (switched-off inequalities) their terms are 0 whatever the
+        multipliers. No reallocation."""
+        p = self.problem
+        N, NX, ng, nh = p.N, p.nx, p.model.ng, p.model.nh
         Y_lo, Y_hi = (np.ascontiguousarray(as_array(n, Y, (N + 1, NX))) for n, Y in (("Y_lo", Y_lo), ("Y_hi", Y_hi)))
-        if (Y_lo < 0).any() or (Y_hi < 0).any():
-            raise ValueError("the state bounds' multipliers must be >= 0")
+        Y_g = np.zeros((N, ng)) if Y_g is None else np.ascontiguousarray(as_array("Y_g", Y_g, (N, ng)))
+        y_h = np.zeros(nh) if y_h is None else as_array("y_h", y_h, (nh,))
+        if (Y_lo < 0).any() or (Y_hi < 0).any() or (Y_g < 0).any() or (y_h < 0).any():
+            raise ValueError("the augmented-Lagrangian multipliers must be >= 0")
         if not (isinstance(rho, (int, float, np.floating)) and math.isfinite(rho) and rho > 0):
             raise ValueError(f"the penalty rho must be a finite number > 0, got {rho!r}")
         self._Y = (Y_lo.copy(), Y_hi.copy(), float(rho))
+        self._YG = (Y_g.copy(), y_h.copy())
         if self._hfn is not None:
             self._hfn.inp["MULT_LO"][:] = Y_lo.ravel()
             self._hfn.inp["MULT_HI"][:] = Y_hi.ravel()
             self._hfn.inp["rho"][0] = rho
+            self._hfn.inp["MULT_G"][:] = Y_g.ravel()
         self._term.inp["mult_lo"][:] = Y_lo[N]
         self._term.inp["mult_hi"][:] = Y_hi[N]
         self._term.inp["rho"][0] = rho
+        self._term.inp["mult_h"][:] = y_h
         if self._compiled is not None:
-            self._compiled.set_multipliers(Y_lo, Y_hi, rho)
+            self._compiled.set_multipliers(Y_lo, Y_hi, rho, Y_g, y_h)
         else:
-            self.rollout.set_multipliers(Y_lo, Y_hi, rho)
+            self.rollout.set_multipliers(Y_lo, Y_hi, rho, Y_g, y_h)
 
     @property
     def multipliers(self) -> tuple[np.ndarray, np.ndarray, float]:
         """(Y_lo, Y_hi, rho) in use (copies)."""
         return self._Y[0].copy(), self._Y[1].copy(), self._Y[2]
+
+    @property
+    def inequality_multipliers(self) -> tuple[np.ndarray, np.ndarray]:
+        """(Y_g (N, ng), y_h (nh,)) in use (copies): the model's inequalities'."""
+        return self._YG[0].copy(), self._YG[1].copy()
 
     def set_stage_weights(self, P_seq: np.ndarray | None) -> None:
         """Use the stage weights P_seq (N, nx, nx) from now on (None: weights.P at every knot);
@@ -152,7 +172,8 @@ class DDPSolver:
         if self._hfn is None:
             p = self.problem
             return p.model.horizon(X, U, p.weights, p.params, p.dt, p.stage_weights(),
-                                   p.bounds if self.squash else None, p.state_bounds, self._Y[0], self._Y[1], self._Y[2])
+                                   p.bounds if self.squash else None, p.state_bounds, self._Y[0], self._Y[1], self._Y[2],
+                                   self._YG[0], p.switches[0])
         hb = self._hfn.inp
         hb["X"][:] = X[:N].ravel()
         hb["V" if self.squash else "U"][:] = U.ravel()

@@ -156,6 +156,9 @@ class SwingupConfig:
     # the state filter and online identification of any model (ddp_runtime.model_estimation; the
     # arm's own is ``estimation``): a ModelEstimationOptions, None: none
     model_estimation: ModelEstimationOptions | None = None
+    # the model's own inequalities held (names; codegen.spec Constraint, docs/constraints.md); None:
+    # those the model enables by default
+    constraints_on: tuple | None = None
 
     def __post_init__(self):
         for key in ("x_min", "x_max"):
@@ -702,6 +705,7 @@ def run_swingup(config: SwingupConfig, progress: bool = False, generated_dir=Non
     U_full = np.full((len(run.t), S.shape[0]), np.nan)
     U_full[:-1] = run.U @ S.T
     summary = _summary_fields(config, run, model)
+    summary["model_constraints"] = model_constraint_summary(ctrl.problem, run)
     summary["max_plan_violation"] = float(ctrl.mpc.max_plan_violation)  # of the state bounds, over the plans
     summary["infeasible_solves"] = int(ctrl.mpc.infeasible_solves)
     if error is not None:
@@ -749,6 +753,27 @@ def _estimation_summary(config: SwingupConfig, estimator: OnlineEstimator | None
         out["filter_inflations"] = estimator.filter.inflations
         if estimator.filter.estimate_friction:  # the filter's cf1, cf2 (N m) at the end
             out["filter_cf"] = estimator.filter.cf.tolist()
+    return out
+
+
+def model_constraint_summary(problem, run: ClosedLoopRun) -> dict | None:
+    """The model's own inequalities held in the run (None: none): their names and the largest
+    violation of each by the plant's trajectory (g at every period's state and applied control,
+    h at the last state; each in its unit, 0 inside)."""
+    m = problem.model
+    g_on, h_on = problem.switches
+    if not (g_on.any() or h_on.any()):
+        return None
+    out = {"on": [], "max_violation": {}}
+    for j, c in enumerate(m.path_constraints):
+        if g_on[j]:
+            G = [m.path_g(run.X[k], run.U[k], problem.params)[j] for k in range(len(run.U))]
+            out["on"].append(c["name"])
+            out["max_violation"][c["name"]] = float(max(max(G, default=0.0), 0.0))
+    for j, c in enumerate(m.terminal_constraints):
+        if h_on[j]:
+            out["on"].append(c["name"])
+            out["max_violation"][c["name"]] = float(max(m.terminal_h(run.X[-1], problem.params)[j], 0.0))
     return out
 
 

@@ -76,27 +76,42 @@ class Rollout:
             if fn is not None:
                 fn.inp["x_min"][:] = sb.x_min
                 fn.inp["x_max"][:] = sb.x_max
+        g_on, h_on = problem.switches
+        if self._fn is not None:
+            self._fn.inp["g_on"][:] = g_on
+            self._fn.inp["h_on"][:] = h_on
+        else:
+            self._step.inp["g_on"][:] = g_on
+            self._term.inp["h_on"][:] = h_on
+            self._term.inp["p"][:] = problem.params.vector()
         zeros = np.zeros((self.N + 1, self.nx))
-        self.set_multipliers(zeros, zeros, 1.0)
+        self.set_multipliers(zeros, zeros, 1.0, np.zeros((self.N, problem.model.ng)), np.zeros(problem.model.nh))
 
-    def set_multipliers(self, Y_lo: np.ndarray, Y_hi: np.ndarray, rho: float) -> None:
-        """The state bounds' multipliers (N+1, nx) (knot N: the terminal cost's) and penalty rho > 0."""
+    def set_multipliers(self, Y_lo: np.ndarray, Y_hi: np.ndarray, rho: float, Y_g: np.ndarray,
+                        y_h: np.ndarray) -> None:
+        """The state bounds' multipliers (N+1, nx) (knot N: the terminal cost's), the model's
+        inequalities' Y_g (N, ng), y_h (nh,), and the penalty rho > 0 (validated by the caller)."""
         if self._fn is not None:
             b = self._fn.inp
             b["MULT_LO"][:] = Y_lo.ravel()
             b["MULT_HI"][:] = Y_hi.ravel()
             b["rho"][0] = rho
+            b["MULT_G"][:] = Y_g.ravel()
+            b["mult_h"][:] = y_h
         else:
-            self._Y = (np.array(Y_lo, dtype=float), np.array(Y_hi, dtype=float))
+            self._Y = (np.array(Y_lo, dtype=float), np.array(Y_hi, dtype=float), np.array(Y_g, dtype=float))
             self._step.inp["rho"][0] = rho
             self._term.inp["mult_lo"][:] = Y_lo[self.N]
             self._term.inp["mult_hi"][:] = Y_hi[self.N]
             self._term.inp["rho"][0] = rho
+            self._term.inp["mult_h"][:] = y_h
 
     def set_params(self, problem: Problem) -> None:
         """Adopt ``problem.params`` (same problem otherwise): the model's physical parameters."""
         fn = self._fn if self._fn is not None else self._step
         fn.inp["p"][:] = problem.params.vector()
+        if self._fn is None:
+            self._term.inp["p"][:] = problem.params.vector()
         self.problem = problem
 
     def set_stage_weights(self, problem: Problem) -> None:
@@ -145,6 +160,7 @@ class Rollout:
             b["P"][:] = self._Ps[i].ravel(order="F")
             b["mult_lo"][:] = self._Y[0][i]
             b["mult_hi"][:] = self._Y[1][i]
+            b["mult_g"][:] = self._Y[2][i]
             self._step.run()
             X[i + 1] = o["x_next"]
             U[i] = o["u"]

@@ -155,6 +155,11 @@ class Model:
         self.params = self.default_params() if params is None else self.check_params(params)
         self.dt = check_dt(dt)
         self._fns: dict[str, CompiledFunction] = {}
+        #: the model's own inequalities (codegen.spec.Constraint as dicts: name, unit, enabled): path
+        #: g(x, u) <= 0 at knots 0..N-1, terminal h(x_N) <= 0 (libraries built before: none)
+        self.path_constraints = tuple(self.info.get("path_constraints", ()))
+        self.terminal_constraints = tuple(self.info.get("terminal_constraints", ()))
+        self.ng, self.nh = len(self.path_constraints), len(self.terminal_constraints)
         self._jac_fn: CompiledFunction | None = None  # step_jacobians' own step_jac buffers
 
     def default_params(self) -> Params:
@@ -249,21 +254,60 @@ class Model:
 
     def knot(self, x, u, weights: CostWeights, params=None, dt=None, P=None,
              squash: Bounds | None = None, state_bounds: StateBounds | None = None, y_lo=None, y_hi=None,
-             rho: float = 1.0) -> KnotDerivatives:
+             rho: float = 1.0, y_g=None, g_on=None) -> KnotDerivatives:
         """Derivatives at one knot. P (nx, nx) overrides weights.P (time-varying stage weight).
 
         With ``squash`` bounds, ``u`` is the unsquashed v and the dynamics see S(v) (eq. 3.2). With
         ``state_bounds`` the cost has their augmented-Lagrangian term (codegen/cost.py) with
-        multipliers y_lo, y_hi (nx,) >= 0 (None: zero) and penalty rho > 0.
+        multipliers y_lo, y_hi (nx,) >= 0 (None: zero) and penalty rho > 0; the model's path
+        inequalities' term has multipliers y_g (ng,) (None: zero) and switches g_on (ng,) (None:
+        the model's defaults, constraint_switches()).
         """
         w = self._w(weights)
         Pk = w.P if P is None else check_psd("P", as_array("P", P, (self.nx, self.nx)))
         args = [self._x(x), self._u(u), self._p(params), self._dt(dt), w.x_ref, Pk, w.R]
         al = self._al(state_bounds, y_lo, y_hi, rho)
+        ga = self._ineq(self.ng, y_g, g_on, self.constraint_switches()[0], "y_g")
         if squash is not None:
             b = self._squash_bounds(squash)
-            return _knot(self.fn("knot_sq")(*args, cost_reference(w, b), *al, b.u_min, b.u_max))
-        return _knot(self.fn("knot")(*args, cost_reference(w, None), *al))
+            return _knot(self.fn("knot_sq")(*args, cost_reference(w, b), *al, b.u_min, b.u_max, *ga))
+        return _knot(self.fn("knot")(*args, cost_reference(w, None), *al, *ga))
+
+    @property
+    def constraint_names(self) -> tuple[str, ...]:
+        """The model's own inequalities' names: the path ones, then the terminal ones."""
+        return tuple(c["name"] for c in self.path_constraints + self.terminal_constraints)
+
+    def constraint_switches(self, on=None) -> tuple[np.ndarray, np.ndarray]:
+        """(g_on (ng,), h_on (nh,)) in {0, 1}: the inequalities named in ``on`` (None: those the
+        model enables by default); ValueError naming an unknown one."""
+        if on is None:
+            names = [c["name"] for c in self.path_constraints + self.terminal_constraints if c.get("enabled", True)]
+        else:
+            names = [on] if isinstance(on, str) else list(on)
+            unknown = [n for n in names if n not in self.constraint_names]
+            if unknown:
+                has = ", ".join(self.constraint_names) or "none"
+                raise ValueError(f"model {self.name!r} has no constraint {', '.join(map(repr, unknown))} (it has {has})")
+        g_on = np.array([float(c["name"] in names) for c in self.path_constraints])
+        h_on = np.array([float(c["name"] in names) for c in self.terminal_constraints])
+        return g_on, h_on
+
+    def path_g(self, x, u, params=None) -> np.ndarray:
+        """g(x, u) (ng,) of the model's path inequalities g <= 0 (u: the control applied)."""
+        return self.fn("path_g")(self._x(x), self._u(u), self._p(params))[0].ravel()
+
+    def terminal_h(self, x, params=None) -> np.ndarray:
+        """h(x) (nh,) of the model's terminal inequalities h <= 0."""
+        return self.fn("terminal_h")(self._x(x), self._p(params))[0].ravel()
+
+    def _ineq(self, n, y, on, default_on, name):
+        """The inequality inputs of one knot: multipliers y (n,) >= 0 (None: 0), switches (n,) (None: default_on)."""
+        yv = np.zeros(n) if y is None else as_array(name, y, (n,))
+        if (yv < 0).any():
+            raise ValueError(f"the multipliers {name} must be >= 0")
+        onv = default_on if on is None else as_array(f"{name} switches", on, (n,))
+        return [yv, onv]
 
     def _al(self, state_bounds, y_lo, y_hi, rho) -> list:
         """The state-bound inputs of one knot: x_min, x_max, y_lo, y_hi, rho (validated)."""
@@ -286,16 +330,19 @@ class Model:
         return SecondOrder(*self.fn("knot_hess")(*args))
 
     def terminal(self, x, weights: CostWeights, state_bounds: StateBounds | None = None, y_lo=None, y_hi=None,
-                 rho: float = 1.0) -> tuple[float, np.ndarray, np.ndarray]:
-        """(l_f, l_f_x (nx,), l_f_xx (nx, nx)) of the terminal cost (with the state-bound term as in knot)."""
+                 rho: float = 1.0, y_h=None, h_on=None, params=None) -> tuple[float, np.ndarray, np.ndarray]:
+        """(l_f, l_f_x (nx,), l_f_xx (nx, nx)) of the terminal cost (with the state-bound term as in
+        knot, and the terminal inequalities' with multipliers y_h (nh,), switches h_on (nh,))."""
         w = self._w(weights)
-        lf, lf_x, lf_xx = self.fn("terminal")(self._x(x), w.x_ref, w.P_N, *self._al(state_bounds, y_lo, y_hi, rho))
+        ha = self._ineq(self.nh, y_h, h_on, self.constraint_switches()[1], "y_h")
+        lf, lf_x, lf_xx = self.fn("terminal")(self._x(x), w.x_ref, w.P_N, *self._al(state_bounds, y_lo, y_hi, rho),
+                                              *ha, self._p(params))
         return float(lf[0, 0]), lf_x.ravel(), lf_xx
 
     # -- horizon-wide ----------------------------------------------------------------------
     def horizon(self, X, U, weights: CostWeights, params=None, dt=None, P_seq=None,
                 squash: Bounds | None = None, state_bounds: StateBounds | None = None, Y_lo=None, Y_hi=None,
-                rho: float = 1.0) -> HorizonDerivatives:
+                rho: float = 1.0, Y_g=None, g_on=None) -> HorizonDerivatives:
         """KnotDerivatives at knots 0..N-1 in one generated call (or a per-knot loop if N was
         not compiled). X (N+1, nx) or (N, nx), U (N, nu), P_seq optional (N, nx, nx); the state
         bounds' multipliers Y_lo, Y_hi (N or N+1, nx) (None: zero), as in knot."""
@@ -323,18 +370,22 @@ class Model:
         for name_, Y in zip(("Y_lo", "Y_hi"), Ys):
             as_array(name_, Y, (N + 1, NX))
         al = [self._al(state_bounds, Ys[0][k], Ys[1][k], rho) for k in range(N)]
+        YG = np.zeros((N, self.ng)) if Y_g is None else as_array("Y_g", Y_g, (N, self.ng))
+        if (YG < 0).any():
+            raise ValueError("the multipliers Y_g must be >= 0")
+        gon = self._ineq(self.ng, None, g_on, self.constraint_switches()[0], "y_g")[1]
         name = f"horizon_sq_{N}" if squash is not None else f"horizon_{N}"
         if self.library.has(name):
             hal = [al[0][0], al[0][1], Ys[0].T, Ys[1].T, al[0][4]]
-            extra = ((cost_reference(w, b), *hal, b.u_min, b.u_max) if squash is not None
-                     else (cost_reference(w, None), *hal))
+            extra = ((cost_reference(w, b), *hal, b.u_min, b.u_max, YG.T, gon) if squash is not None
+                     else (cost_reference(w, None), *hal, YG.T, gon))
             out = self.fn(name)(X.T, U.T, p, dtv, w.x_ref, stack_blocks(Ps), w.R, *extra)
             xn, Fx, Fu, l, lx, lu, lxx, luu, lux = out
             return HorizonDerivatives(xn.T.copy(), blocks(Fx, NX, NX, N), blocks(Fu, NX, nu, N), l.ravel(),
                                       lx.T.copy(), lu.T.copy(), blocks(lxx, NX, NX, N),
                                       blocks(luu, nu, nu, N), blocks(lux, nu, NX, N))
-        knots = [self.knot(X[k], U[k], w, params, dt, Ps[k], squash, state_bounds, Ys[0][k], Ys[1][k], rho)
-                 for k in range(N)]
+        knots = [self.knot(X[k], U[k], w, params, dt, Ps[k], squash, state_bounds, Ys[0][k], Ys[1][k], rho,
+                           YG[k], gon) for k in range(N)]
         return HorizonDerivatives(*(np.array([getattr(d, f) for d in knots]) for f in
                                     ("x_next", "F_x", "F_u", "l", "l_x", "l_u", "l_xx", "l_uu", "l_ux")))
 

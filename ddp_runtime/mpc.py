@@ -438,17 +438,18 @@ class RecedingHorizonController:
         """One solve of ``solver``: without state bounds the plain solve; with them the augmented-
         Lagrangian loop (constrained.py) from the previous solve's multipliers shifted like the plan
         (warm), or from zero (a cold solve), and a record of its violation."""
-        if not solver.problem.state_bounds.active:
+        if not solver.problem.constrained:
             return solver.solve(U, x0=x, mu=mu, mu_factor=mu_factor, max_iterations=max_iterations, budget=budget)
-        Y_lo = Y_hi = rho = None
+        Y_lo = Y_hi = rho = Y_g = y_h = None
         if warm and self._Y is not None:
             r = self._knots()
-            Y_lo, Y_hi = (np.vstack([Y[r:]] + [Y[-1:]] * r) for Y in self._Y[:2])
-            rho = self._Y[2]
+            Y_lo, Y_hi, Y_g = (np.vstack([Y[r:]] + [Y[-1:]] * r) for Y in (self._Y[0], self._Y[1], self._Y[3]))
+            rho, y_h = self._Y[2], self._Y[4]
         res = solve_constrained(solver, U, x0=x, Y_lo=Y_lo, Y_hi=Y_hi, rho=rho, mu=mu, mu_factor=mu_factor,
-                                max_iterations=max_iterations, budget=budget, options=self.options.constraints)
+                                max_iterations=max_iterations, budget=budget, options=self.options.constraints,
+                                Y_g=Y_g, y_h=y_h)
         if solver is self.solver:
-            self._Y = (res.Y_lo, res.Y_hi, res.rho)
+            self._Y = (res.Y_lo, res.Y_hi, res.rho, res.Y_g, res.y_h)
             self.plan_violation = res.max_violation
             self.max_plan_violation = max(self.max_plan_violation, res.max_violation)
             self.infeasible_solves += not res.feasible

@@ -12,7 +12,8 @@ from .types import Bounds, CostWeights, StateBounds, as_array, check_psd
 @dataclass(frozen=True)
 class Problem:
     """min_U sum_i l(x^i, u^i) + l_f(x^N)  s.t.  x^{i+1} = F(x^i, u^i), x^0 = x0, u_min <= u <= u_max
-    (and x_min <= x^i <= x_max with ``state_bounds``, held by ddp_runtime/constrained.py).
+    (and x_min <= x^i <= x_max with ``state_bounds``, g(x^i, u^i) <= 0 and h(x^N) <= 0 of the
+    model's inequalities named in ``constraints_on``, held by ddp_runtime/constrained.py).
 
     model: the controller's model; x0 (nx,); N knots; weights (P may be overridden per knot by
     P_seq (N, nx, nx)); bounds (nu,) (may be +-inf, e.g. for InputMode.NONE); params and dt of
@@ -28,6 +29,8 @@ class Problem:
     dt: float | None = None
     P_seq: np.ndarray | None = None
     state_bounds: StateBounds | None = None  # None: none (every bound infinite)
+    # the model's own inequalities held (names, Model.constraint_names); None: those it enables by default
+    constraints_on: tuple | None = None
 
     def __post_init__(self):
         if not isinstance(self.model, Model):
@@ -57,6 +60,10 @@ class Problem:
             object.__setattr__(self, "state_bounds", StateBounds.none(NX))
         elif not isinstance(self.state_bounds, StateBounds) or self.state_bounds.nx != NX:
             raise ValueError(f"state_bounds must be a StateBounds with {NX} entries (one per state)")
+        if self.constraints_on is not None:
+            on = (self.constraints_on,) if isinstance(self.constraints_on, str) else tuple(self.constraints_on)
+            object.__setattr__(self, "constraints_on", on)
+        self.model.constraint_switches(self.constraints_on)  # unknown names: ValueError
         if self.P_seq is not None:
             Ps = as_array("P_seq", self.P_seq, (self.N, NX, NX))
             _check_psd_stack("P_seq", Ps)
@@ -69,6 +76,18 @@ class Problem:
     @property
     def nx(self) -> int:
         return self.model.nx
+
+    @property
+    def switches(self) -> tuple[np.ndarray, np.ndarray]:
+        """(g_on (ng,), h_on (nh,)) in {0, 1}: the model's inequalities this problem holds."""
+        return self.model.constraint_switches(self.constraints_on)
+
+    @property
+    def constrained(self) -> bool:
+        """Some state bound is finite or some model inequality is held (the augmented-Lagrangian
+        loop of constrained.py runs)."""
+        g_on, h_on = self.switches
+        return self.state_bounds.active or bool(g_on.any() or h_on.any())
 
     def control_reference(self, squash: bool) -> np.ndarray:
         """(nu,) what the stage cost's (u - u_ref)'R(u - u_ref) takes as u_ref (model.cost_reference)."""

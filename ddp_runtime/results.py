@@ -342,7 +342,7 @@ class RunSummary(_Versioned):
     SCHEMA_VERSION: ClassVar[int] = 1
     OPTIONAL: ClassVar[frozenset] = frozenset({
         "final_q_error", "final_qd_error", "state_violation", "calls", "late_periods", "plan_gap", "error",
-        "faults", "height_rule", "model_estimation"})
+        "faults", "height_rule", "model_estimation", "model_constraints"})
 
     model: str  # the generated model's name
     robot: str  # the same (kept for the arm's --robot)
@@ -404,6 +404,8 @@ class RunSummary(_Versioned):
     height_rule: HeightRule | None = None  # the arm: the benchmark's rule too
     # any model's filter and identification (ddp_runtime.model_estimation.ModelEstimator.summary())
     model_estimation: dict | None = None
+    # the model's own inequalities held: {"on": names, "max_violation": {name: value (its unit)}}
+    model_constraints: dict | None = None
 
 
 # -- a campaign --------------------------------------------------------------------------------

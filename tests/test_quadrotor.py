@@ -55,9 +55,10 @@ def _samples(seed):
 @pytest.mark.parametrize("integrator", ["euler", "rk4"])
 def test_dynamics_step_and_jacobians_against_the_reference(integrator):
     m = load_model(NAME, integrator)
-    assert (m.nx, m.nu, m.param_names) == (6, 2, ("g", "m", "I", "r"))
+    assert (m.nx, m.nu, m.param_names[:4]) == (6, 2, ("g", "m", "I", "r"))
     x, u, p, dt, rng = _samples(1 if integrator == "euler" else 2)
-    par = [Params(m.param_names, p[i]) for i in range(S)]
+    rest = m.default_params().vector()[4:]  # the inequalities' coefficients (the dynamics omit them)
+    par = [Params(m.param_names, np.concatenate([p[i], rest])) for i in range(S)]
     xdot = np.array([m.continuous(x[i], u[i], par[i]) for i in range(S)])
     z = np.concatenate([x, u], axis=1)
     F = lambda zz: step_ref(zz[..., :6], zz[..., 6:], p, dt, integrator)  # noqa: E731

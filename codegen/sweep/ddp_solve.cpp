@@ -111,6 +111,9 @@ int terminal(ddp_solve_args* s, const double* xN, double* l, double* l_x, double
     t.arg[5] = s->mult_lo + size_t(s->N) * NX;
     t.arg[6] = s->mult_hi + size_t(s->N) * NX;
     t.arg[7] = &s->rho;
+    t.arg[8] = s->mult_h;
+    t.arg[9] = s->h_on;
+    t.arg[10] = s->p;
     t.res[0] = l;
     t.res[1] = l_x;
     t.res[2] = l_xx;
@@ -148,6 +151,7 @@ int rollout(Solver& S, ddp_solve_args* s, const double* x0, const double* Xbar, 
     f.arg[16] = &s->rho;
     f.arg[17] = s->roll_min;
     f.arg[18] = s->roll_max;
+    f.arg[20] = s->g_on;
     f.arg[4] = S.K_cm;
     f.res[0] = S.fwd_x;
     if (squash) {
@@ -169,6 +173,7 @@ int rollout(Solver& S, ddp_solve_args* s, const double* x0, const double* Xbar, 
         f.arg[9] = s->P_seq + size_t(i) * NX * NX;
         f.arg[14] = s->mult_lo + size_t(i) * NX;
         f.arg[15] = s->mult_hi + size_t(i) * NX;
+        f.arg[19] = s->mult_g + size_t(i) * s->ng;
         int st = call(f);
         if (st != 0) {
             solve_message(s, "generated fwd_step returned status %d at knot %d", st, i);
@@ -218,6 +223,8 @@ int derivatives(Solver& S, ddp_solve_args* s, const Traj& nom) {
         f.arg[13] = s->u_min;
         f.arg[14] = s->u_max;
     }
+    const int g_arg = squash ? 15 : 13;  // mult_g, g_on: the knot function's last inputs
+    f.arg[g_arg + 1] = s->g_on;
     const double* C = nom.controls(squash);
     for (int i = 0; i < N; ++i) {
         f.arg[0] = nom.X.data() + size_t(i) * NX;
@@ -225,6 +232,7 @@ int derivatives(Solver& S, ddp_solve_args* s, const Traj& nom) {
         f.arg[5] = s->P_seq + size_t(i) * NX * NX;
         f.arg[10] = s->mult_lo + size_t(i) * NX;
         f.arg[11] = s->mult_hi + size_t(i) * NX;
+        f.arg[g_arg] = s->mult_g + size_t(i) * s->ng;
         int st = call(f);
         if (st != 0) {
             solve_message(s, "generated knot returned status %d at knot %d", st, i);

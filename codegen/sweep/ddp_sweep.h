@@ -188,6 +188,14 @@ typedef struct ddp_solve_args {
     /* failure (return value != 0): the sweep's failure record of the aborting call */
     ddp_sweep_args fail;
     char message[256];
+    /* the model's own inequalities (codegen.spec path_g / terminal_h), the last inputs of knot /
+       knot_sq / fwd_step (mult_g, g_on) and of terminal (mult_h, h_on, then p) */
+    int ng;
+    int nh;
+    const double* mult_g;   /* (N, ng) the path inequalities' multipliers per knot */
+    const double* g_on;     /* (ng) their switches in {0, 1} */
+    const double* mult_h;   /* (nh) the terminal inequalities' multipliers */
+    const double* h_on;     /* (nh) their switches */
 } ddp_solve_args;
 
 void* ddp_solver_create(int nu, double eps_abs, int max_iter, char* err, int errlen);
