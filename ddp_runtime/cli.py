@@ -48,7 +48,23 @@ def build_parser() -> argparse.ArgumentParser:
     add_bench_parser(sub)
     from .realaigym.cli import add_realaigym_parser
     add_realaigym_parser(sub)
+    cr = sub.add_parser("config-reference", help="print (or --write / --check) ddp_runtime/defaults.toml and "
+                                                 "docs/configuration.md, generated from the options schema")
+    cr.add_argument("--write", action="store_true", help="write both files (in the source tree)")
+    cr.add_argument("--check", action="store_true", help="exit 1 if either file differs from the schema's text")
     return ap
+
+
+def cmd_config_reference(args) -> int:
+    from .options_schema import configuration_md, defaults_toml, write_reference
+    if args.write or args.check:
+        stale = write_reference(check=args.check)
+        for path in stale:
+            print(f"{'differs' if args.check else 'wrote'}: {path}")
+        return 1 if (args.check and stale) else 0
+    print(defaults_toml())
+    print(configuration_md())
+    return 0
 
 
 def cmd_swingup(args) -> int:
@@ -114,6 +130,8 @@ def main(argv=None) -> int:
         if args.command == "bench":
             from .bench import cmd_bench
             return cmd_bench(args)
+        if args.command == "config-reference":
+            return cmd_config_reference(args)
         if args.command == "realaigym":
             from .realaigym.cli import cmd_realaigym
             return cmd_realaigym(args)

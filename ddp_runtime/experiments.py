@@ -29,6 +29,8 @@ from .closed_loop import ClosedLoopRun, NonFiniteStateError, run_closed_loop
 from .factory import (RENAMED, ControllerParts, build_controller, make_controller, rate_controller,  # noqa: F401
                       renamed_error, rescue_gain)  # (re-exported: the factory's names where users had them)
 from .mpc import MPCOptions
+from .options_schema import (FILE_TABLES, OPTIONS, TASK, ConfigError, PlantSim, Setting,  # noqa: F401
+                             coerce, default, option, table_options, to_enum)
 from .plant import PlantConfig, PlantKind, SimulatedPlant
 from .types import Backend, Bounds, CostWeights, InputMode, Integrator, StateBounds, wrap_angles
 
@@ -38,22 +40,6 @@ ARM_MODELS = ("pendubot", "acrobot")
 DEFAULTS_FILE = Path(__file__).resolve().parent / "defaults.toml"
 METHOD_LABELS = {InputMode.NONE: "no constraints", InputMode.CLAMP: "naive clamping",
                  InputMode.SQUASH: "squashing", InputMode.BOXQP: "box-QP"}
-
-
-class ConfigError(ValueError):
-    """A configuration file or value is malformed."""
-
-
-class Setting(str, Enum):
-    REALISTIC = "realistic"
-    PAPER = "paper"
-
-
-class PlantSim(str, Enum):
-    """The simulated robot: the generated model stepped by RK4 (BUILTIN) or MuJoCo (the arm only)."""
-
-    BUILTIN = "builtin"
-    MUJOCO = "mujoco"
 
 
 def _per_control(name: str, value, nu: int) -> np.ndarray:
@@ -79,85 +65,92 @@ class SwingupConfig:
     method: InputMode
     weights: CostWeights
     u_max: object
-    setting: Setting = Setting.REALISTIC
+    setting: Setting = Setting(default("setting"))
     u_min: object = None  # None: -u_max
     # state bounds held by the DDP (constrained.py; [constraints] in a config, --x-min / --x-max / --qd-max):
     # (nx,) each in the states' units, +-inf: none; None: no bounds
     x_min: tuple | None = None
     x_max: tuple | None = None
-    constraint_tol: float = 1e-3  # the augmented-Lagrangian loop's tolerance (states' units)
+    constraint_tol: float = default("constraints.tol")  # the augmented-Lagrangian loop's tolerance (states' units)
     controller_integrator: Integrator | None = None  # None: from the setting
+    # horizon, dt, duration: the model's task by default (make_config); these for a SwingupConfig made by hand
     horizon: int = 300
     dt: float = 0.01
     duration: float = 5.0
-    first_iterations: int = 200
-    step_iterations: int = 5
-    second_order: bool = True
-    terminal_slide: bool = False
-    substeps: int = 10
+    first_iterations: int = default("first_iterations")
+    step_iterations: int = default("step_iterations")
+    second_order: bool = default("second_order")
+    terminal_slide: bool = default("terminal_slide")
+    substeps: int = default("substeps")
     controller_params: object = None
     plant_params: object = None
-    backend: Backend = Backend.COMPILED
+    backend: Backend = Backend(default("backend"))
     estimation: EstimationOptions | None = None  # None: plan from the raw measurement, nominal model
-    time_budget_s: float | None = None  # per-solve (per-step) time budget, s; None: iteration caps only
-    delay_compensation_steps: int = 0  # actuation delay the controller knows of and compensates (periods)
+    time_budget_s: float | None = default("time_budget")  # per-solve (per-step) time budget, s; None: iteration caps only
+    delay_compensation_steps: int = default("compensate_delay")  # actuation delay the controller knows of and compensates (periods)
     hold_P: tuple | None = None  # hold-mode stage weight diagonal (mpc.MPCOptions); None: no hold mode
     hold_enter: tuple | None = None  # (nx,) per-state tolerances (mpc.MPCOptions)
     hold_exit: tuple | None = None
     x0: tuple | None = None  # start state (nx,); None: the task's
-    plant_sim: PlantSim = PlantSim.BUILTIN  # MUJOCO: the arm in MuJoCo (from plant_params, or mjcf)
+    plant_sim: PlantSim = PlantSim(default("plant"))  # MUJOCO: the arm in MuJoCo (from plant_params, or mjcf)
     mjcf: str | None = None  # the user's MJCF file for the MuJoCo plant (joint / actuator names below)
-    mjcf_joints: tuple = ("shoulder", "elbow")
-    mjcf_actuators: tuple = ("shoulder_motor", "elbow_motor")
+    mjcf_joints: tuple = default("mjcf_joints")
+    mjcf_actuators: tuple = default("mjcf_actuators")
     # the control rate apart from the knot spacing (ddp_runtime.controller): control period in s
     # (None: dt, one period per knot), knots between solves, x_plan between knots (model / linear)
     control_dt: float | None = None
-    replan_every: int = 1
-    plan_interpolation: str = "model"
+    replan_every: int = default("replan_every")
+    plan_interpolation: str = default("plan_interpolation")
     # the arm's friction model's step (arm.params.FrictionStep): explicit RK4 (*_friction) or the
     # Coulomb torque linearly implicit (*_friction_implicit; [run] friction_step, --friction-step)
-    friction_step: FrictionStep = FrictionStep.EXPLICIT
+    friction_step: FrictionStep = FrictionStep(default("friction_step"))
     # warm-start rescue (mpc.MPCOptions.rescue_ratio; [run] warm_start_rescue, rescue_iterations):
     # a diverged warm start is also re-simulated through the LQR gain at the target (rescue_gain,
     # computed once from the controller's initial parameters: identified ones do not update it) and
     # through the plan's gains scaled by each of rescue_scales ([run] rescue_scales)
-    warm_start_rescue: float = 0.0
-    rescue_iterations: int = MPCOptions.rescue_iterations
-    rescue_scales: tuple = MPCOptions.rescue_scales
+    warm_start_rescue: float = default("warm_start_rescue")
+    rescue_iterations: int = default("rescue_iterations")
+    rescue_scales: tuple = default("rescue_scales")
     # the compute time charged to each replan (ddp_runtime.latency; [run] latency, --latency):
     # "measured", seconds >= 0 or a Latency; 0: none. planner: "sync" (default) or "thread"
-    latency: Latency | str | float = Latency()
-    planner: Planner | str = Planner.SYNC
+    latency: Latency | str | float = Latency.parse(default("latency"))
+    planner: Planner | str = Planner(default("planner"))
     # the cold solve (mpc.MPCOptions; [run] cold_multistart, keep_failed_cold_plan; --cold-multistart,
     # --keep-failed-cold-plan): also iLQR + DDP from zeros, the cheapest finite plan; keep a cold plan
     # whose solve stopped at mu_max (its stop reason stays max_regularization)
-    cold_multistart: bool = False
-    keep_failed_cold_plan: bool = False
+    cold_multistart: bool = default("cold_multistart")
+    keep_failed_cold_plan: bool = default("keep_failed_cold_plan")
     # between the replans (controller.Controller; [run] ff_interp, between, cold_gap; --ff-interp,
     # --between, --cold-gap): the policy's feedforward linear between the knots; "policy" or "hold"
     # (the plan's first control held); start over after a gap of more than cold_gap s in the calls
-    ff_interp: bool = False
-    between: str = "policy"
-    cold_gap: float | None = None
+    ff_interp: bool = default("ff_interp")
+    between: str = default("between")
+    cold_gap: float | None = default("cold_gap")
     # estimators fed every control period (ddp_runtime/estimators.py, ddp_runtime/delay.py; [run] keys
-    # of the same names; --vel-filter, --observer, --delay-max-steps), in place of the arm's online
+    # of the same names; --vel-filter-tau, --observer-gain, --delay-max-steps), in place of the arm's online
     # estimation, with control_dt < dt: first-order velocity filter (time constant, s; 0: off) or the
     # model-based velocity observer (gain in (0, 1], 0: off; q_gain weighs the position innovation),
     # after an online estimate of a measurement delay of up to delay_max_steps control periods
     # (0: off; one control) whose prediction removes it
-    vel_filter_tau: float = 0.0
-    observer_gain: float = 0.0
-    observer_q_gain: float = 0.5
-    delay_max_steps: int = 0
+    vel_filter_tau: float = default("vel_filter_tau")
+    observer_gain: float = default("observer_gain")
+    observer_q_gain: float = default("observer_q_gain")
+    delay_max_steps: int = default("delay_max_steps")
     # whole turns off the measured angles at the start (controller.Controller; [run] wrap_on_start,
     # --wrap-on-start); seed_model: a model of the same dynamics with another cost whose DDP plan from
     # zeros also starts the cold solve (mpc seed_problem; e.g. pendubot for pendubot_periodic, whose
     # cost is stationary at rest hanging; [run] seed_model, --seed-model)
-    wrap_on_start: bool = False
-    rewrap: float | None = None  # rad: re-choose the turns mid-run ([run] rewrap, --rewrap)
-    seed_model: str | None = None
+    wrap_on_start: bool = default("wrap_on_start")
+    rewrap: float | None = default("rewrap")  # rad: re-choose the turns mid-run ([run] rewrap, --rewrap)
+    seed_model: str | None = default("seed_model")
 
     def __post_init__(self):
+        # each field of an option of the schema: its type, range and choices (options_schema.coerce,
+        # the one validator; ENUM fields become their Enum), the message naming the field
+        for o in _FIELD_OPTIONS:
+            v = getattr(self, o.field)
+            v = to_enum(o, v) if o.enum and v is not None else coerce(o, v, name=o.field)
+            object.__setattr__(self, o.field, v)
         for key in ("x_min", "x_max"):
             v = getattr(self, key)
             if v is None:
@@ -169,34 +162,10 @@ class SwingupConfig:
             if arr.shape != (self.weights.nx,) or np.isnan(arr).any():
                 raise ConfigError(f"{key} must be {self.weights.nx} numbers (one per state, +-inf: none), got {v!r}")
             object.__setattr__(self, key, tuple(float(a) for a in arr))
-        if isinstance(self.constraint_tol, bool) or not isinstance(self.constraint_tol, (int, float)) \
-                or not (math.isfinite(self.constraint_tol) and self.constraint_tol > 0):
-            raise ConfigError(f"constraint_tol must be a positive number (the states' units), got {self.constraint_tol!r}")
-        try:
-            object.__setattr__(self, "backend", Backend(self.backend))
-        except ValueError:
-            raise ConfigError(f"unknown backend {self.backend!r}; choose from compiled, sweep, python") from None
-        try:
-            object.__setattr__(self, "plant_sim", PlantSim(self.plant_sim))
-        except ValueError:
-            raise ConfigError(f"unknown plant {self.plant_sim!r}; choose from builtin, mujoco") from None
         if not isinstance(self.model, str):
             object.__setattr__(self, "model", getattr(self.model, "value", self.model))
         if not isinstance(self.model, str) or not self.model:
             raise ConfigError(f"model must be a generated model's name, got {self.model!r}")
-        try:
-            object.__setattr__(self, "method", InputMode(self.method))
-        except ValueError:
-            raise ConfigError(f"unknown method {self.method!r}; choose from {[m.value for m in InputMode]}") from None
-        try:
-            object.__setattr__(self, "setting", Setting(self.setting))
-        except ValueError:
-            raise ConfigError(f"unknown setting {self.setting!r}; choose from realistic, paper") from None
-        if self.controller_integrator is not None:
-            try:
-                object.__setattr__(self, "controller_integrator", Integrator(self.controller_integrator))
-            except ValueError:
-                raise ConfigError(f"unknown integrator {self.controller_integrator!r}; choose from euler, rk4") from None
         try:
             um = np.atleast_1d(np.asarray(self.u_max, dtype=float)) if not isinstance(self.u_max, bool) else np.array([])
         except (TypeError, ValueError):
@@ -212,22 +181,10 @@ class SwingupConfig:
                                   f"for every control")
             object.__setattr__(self, "u_min", float(lo[0]) if lo.size == 1 else tuple(float(v) for v in lo))
         object.__setattr__(self, "u_max", float(um[0]) if um.size == 1 else tuple(float(v) for v in um))
-        if not isinstance(self.horizon, int) or isinstance(self.horizon, bool) or self.horizon < 1:
-            raise ConfigError(f"horizon must be a positive integer number of knots, got {self.horizon!r}")
         try:
             check_dt(self.dt)
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
-        if not (isinstance(self.duration, (int, float)) and self.duration > 0 and math.isfinite(self.duration)):
-            raise ConfigError(f"duration must be a positive number of seconds, got {self.duration!r}")
-        for name in ("first_iterations", "step_iterations", "substeps"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-                raise ConfigError(f"{name} must be an integer >= 1, got {v!r}")
-        if self.time_budget_s is not None and not (isinstance(self.time_budget_s, (int, float))
-                                                   and not isinstance(self.time_budget_s, bool)
-                                                   and math.isfinite(self.time_budget_s) and self.time_budget_s > 0):
-            raise ConfigError(f"time_budget_s must be a positive number of seconds or None, got {self.time_budget_s!r}")
         if (self.plant_sim is PlantSim.MUJOCO or self.mjcf is not None) and self.model not in ARM_MODELS:
             raise ConfigError(f"the MuJoCo plant is the arm's (pendubot, acrobot), not {self.model!r}")
         if self.mjcf is not None and self.plant_sim is not PlantSim.MUJOCO:
@@ -246,22 +203,10 @@ class SwingupConfig:
         object.__setattr__(self, "rescue_scales", mopt.rescue_scales)
         if self.estimation is not None and not isinstance(self.estimation, EstimationOptions):
             raise ConfigError(f"estimation must be an EstimationOptions or None, got {type(self.estimation).__name__}")
-        from .controller import Between, PlanInterpolation, control_ratio
-        if not isinstance(self.ff_interp, bool):
-            raise ConfigError(f"ff_interp must be true or false, got {self.ff_interp!r}")
-        try:
-            object.__setattr__(self, "between", Between(self.between).value)
-        except ValueError:
-            raise ConfigError(f"unknown between {self.between!r}; choose from policy, hold") from None
-        for name, hi in (("vel_filter_tau", None), ("observer_gain", 1.0), ("observer_q_gain", None)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0 \
-                    or (hi is not None and v > hi):
-                raise ConfigError(f"{name} must be a finite number >= 0{f' and <= {hi:g}' if hi else ''}, got {v!r}")
-            object.__setattr__(self, name, float(v))
-        v = self.delay_max_steps
-        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-            raise ConfigError(f"delay_max_steps must be an integer >= 0 (control periods), got {v!r}")
+        from .controller import control_ratio
+        # the enumerations the controller takes by value (a str Enum's value)
+        object.__setattr__(self, "between", self.between.value)
+        object.__setattr__(self, "plan_interpolation", self.plan_interpolation.value)
         if self.vel_filter_tau > 0 and self.observer_gain > 0:
             raise ConfigError("vel_filter_tau and observer_gain both estimate the velocities: choose one")
         if self.period_estimation:
@@ -271,50 +216,17 @@ class SwingupConfig:
             if self.control_dt is None or self.control_dt >= self.dt * (1 - 1e-9):
                 raise ConfigError("the velocity filter / observer / delay estimate run every control period: "
                                   "they need control_dt < dt (--control-dt)")
-        if not isinstance(self.wrap_on_start, bool):
-            raise ConfigError(f"wrap_on_start must be true or false, got {self.wrap_on_start!r}")
-        if self.rewrap is not None:
-            v = self.rewrap
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-                raise ConfigError(f"rewrap must be a positive angle in rad, got {v!r}")
-            object.__setattr__(self, "rewrap", float(v))
-        if self.seed_model is not None and (not isinstance(self.seed_model, str) or not self.seed_model):
-            raise ConfigError(f"seed_model must be a generated model's name, got {self.seed_model!r}")
-        if self.cold_gap is not None:
-            v = self.cold_gap
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-                raise ConfigError(f"cold_gap must be a positive number of seconds, got {v!r}")
-            object.__setattr__(self, "cold_gap", float(v))
         try:
             n = control_ratio(self.dt, self.control_dt)
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
-        if self.control_dt is not None:
-            object.__setattr__(self, "control_dt", float(self.control_dt))
-        if isinstance(self.replan_every, bool) or not isinstance(self.replan_every, int) or self.replan_every < 1:
-            raise ConfigError(f"replan_every must be a positive integer number of knots, got {self.replan_every!r}")
         if self.replan_every > self.horizon:
             raise ConfigError(f"replan_every ({self.replan_every} knots) must not exceed the horizon ({self.horizon})")
-        try:
-            object.__setattr__(self, "plan_interpolation", PlanInterpolation(self.plan_interpolation).value)
-        except ValueError:
-            raise ConfigError(f"unknown plan interpolation {self.plan_interpolation!r}; choose from model, linear") \
-                from None
         if n > 1 and self.delay_compensation_steps:
             raise ConfigError("a compensated actuation delay (--compensate-delay) needs control_dt = dt")
-        try:
-            object.__setattr__(self, "latency", Latency.parse(self.latency))
-            object.__setattr__(self, "planner", Planner.parse(self.planner))
-        except ValueError as exc:
-            raise ConfigError(str(exc)) from None
         if self.delay_compensation_steps and (not self.latency.zero or self.planner is Planner.THREAD):
             raise ConfigError("a compensated actuation delay (--compensate-delay) is not combined with a latency "
                               "or the thread planner")
-        try:
-            object.__setattr__(self, "friction_step", FrictionStep(self.friction_step))
-        except ValueError:
-            raise ConfigError(f"unknown friction step {self.friction_step!r}; choose from "
-                              f"{', '.join(s.value for s in FrictionStep)}") from None
 
     @property
     def period_estimation(self) -> bool:
@@ -381,52 +293,63 @@ class SwingupConfig:
                       np.broadcast_to(np.asarray(self.u_max, float), (nu,)).copy())
 
 
+#: the schema's options that are a SwingupConfig field of the same meaning (checked by __post_init__)
+_FIELD_OPTIONS = tuple(o for o in OPTIONS if o.field in {f.name for f in fields(SwingupConfig)} and o.kind.value not in ("numbers", "states")
+                       and o.field not in ("model",))
+
+
 # -- configuration files ---------------------------------------------------------------------
-_MODEL_KEYS = {"u_max", "u_min", "u_ref", "P", "R", "P_N", "hold_P", "hold_enter", "hold_exit", "x0"}
-_RUN_KEYS = {"horizon", "dt", "duration", "first_iterations", "step_iterations", "second_order", "terminal_slide",
-             "control_dt", "replan_every", "plan_interpolation", "friction_step", "warm_start_rescue",
-             "rescue_iterations", "rescue_scales", "time_budget", "latency", "planner", "cold_multistart",
-             "keep_failed_cold_plan", "ff_interp", "between", "cold_gap",
-             "vel_filter_tau", "observer_gain", "observer_q_gain", "delay_max_steps", "wrap_on_start", "seed_model",
-             "rewrap"}
-_PLANT_KEYS = {"substeps"}
-_CONSTRAINT_KEYS = {"x_min", "x_max", "qd_max", "tol"}
-_ESTIMATION_KEYS = {"enabled"} | {f.name for f in fields(EstimationOptions)}
+def _read_toml(path) -> dict:
+    try:
+        return tomllib.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"config file {path} not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"malformed TOML in {path}: {exc}") from None
+
+
+def check_table(values: dict, table: str, where: str, sizes: dict | None = None) -> dict:
+    """A config table's values checked against the schema (options_schema: the table's keys, their
+    types and ranges; old names refused with the new one), coerced; ConfigError (one line: ``where``,
+    e.g. "FILE: ", then [table] and the key) otherwise. ``table``: run, plant, constraints,
+    estimation, or a model's name (its keys: the schema's [<model>] table)."""
+    kind = table if table in FILE_TABLES else "model"
+    opts = {o.key: o for o in table_options(kind)}
+    old = {old: o.key for o in opts.values() for old in o.old}
+    out = {}
+    for key in sorted(values, key=lambda k: (k not in old, k)):
+        if key in old:
+            from .options_schema import renamed_error
+            raise ConfigError(where + renamed_error(key, f"[{table}] "))
+    unknown = set(values) - set(opts)
+    if unknown:
+        raise ConfigError(f"{where}unknown key(s) {sorted(unknown)} in [{table}]")
+    for key, v in values.items():
+        out[key] = coerce(opts[key], v, f"{where}[{table}] ", sizes=sizes)
+    return out
 
 
 def load_config(path: Path | None = None, models=None) -> dict:
     """ddp_runtime/defaults.toml merged with ``path`` (TOML), table by table. Tables: [run],
-    [plant], [estimation] and one per model name (``models``: the names allowed; default the
-    generated models). Raises ConfigError naming the file and the table or key."""
-    cfg = tomllib.loads(DEFAULTS_FILE.read_text())
+    [plant], [constraints], [estimation] and one per model name (``models``: the names allowed;
+    default the generated models); their keys and values: ddp_runtime.options_schema
+    (docs/configuration.md). Raises ConfigError naming the file, the table and the key."""
+    cfg = {t: check_table(v, t, f"{DEFAULTS_FILE.name}: ") for t, v in _read_toml(DEFAULTS_FILE).items()}
     if path is not None:
-        try:
-            user = tomllib.loads(Path(path).read_text())
-        except FileNotFoundError:
-            raise ConfigError(f"config file {path} not found") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"malformed TOML in {path}: {exc}") from None
+        user = _read_toml(path)
         if models is None:
             from .functions import GeneratedLibraryError, available_models
             try:
                 models = set(available_models())
             except GeneratedLibraryError:
                 models = set(ARM_MODELS)
-        allowed = {"run": _RUN_KEYS, "plant": _PLANT_KEYS, "estimation": _ESTIMATION_KEYS, "constraints": _CONSTRAINT_KEYS}
-        allowed.update({m: _MODEL_KEYS for m in models})
         for table, values in user.items():
-            if table not in allowed:
+            if table not in FILE_TABLES[:-1] and table not in models:
                 raise ConfigError(f"{path}: unknown table [{table}]; expected run, plant, estimation, constraints or a model "
                                   f"name ({', '.join(sorted(models))})")
             if not isinstance(values, dict):
                 raise ConfigError(f"{path}: {table} must be a table ([{table}]), got the value {values!r}")
-            old = sorted(k for k in values if k in RENAMED and table == "run")
-            if old:
-                raise ConfigError(f"{path}: " + renamed_error(old[0], f"[{table}] "))
-            unknown = set(values) - allowed[table]
-            if unknown:
-                raise ConfigError(f"{path}: unknown key(s) {sorted(unknown)} in [{table}]")
-            cfg.setdefault(table, {}).update(values)
+            cfg.setdefault(table, {}).update(check_table(values, table, f"{path}: "))
     return cfg
 
 
@@ -466,6 +389,9 @@ def make_config(robot, method, cfg: dict | None = None, *, generated_dir=None, *
     controller: no estimation and no hold mode unless ``estimation`` / ``hold_P`` are given."""
     cfg = cfg or load_config()
     overrides = dict(overrides)
+    old = sorted(k for k in overrides if k in RENAMED)
+    if old:
+        raise ConfigError(renamed_error(old[0]))
     estimation_enabled = overrides.pop("estimation_enabled", None)
     hold = overrides.pop("hold", None)
     robot_file = overrides.pop("robot_file", None)
@@ -495,41 +421,23 @@ def make_config(robot, method, cfg: dict | None = None, *, generated_dir=None, *
         except ValueError as exc:
             raise ConfigError(f"{arm_desc.source or arm_desc.name}: {exc}") from None
         rt["u_max"] = cfg.get(name, {}).get("u_max", limit.tolist())
-    run = cfg["run"]
-    t = model.task
+    run, t = cfg["run"], model.task
     kw = dict(model=name, method=method, weights=weights_from(rt, name, model.nx), u_max=rt["u_max"],
-              u_min=rt.get("u_min"),
-              horizon=run.get("horizon", t.horizon), dt=run.get("dt", t.dt), duration=run.get("duration", t.duration),
-              first_iterations=run["first_iterations"], step_iterations=run["step_iterations"],
-              second_order=run["second_order"], terminal_slide=run["terminal_slide"],
-              substeps=cfg["plant"]["substeps"], x0=tuple(rt["x0"]))
-    for key in ("control_dt", "replan_every", "plan_interpolation", "friction_step", "warm_start_rescue",
-                "rescue_iterations", "rescue_scales", "cold_multistart", "keep_failed_cold_plan", "ff_interp", "between",
-                "cold_gap", "vel_filter_tau", "observer_gain", "observer_q_gain", "delay_max_steps", "wrap_on_start",
-                "seed_model", "rewrap"):
-        if key in run:
-            kw[key] = run[key]
-    if "time_budget" in run:  # seconds per control step's solve (--time-budget wins)
-        v = run["time_budget"]
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
-            raise ConfigError(f"[run] time_budget must be a positive number of seconds, got {v!r}")
-        kw["time_budget_s"] = float(v)
-    if "latency" in run:  # "measured" or seconds (--latency wins)
-        try:
-            kw["latency"] = Latency.parse(run["latency"])
-        except ValueError as exc:
-            raise ConfigError(f"[run] {exc}") from None
-    if "planner" in run:  # sync or thread (--planner wins)
-        try:
-            kw["planner"] = Planner.parse(run["planner"])
-        except ValueError as exc:
-            raise ConfigError(f"[run] {exc}") from None
+              u_min=rt.get("u_min"), x0=tuple(rt["x0"]))
+    # [run] and [plant]: each key to its field (the schema's); absent: the task's (horizon, dt, duration)
+    # or the field's default
+    for table in ("run", "plant"):
+        for o in table_options(table):
+            if o.key in cfg.get(table, {}):
+                kw[o.field] = cfg[table][o.key]
+            elif o.default is TASK:
+                kw[o.field] = getattr(t, o.key)
     try:
         realistic = Setting(overrides.get("setting") or Setting.REALISTIC) is Setting.REALISTIC
     except ValueError:
         raise ConfigError(f"unknown setting {overrides.get('setting')!r}; choose from realistic, paper") from None
     est = dict(cfg.get("estimation", {}))
-    enabled = est.pop("enabled", False)
+    enabled = est.pop("enabled", False)  # (defaults.toml: true)
     if estimation_enabled is not None:
         enabled = estimation_enabled
     if enabled and realistic and name in ARM_MODELS:
@@ -556,32 +464,21 @@ def state_bound_fields(model: Model, table: dict) -> dict:
     lo, hi = np.full(nx, -np.inf), np.full(nx, np.inf)
     out = {}
     for key, arr in (("x_min", lo), ("x_max", hi)):
-        vals = table.get(key)
-        if vals is None:
-            continue
-        if not isinstance(vals, dict):
-            raise ConfigError(f"[constraints] {key} must be a table {{state = value}}, got {vals!r}")
-        for name, v in vals.items():
+        vals = coerce(option(f"constraints.{key}"), table.get(key), "[constraints] ")
+        for name, v in (vals or {}).items():
             if name not in names:
                 raise ConfigError(f"[constraints] {key}: unknown state {name!r} of {model.name} (states: {', '.join(names)})")
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or math.isnan(v):
-                raise ConfigError(f"[constraints] {key}.{name} must be a number (the state's unit), got {v!r}")
-            arr[names.index(name)] = float(v)
+            arr[names.index(name)] = v
     if table.get("qd_max") is not None:
-        v = table["qd_max"]
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (v > 0):
-            raise ConfigError(f"[constraints] qd_max must be a positive number (rad/s or m/s), got {v!r}")
+        v = coerce(option("constraints.qd_max"), table["qd_max"], "[constraints] ")
         if nx % 2:
             raise ConfigError(f"[constraints] qd_max needs a state [q; qd] (even nx), {model.name} has nx = {nx}")
-        lo[nx // 2:] = np.maximum(lo[nx // 2:], -float(v))
-        hi[nx // 2:] = np.minimum(hi[nx // 2:], float(v))
+        lo[nx // 2:] = np.maximum(lo[nx // 2:], -v)
+        hi[nx // 2:] = np.minimum(hi[nx // 2:], v)
     if np.isfinite(lo).any() or np.isfinite(hi).any():
         out.update(x_min=tuple(lo), x_max=tuple(hi))
     if table.get("tol") is not None:
-        v = table["tol"]
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
-            raise ConfigError(f"[constraints] tol must be a positive number (the states' units), got {v!r}")
-        out["constraint_tol"] = float(v)
+        out["constraint_tol"] = coerce(option("constraints.tol"), table["tol"], "[constraints] ")
     return out
 
 

@@ -24,15 +24,9 @@ from .mpc import MPCOptions, RecedingHorizonController
 from .problem import Problem
 from .types import Bounds, InputMode, SolverOptions
 
-#: the old names of options (the benchmark entry's DDPFactory and presets named them apart from
-#: the swing-up configuration; issue 20, item 1): old -> the one name, in [run] tables, presets and
-#: DDPFactory keyword arguments alike; an old name is refused with ``renamed_error``
-RENAMED = {"knot_dt": "dt", "replan_knots": "replan_every"}
-
-
-def renamed_error(old: str, where: str = "") -> str:
-    """The one-line message refusing the old option name ``old`` (where: e.g. "[run] ")."""
-    return f"{where}{old} is the old name of {RENAMED[old]}: write {RENAMED[old]} instead"
+#: the old names of options (issue 20, item 1; declared in ddp_runtime.options_schema, the
+#: ``old`` of each Option): old -> the one name, refused with ``renamed_error`` (re-exported here)
+from .options_schema import RENAMED, renamed_error  # noqa: E402,F401
 
 
 @dataclass(frozen=True)

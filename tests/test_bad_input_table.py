@@ -106,7 +106,7 @@ def _cli_cases(f: dict[str, Path]) -> list[tuple[str, list[str], str]]:
     out = str(f["out"])
     # every case would finish in well under a second if it were (wrongly) accepted
     # (several steps: a one-step run trips the cmd_swingup bug of test_one_step_swingup_prints_its_summary)
-    fast = ["--duration", "0.05", "--first-iters", "1", "--no-figures", "--no-progress"]
+    fast = ["--duration", "0.05", "--first-iterations", "1", "--no-figures", "--no-progress"]
     sw = ["swingup", "--out", out, *fast]
     rp = ["reproduce", "--out", out, *fast]
     rb = ["robustness", "--out", out, "--runs", "1", "--workers", "1", *fast]
@@ -124,7 +124,7 @@ def _cli_cases(f: dict[str, Path]) -> list[tuple[str, list[str], str]]:
         ("swingup: fractional --horizon", sw + ["--horizon", "2.5"], "expected an integer"),
         ("swingup: negative --duration", sw + ["--duration", "-1"], "expected a positive finite number"),
         ("swingup: zero --substeps", sw + ["--substeps", "0"], "expected a positive integer"),
-        ("swingup: zero --step-iters", sw + ["--step-iters", "0"], "expected a positive integer"),
+        ("swingup: zero --step-iterations", sw + ["--step-iterations", "0"], "expected a positive integer"),
         ("swingup: non-PD --R -1", sw + ["--R", "-1"], "R must be positive definite"),
         ("swingup: singular --R 0", sw + ["--R", "0"], "R must be positive definite"),
         ("swingup: non-PD --PN", sw + ["--PN", "1,1,1,0"], "P_N must be positive definite"),
@@ -162,9 +162,9 @@ def _cli_cases(f: dict[str, Path]) -> list[tuple[str, list[str], str]]:
          "observer_gain must be a finite number >= 0 and <= 1, got 2.0"),
         ("config: between = \"never\"", sw + ["--config", str(f["between_bad"])],
          "unknown between 'never'; choose from policy, hold"),
-        ("swingup: --observer without --control-dt", sw + ["--observer", "0.1", "--no-estimation"],
+        ("swingup: --observer-gain without --control-dt", sw + ["--observer-gain", "0.1", "--no-estimation"],
          "they need control_dt < dt (--control-dt)"),
-        ("swingup: --observer with the arm's estimation", sw + ["--observer", "0.1", "--control-dt", "0.002"],
+        ("swingup: --observer-gain with the arm's estimation", sw + ["--observer-gain", "0.1", "--control-dt", "0.002"],
          "replace the arm's online estimation: disable it"),
         ("swingup: --cold-gap 0", sw + ["--cold-gap", "0"], "argument --cold-gap: expected a positive"),
         ("swingup: --between sometimes", sw + ["--between", "sometimes"], "argument --between: invalid choice"),
@@ -190,19 +190,21 @@ def _cli_cases(f: dict[str, Path]) -> list[tuple[str, list[str], str]]:
         ("config: unknown table", sw + ["--config", str(f["unknown_table"])], "unknown table [crane]"),
         ("config: value instead of table", sw + ["--config", str(f["not_a_table"])], "pendubot must be a table"),
         ("config: missing file", sw + ["--config", str(f["missing"])], "not found"),
-        ("config: horizon = 0", sw + ["--config", str(f["horizon0"])], "horizon must be a positive integer"),
-        ("config: horizon = 2.5", sw + ["--config", str(f["horizon_float"])], "horizon must be a positive integer"),
+        ("config: horizon = 0", sw + ["--config", str(f["horizon0"])], "[run] horizon must be an integer >= 1 (knots), got 0"),
+        ("config: horizon = 2.5", sw + ["--config", str(f["horizon_float"])],
+         "[run] horizon must be an integer >= 1 (knots), got 2.5"),
         ("--x-max without a value", sw + ["--x-max", "qd1"], "expected STATE=NUMBER"),
         ("--x-max of an unknown state", sw + ["--x-max", "speed=3"], "unknown state 'speed' of pendubot"),
         ("--qd-max -1", sw + ["--qd-max=-1"], "expected a positive finite number"),
         ("--x-min above --x-max", sw + ["--x-min", "q1=2", "--x-max", "q1=1"], "x_min must be below x_max"),
-        ("config: dt < 0", sw + ["--config", str(f["dt_neg"])], "time step dt must be positive"),
-        ("config: u_max a string", sw + ["--config", str(f["umax_str"])], "u_max must be a positive number"),
+        ("config: dt < 0", sw + ["--config", str(f["dt_neg"])], "[run] dt must be a positive number of seconds, got -0.01"),
+        ("config: u_max a string", sw + ["--config", str(f["umax_str"])],
+         "[pendubot] u_max must be a number or one per control (N m or N), got 'five'"),
         ("config: R = [-1]", sw + ["--config", str(f["R_neg"])], "R must be positive definite"),
         ("config: [estimation] window = 0", sw + ["--config", str(f["est_window0"])],
-         "estimation window must be an integer >= 1"),
+         "[estimation] window must be an integer >= 1 (knots), got 0"),
         ("config: [estimation] q_std < 0", sw + ["--config", str(f["est_qstd_neg"])],
-         "estimation q_std must be a finite number >= 0"),
+         "[estimation] q_std must be a finite number >= 0 (rad), got -0.001"),
         ("config: [estimation] unknown key", sw + ["--config", str(f["est_unknown"])],
          "unknown key(s) ['smoothing'] in [estimation]"),
         ("config: hold_P of 3 numbers", ["swingup", "--robot", "acrobot", "--out", str(f["out"]), "--config",
@@ -220,9 +222,9 @@ def _cli_cases(f: dict[str, Path]) -> list[tuple[str, list[str], str]]:
         ("config: time_budget a string", sw + ["--config", str(f["budget_str"])],
          "[run] time_budget must be a positive number of seconds, got 'fast'"),
         ("config: friction_step = semi", sw + ["--config", str(f["friction_step"])],
-         "unknown friction step 'semi'; choose from explicit, implicit"),
+         "[run] unknown friction_step 'semi'; choose from explicit, implicit"),
         ("config: [estimation] friction_rate < 0", sw + ["--config", str(f["est_rate_neg"])],
-         "estimation friction_rate must be a finite number >= 0"),
+         "[estimation] friction_rate must be a finite number >= 0 (N m/s), got -0.1"),
         ("swingup: unknown --friction-step", sw + ["--friction-step", "semi"], "invalid choice: 'semi'"),
         ("reproduce: unknown robot", rp + ["--robots", "crane"], "invalid choice: 'crane'"),
         ("reproduce: unknown setting", rp + ["--settings", "lab"], "invalid choice: 'lab'"),
@@ -448,7 +450,7 @@ def _api_cases():
         ("MPCOptions slide_weight < 0", lambda: MPCOptions(slide_weight=-1.0), ValueError,
          "slide_weight must be finite and >= 0"),
         ("make_config horizon = 0", lambda: make_config("pendubot", "boxqp", horizon=0), ConfigError,
-         "horizon must be a positive integer"),
+         "horizon must be an integer >= 1 (knots), got 0"),
         ("make_config dt = inf", lambda: make_config("pendubot", "boxqp", dt=math.inf), ConfigError,
          "time step dt must be positive and finite"),
         ("make_config u_max = 0", lambda: make_config("pendubot", "boxqp", u_max=0.0), ConfigError,
@@ -510,7 +512,7 @@ def _api_cases():
          "no library 'crane_rk4'"),
         ("campaign horizon = 0 override", lambda: campaign("pendubot", "boxqp", 1, overrides=dict(horizon=0),
                                                            progress=False), ConfigError,
-         "horizon must be a positive integer"),
+         "horizon must be an integer >= 1 (knots), got 0"),
         ("campaign robot in overrides", lambda: campaign("pendubot", "boxqp", 1, overrides=dict(robot="acrobot"),
                                                          progress=False), ValueError,
          "overrides must not contain 'robot'"),
@@ -634,7 +636,7 @@ def test_loader_bad_inputs(tmp_path):
 
 
 def test_one_step_swingup_prints_its_summary(tmp_path):
-    r = _run(["-m", "ddp_runtime"], ["swingup", "--out", str(tmp_path), "--duration", "0.01", "--first-iters", "1",
+    r = _run(["-m", "ddp_runtime"], ["swingup", "--out", str(tmp_path), "--duration", "0.01", "--first-iterations", "1",
                                       "--no-figures", "--no-progress"])
     assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
 

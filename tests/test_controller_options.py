@@ -273,7 +273,7 @@ def test_a_seed_model_starts_the_cold_solve_of_a_periodic_cost():
     alone = build_controller(make_config("pendubot_periodic", "boxqp", duration=0.02)).mpc
     _, flat, _, _ = alone.control(parts.problem.x0)
     assert plan.cost < flat.cost and np.abs(plan.U).max() > np.abs(flat.U).max()
-    with pytest.raises(ConfigError, match="seed_model must be a generated model's name"):
+    with pytest.raises(ConfigError, match="seed_model must be a name"):
         make_config("pendubot", "boxqp", seed_model="")
     with pytest.raises(ValueError, match="but model 'cartpole' takes"):  # another family: one line
         build_controller(make_config("pendubot", "boxqp", duration=0.02, seed_model="cartpole"))
@@ -328,7 +328,7 @@ def test_rewrap_shifts_the_plans_with_the_turns(latency):
         Controller(pa.mpc, 0.002, rewrap=0.5, planner="thread")
     cfg = make_config("pendubot", "boxqp", duration=0.02, rewrap=0.3)
     assert make_controller(cfg).rewrap == 0.3
-    with pytest.raises(ConfigError, match="rewrap must be a positive angle in rad"):
+    with pytest.raises(ConfigError, match=r"rewrap must be a positive number \(rad\)"):
         make_config("pendubot", "boxqp", rewrap=-1.0)
 
 

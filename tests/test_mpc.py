@@ -236,7 +236,7 @@ def test_rescue_options_are_validated():
     with pytest.raises(ValueError, match=r"rescue_gain has shape \(1, 3\)"):
         RecedingHorizonController(mpc.problem, mpc.solver_options,
                                   MPCOptions(rescue_ratio=5.0, rescue_gain=((0.0, 0.0, 0.0),)))
-    with pytest.raises(ConfigError, match="rescue_ratio must be a finite number"):
+    with pytest.raises(ConfigError, match="warm_start_rescue must be a finite number >= 0, got 'yes'"):
         make_config("acrobot", "boxqp", warm_start_rescue="yes")
     for bad in ((-0.5,), (float("nan"),), "05", 0.5, (True,), ("0.5",)):
         with pytest.raises(ValueError, match="rescue_scales must be a list of finite numbers >= 0"):

@@ -332,7 +332,7 @@ def test_cli_robustness_small_campaign(tmp_path):
     sub = next(a for a in cli.build_parser()._actions if isinstance(a, argparse._SubParsersAction))
     entry = ["-m", "ddp_runtime"] if "robustness" in sub.choices else ["-m", "ddp_runtime.robustness"]
     r = subprocess.run([sys.executable, *entry, "robustness", "--robot", "acrobot", "--runs", "2", "--workers", "1",
-                        "--duration", "0.1", "--first-iters", "3", "--step-iters", "1", "--no-progress",
+                        "--duration", "0.1", "--first-iterations", "3", "--step-iterations", "1", "--no-progress",
                         "--impulse-window", "0.02,0.05", "--out", str(tmp_path)],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr

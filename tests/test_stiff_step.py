@@ -156,7 +156,7 @@ def test_friction_step_picks_the_model_and_bad_values_are_refused():
     cfg = make_config("pendubot", "boxqp", controller_params=p, friction_step="implicit", estimation_enabled=False)
     assert cfg.friction_step is FrictionStep.IMPLICIT
     assert build_controller(cfg).model.name == "pendubot_friction_implicit"
-    with pytest.raises(ConfigError, match="unknown friction step 'semi'; choose from explicit, implicit"):
+    with pytest.raises(ConfigError, match="unknown friction_step 'semi'; choose from explicit, implicit"):
         make_config("pendubot", "boxqp", friction_step="semi")
 
 

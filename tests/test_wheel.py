@@ -65,7 +65,7 @@ def test_wheel_installs_and_runs_outside_the_checkout(tmp_path):
     # the run itself needs no build environment: no compiler on PATH, and no codegen module imported
     no_cc = dict(env, PATH=str(tmp_path / "empty-bin"))
     proc = _run([str(py), "-X", "importtime", "-m", "ddp_runtime", "swingup", "--robot", "pendubot", "--backend",
-                 "python", "--duration", "0.1", "--no-estimation", "--first-iters", "3", "--out", str(out),
+                 "python", "--duration", "0.1", "--no-estimation", "--first-iterations", "3", "--out", str(out),
                  "--no-progress", "--no-figures"], cwd=work, env=no_cc)
     imported = [line.rsplit("|", 1)[-1].strip() for line in proc.stderr.splitlines() if line.startswith("import time:")]
     assert "ddp_runtime.ddp" in imported and not [m for m in imported if m.split(".")[0] == "codegen"]

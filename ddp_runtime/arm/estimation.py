@@ -37,6 +37,7 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 
 from ..model import Model
+from ..options_schema import default as _default
 from ..types import CostWeights, as_array
 from .params import PhysicalParams, robot_of_model
 
@@ -135,9 +136,10 @@ class EstimationOptions:
     torque_std [N m]: std of the joint torques the model does not explain (identification);
     prior_rel_std [-]: prior std of a1..a5 relative to their nominal values;
     damping_prior_std [N m s/rad]: prior std of b1, b2 about their nominal values;
-    window [control periods]: intervals summed into one identification row (see ParameterEstimator);
-    update_every [control periods]: how often the model takes the newest estimate;
-    min_intervals: intervals observed before the first update;
+    window [knots]: intervals summed into one identification row (see ParameterEstimator; the
+        estimator runs at the knots, every dt, also with a faster control rate);
+    update_every [knots]: how often the model takes the newest estimate;
+    min_intervals [knots]: intervals observed before the first update;
     friction: also identify Coulomb friction cf1, cf2 [N m] (columns atan(friction_slope qd)); the
         controller then plans with the *_friction model and the law cf atan(friction_slope qd)
         (docs/friction.md);
@@ -176,32 +178,33 @@ class EstimationOptions:
         filter runs at the knots only (the identification does either way). Needs filter.
     """
 
-    identify: bool = True
-    filter: bool = True
-    q_std: float = 1e-3
-    qd_std: float = 1e-2
-    accel_std: float = 0.1
-    torque_std: float = 0.1
-    prior_rel_std: float = 0.2
-    damping_prior_std: float = 0.1
-    window: int = 10
-    update_every: int = 10
-    min_intervals: int = 10
-    friction: bool = False
-    friction_slope: float = 10.0
-    friction_prior_std: float = 0.1
-    identification_slope: float = 0.0
-    filter_friction: bool = False
-    filter_friction_walk: float = 1e-4
-    rotor: bool = False
-    rotor_prior_std: float = 1e-3
-    identify_base: bool = True
-    friction_rate: float = 0.0
-    freeze_after: float = 0.0
-    bias: bool = False
-    bias_walk_std: float = 0.02
-    bias_prior_std: float = 0.5
-    filter_every_period: bool = False
+    # the defaults: the options schema's (ddp_runtime/options_schema.py, [estimation]; units above)
+    identify: bool = _default("estimation.identify")
+    filter: bool = _default("estimation.filter")
+    q_std: float = _default("estimation.q_std")
+    qd_std: float = _default("estimation.qd_std")
+    accel_std: float = _default("estimation.accel_std")
+    torque_std: float = _default("estimation.torque_std")
+    prior_rel_std: float = _default("estimation.prior_rel_std")
+    damping_prior_std: float = _default("estimation.damping_prior_std")
+    window: int = _default("estimation.window")
+    update_every: int = _default("estimation.update_every")
+    min_intervals: int = _default("estimation.min_intervals")
+    friction: bool = _default("estimation.friction")
+    friction_slope: float = _default("estimation.friction_slope")
+    friction_prior_std: float = _default("estimation.friction_prior_std")
+    identification_slope: float = _default("estimation.identification_slope")
+    filter_friction: bool = _default("estimation.filter_friction")
+    filter_friction_walk: float = _default("estimation.filter_friction_walk")
+    rotor: bool = _default("estimation.rotor")
+    rotor_prior_std: float = _default("estimation.rotor_prior_std")
+    identify_base: bool = _default("estimation.identify_base")
+    friction_rate: float = _default("estimation.friction_rate")
+    freeze_after: float = _default("estimation.freeze_after")
+    bias: bool = _default("estimation.bias")
+    bias_walk_std: float = _default("estimation.bias_walk_std")
+    bias_prior_std: float = _default("estimation.bias_prior_std")
+    filter_every_period: bool = _default("estimation.filter_every_period")
 
     def __post_init__(self):
         for f in fields(self):

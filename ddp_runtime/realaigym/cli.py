@@ -21,7 +21,7 @@ import sys
 import time
 from pathlib import Path
 
-from ..argtypes import latency, nonnegative_float, nonnegative_int, positive_float, positive_int
+from ..argtypes import nonnegative_int, positive_int
 from . import reference
 
 ROBOTS = ("pendubot", "acrobot")
@@ -50,40 +50,11 @@ def add_realaigym_parser(subparsers) -> argparse.ArgumentParser:
                         "(tuned: the benchmark configuration, default; baseline: the entry as first measured)")
     p.add_argument("--preset-file", type=Path, default=None, metavar="FILE",
                    help="read --preset from this TOML file instead (tables [NAME.pendubot], [NAME.acrobot])")
-    p.add_argument("--between", choices=("policy", "hold"), default=None,
-                   help="override the preset: between 10 ms replans the plan's feedback policy every 2 ms or hold u")
-    p.add_argument("--vel-filter", type=nonnegative_float, default=None, metavar="TAU",
-                   help="override the preset: first-order filter of the measured velocities before the 2 ms "
-                        "feedback, time constant in s (0: none)")
-    p.add_argument("--filter-plan", action="store_true", default=None,
-                   help="with --vel-filter: the plans start from the filtered velocities too")
-    p.add_argument("--observer", type=nonnegative_float, default=None, metavar="G",
-                   help="override the preset: model-based velocity observer with measurement weight G in (0, 1] "
-                        "(0: off)")
-    p.add_argument("--dt", type=positive_float, default=None, metavar="S",
-                   help="override the preset: knot spacing of the plans in s, a multiple of the benchmark's 2 ms")
-    p.add_argument("--replan-every", type=positive_int, default=None, metavar="KNOTS",
-                   help="override the preset: knots between replans (the plan's policy at the 2 ms calls between)")
-    p.add_argument("--ff-interp", action=argparse.BooleanOptionalAction, default=None,
-                   help="override the preset: the policy's feedforward linear between the knots (or held)")
-    p.add_argument("--cold-multistart", action=argparse.BooleanOptionalAction, default=None,
-                   help="override the preset: a cold start also runs iLQR + DDP and keeps the cheapest plan")
-    p.add_argument("--wrap-on-start", action=argparse.BooleanOptionalAction, default=None,
-                   help="override the preset: take whole turns off the angles at a (cold) start")
-    p.add_argument("--rewrap", type=positive_float, default=None, metavar="H",
-                   help="override the preset: re-choose the whole turns once the arm is more than pi + H rad from "
-                        "its target")
-    p.add_argument("--cold-gap", type=positive_float, default=None, metavar="S",
-                   help="override the preset: start over with a cold plan after a gap of more than S s in the calls")
-    p.add_argument("--delay-max-steps", type=nonnegative_int, default=None, metavar="K",
-                   help="override the preset: estimate a measurement delay of up to K calls and predict it away "
-                        "(0: off)")
-    p.add_argument("--latency", type=latency, default=None, metavar="measured|SECONDS",
-                   help="override the preset: charge each replan its compute time, its plan taking effect that many "
-                        "2 ms calls after its measurement (the previous plan's policy until then); measured: its wall "
-                        "time rounded up to calls (not reproducible); SECONDS: fixed, rounded up to calls (0.002: one "
-                        "call); 0: none (default); the episode's first plan (t = 0) is exempt, a cold start after a "
-                        "gap is charged")
+    # the preset overrides: the schema's options of these names (flags, types, old flags refused)
+    from ..options_schema import add_flag, add_old_flags, option
+    for o in (option(k) for k in OVERRIDES):
+        add_flag(p, o, "override the preset: " + o.help, boolean_optional=True)
+    add_old_flags(p, [option(k) for k in OVERRIDES])
     p.add_argument("--controller", choices=("ddp", "zero"), default="ddp",
                    help="the entry: the project's DDP controller (default) or zero torque (a harness check)")
     p.add_argument("--tests", type=_tests, default=None, metavar="T1,T2",
@@ -91,6 +62,11 @@ def add_realaigym_parser(subparsers) -> argparse.ArgumentParser:
                         "response, delay, perturbation); the overall score then stays unset")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
+
+
+#: the preset keys the command line overrides (flags of the same names as the swing-up's)
+OVERRIDES = ("between", "vel_filter_tau", "filter_plan", "observer_gain", "dt", "replan_every", "ff_interp",
+             "cold_multistart", "wrap_on_start", "rewrap", "cold_gap", "delay_max_steps", "latency")
 
 
 def _tests(text: str) -> tuple:
@@ -108,11 +84,8 @@ def _factory(args):
         return ZeroFactory()
     from .presets import load_preset, with_overrides
     f = load_preset(args.preset, args.robot, args.preset_file)
-    return with_overrides(f, between=args.between, vel_filter_tau=args.vel_filter, filter_plan=args.filter_plan,
-                          observer_gain=args.observer, latency=getattr(args, "latency", None), dt=args.dt,
-                          replan_every=args.replan_every, ff_interp=args.ff_interp,
-                          cold_multistart=args.cold_multistart, wrap_on_start=args.wrap_on_start,
-                          cold_gap=args.cold_gap, delay_max_steps=args.delay_max_steps, rewrap=args.rewrap)
+    from ..options_schema import option
+    return with_overrides(f, **{k: getattr(args, option(k).dest, None) for k in OVERRIDES})
 
 
 def cmd_realaigym(args) -> int:

@@ -49,9 +49,11 @@ import numpy as np
 
 from ddp_runtime.controller import Between  # what the entry does at the 2 ms calls between its replans
 
+from ddp_runtime.options_schema import entry_default as E
+
 from .params import PendulumParams, leaderboard_params
 
-KNOT_DT = 0.01
+KNOT_DT = E("dt")  # s: the entry's knot spacing (the schema's entry default of dt)
 CALL_DT = 0.002  # s: the benchmark asks for a control every 2 ms
 _CACHE: dict = {}
 
@@ -70,38 +72,40 @@ def _defaults() -> dict:
 
 @dataclass(frozen=True)
 class DDPFactory:
-    """Picklable factory of the DDP entry. None fields take ddp_runtime/defaults.toml's values."""
+    """Picklable factory of the DDP entry. Its fields are the options schema's preset keys
+    (ddp_runtime/options_schema.py, docs/configuration.md), their defaults the entry's
+    (``entry_default``); None fields take ddp_runtime/defaults.toml's values."""
 
     robot: str = "pendubot"
-    u_max: float = 6.0
-    horizon: int = 300
-    between: Between = Between.POLICY  # a Between or its value ("policy" / "hold")
-    vel_filter_tau: float = 0.0  # s; 0: no filter
-    filter_plan: bool = False  # also plan from the filtered velocities (else only the 2 ms feedback sees them)
-    observer_gain: float = 0.0  # (0, 1]: model-based velocity observer instead (see below); 0: off
-    observer_q_gain: float = 0.5  # weight of the position innovation in the observer's velocity correction
-    P: tuple | None = None
-    R: tuple | None = None
-    P_N: tuple | None = None
-    hold_mode: bool = True
-    first_iterations: int | None = None
-    step_iterations: int | None = None
-    cold_gap: float = 0.05
-    wrap_on_start: bool = True  # at a (cold) start, shift the angles by multiples of 2 pi (see below)
-    dt: float = KNOT_DT  # s between the plan's knots (a multiple of the benchmark's 2 ms; SwingupConfig.dt)
-    replan_every: int = 1  # knots between replans (the policy of the plan in between; SwingupConfig.replan_every)
-    ff_interp: bool = False  # "policy": interpolate the feedforward linearly between knots (else held)
-    hold_P: tuple | None = None  # hold-mode stage weight (None: the model task's)
-    hold_enter: tuple | None = None
-    hold_exit: tuple | None = None
-    rewrap: float | None = None  # h > 0 [rad]: re-choose the whole-turn offset when the arm is more than pi + h from its target (None: only at a start)
-    cold_multistart: bool = False  # a cold start also tries iLQR (+ DDP polish) and keeps the cheaper finite plan
-    periodic_cost: bool = False  # plan with the cost periodic in the angles (models *_periodic, codegen/cost.py)
-    delay_max_steps: int = 0  # > 0: estimate a measurement delay of up to this many 2 ms calls and predict it away (delay.py)
+    u_max: float = E("u_max")
+    horizon: int = E("horizon")
+    between: Between = Between(E("between"))  # a Between or its value ("policy" / "hold")
+    vel_filter_tau: float = E("vel_filter_tau")  # s; 0: no filter
+    filter_plan: bool = E("filter_plan")  # also plan from the filtered velocities (else only the 2 ms feedback sees them)
+    observer_gain: float = E("observer_gain")  # (0, 1]: model-based velocity observer instead (see below); 0: off
+    observer_q_gain: float = E("observer_q_gain")  # weight of the position innovation in the observer's velocity correction
+    P: tuple | None = E("P")
+    R: tuple | None = E("R")
+    P_N: tuple | None = E("P_N")
+    hold_mode: bool = E("hold_mode")
+    first_iterations: int | None = E("first_iterations")
+    step_iterations: int | None = E("step_iterations")
+    cold_gap: float = E("cold_gap")  # s
+    wrap_on_start: bool = E("wrap_on_start")  # at a (cold) start, shift the angles by multiples of 2 pi (see below)
+    dt: float = E("dt")  # s between the plan's knots (a multiple of the benchmark's 2 ms; SwingupConfig.dt)
+    replan_every: int = E("replan_every")  # knots between replans (the policy of the plan in between)
+    ff_interp: bool = E("ff_interp")  # "policy": interpolate the feedforward linearly between knots (else held)
+    hold_P: tuple | None = E("hold_P")  # hold-mode stage weight (None: the model task's)
+    hold_enter: tuple | None = E("hold_enter")
+    hold_exit: tuple | None = E("hold_exit")
+    rewrap: float | None = E("rewrap")  # h > 0 [rad]: re-choose the whole-turn offset when the arm is more than pi + h from its target (None: only at a start)
+    cold_multistart: bool = E("cold_multistart")  # a cold start also tries iLQR (+ DDP polish) and keeps the cheaper finite plan
+    periodic_cost: bool = E("periodic_cost")  # plan with the cost periodic in the angles (models *_periodic, codegen/cost.py)
+    delay_max_steps: int = E("delay_max_steps")  # > 0: estimate a measurement delay of up to this many 2 ms calls and predict it away (delay.py)
     # the compute time charged to each replan (ddp_runtime.latency): "measured", seconds >= 0, or a
     # Latency; 0: none. A plan takes effect that many 2 ms calls after its measurement, the previous
     # plan's policy (or held control) running until then; the episode's first plan (t = 0) is exempt
-    latency: object = 0.0
+    latency: object = E("latency")
     # the old names (issue 20, item 1: one name per knob), refused with the new one
     knot_dt: InitVar[object] = None
     replan_knots: InitVar[object] = None

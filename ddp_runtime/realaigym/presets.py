@@ -4,68 +4,35 @@ this module, or a user's file), loaded into a validated DDPFactory.
     load_preset("tuned", "pendubot")              -> DDPFactory
     load_preset("mine", "acrobot", path=FILE)     -> from FILE
 
-A table [NAME.ROBOT] sets DDPFactory fields (ddp_controller.py); unknown names, keys, wrong
-types and out-of-range values raise PresetError (a ValueError) with a one-line message. The
+A table [NAME.ROBOT] sets DDPFactory fields (ddp_controller.py): the options schema's keys marked
+preset (ddp_runtime/options_schema.py, docs/configuration.md), checked by its validator; unknown
+names, keys, wrong types and out-of-range values raise PresetError (a ConfigError) with a one-line
+message naming the file, the preset and the key. The
 preset describes the controller only: nothing in it refers to a test or its level.
 """
 from __future__ import annotations
 
-import math
 import tomllib
 from dataclasses import fields, replace
 from pathlib import Path
 
+from ..options_schema import RENAMED, ConfigError, coerce, preset_options, renamed_error
 from .ddp_controller import DDPFactory, validate_factory
 
 PRESETS_FILE = Path(__file__).with_name("presets.toml")
 ROBOTS = ("pendubot", "acrobot")
 
 
-class PresetError(ValueError):
+class PresetError(ConfigError):
     pass
 
 
-# key -> kind: "vec4" / "vec1" (nonnegative finite numbers), "int", "float", "bool", "str", "latency"
-_KINDS = {"u_max": "float", "horizon": "int", "between": "str", "vel_filter_tau": "float", "filter_plan": "bool",
-          "observer_gain": "float", "observer_q_gain": "float", "P": "vec4", "R": "vec1", "P_N": "vec4",
-          "hold_mode": "bool", "first_iterations": "int", "step_iterations": "int", "cold_gap": "float",
-          "wrap_on_start": "bool", "dt": "float", "ff_interp": "bool", "hold_P": "vec4", "hold_enter": "vec4",
-          "hold_exit": "vec4", "cold_multistart": "bool", "rewrap": "float", "periodic_cost": "bool", "replan_every": "int", "delay_max_steps": "int",
-          "latency": "latency"}
-assert set(_KINDS) == {f.name for f in fields(DDPFactory)} - {"robot"}, "presets: _KINDS out of date"
-
-
-def _convert(where: str, key: str, value):
-    kind = _KINDS[key]
-    if kind in ("vec4", "vec1"):
-        n = 4 if kind == "vec4" else 1
-        if not isinstance(value, list) or len(value) != n or \
-                not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
-            raise PresetError(f"{where}: {key} must be a list of {n} numbers, got {value!r}")
-        return tuple(float(v) for v in value)
-    if kind == "int":
-        if not isinstance(value, int) or isinstance(value, bool):
-            raise PresetError(f"{where}: {key} must be an integer, got {value!r}")
-        return value
-    if kind == "float":
-        if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
-            raise PresetError(f"{where}: {key} must be a finite number, got {value!r}")
-        return float(value)
-    if kind == "latency":  # "measured" or seconds >= 0
-        from ..latency import Latency
-        if isinstance(value, bool):
-            raise PresetError(f"{where}: latency must be 'measured' or a number of seconds >= 0, got {value!r}")
-        try:
-            return Latency.parse(value)
-        except ValueError as exc:
-            raise PresetError(f"{where}: {exc}") from None
-    if kind == "bool":
-        if not isinstance(value, bool):
-            raise PresetError(f"{where}: {key} must be true or false, got {value!r}")
-        return value
-    if not isinstance(value, str):
-        raise PresetError(f"{where}: {key} must be a string, got {value!r}")
-    return value
+#: the keys of a preset: the schema's options marked preset (ddp_runtime.options_schema), whose
+#: types and ranges ``coerce`` checks (the swing-up's config files are checked by the same)
+_OPTIONS = preset_options()
+assert set(_OPTIONS) == {f.name for f in fields(DDPFactory)} - {"robot"}, "presets: the schema's preset keys differ"
+#: the benchmark's robots: four states, one control
+_SIZES = {"nx": 4, "nu": 1}
 
 
 def read_presets(path: Path | str | None = None) -> dict:
@@ -98,15 +65,17 @@ def load_preset(name: str, robot: str, path: Path | str | None = None) -> DDPFac
                           f"{', '.join(ROBOTS)}")
     if robot not in table:
         raise PresetError(f"preset {name!r} has no table for robot {robot!r}")
-    where = f"preset {name}.{robot}"
+    where = f"{src}: preset {name}.{robot}"
     kw = {}
-    from ..factory import RENAMED, renamed_error
     for key, value in table[robot].items():
         if key in RENAMED:
             raise PresetError(f"{where}: " + renamed_error(key))
-        if key not in _KINDS:
-            raise PresetError(f"{where}: unknown key {key!r}; known: {', '.join(sorted(_KINDS))}")
-        kw[key] = _convert(where, key, value)
+        if key not in _OPTIONS:
+            raise PresetError(f"{where}: unknown key {key!r}; known: {', '.join(sorted(_OPTIONS))}")
+        try:
+            kw[key] = coerce(_OPTIONS[key], value, f"{where}: ", sizes=_SIZES)
+        except ConfigError as exc:
+            raise PresetError(str(exc)) from None
     try:
         f = DDPFactory(robot=robot, **kw)
         validate_factory(f)

@@ -1,0 +1,785 @@
+"""The options schema (issue 23, item 1): every option of a run declared once, with its name,
+table, kind, unit, default, help text and valid range.
+
+What is derived from it:
+  * the config-file loader's validation (ddp_runtime.experiments.load_config: ``coerce``, one-line
+    ConfigError naming the file, the table and the key; old names refused with the new one);
+  * the run commands' flags (ddp_runtime.runflags, the realaigym overrides): type, help with unit
+    and default, the old flags refused;
+  * the benchmark presets' keys and types (ddp_runtime.realaigym.presets);
+  * the defaults of SwingupConfig, EstimationOptions and DDPFactory (``default``, ``entry_default``);
+  * the commented ddp_runtime/defaults.toml and docs/configuration.md (``defaults_toml``,
+    ``configuration_md``; ``python -m ddp_runtime config-reference --write`` writes both, and
+    tests/test_options_schema.py fails when the committed files differ from them).
+
+Tables (a config file's tables; the key names users already have): ``run``, ``plant``,
+``constraints``, ``estimation``, ``model`` (the table named after a model, ``[pendubot]``,
+``[cartpole]``, ...), and two that are not config-file tables: ``cli`` (command-line flags and
+Python keywords only) and ``entry`` (keys of a benchmark preset only, the RealAIGym entry's).
+A benchmark preset ([NAME.ROBOT] in ddp_runtime/realaigym/presets.toml) is a table of the keys
+marked ``preset``, validated by the same ``coerce``.
+
+This module imports nothing of the package at import time (enumerations are named by their
+module path and imported when used): every module may import it without a cycle.
+"""
+from __future__ import annotations
+
+import importlib
+import math
+from dataclasses import dataclass
+from enum import Enum
+
+
+class ConfigError(ValueError):
+    """A configuration file or value is malformed (one line, naming the file and the key)."""
+
+
+class Kind(str, Enum):
+    """The type of an option's value."""
+
+    BOOL = "bool"  # true / false
+    INT = "int"  # an integer in [lo, hi]
+    FLOAT = "float"  # a finite number in the range
+    STR = "str"  # a non-empty string (a name)
+    ENUM = "enum"  # one of ``choices`` (the values of ``enum``)
+    LATENCY = "latency"  # "measured" or a number of seconds >= 0
+    NUMBERS = "numbers"  # a number or a list of numbers (one per state / control: ``size``)
+    STATES = "states"  # a table {state name = value}
+    NAMES = "names"  # a list of strings
+
+
+#: the default is the model's task (codegen/models/*.py, the manifest)
+TASK = "<the model's task>"
+
+
+class _Required:
+    def __repr__(self):
+        return "<required>"
+
+
+#: the option has no default (a positional choice, e.g. the model)
+REQUIRED = _Required()
+
+TABLES = {
+    "run": "The closed loop: horizon, knots, iteration caps, the control rate, the cold solve, the "
+           "estimators fed every control period.",
+    "plant": "The simulated robot.",
+    "constraints": "State bounds held by the DDP (augmented Lagrangian, docs/constraints.md).",
+    "estimation": "The arm's online estimation (parameter identification and Kalman filter; pendubot and "
+                  "acrobot, realistic setting only: the paper setting's model is its plant).",
+    "model": "One table per model, named after it (`[pendubot]`, `[cartpole]`, ...): its task's "
+             "weights, control box, start and hold mode (defaults: the model's task, codegen/models/*.py).",
+    "cli": "Command-line flags and `make_config` keywords that have no config-file key.",
+    "entry": "Keys of a benchmark preset only (the RealAIGym entry, ddp_runtime/realaigym/ddp_controller.py).",
+}
+FILE_TABLES = ("run", "plant", "constraints", "estimation", "model")
+
+
+@dataclass(frozen=True)
+class Option:
+    """One option. key: its name in its table (the config-file key, the preset key, the flag
+    ``--key-with-dashes`` unless ``flag`` says otherwise); field: the SwingupConfig field (or
+    make_config keyword) it sets ("": none); default: absent means this (TASK: the model's task;
+    None: off / none); entry_default: the benchmark entry's (DDPFactory), if it is a preset key and
+    differs; lo / hi with lo_open / hi_open: the valid range of a number (of each number for
+    NUMBERS); choices: the values of an ENUM (``enum``: 'module:Class', whose values they are);
+    size: NUMBERS' length ('nx', 'nu', or None: any); optional: None is allowed (absent);
+    flag: the command-line flag ("": none; None: derived from the key); flag_value: the flag
+    stores this constant (a switch such as --ilqr); custom_flag: the command defines the flag
+    itself (documented here); old: former names, refused with the key; old_flags: former flags,
+    refused with the flag; preset: a benchmark preset key."""
+
+    key: str
+    table: str
+    kind: Kind
+    default: object
+    unit: str = ""
+    help: str = ""
+    field: str | None = None
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+    choices: tuple = ()
+    enum: str = ""
+    size: str | None = None
+    optional: bool = False
+    flag: str | None = None
+    flag_value: object = None
+    custom_flag: bool = False
+    old: tuple = ()
+    old_flags: tuple = ()
+    preset: bool = False
+    entry_default: object = REQUIRED
+    metavar: str | None = None
+
+    def __post_init__(self):
+        if self.table not in TABLES:
+            raise ValueError(f"option {self.key}: unknown table {self.table!r}")
+        if self.field is None:
+            object.__setattr__(self, "field", self.key if self.table in ("run", "plant", "cli") else "")
+        if self.flag is None:
+            object.__setattr__(self, "flag", "--" + self.key.replace("_", "-"))
+        if self.entry_default is REQUIRED and self.preset:
+            object.__setattr__(self, "entry_default", self.default)
+
+    @property
+    def name(self) -> str:
+        """table.key (model.P for the [<model>] tables' P)."""
+        return f"{self.table}.{self.key}"
+
+    @property
+    def dest(self) -> str:
+        """The argparse destination of its flag."""
+        return self.flag.lstrip("-").replace("-", "_") if self.flag else self.key
+
+    @property
+    def in_file(self) -> bool:
+        return self.table in FILE_TABLES
+
+    def enum_class(self):
+        """The Enum of an ENUM option (imported now)."""
+        module, _, cls = self.enum.partition(":")
+        return getattr(importlib.import_module(module), cls)
+
+    def requirement(self) -> str:
+        """What a valid value is, as the error messages and the reference say it."""
+        k = self.kind
+        if k is Kind.BOOL:
+            return "true or false"
+        if k is Kind.ENUM:
+            return "one of " + ", ".join(self.choices)
+        if k is Kind.LATENCY:
+            return "'measured' or a number of seconds >= 0"
+        if k is Kind.STR:
+            return "a name"
+        if k is Kind.NAMES:
+            return "a list of names"
+        if k is Kind.STATES:
+            return "a table {state = value}"
+        if k is Kind.INT:
+            out = "an integer" + _range_text(self)
+            return out + (f" ({self.unit})" if self.unit else "")
+        if k is Kind.NUMBERS:
+            n = {"nx": "one per state", "nu": "one per control"}.get(self.size, "a list")
+            each = _range_text(self)
+            return f"a number or {n}{' (each' + each + ')' if each else ''}" + (f" ({self.unit})" if self.unit else "")
+        if self.lo == 0 and self.lo_open and self.hi is None:
+            out = "a positive number"
+        else:
+            out = "a finite number" + _range_text(self)
+        return out + (" of seconds" if self.unit == "s" else f" ({self.unit})" if self.unit else "")
+
+
+def _g(v) -> str:
+    return f"{v:g}" if isinstance(v, (int, float)) else str(v)
+
+
+def _range_text(o: Option) -> str:
+    parts = []
+    if o.lo is not None:
+        parts.append(f"{'>' if o.lo_open else '>='} {_g(o.lo)}")
+    if o.hi is not None:
+        parts.append(f"{'<' if o.hi_open else '<='} {_g(o.hi)}")
+    return (" " + " and ".join(parts)) if parts else ""
+
+
+def _in_range(o: Option, v: float) -> bool:
+    if o.lo is not None and (v <= o.lo if o.lo_open else v < o.lo):
+        return False
+    if o.hi is not None and (v >= o.hi if o.hi_open else v > o.hi):
+        return False
+    return True
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def coerce(option: Option, value, where: str = "", name: str | None = None, sizes: dict | None = None):
+    """``value`` as ``option``'s type (ints stay int, numbers float, NUMBERS a tuple of floats or
+    one float, ENUM its value's string, LATENCY a ddp_runtime.latency.Latency) or ConfigError (one
+    line: ``{where}{name} must be ...``; where e.g. "FILE: [run] ", name default the key).
+    sizes: {'nx': n, 'nu': m} checks the length of NUMBERS of that size. None passes if the
+    option is optional."""
+    name = option.key if name is None else name
+    k = option.kind
+
+    def bad(text: str | None = None):
+        return ConfigError(f"{where}{text or f'{name} must be {option.requirement()}, got {value!r}'}")
+
+    if value is None and option.optional:
+        return None
+    if k is Kind.BOOL:
+        if not isinstance(value, bool):
+            raise bad()
+        return value
+    if k is Kind.INT:
+        if isinstance(value, bool) or not isinstance(value, int) or not _in_range(option, value):
+            import numbers
+            if not (isinstance(value, numbers.Integral) and not isinstance(value, bool) and _in_range(option, int(value))):
+                raise bad()
+            return int(value)
+        return value
+    if k is Kind.FLOAT:
+        try:
+            ok = _is_number(value) or type(value).__module__ == "numpy" and not isinstance(value, bool)
+            v = float(value) if ok else None
+        except (TypeError, ValueError):
+            v = None
+        if v is None or not math.isfinite(v) or not _in_range(option, v):
+            raise bad()
+        return v
+    if k is Kind.STR:
+        if not isinstance(value, str) or not value:
+            raise bad()
+        return value
+    if k is Kind.ENUM:
+        v = getattr(value, "value", value)
+        if v not in option.choices:
+            raise bad(f"unknown {name} {value!r}; choose from {', '.join(option.choices)}")
+        return v
+    if k is Kind.LATENCY:
+        from .latency import Latency
+        if isinstance(value, bool):
+            raise bad()
+        try:
+            return Latency.parse(value)
+        except ValueError:
+            raise bad() from None
+    if k is Kind.NAMES:
+        if not isinstance(value, (list, tuple)) or not value or not all(isinstance(s, str) and s for s in value):
+            raise bad()
+        return tuple(value)
+    if k is Kind.STATES:
+        if not isinstance(value, dict):
+            raise bad()
+        for s, v in value.items():
+            if not _is_number(v) or math.isnan(v):
+                raise bad(f"{name}.{s} must be a number (the state's unit), got {v!r}")
+        return {s: float(v) for s, v in value.items()}
+    # NUMBERS
+    vals = value if isinstance(value, (list, tuple)) else [value]
+    n = (sizes or {}).get(option.size) if option.size else None
+    if not vals or not all(_is_number(v) and math.isfinite(v) and _in_range(option, v) for v in vals):
+        if n is not None and isinstance(value, (list, tuple)):
+            raise bad(f"{name} must be a list of {n} numbers, got {value!r}")
+        raise bad()
+    if n is not None and len(vals) != n and not (len(vals) == 1 and not isinstance(value, (list, tuple))):
+        raise bad(f"{name} must be a list of {n} numbers, got {value!r}")
+    if not isinstance(value, (list, tuple)):
+        return float(value)
+    return tuple(float(v) for v in vals)
+
+
+def to_enum(option: Option, value, name: str | None = None):
+    """``value`` as the option's Enum member (the one enum coercion); ConfigError otherwise."""
+    cls = option.enum_class()
+    if isinstance(value, cls):
+        return value
+    return cls(coerce(option, value, name=name))
+
+
+# -- the options -----------------------------------------------------------------------------
+def _o(key, table, kind, default, unit="", help="", **kw) -> Option:
+    return Option(key, table, kind, default, unit, help, **kw)
+
+
+B, I, F, S, E, L, N = Kind.BOOL, Kind.INT, Kind.FLOAT, Kind.STR, Kind.ENUM, Kind.LATENCY, Kind.NUMBERS
+
+OPTIONS: tuple[Option, ...] = (
+    # [run]
+    _o("horizon", "run", I, TASK, "knots", "horizon N of the plans", lo=1, preset=True, entry_default=300),
+    _o("dt", "run", F, TASK, "s", "knot spacing of the plans = the model's step; also the control period unless "
+       "control_dt (the entry: a multiple of the benchmark's 2 ms)", lo=0, lo_open=True, old=("knot_dt",),
+       preset=True, entry_default=0.01),
+    _o("duration", "run", F, TASK, "s", "closed-loop duration", lo=0, lo_open=True),
+    _o("first_iterations", "run", I, 200, "iterations", "DDP iteration cap of the first (cold) solve", lo=1,
+       old_flags=("--first-iters",), preset=True, entry_default=None),
+    _o("step_iterations", "run", I, 5, "iterations", "DDP iteration cap per replan", lo=1,
+       old_flags=("--step-iters",), preset=True, entry_default=None),
+    _o("second_order", "run", B, True, "", "full DDP (false: iLQR, the dynamics' second-order terms dropped)",
+       flag="--ilqr", flag_value=False),
+    _o("terminal_slide", "run", B, False, "", "time-varying stage weights: P_N/30 on knots past the first "
+       "horizon's end (remark under 4.3.2)"),
+    _o("control_dt", "run", F, None, "s", "control period (e.g. 0.002: 500 Hz), dt an integer multiple of it; "
+       "between replans the plan's local policy u = sat(u_ff + K (x - x_plan(t))) runs at this rate "
+       "(none: dt, one control period per knot)", lo=0, lo_open=True, optional=True),
+    _o("replan_every", "run", I, 1, "knots", "knots between replans; the plan's policy in between", lo=1,
+       old=("replan_knots",), preset=True),
+    _o("plan_interpolation", "run", E, "model", "", "x_plan between knots: the controller's model stepped over "
+       "the elapsed part of the knot with u_ff held (model) or linear between the knot states (linear)",
+       choices=("model", "linear"), enum="ddp_runtime.controller:PlanInterpolation", old_flags=("--plan-interp",)),
+    _o("friction_step", "run", E, "explicit", "", "the arm's friction model's step: one RK4 step per knot "
+       "(explicit) or the Coulomb torque linearly implicit (implicit: stable with a steep law; docs/friction.md)",
+       choices=("explicit", "implicit"), enum="ddp_runtime.arm.params:FrictionStep"),
+    _o("warm_start_rescue", "run", F, 0.0, "", "a warm start costing more than this times the last plan's + 1 "
+       "is also re-simulated through the LQR gain at the target and the plan's gains times rescue_scales "
+       "(mpc.MPCOptions.rescue_ratio; 0: off)", lo=0),
+    _o("rescue_iterations", "run", I, 50, "iterations", "iteration cap of a rescued warm start's solve", lo=1),
+    _o("rescue_scales", "run", N, (0.5, 0.25, 0.1), "", "factors of the plan's gains tried by the rescue", lo=0,
+       lo_open=True, metavar="F[,F...]"),
+    _o("time_budget", "run", F, None, "s", "time budget of each replan's solve (not of the first plan): a solve "
+       "past it returns its best plan so far (none: the iteration caps only)", field="time_budget_s", lo=0,
+       lo_open=True, optional=True),
+    _o("latency", "run", L, 0.0, "s", "the compute time charged to each replan: its plan takes effect only that "
+       "many control periods after the measurement it was planned from, the previous plan's policy running "
+       "until then; measured: the replan's wall time rounded up to control periods (not reproducible); "
+       "SECONDS: a fixed time rounded up to control periods (0.002 at 500 Hz = 1 period); 0: none",
+       preset=True, metavar="measured|SECONDS"),
+    _o("planner", "run", E, "sync", "", "sync: replan inside the control call (reproducible); thread: replan on "
+       "a worker thread beside the control calls, the simulation paced in real time (not reproducible)",
+       choices=("sync", "thread"), enum="ddp_runtime.latency:Planner"),
+    _o("cold_multistart", "run", B, False, "", "the cold solve also runs iLQR from zero controls followed by "
+       "DDP from its plan, and keeps the cheapest finite plan", preset=True),
+    _o("keep_failed_cold_plan", "run", B, False, "", "keep a cold plan whose solve stopped at mu_max (stop "
+       "reason max_regularization) instead of applying the neutral control and solving cold again"),
+    _o("ff_interp", "run", B, False, "", "between the knots, the policy's feedforward linear (else held over "
+       "each knot)", preset=True),
+    _o("between", "run", E, "policy", "", "between replans: the plan's local policy (policy) or its first "
+       "control held (hold)", choices=("policy", "hold"), enum="ddp_runtime.controller:Between", preset=True),
+    _o("cold_gap", "run", F, None, "s", "start over with a cold solve after a gap of more than this between "
+       "two controller calls (none: never)", lo=0, lo_open=True, optional=True, preset=True, entry_default=0.05),
+    _o("vel_filter_tau", "run", F, 0.0, "s", "first-order filter of the measured velocities every control "
+       "period, its time constant (0: off; needs control_dt < dt and no arm estimation)", lo=0,
+       old_flags=("--vel-filter",), preset=True, metavar="TAU"),
+    _o("observer_gain", "run", F, 0.0, "", "model-based velocity observer every control period with "
+       "measurement weight G in (0, 1] (0: off; needs control_dt < dt and no arm estimation)", lo=0, hi=1,
+       old_flags=("--observer",), preset=True, metavar="G"),
+    _o("observer_q_gain", "run", F, 0.5, "", "the observer's weight of the position innovation, "
+       "v = v_pred + G (qd - v_pred) + q_gain (q - q_pred) / period", lo=0, preset=True),
+    _o("delay_max_steps", "run", I, 0, "control periods", "estimate an unknown measurement delay of up to "
+       "this many control periods online and predict it away (0: off; one control; needs control_dt < dt "
+       "and no arm estimation)", lo=0, preset=True, metavar="K"),
+    _o("wrap_on_start", "run", B, False, "", "at the start, take whole turns off the measured angles so that "
+       "each is within pi of its target (the plan heads for the nearest upright)", preset=True,
+       entry_default=True),
+    _o("seed_model", "run", S, None, "", "a model of the same dynamics with another cost whose DDP plan from "
+       "zeros also starts the cold solve (e.g. pendubot for pendubot_periodic)", optional=True,
+       metavar="MODEL"),
+    _o("rewrap", "run", F, None, "rad", "re-choose an angle's whole turns once it is more than pi + this from "
+       "its target, the plans shifted with it (none: only at the start)", lo=0, lo_open=True, optional=True,
+       preset=True, metavar="H"),
+    # [plant]
+    _o("substeps", "plant", I, 10, "substeps", "RK4 substeps per control period of the true-physics plant", lo=1),
+    # [constraints]
+    _o("x_min", "constraints", Kind.STATES, None, "the state's unit", "lower bounds on states by name, "
+       "e.g. { z = 0.0 } (flag: repeatable --x-min STATE=V)", field="x_min", optional=True, custom_flag=True),
+    _o("x_max", "constraints", Kind.STATES, None, "the state's unit", "upper bounds on states by name, "
+       "e.g. { p = 0.2 } (flag: repeatable --x-max STATE=V)", field="x_max", optional=True, custom_flag=True),
+    _o("qd_max", "constraints", F, None, "rad/s or m/s", "|rate| <= this on every rate state (the second half of "
+       "a state [q; qd])", field="", lo=0, lo_open=True, optional=True, custom_flag=True),
+    _o("tol", "constraints", F, 1e-3, "the states' units", "largest state-bound violation a plan may keep",
+       field="constraint_tol", lo=0, lo_open=True, flag="--constraint-tol", custom_flag=True),
+    # [estimation]
+    _o("enabled", "estimation", B, True, "", "estimate online (realistic setting, the arm only; flag: "
+       "--no-estimation turns it off)", field="estimation_enabled", flag="--no-estimation", flag_value=False),
+    _o("identify", "estimation", B, True, "", "identify the base parameters, the model takes the estimate"),
+    _o("filter", "estimation", B, True, "", "plan from the Kalman-filtered state"),
+    _o("q_std", "estimation", F, 1e-3, "rad", "sensor noise the filter assumes (set it to your encoders')", lo=0),
+    _o("qd_std", "estimation", F, 1e-2, "rad/s", "velocity sensor noise the filter assumes", lo=0),
+    _o("accel_std", "estimation", F, 0.1, "rad/s^2", "unexplained joint acceleration (beyond the parameter "
+       "error)", lo=0, lo_open=True),
+    _o("torque_std", "estimation", F, 0.1, "N m", "unexplained joint torque (the identification's noise floor)",
+       lo=0),
+    _o("prior_rel_std", "estimation", F, 0.2, "", "prior std of the base parameters a1..a5, relative to nominal",
+       lo=0, lo_open=True),
+    _o("damping_prior_std", "estimation", F, 0.1, "N m s/rad", "prior std of b1, b2 about nominal", lo=0,
+       lo_open=True),
+    _o("window", "estimation", I, 10, "knots", "intervals summed into one identification row (the estimator "
+       "runs at the knots, every dt)", lo=1),
+    _o("update_every", "estimation", I, 10, "knots", "knots between model updates", lo=1),
+    _o("min_intervals", "estimation", I, 10, "knots", "intervals seen before the first update", lo=1),
+    _o("friction", "estimation", B, False, "", "also identify Coulomb friction cf1, cf2; the controller then "
+       "plans with the *_friction model and the law cf atan(friction_slope qd) (docs/friction.md)"),
+    _o("friction_slope", "estimation", F, 10.0, "s/rad", "the slope kf of the controller's friction law", lo=0,
+       lo_open=True),
+    _o("friction_prior_std", "estimation", F, 0.1, "N m", "prior std of cf1, cf2 about nominal", lo=0,
+       lo_open=True),
+    _o("identification_slope", "estimation", F, 0.0, "s/rad", "the slope of the identification's friction "
+       "columns (the plant's law it assumes; 0: friction_slope)", lo=0),
+    _o("filter_friction", "estimation", B, False, "", "estimate cf1, cf2 in the Kalman filter's state instead "
+       "of the window regression (needs identify, friction and filter)"),
+    _o("filter_friction_walk", "estimation", F, 1e-4, "N m/sqrt(s)", "random walk of cf1, cf2 in that filter",
+       lo=0, lo_open=True),
+    _o("rotor", "estimation", B, False, "", "also identify the rotor inertia Ir"),
+    _o("rotor_prior_std", "estimation", F, 1e-3, "kg m^2", "prior std of Ir about the controller's", lo=0,
+       lo_open=True),
+    _o("identify_base", "estimation", B, True, "", "false: hold a1..a5, b1, b2 at their nominal values (only "
+       "friction / rotor / bias are identified)"),
+    _o("friction_rate", "estimation", F, 0.0, "N m/s", "the most the model's cf1, cf2 may change per second "
+       "(0: no limit)", lo=0),
+    _o("freeze_after", "estimation", F, 0.0, "s", "the model takes no new parameters after this much of the run "
+       "(0: never frozen)", lo=0),
+    _o("bias", "estimation", B, False, "", "also estimate a constant torque bias on the actuated joint "
+       "(integral action), cancelled at the input while holding the target"),
+    _o("bias_walk_std", "estimation", F, 0.02, "N m per window", "the bias's random walk per identification "
+       "window", lo=0),
+    _o("bias_prior_std", "estimation", F, 0.5, "N m", "prior std of the bias about 0", lo=0, lo_open=True),
+    _o("filter_every_period", "estimation", B, False, "", "with control_dt < dt the state filter also takes "
+       "the measurements between the knots, and the policy between knots uses its estimate (needs filter)"),
+    # [<model>]
+    _o("u_max", "model", N, TASK, "N m or N", "upper control limit(s); without u_min the box is symmetric, "
+       "|u| <= u_max (the entry: its torque limit)", field="u_max", size="nu", flag="--umax", custom_flag=True,
+       preset=True, entry_default=6.0),
+    _o("u_min", "model", N, TASK, "N m or N", "lower control limit(s) (a box need not contain zero, e.g. 0 for "
+       "a thrust; absent: -u_max)", field="u_min", size="nu", flag="--umin", custom_flag=True),
+    _o("u_ref", "model", N, TASK, "N m or N", "the control reference of the cost (e.g. the hover thrust)",
+       field="weights", size="nu", flag=""),
+    _o("P", "model", N, TASK, "cost / state unit^2", "diagonal of the stage weight P", field="weights",
+       size="nx", flag="--P", custom_flag=True, preset=True, entry_default=None),
+    _o("R", "model", N, TASK, "cost / control unit^2", "diagonal of the control weight R", field="weights",
+       size="nu", flag="--R", custom_flag=True, preset=True, entry_default=None),
+    _o("P_N", "model", N, TASK, "cost / state unit^2", "diagonal of the terminal weight P_N", field="weights",
+       size="nx", flag="--PN", custom_flag=True, preset=True, entry_default=None),
+    _o("hold_P", "model", N, TASK, "cost / state unit^2", "hold mode: the stage weight's diagonal near the "
+       "target (the realistic setting; --no-hold: none)", field="hold_P", size="nx", flag="", preset=True,
+       entry_default=None),
+    _o("hold_enter", "model", N, TASK, "the states' units", "hold mode: entered when every |x - x*| is below "
+       "these", field="hold_enter", size="nx", flag="", preset=True, entry_default=None),
+    _o("hold_exit", "model", N, TASK, "the states' units", "hold mode: left when any |x - x*| exceeds these (not "
+       "tighter than hold_enter)", field="hold_exit", size="nx", flag="", preset=True, entry_default=None),
+    _o("x0", "model", N, TASK, "the states' units", "the start state", field="x0", size="nx", flag=""),
+    # command line / keywords only
+    _o("model", "cli", S, "pendubot", "", "the system: a generated model's name or its Python file (swingup; "
+       "--robot pendubot|acrobot is the same for the arm)", custom_flag=True),
+    _o("method", "cli", E, "boxqp", "", "input-constraint handling: none, clamp (3.1), squash (3.2), boxqp "
+       "(3.3-3.4)", choices=("none", "clamp", "squash", "boxqp"), enum="ddp_runtime.types:InputMode",
+       custom_flag=True),
+    _o("setting", "cli", E, "realistic", "", "realistic: RK4 model vs true-physics plant; paper: Euler model, "
+       "plant = that model (no estimation, no hold mode)", choices=("realistic", "paper"),
+       enum="ddp_runtime.options_schema:Setting"),
+    _o("integrator", "cli", E, None, "", "override the controller's discretization (e.g. euler against the true "
+       "physics; none: from the setting)", field="controller_integrator", choices=("euler", "rk4"),
+       enum="ddp_runtime.types:Integrator", optional=True),
+    _o("backend", "cli", E, "compiled", "", "the solve: compiled (the whole solve in one C++ call), sweep (the "
+       "compiled backward sweep in a Python loop) or python (the reference; same results, ~100x slower)",
+       choices=("compiled", "sweep", "python"), enum="ddp_runtime.types:Backend"),
+    _o("compensate_delay", "cli", I, 0, "control periods", "actuation delay of the robot that the controller "
+       "compensates (plans from the state predicted this many periods ahead; needs control_dt = dt)",
+       field="delay_compensation_steps", lo=0, metavar="K"),
+    _o("hold", "cli", B, True, "", "the hold mode of the model's task (realistic setting; --no-hold: none)",
+       flag="--no-hold", flag_value=False),
+    _o("plant", "cli", E, "builtin", "", "simulated robot: the generated model with RK4 substeps (builtin) or "
+       "MuJoCo (the arm; pip install .[mujoco])", field="plant_sim", choices=("builtin", "mujoco"),
+       enum="ddp_runtime.options_schema:PlantSim"),
+    _o("mjcf", "cli", S, None, "", "your MJCF file for --plant mujoco (hinges named by --mjcf-joints, motors by "
+       "--mjcf-actuators)", optional=True, custom_flag=True),
+    _o("mjcf_joints", "cli", Kind.NAMES, ("shoulder", "elbow"), "", "the MJCF's hinge joint names",
+       custom_flag=True),
+    _o("mjcf_actuators", "cli", Kind.NAMES, ("shoulder_motor", "elbow_motor"), "", "the MJCF's motor names",
+       custom_flag=True),
+    _o("robot_file", "cli", S, None, "", "the arm's robot file (TOML) or preset (paper_arm, realaigym_c1, "
+       "realaigym_c1_rigid) for the controller's model; also the plant's unless --plant-robot-file",
+       optional=True, custom_flag=True),
+    _o("plant_robot_file", "cli", S, None, "", "the simulated robot's file or preset (default: --robot-file's)",
+       optional=True, custom_flag=True),
+    # benchmark preset keys only (the entry's)
+    _o("filter_plan", "entry", B, False, "", "with vel_filter_tau: the plans start from the filtered velocities "
+       "too (else only the 2 ms feedback sees them)", preset=True, field=""),
+    _o("hold_mode", "entry", B, True, "", "the hold mode of the model's task (the swing-up's --no-hold)",
+       preset=True, field=""),
+    _o("periodic_cost", "entry", B, False, "", "plan with the cost periodic in the angles (the models "
+       "*_periodic; the swing-up's --model pendubot_periodic --seed-model pendubot)", preset=True, field=""),
+)
+
+
+class Setting(str, Enum):
+    REALISTIC = "realistic"
+    PAPER = "paper"
+
+
+class PlantSim(str, Enum):
+    """The simulated robot: the generated model stepped by RK4 (BUILTIN) or MuJoCo (the arm only)."""
+
+    BUILTIN = "builtin"
+    MUJOCO = "mujoco"
+
+
+def option(name: str) -> Option:
+    """The option 'table.key' (or a key unique over the tables)."""
+    if name in _BY_NAME:
+        return _BY_NAME[name]
+    hits = [o for o in OPTIONS if o.key == name]
+    if len(hits) != 1:
+        raise KeyError(f"no unique option {name!r}")
+    return hits[0]
+
+
+def table_options(table: str) -> tuple[Option, ...]:
+    return tuple(o for o in OPTIONS if o.table == table)
+
+
+def default(name: str):
+    """An option's default (for the dataclasses whose fields the schema declares)."""
+    return option(name).default
+
+
+def entry_default(name: str):
+    """An option's default in the benchmark entry (DDPFactory)."""
+    o = option(name)
+    if not o.preset:
+        raise KeyError(f"{name} is not a preset key")
+    return o.entry_default
+
+
+def preset_options() -> dict[str, Option]:
+    return {o.key: o for o in OPTIONS if o.preset}
+
+
+_BY_NAME = {o.name: o for o in OPTIONS}
+assert len(_BY_NAME) == len(OPTIONS), "options schema: a table.key declared twice"
+
+#: former names of options, refused with the new one: old -> key (config tables, presets, keywords)
+RENAMED = {old: o.key for o in OPTIONS for old in o.old}
+#: former flags: old -> the option's flag
+RENAMED_FLAGS = {old: o.flag for o in OPTIONS for old in o.old_flags}
+
+
+def renamed_error(old: str, where: str = "") -> str:
+    """The one-line message refusing the old option name ``old`` (where: e.g. "[run] ")."""
+    return f"{where}{old} is the old name of {RENAMED[old]}: write {RENAMED[old]} instead"
+
+
+def renamed_flag_error(old: str) -> str:
+    return f"{old} is the old name of {RENAMED_FLAGS[old]}: write {RENAMED_FLAGS[old]} instead"
+
+
+# -- command-line flags ----------------------------------------------------------------------
+def flag_help(o: Option, text: str | None = None, show_default: bool = True) -> str:
+    """The flag's help: the option's help, its unit and default, and its config key."""
+    parts = [text or o.help]
+    tail = []
+    if o.unit:
+        tail.append(o.unit)
+    d = o.default
+    if not show_default:
+        pass
+    elif d is not TASK and d is not REQUIRED and o.flag_value is None:
+        tail.append(f"default {format_value(d) if d is not None else 'none'}")
+    elif d is TASK:
+        tail.append("default: the model's task")
+    if o.in_file:
+        tail.append(f"config [{'<model>' if o.table == 'model' else o.table}] {o.key}")
+    return f"{parts[0]} ({'; '.join(tail)})" if tail else parts[0]
+
+
+def arg_type(o: Option):
+    """argparse type= of the option's flag: the text parsed (the messages of ddp_runtime.argtypes)
+    then checked by ``coerce`` (ArgumentTypeError, one line)."""
+    import argparse
+    from . import argtypes
+
+    def parse(text: str):
+        if o.kind is Kind.INT:
+            v = argtypes.nonnegative_int(text) if o.lo == 0 else argtypes.positive_int(text) \
+                if o.lo == 1 else argtypes._integer(text)
+        elif o.kind is Kind.FLOAT:
+            v = argtypes.positive_float(text) if (o.lo == 0 and o.lo_open) else \
+                argtypes.nonnegative_float(text) if o.lo == 0 else argtypes.number(text)
+        elif o.kind is Kind.NUMBERS:
+            v = argtypes.floats(text)
+        elif o.kind is Kind.LATENCY:
+            return argtypes.latency(text)
+        else:
+            v = text
+        try:
+            return coerce(o, v)
+        except ConfigError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+    parse.__name__ = o.kind.value
+    return parse
+
+
+def add_flag(p, o: Option, text: str | None = None, boolean_optional: bool = False, default=None) -> None:
+    """Add the option's flag to argparse parser ``p`` (dest: the option's ``dest``; default None:
+    not given). A BOOL gets --key / --no-key with boolean_optional, else a switch that sets
+    flag_value (default True)."""
+    import argparse
+    h = flag_help(o, text, show_default=not boolean_optional)
+    if o.kind is Kind.BOOL:
+        if boolean_optional and o.flag_value is None:
+            p.add_argument(o.flag, dest=o.dest, action=argparse.BooleanOptionalAction, default=default, help=h)
+        else:
+            const = True if o.flag_value is None else o.flag_value
+            p.add_argument(o.flag, dest=o.dest, action="store_const", const=const, default=default, help=h)
+        return
+    kw = dict(dest=o.dest, default=default, help=h)
+    if o.kind is Kind.ENUM:
+        kw["choices"] = o.choices
+    else:
+        kw["type"] = arg_type(o)
+        kw["metavar"] = o.metavar or ("S" if o.unit == "s" else "N" if o.kind is Kind.INT else
+                                      "X" if o.kind is Kind.FLOAT else None)
+        if kw["metavar"] is None:
+            del kw["metavar"]
+    p.add_argument(o.flag, **kw)
+
+
+class _OldFlag:
+    """argparse action of a former flag: refused with the new one (exit 2, one line)."""
+
+
+def add_old_flags(p, options=None) -> None:
+    """Former flags of ``options`` (default all with a flag) on parser ``p``: each refused with the
+    new flag's name (argparse's one-line error, exit 2); hidden from --help."""
+    import argparse
+
+    class Refuse(argparse.Action):
+        def __call__(self, parser, namespace, values, option_string=None):
+            parser.error(renamed_flag_error(option_string))
+
+    for o in options if options is not None else OPTIONS:
+        for old in o.old_flags:
+            p.add_argument(old, action=Refuse, nargs="?", help=argparse.SUPPRESS)
+
+
+def flag_values(args, options) -> dict:
+    """{field: value} of the flags in ``args`` that were given (not None)."""
+    out = {}
+    for o in options:
+        v = getattr(args, o.dest, None)
+        if v is not None:
+            out[o.field or o.key] = v
+    return out
+
+
+# -- generated files -------------------------------------------------------------------------
+def format_value(v) -> str:
+    """A value as TOML writes it."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return f'"{v}"'
+    if isinstance(v, (tuple, list)):
+        return "[" + ", ".join(format_value(a) for a in v) + "]"
+    if isinstance(v, float):
+        return repr(v)
+    return str(v)
+
+
+_EXAMPLES = {"control_dt": 0.002, "time_budget": 0.006, "cold_gap": 0.05, "seed_model": "pendubot",
+             "rewrap": 0.5, "x_min": "{ z = 0.0 }", "x_max": "{ p = 0.2 }", "qd_max": 16.0, "horizon": 300,
+             "dt": 0.01, "duration": 5.0, "u_max": 5.0, "u_min": -5.0, "u_ref": [0.0],
+             "P": [0.01, 0.01, 0.0, 0.0], "R": [0.03], "P_N": [100.0, 100.0, 10.0, 10.0],
+             "hold_P": [1.0, 1.0, 0.3, 0.3], "hold_enter": [0.2, 0.2, 1.0, 1.0], "hold_exit": [0.4, 0.4, 2.0, 2.0],
+             "x0": [0.0, 0.0, 0.0, 0.0]}
+
+
+def _wrap(text: str, prefix: str, width: int = 100) -> list[str]:
+    import textwrap
+    return textwrap.wrap(text, width=width, initial_indent=prefix, subsequent_indent=prefix) or [prefix.rstrip()]
+
+
+def defaults_toml() -> str:
+    """The text of ddp_runtime/defaults.toml: every config-file key with its unit, default and help;
+    keys whose default is the model's task or none are commented out (absent: that default)."""
+    lines = [
+        "# Default configuration of the swing-up experiments: every key of a config file, with its unit",
+        "# and default. GENERATED from ddp_runtime/options_schema.py (python -m ddp_runtime config-reference",
+        "# --write); do not edit by hand. A --config FILE is merged over this file, table by table;",
+        "# unknown tables and keys are one-line errors. Precedence: the model's task < robot file <",
+        "# --config < flags. A commented key is absent: its default is the model's task or none.",
+        "# The reference: docs/configuration.md.",
+    ]
+    for table in FILE_TABLES:
+        opts = table_options(table)
+        lines.append("")
+        head = "[pendubot]" if table == "model" else f"[{table}]"
+        lines += _wrap(TABLES[table], "# ")
+        if table == "model":
+            lines.append("# (shown for the pendubot; the same keys in a table named after any model)")
+        lines.append(head if table != "model" else "# " + head)
+        for o in opts:
+            commented = o.default is TASK or o.default is None or table == "model"
+            if commented:
+                ex = _EXAMPLES.get(o.key)
+                val = ex if isinstance(ex, str) and ex.startswith("{") else format_value(ex)
+                entry = f"# {o.key} = {val}"
+            else:
+                entry = f"{o.key} = {format_value(o.default)}"
+            unit = f"[{o.unit}] " if o.unit else ""
+            dflt = "" if not commented else ("default: the model's task; " if o.default is TASK else "default: none; ")
+            note = f"{unit}{dflt}{o.help}"
+            first = (entry.ljust(34) if len(entry) < 34 else entry + "  ") + "# "
+            wrapped = _wrap(note, " " * 34 + "# ", 110)
+            wrapped[0] = first + wrapped[0].lstrip()[2:]
+            lines += wrapped
+    return "\n".join(lines) + "\n"
+
+
+def write_reference(root=None, check: bool = False) -> list:
+    """Write (check=True: only compare) ddp_runtime/defaults.toml and docs/configuration.md from the
+    schema; returns the paths that differed from the generated text."""
+    from pathlib import Path
+    root = Path(root) if root is not None else Path(__file__).resolve().parents[1]
+    stale = []
+    for path, text in ((root / "ddp_runtime" / "defaults.toml", defaults_toml()),
+                       (root / "docs" / "configuration.md", configuration_md())):
+        if not path.is_file() or path.read_text() != text:
+            stale.append(path)
+            if not check:
+                path.write_text(text)
+    return stale
+
+
+def _md_default(o: Option) -> str:
+    if o.default is TASK:
+        return "the model's task"
+    if o.default is None:
+        return "none"
+    if o.default is REQUIRED:
+        return "required"
+    return f"`{format_value(o.default)}`"
+
+
+def configuration_md() -> str:
+    """The text of docs/configuration.md (the configuration reference)."""
+    out = ["# Configuration reference", "",
+           "Generated from `ddp_runtime/options_schema.py` (`python -m ddp_runtime config-reference --write`; "
+           "tests/test_options_schema.py fails when this file differs). Every option of a run is declared "
+           "there once: its table and key (the config-file key and the benchmark preset key), the "
+           "`SwingupConfig` field or `make_config` keyword it sets, its flag, unit, default and valid "
+           "values. `ddp_runtime/defaults.toml` lists every config-file key with its unit and default.", "",
+           "A config file (`--config FILE`, TOML) is merged over `ddp_runtime/defaults.toml` table by table; "
+           "precedence: the model's task < robot file < `--config` < flags. Unknown tables and keys, values "
+           "of the wrong type or out of range are one-line errors naming the file, the table and the key "
+           "(`FILE: [run] horizon must be an integer >= 1 (knots), got 0`). A benchmark preset "
+           "(`[NAME.ROBOT]` in `ddp_runtime/realaigym/presets.toml` or `--preset-file`) is a table of the "
+           "keys marked *preset*, checked by the same validator; its defaults are the entry's where they "
+           "differ (column *entry default*).", ""]
+    for table in TABLES:
+        opts = table_options(table)
+        title = {"model": "`[<model>]`", "cli": "Command line only", "entry": "Benchmark preset only"}.get(
+            table, f"`[{table}]`")
+        out += [f"## {title}", "", TABLES[table], "",
+                "| key | unit | default | valid | flag | field | preset (entry default) | what it does |",
+                "|---|---|---|---|---|---|---|---|"]
+        for o in opts:
+            flag = f"`{o.flag}`" if o.flag else ""
+            if o.old_flags:
+                flag += " (was " + ", ".join(f"`{f}`" for f in o.old_flags) + ")"
+            key = f"`{o.key}`" + (" (was " + ", ".join(f"`{k}`" for k in o.old) + ")" if o.old else "")
+            preset = ""
+            if o.preset:
+                preset = "yes" if o.entry_default == o.default else f"yes ({_md_default_value(o.entry_default)})"
+            field = f"`{o.field}`" if o.field else ""
+            out.append(f"| {key} | {o.unit} | {_md_default(o)} | {o.requirement().replace('|', '/')} | {flag} | "
+                       f"{field} | {preset} | {o.help.replace('|', '/')} |")
+        out.append("")
+    out += ["## Old names, refused", "",
+            "| old | new |", "|---|---|"]
+    for o in OPTIONS:
+        for old in o.old:
+            out.append(f"| `{old}` (config key, preset key, keyword) | `{o.key}` |")
+        for old in o.old_flags:
+            out.append(f"| `{old}` (flag) | `{o.flag}` |")
+    out += ["", "The message is one line naming the new name, e.g. `FILE: [run] replan_knots is the old name of "
+            "replan_every: write replan_every instead`.", ""]
+    return "\n".join(out)
+
+
+def _md_default_value(v) -> str:
+    if v is None:
+        return "none"
+    return f"`{format_value(v)}`"
