@@ -12,7 +12,6 @@ Defaults come from the model's task (manifest) < ddp_runtime/defaults.toml < --c
 """
 from __future__ import annotations
 
-import math
 import tomllib
 from dataclasses import asdict, dataclass, fields
 from enum import Enum

@@ -165,10 +165,8 @@ class Option:
             each = _range_text(self)
             return f"a number or {n}{' (each' + each + ')' if each else ''}" + (f" ({self.unit})" if self.unit else "")
         if self.lo == 0 and self.lo_open and self.hi is None:
-            out = "a positive number"
-        else:
-            out = "a finite number" + _range_text(self)
-        return out + (" of seconds" if self.unit == "s" else f" ({self.unit})" if self.unit else "")
+            return "a positive number" + (" of seconds" if self.unit == "s" else f" ({self.unit})" if self.unit else "")
+        return "a finite number" + _range_text(self) + (f" ({self.unit})" if self.unit else "")
 
 
 def _g(v) -> str:
@@ -614,10 +612,6 @@ def add_flag(p, o: Option, text: str | None = None, boolean_optional: bool = Fal
         if kw["metavar"] is None:
             del kw["metavar"]
     p.add_argument(o.flag, **kw)
-
-
-class _OldFlag:
-    """argparse action of a former flag: refused with the new one (exit 2, one line)."""
 
 
 def add_old_flags(p, options=None) -> None:

@@ -452,7 +452,7 @@ def _api_cases():
         ("make_config horizon = 0", lambda: make_config("pendubot", "boxqp", horizon=0), ConfigError,
          "horizon must be an integer >= 1 (knots), got 0"),
         ("make_config dt = inf", lambda: make_config("pendubot", "boxqp", dt=math.inf), ConfigError,
-         "time step dt must be positive and finite"),
+         "dt must be a positive number of seconds, got inf"),
         ("make_config u_max = 0", lambda: make_config("pendubot", "boxqp", u_max=0.0), ConfigError,
          "u_max must be a positive number"),
         ("make_config unknown model", lambda: make_config("crane", "boxqp"), ConfigError, "no library 'crane_rk4'"),

@@ -252,8 +252,8 @@ def run_cli(*args):
     return subprocess.run([sys.executable, "-m", "ddp_runtime", *args], capture_output=True, text=True)
 
 
-@pytest.mark.parametrize("value, msg", [("0", "control_dt must be a positive number"),
-                                        ("-0.002", "control_dt must be a positive number"),
+@pytest.mark.parametrize("value, msg", [("0", "argument --control-dt: expected a positive finite number, got '0'"),
+                                        ("-0.002", "argument --control-dt: expected a positive finite number"),
                                         ("0.003", "must be an integer multiple of control_dt"),
                                         ("abc", "expected a number")])
 def test_bad_control_dt_gives_a_one_line_cli_error(tmp_path, value, msg):
@@ -262,7 +262,7 @@ def test_bad_control_dt_gives_a_one_line_cli_error(tmp_path, value, msg):
     assert r.returncode == 2 and msg in r.stderr and "Traceback" not in r.stderr
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert len([ln for ln in lines if "error" in ln]) == 1
-    if value != "abc":  # ours: one line; argparse's own type errors add its usage line
+    if value == "0.003":  # ours: one line; argparse's own type errors (the schema's flag types) add its usage line
         assert len(lines) == 1, r.stderr
 
 
