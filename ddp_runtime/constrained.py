@@ -32,12 +32,18 @@ import numpy as np
 from .ddp import DDPSolver, SolveResult
 
 
+#: the penalty of the unconstrained start (ALOptions.unconstrained_start): the constraints' terms
+#: rho c^2 / 2 are then below 1e-7 of the cost for violations c up to 10 in their units
+START_RHO = 1e-9
+
+
 @dataclass(frozen=True)
 class ALOptions:
     """Augmented-Lagrangian settings: tol (states' units) the largest violation accepted; rho_init,
     rho_factor, rho_max the penalty's start, growth and cap; max_outer outer iterations;
     decrease the violation reduction that keeps rho (else it grows); inner_iterations per inner
-    solve (None: the caller's max_iterations); time_budget_s of the whole loop (None: none)."""
+    solve (None: the caller's max_iterations); time_budget_s of the whole loop (None: none);
+    unconstrained_start (see the field)."""
 
     tol: float = 1e-3
     rho_init: float = 10.0
@@ -47,6 +53,11 @@ class ALOptions:
     decrease: float = 0.25
     inner_iterations: int | None = None
     time_budget_s: float | None = None
+    # a solve from no multipliers (a cold one) first solves the problem with a negligible penalty
+    # (rho = START_RHO: the constraints' terms ~ 0) and starts the loop from that plan: a start far
+    # outside a constraint (the quadrotor's free fall against its arrival speed: 6 m^2/s^2) otherwise
+    # makes the first penalty dominate and the loop converge to a poor plan (the vehicle flipped)
+    unconstrained_start: bool = False
 
     def __post_init__(self):
         for name in ("tol", "rho_init", "rho_max"):
@@ -62,6 +73,8 @@ class ALOptions:
         if self.inner_iterations is not None and (not isinstance(self.inner_iterations, int)
                                                   or self.inner_iterations < 1):
             raise ValueError(f"inner_iterations must be an integer >= 1 or None, got {self.inner_iterations!r}")
+        if not isinstance(self.unconstrained_start, bool):
+            raise ValueError(f"unconstrained_start must be true or false, got {self.unconstrained_start!r}")
         if self.time_budget_s is not None and not (isinstance(self.time_budget_s, (int, float))
                                                    and math.isfinite(self.time_budget_s) and self.time_budget_s > 0):
             raise ValueError(f"time_budget_s must be a positive number of seconds or None, got {self.time_budget_s!r}")
@@ -136,6 +149,12 @@ def solve_constrained(solver: DDPSolver, U_init=None, *, x0=None, Y_lo=None, Y_h
         return ConstrainedResult(plan, Ylo, Yhi, r, 0.0, True, 1, plan.iterations, YG, yH, np.zeros(ng), np.zeros(nh))
     t0 = time.perf_counter()
     U, prev, total, outer = U_init, math.inf, 0, 0
+    cold = Y_lo is None and Y_hi is None and Y_g is None and y_h is None
+    if options.unconstrained_start and cold:
+        solver.set_multipliers(Ylo, Yhi, START_RHO, YG, yH)
+        start = solver.solve(U, x0=x0, mu=mu, mu_factor=mu_factor, max_iterations=iters, budget=budget)
+        total += start.iterations
+        U, mu, mu_factor = start.controls, start.mu, start.mu_factor
     while True:
         outer += 1
         solver.set_multipliers(Ylo, Yhi, r, YG, yH)

@@ -150,6 +150,9 @@ class SwingupConfig:
     # the model's own inequalities held (names; codegen.spec Constraint, docs/constraints.md); None:
     # those the model enables by default
     constraints_on: tuple | None = None
+    # the augmented-Lagrangian loop's cold solves start from the plan of a negligible penalty
+    # (constrained.ALOptions.unconstrained_start; [constraints] unconstrained_start)
+    unconstrained_start: bool = default("constraints.unconstrained_start")
 
     def __post_init__(self):
         # each field of an option of the schema: its type, range and choices (options_schema.coerce,
@@ -497,6 +500,9 @@ def state_bound_fields(model: Model, table: dict) -> dict:
         out.update(x_min=tuple(lo), x_max=tuple(hi))
     if table.get("tol") is not None:
         out["constraint_tol"] = coerce(option("constraints.tol"), table["tol"], "[constraints] ")
+    if table.get("unconstrained_start") is not None:
+        out["unconstrained_start"] = coerce(option("constraints.unconstrained_start"), table["unconstrained_start"],
+                                            "[constraints] ")
     if table.get("model") is not None:
         on = coerce(option("constraints.model"), table["model"], "[constraints] ")
         unknown = [n for n in on if n not in model.constraint_names]

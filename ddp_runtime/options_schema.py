@@ -375,6 +375,10 @@ OPTIONS: tuple[Option, ...] = (
     _o("model", "constraints", Kind.NAMES, None, "", "the model's own inequalities held, by name (codegen.spec "
        "Constraint; default: those the model enables; flag: repeatable --constraint NAME)", field="constraints_on",
        optional=True, flag="--constraint", custom_flag=True),
+    _o("unconstrained_start", "constraints", B, False, "", "a cold solve first solves with a negligible "
+       "penalty and starts the augmented-Lagrangian loop from that plan (measured: the quadrotor's final_speed "
+       "needs it; the acrobot's |qd| <= 16 fails with it, docs/constraints.md)", field="unconstrained_start",
+       flag="--unconstrained-start", custom_flag=True),
     _o("tol", "constraints", F, 1e-3, "the states' units", "largest state-bound violation a plan may keep",
        field="constraint_tol", lo=0, lo_open=True, flag="--constraint-tol", custom_flag=True),
     # [estimation]

@@ -60,6 +60,8 @@ def add_run_flags(p: argparse.ArgumentParser, system_flag: bool = True) -> None:
     qd, tol = option("constraints.qd_max"), option("constraints.tol")
     p.add_argument("--qd-max", dest="qd_max", type=arg_type(qd), metavar="V", help=flag_help(qd))
     p.add_argument("--constraint-tol", dest="constraint_tol", type=arg_type(tol), metavar="V", help=flag_help(tol))
+    p.add_argument("--unconstrained-start", action="store_true", default=None,
+                   help=flag_help(option("constraints.unconstrained_start")))
     p.add_argument("--constraint", action="append", dest="constraints_on", metavar="NAME", default=None,
                    help=flag_help(option("constraints.model")))
     p.add_argument("--identify", metavar="NAMES", default=None,
@@ -113,6 +115,8 @@ def constraint_overrides(args) -> dict | None:
         out["qd_max"] = args.qd_max
     if getattr(args, "constraint_tol", None) is not None:
         out["tol"] = args.constraint_tol
+    if getattr(args, "unconstrained_start", None):
+        out["unconstrained_start"] = True
     if getattr(args, "constraints_on", None):
         out["model"] = list(args.constraints_on)
     return out or None

@@ -362,7 +362,8 @@ def test_forward_steps(robot, integrator):
             c_ref = s.v_ref
         no_bounds = [np.full(4, -np.inf), np.full(4, np.inf), np.zeros(4), np.zeros(4), 1.0]  # tests/test_constrained.py
         outs = [fn(s.x[i], xbar[i], ubar[i], kff[i], K[i].reshape(-1, order="F"), alpha[i], s.p[i], s.dt[i],
-                   s.x_ref[i], s.P[i], s.R[i], c_ref[i], *no_bounds, bl[i], bh[i]) for i in range(S)]
+                   s.x_ref[i], s.P[i], s.R[i], c_ref[i], *no_bounds, bl[i], bh[i], np.zeros(0), np.zeros(0))
+                for i in range(S)]
         outs = [np.array([o[j] for o in outs])[..., 0] for j in range(len(outs[0]))]
         z = np.concatenate([s.x, u_app], axis=-1)
         xn = s.F(z)
@@ -521,7 +522,8 @@ def test_rollout_matches_reference_loop(robot, integrator, mode):
     Kflat = np.stack([K[i].reshape(-1, order="F") for i in range(N)], axis=1)  # (nu*4, N)
     no_bounds = [np.full(4, -np.inf), np.full(4, np.inf), np.zeros((4, N + 1)), np.zeros((4, N + 1)), 1.0]
     out = m.fn(name)(x0, Xbar.T, Ubar.T, kff.T, Kflat, alpha, p, dt, x_ref,
-                     np.concatenate(list(Ps), axis=1), R, c_ref, *no_bounds, P_N, lo, hi)
+                     np.concatenate(list(Ps), axis=1), R, c_ref, *no_bounds, P_N, lo, hi,
+                     np.zeros((0, N)), np.zeros(0), np.zeros(0), np.zeros(0))  # no model inequalities
     if squash:
         Xg, Vg, Ug, Jg = out
     else:

@@ -106,6 +106,8 @@ def test_every_generated_function_matches_casadi(library):
             assert len(got) == len(expected) == f.n_out()
             for port, g, e in zip(sig["outputs"], got, expected):
                 assert g.shape == e.shape == tuple(port["shape"]), (name, port["name"])
+                if g.size == 0:  # a model without inequalities: path_g / terminal_h have no entries
+                    continue
                 assert np.isfinite(e).all(), (name, port["name"], "non-finite reference value")
                 err = np.abs(g - e) / np.maximum(1.0, np.abs(e))
                 worst = max(worst, float(err.max()))

@@ -123,15 +123,15 @@ def test_shipped_and_tested_config_files_load_as_before(tmp_path):
     now = json.loads(json.dumps(config_snapshots.snapshot(tmp_path), sort_keys=True))
     assert set(now) == set(frozen)
     for key in frozen:
-        # fields added after the snapshot (model_estimation, constraints_on) must sit at their
-        # default None in every frozen configuration (they change nothing)
+        # fields added after the snapshot must sit at their defaults (ADDED_FIELDS) in every frozen
+        # configuration: they change nothing
         added = {f: v for f, v in now[key].items() if f not in frozen[key]} if isinstance(now[key], dict) else {}
-        assert set(added) <= ADDED_FIELDS and all(v is None for v in added.values()), (key, added)
+        assert all(f in ADDED_FIELDS and v == ADDED_FIELDS[f] for f, v in added.items()), (key, added)
         assert {f: v for f, v in now[key].items() if f not in added} == frozen[key], key
 
 
 #: SwingupConfig (and DDPFactory: qd_max) fields added after the configurations were frozen
-ADDED_FIELDS = {"model_estimation", "constraints_on", "qd_max"}
+ADDED_FIELDS = {"model_estimation": None, "constraints_on": None, "qd_max": None, "unconstrained_start": False}
 
 
 @pytest.mark.parametrize("table, old, new", [("run", "knot_dt", "dt"), ("run", "replan_knots", "replan_every")])
