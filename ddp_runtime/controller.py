@@ -497,9 +497,12 @@ class Controller:
 
     def _restart(self) -> None:
         """After a gap in the calls (cold_gap): start over from the next state seen (the MPC and its
-        estimator reset, no plan in effect); the log, the call times and ``restarts`` are kept."""
+        estimator reset, no plan in effect); the log, the call times, ``restarts`` and the MPC's
+        record of stationary restarts are kept."""
         self._drop_running()
+        stationary_log = self.mpc.stationary_log
         self.mpc.reset()
+        self.mpc.stationary_log = stationary_log
         self._policy = None
         self._u_hold = None
         self.offset = None

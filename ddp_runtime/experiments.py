@@ -705,6 +705,9 @@ def run_swingup(config: SwingupConfig, progress: bool = False, generated_dir=Non
         summary["faults"] = faults.describe()
     summary["hold_steps"] = int(sum(r.holding for r in run.steps))
     summary["warm_start_rescues"] = int(ctrl.mpc.rescues)
+    # the globalised start (mpc.MPCOptions.restart_seeds): stationary plans restarted from seeds
+    summary["stationary_restarts"] = int(ctrl.mpc.stationary_restarts)
+    summary["stationary"] = [r.as_dict() for r in ctrl.mpc.stationary_log]
     summary["estimation"] = _estimation_summary(config, ctrl.estimator)
     if config.is_arm:  # the benchmark's rule too, on the simulated robot's links
         from .arm.height_rule import height_rule

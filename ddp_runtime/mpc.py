@@ -33,6 +33,7 @@ from .boxqp import BoxQPError
 from .constrained import ALOptions, solve_constrained
 from .ddp import DDPSolver, NonFiniteRolloutError, SolveResult
 from .functions import CallError
+from .global_start import StationaryRestart, as_decision, seed_controls, stationary, u_fraction
 from .problem import Problem
 from .types import SolverOptions, StopReason, wrap_angles
 
@@ -100,10 +101,25 @@ class MPCOptions:
     # constrained.py at every solve (its multipliers warm-started by the plan's shift); no effect
     # without finite bounds. Its inner solves get the iteration caps above.
     constraints: ALOptions = ALOptions()
+    # the globalised start (issue 22, item 1; global_start.py, docs/global_swingup.md): a plan whose
+    # controls all stay within still_fraction of the box's half-width while it ends outside the goal
+    # set stopped at a stationary point of the cost: it is recorded (stationary_log) and DDP restarts
+    # from restart_seeds seeded control sequences (energy pumping, bang-bang, random), each with
+    # first_iterations; the cheapest finite plan that is not stationary is kept (else the cheapest).
+    # A warm-started plan is checked too, restarted at most once per quarter horizon. 0: off.
+    restart_seeds: int = 6
+    still_fraction: float = 0.05
 
     def __post_init__(self):
         if not isinstance(self.constraints, ALOptions):
             raise ValueError(f"constraints must be an ALOptions, got {type(self.constraints).__name__}")
+        if isinstance(self.restart_seeds, bool) or not isinstance(self.restart_seeds, (int, np.integer)) \
+                or self.restart_seeds < 0:
+            raise ValueError(f"restart_seeds must be an integer >= 0 (0: no restarts), got {self.restart_seeds!r}")
+        if isinstance(self.still_fraction, bool) or not isinstance(self.still_fraction, (int, float)) \
+                or not 0 < self.still_fraction < 1:
+            raise ValueError(f"still_fraction must be a number in (0, 1) (of the box's half-width), "
+                             f"got {self.still_fraction!r}")
         for name in ("cold_multistart", "keep_failed_cold_plan"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
@@ -242,6 +258,9 @@ class RecedingHorizonController:
         self.plan_violation = 0.0
         self.max_plan_violation = 0.0
         self.infeasible_solves = 0
+        # stationary plans restarted from seeds (MPCOptions.restart_seeds): one StationaryRestart each
+        self.stationary_log: list[StationaryRestart] = []
+        self._last_restart = None  # step_index of the last restart
         # controls sent but not yet applied (a known actuation delay), oldest first
         self._pending = [np.zeros(self.problem.nu) for _ in range(self.options.delay_steps)]
 
@@ -366,9 +385,13 @@ class RecedingHorizonController:
                 or not (np.isfinite(plan.U).all() and np.isfinite(plan.cost))
         except SOLVE_FAILURES:
             failed = True
+        restarted = False
+        if not failed and self._restart_due(plan, cold):
+            plan = self._restart_stationary(x, plan, cold)
+            u, stopped, restarted = plan.U[0].copy(), plan.stop_reason in FAILED_STOPS, True
         if not failed:
             self.plan = plan
-            if cold and (stopped or self.multistart):
+            if restarted or (cold and (stopped or self.multistart)):
                 # a kept plan that stopped at mu_max, or the winner of several starts: the warm-started
                 # solves start from fresh regularization (the plan keeps its own mu and stop reason)
                 self._mu, self._dmu = self.solver_options.mu_init, 1.0
@@ -388,6 +411,47 @@ class RecedingHorizonController:
             self.plan = _as_plan(self.plan, warm, Ks)
             return warm.U[0].copy(), self.plan, True
         return self.problem.bounds.neutral(), self.plan, True
+
+    @property
+    def stationary_restarts(self) -> int:
+        """Stationary plans restarted from seeds in this run (MPCOptions.restart_seeds)."""
+        return len(self.stationary_log)
+
+    def _restart_due(self, plan: SolveResult, cold: bool) -> bool:
+        """The plan is stationary (global_start.stationary) and a restart is allowed: always after a
+        cold solve, after a warm one once a quarter horizon has passed since the last restart."""
+        o = self.options
+        if not o.restart_seeds or not self.problem.bounds.finite:
+            return False
+        if not cold and self._last_restart is not None and \
+                self.step_index - self._last_restart < max(self.problem.N // 4, 1):
+            return False
+        return stationary(plan.U, plan.X, self.problem, o.still_fraction)
+
+    def _restart_stationary(self, x: np.ndarray, plan: SolveResult, cold: bool) -> SolveResult:
+        """DDP from each seed (global_start.seed_controls) from x, with first_iterations and no time
+        budget; the cheapest finite plan that is not stationary, else the cheapest (``plan``, the
+        stationary one, included); recorded in stationary_log."""
+        o, p = self.options, self.problem
+        seeds = seed_controls(p, x, len(self.stationary_log), o.restart_seeds)
+        cands = [("solve", plan, self._Y)]
+        for seed in seeds:
+            try:
+                r = self._plan(self.solver, as_decision(seed.U, p, self.solver.squash), x, None, 1.0,
+                               o.first_iterations, False, warm=False)
+            except SOLVE_FAILURES:
+                continue
+            if np.isfinite(r.U).all() and np.isfinite(r.cost):
+                cands.append((seed.name, r, self._Y))
+        moving = [c for c in cands if not stationary(c[1].U, c[1].X, p, o.still_fraction)]
+        name, best, Y = min(moving or cands, key=lambda c: c[1].cost)
+        if p.state_bounds.active:
+            self._Y = Y
+        self.stationary_log.append(StationaryRestart(
+            int(self.step_index), bool(cold), float(plan.cost), u_fraction(plan.U, p), tuple(s.name for s in seeds),
+            name, float(best.cost), not moving))
+        self._last_restart = self.step_index
+        return best
 
     def warm_start(self, x: np.ndarray):
         """The shifted previous plan re-simulated from x (RolloutResult). With

@@ -1,0 +1,166 @@
+"""A globalised start of the receding-horizon DDP (issue 22, item 1; docs/global_swingup.md).
+
+DDP from zero controls can stop at a stationary point of the cost: hanging at rest with the
+periodic cost (every gradient is zero there), or with a steep Coulomb friction law in the model
+(the torques below the friction do nothing, so the gradient from rest is tiny). Its plan is then
+(near) zero while the state is far from the target, and applied it keeps the robot where it is.
+
+``stationary(plan, problem)`` recognises such a plan, scale-free: the plan's controls all within
+``fraction`` of the box's half-width of the box's centre (or of the control reference) and its
+final state outside the task's goal set (its success tolerances, angles wrapped where the cost is
+periodic). ``seed_controls`` gives a deterministic list of other initial control sequences to
+restart DDP from (mpc.RecedingHorizonController does the restart and keeps the record):
+
+  pump+ / pump-   an energy-pumping rollout of the model: each control at the side of the box in
+                  the direction of its actuated joint's velocity (power into the robot > 0; the
+                  first side + or - from rest), until the mechanical energy reaches the target's,
+                  then the control reference (models with an energy function and a state [q, qd]);
+  bang+ / bang-   bang-bang at the box, switched every quarter of the horizon;
+  random i        piecewise-constant levels uniform in the box over tenths of the horizon, from
+                  numpy's default_rng(SeedSequence([restart, i])).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .model import unsquash
+from .problem import Problem
+from .types import wrap_angles
+
+#: a plan whose controls all stay within this fraction of the box's half-width is "still"
+STILL_FRACTION = 0.05
+#: pump rollouts switch the pumping off at this fraction of the target's energy (above the start's)
+PUMP_ENERGY = 1.0
+
+
+@dataclass(frozen=True)
+class Seed:
+    """One initial control sequence U (N, nu) in the box, named by how it was made."""
+
+    name: str
+    U: np.ndarray
+
+
+@dataclass(frozen=True)
+class StationaryRestart:
+    """One restart of a stationary plan (RecedingHorizonController.stationary_log): at knot
+    ``knot`` (since the run's start) the plan of cost ``cost`` had its controls within
+    ``u_fraction`` of the box's half-width with its final state outside the goal set (``cold``:
+    the solve had no previous plan); the seeds tried, the plan kept (its seed's name, or "solve"
+    when the stationary plan itself stayed the best) and whether that plan is still stationary."""
+
+    knot: int
+    cold: bool
+    cost: float
+    u_fraction: float
+    seeds: tuple[str, ...]
+    kept: str
+    kept_cost: float
+    still_stationary: bool
+
+    def as_dict(self) -> dict:
+        return {"knot": self.knot, "cold": self.cold, "cost": self.cost, "u_fraction": self.u_fraction,
+                "seeds": list(self.seeds), "kept": self.kept, "kept_cost": self.kept_cost,
+                "still_stationary": self.still_stationary}
+
+
+def _half_and_centre(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
+    b = problem.bounds
+    ref = problem.weights.u_ref
+    centre = (b.u_max + b.u_min) / 2 if ref is None else np.asarray(ref, dtype=float)
+    return (b.u_max - b.u_min) / 2, centre
+
+
+def u_fraction(U: np.ndarray, problem: Problem) -> float:
+    """The plan's largest |u - u_c| / half-width over knots and controls (u_c: the control reference,
+    else the box's centre); inf without a finite box."""
+    if not problem.bounds.finite:
+        return float("inf")
+    half, centre = _half_and_centre(problem)
+    return float(np.max(np.abs(np.asarray(U) - centre) / half)) if len(U) else 0.0
+
+
+def in_goal(x: np.ndarray, problem: Problem) -> bool:
+    """x within the task's success tolerances of the cost's target (angles wrapped where the cost is periodic)."""
+    m = problem.model
+    e = np.abs(wrap_angles(np.asarray(x, dtype=float) - problem.weights.x_ref, m.periodic))
+    return bool((e < m.task.success_tol).all())
+
+
+def stationary(U: np.ndarray, X: np.ndarray, problem: Problem, fraction: float = STILL_FRACTION) -> bool:
+    """The plan (X (N+1, nx), U (N, nu)) is still (u_fraction <= fraction) and ends outside the goal
+    set: DDP stopped at a stationary point far from the target. Never true without a finite box."""
+    return u_fraction(U, problem) <= fraction and not in_goal(X[-1], problem)
+
+
+def _actuation(problem: Problem) -> np.ndarray | None:
+    """(nq, nu) actuation matrix of a model with a state [q, qd], or None."""
+    m = problem.model
+    if m.nx % 2:
+        return None
+    A = m.info.get("actuation")
+    S = np.eye(m.nx // 2, m.nu) if A is None else np.asarray(A, dtype=float)
+    return S if S.shape == (m.nx // 2, m.nu) else None
+
+
+def pump_rollout(problem: Problem, x0: np.ndarray, direction: float) -> np.ndarray | None:
+    """U (N, nu) of the energy-pumping rollout from x0 (module docstring); None when the model has
+    no energy function or no state [q, qd]."""
+    m = problem.model
+    S = _actuation(problem)
+    if S is None or not m.library.has("energy"):
+        return None
+    b, p = problem.bounds, problem.params
+    _, centre = _half_and_centre(problem)
+    nq = m.nx // 2
+    E_goal = m.energy(problem.weights.x_ref, p)
+    x = np.asarray(x0, dtype=float).copy()
+    U = np.empty((problem.N, m.nu))
+    pumping = True
+    for i in range(problem.N):
+        if pumping and m.energy(x, p) >= PUMP_ENERGY * E_goal:
+            pumping = False
+        if pumping:
+            v = S.T @ x[nq:]
+            side = np.where(np.abs(v) > 1e-6, np.sign(v), direction)
+            U[i] = np.where(side > 0, b.u_max, b.u_min)
+        else:
+            U[i] = centre
+        x = m.step(x, U[i], p, problem.dt)
+        if not np.isfinite(x).all():
+            return None
+    return U
+
+
+def seed_controls(problem: Problem, x0: np.ndarray, restart: int, count: int) -> list[Seed]:
+    """The first ``count`` seeds of the deterministic list (module docstring) from x0; ``restart``
+    numbers the restart (it seeds the random ones)."""
+    b, N, nu = problem.bounds, problem.N, problem.nu
+    seeds: list[Seed] = []
+    for d, name in ((1.0, "pump+"), (-1.0, "pump-")):
+        U = pump_rollout(problem, x0, d)
+        if U is not None:
+            seeds.append(Seed(name, U))
+    quarter = max(N // 4, 1)
+    sign = np.where((np.arange(N) // quarter) % 2 == 0, 1.0, -1.0)[:, None]
+    for d, name in ((1.0, "bang+"), (-1.0, "bang-")):
+        seeds.append(Seed(name, np.where(d * sign > 0, b.u_max, b.u_min) * np.ones((N, nu))))
+    tenth = max(N // 10, 1)
+    i = 0
+    while len(seeds) < count:
+        rng = np.random.default_rng(np.random.SeedSequence([restart, i]))
+        levels = rng.uniform(b.u_min, b.u_max, (-(-N // tenth), nu))
+        seeds.append(Seed(f"random {i}", np.repeat(levels, tenth, axis=0)[:N]))
+        i += 1
+    return seeds[:count]
+
+
+def as_decision(U: np.ndarray, problem: Problem, squash: bool) -> np.ndarray:
+    """The solver's decision variable for controls U in the box: U, or in squash mode V with
+    S(V) = U pulled 5 % inside the box (its edges are at infinity)."""
+    if not squash:
+        return U
+    half, mid = (problem.bounds.u_max - problem.bounds.u_min) / 2, (problem.bounds.u_max + problem.bounds.u_min) / 2
+    return unsquash(mid + 0.95 * np.clip((U - mid) / half, -1, 1) * half, problem.bounds)
