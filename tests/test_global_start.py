@@ -1,0 +1,122 @@
+"""The globalised start (issue 22, item 1; ddp_runtime/global_start.py, MPCOptions.restart_seeds): a
+cold plan stopped at a stationary point of the cost (hanging at rest with the periodic cost, whose
+gradients all vanish there) is recognised, recorded and restarted from seeds; the record reaches the
+run summary; the seeds are deterministic; bad options are one-line errors; and (slow) a closed-loop
+swing-up of the benchmark's robot from a seeded random moving state."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from ddp_runtime import load_model
+from ddp_runtime.global_start import in_goal, seed_controls, stationary, u_fraction
+from ddp_runtime.mpc import MPCOptions, RecedingHorizonController
+from ddp_runtime.problem import Problem
+from ddp_runtime.types import Backend, Bounds, InputMode, SolverOptions
+
+
+def _periodic(N: int = 300, u_max: float = 5.0) -> Problem:
+    model = load_model("pendubot_periodic", "rk4")
+    return Problem(model, np.zeros(4), N, model.task.weights(), Bounds.symmetric(u_max, 1))
+
+
+def _controller(problem: Problem, **options) -> RecedingHorizonController:
+    return RecedingHorizonController(problem, SolverOptions(input_mode=InputMode.BOXQP, backend=Backend.COMPILED),
+                                     MPCOptions(first_iterations=100, **options))
+
+
+def test_a_stationary_cold_plan_is_detected_and_restarted():
+    problem = _periodic()
+    off = _controller(problem, restart_seeds=0)
+    u, plan, _, fallback = off.control(np.zeros(4))
+    # the fact of issue 22: from zero controls DDP stops at once and the plan is u = 0 throughout
+    assert not fallback and np.all(plan.U == 0.0) and off.stationary_restarts == 0
+    assert stationary(plan.U, plan.X, problem)
+    on = _controller(problem)
+    u, plan, _, fallback = on.control(np.zeros(4))
+    assert not fallback and on.stationary_restarts == 1
+    rec = on.stationary_log[0]
+    assert rec.cold and rec.knot == 0 and rec.u_fraction == 0.0 and rec.kept != "solve"
+    assert not rec.still_stationary and rec.kept_cost < rec.cost
+    assert len(rec.seeds) == MPCOptions().restart_seeds
+    assert not stationary(plan.U, plan.X, problem) and u_fraction(plan.U, problem) > 0.5
+    assert on.plan is plan and u[0] == plan.U[0, 0] != 0.0
+    # a new run forgets the record
+    on.reset()
+    assert on.stationary_restarts == 0
+
+
+def test_a_restart_that_finds_nothing_says_so():
+    """Over 1.5 s no seed's plan moves (each converges back to hanging at rest, the cheapest within
+    that horizon): the stationary plan is kept and the record says it is still stationary."""
+    problem = _periodic(N=150)
+    rhc = _controller(problem)
+    _, plan, _, _ = rhc.control(np.zeros(4))
+    rec = rhc.stationary_log[0]
+    assert rec.kept == "solve" and rec.still_stationary and stationary(plan.U, plan.X, problem)
+    # the next warm solves do not restart again before a quarter horizon has passed
+    for _ in range(3):
+        rhc.control(np.zeros(4))
+    assert rhc.stationary_restarts == 1
+
+
+def test_a_plan_ending_in_the_goal_set_is_not_stationary():
+    """At rest upright the zero plan is still but ends in the goal set: no restart."""
+    problem = _periodic()
+    up = np.array([math.pi, 0.0, 0.0, 0.0])
+    assert in_goal(up, problem) and in_goal(up + np.array([2 * math.pi, 0, 0, 0]), problem)  # periodic: wrapped
+    rhc = _controller(problem)
+    _, plan, _, _ = rhc.control(up)
+    assert rhc.stationary_restarts == 0 and not stationary(plan.U, plan.X, problem)
+    still = np.zeros((problem.N, 1))
+    assert not stationary(still, np.tile(up, (problem.N + 1, 1)), problem)
+    assert stationary(still, np.zeros((problem.N + 1, 4)), problem)
+    unbounded = Problem(problem.model, np.zeros(4), problem.N, problem.weights, Bounds.unbounded(1))
+    assert not stationary(still, np.zeros((problem.N + 1, 4)), unbounded)  # no box: no scale, never
+
+
+def test_the_seeds_are_deterministic_and_in_the_box():
+    problem = _periodic()
+    a = seed_controls(problem, np.zeros(4), 0, 6)
+    b = seed_controls(problem, np.zeros(4), 0, 6)
+    assert [s.name for s in a] == ["pump+", "pump-", "bang+", "bang-", "random 0", "random 1"]
+    for s, t in zip(a, b):
+        assert np.array_equal(s.U, t.U) and s.U.shape == (problem.N, 1)
+        assert (np.abs(s.U) <= 5.0).all()
+    assert not np.array_equal(seed_controls(problem, np.zeros(4), 1, 6)[4].U, a[4].U)  # another restart
+    pump = a[0].U
+    assert pump[0, 0] == 5.0 and (np.abs(pump) > 0).any()  # from rest the first side is +
+
+
+def test_the_summary_records_the_restart():
+    from ddp_runtime.experiments import make_config, run_swingup
+    cfg = make_config("pendubot_periodic", "boxqp", duration=0.3, first_iterations=100)
+    s = run_swingup(cfg).summary
+    assert s["stationary_restarts"] == 1 and s["stationary"][0]["cold"] and s["max_abs_u"] > 1.0
+
+
+@pytest.mark.parametrize("options, message", [
+    (dict(restart_seeds=-1), r"restart_seeds must be an integer >= 0 \(0: no restarts\), got -1"),
+    (dict(restart_seeds=True), "restart_seeds must be an integer >= 0"),
+    (dict(still_fraction=0.0), r"still_fraction must be a number in \(0, 1\)"),
+    (dict(still_fraction="0.1"), r"still_fraction must be a number in \(0, 1\)"),
+])
+def test_bad_options_are_one_line_errors(options, message):
+    with pytest.raises(ValueError, match=message) as exc:
+        MPCOptions(**options)
+    assert "\n" not in str(exc.value)
+
+
+@pytest.mark.slow
+def test_a_random_moving_state_swings_up_by_the_height_rule():
+    """One run of the random-state campaign (docs/global_swingup.md): the benchmark's rigid robot, 6 N m,
+    500 Hz, the default configuration, state 0 of seed 0's pendubot sequence (q uniform, |qd| <= 5)."""
+    from ddp_runtime.experiments import load_config
+    from ddp_runtime.random_starts import random_states, run_one
+    x0 = random_states("pendubot", 1, 0, math.pi, 5.0)[0]
+    assert np.abs(x0[2:]).max() > 1.0  # moving
+    r = run_one("pendubot", 0, x0, 4.0, load_config(), dict(robot_file="realaigym_c1_rigid", u_max=6.0,
+                                                              control_dt=0.002, duration=5.0))
+    assert r.swung_up and not r.never_moved, r
