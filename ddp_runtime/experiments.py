@@ -156,6 +156,9 @@ class SwingupConfig:
     wrap_on_start: bool = False
     rewrap: float | None = None  # rad: re-choose the turns mid-run ([run] rewrap, --rewrap)
     seed_model: str | None = None
+    # the globalised start (issue 22, item 1; mpc.MPCOptions.restart_seeds, docs/global_swingup.md;
+    # [run] restart_seeds): seeds DDP restarts from when a plan stopped at a stationary point; 0: off
+    restart_seeds: int = MPCOptions.restart_seeds
 
     def __post_init__(self):
         for key in ("x_min", "x_max"):
@@ -240,7 +243,7 @@ class SwingupConfig:
                               rescue_ratio=self.warm_start_rescue, rescue_iterations=self.rescue_iterations,
                               rescue_gain=((0.0,),) if self.warm_start_rescue else None,
                               rescue_scales=self.rescue_scales, cold_multistart=self.cold_multistart,
-                              keep_failed_cold_plan=self.keep_failed_cold_plan)
+                              keep_failed_cold_plan=self.keep_failed_cold_plan, restart_seeds=self.restart_seeds)
         except (TypeError, ValueError) as exc:
             raise ConfigError(str(exc)) from None
         object.__setattr__(self, "rescue_scales", mopt.rescue_scales)
@@ -388,7 +391,7 @@ _RUN_KEYS = {"horizon", "dt", "duration", "first_iterations", "step_iterations",
              "rescue_iterations", "rescue_scales", "time_budget", "latency", "planner", "cold_multistart",
              "keep_failed_cold_plan", "ff_interp", "between", "cold_gap",
              "vel_filter_tau", "observer_gain", "observer_q_gain", "delay_max_steps", "wrap_on_start", "seed_model",
-             "rewrap"}
+             "rewrap", "restart_seeds"}
 _PLANT_KEYS = {"substeps"}
 _CONSTRAINT_KEYS = {"x_min", "x_max", "qd_max", "tol"}
 _ESTIMATION_KEYS = {"enabled"} | {f.name for f in fields(EstimationOptions)}
@@ -506,7 +509,7 @@ def make_config(robot, method, cfg: dict | None = None, *, generated_dir=None, *
     for key in ("control_dt", "replan_every", "plan_interpolation", "friction_step", "warm_start_rescue",
                 "rescue_iterations", "rescue_scales", "cold_multistart", "keep_failed_cold_plan", "ff_interp", "between",
                 "cold_gap", "vel_filter_tau", "observer_gain", "observer_q_gain", "delay_max_steps", "wrap_on_start",
-                "seed_model", "rewrap"):
+                "seed_model", "rewrap", "restart_seeds"):
         if key in run:
             kw[key] = run[key]
     if "time_budget" in run:  # seconds per control step's solve (--time-budget wins)

@@ -78,7 +78,7 @@ def build_controller(config: SwingupConfig, generated_dir=None) -> ControllerPar
                       rescue_gain=rescue, rescue_iterations=config.rescue_iterations,
                       rescue_scales=config.rescue_scales, cold_multistart=config.cold_multistart,
                       keep_failed_cold_plan=config.keep_failed_cold_plan,
-                      constraints=ALOptions(tol=config.constraint_tol))
+                      constraints=ALOptions(tol=config.constraint_tol), restart_seeds=config.restart_seeds)
     estimator = None
     if config.period_estimation:
         estimator = period_estimator(config, Model(model.library, model.integrator, model.params, model.dt), params)

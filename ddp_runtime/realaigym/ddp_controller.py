@@ -214,7 +214,10 @@ class DDPController:
                                hold_exit=tuple(f.hold_exit or t.hold_exit), replan_every=f.replan_every,
                                # the multistart keeps its cheapest cold plan even when its solve stopped at mu_max
                                cold_multistart=f.cold_multistart,
-                               keep_failed_cold_plan=f.cold_multistart or f.periodic_cost)
+                               keep_failed_cold_plan=f.cold_multistart or f.periodic_cost,
+                               # the globalised start (docs/global_swingup.md) is off here: the entry's
+                               # shipped scores stay as they were (its cold starts have their own seeds)
+                               restart_seeds=0)
         self.j = 0 if f.robot == "pendubot" else 1
         # the estimators (Estimator protocol, fed every call: ddp_runtime/estimators.py), in the order
         # the measurement meets them: the delay predictor, then the velocity filter or the observer
