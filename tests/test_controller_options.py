@@ -270,9 +270,11 @@ def test_a_seed_model_starts_the_cold_solve_of_a_periodic_cost():
     parts = build_controller(cfg)
     assert parts.mpc.seed_solver is not None and parts.mpc.multistart
     _, plan, _, _ = parts.mpc.control(parts.problem.x0)
-    alone = build_controller(make_config("pendubot_periodic", "boxqp", duration=0.02)).mpc
+    # without the globalised start's restarts (restart_seeds 0; docs/global_swingup.md) DDP from zeros stays put
+    alone = build_controller(make_config("pendubot_periodic", "boxqp", duration=0.02, restart_seeds=0)).mpc
     _, flat, _, _ = alone.control(parts.problem.x0)
     assert plan.cost < flat.cost and np.abs(plan.U).max() > np.abs(flat.U).max()
+    assert alone.stationary_restarts == 0 and parts.mpc.stationary_restarts == 0  # the seed's plan moves
     with pytest.raises(ConfigError, match="seed_model must be a generated model's name"):
         make_config("pendubot", "boxqp", seed_model="")
     with pytest.raises(ValueError, match="but model 'cartpole' takes"):  # another family: one line
