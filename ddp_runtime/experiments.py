@@ -153,6 +153,9 @@ class SwingupConfig:
     # the augmented-Lagrangian loop's cold solves start from the plan of a negligible penalty
     # (constrained.ALOptions.unconstrained_start; [constraints] unconstrained_start)
     unconstrained_start: bool = default("constraints.unconstrained_start")
+    # the globalised start (issue 22, item 1; mpc.MPCOptions.restart_seeds, docs/global_swingup.md;
+    # [run] restart_seeds): seeds DDP restarts from when a plan stopped at a stationary point; 0: off
+    restart_seeds: int = default("restart_seeds")
 
     def __post_init__(self):
         # each field of an option of the schema: its type, range and choices (options_schema.coerce,
@@ -207,7 +210,7 @@ class SwingupConfig:
                               rescue_ratio=self.warm_start_rescue, rescue_iterations=self.rescue_iterations,
                               rescue_gain=((0.0,),) if self.warm_start_rescue else None,
                               rescue_scales=self.rescue_scales, cold_multistart=self.cold_multistart,
-                              keep_failed_cold_plan=self.keep_failed_cold_plan)
+                              keep_failed_cold_plan=self.keep_failed_cold_plan, restart_seeds=self.restart_seeds)
         except (TypeError, ValueError) as exc:
             raise ConfigError(str(exc)) from None
         object.__setattr__(self, "rescue_scales", mopt.rescue_scales)
@@ -652,6 +655,9 @@ def run_swingup(config: SwingupConfig, progress: bool = False, generated_dir=Non
         summary["faults"] = faults.describe()
     summary["hold_steps"] = int(sum(r.holding for r in run.steps))
     summary["warm_start_rescues"] = int(ctrl.mpc.rescues)
+    # the globalised start (mpc.MPCOptions.restart_seeds): stationary plans restarted from seeds
+    summary["stationary_restarts"] = int(ctrl.mpc.stationary_restarts)
+    summary["stationary"] = [r.as_dict() for r in ctrl.mpc.stationary_log]
     summary["estimation"] = _estimation_summary(config, ctrl.estimator)
     if isinstance(ctrl.estimator, ModelEstimator):
         summary["model_estimation"] = ctrl.estimator.summary()

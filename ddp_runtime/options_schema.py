@@ -362,6 +362,10 @@ OPTIONS: tuple[Option, ...] = (
     _o("rewrap", "run", F, None, "rad", "re-choose an angle's whole turns once it is more than pi + this from "
        "its target, the plans shifted with it (none: only at the start)", lo=0, lo_open=True, optional=True,
        preset=True, metavar="H"),
+    _o("restart_seeds", "run", I, 6, "seeds", "a plan whose controls stay within 5 % of the box while it ends "
+       "outside the goal set stopped at a stationary point: DDP is restarted from this many seeded control "
+       "sequences (energy pumping, bang-bang, random), the cheapest moving plan kept (docs/global_swingup.md); "
+       "0: off", lo=0),
     # [plant]
     _o("substeps", "plant", I, 10, "substeps", "RK4 substeps per control period of the true-physics plant", lo=1),
     # [constraints]

@@ -342,7 +342,7 @@ class RunSummary(_Versioned):
     SCHEMA_VERSION: ClassVar[int] = 1
     OPTIONAL: ClassVar[frozenset] = frozenset({
         "final_q_error", "final_qd_error", "state_violation", "calls", "late_periods", "plan_gap", "error",
-        "faults", "height_rule", "model_estimation", "model_constraints"})
+        "faults", "height_rule", "model_estimation", "model_constraints", "stationary_restarts", "stationary"})
 
     model: str  # the generated model's name
     robot: str  # the same (kept for the arm's --robot)
@@ -406,6 +406,10 @@ class RunSummary(_Versioned):
     model_estimation: dict | None = None
     # the model's own inequalities held: {"on": names, "max_violation": {name: value (its unit)}}
     model_constraints: dict | None = None
+    # the globalised start (mpc.MPCOptions.restart_seeds): plans found at a stationary point and
+    # restarted from seeds, and one record of each (mpc.StationaryRestart.as_dict())
+    stationary_restarts: int | None = None
+    stationary: tuple[dict, ...] | None = None
 
 
 # -- a campaign --------------------------------------------------------------------------------

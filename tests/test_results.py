@@ -79,11 +79,16 @@ def test_run_summary_round_trips_and_the_file_is_its_json(which, request, tmp_pa
     assert RunSummary.from_json(json.loads(text)) == s
 
 
+#: keys added to summary.json after the keys above were frozen (docs/result_files.md lists them):
+#: the globalised start's record (always), any model's estimation and inequalities (when used)
+ADDED_KEYS = ("stationary_restarts", "stationary", "model_estimation", "model_constraints")
+
+
 def test_summary_keys_are_todays_plus_the_schema_version(arm_run, cart_run):
     for res in (arm_run, cart_run):
         d = res.summary.to_json()
         assert set(d) >= set(SUMMARY_KEYS), sorted(set(SUMMARY_KEYS) - set(d))
-        assert set(d) - set(SUMMARY_KEYS) <= {"schema_version", *CONDITIONAL_KEYS}
+        assert set(d) - set(SUMMARY_KEYS) <= {"schema_version", *CONDITIONAL_KEYS, *ADDED_KEYS}
         for key, sub in NESTED_KEYS.items():
             if key in d:
                 assert set(d[key]) == sub, key
