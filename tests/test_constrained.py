@@ -15,6 +15,7 @@ from ddp_runtime.constrained import ALOptions, solve_constrained
 from ddp_runtime.ddp import DDPSolver
 from ddp_runtime.problem import Problem
 from ddp_runtime.types import Backend, Bounds, CostWeights, InputMode, SolverOptions, StateBounds
+from stacked_qp import lq_blocks
 
 
 def phr(x, x_min, x_max, y_lo, y_hi, rho):
@@ -88,26 +89,7 @@ def _stacked_qp(A, B, c, x0, N, P, R, P_N, x_ref, u_lim, sb):
     nx, nu = B.shape
     nX, nU = N * nx, N * nu
     n = nX + nU
-    H = np.zeros((n, n))
-    g = np.zeros(n)
-    for i in range(N):
-        W = P_N if i == N - 1 else P
-        sl = slice(i * nx, (i + 1) * nx)
-        H[sl, sl] += 2 * W
-        g[sl] += -2 * W @ x_ref
-        su = slice(nX + i * nu, nX + (i + 1) * nu)
-        H[su, su] += 2 * R
-    C = np.zeros((nX, n))
-    d = np.zeros(nX)
-    for i in range(N):
-        rows = slice(i * nx, (i + 1) * nx)
-        C[rows, i * nx:(i + 1) * nx] = np.eye(nx)
-        C[rows, nX + i * nu:nX + (i + 1) * nu] = -B
-        if i > 0:
-            C[rows, (i - 1) * nx:i * nx] = -A
-            d[rows] = c
-        else:
-            d[rows] = A @ x0 + c
+    H, g, C, d = lq_blocks(A, B, c, x0, N, P, R, P_N, x_ref)
     lo = np.concatenate([np.tile(sb.x_min, N), np.full(nU, -u_lim)])
     hi = np.concatenate([np.tile(sb.x_max, N), np.full(nU, u_lim)])
     big = 1e6  # ProxSuite wants finite box bounds (1e20 reported the problem primal infeasible)

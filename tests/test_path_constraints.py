@@ -24,6 +24,7 @@ from ddp_runtime.constrained import ALOptions, inequality_residuals, solve_const
 from ddp_runtime.ddp import DDPSolver
 from ddp_runtime.problem import Problem
 from ddp_runtime.types import Backend, Bounds, CostWeights, InputMode, SolverOptions
+from stacked_qp import lq_blocks
 
 ROOT = Path(__file__).resolve().parent.parent
 QUAD = "planar_quadrotor"
@@ -187,24 +188,7 @@ def _stacked_qp(A, B, x0, N, P, R, P_N, x_ref, u_lim, Gx, Gu, gc, Hx, hc):
     nx, nu = B.shape
     nX, nU = N * nx, N * nu
     n = nX + nU
-    H, g = np.zeros((n, n)), np.zeros(n)
-    for i in range(N):
-        W = P_N if i == N - 1 else P
-        sl = slice(i * nx, (i + 1) * nx)
-        H[sl, sl] += 2 * W
-        g[sl] += -2 * W @ x_ref
-        su = slice(nX + i * nu, nX + (i + 1) * nu)
-        H[su, su] += 2 * R
-    # x_0's cost is a constant
-    C, d = np.zeros((nX, n)), np.zeros(nX)
-    for i in range(N):
-        rows = slice(i * nx, (i + 1) * nx)
-        C[rows, i * nx:(i + 1) * nx] = np.eye(nx)
-        C[rows, nX + i * nu:nX + (i + 1) * nu] = -B
-        if i > 0:
-            C[rows, (i - 1) * nx:i * nx] = -A
-        else:
-            d[rows] = A @ x0
+    H, g, C, d = lq_blocks(A, B, np.zeros(nx), x0, N, P, R, P_N, x_ref)
     Cin, uin = np.zeros((N + 1, n)), np.zeros(N + 1)
     for i in range(N):
         if i > 0:
