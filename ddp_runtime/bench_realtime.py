@@ -20,7 +20,7 @@ Cases (one per robot each; ``--cases swingup`` names both robots' runs, ``swingu
                       controller with the rigid-body file realaigym_c1_rigid, the plant
                       realaigym_c1 (friction, rotor), noise 1e-3 rad / 1e-2 rad/s, no mismatch, no
                       impulse, 10 s; the campaign's first run (seed 0).
-  friction_exact      ``examples/friction_exact.toml``: the paper's arm with Coulomb friction
+  friction_exact      ``examples/friction_exact_500hz.toml``: the paper's arm with Coulomb friction
                       0.2 N m in the plant, the same noise, no mismatch, no impulse, 5 s; seed 0,
                       first run. The friction cases run at 500 Hz only (as documented).
 
@@ -229,7 +229,7 @@ def _swingup_config(case: Case, control_dt: float, backend: Backend, duration: f
         cfg = load_config(_example("friction_benchmark.toml"))
         ov.update(robot_file="realaigym_c1_rigid", plant_robot_file="realaigym_c1")
     else:
-        cfg = load_config(_example("friction_exact.toml"))
+        cfg = load_config(_example("friction_exact_500hz.toml"))  # (control_dt overridden by the case's rate)
     return make_config(case.robot, "boxqp", cfg, **ov)
 
 

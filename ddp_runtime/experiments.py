@@ -228,6 +228,11 @@ class SwingupConfig:
         object.__setattr__(self, "plan_interpolation", self.plan_interpolation.value)
         if self.vel_filter_tau > 0 and self.observer_gain > 0:
             raise ConfigError("vel_filter_tau and observer_gain both estimate the velocities: choose one")
+        if self.estimation is not None and self.estimation.active and self.estimation.filter_every_period and \
+                (self.control_dt is None or self.control_dt >= self.dt * (1 - 1e-9)):
+            # an option that needs another rate does nothing at one control period per knot: refused
+            raise ConfigError("[estimation] filter_every_period filters the measurements between the knots: it "
+                              "needs control_dt < dt ([run] control_dt, --control-dt; examples/friction_exact_500hz.toml)")
         if self.period_estimation:
             if self.estimation is not None and self.estimation.active:
                 raise ConfigError("the velocity filter / observer / delay estimate replace the arm's online "

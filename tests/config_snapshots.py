@@ -31,7 +31,9 @@ CASES = [
     ("friction_benchmark.toml acrobot", "examples/friction_benchmark.toml", "acrobot", "boxqp",
      {"robot_file": "realaigym_c1_rigid", "plant_robot_file": "realaigym_c1", "control_dt": 0.002}),
     ("friction_exact.toml pendubot", "examples/friction_exact.toml", "pendubot", "boxqp", {}),
-    ("friction_exact.toml 500 Hz", "examples/friction_exact.toml", "acrobot", "boxqp", {"control_dt": 0.002}),
+    # (the 500 Hz configuration has its own file since session 10: the same configuration as
+    # friction_exact.toml with --control-dt 0.002 was)
+    ("friction_exact.toml 500 Hz", "examples/friction_exact_500hz.toml", "acrobot", "boxqp", {}),
     ("quadrotor_floor.toml", "examples/quadrotor_floor.toml", "planar_quadrotor", "boxqp", {}),
     ("test_cold_start", "[run]\ncold_multistart = true\nkeep_failed_cold_plan = true\n", "pendubot", "boxqp", {}),
     ("test_constrained", "[constraints]\nqd_max = 16\nx_max = { q1 = 4.0 }\ntol = 1e-4\n", "pendubot", "boxqp",
@@ -63,7 +65,7 @@ CASES = [
      "friction_slope = 12.0\nfriction_prior_std = 0.2\nidentification_slope = 50.0\nfilter_friction = true\n"
      "filter_friction_walk = 2e-4\nrotor = true\nrotor_prior_std = 2e-3\nidentify_base = false\nfriction_rate = 0.1\n"
      "freeze_after = 2.0\nbias = true\nbias_walk_std = 0.03\nbias_prior_std = 0.4\nfilter_every_period = true\n",
-     "acrobot", "boxqp", {}),
+     "acrobot", "boxqp", {"control_dt": 0.002}),  # (filter_every_period needs control_dt < dt since session 10)
     ("terminal_slide", "[run]\nterminal_slide = true\nlatency = \"measured\"\nplanner = \"thread\"\n", "pendubot",
      "boxqp", {"hold": False}),
     ("setting = paper", "", "pendubot", "boxqp", {"setting": "paper", "controller_integrator": "rk4"}),

@@ -131,8 +131,8 @@ def test_filter_every_period_feeds_the_policy_filtered_states_and_recomputes(tmp
     """[estimation] filter_every_period at 500 Hz: between knots the local policy uses the state
     filter's estimate (it took every period's measurement) instead of the raw measurement, so
     its state error is below the measurement noise in every component, and the saved plans and
-    gains still recompute every control. At one period per knot the option changes nothing
-    (bit-identical)."""
+    gains still recompute every control. At one period per knot, where it would change nothing,
+    the option is refused."""
     runs = {every: _noisy_pendubot(0.002, every) for every in (False, True)}
     err = {}
     for every, res in runs.items():
@@ -146,8 +146,10 @@ def test_filter_every_period_feeds_the_policy_filtered_states_and_recomputes(tmp
     # filtered: every component closer to the truth (measured 0.17, 0.26, 0.43, 0.72 of the raw
     # error over this swing-up's first second, where the identification's trust is still low)
     assert (err[True] < 0.9 * err[False]).all(), err
-    one = [_noisy_pendubot(None, every, duration=0.5).run for every in (False, True)]
-    assert np.array_equal(one[0].X, one[1].X) and np.array_equal(one[0].U, one[1].U)
+    # at one period per knot the option would change nothing: it is refused in one line
+    with pytest.raises(ConfigError, match=r"filter_every_period .* needs control_dt < dt") as exc:
+        _noisy_pendubot(None, True, duration=0.5)
+    assert "\n" not in str(exc.value)
 
 
 def test_replan_every_two_knots_logs_two_knots_and_recomputes(tmp_path):
