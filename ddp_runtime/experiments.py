@@ -150,6 +150,8 @@ class SwingupConfig:
     # the model's own inequalities held (names; codegen.spec Constraint, docs/constraints.md); None:
     # those the model enables by default
     constraints_on: tuple | None = None
+    # the plans hold the state bounds tightened by this (states' units; [constraints] margin)
+    constraint_margin: float = default("constraints.margin")
     # the augmented-Lagrangian loop's cold solves start from the plan of a negligible penalty
     # (constrained.ALOptions.unconstrained_start; [constraints] unconstrained_start)
     unconstrained_start: bool = default("constraints.unconstrained_start")
@@ -296,6 +298,17 @@ class SwingupConfig:
     def control_steps(self) -> int:
         """Control periods in the run (the closed loop's steps)."""
         return self.steps * self.control_ratio
+
+    def planned_state_bounds(self, nx: int) -> StateBounds | None:
+        """The bounds the plans hold: state_bounds tightened by constraint_margin (None: none)."""
+        sb = self.state_bounds(nx)
+        if sb is None or self.constraint_margin == 0:
+            return sb
+        try:
+            return StateBounds(sb.x_min + self.constraint_margin, sb.x_max - self.constraint_margin)
+        except ValueError:
+            raise ConfigError(f"[constraints] margin {self.constraint_margin:g} leaves no room between some state's "
+                              f"bounds (x_min = {sb.x_min.tolist()}, x_max = {sb.x_max.tolist()})") from None
 
     def state_bounds(self, nx: int) -> StateBounds | None:
         """The state bounds of the run (None: none)."""
@@ -508,6 +521,8 @@ def state_bound_fields(model: Model, table: dict) -> dict:
         out.update(x_min=tuple(lo), x_max=tuple(hi))
     if table.get("tol") is not None:
         out["constraint_tol"] = coerce(option("constraints.tol"), table["tol"], "[constraints] ")
+    if table.get("margin") is not None:
+        out["constraint_margin"] = coerce(option("constraints.margin"), table["margin"], "[constraints] ")
     if table.get("unconstrained_start") is not None:
         out["unconstrained_start"] = coerce(option("constraints.unconstrained_start"), table["unconstrained_start"],
                                             "[constraints] ")

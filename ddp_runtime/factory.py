@@ -59,7 +59,7 @@ def build_controller(config: SwingupConfig, generated_dir=None) -> ControllerPar
     # its summary still counts the steps beyond the robot's limit as bound_violations
     bounds = Bounds.unbounded(model.nu) if config.method is InputMode.NONE else config.bounds
     x0 = model.task.x0 if config.x0 is None else config.x0
-    problem = Problem(model, x0, config.horizon, config.weights, bounds, state_bounds=config.state_bounds(model.nx),
+    problem = Problem(model, x0, config.horizon, config.weights, bounds, state_bounds=config.planned_state_bounds(model.nx),
                       constraints_on=config.constraints_on)
     sopt = SolverOptions(input_mode=config.method, second_order=config.second_order, backend=config.backend,
                          time_budget_s=config.time_budget_s)

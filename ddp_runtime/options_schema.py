@@ -379,6 +379,10 @@ OPTIONS: tuple[Option, ...] = (
     _o("model", "constraints", Kind.NAMES, None, "", "the model's own inequalities held, by name (codegen.spec "
        "Constraint; default: those the model enables; flag: repeatable --constraint NAME)", field="constraints_on",
        optional=True, flag="--constraint", custom_flag=True),
+    _o("margin", "constraints", F, 0.0, "the states' units", "the plans hold every finite state bound tightened "
+       "by this much (x_min + margin <= x <= x_max - margin); violations are reported against the bounds "
+       "themselves (the plant leaves a plan by model error between knots)", field="constraint_margin", lo=0,
+       flag="--constraint-margin", custom_flag=True, preset=True),
     _o("unconstrained_start", "constraints", B, False, "", "a cold solve first solves with a negligible "
        "penalty and starts the augmented-Lagrangian loop from that plan (measured: the quadrotor's final_speed "
        "needs it; the acrobot's |qd| <= 16 fails with it, docs/constraints.md)", field="unconstrained_start",

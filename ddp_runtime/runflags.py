@@ -60,6 +60,9 @@ def add_run_flags(p: argparse.ArgumentParser, system_flag: bool = True) -> None:
     qd, tol = option("constraints.qd_max"), option("constraints.tol")
     p.add_argument("--qd-max", dest="qd_max", type=arg_type(qd), metavar="V", help=flag_help(qd))
     p.add_argument("--constraint-tol", dest="constraint_tol", type=arg_type(tol), metavar="V", help=flag_help(tol))
+    mg = option("constraints.margin")
+    p.add_argument("--constraint-margin", dest="constraint_margin", type=arg_type(mg), metavar="V",
+                   help=flag_help(mg))
     p.add_argument("--unconstrained-start", action="store_true", default=None,
                    help=flag_help(option("constraints.unconstrained_start")))
     p.add_argument("--constraint", action="append", dest="constraints_on", metavar="NAME", default=None,
@@ -115,6 +118,8 @@ def constraint_overrides(args) -> dict | None:
         out["qd_max"] = args.qd_max
     if getattr(args, "constraint_tol", None) is not None:
         out["tol"] = args.constraint_tol
+    if getattr(args, "constraint_margin", None) is not None:
+        out["margin"] = args.constraint_margin
     if getattr(args, "unconstrained_start", None):
         out["unconstrained_start"] = True
     if getattr(args, "constraints_on", None):

@@ -251,3 +251,19 @@ def test_constraints_table_of_a_config_file(tmp_path):
         f.write_text("[constraints]\n" + text + "\n")
         with pytest.raises(ConfigError, match=msg):
             make_config("acrobot", "boxqp", load_config(f)).state_bounds(4)
+
+
+def test_a_margin_tightens_the_planned_bounds_only(tmp_path):
+    """[constraints] margin: the problem's bounds are the run's tightened by it, the run's
+    (reported) bounds stay; a margin that leaves no room is a one-line error."""
+    from ddp_runtime.experiments import ConfigError, build_controller, load_config, make_config
+    f = tmp_path / "m.toml"
+    f.write_text("[constraints]\nx_min = { p = -0.2 }\nx_max = { p = 0.2 }\nmargin = 0.01\n")
+    cfg = make_config("cartpole", "boxqp", load_config(f))
+    assert cfg.constraint_margin == 0.01 and cfg.state_bounds(4).x_max[0] == 0.2
+    sb = build_controller(cfg).problem.state_bounds
+    assert sb.x_max[0] == pytest.approx(0.19) and sb.x_min[0] == pytest.approx(-0.19) and sb.x_max[1] == np.inf
+    f.write_text("[constraints]\nx_min = { p = -0.2 }\nx_max = { p = 0.2 }\nmargin = 0.3\n")
+    with pytest.raises(ConfigError, match=r"margin 0.3 leaves no room") as exc:
+        build_controller(make_config("cartpole", "boxqp", load_config(f)))
+    assert "\n" not in str(exc.value)

@@ -446,6 +446,9 @@ def test_ddp_entry_speed_bound_is_validated():
     for bad in (0.0, -1.0, float("inf"), True):
         with pytest.raises(ValueError, match="qd_max must be a finite number > 0"):
             DDPFactory(robot="pendubot", qd_max=bad)()
+    with pytest.raises(ValueError, match=r"margin \(16\) must be below qd_max \(16\)"):
+        DDPFactory(robot="pendubot", qd_max=16.0, margin=16.0)()
+    assert DDPFactory(robot="pendubot", qd_max=16.0, margin=0.5)().problem.state_bounds.x_max[2] == 15.5
     c = DDPFactory(robot="pendubot", qd_max=16.0)()
     sb = c.problem.state_bounds
     np.testing.assert_array_equal(sb.x_max, [np.inf, np.inf, 16.0, 16.0])
@@ -469,3 +472,6 @@ def test_ddp_entry_holds_a_speed_bound_over_the_performance_run():
     assert free["max_abs_qd"] > 8.5
     assert held["max_abs_qd"] < 8.0 + 0.01
     assert abs(held["score"] - free["score"]) < 0.01
+    # with the plans holding 8 - 0.005 (a margin of about the measured excess), the plant stays within 8
+    kept = C.run_job(C.Job(replace(tuned, qd_max=8.0, margin=0.005), spec))
+    assert kept["success"] and kept["max_abs_qd"] <= 8.0 and abs(kept["score"] - free["score"]) < 0.01

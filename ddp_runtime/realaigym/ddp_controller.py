@@ -110,6 +110,7 @@ class DDPFactory:
     # ddp_runtime/constrained.py, multipliers warm-started by the plan's shift; docs/constraints.md);
     # None: no state bound (the benchmark's hardware rules reset above 20 rad/s and stop at 25)
     qd_max: float | None = E("qd_max")
+    margin: float = E("margin")  # rad/s: the plans hold |qd| <= qd_max - margin (violations reported against qd_max)
     # the old names (issue 20, item 1: one name per knob), refused with the new one
     knot_dt: InitVar[object] = None
     replan_knots: InitVar[object] = None
@@ -182,8 +183,11 @@ def validate_factory(f: DDPFactory) -> None:
             _vec(name, getattr(f, name), 4, positive=True)
     if f.rewrap is not None:
         num("rewrap", 0.0, True)
+    num("margin", 0.0)
     if f.qd_max is not None:
         num("qd_max", 0.0, True)
+        if f.margin >= f.qd_max:
+            raise ValueError(f"margin ({f.margin:g}) must be below qd_max ({f.qd_max:g})")
     from ddp_runtime.latency import Latency
     if not isinstance(f.latency, Latency):
         raise ValueError(f"latency must be 'measured' or a number of seconds >= 0, got {f.latency!r}")
@@ -214,7 +218,7 @@ class DDPController:
         bounds = Bounds.symmetric(f.u_max, 1)
         state_bounds = None
         if f.qd_max is not None:
-            inf, v = np.inf, float(f.qd_max)
+            inf, v = np.inf, float(f.qd_max) - float(f.margin)
             state_bounds = StateBounds(np.array([-inf, -inf, -v, -v]), np.array([inf, inf, v, v]))
         self.problem = Problem(model, X_HANGING, f.horizon, w, bounds, state_bounds=state_bounds)
         # the periodic cost is stationary at rest hanging (its angle gradients 2 P sin(e) vanish at
