@@ -13,15 +13,15 @@ Defaults come from the model's task (manifest) < ddp_runtime/defaults.toml < --c
 from __future__ import annotations
 
 import tomllib
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass, fields
 from enum import Enum
 from pathlib import Path
 
 import numpy as np
 
-from .arm.estimation import BASE_NAMES, EstimationOptions, OnlineEstimator, base_parameters
+from .arm.estimation import EstimationOptions
 from .model_estimation import ModelEstimationOptions, ModelEstimator
-from .arm.params import FrictionStep, PhysicalParams, Robot, arm_model_name
+from .arm.params import FrictionStep
 from .io import ensure_dir, write_csv, write_json, write_npz
 from .latency import Latency, Planner
 from .model import Model, check_dt, load_model
@@ -31,12 +31,11 @@ from .factory import (RENAMED, ControllerParts, build_controller, make_controlle
 from .mpc import MPCOptions
 from .options_schema import (FILE_TABLES, OPTIONS, TASK, ConfigError, PlantSim, Setting,  # noqa: F401
                              coerce, default, option, table_options, to_enum)
-from .plant import PlantConfig, PlantKind, SimulatedPlant
+from .arm.kit import robot_description  # noqa: F401  (re-exported: where users had it)
+from .kits import check_experiment, kit_for, registered_models
+from .plant import PlantKind
 from .results import RunSummary
 from .types import Backend, Bounds, CostWeights, InputMode, Integrator, StateBounds, wrap_angles  # noqa: F401
-
-#: the arm's models with a swing-up task (its own estimation, faults and drawings apply)
-ARM_MODELS = ("pendubot", "acrobot")
 
 DEFAULTS_FILE = Path(__file__).resolve().parent / "defaults.toml"
 METHOD_LABELS = {InputMode.NONE: "no constraints", InputMode.CLAMP: "naive clamping",
@@ -198,8 +197,7 @@ class SwingupConfig:
             check_dt(self.dt)
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
-        if (self.plant_sim is PlantSim.MUJOCO or self.mjcf is not None) and self.model not in ARM_MODELS:
-            raise ConfigError(f"the MuJoCo plant is the arm's (pendubot, acrobot), not {self.model!r}")
+        self.kit.check_config(self)  # what the model's family lacks (e.g. a MuJoCo plant)
         if self.mjcf is not None and self.plant_sim is not PlantSim.MUJOCO:
             raise ConfigError("an MJCF file needs the MuJoCo plant (--plant mujoco)")
         if self.hold_P is not None and len(self.hold_P) != self.weights.nx:
@@ -258,8 +256,9 @@ class SwingupConfig:
         return self.model
 
     @property
-    def is_arm(self) -> bool:
-        return self.model in ARM_MODELS
+    def kit(self):
+        """The model kit of the model's family (ddp_runtime.kits; the generic kit if none)."""
+        return kit_for(self.model)
 
     @property
     def integrator(self) -> Integrator:
@@ -361,7 +360,7 @@ def load_config(path: Path | None = None, models=None) -> dict:
             try:
                 models = set(available_models())
             except GeneratedLibraryError:
-                models = set(ARM_MODELS)
+                models = set(registered_models())
         for table, values in user.items():
             if table not in FILE_TABLES[:-1] and table not in models:
                 raise ConfigError(f"{path}: unknown table [{table}]; expected run, plant, estimation, model_estimation, "
@@ -421,27 +420,14 @@ def make_config(robot, method, cfg: dict | None = None, *, generated_dir=None, *
     name = getattr(robot, "value", robot)
     from .model import ALIASES
     name = ALIASES.get(name, name)
-    if name in (Robot.FULL.value, Robot.LINEAR.value):
-        raise ConfigError("swing-up experiments of the arm are defined for the pendubot and the acrobot")
+    check_experiment(name)  # a family's model without a closed-loop experiment
+    kit = kit_for(name)
     from .functions import GeneratedLibraryError
     try:
         model = load_model(name, Integrator.RK4, generated_dir=generated_dir)
     except GeneratedLibraryError as exc:
         raise ConfigError(str(exc)) from None
-    arm_desc = plant_desc = None
-    if (robot_file or plant_robot_file) and name not in ARM_MODELS:
-        raise ConfigError(f"robot files describe the arm (pendubot, acrobot), not {name!r}")
-    if robot_file is not None:
-        arm_desc = robot_description(robot_file)
-    if plant_robot_file is not None:
-        plant_desc = robot_description(plant_robot_file)
     rt = model_table(model, cfg)
-    if arm_desc is not None:  # defaults < robot file < --config < flags
-        try:
-            limit = arm_desc.torque_limit(name)
-        except ValueError as exc:
-            raise ConfigError(f"{arm_desc.source or arm_desc.name}: {exc}") from None
-        rt["u_max"] = cfg.get(name, {}).get("u_max", limit.tolist())
     run, t = cfg["run"], model.task
     kw = dict(model=name, method=method, weights=weights_from(rt, name, model.nx), u_max=rt["u_max"],
               u_min=rt.get("u_min"), x0=tuple(rt["x0"]))
@@ -457,24 +443,15 @@ def make_config(robot, method, cfg: dict | None = None, *, generated_dir=None, *
         realistic = Setting(overrides.get("setting") or Setting.REALISTIC) is Setting.REALISTIC
     except ValueError:
         raise ConfigError(f"unknown setting {overrides.get('setting')!r}; choose from realistic, paper") from None
-    est = dict(cfg.get("estimation", {}))
-    enabled = est.pop("enabled", False)  # (defaults.toml: true)
-    if estimation_enabled is not None:
-        enabled = estimation_enabled
-    if enabled and realistic and name in ARM_MODELS:
-        try:
-            kw["estimation"] = EstimationOptions(**est)
-        except (TypeError, ValueError) as exc:
-            raise ConfigError(f"[estimation]: {exc}") from None
+    # the family's fields (the arm: its parameters and robot files, its online estimation)
+    family = kit.configure(name, cfg, realistic=realistic, estimation_enabled=estimation_enabled,
+                           robot_file=robot_file, plant_robot_file=plant_robot_file)
     me = {**cfg.get("model_estimation", {}), **(model_estimation_flags or {})}
     if me.pop("enabled", False):
         kw["model_estimation"] = model_estimation_options(model, me)
     if (hold is None or hold) and realistic and rt.get("hold_P"):
         kw.update(hold_P=tuple(rt["hold_P"]), hold_enter=tuple(rt["hold_enter"]), hold_exit=tuple(rt["hold_exit"]))
-    if name in ARM_MODELS:
-        ctrl_params = arm_desc.params() if arm_desc is not None else PhysicalParams()
-        plant_params = plant_desc.params() if plant_desc is not None else ctrl_params
-        kw.update(controller_params=ctrl_params, plant_params=plant_params)
+    kw.update(family)
     kw.update(state_bound_fields(model, {**cfg.get("constraints", {}), **(constraint_flags or {})}))
     kw.update({k: v for k, v in overrides.items() if v is not None})
     return SwingupConfig(**kw)
@@ -534,18 +511,6 @@ def model_estimation_options(model: Model, table: dict) -> ModelEstimationOption
     return est
 
 
-def robot_description(name_or_file):
-    """A RobotDescription from a preset name (ddp_runtime/arm/robots) or a TOML file; ConfigError
-    (one line naming the file and the key) otherwise."""
-    from .arm.robot_file import PRESETS, RobotFileError, load_robot_file, preset
-    try:
-        if str(name_or_file) in PRESETS:
-            return preset(str(name_or_file))
-        return load_robot_file(name_or_file)
-    except RobotFileError as exc:
-        raise ConfigError(str(exc)) from None
-
-
 # -- judging a run ---------------------------------------------------------------------------
 def wrapped_error(X: np.ndarray, target: np.ndarray, angles: np.ndarray) -> np.ndarray:
     """(S, nx) errors X - target with the angle states wrapped into [-pi, pi)."""
@@ -595,23 +560,10 @@ class SwingupResult:
 
 
 def build_plant(config: SwingupConfig, plant_params=None, generated_dir=None):
-    """The simulated robot of a configuration: for the arm its fully actuated model (torque
-    disturbances reach the passive joint), otherwise the model itself."""
+    """The simulated robot of a configuration (its model kit's: the model itself by default; the
+    arm's fully actuated model, where torque disturbances reach the passive joint, or MuJoCo)."""
     params = config.plant_params if plant_params is None else plant_params
-    if config.plant_sim is PlantSim.MUJOCO:
-        from .arm.mujoco_plant import MujocoArmPlant, MujocoPlant
-        from .arm.robot_file import RobotDescription
-        if config.mjcf is not None:
-            mj = MujocoPlant.from_file(config.mjcf, joints=config.mjcf_joints, actuators=config.mjcf_actuators)
-        else:
-            # the plant applies what it is given (the controller keeps the limits): no motor limit here
-            mj = MujocoPlant(RobotDescription.from_params(params, (1e3, 1e3), name="plant"))
-        return MujocoArmPlant(mj, Robot(config.model).actuation)
-    pc = PlantConfig(kind=config.plant_kind, substeps=config.substeps, params=params)
-    if config.is_arm:
-        return SimulatedPlant(arm_model_name(Robot.FULL.value, params), pc, Robot(config.model).actuation,
-                              generated_dir)
-    return SimulatedPlant(config.model, pc, None, generated_dir)
+    return config.kit.plant(config, params, generated_dir)
 
 
 def run_swingup(config: SwingupConfig, progress: bool = False, generated_dir=None, faults=None) -> SwingupResult:
@@ -661,11 +613,8 @@ def run_swingup(config: SwingupConfig, progress: bool = False, generated_dir=Non
     summary["estimation"] = _estimation_summary(config, ctrl.estimator)
     if isinstance(ctrl.estimator, ModelEstimator):
         summary["model_estimation"] = ctrl.estimator.summary()
-    if config.is_arm:  # the benchmark's rule too, on the simulated robot's links
-        from .arm.height_rule import height_rule
-        summary["height_rule"] = height_rule(run.t, run.X, plant_params.l1, plant_params.l2).as_dict()
-        if error is not None:
-            summary["height_rule"]["success"] = False
+    # the family's success rules (the arm: the benchmark's height rule on the simulated robot's links)
+    summary.update(config.kit.extra_summary(config, run, plant_params, error))
     summary = RunSummary(**summary)
     return SwingupResult(config, run, summary, U_full, error, model)
 
@@ -676,9 +625,10 @@ def generalized_actuation(model: Model) -> np.ndarray:
     return np.eye(model.nu) if A is None else np.array(A, dtype=float)
 
 
-def _estimation_summary(config: SwingupConfig, estimator: OnlineEstimator | None) -> dict:
-    """What the arm's online estimation did in one run (for summary.json; any model's
-    ModelEstimator reports under "model_estimation")."""
+def _estimation_summary(config: SwingupConfig, estimator) -> dict:
+    """What the estimators did in one run (for summary.json): those fed every control period, or
+    the family's own (its kit's estimation_summary: the arm's online estimation); any model's
+    ModelEstimator reports under "model_estimation"."""
     if estimator is None or isinstance(estimator, ModelEstimator):
         return {"enabled": False}
     if config.period_estimation:  # the estimators fed every control period (factory.period_estimator)
@@ -686,17 +636,7 @@ def _estimation_summary(config: SwingupConfig, estimator: OnlineEstimator | None
                 "vel_filter_tau": config.vel_filter_tau, "observer_gain": config.observer_gain,
                 "observer_q_gain": config.observer_q_gain, "delay_max_steps": config.delay_max_steps,
                 "delay_estimate": int(estimator.parts[0].d) if config.delay_max_steps > 0 else None}
-    out = {"enabled": True, "options": asdict(config.estimation), "base_parameter_names": list(BASE_NAMES),
-           "theta_nominal": base_parameters(config.controller_params).tolist(), "model_updates": 0}
-    idf = estimator.identifier
-    if idf is not None:
-        out.update(theta_final=idf.theta().tolist(), theta_relative_std=idf.relative_std(),
-                   model_updates=len(estimator.updates), unrealisable_estimates=idf.rejected)
-    if estimator.filter is not None:
-        out["filter_inflations"] = estimator.filter.inflations
-        if estimator.filter.estimate_friction:  # the filter's cf1, cf2 (N m) at the end
-            out["filter_cf"] = estimator.filter.cf.tolist()
-    return out
+    return config.kit.estimation_summary(config, estimator)
 
 
 def model_constraint_summary(problem, run: ClosedLoopRun) -> dict | None:
@@ -831,11 +771,13 @@ def plan_gap(run: ClosedLoopRun) -> dict:
 
 
 def run_curves(result: SwingupResult, plotting):
-    """The arm's plotting.RunCurves of a result, bounds drawn on the actuated joint (none for mode none)."""
+    """The plotting.RunCurves (e.g. the arm's, arm.plotting) of a result, the bounds drawn on the
+    actuated coordinates (the model's actuation; none for mode none)."""
     cfg = result.config
-    lo, hi = np.full(2, -np.inf), np.full(2, np.inf)
+    S = generalized_actuation(result.model)
+    lo, hi = np.full(S.shape[0], -np.inf), np.full(S.shape[0], np.inf)
     if cfg.method is not InputMode.NONE:
-        act = np.flatnonzero(Robot(cfg.model).actuation.any(axis=1))
+        act = np.flatnonzero(S.any(axis=1))
         lo[act], hi[act] = cfg.bounds.u_min, cfg.bounds.u_max
     return plotting.RunCurves(METHOD_LABELS[cfg.method], result.run.t, result.run.X, result.U_full, lo, hi,
                               result.summary.success)
@@ -869,13 +811,6 @@ def save_run(result: SwingupResult, out_dir, figures: bool = True) -> Path:
                        control_units=[c["unit"] for c in info["controls"]],
                        u_min=None if b is None else b.u_min, u_max=None if b is None else b.u_max,
                        title=title, success=result.summary.success)
-        if cfg.is_arm:
-            from .arm import plotting
-            plotting.plot_frames_strip(run.t, run.X, out / "frames.png", title=title)
-            plotting.save_arm_gif(run.t, run.X, out / "arm.gif", title=title)
-        elif info.get("has_kinematics"):
-            P = np.array([model.points(x) for x in run.X])
-            plots.plot_linkage_frames(run.t, P, out / "frames.png", title=title)
-            plots.save_linkage_gif(run.t, P, out / "animation.gif", title=title)
+        cfg.kit.draw(result, out, title)  # the family's drawings (the arm's; else the linkage's, if any)
     write_json(out / "summary.json", result.summary)
     return out

@@ -5,17 +5,17 @@ solver and MPC options, estimator: ``ControllerParts``); ``make_controller(confi
 controller ddp_runtime.controller.Controller around them, as the swing-up, the robustness
 campaign and the benchmark tools run it. ``config`` is a ddp_runtime.experiments.SwingupConfig
 (read by attribute; this module does not import the experiments, which import it: the
-dependencies go mpc -> controller -> factory -> experiments -> CLI).
+dependencies go mpc -> controller -> factory -> experiments -> CLI; what a family of models
+brings, its variant, rigid part, estimator, comes from its kit: factory -> kits -> arm).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
-from .arm.estimation import OnlineEstimator
+from .kits import kit_for
 from .model_estimation import ModelEstimator
-from .arm.params import arm_model_name, friction_model_name
 from .constrained import ALOptions
 from .controller import Controller
 from .delay import DelayEstimator
@@ -43,17 +43,8 @@ class ControllerParts:
 
 def build_controller(config: SwingupConfig, generated_dir=None) -> ControllerParts:
     """The whole controller of a configuration: model, problem, solver and MPC options, estimator."""
-    params = config.controller_params
-    if config.is_arm:
-        name = arm_model_name(config.model, params, config.friction_step)
-        est = config.estimation
-        if est is not None and est.identify and (est.friction or est.rotor):
-            # friction (or rotor) identification: the friction model from the start, with the controller's law
-            if est.friction:
-                params = replace(params, kf=est.friction_slope)
-            name = friction_model_name(name, config.friction_step)
-    else:
-        name = config.model
+    kit = kit_for(config.model)  # the model's family (ddp_runtime.kits)
+    name, params = kit.controller_model(config)  # the generated variant planned with, its parameters
     model = load_model(name, config.integrator, params, config.dt, generated_dir)
     # mode "none" ignores the limit entirely (the paper's unconstrained case): unbounded problem;
     # its summary still counts the steps beyond the robot's limit as bound_violations
@@ -65,8 +56,7 @@ def build_controller(config: SwingupConfig, generated_dir=None) -> ControllerPar
                          time_budget_s=config.time_budget_s)
     rescue = None
     if config.warm_start_rescue > 0:
-        rigid = replace(params, cf1=0.0, cf2=0.0) if config.is_arm else params
-        rescue = rescue_gain(model, rigid, problem, config.hold_P)
+        rescue = rescue_gain(model, kit.rigid_params(params), problem, config.hold_P)
     mopt = MPCOptions(first_iterations=config.first_iterations, step_iterations=config.step_iterations,
                       terminal_slide=config.terminal_slide, hold_P=config.hold_P, hold_enter=config.hold_enter,
                       hold_exit=config.hold_exit, delay_steps=config.delay_compensation_steps,
@@ -82,11 +72,8 @@ def build_controller(config: SwingupConfig, generated_dir=None) -> ControllerPar
     elif config.model_estimation is not None:  # any model's filter and identification, its own buffers
         own = Model(model.library, model.integrator, model.params, model.dt)
         estimator = ModelEstimator(own, model.params, config.dt, config.model_estimation)
-    elif config.estimation is not None and config.estimation.active:
-        # its own Model (the same library, its own function buffers): the estimator runs on the
-        # control thread, also while the thread planner's solver runs
-        own = Model(model.library, model.integrator, model.params, model.dt)
-        estimator = OnlineEstimator(own, params, config.dt, config.estimation)
+    else:  # the family's own (the arm's online estimation), on its own Model
+        estimator = kit.estimator(config, model, params)
     seed = None
     if config.seed_model is not None:  # the same dynamics with another cost (e.g. the quadratic one)
         seed_model = load_model(config.seed_model, config.integrator, params, config.dt, generated_dir)
@@ -98,8 +85,9 @@ def build_controller(config: SwingupConfig, generated_dir=None) -> ControllerPar
 
 def rescue_gain(model: Model, params, problem: Problem, hold_P=None) -> np.ndarray:
     """(nu, nx) infinite-horizon discrete LQR gain (u = K (x - x*)) of ``model`` linearised at the
-    target x* = problem.weights.x_ref with zero control and ``params`` (for the arm its rigid-body
-    part: a gain that does not lean on the steep friction law's damping near rest, docs/friction.md),
+    target x* = problem.weights.x_ref with zero control and ``params`` (the model kit's rigid_params:
+    for the arm its rigid-body part, a gain that does not lean on the steep friction law's damping
+    near rest, docs/friction.md),
     state weight diag(hold_P) (default: the stage weight P) and the control weight R; scipy's DARE."""
     from scipy.linalg import solve_discrete_are
     w = problem.weights

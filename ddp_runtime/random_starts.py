@@ -23,7 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .experiments import ARM_MODELS, ConfigError, load_config, make_config, run_swingup
+from .arm.kit import ARM_MODELS
+from .experiments import ConfigError, load_config, make_config, run_swingup
 
 ROBOT_CODE = {"pendubot": 1, "acrobot": 2}
 #: a run whose largest |u| stays below this fraction of the box's half-width "never moves"

@@ -342,7 +342,8 @@ class RunSummary(_Versioned):
     SCHEMA_VERSION: ClassVar[int] = 1
     OPTIONAL: ClassVar[frozenset] = frozenset({
         "final_q_error", "final_qd_error", "state_violation", "calls", "late_periods", "plan_gap", "error",
-        "faults", "height_rule", "model_estimation", "model_constraints", "stationary_restarts", "stationary"})
+        "faults", "height_rule", "model_estimation", "model_constraints", "stationary_restarts", "stationary",
+        "family"})
 
     model: str  # the generated model's name
     robot: str  # the same (kept for the arm's --robot)
@@ -410,6 +411,9 @@ class RunSummary(_Versioned):
     # restarted from seeds, and one record of each (mpc.StationaryRestart.as_dict())
     stationary_restarts: int | None = None
     stationary: tuple[dict, ...] | None = None
+    # a user family's own results (its model kit's extra_summary, ddp_runtime.kits; the arm's height
+    # rule has its field above): {rule: value}; None: the family adds none
+    family: dict | None = None
 
 
 # -- a campaign --------------------------------------------------------------------------------
