@@ -233,15 +233,15 @@ def test_closed_loop_identification_converges_on_a_mismatched_plant():
             super().__init__(*a, **k)
             captured["est"] = self
 
-    import ddp_runtime.factory as factory  # the controller factory builds the estimator
-    orig = factory.OnlineEstimator
-    factory.OnlineEstimator = Spy
+    import ddp_runtime.arm.estimation as arm_estimation  # the arm's kit builds it (arm/kit.py, at call time)
+    orig = arm_estimation.OnlineEstimator
+    arm_estimation.OnlineEstimator = Spy
     try:
         cfg = make_config("pendubot", "boxqp", estimation=EstimationOptions(), duration=3.0)
         real = FaultConfig(mismatch=0.1, q_noise=1e-3, qd_noise=1e-2).realize(11, "pendubot", cfg.dt, cfg.steps)
         run_swingup(cfg, faults=real)
     finally:
-        factory.OnlineEstimator = orig
+        arm_estimation.OnlineEstimator = orig
     est = captured["est"]
     truth = base_parameters(real.plant_params)
     assert est.updates, "the model was never updated"
