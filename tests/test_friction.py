@@ -548,7 +548,7 @@ def test_scaled_gain_warm_starts_keep_the_acrobot_swing_up_at_0_2_N_m():
 def test_a_filter_fed_every_period_stops_the_acrobots_kicks_at_0_05_N_m():
     """The acrobot with 0.05 N m of Coulomb friction and the target noise at 500 Hz (run 6 of
     campaign seed 1, not the campaign's seed 0; noise drawn per control period):
-    examples/friction_exact.toml as shipped, whose filter takes every period's measurement
+    examples/friction_exact_500hz.toml as shipped, whose filter takes every period's measurement
     (filter_every_period), ends upright within 0.01 rad and calm (joint speeds below 0.2 rad/s at
     the end); with the filter at the knots only (the local policy between knots then
     sees the raw measurement) it fails the success rule (measured: a kick of 0.96 rad/s in the
@@ -556,9 +556,8 @@ def test_a_filter_fed_every_period_stops_the_acrobots_kicks_at_0_05_N_m():
     from ddp_runtime.robustness import run_seeds
     seed = int(run_seeds(1, 7)[6])
     faults = FaultConfig(q_noise=1e-3, qd_noise=1e-2, friction=0.05)
-    rate = dict(control_dt=0.002)
-    every = _config_swingup("acrobot", "examples/friction_exact.toml", faults, seed, overrides=rate)
-    knots = _config_swingup("acrobot", "examples/friction_exact.toml", faults, seed, overrides=rate,
+    every = _config_swingup("acrobot", "examples/friction_exact_500hz.toml", faults, seed)
+    knots = _config_swingup("acrobot", "examples/friction_exact_500hz.toml", faults, seed,
                             filter_every_period=False)
     assert every.success and max(every.final_q_error) < 0.01, every.final_q_error
     assert max(every.final_qd_error) < 0.2, every.final_qd_error
