@@ -599,7 +599,8 @@ def flag_help(o: Option, text: str | None = None, show_default: bool = True) -> 
         tail.append("default: the model's task")
     if o.in_file:
         tail.append(f"config [{'<model>' if o.table == 'model' else o.table}] {o.key}")
-    return f"{parts[0]} ({'; '.join(tail)})" if tail else parts[0]
+    text = f"{parts[0]} ({'; '.join(tail)})" if tail else parts[0]
+    return text.replace("%", "%%")  # argparse formats help strings with %
 
 
 def arg_type(o: Option):

@@ -204,3 +204,18 @@ def test_config_reference_command(tmp_path):
     r = subprocess.run([sys.executable, "-m", "ddp_runtime", "config-reference", "--check"], capture_output=True,
                        text=True, cwd=ROOT)
     assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_every_commands_help_formats():
+    """--help of every command formats (argparse expands % in help strings: the schema's help
+    texts are escaped by flag_help)."""
+    import contextlib
+    import io
+    from ddp_runtime.cli import main
+    for argv in (["swingup", "--help"], ["robustness", "--help"], ["realaigym", "performance", "--help"]):
+        out = io.StringIO()
+        with contextlib.redirect_stdout(out), pytest.raises(SystemExit) as exc:
+            main(argv)
+        assert exc.value.code == 0, argv
+        assert "--" in out.getvalue()
+    assert "5 % of the box" in S.flag_help(S.option("restart_seeds")).replace("%%", "%")
