@@ -120,9 +120,8 @@ def inequality_residuals(solver: DDPSolver, X: np.ndarray, U: np.ndarray) -> tup
     the controls applied) and h (nh,) = h(x^N), with the problem's parameters."""
     p = solver.problem
     m = p.model
-    G = np.array([m.path_g(X[i], U[i], p.params) for i in range(p.N)]) if m.ng else np.zeros((p.N, 0))
     h = m.terminal_h(X[p.N], p.params) if m.nh else np.zeros(0)
-    return G.reshape(p.N, m.ng), h
+    return m.path_g_along(X, U, p.params), h
 
 
 def solve_constrained(solver: DDPSolver, U_init=None, *, x0=None, Y_lo=None, Y_hi=None, rho: float | None = None,

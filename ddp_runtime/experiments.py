@@ -668,11 +668,11 @@ def model_constraint_summary(problem, run: ClosedLoopRun) -> dict | None:
     if not (g_on.any() or h_on.any()):
         return None
     out = {"on": [], "max_violation": {}}
+    G = m.path_g_along(run.X, run.U, problem.params)  # (S, ng)
     for j, c in enumerate(m.path_constraints):
         if g_on[j]:
-            G = [m.path_g(run.X[k], run.U[k], problem.params)[j] for k in range(len(run.U))]
             out["on"].append(c["name"])
-            out["max_violation"][c["name"]] = float(max(max(G, default=0.0), 0.0))
+            out["max_violation"][c["name"]] = float(max(G[:, j].max(initial=0.0), 0.0))
     for j, c in enumerate(m.terminal_constraints):
         if h_on[j]:
             out["on"].append(c["name"])

@@ -160,6 +160,7 @@ class Model:
         self.path_constraints = tuple(self.info.get("path_constraints", ()))
         self.terminal_constraints = tuple(self.info.get("terminal_constraints", ()))
         self.ng, self.nh = len(self.path_constraints), len(self.terminal_constraints)
+        self._default_switches = self._switches(None)  # (g_on, h_on) of the inequalities enabled by default
         self._jac_fn: CompiledFunction | None = None  # step_jacobians' own step_jac buffers
 
     def default_params(self) -> Params:
@@ -267,7 +268,7 @@ class Model:
         Pk = w.P if P is None else check_psd("P", as_array("P", P, (self.nx, self.nx)))
         args = [self._x(x), self._u(u), self._p(params), self._dt(dt), w.x_ref, Pk, w.R]
         al = self._al(state_bounds, y_lo, y_hi, rho)
-        ga = self._ineq(self.ng, y_g, g_on, self.constraint_switches()[0], "y_g")
+        ga = self._ineq(self.ng, y_g, g_on, self._default_switches[0], "y_g")
         if squash is not None:
             b = self._squash_bounds(squash)
             return _knot(self.fn("knot_sq")(*args, cost_reference(w, b), *al, b.u_min, b.u_max, *ga))
@@ -281,6 +282,11 @@ class Model:
     def constraint_switches(self, on=None) -> tuple[np.ndarray, np.ndarray]:
         """(g_on (ng,), h_on (nh,)) in {0, 1}: the inequalities named in ``on`` (None: those the
         model enables by default); ValueError naming an unknown one."""
+        if on is None:
+            return self._default_switches[0].copy(), self._default_switches[1].copy()
+        return self._switches(on)
+
+    def _switches(self, on) -> tuple[np.ndarray, np.ndarray]:
         if on is None:
             names = [c["name"] for c in self.path_constraints + self.terminal_constraints if c.get("enabled", True)]
         else:
@@ -296,6 +302,27 @@ class Model:
     def path_g(self, x, u, params=None) -> np.ndarray:
         """g(x, u) (ng,) of the model's path inequalities g <= 0 (u: the control applied)."""
         return self.fn("path_g")(self._x(x), self._u(u), self._p(params))[0].ravel()
+
+    def path_g_along(self, X, U, params=None) -> np.ndarray:
+        """G (N, ng): g(x^i, u^i) at knots 0..N-1 of a trajectory X (N+1 or N, nx), U (N, nu) (the
+        controls applied), in one validation and one loop over the generated function's buffers
+        (the augmented-Lagrangian loop's multiplier update, every outer iteration)."""
+        U = np.asarray(U, dtype=float)
+        N = U.shape[0]
+        X = as_array("X", np.asarray(X, dtype=float)[:N], (N, self.nx))
+        U = as_array("U", U, (N, self.nu))
+        G = np.empty((N, self.ng))
+        if self.ng == 0:
+            return G
+        fn = self.fn("path_g")
+        fn.inp["p"][:] = self._p(params)
+        x_in, u_in, g_out = fn.inp["x"], fn.inp["u"], fn.out["g"]
+        for i in range(N):
+            x_in[:] = X[i]
+            u_in[:] = U[i]
+            fn.run()
+            G[i] = g_out
+        return G
 
     def terminal_h(self, x, params=None) -> np.ndarray:
         """h(x) (nh,) of the model's terminal inequalities h <= 0."""
@@ -334,7 +361,7 @@ class Model:
         """(l_f, l_f_x (nx,), l_f_xx (nx, nx)) of the terminal cost (with the state-bound term as in
         knot, and the terminal inequalities' with multipliers y_h (nh,), switches h_on (nh,))."""
         w = self._w(weights)
-        ha = self._ineq(self.nh, y_h, h_on, self.constraint_switches()[1], "y_h")
+        ha = self._ineq(self.nh, y_h, h_on, self._default_switches[1], "y_h")
         lf, lf_x, lf_xx = self.fn("terminal")(self._x(x), w.x_ref, w.P_N, *self._al(state_bounds, y_lo, y_hi, rho),
                                               *ha, self._p(params))
         return float(lf[0, 0]), lf_x.ravel(), lf_xx
@@ -373,7 +400,7 @@ class Model:
         YG = np.zeros((N, self.ng)) if Y_g is None else as_array("Y_g", Y_g, (N, self.ng))
         if (YG < 0).any():
             raise ValueError("the multipliers Y_g must be >= 0")
-        gon = self._ineq(self.ng, None, g_on, self.constraint_switches()[0], "y_g")[1]
+        gon = self._ineq(self.ng, None, g_on, self._default_switches[0], "y_g")[1]
         name = f"horizon_sq_{N}" if squash is not None else f"horizon_{N}"
         if self.library.has(name):
             hal = [al[0][0], al[0][1], Ys[0].T, Ys[1].T, al[0][4]]

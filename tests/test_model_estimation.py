@@ -41,16 +41,20 @@ def test_identification_converges_within_its_own_uncertainty(seed):
     est = ModelEstimator(model, nominal, model.dt, ModelEstimationOptions(identify=("mp", "bc"), meas_std=MEAS_STD,
                                                                          process_std=1e-3))
     prior_std = est.std()
+    X_hat = []
     for k, z in enumerate(Z):
-        x_hat = est.observe(z)
+        X_hat.append(est.observe(z))
         if k < len(U):
             est.applied(U[k])
     truth = np.array([plant["mp"], plant["bc"]])
     std = est.std()
     assert (np.abs(est.theta - truth) <= 4 * std).all(), (est.theta, truth, std)
     assert (std < 0.1 * prior_std).all(), (std, prior_std)
-    # the filtered state is closer to the truth than the measurement
-    assert np.abs(x_hat - X[-1]).max() < np.abs(Z[-1] - X[-1]).max() + 4 * MEAS_STD.max()
+    # the filtered state is closer to the truth than the measurement: over the last 1000 knots its
+    # rms error is below the measurement's in every state
+    late = slice(-1000, None)
+    rms = lambda E: np.sqrt(np.mean(E[late] ** 2, axis=0))  # noqa: E731
+    assert (rms(np.array(X_hat) - X) < rms(Z - X)).all(), (rms(np.array(X_hat) - X), rms(Z - X))
     assert est.params_update() is not None  # adopted after min_knots
     assert est.summary()["identify"] == ["mp", "bc"]
 
