@@ -276,12 +276,12 @@ def run_swingup_case(case: Case, control_dt: float, backend: Backend, duration: 
     return ctrl.bench_calls, outcome
 
 
-def run_entry_case(case: Case, backend: Backend, duration: float) -> tuple[_Calls, dict]:
-    """The entry's v2 performance episode (preset tuned, no faults) with its control(t, x) timed."""
+def run_entry_case(case: Case, backend: Backend, duration: float, preset: str = "tuned") -> tuple[_Calls, dict]:
+    """The entry's v2 performance episode (``preset``, no faults) with its control(t, x) timed."""
     from .realaigym.params import leaderboard_params
     from .realaigym.presets import load_preset
     from .realaigym.simulate import Faults, T_FINAL, run_episode
-    f = load_preset("tuned", case.robot)
+    f = load_preset(preset, case.robot)
     ctrl = f()
     if not hasattr(ctrl, "sopt"):
         raise ValueError("the entry has no SolverOptions to choose the backend from (DDPController.sopt)")
@@ -291,7 +291,8 @@ def run_entry_case(case: Case, backend: Backend, duration: float) -> tuple[_Call
     lb = leaderboard_params(case.robot)
     ep = run_episode(ctrl, lb, Faults(), t_final=duration, dt=ENTRY_DT, robot=case.robot, wrapper=timer)
     outcome = {"error": ep.error, "score": None, "success": None, "horizon": f.horizon, "knot_dt": f.dt,
-               "replan_every": f.replan_every, "preset": "tuned"}
+               "replan_every": f.replan_every, "preset": preset,
+               "second_order": f.second_order, "time_budget_s": f.time_budget, "step_iterations": f.step_iterations}
     if ep.error is None and abs(duration - T_FINAL) < 1e-9:
         from .realaigym import scoring
         T, X, U = ep.saved_rows()
@@ -364,9 +365,18 @@ def plan_runs(cases: list[Case], rates: list[int]) -> tuple[list[tuple[Case, int
 
 
 def run_realtime(out_dir, cases=None, rates=(500, 1000), backends=("sweep", "compiled"), duration: float | None = None,
-                 cpu: int | None = None, figure: bool = True, progress=print) -> dict:
-    """The benchmark (see the module docstring); returns the report written to bench_realtime.json."""
+                 cpu: int | None = None, figure: bool = True, progress=print, presets=("tuned",)) -> dict:
+    """The benchmark (see the module docstring); returns the report written to bench_realtime.json.
+    ``presets``: the entry's presets (realaigym/presets.toml), each run as its own case
+    (``entry_ROBOT`` for tuned, ``entry_ROBOT@NAME`` for another)."""
     cases = expand_cases(cases or GROUPS)
+    presets = list(dict.fromkeys(presets))
+    if not presets:
+        raise ValueError("--presets: give at least one preset")
+    from .realaigym.presets import preset_names
+    unknown = [n for n in presets if n not in preset_names()]
+    if unknown:
+        raise ValueError(f"--presets: unknown preset(s) {', '.join(unknown)}; choose from {', '.join(preset_names())}")
     rates = list(dict.fromkeys(rates))
     for r in rates:
         check_rate(r)
@@ -394,7 +404,7 @@ def run_realtime(out_dir, cases=None, rates=(500, 1000), backends=("sweep", "com
               "command": [Path(sys.argv[0]).name, *sys.argv[1:]], "machine": machine(), "cpu": cpu,
               "cpus_allowed_before": allowed, "backends": backends, "rates_hz": rates,
               "cases": [c.name for c in cases], "duration_s": duration, "load_start": list(os.getloadavg()),
-              "runs": [], "skipped": skipped}
+              "presets": presets, "runs": [], "skipped": skipped}
     arrays = {}
     before = pin(cpu)
     t_start = time.perf_counter()
@@ -403,24 +413,25 @@ def run_realtime(out_dir, cases=None, rates=(500, 1000), backends=("sweep", "com
         if progress:
             progress(f"bench realtime: pinned to CPU {cpu} (os.sched_setaffinity, every thread; allowed before: "
                      f"{allowed}); synchronous; load {_load()}")
-        for c, rate in todo:
+        for c, rate, preset in ((c, rate, p) for c, rate in todo for p in (presets if c.group == "entry" else (None,))):
             period = 1.0 / rate
             d = c.duration if duration is None else float(duration)
+            name = c.name if preset in (None, "tuned") else f"{c.name}@{preset}"
             for b in backends:
                 load0 = list(os.getloadavg())
                 w0 = time.perf_counter()
                 if c.group == "entry":
-                    calls, outcome = run_entry_case(c, Backend(b), d)
+                    calls, outcome = run_entry_case(c, Backend(b), d, preset)
                 else:
                     calls, outcome = run_swingup_case(c, period, Backend(b), d)
                 wall_s = time.perf_counter() - w0
                 wall, cpu_t, kind = calls.arrays()
-                r = {"case": c.name, "group": c.group, "robot": c.robot, "rate_hz": rate, "control_dt": period,
+                r = {"case": name, "group": c.group, "robot": c.robot, "rate_hz": rate, "control_dt": period,
                      "backend": b, "duration_s": d, "wall_s": wall_s, "load_start": load0,
                      "load_end": list(os.getloadavg()), "outcome": outcome}
                 r.update(run_stats(wall, cpu_t, kind, period))
                 report["runs"].append(r)
-                key = f"{c.name}/{rate}/{b}"
+                key = f"{name}/{rate}/{b}"
                 arrays[f"{key}/wall_s"], arrays[f"{key}/cpu_s"], arrays[f"{key}/kind"] = wall, cpu_t, kind
                 if progress:
                     progress(_run_line(r))
@@ -583,6 +594,9 @@ def add_realtime_parser(sub) -> argparse.ArgumentParser:
                    help="solver backends, interleaved per case (default: sweep compiled, the old and the new code)")
     p.add_argument("--duration", type=positive_float, default=None, metavar="S",
                    help="simulated seconds per run (default: each case's own, 5 or 10 s; at least 0.02)")
+    p.add_argument("--presets", nargs="+", default=["tuned"], metavar="NAME",
+                   help="the entry's presets (ddp_runtime/realaigym/presets.toml), each a case of its own "
+                        "(entry_ROBOT@NAME; default: tuned)")
     p.add_argument("--cpu", type=nonnegative_int, default=None, metavar="N",
                    help="the core to pin to (default: the last one this process may use)")
     p.add_argument("--no-figure", action="store_true", help="skip the histogram figure")
@@ -596,5 +610,5 @@ def cmd_realtime(args) -> int:
     if args.duration is not None and args.duration < 2 * KNOT_DT:
         raise ValueError(f"--duration must be at least 0.02 s (two knots), got {args.duration:g}")
     run_realtime(args.out, cases=args.cases, rates=args.rates, backends=args.backends, duration=args.duration,
-                 cpu=args.cpu, figure=not args.no_figure)
+                 cpu=args.cpu, figure=not args.no_figure, presets=args.presets)
     return 0

@@ -142,7 +142,7 @@ class CompiledBackwardSweep:
         mode = InputMode(mode)
         self.problem = problem
         self.mode = mode
-        self.second_order = bool(second_order)
+        self._second_order = bool(second_order)
         self.qp_route = qp_route
         self.N, self.nu = N, nu = problem.N, problem.nu
         self.nx = NX = problem.nx
@@ -179,7 +179,7 @@ class CompiledBackwardSweep:
 
         a = ffi.new("ddp_sweep_args*")
         a.N, a.nu, a.mode = N, nu, sl.mode_code[mode]
-        a.second_order = int(self.second_order)
+        a.second_order = int(self._second_order)
         a.qp_route = sl.route_code[qp_route]
         a.u_min = ffi.from_buffer("double[]", self._u_min)
         a.u_max = ffi.from_buffer("double[]", self._u_max)
@@ -212,6 +212,16 @@ class CompiledBackwardSweep:
         """Adopt ``problem.params`` (same problem otherwise); the C sweep reads them through a.p."""
         self._p[:] = problem.params.vector()
         self.problem = problem
+
+    @property
+    def second_order(self) -> bool:
+        """Full DDP's sweep (True: the dynamics' second-order terms through knot_hess) or iLQR's."""
+        return self._second_order
+
+    @second_order.setter
+    def second_order(self, value: bool) -> None:
+        self._second_order = bool(value)
+        self._args.second_order = int(self._second_order)
 
     def __call__(self, D: HorizonDerivatives, lf_x: np.ndarray, lf_xx: np.ndarray, X: np.ndarray,
                  U: np.ndarray, mu: float) -> BackwardResult:

@@ -110,10 +110,8 @@ class CompiledSolve:
         sq = "_sq" if self.squash else ""
         self._fns = [_Bound(library, f"knot{sq}", ffi, s.knot), _Bound(library, f"fwd_step{sq}", ffi, s.fwd),
                      _Bound(library, "terminal", ffi, s.term)]
-        if options.second_order:
-            self._fns.append(_Bound(library, f"knot_hess{sq}", ffi, s.hess))
-        else:
-            s.hess.fn = ffi.NULL
+        # knot_hess bound in either case: a solve may take the other method (__call__'s second_order)
+        self._fns.append(_Bound(library, f"knot_hess{sq}", ffi, s.hess))
         b = problem.bounds
         if mode is InputMode.NONE:
             lo, hi = np.full(nu, -np.inf), np.full(nu, np.inf)
@@ -201,11 +199,13 @@ class CompiledSolve:
         self._arrays["P_seq"][:] = problem.stage_weights().transpose(0, 2, 1)
 
     def __call__(self, x0: np.ndarray, U_init: np.ndarray, mu: float, mu_factor: float, max_iterations: int,
-                 time_budget_s: float | None) -> SolveResult:
+                 time_budget_s: float | None, second_order: bool | None = None) -> SolveResult:
         """One solve from x0 (nx,), U_init (N, nu) (V in squash mode), starting regularization mu and
-        factor mu_factor; time_budget_s None: no budget. Raises NonFiniteRolloutError; the sweep's
-        failures raise mu inside (as ddp.py), an aborting one raises as compiled.py does."""
+        factor mu_factor; time_budget_s None: no budget; second_order None: the options' method
+        (True: full DDP, False: iLQR). Raises NonFiniteRolloutError; the sweep's failures raise mu
+        inside (as ddp.py), an aborting one raises as compiled.py does."""
         a, s = self._arrays, self._s
+        s.second_order = int(self.options.second_order if second_order is None else bool(second_order))
         a["x0"][:] = x0
         a["U_init"][:] = U_init
         if max_iterations > self._h_size:

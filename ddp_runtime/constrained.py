@@ -127,10 +127,11 @@ def inequality_residuals(solver: DDPSolver, X: np.ndarray, U: np.ndarray) -> tup
 def solve_constrained(solver: DDPSolver, U_init=None, *, x0=None, Y_lo=None, Y_hi=None, rho: float | None = None,
                       mu: float | None = None, mu_factor: float = 1.0, max_iterations: int | None = None,
                       budget: bool = True, options: ALOptions = ALOptions(), Y_g=None,
-                      y_h=None) -> ConstrainedResult:
+                      y_h=None, second_order: bool | None = None) -> ConstrainedResult:
     """The augmented-Lagrangian loop (module docstring) from U_init (N, nu) and multipliers Y_lo,
     Y_hi (N+1, nx), Y_g (N, ng), y_h (nh,) (None: zero) with penalty rho (None: options.rho_init).
-    Without finite state bounds or held inequalities it is one ordinary solve."""
+    Without finite state bounds or held inequalities it is one ordinary solve. second_order: the
+    inner solves' method (DDPSolver.solve; None: the solver's options)."""
     if not isinstance(options, ALOptions):
         raise TypeError("options must be an ALOptions")
     p = solver.problem
@@ -144,20 +145,20 @@ def solve_constrained(solver: DDPSolver, U_init=None, *, x0=None, Y_lo=None, Y_h
     iters = options.inner_iterations if options.inner_iterations is not None else max_iterations
     if not p.constrained:
         solver.set_multipliers(Ylo, Yhi, r, YG, yH)
-        plan = solver.solve(U_init, x0=x0, mu=mu, mu_factor=mu_factor, max_iterations=max_iterations, budget=budget)
+        plan = solver.solve(U_init, x0=x0, mu=mu, mu_factor=mu_factor, max_iterations=max_iterations, budget=budget, second_order=second_order)
         return ConstrainedResult(plan, Ylo, Yhi, r, 0.0, True, 1, plan.iterations, YG, yH, np.zeros(ng), np.zeros(nh))
     t0 = time.perf_counter()
     U, prev, total, outer = U_init, math.inf, 0, 0
     cold = Y_lo is None and Y_hi is None and Y_g is None and y_h is None
     if options.unconstrained_start and cold:
         solver.set_multipliers(Ylo, Yhi, START_RHO, YG, yH)
-        start = solver.solve(U, x0=x0, mu=mu, mu_factor=mu_factor, max_iterations=iters, budget=budget)
+        start = solver.solve(U, x0=x0, mu=mu, mu_factor=mu_factor, max_iterations=iters, budget=budget, second_order=second_order)
         total += start.iterations
         U, mu, mu_factor = start.controls, start.mu, start.mu_factor
     while True:
         outer += 1
         solver.set_multipliers(Ylo, Yhi, r, YG, yH)
-        plan = solver.solve(U, x0=x0, mu=mu, mu_factor=mu_factor, max_iterations=iters, budget=budget)
+        plan = solver.solve(U, x0=x0, mu=mu, mu_factor=mu_factor, max_iterations=iters, budget=budget, second_order=second_order)
         total += plan.iterations
         g_lo, g_hi = bound_residuals(solver, plan.X)
         Ylo, Yhi = np.maximum(0.0, Ylo + r * g_lo), np.maximum(0.0, Yhi + r * g_hi)

@@ -269,11 +269,26 @@ class DDPSolver:
         return gains
 
     def solve(self, U_init=None, *, x0=None, mu: float | None = None, mu_factor: float = 1.0,
-              max_iterations: int | None = None, budget: bool = True) -> SolveResult:
+              max_iterations: int | None = None, budget: bool = True, second_order: bool | None = None) -> SolveResult:
         """Run DDP from x0 (default: the problem's) and U_init (N, nu) (V in squash mode; default
         zeros). ``mu``/``mu_factor`` carry the regularization over from a previous solve.
         ``budget=False`` ignores options.time_budget_s for this solve (e.g. an MPC's first plan,
-        computed before the robot moves)."""
+        computed before the robot moves). ``second_order`` (None: options.second_order) picks this
+        solve's method: full DDP (True) or iLQR (False), e.g. an MPC's iLQR replans after a full-DDP
+        cold plan (MPCOptions.ilqr_replans); the same iterates as a solver built with that option."""
+        if second_order is not None and bool(second_order) != self.options.second_order:
+            if self._compiled is not None:
+                return self._solve(U_init, x0, mu, mu_factor, max_iterations, budget, bool(second_order))
+            before = self.backward.second_order
+            self.backward.second_order = bool(second_order)
+            try:
+                return self._solve(U_init, x0, mu, mu_factor, max_iterations, budget, None)
+            finally:
+                self.backward.second_order = before
+        return self._solve(U_init, x0, mu, mu_factor, max_iterations, budget, None)
+
+    def _solve(self, U_init, x0, mu, mu_factor, max_iterations, budget, second_order) -> SolveResult:
+        """solve(); second_order: the compiled solve's method for this call (None: the options')."""
         p, o = self.problem, self.options
         N, nu = p.N, p.nu
         x0 = p.x0 if x0 is None else as_array("x0", x0, (p.nx,))
@@ -286,7 +301,7 @@ class DDPSolver:
         mu = o.mu_init if mu is None else float(mu)
         dmu = float(mu_factor)
         if self._compiled is not None:
-            return self._compiled(x0, U_init, mu, dmu, max_it, o.time_budget_s if budget else None)
+            return self._compiled(x0, U_init, mu, dmu, max_it, o.time_budget_s if budget else None, second_order)
         t_start = time.perf_counter()
         t0 = time.perf_counter()
         cur = self.initial_rollout(U_init, x0)

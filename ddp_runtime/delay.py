@@ -53,6 +53,7 @@ class DelayEstimator:
             raise ValueError(f"the delay estimate needs one control and a state [q, qd] (nu = 1, nx even), "
                              f"got nu = {model.nu}, nx = {model.nx}")
         self.model, self.params, self.dt = model, params, float(dt)
+        self._stepper = model.stepper(params, self.dt)
         self.nq = model.nx // 2
         self.max_steps = max_steps
         self.lam = math.exp(-self.dt / memory_s)
@@ -67,7 +68,7 @@ class DelayEstimator:
         self.calls = 0
 
     def _step(self, x, u: float) -> np.ndarray:
-        return self.model.step(x, np.array([u]), self.params, self.dt)
+        return self._stepper.step(x, u)
 
     def update(self, y: np.ndarray) -> int:
         """Take the newest measurement y (nx,) (before the torque of this call is sent); returns the

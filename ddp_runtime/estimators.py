@@ -95,6 +95,7 @@ class VelocityObserver(_PeriodEstimator):
             raise ValueError(f"observer_gain must be a finite number > 0 and <= 1, got {gain!r}")
         self.gain, self.q_gain = g, _positive("observer_q_gain", q_gain, allow_zero=True)
         self.model, self.params = model, params
+        self._stepper = model.stepper(params)
         self.nq = model.nx // 2
         self.reset()
 
@@ -114,7 +115,7 @@ class VelocityObserver(_PeriodEstimator):
             self.x = x.copy()
             return self.x.copy()
         nq = self.nq
-        pred = self.model.step(self.x, self._u, self.params, dt)
+        pred = self._stepper.step(self.x, self._u, dt)
         v = pred[nq:] + self.gain * (x[nq:] - pred[nq:]) + self.q_gain * (x[:nq] - pred[:nq]) / dt
         est = np.concatenate([x[:nq], v])
         if not np.isfinite(est).all():

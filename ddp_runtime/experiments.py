@@ -80,6 +80,8 @@ class SwingupConfig:
     first_iterations: int = default("first_iterations")
     step_iterations: int = default("step_iterations")
     second_order: bool = default("second_order")
+    ilqr_replans: bool = default("ilqr_replans")  # the warm-started replans by iLQR (mpc.MPCOptions)
+    warm_start_choice: bool = default("warm_start_choice")  # also the open-loop shift (mpc.MPCOptions)
     terminal_slide: bool = default("terminal_slide")
     substeps: int = default("substeps")
     controller_params: object = None

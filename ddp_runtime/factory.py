@@ -65,7 +65,8 @@ def build_controller(config: SwingupConfig, generated_dir=None) -> ControllerPar
                       rescue_scales=config.rescue_scales, cold_multistart=config.cold_multistart,
                       keep_failed_cold_plan=config.keep_failed_cold_plan,
                       constraints=ALOptions(tol=config.constraint_tol, unconstrained_start=config.unconstrained_start),
-                      restart_seeds=config.restart_seeds)
+                      restart_seeds=config.restart_seeds, ilqr_replans=config.ilqr_replans,
+                      warm_start_choice=config.warm_start_choice)
     estimator = None
     if config.period_estimation:
         estimator = period_estimator(config, Model(model.library, model.integrator, model.params, model.dt), params)

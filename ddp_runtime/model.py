@@ -38,6 +38,31 @@ class StepJacobians:
     F_p: np.ndarray
 
 
+class Stepper:
+    """x_next (nx,) = F(x, u) over dt seconds (the generated ``step``) with the parameters fixed at
+    construction (Model.stepper). ``step(x, u, dt=None)``: x (nx,), u (nu,) or a number when nu = 1,
+    dt [s] (None: the stepper's). Shapes are checked; values are not (a NaN state gives a NaN step,
+    which the caller tests for): the same numbers as Model.step on valid inputs."""
+
+    def __init__(self, fn, p: np.ndarray, dt: float, nx: int, nu: int):
+        self._fn, self.nx, self.nu, self.dt = fn, nx, nu, float(dt)
+        self._x, self._u, self._dtb = fn.inp["x"], fn.inp["u"], fn.inp["dt"]
+        fn.inp["p"][:] = p
+        self._out = fn.out["x_next"]
+
+    def step(self, x, u, dt: float | None = None) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        u = np.asarray(u, dtype=float)
+        if x.shape != (self.nx,) or u.size != self.nu:
+            raise ValueError(f"step: x must have shape ({self.nx},) and u {self.nu} entries, got {x.shape} and "
+                             f"{u.shape}")
+        self._x[:] = x
+        self._u[:] = u.reshape(-1)
+        self._dtb[0] = self.dt if dt is None else dt
+        self._fn.run()
+        return self._out.copy()
+
+
 @dataclass(frozen=True)
 class KnotDerivatives:
     """First-order dynamics and second-order cost expansion at one knot.
@@ -217,6 +242,12 @@ class Model:
     def step(self, x, u, params=None, dt: float | None = None) -> np.ndarray:
         """x_next (nx,) = F(x, u) over dt seconds (Euler eq. 2.1 or RK4)."""
         return self.fn("step")(self._x(x), self._u(u), self._p(params), self._dt(dt))[0].ravel()
+
+    def stepper(self, params=None, dt: float | None = None) -> "Stepper":
+        """The step bound to ``params`` and a default ``dt`` (validated once), on buffers of its own:
+        for estimators that step every control period (the observer, the delay predictor), where
+        Model.step's per-call validation costs more than the step."""
+        return Stepper(self.library.function("step"), self._p(params), self._dt(dt), self.nx, self.nu)
 
     def step_jacobians(self, x, u, params=None, dt: float | None = None) -> "StepJacobians":
         """The step over dt seconds and its Jacobians, without a cost expansion (state filters,

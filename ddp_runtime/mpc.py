@@ -109,6 +109,11 @@ class MPCOptions:
     # A warm-started plan is checked too, restarted at most once per quarter horizon. 0: off.
     restart_seeds: int = 6
     still_fraction: float = 0.05
+    # the warm-started replans by iLQR (no knot_hess: about half a full-DDP iteration), the cold
+    # plans by the solver options' method (full DDP by default): a cold plan needs the full model
+    # (the benchmark's acrobot scores 0.587 with iLQR cold plans, 0.695 with full-DDP ones), a
+    # warm start near the previous optimum converges by either. False: every solve as the options say.
+    ilqr_replans: bool = False
 
     def __post_init__(self):
         if not isinstance(self.constraints, ALOptions):
@@ -120,7 +125,7 @@ class MPCOptions:
                 or not 0 < self.still_fraction < 1:
             raise ValueError(f"still_fraction must be a number in (0, 1) (of the box's half-width), "
                              f"got {self.still_fraction!r}")
-        for name in ("cold_multistart", "keep_failed_cold_plan"):
+        for name in ("cold_multistart", "keep_failed_cold_plan", "ilqr_replans"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
         for name in ("first_iterations", "step_iterations", "replan_every", "rescue_iterations"):
@@ -495,15 +500,18 @@ class RecedingHorizonController:
             mu = self._mu if o.carry_regularization else None
             dmu = self._dmu if o.carry_regularization else 1.0
             iterations = o.rescue_iterations if self._rescue else o.step_iterations
-            plan = self._plan(self.solver, warm.controls, x, mu, dmu, iterations, True)
+            plan = self._plan(self.solver, warm.controls, x, mu, dmu, iterations, True,
+                              second_order=False if o.ilqr_replans else None)
         return plan.U[0].copy(), plan
 
-    def _plan(self, solver: DDPSolver, U, x, mu, mu_factor, max_iterations, budget, warm: bool = True) -> SolveResult:
+    def _plan(self, solver: DDPSolver, U, x, mu, mu_factor, max_iterations, budget, warm: bool = True,
+              second_order: bool | None = None) -> SolveResult:
         """One solve of ``solver``: without state bounds the plain solve; with them the augmented-
         Lagrangian loop (constrained.py) from the previous solve's multipliers shifted like the plan
         (warm), or from zero (a cold solve), and a record of its violation."""
         if not solver.problem.constrained:
-            return solver.solve(U, x0=x, mu=mu, mu_factor=mu_factor, max_iterations=max_iterations, budget=budget)
+            return solver.solve(U, x0=x, mu=mu, mu_factor=mu_factor, max_iterations=max_iterations, budget=budget,
+                                second_order=second_order)
         Y_lo = Y_hi = rho = Y_g = y_h = None
         if warm and self._Y is not None:
             r = self._knots()
@@ -511,7 +519,7 @@ class RecedingHorizonController:
             rho, y_h = self._Y[2], self._Y[4]
         res = solve_constrained(solver, U, x0=x, Y_lo=Y_lo, Y_hi=Y_hi, rho=rho, mu=mu, mu_factor=mu_factor,
                                 max_iterations=max_iterations, budget=budget, options=self.options.constraints,
-                                Y_g=Y_g, y_h=y_h)
+                                Y_g=Y_g, y_h=y_h, second_order=second_order)
         if solver is self.solver:
             self._Y = (res.Y_lo, res.Y_hi, res.rho, res.Y_g, res.y_h)
             self.plan_violation = res.max_violation

@@ -301,7 +301,13 @@ OPTIONS: tuple[Option, ...] = (
     _o("step_iterations", "run", I, 5, "iterations", "DDP iteration cap per replan", lo=1,
        old_flags=("--step-iters",), preset=True, entry_default=None),
     _o("second_order", "run", B, True, "", "full DDP (false: iLQR, the dynamics' second-order terms dropped)",
-       flag="--ilqr", flag_value=False),
+       flag="--ilqr", flag_value=False, preset=True),
+    _o("ilqr_replans", "run", B, False, "", "the warm-started replans by iLQR (about half a full-DDP iteration's "
+       "time), the cold plans by second_order's method (full DDP by default)", preset=True),
+    _o("warm_start_choice", "run", B, True, "", "the warm start also rolls out the shifted plan open loop (no "
+       "feedback) and keeps the cheaper of the two (false: the closed-loop shift only, one rollout less per "
+       "replan; a non-finite one still falls back to the open loop)", flag="--no-warm-start-choice", flag_value=False,
+       preset=True),
     _o("terminal_slide", "run", B, False, "", "time-varying stage weights: P_N/30 on knots past the first "
        "horizon's end (remark under 4.3.2)"),
     _o("control_dt", "run", F, None, "s", "control period (e.g. 0.002: 500 Hz), dt an integer multiple of it; "
@@ -323,7 +329,7 @@ OPTIONS: tuple[Option, ...] = (
        lo_open=True, metavar="F[,F...]"),
     _o("time_budget", "run", F, None, "s", "time budget of each replan's solve (not of the first plan): a solve "
        "past it returns its best plan so far (none: the iteration caps only)", field="time_budget_s", lo=0,
-       lo_open=True, optional=True),
+       lo_open=True, optional=True, preset=True),
     _o("latency", "run", L, 0.0, "s", "the compute time charged to each replan: its plan takes effect only that "
        "many control periods after the measurement it was planned from, the previous plan's policy running "
        "until then; measured: the replan's wall time rounded up to control periods (not reproducible); "

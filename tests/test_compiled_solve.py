@@ -92,6 +92,26 @@ def test_ilqr_every_iterate_equals_python(name):
     _compare(prob, SolverOptions(input_mode=InputMode.BOXQP, second_order=False, backend=Backend.PYTHON))
 
 
+@pytest.mark.parametrize("backend", list(Backend))
+@pytest.mark.parametrize("built", [True, False])
+def test_a_solve_of_the_other_method_equals_a_solver_built_for_it(backend, built):
+    """solve(second_order=...) on a solver built for the other method gives the iterates of a
+    solver built for this one (the MPC's ilqr_replans), and the solver's own method is restored."""
+    prob = _problem("acrobot", "rk4", N_SHORT)
+    x0 = np.array([0.4, -0.3, 1.0, 0.5])
+    U0 = np.random.default_rng(3).uniform(-1.0, 1.0, (N_SHORT, 1))
+    other = DDPSolver(prob, SolverOptions(input_mode=InputMode.BOXQP, second_order=built, backend=backend))
+    own = DDPSolver(prob, SolverOptions(input_mode=InputMode.BOXQP, second_order=not built, backend=backend))
+    for it in (1, 3, 6):
+        _same(own.solve(U0, x0=x0, max_iterations=it),
+              other.solve(U0, x0=x0, max_iterations=it, second_order=not built), f"{backend.value} it={it}")
+    _same(DDPSolver(prob, other.options).solve(U0, x0=x0, max_iterations=4),
+          other.solve(U0, x0=x0, max_iterations=4), f"{backend.value}: its own method afterwards")
+    a = own.solve(U0, x0=x0, max_iterations=4)
+    b = other.solve(U0, x0=x0, max_iterations=4)
+    assert np.abs(a.U - b.U).max() > 1e-6, "the two methods gave the same iterate: the test cannot tell them apart"
+
+
 def test_generated_horizon_every_iterate_equals_python():
     """At the generated N = 300 the oracle uses the horizon-wide functions (map / mapaccum)."""
     prob = _problem("pendubot", "rk4", 300)

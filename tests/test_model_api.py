@@ -258,3 +258,23 @@ def test_squash_needs_finite_matching_bounds(pendubot, weights):
         pendubot.knot(X0, [0.0], weights, squash=Bounds([0.0], [0.0]))
     with pytest.raises(ValueError, match="squashing needs Bounds with nu = 1"):
         pendubot.knot_hess(X0, [0.0], np.ones(4), squash=Bounds.symmetric(5.0, nu=2))
+
+
+@pytest.mark.parametrize("name", ["pendubot", "acrobot", "cartpole"])
+def test_a_stepper_gives_model_step_bit_for_bit(name):
+    """Model.stepper (the estimators' per-period step, parameters validated once) equals Model.step."""
+    model = load_model(name, "rk4")
+    rng = np.random.default_rng(11)
+    p = model.params
+    st = model.stepper(p, 0.002)
+    for _ in range(20):
+        x = rng.uniform(-2.0, 2.0, model.nx)
+        u = rng.uniform(-1.0, 1.0, model.nu)
+        dt = float(rng.uniform(1e-3, 5e-3))
+        np.testing.assert_array_equal(st.step(x, u), model.step(x, u, p, 0.002))
+        np.testing.assert_array_equal(st.step(x, u, dt), model.step(x, u, p, dt))
+    if model.nu == 1:
+        np.testing.assert_array_equal(st.step(x, float(u[0])), model.step(x, u, p, 0.002))
+    with pytest.raises(ValueError, match=r"x must have shape \(%d,\)" % model.nx):
+        st.step(np.zeros(model.nx + 1), u)
+    assert not np.isfinite(st.step(np.full(model.nx, np.nan), u)).any()  # passed through for the caller to test

@@ -244,3 +244,34 @@ def test_rescue_options_are_validated():
     with pytest.raises(ConfigError, match="rescue_scales must be a list"):
         make_config("acrobot", "boxqp", rescue_scales=[0.5, -1.0])
     assert make_config("acrobot", "boxqp", rescue_scales=[0.5, 0]).rescue_scales == (0.5, 0.0)
+
+
+def test_ilqr_replans_plan_cold_by_full_ddp_and_replan_by_ilqr():
+    """MPCOptions.ilqr_replans: the cold plan is the full-DDP one, each warm-started replan is
+    iLQR's solve from the warm start; without the option every solve is full DDP."""
+    from ddp_runtime.ddp import DDPSolver
+    from ddp_runtime.types import Backend
+    model = load_model("acrobot", "rk4")
+    prob = Problem(model, X_HANGING, 80, W, Bounds.symmetric(3.5))
+    full = SolverOptions(backend=Backend.COMPILED)
+    gn = replace(full, second_order=False)
+    mo = MPCOptions(first_iterations=15, step_iterations=3, carry_regularization=False, restart_seeds=0)
+    a = RecedingHorizonController(prob, full, replace(mo, ilqr_replans=True))
+    b = RecedingHorizonController(prob, full, mo)
+    c = RecedingHorizonController(prob, gn, mo)
+    _, pa, _, _ = a.control(X_HANGING)
+    _, pb, _, _ = b.control(X_HANGING)
+    _, pc, _, _ = c.control(X_HANGING)
+    np.testing.assert_array_equal(pa.U, pb.U)  # the cold plan: full DDP
+    assert np.abs(pa.U - pc.U).max() > 1e-6  # (and iLQR's differs: the check can tell them apart)
+    x1 = pa.X[1] + np.array([2e-3, -1e-3, 1e-2, -2e-2])
+    warm = a.warm_start(x1)
+    ilqr = DDPSolver(prob, gn).solve(warm.controls, x0=x1, max_iterations=3)
+    ddp = DDPSolver(prob, full).solve(warm.controls, x0=x1, max_iterations=3)
+    _, pa1, _, _ = a.control(x1)
+    _, pb1, _, _ = b.control(x1)
+    np.testing.assert_array_equal(pa1.U, ilqr.U)
+    np.testing.assert_array_equal(pb1.U, ddp.U)
+    assert np.abs(ilqr.U - ddp.U).max() > 1e-9
+    with pytest.raises(ValueError, match="ilqr_replans must be true or false"):
+        MPCOptions(ilqr_replans="yes")

@@ -90,6 +90,12 @@ class DDPFactory:
     hold_mode: bool = E("hold_mode")
     first_iterations: int | None = E("first_iterations")
     step_iterations: int | None = E("step_iterations")
+    second_order: bool = E("second_order")  # full DDP (False: iLQR, the dynamics' second-order terms dropped)
+    ilqr_replans: bool = E("ilqr_replans")  # the warm-started replans by iLQR, the cold plans by second_order's method
+    warm_start_choice: bool = E("warm_start_choice")  # the warm start also tries the open-loop shift (one rollout more)
+    # s: each replan's solve stops at its first iteration past this and returns its best plan so far
+    # (not the episode's first plan); None: the iteration caps only
+    time_budget: float | None = E("time_budget")
     cold_gap: float = E("cold_gap")  # s
     wrap_on_start: bool = E("wrap_on_start")  # at a (cold) start, shift the angles by multiples of 2 pi (see below)
     dt: float = E("dt")  # s between the plan's knots (a multiple of the benchmark's 2 ms; SwingupConfig.dt)
@@ -183,6 +189,8 @@ def validate_factory(f: DDPFactory) -> None:
             _vec(name, getattr(f, name), 4, positive=True)
     if f.rewrap is not None:
         num("rewrap", 0.0, True)
+    if f.time_budget is not None:
+        num("time_budget", 0.0, True)
     num("margin", 0.0)
     if f.qd_max is not None:
         num("qd_max", 0.0, True)
@@ -191,7 +199,8 @@ def validate_factory(f: DDPFactory) -> None:
     from ddp_runtime.latency import Latency
     if not isinstance(f.latency, Latency):
         raise ValueError(f"latency must be 'measured' or a number of seconds >= 0, got {f.latency!r}")
-    for name in ("filter_plan", "hold_mode", "wrap_on_start", "ff_interp", "cold_multistart", "periodic_cost"):
+    for name in ("filter_plan", "hold_mode", "wrap_on_start", "ff_interp", "cold_multistart", "periodic_cost",
+                 "second_order", "ilqr_replans", "warm_start_choice"):
         if not isinstance(getattr(f, name), bool):
             raise ValueError(f"{name} must be true or false, got {getattr(f, name)!r}")
 
@@ -224,7 +233,8 @@ class DDPController:
         # the periodic cost is stationary at rest hanging (its angle gradients 2 P sin(e) vanish at
         # e = pi): a cold start also tries the quadratic cost's plan as the periodic solve's start
         self.seed_problem = Problem(model_of(f.robot), X_HANGING, f.horizon, w, bounds) if f.periodic_cost else None
-        self.sopt = SolverOptions(input_mode=InputMode.BOXQP, backend=Backend.COMPILED)
+        self.sopt = SolverOptions(input_mode=InputMode.BOXQP, backend=Backend.COMPILED, second_order=f.second_order,
+                                  time_budget_s=f.time_budget)
         hold_P = tuple(f.hold_P or t.hold_P) if (f.hold_mode and (f.hold_P or t.hold_P) is not None) else None
         self.mopt = MPCOptions(first_iterations=f.first_iterations or run["first_iterations"],
                                step_iterations=f.step_iterations or run["step_iterations"],
@@ -235,7 +245,8 @@ class DDPController:
                                keep_failed_cold_plan=f.cold_multistart or f.periodic_cost,
                                # the globalised start (docs/global_swingup.md) is off here: the entry's
                                # shipped scores stay as they were (its cold starts have their own seeds)
-                               restart_seeds=0)
+                               restart_seeds=0, ilqr_replans=f.ilqr_replans,
+                               warm_start_choice=f.warm_start_choice)
         self.j = 0 if f.robot == "pendubot" else 1
         # the estimators (Estimator protocol, fed every call: ddp_runtime/estimators.py), in the order
         # the measurement meets them: the delay predictor, then the velocity filter or the observer
