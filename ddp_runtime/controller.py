@@ -41,7 +41,7 @@ Units once the rates differ:
   the horizon N, the plan's X / U / K                knots (dt);
   the estimator's window / update_every /
   min_intervals                                      knots (it runs at the knot rate);
-  a known, compensated delay (delay_compensation_steps) control periods = knots: only with n = 1;
+  a known, compensated delay (compensate_delay) control periods = knots: only with n = 1;
   success_window, duration, impulse windows          seconds.
 
 Safety: ``control`` always returns a finite u within the bounds (a non-finite raw control, from a
@@ -368,14 +368,14 @@ class Controller:
         except ValueError:
             raise ValueError(f"unknown clock {clock!r}; choose from periods, calls") from None
         self._angles = np.asarray(p.model.angles, dtype=bool)
-        if self.n > 1 and mpc.options.delay_steps:
+        if self.n > 1 and mpc.options.compensate_delay:
             raise ValueError("a compensated actuation delay needs control_dt = dt (one control period per knot)")
         #: the charged path: plans may take effect after the period they were planned from
         self.charged = not self.latency.zero or self.planner is Planner.THREAD
         if self.clock is Clock.CALLS and (self.charged or self.interpolation is not PlanInterpolation.LINEAR):
             raise ValueError("clock 'calls' is the synchronous loop with linear interpolation: no latency, no "
                              "thread planner, interpolation 'linear'")
-        if self.charged and mpc.options.delay_steps:
+        if self.charged and mpc.options.compensate_delay:
             raise ValueError("a compensated actuation delay is not combined with a latency or the thread planner")
         if mpc.options.replan_every != self.replan_every:
             mpc.options = replace(mpc.options, replan_every=self.replan_every)

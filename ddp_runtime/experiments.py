@@ -13,7 +13,7 @@ Defaults come from the model's task (manifest) < ddp_runtime/defaults.toml < --c
 from __future__ import annotations
 
 import tomllib
-from dataclasses import dataclass, fields
+from dataclasses import InitVar, dataclass, fields
 from enum import Enum
 from pathlib import Path
 
@@ -89,7 +89,7 @@ class SwingupConfig:
     backend: Backend = Backend(default("backend"))
     estimation: EstimationOptions | None = None  # None: plan from the raw measurement, nominal model
     time_budget_s: float | None = default("time_budget")  # per-solve (per-step) time budget, s; None: iteration caps only
-    delay_compensation_steps: int = default("compensate_delay")  # actuation delay the controller knows of and compensates (periods)
+    compensate_delay: int = default("compensate_delay")  # actuation delay the controller knows of and compensates (periods)
     hold_P: tuple | None = None  # hold-mode stage weight diagonal (mpc.MPCOptions); None: no hold mode
     hold_enter: tuple | None = None  # (nx,) per-state tolerances (mpc.MPCOptions)
     hold_exit: tuple | None = None
@@ -159,8 +159,12 @@ class SwingupConfig:
     # the globalised start (issue 22, item 1; mpc.MPCOptions.restart_seeds, docs/global_swingup.md;
     # [run] restart_seeds): seeds DDP restarts from when a plan stopped at a stationary point; 0: off
     restart_seeds: int = default("restart_seeds")
+    # the old name of compensate_delay (issue 20: one name per knob), refused with the new one
+    delay_compensation_steps: InitVar[object] = None
 
-    def __post_init__(self):
+    def __post_init__(self, delay_compensation_steps=None):
+        if delay_compensation_steps is not None:
+            raise ValueError(renamed_error("delay_compensation_steps"))
         # each field of an option of the schema: its type, range and choices (options_schema.coerce,
         # the one validator; ENUM fields become their Enum), the message naming the field
         for o in _FIELD_OPTIONS:
@@ -208,7 +212,7 @@ class SwingupConfig:
             raise ConfigError(f"hold_P must have {self.weights.nx} entries (one per state), got {self.hold_P!r}")
         try:
             mopt = MPCOptions(hold_P=self.hold_P, hold_enter=self.hold_enter, hold_exit=self.hold_exit,
-                              terminal_slide=self.terminal_slide, delay_steps=self.delay_compensation_steps,
+                              terminal_slide=self.terminal_slide, compensate_delay=self.compensate_delay,
                               rescue_ratio=self.warm_start_rescue, rescue_iterations=self.rescue_iterations,
                               rescue_gain=((0.0,),) if self.warm_start_rescue else None,
                               rescue_scales=self.rescue_scales, cold_multistart=self.cold_multistart,
@@ -248,9 +252,9 @@ class SwingupConfig:
             raise ConfigError(str(exc)) from None
         if self.replan_every > self.horizon:
             raise ConfigError(f"replan_every ({self.replan_every} knots) must not exceed the horizon ({self.horizon})")
-        if n > 1 and self.delay_compensation_steps:
+        if n > 1 and self.compensate_delay:
             raise ConfigError("a compensated actuation delay (--compensate-delay) needs control_dt = dt")
-        if self.delay_compensation_steps and (not self.latency.zero or self.planner is Planner.THREAD):
+        if self.compensate_delay and (not self.latency.zero or self.planner is Planner.THREAD):
             raise ConfigError("a compensated actuation delay (--compensate-delay) is not combined with a latency "
                               "or the thread planner")
 

@@ -59,7 +59,7 @@ def build_controller(config: SwingupConfig, generated_dir=None) -> ControllerPar
         rescue = rescue_gain(model, kit.rigid_params(params), problem, config.hold_P)
     mopt = MPCOptions(first_iterations=config.first_iterations, step_iterations=config.step_iterations,
                       terminal_slide=config.terminal_slide, hold_P=config.hold_P, hold_enter=config.hold_enter,
-                      hold_exit=config.hold_exit, delay_steps=config.delay_compensation_steps,
+                      hold_exit=config.hold_exit, compensate_delay=config.compensate_delay,
                       replan_every=config.replan_every, rescue_ratio=config.warm_start_rescue,
                       rescue_gain=rescue, rescue_iterations=config.rescue_iterations,
                       rescue_scales=config.rescue_scales, cold_multistart=config.cold_multistart,

@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 import numbers
 import time
-from dataclasses import dataclass, replace
+from dataclasses import InitVar, dataclass, replace
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -73,7 +73,7 @@ class MPCOptions:
     hold_exit: tuple | None = None  # leave when some |x - x*| > hold_exit
     # actuation delay the controller knows of, in control periods: it plans from the state predicted
     # that many periods ahead under the controls already sent (and tells the estimator what was applied)
-    delay_steps: int = 0
+    compensate_delay: int = 0
     # knots between solves (the warm start shifts the previous plan by that many knots); the rate
     # controller (ddp_runtime.controller) follows the plan's local policy in between
     replan_every: int = 1
@@ -114,8 +114,12 @@ class MPCOptions:
     # (the benchmark's acrobot scores 0.587 with iLQR cold plans, 0.695 with full-DDP ones), a
     # warm start near the previous optimum converges by either. False: every solve as the options say.
     ilqr_replans: bool = False
+    # the old name of compensate_delay (issue 20: one name per knob), refused with the new one
+    delay_steps: InitVar[object] = None
 
-    def __post_init__(self):
+    def __post_init__(self, delay_steps=None):
+        if delay_steps is not None:
+            raise ValueError("delay_steps is the old name of compensate_delay: write compensate_delay instead")
         if not isinstance(self.constraints, ALOptions):
             raise ValueError(f"constraints must be an ALOptions, got {type(self.constraints).__name__}")
         if isinstance(self.restart_seeds, bool) or not isinstance(self.restart_seeds, (int, np.integer)) \
@@ -132,9 +136,9 @@ class MPCOptions:
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
-        if isinstance(self.delay_steps, bool) or not isinstance(self.delay_steps, (int, np.integer)) \
-                or self.delay_steps < 0:
-            raise ValueError(f"delay_steps must be an integer >= 0 (control periods), got {self.delay_steps!r}")
+        if isinstance(self.compensate_delay, bool) or not isinstance(self.compensate_delay, (int, np.integer)) \
+                or self.compensate_delay < 0:
+            raise ValueError(f"compensate_delay must be an integer >= 0 (control periods), got {self.compensate_delay!r}")
         if self.hold_P is not None and self.terminal_slide:
             raise ValueError("hold mode and terminal_slide both set the stage weights; choose one")
         if self.hold_P is not None:
@@ -267,7 +271,7 @@ class RecedingHorizonController:
         self.stationary_log: list[StationaryRestart] = []
         self._last_restart = None  # step_index of the last restart
         # controls sent but not yet applied (a known actuation delay), oldest first
-        self._pending = [np.zeros(self.problem.nu) for _ in range(self.options.delay_steps)]
+        self._pending = [np.zeros(self.problem.nu) for _ in range(self.options.compensate_delay)]
 
     def _slide_weights(self, s: int):
         """Remark under 4.3.2 (our reading): knots whose absolute time s + i lies at or past the

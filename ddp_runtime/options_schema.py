@@ -503,7 +503,7 @@ OPTIONS: tuple[Option, ...] = (
        choices=("compiled", "sweep", "python"), enum="ddp_runtime.types:Backend"),
     _o("compensate_delay", "cli", I, 0, "control periods", "actuation delay of the robot that the controller "
        "compensates (plans from the state predicted this many periods ahead; needs control_dt = dt)",
-       field="delay_compensation_steps", lo=0, metavar="K"),
+       lo=0, metavar="K", old=("delay_compensation_steps",)),
     _o("hold", "cli", B, True, "", "the hold mode of the model's task (realistic setting; --no-hold: none)",
        flag="--no-hold", flag_value=False),
     _o("plant", "cli", E, "builtin", "", "simulated robot: the generated model with RK4 substeps (builtin) or "

@@ -243,7 +243,7 @@ def test_control_ratio_and_config_errors():
         with pytest.raises(ConfigError, match=msg):
             make_config("pendubot", "boxqp", control_dt=bad)
     with pytest.raises(ConfigError, match="compensated"):
-        make_config("pendubot", "boxqp", control_dt=0.002, delay_compensation_steps=1)
+        make_config("pendubot", "boxqp", control_dt=0.002, compensate_delay=1)
     with pytest.raises(ConfigError, match="replan_every"):
         make_config("pendubot", "boxqp", replan_every=0)
     with pytest.raises(ConfigError, match="interpolation"):

@@ -343,7 +343,7 @@ def test_delay_compensation_plans_from_the_predicted_state():
     model = load_model("pendubot", "rk4")
     prob = Problem(model, X_HANGING, 300, W, Bounds.symmetric(5.0))
     ctl = RecedingHorizonController(prob, SolverOptions(), MPCOptions(first_iterations=3, step_iterations=1,
-                                                                       delay_steps=2))
+                                                                       compensate_delay=2))
     x = X_HANGING + np.array([0.01, 0.0, 0.0, 0.0])
     sent = []
     for _ in range(3):
@@ -354,8 +354,17 @@ def test_delay_compensation_plans_from_the_predicted_state():
         np.testing.assert_allclose(plan.X[0], expected_x0, rtol=0, atol=1e-14)
         sent.append(u)
     np.testing.assert_array_equal(np.array(ctl._pending), np.array(sent[1:]))
-    with pytest.raises(ValueError, match="delay_steps"):
-        MPCOptions(delay_steps=-1)
+    with pytest.raises(ValueError, match="compensate_delay must be an integer >= 0"):
+        MPCOptions(compensate_delay=-1)
+    # the old names: one line naming the new one
+    with pytest.raises(ValueError, match="^delay_steps is the old name of compensate_delay: write compensate_delay"):
+        MPCOptions(delay_steps=2)
+    from dataclasses import replace
+    from ddp_runtime.experiments import make_config
+    with pytest.raises(ValueError, match="^delay_compensation_steps is the old name of compensate_delay"):
+        replace(make_config("pendubot", "boxqp"), delay_compensation_steps=1)
+    with pytest.raises(ValueError, match="delay_compensation_steps is the old name of compensate_delay"):
+        make_config("pendubot", "boxqp", delay_compensation_steps=1)
 
 
 @pytest.mark.slow
@@ -369,6 +378,6 @@ def test_delay_compensation_swings_up_the_acrobot_with_a_delayed_actuator():
     for seed in (0, 1):
         real = FaultConfig(delay_steps=1, q_noise=1e-3, qd_noise=1e-2).realize(seed, "acrobot", 0.01, 500)
         plain = run_swingup(make_config("acrobot", "boxqp"), faults=real)
-        compensated = run_swingup(make_config("acrobot", "boxqp", delay_compensation_steps=1), faults=real)
+        compensated = run_swingup(make_config("acrobot", "boxqp", compensate_delay=1), faults=real)
         assert not plain.summary.success
         assert compensated.summary.success, compensated.summary

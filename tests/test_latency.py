@@ -204,7 +204,7 @@ def test_measured_latency_is_the_wall_time_rounded_up():
 
 def test_a_latency_is_refused_with_a_compensated_delay_and_bad_planner_names():
     with pytest.raises(ConfigError, match="not combined with a latency or the thread planner"):
-        make_config("pendubot", "boxqp", latency=0.01, delay_compensation_steps=1)
+        make_config("pendubot", "boxqp", latency=0.01, compensate_delay=1)
     with pytest.raises(ConfigError, match="unknown planner 'fast'; choose from sync, thread"):
         make_config("pendubot", "boxqp", planner="fast")
     parts = build_controller(make_config("pendubot", "boxqp", duration=0.1))

@@ -123,12 +123,18 @@ def test_shipped_and_tested_config_files_load_as_before(tmp_path):
     now = json.loads(json.dumps(config_snapshots.snapshot(tmp_path), sort_keys=True))
     assert set(now) == set(frozen)
     for key in frozen:
+        # fields renamed after the snapshot (RENAMED_FIELDS) compare under their new name
+        if isinstance(frozen[key], dict):
+            frozen[key] = {RENAMED_FIELDS.get(f, f): v for f, v in frozen[key].items()}
         # fields added after the snapshot must sit at their defaults (ADDED_FIELDS) in every frozen
         # configuration: they change nothing
         added = {f: v for f, v in now[key].items() if f not in frozen[key]} if isinstance(now[key], dict) else {}
         assert all(f in ADDED_FIELDS and v == ADDED_FIELDS[f] for f, v in added.items()), (key, added)
         assert {f: v for f, v in now[key].items() if f not in added} == frozen[key], key
 
+
+#: SwingupConfig fields renamed after the configurations were frozen: old -> new (issue 20: one name per knob)
+RENAMED_FIELDS = {"delay_compensation_steps": "compensate_delay"}
 
 #: SwingupConfig (and DDPFactory: qd_max) fields added after the configurations were frozen
 ADDED_FIELDS = {"model_estimation": None, "constraints_on": None, "qd_max": None, "unconstrained_start": False,
