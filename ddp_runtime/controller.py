@@ -311,14 +311,23 @@ class Controller:
     i = min(floor(tau), N - 1), s = min(tau - i, 1), reference (1 - s) X_i + s X_{i+1} over the whole
     plan, feedforward held or, with ff_interp, (1 - s) ff_i + s ff_{i+1}, a non-finite result
     replaced by the plan's first control; an estimator fed every period is told the control and
-    the measured interval since the previous call at the start of the next one; needs
-    interpolation "linear", no latency and the synchronous planner: the RealAIGym entry's loop,
-    bit-identical to it, tests/test_controller_options.py).
+    the measured interval since the previous call at the start of the next one; a replan at every
+    call while no plan is in effect; needs interpolation "linear" and the synchronous planner; with
+    a latency, plans are charged on the call times (``_step_calls_charged``: a plan measured at t
+    takes effect at the first call at or after t + d control_dt, d as above, indexed from t, the
+    previous plan (past its end its final state) or, with none, the neutral control running until
+    then; the next replan at the first slot t + i replan_every dt, i >= 1, at or after the call it
+    took effect at, its warm start shifted by round((t' - t) / dt) knots; the first plan exempt, a
+    cold start after a gap charged; needs record=False and an estimator fed every period, or none):
+    the RealAIGym entry's loop, bit-identical to it, tests/test_controller_options.py).
 
     ``control(x, t) -> u`` for the state x (nx,) measured at time t (s, from the start of the run,
     on the control grid t = k control_dt; call it once per control period, t non-decreasing);
     ``reset()`` starts a new run (fresh plan, estimator, hold state, log); ``timing()`` the calls'
-    wall times by kind (ddp_runtime.latency.CallTimes.report); ``close()`` stops the thread planner."""
+    wall times by kind (ddp_runtime.latency.CallTimes.report); ``close()`` stops the thread planner.
+    ``plan``, ``pending`` and ``t_plan`` tell the plan in effect, the plan waiting to take effect
+    and the time of the former's measurement; ``replans`` the solves of the run (started, with the
+    thread planner), ``last_call`` what the last call did (first, cold, replan or policy)."""
 
     def __init__(self, mpc: RecedingHorizonController, control_dt: float | None = None, replan_every: int = 1,
                  interpolation: PlanInterpolation | str = PlanInterpolation.MODEL, record: bool = True,
@@ -372,15 +381,21 @@ class Controller:
             raise ValueError("a compensated actuation delay needs control_dt = dt (one control period per knot)")
         #: the charged path: plans may take effect after the period they were planned from
         self.charged = not self.latency.zero or self.planner is Planner.THREAD
-        if self.clock is Clock.CALLS and (self.charged or self.interpolation is not PlanInterpolation.LINEAR):
-            raise ValueError("clock 'calls' is the synchronous loop with linear interpolation: no latency, no "
+        if self.clock is Clock.CALLS and (self.planner is Planner.THREAD
+                                          or self.interpolation is not PlanInterpolation.LINEAR):
+            raise ValueError("clock 'calls' is the synchronous loop with linear interpolation: no "
                              "thread planner, interpolation 'linear'")
+        if self.clock is Clock.CALLS and self.charged and record:
+            raise ValueError("clock 'calls' with a latency keeps no log of plans: pass record=False")
         if self.charged and mpc.options.delay_steps:
             raise ValueError("a compensated actuation delay is not combined with a latency or the thread planner")
         if mpc.options.replan_every != self.replan_every:
             mpc.options = replace(mpc.options, replan_every=self.replan_every)
         self.mpc = mpc
         self._every = self._filters_every_period()  # fixed for this controller: its estimator and n
+        if self.clock is Clock.CALLS and self.charged and mpc.estimator is not None and not self._every:
+            raise ValueError("clock 'calls' with a latency needs an estimator fed every control period "
+                             "(filters_every_period, control_dt < dt) or none")
         self.record = record
         self.squash = mpc.solver_options.input_mode is InputMode.SQUASH
         lib = p.model.library
@@ -424,6 +439,13 @@ class Controller:
         self._u_prev = None
         self._plan_full = None  # clock calls: the plan in effect and the time of its replan call
         self._t_plan = 0.0
+        # clock calls with a latency: the plan waiting, (plan, t of its measurement, its first control),
+        # the time it may take effect, and the time of the next replan slot
+        self._pending_calls = None
+        self._t_ready = math.inf
+        self._t_next = -math.inf
+        self.replans = 0  # solves in this run (the thread planner: started)
+        self.last_call = None  # what the last call did: first, cold, replan or policy
         self._k_last = -1
         self._first = 0  # control period of the first plan (the replan slots are first + i m n)
         self._pending: PendingPlan | None = None
@@ -471,10 +493,14 @@ class Controller:
         self.rewraps += 1
         mpc = self.mpc
         same = self._plan_full is not None and self._plan_full is mpc.plan
+        pend = self._pending_calls
+        pending_same = pend is not None and pend[0] is not None and pend[0] is mpc.plan
         if mpc.plan is not None:
             mpc.plan = replace(mpc.plan, X=mpc.plan.X - d)
         if self._plan_full is not None:
             self._plan_full = mpc.plan if same else replace(self._plan_full, X=self._plan_full.X - d)
+        if pend is not None and pend[0] is not None:
+            self._pending_calls = (mpc.plan if pending_same else replace(pend[0], X=pend[0].X - d),) + pend[1:]
         if self._policy is not None:
             self._policy.Xref = self._policy.Xref - d
         entries = [self._active] + ([self._pending.payload] if self._pending is not None else [])
@@ -504,6 +530,9 @@ class Controller:
         self._t_last = None
         self._u_prev = None
         self._plan_full = None
+        self._pending_calls = None
+        self._t_ready = math.inf
+        self._t_next = -math.inf
         self._started = False
         self._cold = True
         self._pending = None
@@ -560,12 +589,16 @@ class Controller:
         if calls and every and self._u_prev is not None:  # the control held since the previous call, its length
             self.mpc.estimator.period_input(self._u_prev, t_now - self._t_last)
         if self.charged:
-            out, kind = self._step_charged(x, k)
-        elif not self._started or k >= self._next_replan:
-            kind = "replan" if self._started else ("cold" if self._cold else "first")
+            out, kind = self._step_calls_charged(x, t_now) if calls else self._step_charged(x, k)
+        elif not self._started or k >= self._next_replan or (calls and self._plan_full is None):
+            if calls:  # (the entry's kinds: a replan while no plan is in effect is a cold one)
+                kind = "first" if not (self._started or self._cold) else ("cold" if self.mpc.plan is None else "replan")
+            else:
+                kind = "replan" if self._started else ("cold" if self._cold else "first")
             out = self._replan(x, k)
+            self._plan_full = out[2]
             if calls:
-                self._plan_full, self._t_plan = out[2], t_now
+                self._t_plan = t_now
         else:
             kind = "policy"
             t0 = time.perf_counter()
@@ -600,7 +633,34 @@ class Controller:
             self._log["controller_u"].append(u)
         call_s = time.perf_counter() - t_call
         self.calls.add(kind, call_s)
+        self.last_call = kind
+        if kind != "policy":
+            self.replans += 1
         return ControlStep(*out[:6], call_s, out[6])
+
+    @property
+    def plan(self):
+        """The plan in effect (its SolveResult; None: none yet, or only a failed solve's)."""
+        if self.clock is Clock.CALLS:
+            return self._plan_full
+        if self.charged:
+            return None if self._active is None else self._active.plan
+        return self._plan_full
+
+    @property
+    def pending(self):
+        """A plan computed but not yet in effect (a latency, the thread planner), else None: with
+        clock "calls" (plan, t of its measurement, its first control), else a latency.PendingPlan."""
+        return self._pending_calls if self.clock is Clock.CALLS else self._pending
+
+    @property
+    def t_plan(self) -> float | None:
+        """The time (s) of the measurement the plan in effect was made from (None: no plan yet)."""
+        if not self._started:
+            return None
+        if self.clock is Clock.CALLS:
+            return self._t_plan
+        return self._anchor * self.control_dt
 
     def timing(self) -> dict:
         """The run's call times by kind (ddp_runtime.latency.CallTimes.report at control_dt):
@@ -729,7 +789,7 @@ class Controller:
             entry = self._build(plan, fallback, k, x0, self._step_fn)
             entry.wall_s = time.perf_counter() - t0
             self._log_plan(entry)
-            x_pol = x0
+            x_pol = mpc.estimate
             kind, replan, plan_out, fb = "first", True, plan, fallback
             if self._cold and self.planner is Planner.SYNC:
                 # a cold start after a gap in the calls: charged as a replan (the neutral control until then)
@@ -751,7 +811,7 @@ class Controller:
                 mpc.set_params(self._deferred_params)
                 self._deferred_params = None
             x0 = mpc.prepare(x)
-            x_pol = x0 if every else x
+            x_pol = mpc.estimate if every else x
             self._next_replan = math.inf  # set when this plan takes effect
             # the previous solve's plan is the active one: the warm start shifts it by the knots since
             knots = (k - self._active.origin) // n
@@ -795,6 +855,57 @@ class Controller:
         if self.record:
             self._log["policy_x"].append(np.array(x_pol))
         return (u, replan, plan_out, time.perf_counter() - t0, fb, not finite, swapped), kind
+
+    def _step_calls_charged(self, x: np.ndarray, t: float) -> tuple[tuple, str]:
+        """One call with a latency on the call times (clock "calls", see the class docstring; the
+        RealAIGym entry's rules, bit for bit): ControlStep's fields but call_s, and the kind."""
+        t0 = time.perf_counter()
+        mpc, eps = self.mpc, 1e-9
+        interval = self.replan_every * self.dt
+        swapped = False
+        pend = self._pending_calls
+        if pend is not None and t >= self._t_ready - eps:  # the waiting plan takes effect
+            plan, t_origin, u0 = pend
+            self._plan_full, self._t_plan, self._u_hold = plan, t_origin, u0
+            self._pending_calls = None
+            self.calls.add_latency(int(round((t - t_origin) / self.control_dt)))
+            # the first slot t_origin + i interval (i >= 1) at or after t
+            i = max(1, math.ceil((t - t_origin) / interval - eps))
+            self._t_next = t_origin + i * interval
+            swapped = True
+        fallback, plan_out, replan = False, None, False
+        if self._pending_calls is None and (self._plan_full is None or t >= self._t_next - eps):
+            first = not (self._started or self._cold)  # the run's first plan: computed before the start
+            kind = "first" if first else ("cold" if mpc.plan is None else "replan")
+            knots = None if mpc.plan is None else max(1, int(round((t - self._t_plan) / self.dt)))
+            x0 = mpc.prepare(x)
+            w0 = time.perf_counter()
+            u_raw, plan_out, fallback = mpc.solve_from(x0, knots)
+            wall = time.perf_counter() - w0
+            x_pol = mpc.estimate
+            b = self.problem.bounds
+            u0 = safe_control(u_raw, b.u_min, b.u_max)
+            self._started, self._cold, replan = True, False, True
+            d = 0 if first else self.latency.periods(wall, self.control_dt)
+            if d == 0:  # in effect at once: its first control, as without a latency
+                self._plan_full, self._t_plan, self._u_hold = plan_out, t, u0
+                self.calls.add_latency(0)
+                self._t_next = t + interval
+                return (u0, True, plan_out, time.perf_counter() - t0, fallback, not np.isfinite(u_raw).all(),
+                        swapped), kind
+            self._pending_calls = (plan_out, t, u0)
+            self._t_ready = t + d * self.control_dt
+        else:
+            kind = "policy"
+            x_pol = mpc.observe(x)
+        neutral = self._u_hold if self._u_hold is not None else self.problem.bounds.neutral()
+        if self.between is Between.HOLD or self._plan_full is None:
+            u_raw = neutral
+        else:
+            u_raw = self._time_policy(x_pol, t)
+        finite = bool(np.isfinite(u_raw).all())
+        u = u_raw if finite else neutral
+        return (u, replan, plan_out, time.perf_counter() - t0, fallback, not finite, swapped), kind
 
     def _feed_estimator_charged(self) -> None:
         """At a knot: tell the estimator the mean control held over the knot that ended (any n;

@@ -10,13 +10,21 @@ not at the knot rate). ddp_runtime.controller.Controller does this when it runs 
 control period per knot (control_dt < dt): period_input(u, control_dt) after each control; the
 benchmark entry (realaigym/ddp_controller.py) with the measured interval between its calls.
 ``applied`` (the knot's mean control) is not used; ``params_update`` is always None.
+``plan_state()`` is the state the plans start from for the last observation (None: the estimate;
+mpc.RecedingHorizonController.prepare asks for it when the estimator has it).
 
-  VelocityLowPass(tau, nq)            v <- v + a (qd_meas - v), a = dt / (tau + dt); q as measured
+  VelocityLowPass(tau, nq, filter_plan=True)
+                                      v <- v + a (qd_meas - v), a = dt / (tau + dt); q as measured;
+                                      filter_plan false: the plans start from the measurement it
+                                      was given (the filtered velocities feed only the policy
+                                      between replans: the RealAIGym entry's default)
   VelocityObserver(model, params, gain, q_gain)
                                       predict the previous estimate over dt under u with the model
                                       (model.step), then v = v_pred + gain (qd_meas - v_pred)
                                       + q_gain (q_meas - q_pred) / dt; q as measured
-  EstimatorChain(e1, e2, ...)         e1's estimate is e2's measurement, ...; period_input to all
+  EstimatorChain(e1, e2, ...)         e1's estimate is e2's measurement, ...; period_input to all;
+                                      its plan state the first part's that has one (the parts
+                                      after that part do not change it)
 
 The first observation after ``reset()`` (or one with dt <= 0 for the observer) is taken as
 measured. ``shift(d)`` moves an estimator's state by d (nx,) (whole-turn rewrapping of the angles).
@@ -52,21 +60,34 @@ class _PeriodEstimator:
     def shift(self, d: np.ndarray) -> None:
         """Move the estimator's state by d (nx,) (default: it keeps none that d changes)."""
 
+    def plan_state(self):
+        """The state the plans start from for the last observation; None: the estimate (default)."""
+        return None
+
 
 class VelocityLowPass(_PeriodEstimator):
     """First-order low-pass filter of the velocities (time constant tau s > 0) of a state
-    [q (nq,), qd (nq,)]; the positions pass as measured."""
+    [q (nq,), qd (nq,)]; the positions pass as measured. filter_plan: the plans start from the
+    filtered state too (default); false: from the measurement given to ``observe`` (its
+    ``plan_state``), the filtered velocities feed only the policy between replans."""
 
-    def __init__(self, tau: float, nq: int):
+    def __init__(self, tau: float, nq: int, filter_plan: bool = True):
         self.tau = _positive("vel_filter_tau", tau)
         if isinstance(nq, bool) or not isinstance(nq, int) or nq < 1:
             raise ValueError(f"nq must be an integer >= 1, got {nq!r}")
+        if not isinstance(filter_plan, (bool, np.bool_)):
+            raise ValueError(f"filter_plan must be true or false, got {filter_plan!r}")
         self.nq = nq
+        self.filter_plan = bool(filter_plan)
         self.reset()
 
     def reset(self) -> None:
         self.v: np.ndarray | None = None  # the filtered velocities (nq,)
         self._dt = 0.0
+        self._x_in: np.ndarray | None = None  # the last measurement (filter_plan false: the plans' state)
+
+    def plan_state(self):
+        return None if self.filter_plan or self._x_in is None else self._x_in.copy()
 
     def period_input(self, u, dt: float) -> None:
         self._dt = float(dt)
@@ -74,6 +95,8 @@ class VelocityLowPass(_PeriodEstimator):
     def observe(self, x: np.ndarray) -> np.ndarray:
         x = np.asarray(x, dtype=float)
         nq = self.nq
+        if not self.filter_plan:
+            self._x_in = x.copy()
         if self.v is None:
             self.v = x[nq:].copy()
         else:
@@ -152,6 +175,13 @@ class EstimatorChain(_PeriodEstimator):
         for p in self.parts:
             x = p.observe(x)
         return x
+
+    def plan_state(self):
+        for p in self.parts:
+            s = p.plan_state() if hasattr(p, "plan_state") else None
+            if s is not None:
+                return s
+        return None
 
     def shift(self, d: np.ndarray) -> None:
         for p in self.parts:

@@ -48,7 +48,9 @@ class Estimator(Protocol):
       reset() (optional)                      forget everything (RecedingHorizonController.reset).
     It is fed once per knot (dt), also when the control rate is faster (ddp_runtime.controller),
     unless its optional ``filters_every_period`` is true: then the rate controller also calls
-    period_input(u, control_dt) after every control and observe_between(x_meas) -> x_est between knots."""
+    period_input(u, control_dt) after every control and observe_between(x_meas) -> x_est between knots.
+    Its optional ``plan_state()`` -> x (nx,) or None, asked after an observe: the state the plan
+    starts from when not the estimate (ddp_runtime.estimators.VelocityLowPass(filter_plan=False))."""
 
     def observe(self, x: np.ndarray) -> np.ndarray: ...
 
@@ -245,6 +247,7 @@ class RecedingHorizonController:
         if self.estimator is not None and hasattr(self.estimator, "reset"):
             self.estimator.reset()
         self.plan: SolveResult | None = None
+        self.estimate: np.ndarray | None = None  # the estimator's estimate at the last prepare
         self.step_index = 0
         self._mu = self.solver_options.mu_init
         self._dmu = 1.0
@@ -311,15 +314,24 @@ class RecedingHorizonController:
 
     def prepare(self, x: np.ndarray) -> np.ndarray:
         """The state the next solve starts from, for the measured x (nx,): the estimator's
-        estimate (and its newest parameters adopted), predicted over a known actuation delay, with
-        the hold mode entered or left from it. The first part of ``control``; the rate
-        controller's thread planner calls it on the control thread, while the solver is idle."""
+        estimate (and its newest parameters adopted; or, if the estimator has a ``plan_state()``
+        that is not None, that state: e.g. estimators.VelocityLowPass(filter_plan=False), the
+        measurement), predicted over a known actuation delay, with the hold mode entered or left
+        from it. ``estimate`` keeps the estimate (x itself without an estimator). The first part
+        of ``control``; the rate controller's thread planner calls it on the control thread, while
+        the solver is idle."""
         est = self.estimator
         if est is not None:
             x = est.observe(x)
             params = est.params_update()
             if params is not None:
                 self.set_params(params)
+            self.estimate = x
+            plan_x = est.plan_state() if hasattr(est, "plan_state") else None
+            if plan_x is not None:
+                x = plan_x
+        else:
+            self.estimate = np.asarray(x, dtype=float)
         p = self.problem
         for u_sent in self._pending:
             x = p.model.step(x, u_sent, p.params, p.dt)

@@ -42,7 +42,6 @@ The controller is never told which test runs.
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import InitVar, dataclass
 
 import numpy as np
@@ -197,6 +196,11 @@ def validate_factory(f: DDPFactory) -> None:
 
 
 class DDPController:
+    """The entry as a thin adapter: the benchmark's ``control(t, x)`` -> the one
+    ddp_runtime.controller.Controller's ``control(x, t)`` (clock "calls": the benchmark's float
+    times), its control on the actuated joint of the benchmark's two torques. The problem, solver
+    and MPC options and the estimators come from the factory's fields (its presets)."""
+
     def __init__(self, f: DDPFactory):
         validate_factory(f)
         from ddp_runtime.model import load_model
@@ -238,197 +242,56 @@ class DDPController:
                                restart_seeds=0)
         self.j = 0 if f.robot == "pendubot" else 1
         # the estimators (Estimator protocol, fed every call: ddp_runtime/estimators.py), in the order
-        # the measurement meets them: the delay predictor, then the velocity filter or the observer
-        from ddp_runtime.estimators import VelocityLowPass, VelocityObserver
-        self.delay = None
+        # the measurement meets them: the delay predictor, then the observer or (without it) the filter
+        from ddp_runtime.estimators import EstimatorChain, VelocityLowPass, VelocityObserver
+        parts = []
         if f.delay_max_steps > 0:
             from ddp_runtime.delay import DelayEstimator
-            self.delay = DelayEstimator(model, self.problem.params, CALL_DT, max_steps=f.delay_max_steps)
-        self.vel_filter = VelocityLowPass(f.vel_filter_tau, 2) if f.vel_filter_tau > 0.0 else None
-        self.observer = VelocityObserver(model, self.problem.params, f.observer_gain, f.observer_q_gain) \
-            if f.observer_gain > 0.0 else None
+            parts.append(DelayEstimator(model, self.problem.params, CALL_DT, max_steps=f.delay_max_steps))
+        if f.observer_gain > 0.0:  # its estimate feeds the plans and the feedback (a filter would be unused)
+            parts.append(VelocityObserver(model, self.problem.params, f.observer_gain, f.observer_q_gain))
+        elif f.vel_filter_tau > 0.0:
+            parts.append(VelocityLowPass(f.vel_filter_tau, 2, filter_plan=f.filter_plan))
+        self.estimator = EstimatorChain(*parts) if parts else None
         self.reset()
 
     def reset(self) -> None:
-        """A new episode: fresh controller state and an empty timing record."""
-        from ddp_runtime.latency import CallTimes
-        self.calls = CallTimes()
-        self._reset_state()
+        """A new episode: a fresh controller (its receding-horizon controller built from ``sopt`` /
+        ``mopt`` as they are now) and an empty timing record."""
+        from ddp_runtime.controller import Controller
+        from ddp_runtime.mpc import RecedingHorizonController
+        f = self.f
+        rhc = RecedingHorizonController(self.problem, self.sopt, self.mopt, estimator=self.estimator,
+                                        seed_problem=self.seed_problem)
+        self.controller = Controller(rhc, CALL_DT, f.replan_every, "linear", record=False, latency=f.latency,
+                                     ff_interp=f.ff_interp, between=f.between, cold_gap=f.cold_gap,
+                                     wrap_on_start=f.wrap_on_start,
+                                     rewrap=f.rewrap if f.wrap_on_start else None, clock="calls")
+
+    def control(self, t: float, x: np.ndarray) -> np.ndarray:
+        """The benchmark's call: the torques (2,) for the state x measured at t s, the controller's
+        control on the actuated joint, zero on the other."""
+        out = np.zeros(2)
+        out[self.j] = self.controller.control(np.asarray(x, dtype=float), t)[0]
+        return out
 
     def timing(self) -> dict:
         """The episode's call times by kind (ddp_runtime.latency.CallTimes.report at 2 ms): first
         (the episode's first plan, t = 0: computed before the start, not a replan), cold (a cold
         start after a gap in the calls), replan, policy (the calls between replans); the latency
         charged, in calls (latency_periods), and the latency setting."""
-        out = self.calls.report(CALL_DT)
-        out["latency"] = self.f.latency.describe()
+        out = self.controller.timing()
+        out.pop("planner")  # always the synchronous one here
         return out
 
-    def _reset_state(self) -> None:
-        from ddp_runtime.mpc import RecedingHorizonController
-        self.rhc = RecedingHorizonController(self.problem, self.sopt, self.mopt, seed_problem=self.seed_problem)
-        self.plan = None
-        self.t_plan = -math.inf
-        self.t_last = None
-        self.u_hold = 0.0
-        self.u_sent = 0.0
-        self.offset = None
-        self.replans = 0
-        self.rewraps = 0
-        for est in (self.delay, self.vel_filter, self.observer):
-            if est is not None:
-                est.reset()
-        # latency (ddp_runtime.latency): a plan not yet in effect, (plan, t of its measurement, its
-        # first control clipped), and the time it takes effect; the time of the next replan slot
-        self.pending = None
-        self.t_ready = math.inf
-        self.t_next = -math.inf
-        self.exempt = True  # the next cold plan is the episode's first (t = 0): computed before the start
-        self.last_call = None  # what the last call did: first, cold, replan or policy (for the timing report)
-
-    def _restart(self) -> None:
-        """After a gap in the calls: a new start, whose cold plan is charged (not the episode's first)."""
-        self._reset_state()
-        self.exempt = False
-
-    def _out(self, u: float) -> np.ndarray:
-        out = np.zeros(2)
-        out[self.j] = u
-        return out
-
-    def control(self, t: float, x: np.ndarray) -> np.ndarray:
-        c0 = time.perf_counter()
-        out = self._control(t, x)
-        if self.delay is not None:
-            self.delay.period_input(self.u_sent, CALL_DT)
-        self.calls.add(self.last_call, time.perf_counter() - c0)
-        return out
-
-    def _control(self, t: float, x: np.ndarray) -> np.ndarray:
-        f = self.f
-        x = np.asarray(x, dtype=float)
-        if self.t_last is not None and t - self.t_last > f.cold_gap:
-            self._restart()
-        dt_call = 0.0 if self.t_last is None else t - self.t_last
-        self.t_last = t
-        if f.wrap_on_start:
-            if self.offset is None:
-                two_pi = 2.0 * math.pi
-                self.offset = np.array([two_pi * math.floor(x[0] / two_pi), two_pi * round(x[1] / two_pi), 0.0, 0.0])
-            x = x - self.offset
-            if f.rewrap is not None:
-                x = self._rewrap(x)
-        if self.delay is not None:
-            x = self.delay.observe(x)
-        xf = x
-        if self.vel_filter is not None:  # the 2 ms feedback's state (and the plans' with filter_plan)
-            self.vel_filter.period_input(self.u_sent, dt_call)
-            xf = self.vel_filter.observe(x)
-        if self.observer is not None:  # instead: the observer's estimate for the plans and the feedback
-            self.observer.period_input(self.u_sent, dt_call)
-            xf = x = self.observer.observe(x)
-        if not f.latency.zero:
-            return self._charged(t, x, xf)
-        if self.plan is None or t - self.t_plan >= f.replan_every * f.dt - 1e-9:
-            self.last_call = "first" if self.exempt else ("cold" if self.plan is None else "replan")
-            self.exempt = False
-            u, plan, _, _ = self.rhc.control(xf if f.filter_plan else x)
-            lo, hi = self.problem.bounds.u_min[0], self.problem.bounds.u_max[0]
-            self.u_hold = float(np.clip(u[0], lo, hi)) if np.isfinite(u).all() else 0.0
-            self.plan, self.t_plan = plan, t
-            self.replans += 1
-            self.calls.add_latency(0)
-            self.u_sent = self.u_hold
-            return self._out(self.u_hold)
-        self.last_call = "policy"
-        return self._out(self._between(t, xf))
-
-    def _charged(self, t: float, x: np.ndarray, xf: np.ndarray) -> np.ndarray:
-        """A call with a latency (ddp_runtime.latency): a plan takes effect ceil(latency / 2 ms)
-        calls after its measurement (measured: its wall time), used from then on with its
-        measurement's time as its origin; the next replan starts at the first replan slot (every
-        replan_every knots) at or after that; the episode's first plan is exempt (at once)."""
-        f = self.f
-        interval = f.replan_every * f.dt
-        eps = 1e-9
-        if self.pending is not None and t >= self.t_ready - eps:
-            self.plan, self.t_plan, self.u_hold = self.pending
-            self.pending = None
-            self.calls.add_latency(int(round((t - self.t_plan) / CALL_DT)))
-            # the first slot t_plan + i interval at or after max(t_plan + interval, t)
-            i = max(1, math.ceil((t - self.t_plan) / interval - eps))
-            self.t_next = self.t_plan + i * interval
-        if self.pending is None and (self.plan is None or t >= self.t_next - eps):
-            first = self.exempt
-            self.last_call = "first" if first else ("cold" if self.rhc.plan is None else "replan")
-            self.exempt = False
-            knots = None
-            if self.rhc.plan is not None:
-                knots = max(1, int(round((t - self.t_plan) / f.dt)))
-            w0 = time.perf_counter()
-            u, plan, _ = self.rhc.solve_from(self.rhc.prepare(xf if f.filter_plan else x), knots)
-            wall = time.perf_counter() - w0
-            lo, hi = self.problem.bounds.u_min[0], self.problem.bounds.u_max[0]
-            u_new = float(np.clip(u[0], lo, hi)) if np.isfinite(u).all() else 0.0
-            self.replans += 1
-            d = 0 if first else f.latency.periods(wall, CALL_DT)
-            if d == 0:  # in effect at once: the plan's first control, as without a latency
-                self.plan, self.t_plan, self.u_hold = plan, t, u_new
-                self.calls.add_latency(0)
-                self.t_next = t + interval
-                self.u_sent = self.u_hold
-                return self._out(self.u_hold)
-            self.pending = (plan, t, u_new)
-            self.t_ready = t + d * CALL_DT
-        else:
-            self.last_call = "policy"
-        return self._out(self._between(t, xf))
-
-    def _between(self, t: float, xf: np.ndarray) -> float:
-        """The control of the plan in effect at t (its policy, or its held first control), sent."""
-        f = self.f
-        if f.between is Between.HOLD or self.plan is None:
-            self.u_sent = self.u_hold
-            return self.u_hold
-        tau = (t - self.t_plan) / f.dt
-        i = min(int(tau), len(self.plan.U) - 1)
-        s = min(tau - i, 1.0)  # past the plan's end (a latency): its final state (no extrapolation)
-        X = self.plan.X
-        x_ref = (1.0 - s) * X[i] + s * X[i + 1]
-        u_ff = self.plan.U[i, 0]
-        if f.ff_interp and i + 1 < len(self.plan.U):
-            u_ff = (1.0 - s) * u_ff + s * self.plan.U[i + 1, 0]
-        u = u_ff + self.plan.gains.K[i, 0] @ (xf - x_ref)
-        if not np.isfinite(u):
-            u = self.u_hold
-        self.u_sent = float(np.clip(u, -f.u_max, f.u_max))
-        return self.u_sent
-
-    def _rewrap(self, x: np.ndarray) -> np.ndarray:
-        """Move the target to the nearest upright (whole turns of q1, q2) once the arm is more than
-        pi + h away from it; the plans are shifted by the same turns (the dynamics are 2 pi periodic),
-        so the warm start stays consistent."""
-        from dataclasses import replace
-        h = self.f.rewrap
-        two_pi = 2.0 * math.pi
-        d = np.zeros(4)
-        if abs(x[0] - math.pi) > math.pi + h:
-            d[0] = two_pi * math.floor(x[0] / two_pi)
-        if abs(x[1]) > math.pi + h:
-            d[1] = two_pi * round(x[1] / two_pi)
-        if not d.any():
-            return x
-        self.offset = self.offset + d
-        self.rewraps += 1
-        same = self.plan is self.rhc.plan
-        pending_same = self.pending is not None and self.pending[0] is self.rhc.plan
-        if self.rhc.plan is not None:
-            self.rhc.plan = replace(self.rhc.plan, X=self.rhc.plan.X - d)
-        if self.plan is not None:
-            self.plan = self.rhc.plan if same else replace(self.plan, X=self.plan.X - d)
-        if self.pending is not None and self.pending[0] is not None:
-            plan, t0, u0 = self.pending
-            self.pending = (self.rhc.plan if pending_same else replace(plan, X=plan.X - d), t0, u0)
-        if self.observer is not None:
-            self.observer.shift(d)
-        return x - d
+    # what the controller did, read from it (tests and reports)
+    rhc = property(lambda self: self.controller.mpc, doc="the receding-horizon controller")
+    plan = property(lambda self: self.controller.plan, doc="the plan in effect (None: none yet)")
+    pending = property(lambda self: self.controller.pending,
+                       doc="the plan waiting to take effect (plan, t of its measurement, its first control)")
+    t_plan = property(lambda self: self.controller.t_plan, doc="the time of the plan in effect's measurement (s)")
+    last_call = property(lambda self: self.controller.last_call,
+                         doc="what the last call did: first, cold, replan or policy")
+    offset = property(lambda self: self.controller.offset, doc="the whole turns taken off the angles (wrap_on_start)")
+    replans = property(lambda self: self.controller.replans, doc="the solves of the episode")
+    rewraps = property(lambda self: self.controller.rewraps, doc="the calls at which the turns were re-chosen")
