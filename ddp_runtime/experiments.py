@@ -131,8 +131,10 @@ class SwingupConfig:
     # estimation, with control_dt < dt: first-order velocity filter (time constant, s; 0: off) or the
     # model-based velocity observer (gain in (0, 1], 0: off; q_gain weighs the position innovation),
     # after an online estimate of a measurement delay of up to delay_max_steps control periods
-    # (0: off; one control) whose prediction removes it
+    # (0: off; one control) whose prediction removes it; filter_plan: the plans start from the
+    # filtered velocities too (false: from the measurement, the filter feeds only the policy)
     vel_filter_tau: float = default("vel_filter_tau")
+    filter_plan: bool = default("filter_plan")
     observer_gain: float = default("observer_gain")
     observer_q_gain: float = default("observer_q_gain")
     delay_max_steps: int = default("delay_max_steps")
@@ -653,7 +655,8 @@ def _estimation_summary(config: SwingupConfig, estimator) -> dict:
         return {"enabled": False}
     if config.period_estimation:  # the estimators fed every control period (factory.period_estimator)
         return {"enabled": False, "period_estimators": [type(p).__name__ for p in estimator.parts],
-                "vel_filter_tau": config.vel_filter_tau, "observer_gain": config.observer_gain,
+                "vel_filter_tau": config.vel_filter_tau, "filter_plan": config.filter_plan,
+                "observer_gain": config.observer_gain,
                 "observer_q_gain": config.observer_q_gain, "delay_max_steps": config.delay_max_steps,
                 "delay_estimate": int(estimator.parts[0].d) if config.delay_max_steps > 0 else None}
     return config.kit.estimation_summary(config, estimator)

@@ -101,14 +101,16 @@ def period_estimator(config, model: Model, params):
     """The estimators of ``config`` fed every control period (config.period s), in the order the
     measurement meets them: the delay estimate and its prediction (config.delay_max_steps), then
     the velocity observer (config.observer_gain, observer_q_gain) or the velocity filter
-    (config.vel_filter_tau); one EstimatorChain. model: the estimators' own Model (own buffers)."""
+    (config.vel_filter_tau; config.filter_plan false: the plans start from its input, the
+    measurement with the delay predicted away); one EstimatorChain. model: the estimators' own
+    Model (own buffers)."""
     parts = []
     if config.delay_max_steps > 0:
         parts.append(DelayEstimator(model, params, config.period, max_steps=config.delay_max_steps))
     if config.observer_gain > 0:
         parts.append(VelocityObserver(model, params, config.observer_gain, config.observer_q_gain))
     elif config.vel_filter_tau > 0:
-        parts.append(VelocityLowPass(config.vel_filter_tau, model.nx // 2))
+        parts.append(VelocityLowPass(config.vel_filter_tau, model.nx // 2, filter_plan=config.filter_plan))
     return EstimatorChain(*parts)
 
 

@@ -345,6 +345,9 @@ OPTIONS: tuple[Option, ...] = (
     _o("vel_filter_tau", "run", F, 0.0, "s", "first-order filter of the measured velocities every control "
        "period, its time constant (0: off; needs control_dt < dt and no arm estimation)", lo=0,
        old_flags=("--vel-filter",), preset=True, metavar="TAU"),
+    _o("filter_plan", "run", B, True, "", "with vel_filter_tau: the plans start from the filtered velocities too "
+       "(false: from the measurement, the filtered velocities feed only the policy between replans; the flag: "
+       "realaigym's)", preset=True, entry_default=False),
     _o("observer_gain", "run", F, 0.0, "", "model-based velocity observer every control period with "
        "measurement weight G in (0, 1] (0: off; needs control_dt < dt and no arm estimation)", lo=0, hi=1,
        old_flags=("--observer",), preset=True, metavar="G"),
@@ -515,8 +518,6 @@ OPTIONS: tuple[Option, ...] = (
     _o("plant_robot_file", "cli", S, None, "", "the simulated robot's file or preset (default: --robot-file's)",
        optional=True, custom_flag=True),
     # benchmark preset keys only (the entry's)
-    _o("filter_plan", "entry", B, False, "", "with vel_filter_tau: the plans start from the filtered velocities "
-       "too (else only the 2 ms feedback sees them)", preset=True, field=""),
     _o("hold_mode", "entry", B, True, "", "the hold mode of the model's task (the swing-up's --no-hold)",
        preset=True, field=""),
     _o("periodic_cost", "entry", B, False, "", "plan with the cost periodic in the angles (the models "

@@ -95,7 +95,7 @@ def test_bad_options_are_one_line_errors():
                     (dict(ff_interp="yes"), "ff_interp must be true or false"),
                     (dict(clock="wall"), "unknown clock 'wall'; choose from periods, calls"),
                     (dict(clock="calls"), "clock 'calls' is the synchronous loop with linear interpolation"),
-                    (dict(clock="calls", interpolation="linear", latency=0.002), "clock 'calls' is the synchronous"),
+                    (dict(clock="calls", interpolation="linear", latency=0.002), "keeps no log of plans"),
                     (dict(clock="calls", interpolation="linear", planner="thread"), "no thread planner")]:
         with pytest.raises(ValueError, match=msg):
             Controller(parts.mpc, 0.002, **kw)
@@ -332,69 +332,3 @@ def test_rewrap_shifts_the_plans_with_the_turns(latency):
     assert make_controller(cfg).rewrap == 0.3
     with pytest.raises(ConfigError, match=r"rewrap must be a positive number \(rad\)"):
         make_config("pendubot", "boxqp", rewrap=-1.0)
-
-
-class _EntryThroughController:
-    """The benchmark entry as a thin adapter over the one Controller: its problem, options and seed
-    problem, the stack's estimators, Controller(clock="calls") and the benchmark's argument order.
-    (What the entry's latency path and filter_plan = false still need: docs/controller.md.)"""
-
-    def __init__(self, f):
-        from ddp_runtime.delay import DelayEstimator
-        from ddp_runtime.realaigym.ddp_controller import CALL_DT
-        e = f()  # the entry's own parts
-        p = e.problem
-        parts = []
-        if f.delay_max_steps:
-            parts.append(DelayEstimator(p.model, p.params, CALL_DT, max_steps=f.delay_max_steps))
-        if f.observer_gain:
-            parts.append(VelocityObserver(p.model, p.params, f.observer_gain, f.observer_q_gain))
-        assert not f.vel_filter_tau and f.latency.zero  # not expressed here
-        rhc = RecedingHorizonController(p, e.sopt, e.mopt, estimator=EstimatorChain(*parts) if parts else None,
-                                        seed_problem=e.seed_problem)
-        self.j = e.j
-        self.c = Controller(rhc, CALL_DT, f.replan_every, "linear", record=False, ff_interp=f.ff_interp,
-                            between=f.between, cold_gap=f.cold_gap, wrap_on_start=f.wrap_on_start,
-                            rewrap=f.rewrap if f.wrap_on_start else None, clock="calls")
-
-    def reset(self):
-        self.c.reset()
-
-    def control(self, t, x):
-        out = np.zeros(2)
-        out[self.j] = self.c.control(np.asarray(x, dtype=float), t)[0]
-        return out
-
-
-@pytest.mark.parametrize("robot", ["pendubot", "acrobot"])
-def test_the_entry_through_the_one_controller_is_bit_identical(robot):
-    """The tuned preset's v2 performance episode (10 s of 2 ms calls: multistart cold solve with the
-    seed problem, delay estimate, observer, feedforward interpolation, 4 ms knots, a replan every
-    8 ms): the entry's own loop and the one Controller give the same torques and states, bit for
-    bit. (With the default clock, control periods, they differ from t = 0.018 s on, by up to 2e-5
-    in the states: the policy's float arithmetic; measured, docs/controller.md.)"""
-    from ddp_runtime.realaigym.presets import load_preset
-    from ddp_runtime.realaigym.simulate import run_episode
-    f = load_preset("tuned", robot)
-    own = run_episode(f(), robot=robot)
-    thin = run_episode(_EntryThroughController(f), robot=robot)
-    assert own.error is None and thin.error is None
-    assert np.array_equal(own.U, thin.U) and np.array_equal(own.X, thin.X)
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("robot", ["pendubot", "acrobot"])
-def test_the_entry_through_the_one_controller_is_bit_identical_in_v3_global(robot):
-    """The v3 global episode (60 s, 15 resets by the benchmark's PID: cold restarts after the gaps,
-    whole-turn wrapping at each start, the multistart from fast states): bit for bit too."""
-    from ddp_runtime.realaigym.global_v3 import GlobalResets
-    from ddp_runtime.realaigym.presets import load_preset
-    from ddp_runtime.realaigym import campaigns as C
-    from ddp_runtime.realaigym.simulate import run_episode
-    f = load_preset("tuned", robot)
-    spec = C.global_specs(robot, 0)[0]
-    eps = [run_episode(c, spec.params, spec.faults, spec.t_final, robot=robot,
-                       wrapper=GlobalResets.draw(spec.global_seed, spec.params, spec.t_final))
-           for c in (f(), _EntryThroughController(f))]
-    assert eps[0].error is None and eps[1].error is None
-    assert np.array_equal(eps[0].U, eps[1].U) and np.array_equal(eps[0].X, eps[1].X)

@@ -132,7 +132,7 @@ def test_shipped_and_tested_config_files_load_as_before(tmp_path):
 
 #: SwingupConfig (and DDPFactory: qd_max) fields added after the configurations were frozen
 ADDED_FIELDS = {"model_estimation": None, "constraints_on": None, "qd_max": None, "unconstrained_start": False,
-                "restart_seeds": 6, "constraint_margin": 0.0, "margin": 0.0}
+                "restart_seeds": 6, "constraint_margin": 0.0, "margin": 0.0, "filter_plan": True}
 
 
 @pytest.mark.parametrize("table, old, new", [("run", "knot_dt", "dt"), ("run", "replan_knots", "replan_every")])
