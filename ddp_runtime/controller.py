@@ -314,12 +314,14 @@ class Controller:
     the measured interval since the previous call at the start of the next one; a replan at every
     call while no plan is in effect; needs interpolation "linear" and the synchronous planner; with
     a latency, plans are charged on the call times (``_step_calls_charged``: a plan measured at t
-    takes effect at the first call at or after t + d control_dt, d as above, indexed from t, the
+    takes effect at the first call at or after t + d control_dt, d the latency rounded up to whole
+    control periods (measured: the solve's wall time), indexed from t, the
     previous plan (past its end its final state) or, with none, the neutral control running until
     then; the next replan at the first slot t + i replan_every dt, i >= 1, at or after the call it
     took effect at, its warm start shifted by round((t' - t) / dt) knots; the first plan exempt, a
     cold start after a gap charged; needs record=False and an estimator fed every period, or none):
-    the RealAIGym entry's loop, bit-identical to it, tests/test_controller_options.py).
+    the RealAIGym entry's own loop as it was (commit d912ffa), bit for bit, tests/test_entry_adapter.py;
+    the entry is now an adapter over this class).
 
     ``control(x, t) -> u`` for the state x (nx,) measured at time t (s, from the start of the run,
     on the control grid t = k control_dt; call it once per control period, t non-decreasing);
@@ -655,8 +657,8 @@ class Controller:
 
     @property
     def t_plan(self) -> float | None:
-        """The time (s) of the measurement the plan in effect was made from (None: no plan yet)."""
-        if not self._started:
+        """The time (s) of the measurement the plan in effect was made from (None: no plan in effect)."""
+        if self.plan is None:
             return None
         if self.clock is Clock.CALLS:
             return self._t_plan

@@ -3,7 +3,8 @@ item 1): feedforward interpolation (ff_interp), the held control between replans
 hold), the cold start after a gap in the calls (cold_gap), and the estimators of
 ddp_runtime/estimators.py (velocity filter, velocity observer, chains) driving Controller; their
 config keys and flags. The defaults stay the loop of before (tests/test_control_rate.py,
-tests/test_latency.py)."""
+tests/test_latency.py); the entry through the one Controller, bit for bit against its old loop:
+tests/test_entry_adapter.py."""
 from __future__ import annotations
 
 import numpy as np

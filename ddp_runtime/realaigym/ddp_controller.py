@@ -1,16 +1,21 @@
-"""The project's receding-horizon box-QP DDP controller as a RealAIGym entry (self-contained).
+"""The project's receding-horizon box-QP DDP controller as a RealAIGym entry: a thin adapter over
+the one controller stack, ddp_runtime.controller.Controller (docs/controller.md, "The entry is an
+adapter").
 
-Built only from the project's public API: ddp_runtime.model.load_model (RK4 model, dt 0.01 s) with
-PhysicalParams of the benchmark's arm (the project takes inertias about the centre of mass and
-d = r: I_com = I_joint - m r^2; no damping, as the leaderboard's rigid plant), Problem (horizon
-300 knots, the weights of ddp_runtime/defaults.toml, |u| <= 6 N m), SolverOptions(BOXQP,
+DDPController builds, from DDPFactory's fields (the options schema's preset keys, its presets in
+presets.toml), only what the benchmark needs: ddp_runtime.model.load_model (RK4 model, dt 0.01 s)
+with PhysicalParams of the benchmark's arm (the project takes inertias about the centre of mass
+and d = r: I_com = I_joint - m r^2; no damping, as the leaderboard's rigid plant), Problem
+(horizon 300 knots, the weights of ddp_runtime/defaults.toml, |u| <= 6 N m), SolverOptions(BOXQP,
 COMPILED), MPCOptions (iteration caps and hold mode of defaults.toml; the cold solve's
-cold_multistart / keep_failed_cold_plan) and RecedingHorizonController (with the quadratic cost's
-seed_problem for the periodic cost), the estimators of ddp_runtime/estimators.py and
-ddp_runtime/delay.py, and controller.Between. No online parameter estimation (the benchmark's
-nominal model is exact). The same features for any model, in ddp_runtime.controller.Controller
-and its configuration (the same option names): docs/controller.md, which also lists what this
-entry still does in its own loop.
+cold_multistart / keep_failed_cold_plan), a RecedingHorizonController (with the quadratic cost's
+seed_problem for the periodic cost) whose estimator is the chain of ddp_runtime/estimators.py and
+ddp_runtime/delay.py below, and one Controller(clock="calls", interpolation "linear") with the
+factory's replan_every, latency, ff_interp, between, cold_gap, wrap_on_start and rewrap. Every
+``control(t, x)`` is that Controller's ``control(x, t)`` (the benchmark's argument order), its
+control the torque of the actuated joint (the other 0). No online parameter estimation (the
+benchmark's nominal model is exact). The loop itself is the Controller's; what it does, in the
+entry's terms:
 
 Knots are ``dt`` apart (10 ms by default, a multiple of 2 ms). The benchmark calls every 2 ms:
 the controller replans on the call at which ``replan_every`` knots have passed since the last plan
@@ -30,8 +35,11 @@ With ``observer_gain`` g > 0 the velocities are estimated instead: predict the s
 with the controller's model (the project's generated RK4 at dt 0.002) under the torque it sent,
 then v = v_pred + g (v_meas - v_pred) + h (q_meas - q_pred) / 2 ms (h = ``observer_q_gain``);
 positions are taken as measured. The estimate feeds the plans and the 2 ms feedback.
+With a ``latency`` a plan takes effect that many 2 ms calls (rounded up) after its measurement,
+the previous plan running until then; the episode's first plan (t = 0) is exempt.
 After a gap of more than ``cold_gap`` s between calls (the v3 resets: the benchmark's reset PID
-took over) the controller starts over with a cold first solve from the state it sees.
+took over) the controller starts over with a cold first solve from the state it sees (charged with
+a latency).
 With ``wrap_on_start`` the first call after a (cold) start fixes an angle offset of whole turns
 so that q1 lies in [0, 2 pi) and q2 in [-pi, pi], and subtracts it from every later measurement
 until the next start (the dynamics are 2 pi periodic; the cost's target (pi, 0) is not): the plan
