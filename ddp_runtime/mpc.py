@@ -255,6 +255,7 @@ class RecedingHorizonController:
         # state bounds (constrained.py): the last solve's multipliers (N+1, nx) and penalty, its largest
         # violation of the bounds over the plan (states' units), and the solves that ended above tol
         self._Y: tuple | None = None
+        self._last_Y: tuple = (None, 0.0)  # the last _plan's multipliers and violation, whichever solver
         self.plan_violation = 0.0
         self.max_plan_violation = 0.0
         self.infeasible_solves = 0
@@ -512,8 +513,9 @@ class RecedingHorizonController:
         res = solve_constrained(solver, U, x0=x, Y_lo=Y_lo, Y_hi=Y_hi, rho=rho, mu=mu, mu_factor=mu_factor,
                                 max_iterations=max_iterations, budget=budget, options=self.options.constraints,
                                 Y_g=Y_g, y_h=y_h)
+        self._last_Y = (res.Y_lo, res.Y_hi, res.rho, res.Y_g, res.y_h), res.max_violation
         if solver is self.solver:
-            self._Y = (res.Y_lo, res.Y_hi, res.rho, res.Y_g, res.y_h)
+            self._Y = self._last_Y[0]
             self.plan_violation = res.max_violation
             self.max_plan_violation = max(self.max_plan_violation, res.max_violation)
             self.infeasible_solves += not res.feasible
@@ -529,25 +531,29 @@ class RecedingHorizonController:
             return self._plan(self.solver, None, x, None, 1.0, its, False, warm=False)
         runs = (("ddp", "ilqr") if o.cold_multistart else ("ddp",)) + (("seeded",) if self.seed_solver is not None else ())
         gn = DDPSolver(self.solver.problem, replace(self.solver_options, second_order=False), self._generated_dir)
-        cands = []
+        cands = []  # (plan, its multipliers and penalty, its violation): the kept plan keeps its own
         for run in runs:
+            self._last_Y = None, 0.0
             try:
                 if run == "ddp":
                     plan = self._plan(self.solver, None, x, None, 1.0, its, False, warm=False)
                 elif run == "ilqr":
                     pre = self._plan(gn, None, x, None, 1.0, its, False, warm=False)
-                    cands.append(pre)
+                    cands.append((pre, *self._last_Y))
                     plan = self._plan(self.solver, pre.controls, x, None, 1.0, its, False, warm=False)
                 else:
                     pre = self.seed_solver.solve(None, x0=x, max_iterations=its, budget=False)
                     plan = self._plan(self.solver, pre.controls, x, None, 1.0, its, False, warm=False)
             except SOLVE_FAILURES:
                 continue
-            cands.append(plan)
-        cands = [c for c in cands if np.isfinite(c.U).all() and np.isfinite(c.cost)]
+            cands.append((plan, *self._last_Y))
+        cands = [c for c in cands if np.isfinite(c[0].U).all() and np.isfinite(c[0].cost)]
         if not cands:
             raise FloatingPointError("no finite cold plan")
-        return min(cands, key=lambda c: c.cost)
+        plan, Y, violation = min(cands, key=lambda c: c[0].cost)
+        if self.problem.constrained:
+            self._Y, self.plan_violation = Y, violation
+        return plan
 
 
 def _as_plan(prev: SolveResult, roll, K: np.ndarray) -> SolveResult:

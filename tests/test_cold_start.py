@@ -108,3 +108,28 @@ def test_the_entry_uses_the_stack_s_cold_solve():
     assert c.rhc.options.cold_multistart and c.rhc.options.keep_failed_cold_plan
     plain = DDPFactory(robot="pendubot", **TUNED_W)()
     assert not plain.rhc.options.keep_failed_cold_plan and not plain.rhc.multistart
+
+
+def test_the_multistart_keeps_the_multipliers_of_the_plan_it_keeps(monkeypatch):
+    """With state bounds every start of the cold multistart runs the augmented-Lagrangian loop; the
+    kept (cheapest) plan's multipliers and penalty warm-start the next replan, not the last start's
+    (the acrobot from X_RESET with |qd| <= 6: iLQR's plan is the cheapest, 8.040e9 against 8.044e9)."""
+    import ddp_runtime.mpc as mpc
+    c = DDPFactory(robot="acrobot", qd_max=6.0, **TUNED_W)()
+    problem, sopt, mopt = c.problem, c.sopt, c.mopt
+    assert problem.constrained
+    results, real = [], mpc.solve_constrained
+
+    def recording(*args, **kwargs):
+        results.append(real(*args, **kwargs))
+        return results[-1]
+
+    monkeypatch.setattr(mpc, "solve_constrained", recording)
+    ms = RecedingHorizonController(problem, sopt, replace(mopt, cold_multistart=True, keep_failed_cold_plan=True))
+    _, plan, _, fallback = ms.control(X_RESET)
+    assert not fallback and len(results) == 3  # DDP, iLQR, DDP from iLQR's plan
+    kept = [r for r in results if r.plan is plan]
+    assert len(kept) == 1 and kept[0] is not results[-1]  # the case the old code got wrong
+    k = kept[0]
+    assert ms._Y[0] is k.Y_lo and ms._Y[1] is k.Y_hi and ms._Y[2] == k.rho and ms.plan_violation == k.max_violation
+    assert not np.array_equal(k.Y_hi, results[-1].Y_hi)
