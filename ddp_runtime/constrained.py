@@ -58,9 +58,17 @@ class ALOptions:
     # outside a constraint (the quadrotor's free fall against its arrival speed: 6 m^2/s^2) otherwise
     # makes the first penalty dominate and the loop converge to a poor plan (the vehicle flipped)
     unconstrained_start: bool = False
+    # the penalty's cap in a warm-started solve (multipliers given: the receding horizon's replans,
+    # a few inner iterations each): such a solve starts from min(rho, warm_rho_max) and grows it at
+    # most to there. Within a truncated replan the violation seldom falls fourfold per outer
+    # iteration, so the growth rule alone took the acrobot's penalty from 1e3 to rho_max = 1e8 in
+    # its first 30 replans, never to come down: the 5-iteration inner solves then stalled (no
+    # swing-up in 10 s), and warm penalties of 1e5 made the pendubot's closed loop diverge
+    # (docs/constraints.md). A cold solve (the first plan, computed to tol) keeps rho_max.
+    warm_rho_max: float = 1e4
 
     def __post_init__(self):
-        for name in ("tol", "rho_init", "rho_max"):
+        for name in ("tol", "rho_init", "rho_max", "warm_rho_max"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
@@ -149,6 +157,8 @@ def solve_constrained(solver: DDPSolver, U_init=None, *, x0=None, Y_lo=None, Y_h
     t0 = time.perf_counter()
     U, prev, total, outer = U_init, math.inf, 0, 0
     cold = Y_lo is None and Y_hi is None and Y_g is None and y_h is None
+    rho_cap = options.rho_max if cold else min(options.rho_max, options.warm_rho_max)
+    r = min(r, rho_cap)
     if options.unconstrained_start and cold:
         solver.set_multipliers(Ylo, Yhi, START_RHO, YG, yH)
         start = solver.solve(U, x0=x0, mu=mu, mu_factor=mu_factor, max_iterations=iters, budget=budget)
@@ -172,6 +182,6 @@ def solve_constrained(solver: DDPSolver, U_init=None, *, x0=None, Y_lo=None, Y_h
         if v <= options.tol or outer >= options.max_outer or out_of_time:
             return ConstrainedResult(plan, Ylo, Yhi, r, v, v <= options.tol, outer, total, YG, yH, path_v, term_v)
         if v > options.decrease * prev:
-            r = min(r * options.rho_factor, options.rho_max)
+            r = min(r * options.rho_factor, rho_cap)
         prev = v
         U, mu, mu_factor = plan.controls, plan.mu, plan.mu_factor
