@@ -8,7 +8,8 @@ enter every stage and the terminal cost as the Powell-Hestenes-Rockafellar term 
 inequalities g = (x_min - x, x - x_max) <= 0 (codegen/cost.py, generated with the rest of the
 cost, so its derivatives are exact and in the compiled solve too). Between inner solves the
 multipliers are updated, y <- max(0, y + rho g), and the penalty rho is multiplied by rho_factor
-when the largest violation did not fall below ``decrease`` times the previous one. The control box
+when the largest violation did not fall below ``decrease`` times the previous one, up to rho_max
+(a cold solve) or warm_rho_max (a warm-started one: the receding horizon's replans). The control box
 stays exact: it is the inner solve's box QP (eq. 3.3). Why this method: it reuses the unconstrained
 solver unchanged (iterates, regularization, line search, box QP, compiled backend), its multipliers
 warm-start a receding horizon by the same shift as the plan (ALTRO's argument), and a penalty that
@@ -62,9 +63,9 @@ class ALOptions:
     # a few inner iterations each): such a solve starts from min(rho, warm_rho_max) and grows it at
     # most to there. Within a truncated replan the violation seldom falls fourfold per outer
     # iteration, so the growth rule alone took the acrobot's penalty from 1e3 to rho_max = 1e8 in
-    # its first 30 replans, never to come down: the 5-iteration inner solves then stalled (no
-    # swing-up in 10 s), and warm penalties of 1e5 made the pendubot's closed loop diverge
-    # (docs/constraints.md). A cold solve (the first plan, computed to tol) keeps rho_max.
+    # its first 32 replans, never to come down: the 5-iteration inner solves then stalled (no
+    # swing-up in 10 s; docs/constraints.md: 1e3 too low, 1e4 holds the arm at 5-20 iterations).
+    # A cold solve (the first plan, computed to tol) keeps rho_max.
     warm_rho_max: float = 1e4
 
     def __post_init__(self):

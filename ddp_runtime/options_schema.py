@@ -385,7 +385,7 @@ OPTIONS: tuple[Option, ...] = (
        flag="--constraint-margin", custom_flag=True, preset=True),
     _o("unconstrained_start", "constraints", B, False, "", "a cold solve first solves with a negligible "
        "penalty and starts the augmented-Lagrangian loop from that plan (measured: the quadrotor's final_speed "
-       "needs it; the acrobot's |qd| <= 16 fails with it, docs/constraints.md)", field="unconstrained_start",
+       "needs it, docs/constraints.md)", field="unconstrained_start",
        flag="--unconstrained-start", custom_flag=True),
     _o("tol", "constraints", F, 1e-3, "the states' units", "largest state-bound violation a plan may keep",
        field="constraint_tol", lo=0, lo_open=True, flag="--constraint-tol", custom_flag=True),

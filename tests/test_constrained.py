@@ -267,3 +267,18 @@ def test_a_margin_tightens_the_planned_bounds_only(tmp_path):
     with pytest.raises(ConfigError, match=r"margin 0.3 leaves no room") as exc:
         build_controller(make_config("cartpole", "boxqp", load_config(f)))
     assert "\n" not in str(exc.value)
+
+
+@pytest.mark.slow
+def test_acrobot_swings_up_with_its_joint_speeds_held(tmp_path):
+    """Issue 21: the acrobot's closed-loop swing-up (realistic setting) with examples/arm_qd16.toml
+    (|qd| <= 16 rad/s on both joints, margin 0.01, 10 s) succeeds with the plant's joint speeds
+    within 16 + 1e-3 rad/s at every step; without the bound the elbow passes 16 rad/s (25.9)."""
+    from pathlib import Path
+    cfg = str(Path(__file__).resolve().parent.parent / "examples" / "arm_qd16.toml")
+    held, Xh, _ = _run("acrobot", tmp_path, "held", "--config", cfg)
+    free, Xf, _ = _run("acrobot", tmp_path, "free", "--duration", "10")
+    assert held["success"] and free["success"]
+    assert np.abs(Xh[:, 2:]).max() <= 16.0 + 1e-3 and held["max_state_violation"] <= 1e-3
+    assert held["x_max"][2:] == [16.0, 16.0] and held["x_min"][2:] == [-16.0, -16.0]
+    assert np.abs(Xf[:, 2:]).max() > 16.0 and free["max_state_violation"] is None
