@@ -35,6 +35,8 @@ CASES = [
     # friction_exact.toml with --control-dt 0.002 was)
     ("friction_exact.toml 500 Hz", "examples/friction_exact_500hz.toml", "acrobot", "boxqp", {}),
     ("quadrotor_floor.toml", "examples/quadrotor_floor.toml", "planar_quadrotor", "boxqp", {}),
+    # (added in session 11, frozen then)
+    ("arm_qd16.toml acrobot", "examples/arm_qd16.toml", "acrobot", "boxqp", {}),
     ("test_cold_start", "[run]\ncold_multistart = true\nkeep_failed_cold_plan = true\n", "pendubot", "boxqp", {}),
     ("test_constrained", "[constraints]\nqd_max = 16\nx_max = { q1 = 4.0 }\ntol = 1e-4\n", "pendubot", "boxqp",
      {}),
