@@ -66,7 +66,8 @@ def build_controller(config: SwingupConfig, generated_dir=None) -> ControllerPar
                       keep_failed_cold_plan=config.keep_failed_cold_plan,
                       constraints=ALOptions(tol=config.constraint_tol, unconstrained_start=config.unconstrained_start),
                       restart_seeds=config.restart_seeds, ilqr_replans=config.ilqr_replans,
-                      warm_start_choice=config.warm_start_choice)
+                      warm_start_choice=config.warm_start_choice,
+                      restart_multistart=config.restart_multistart)
     estimator = None
     if config.period_estimation:
         estimator = period_estimator(config, Model(model.library, model.integrator, model.params, model.dt), params)
@@ -119,11 +120,12 @@ def rate_controller(config, parts: ControllerParts, record: bool = False) -> Con
     """The rate controller of ``config`` around already built ``parts`` (build_controller):
     control period config.control_dt (None: config.dt, s), config.replan_every (knots),
     config.plan_interpolation, config.latency, config.planner, config.ff_interp, config.between,
-    config.cold_gap (s), config.wrap_on_start, config.rewrap (rad); record: keep the log of plans."""
+    config.cold_gap (s), config.cold_lead (s), config.wrap_on_start, config.rewrap (rad); record: keep
+    the log of plans."""
     return Controller(parts.mpc, config.control_dt, config.replan_every, config.plan_interpolation, record=record,
                       latency=config.latency, planner=config.planner, ff_interp=config.ff_interp,
                       between=config.between, cold_gap=config.cold_gap, wrap_on_start=config.wrap_on_start,
-                      rewrap=config.rewrap)
+                      rewrap=config.rewrap, cold_lead=config.cold_lead)
 
 
 def make_controller(config, generated_dir=None, record: bool = False) -> Controller:

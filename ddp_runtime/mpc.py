@@ -116,6 +116,10 @@ class MPCOptions:
     # (the benchmark's acrobot scores 0.587 with iLQR cold plans, 0.695 with full-DDP ones), a
     # warm start near the previous optimum converges by either. False: every solve as the options say.
     ilqr_replans: bool = False
+    # a cold solve after restart() (a gap in a controller's calls: the benchmark's v3 resets) also
+    # runs the multistart's other starts; false: DDP from zero controls only (a tenth of the time:
+    # the acrobot's v3 restarts 18-33 ms against 90-370 ms, which a latency charges to the robot)
+    restart_multistart: bool = True
     # the old name of compensate_delay (issue 20: one name per knob), refused with the new one
     delay_steps: InitVar[object] = None
 
@@ -131,7 +135,7 @@ class MPCOptions:
                 or not 0 < self.still_fraction < 1:
             raise ValueError(f"still_fraction must be a number in (0, 1) (of the box's half-width), "
                              f"got {self.still_fraction!r}")
-        for name in ("cold_multistart", "keep_failed_cold_plan", "ilqr_replans"):
+        for name in ("cold_multistart", "keep_failed_cold_plan", "ilqr_replans", "restart_multistart"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
         for name in ("first_iterations", "step_iterations", "replan_every", "rescue_iterations"):
@@ -256,6 +260,7 @@ class RecedingHorizonController:
         if self.estimator is not None and hasattr(self.estimator, "reset"):
             self.estimator.reset()
         self.plan: SolveResult | None = None
+        self._restarting = False  # the next cold solve follows restart() (MPCOptions.restart_multistart)
         self.estimate: np.ndarray | None = None  # the estimator's estimate at the last prepare
         self.step_index = 0
         self._mu = self.solver_options.mu_init
@@ -545,13 +550,19 @@ class RecedingHorizonController:
             self.infeasible_solves += not res.feasible
         return res.plan
 
+    def restart(self) -> None:
+        """reset(), the next cold solve a restart (after a gap in the calls: MPCOptions.restart_multistart)."""
+        self.reset()
+        self._restarting = True
+
     def _cold_solve(self, x: np.ndarray) -> SolveResult:
         """The solve without a previous plan (MPCOptions, "the cold solve"): DDP from zeros, and
         with the multistart the other starts; the cheapest finite plan (FloatingPointError: none).
         The first plan is computed before the robot moves: the per-step time budget does not apply."""
         o = self.options
         its = o.first_iterations
-        if not self.multistart:
+        restart, self._restarting = self._restarting, False
+        if not self.multistart or (restart and not o.restart_multistart):
             return self._plan(self.solver, None, x, None, 1.0, its, False, warm=False)
         runs = (("ddp", "ilqr") if o.cold_multistart else ("ddp",)) + (("seeded",) if self.seed_solver is not None else ())
         gn = DDPSolver(self.solver.problem, replace(self.solver_options, second_order=False), self._generated_dir)

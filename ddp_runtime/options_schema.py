@@ -348,6 +348,13 @@ OPTIONS: tuple[Option, ...] = (
        "control held (hold)", choices=("policy", "hold"), enum="ddp_runtime.controller:Between", preset=True),
     _o("cold_gap", "run", F, None, "s", "start over with a cold solve after a gap of more than this between "
        "two controller calls (none: never)", lo=0, lo_open=True, optional=True, preset=True, entry_default=0.05),
+    _o("restart_multistart", "run", B, True, "", "a cold start after a gap in the calls (cold_gap) runs the "
+       "first plan's multistart too (false: DDP from zero controls only, about a tenth of the time)",
+       flag="--no-restart-multistart", flag_value=False, preset=True),
+    _o("cold_lead", "run", F, 0.0, "s", "a charged cold start after a gap (clock calls, a latency, cold_gap) plans "
+       "from the state predicted this far ahead under the control applied meanwhile, and its plan takes effect "
+       "then, or when it is ready if later (0: from the state measured, in effect when ready)", lo=0,
+       preset=True),
     _o("vel_filter_tau", "run", F, 0.0, "s", "first-order filter of the measured velocities every control "
        "period, its time constant (0: off; needs control_dt < dt and no arm estimation)", lo=0,
        old_flags=("--vel-filter",), preset=True, metavar="TAU"),

@@ -140,7 +140,8 @@ RENAMED_FIELDS = {"delay_compensation_steps": "compensate_delay"}
 ADDED_FIELDS = {"model_estimation": None, "constraints_on": None, "qd_max": None, "unconstrained_start": False,
                 "restart_seeds": 6, "constraint_margin": 0.0, "margin": 0.0,
                 "ilqr_replans": False, "second_order": True, "time_budget": None,
-                "warm_start_choice": True, "filter_plan": True}
+                "warm_start_choice": True, "filter_plan": True, "cold_lead": 0.0,
+                "restart_multistart": True}
 
 
 @pytest.mark.parametrize("table, old, new", [("run", "knot_dt", "dt"), ("run", "replan_knots", "replan_every")])

@@ -104,6 +104,8 @@ class DDPFactory:
     # (not the episode's first plan); None: the iteration caps only
     time_budget: float | None = E("time_budget")
     cold_gap: float = E("cold_gap")  # s
+    restart_multistart: bool = E("restart_multistart")  # a restart after a gap runs the multistart too
+    cold_lead: float = E("cold_lead")  # s: a charged cold start after a gap planned this far ahead (0: off)
     wrap_on_start: bool = E("wrap_on_start")  # at a (cold) start, shift the angles by multiples of 2 pi (see below)
     dt: float = E("dt")  # s between the plan's knots (a multiple of the benchmark's 2 ms; SwingupConfig.dt)
     replan_every: int = E("replan_every")  # knots between replans (the policy of the plan in between)
@@ -172,6 +174,7 @@ def validate_factory(f: DDPFactory) -> None:
     num("observer_gain", 0.0, hi=1.0)
     num("observer_q_gain", 0.0)
     num("cold_gap", 0.0, True)
+    num("cold_lead", 0.0)
     num("dt", 0.0, True)
     steps = f.dt / 0.002
     if abs(steps - round(steps)) > 1e-9 * steps:
@@ -207,7 +210,8 @@ def validate_factory(f: DDPFactory) -> None:
     if not isinstance(f.latency, Latency):
         raise ValueError(f"latency must be 'measured' or a number of seconds >= 0, got {f.latency!r}")
     for name in ("filter_plan", "hold_mode", "wrap_on_start", "ff_interp", "cold_multistart", "periodic_cost",
-                 "second_order", "ilqr_replans", "warm_start_choice"):
+                 "second_order", "ilqr_replans", "warm_start_choice",
+                 "restart_multistart"):
         if not isinstance(getattr(f, name), bool):
             raise ValueError(f"{name} must be true or false, got {getattr(f, name)!r}")
 
@@ -258,7 +262,8 @@ class DDPController:
                                # the globalised start (docs/global_swingup.md) is off here: the entry's
                                # shipped scores stay as they were (its cold starts have their own seeds)
                                restart_seeds=0, ilqr_replans=f.ilqr_replans,
-                               warm_start_choice=f.warm_start_choice)
+                               warm_start_choice=f.warm_start_choice,
+                               restart_multistart=f.restart_multistart)
         self.j = 0 if f.robot == "pendubot" else 1
         # the estimators (Estimator protocol, fed every call: ddp_runtime/estimators.py), in the order
         # the measurement meets them: the delay predictor, then the observer or (without it) the filter
@@ -285,7 +290,8 @@ class DDPController:
         self.controller = Controller(rhc, CALL_DT, f.replan_every, "linear", record=False, latency=f.latency,
                                      ff_interp=f.ff_interp, between=f.between, cold_gap=f.cold_gap,
                                      wrap_on_start=f.wrap_on_start,
-                                     rewrap=f.rewrap if f.wrap_on_start else None, clock="calls")
+                                     rewrap=f.rewrap if f.wrap_on_start else None, clock="calls",
+                                     cold_lead=f.cold_lead if not f.latency.zero else 0.0)
 
     def control(self, t: float, x: np.ndarray) -> np.ndarray:
         """The benchmark's call: the torques (2,) for the state x measured at t s, the controller's
