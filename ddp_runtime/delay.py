@@ -53,6 +53,7 @@ class DelayEstimator:
             raise ValueError(f"the delay estimate needs one control and a state [q, qd] (nu = 1, nx even), "
                              f"got nu = {model.nu}, nx = {model.nx}")
         self.model, self.params, self.dt = model, params, float(dt)
+        self._params0 = params
         self._stepper = model.stepper(params, self.dt)
         self.nq = model.nx // 2
         self.max_steps = max_steps
@@ -61,6 +62,8 @@ class DelayEstimator:
         self.reset()
 
     def reset(self) -> None:
+        if self.params is not self._params0:  # parameters identified in the last run (set_params)
+            self.set_params(self._params0)
         self.sent: deque = deque([0.0] * (self.max_steps + 1), maxlen=self.max_steps + 1)  # newest last
         self.y_prev: np.ndarray | None = None
         self.S = np.zeros(self.max_steps + 1)
@@ -125,3 +128,8 @@ class DelayEstimator:
 
     def params_update(self):
         return None
+
+    def set_params(self, params) -> None:
+        """Predict with ``params`` from now on (identified parameters: estimators.EstimatorChain)."""
+        self.params = params
+        self._stepper = self.model.stepper(params, self.dt)

@@ -9,7 +9,7 @@ ended and its length dt (s), ``period_input(u, dt)``, and then gives it the new 
 not at the knot rate). ddp_runtime.controller.Controller does this when it runs more than one
 control period per knot (control_dt < dt): period_input(u, control_dt) after each control; the
 benchmark entry (realaigym/ddp_controller.py) with the measured interval between its calls.
-``applied`` (the knot's mean control) is not used; ``params_update`` is always None.
+``applied`` (the knot's mean control) is not used; ``params_update`` is None (a chain's: its parts').
 ``plan_state()`` is the state the plans start from for the last observation (None: the estimate;
 mpc.RecedingHorizonController.prepare asks for it when the estimator has it).
 
@@ -24,7 +24,9 @@ mpc.RecedingHorizonController.prepare asks for it when the estimator has it).
                                       + q_gain (q_meas - q_pred) / dt; q as measured
   EstimatorChain(e1, e2, ...)         e1's estimate is e2's measurement, ...; period_input to all;
                                       its plan state the first part's that has one (the parts
-                                      after that part do not change it)
+                                      after that part do not change it); its params_update the
+                                      first part's that has one (model_estimation.PeriodModelEstimator),
+                                      handed to every part with set_params (the observer)
 
 The first observation after ``reset()`` (or one with dt <= 0 for the observer) is taken as
 measured. ``shift(d)`` moves an estimator's state by d (nx,) (whole-turn rewrapping of the angles).
@@ -118,11 +120,14 @@ class VelocityObserver(_PeriodEstimator):
             raise ValueError(f"observer_gain must be a finite number > 0 and <= 1, got {gain!r}")
         self.gain, self.q_gain = g, _positive("observer_q_gain", q_gain, allow_zero=True)
         self.model, self.params = model, params
+        self._params0 = params
         self._stepper = model.stepper(params)
         self.nq = model.nx // 2
         self.reset()
 
     def reset(self) -> None:
+        if self.params is not self._params0:  # parameters identified in the last run (set_params)
+            self.set_params(self._params0)
         self.x: np.ndarray | None = None  # the last estimate (nx,)
         self._u = np.zeros(self.model.nu)
         self._dt = 0.0
@@ -150,6 +155,11 @@ class VelocityObserver(_PeriodEstimator):
         if self.x is not None:
             self.x = self.x - d
 
+    def set_params(self, params) -> None:
+        """Predict with ``params`` from now on (identified parameters: EstimatorChain.params_update)."""
+        self.params = params
+        self._stepper = self.model.stepper(params)
+
 
 class EstimatorChain(_PeriodEstimator):
     """Estimators in series: each one's estimate is the next one's measurement; period_input,
@@ -176,6 +186,20 @@ class EstimatorChain(_PeriodEstimator):
         for p in self.parts:
             x = p.observe(x)
         return x
+
+    def params_update(self):
+        """The first part's new parameters (None: no part has any), also handed to the parts that
+        take them (``set_params``: the velocity observer, the delay estimate predict with them)."""
+        new = None
+        for p in self.parts:
+            u = p.params_update()
+            if u is not None and new is None:
+                new = u
+        if new is not None:
+            for p in self.parts:
+                if hasattr(p, "set_params"):
+                    p.set_params(new)
+        return new
 
     def plan_state(self):
         for p in self.parts:

@@ -206,3 +206,52 @@ class ModelEstimator:
         return {"identify": list(self.options.identify), "nominal": self._p0[self._idx].tolist(),
                 "final": self.theta.tolist(), "std": self.std().tolist(), "knots": self.knots,
                 "updates": len(self.updates), "inflations": self.inflations, "restarts": self.restarts}
+
+
+class PeriodModelEstimator:
+    """A ModelEstimator fed every control period (the estimators.py protocol: ``filters_every_period``,
+    ``period_input(u, dt)``), so it can be a part of an estimators.EstimatorChain (the RealAIGym
+    entry's, issue 22 item 3). Its filter steps over the period ``dt`` it was built with (the
+    benchmark's 2 ms); update_every / min_knots count periods.
+
+    state: what ``observe`` returns: "ekf" its filtered state (it replaces a velocity observer), or
+    "pass" the measurement it was given (identification only: a velocity observer after it in the
+    chain still estimates the state). ``params_update`` is the ModelEstimator's (the chain hands it
+    to the MPC, which adopts it, and to the other parts that have ``set_params``)."""
+
+    filters_every_period = True
+
+    def __init__(self, model: Model, params, dt: float, options: ModelEstimationOptions, state: str = "pass"):
+        if state not in ("ekf", "pass"):
+            raise ValueError(f"state must be 'ekf' or 'pass', got {state!r}")
+        self.ekf = ModelEstimator(model, params, dt, options)
+        self.state = state
+
+    def reset(self) -> None:
+        self.ekf.reset()
+
+    def period_input(self, u, dt: float) -> None:
+        self.ekf.applied(np.atleast_1d(np.asarray(u, dtype=float)))
+
+    def applied(self, u) -> None:
+        """The knot's mean control: not used (period_input takes every period's control)."""
+
+    def observe(self, x: np.ndarray) -> np.ndarray:
+        x_hat = self.ekf.observe(x)
+        return x_hat if self.state == "ekf" else np.asarray(x, dtype=float).copy()
+
+    def observe_between(self, x: np.ndarray) -> np.ndarray:
+        return self.observe(x)
+
+    def params_update(self):
+        return self.ekf.params_update()
+
+    def shift(self, d: np.ndarray) -> None:
+        if self.ekf.x is not None:
+            self.ekf.x = self.ekf.x - d
+
+    def plan_state(self):
+        return None
+
+    def summary(self) -> dict:
+        return self.ekf.summary()

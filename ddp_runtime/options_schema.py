@@ -535,6 +535,27 @@ OPTIONS: tuple[Option, ...] = (
        preset=True, field=""),
     _o("periodic_cost", "entry", B, False, "", "plan with the cost periodic in the angles (the models "
        "*_periodic; the swing-up's --model pendubot_periodic --seed-model pendubot)", preset=True, field=""),
+    _o("identify_params", "entry", Kind.NAMES, None, "", "identify these parameters of the entry's model online "
+       "(an extended Kalman filter every 2 ms call on the state and the parameters, "
+       "ddp_runtime.model_estimation.PeriodModelEstimator, after the delay estimate); the plans and the velocity "
+       "observer adopt the estimate (none: off; docs/realaigym.md, \"Online identification\")", optional=True,
+       preset=True, field=""),
+    _o("identify_filter", "entry", B, False, "", "with identify_params: the filter's state estimate replaces the "
+       "velocity observer (false: the filter identifies only, the observer still estimates the state)",
+       preset=True, field=""),
+    _o("identify_meas_std", "entry", N, 1e-3, "rad, rad/s", "with identify_params: the filter's measurement "
+       "noise std, one number or one per state", lo=0, size="nx", preset=True, field=""),
+    _o("identify_process_std", "entry", N, 0.05, "rad, rad/s per sqrt(s)", "with identify_params: the "
+       "filter's process noise (the model's error), one number or one per state", lo=0, size="nx", preset=True,
+       field=""),
+    _o("identify_rel_std", "entry", F, 0.5, "", "with identify_params: prior std of each parameter, relative "
+       "to its nominal value", lo=0, preset=True, field=""),
+    _o("identify_abs_std", "entry", F, 0.1, "the parameter's unit", "with identify_params: prior std of a "
+       "parameter whose nominal value is 0 (the damping b1, b2)", lo=0, preset=True, field=""),
+    _o("identify_update_every", "entry", I, 5, "calls", "with identify_params: 2 ms calls between the "
+       "adoptions of the estimate (taken at the next knot)", lo=1, preset=True, field=""),
+    _o("identify_min_calls", "entry", I, 50, "calls", "with identify_params: 2 ms calls before the first "
+       "adoption", lo=1, preset=True, field=""),
 )
 
 

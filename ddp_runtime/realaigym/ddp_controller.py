@@ -63,6 +63,9 @@ from .params import PendulumParams, leaderboard_params
 KNOT_DT = E("dt")  # s: the entry's knot spacing (the schema's entry default of dt)
 CALL_DT = 0.002  # s: the benchmark asks for a control every 2 ms
 _CACHE: dict = {}
+#: the parameters identify_params may name: the rigid models' (*_periodic too) not fixed at 0
+#: (cf1, cf2, Ir are: the Coulomb friction and the rotor need the *_friction models)
+IDENTIFIABLE = ("g", "m1", "m2", "l1", "l2", "d1", "d2", "I1", "I2", "b1", "b2", "gr", "kf")
 
 
 def project_params(p: PendulumParams):
@@ -126,6 +129,16 @@ class DDPFactory:
     # None: no state bound (the benchmark's hardware rules reset above 20 rad/s and stop at 25)
     qd_max: float | None = E("qd_max")
     margin: float = E("margin")  # rad/s: the plans hold |qd| <= qd_max - margin (violations reported against qd_max)
+    # online identification (model_estimation.PeriodModelEstimator, an EKF every 2 ms call on the
+    # state and these parameters of the entry's model; the plans and the observer adopt its estimate)
+    identify_params: tuple | None = E("identify_params")  # names of PhysicalParams (not cf1, cf2, Ir: fixed at 0 in the rigid models); None: off
+    identify_filter: bool = E("identify_filter")  # the EKF's state replaces the velocity observer (else it identifies only)
+    identify_meas_std: object = E("identify_meas_std")  # one number or (4,)
+    identify_process_std: object = E("identify_process_std")  # per sqrt(s), one number or (4,)
+    identify_rel_std: float = E("identify_rel_std")  # prior std / |nominal|
+    identify_abs_std: float = E("identify_abs_std")  # prior std where the nominal is 0
+    identify_update_every: int = E("identify_update_every")  # calls
+    identify_min_calls: int = E("identify_min_calls")  # calls
     # the old names (issue 20, item 1: one name per knob), refused with the new one
     knot_dt: InitVar[object] = None
     replan_knots: InitVar[object] = None
@@ -206,12 +219,32 @@ def validate_factory(f: DDPFactory) -> None:
         num("qd_max", 0.0, True)
         if f.margin >= f.qd_max:
             raise ValueError(f"margin ({f.margin:g}) must be below qd_max ({f.qd_max:g})")
+    if f.identify_params is not None:
+        names = f.identify_params
+        if isinstance(names, str) or not isinstance(names, (tuple, list)) or not names \
+                or not all(isinstance(n, str) for n in names) or len(set(names)) != len(names):
+            raise ValueError(f"identify_params must be a list of distinct parameter names, got {names!r}")
+        bad = [n for n in names if n not in IDENTIFIABLE]
+        if bad:
+            raise ValueError(f"identify_params: unknown or fixed parameter {', '.join(map(repr, bad))}; "
+                             f"identifiable: {', '.join(IDENTIFIABLE)}")
+        for name in ("identify_rel_std", "identify_abs_std"):
+            num(name, 0.0)
+        for name in ("identify_update_every", "identify_min_calls"):
+            v = getattr(f, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name} must be an integer >= 1 (calls), got {v!r}")
+        for name in ("identify_meas_std", "identify_process_std"):
+            v = getattr(f, name)
+            a = np.atleast_1d(np.asarray(v, dtype=float)) if not isinstance(v, bool) else np.array([])
+            if a.ndim != 1 or a.size not in (1, 4) or not np.isfinite(a).all() or (a < 0).any():
+                raise ValueError(f"{name} must be a number >= 0 or 4 numbers, got {v!r}")
     from ddp_runtime.latency import Latency
     if not isinstance(f.latency, Latency):
         raise ValueError(f"latency must be 'measured' or a number of seconds >= 0, got {f.latency!r}")
     for name in ("filter_plan", "hold_mode", "wrap_on_start", "ff_interp", "cold_multistart", "periodic_cost",
                  "second_order", "ilqr_replans", "warm_start_choice",
-                 "restart_multistart"):
+                 "restart_multistart", "identify_filter"):
         if not isinstance(getattr(f, name), bool):
             raise ValueError(f"{name} must be true or false, got {getattr(f, name)!r}")
 
@@ -272,7 +305,17 @@ class DDPController:
         if f.delay_max_steps > 0:
             from ddp_runtime.delay import DelayEstimator
             parts.append(DelayEstimator(model, self.problem.params, CALL_DT, max_steps=f.delay_max_steps))
-        if f.observer_gain > 0.0:  # its estimate feeds the plans and the feedback (a filter would be unused)
+        if f.identify_params is not None:  # the EKF sees the delay-compensated measurement
+            from ddp_runtime.model_estimation import ModelEstimationOptions, PeriodModelEstimator
+            opts = ModelEstimationOptions(identify=tuple(f.identify_params), meas_std=f.identify_meas_std,
+                                          process_std=f.identify_process_std, param_rel_std=f.identify_rel_std,
+                                          param_abs_std=f.identify_abs_std, update_every=f.identify_update_every,
+                                          min_knots=f.identify_min_calls, nonnegative=False)
+            parts.append(PeriodModelEstimator(model, self.problem.params, CALL_DT, opts,
+                                              state="ekf" if f.identify_filter else "pass"))
+        if f.identify_params is not None and f.identify_filter:
+            pass  # the EKF's state estimate replaces the observer and the filter
+        elif f.observer_gain > 0.0:  # its estimate feeds the plans and the feedback (a filter would be unused)
             parts.append(VelocityObserver(model, self.problem.params, f.observer_gain, f.observer_q_gain))
         elif f.vel_filter_tau > 0.0:
             parts.append(VelocityLowPass(f.vel_filter_tau, 2, filter_plan=f.filter_plan))
