@@ -217,15 +217,23 @@ class PeriodModelEstimator:
     state: what ``observe`` returns: "ekf" its filtered state (it replaces a velocity observer), or
     "pass" the measurement it was given (identification only: a velocity observer after it in the
     chain still estimates the state). ``params_update`` is the ModelEstimator's (the chain hands it
-    to the MPC, which adopts it, and to the other parts that have ``set_params``)."""
+    to the MPC, which adopts it, and to the other parts that have ``set_params``). bound > 0: each
+    identified parameter clipped to its nominal value +- bound prior standard deviations."""
 
     filters_every_period = True
 
-    def __init__(self, model: Model, params, dt: float, options: ModelEstimationOptions, state: str = "pass"):
+    def __init__(self, model: Model, params, dt: float, options: ModelEstimationOptions, state: str = "pass",
+                 bound: float = 0.0):
         if state not in ("ekf", "pass"):
             raise ValueError(f"state must be 'ekf' or 'pass', got {state!r}")
+        if isinstance(bound, bool) or not isinstance(bound, (int, float)) or not (math.isfinite(bound) and bound >= 0):
+            raise ValueError(f"bound must be a finite number >= 0, got {bound!r}")
         self.ekf = ModelEstimator(model, params, dt, options)
         self.state = state
+        # bound > 0: each parameter kept within nominal +- bound prior stds (noisy measurements
+        # otherwise drive the estimate to models the plans cannot swing up with)
+        theta0, sd = self.ekf.theta.copy(), np.sqrt(np.diag(self.ekf._P_theta0))
+        self._lo, self._hi = (theta0 - bound * sd, theta0 + bound * sd) if bound > 0 else (None, None)
 
     def reset(self) -> None:
         self.ekf.reset()
@@ -238,6 +246,8 @@ class PeriodModelEstimator:
 
     def observe(self, x: np.ndarray) -> np.ndarray:
         x_hat = self.ekf.observe(x)
+        if self._lo is not None:
+            self.ekf.theta = np.clip(self.ekf.theta, self._lo, self._hi)
         return x_hat if self.state == "ekf" else np.asarray(x, dtype=float).copy()
 
     def observe_between(self, x: np.ndarray) -> np.ndarray:

@@ -552,6 +552,8 @@ OPTIONS: tuple[Option, ...] = (
        "to its nominal value", lo=0, preset=True, field=""),
     _o("identify_abs_std", "entry", F, 0.1, "the parameter's unit", "with identify_params: prior std of a "
        "parameter whose nominal value is 0 (the damping b1, b2)", lo=0, preset=True, field=""),
+    _o("identify_bound", "entry", F, 0.0, "prior stds", "with identify_params: keep each parameter within its "
+       "nominal value +- this many prior stds (0: unbounded)", lo=0, preset=True, field=""),
     _o("identify_update_every", "entry", I, 5, "calls", "with identify_params: 2 ms calls between the "
        "adoptions of the estimate (taken at the next knot)", lo=1, preset=True, field=""),
     _o("identify_min_calls", "entry", I, 50, "calls", "with identify_params: 2 ms calls before the first "

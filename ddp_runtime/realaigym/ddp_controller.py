@@ -13,9 +13,9 @@ seed_problem for the periodic cost) whose estimator is the chain of ddp_runtime/
 ddp_runtime/delay.py below, and one Controller(clock="calls", interpolation "linear") with the
 factory's replan_every, latency, ff_interp, between, cold_gap, wrap_on_start and rewrap. Every
 ``control(t, x)`` is that Controller's ``control(x, t)`` (the benchmark's argument order), its
-control the torque of the actuated joint (the other 0). No online parameter estimation (the
-benchmark's nominal model is exact). The loop itself is the Controller's; what it does, in the
-entry's terms:
+control the torque of the actuated joint (the other 0). Online parameter identification only with
+``identify_params`` (below; the presets tuned / realtime have none: the benchmark's nominal model
+is exact). The loop itself is the Controller's; what it does, in the entry's terms:
 
 Knots are ``dt`` apart (10 ms by default, a multiple of 2 ms). The benchmark calls every 2 ms:
 the controller replans on the call at which ``replan_every`` knots have passed since the last plan
@@ -35,6 +35,16 @@ With ``observer_gain`` g > 0 the velocities are estimated instead: predict the s
 with the controller's model (the project's generated RK4 at dt 0.002) under the torque it sent,
 then v = v_pred + g (v_meas - v_pred) + h (q_meas - q_pred) / 2 ms (h = ``observer_q_gain``);
 positions are taken as measured. The estimate feeds the plans and the 2 ms feedback.
+With ``identify_params`` (names of the model's PhysicalParams, e.g. b1, d1, I2) an extended Kalman
+filter on the state and those parameters (model_estimation.PeriodModelEstimator: the generated
+step_jac over each 2 ms call under the torque sent; noise ``identify_meas_std`` /
+``identify_process_std``, prior ``identify_rel_std`` / ``identify_abs_std``, each kept within
+``identify_bound`` prior stds of its nominal value) sees the
+delay-compensated measurement; every ``identify_update_every`` calls from the
+``identify_min_calls``-th on, the plans (the MPC's set_params, at the next knot) and the observer /
+delay estimate (set_params) adopt its parameters; a new episode starts from the nominal ones.
+Its state estimate is passed on only with ``identify_filter`` (then it replaces the observer);
+otherwise the observer after it estimates the velocities from the measurement as before.
 With a ``latency`` a plan takes effect that many 2 ms calls (rounded up) after its measurement,
 the previous plan running until then; the episode's first plan (t = 0) is exempt.
 After a gap of more than ``cold_gap`` s between calls (the v3 resets: the benchmark's reset PID
@@ -137,6 +147,7 @@ class DDPFactory:
     identify_process_std: object = E("identify_process_std")  # per sqrt(s), one number or (4,)
     identify_rel_std: float = E("identify_rel_std")  # prior std / |nominal|
     identify_abs_std: float = E("identify_abs_std")  # prior std where the nominal is 0
+    identify_bound: float = E("identify_bound")  # > 0: each parameter within nominal +- this many prior stds
     identify_update_every: int = E("identify_update_every")  # calls
     identify_min_calls: int = E("identify_min_calls")  # calls
     # the old names (issue 20, item 1: one name per knob), refused with the new one
@@ -228,7 +239,7 @@ def validate_factory(f: DDPFactory) -> None:
         if bad:
             raise ValueError(f"identify_params: unknown or fixed parameter {', '.join(map(repr, bad))}; "
                              f"identifiable: {', '.join(IDENTIFIABLE)}")
-        for name in ("identify_rel_std", "identify_abs_std"):
+        for name in ("identify_rel_std", "identify_abs_std", "identify_bound"):
             num(name, 0.0)
         for name in ("identify_update_every", "identify_min_calls"):
             v = getattr(f, name)
@@ -312,7 +323,7 @@ class DDPController:
                                           param_abs_std=f.identify_abs_std, update_every=f.identify_update_every,
                                           min_knots=f.identify_min_calls, nonnegative=False)
             parts.append(PeriodModelEstimator(model, self.problem.params, CALL_DT, opts,
-                                              state="ekf" if f.identify_filter else "pass"))
+                                              state="ekf" if f.identify_filter else "pass", bound=f.identify_bound))
         if f.identify_params is not None and f.identify_filter:
             pass  # the EKF's state estimate replaces the observer and the filter
         elif f.observer_gain > 0.0:  # its estimate feeds the plans and the feedback (a filter would be unused)

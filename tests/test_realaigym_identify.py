@@ -1,0 +1,75 @@
+"""Online identification in the RealAIGym entry (issue 22, item 3): the preset keys identify_*
+(ddp_controller.DDPFactory), model_estimation.PeriodModelEstimator in the entry's estimator chain,
+the identified parameters adopted by the plans and the velocity observer."""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from ddp_runtime.estimators import EstimatorChain, VelocityObserver
+from ddp_runtime.model_estimation import PeriodModelEstimator
+from ddp_runtime.realaigym.ddp_controller import DDPFactory, validate_factory
+from ddp_runtime.realaigym.params import leaderboard_params
+from ddp_runtime.realaigym.presets import PresetError, load_preset
+from ddp_runtime.realaigym.simulate import run_episode
+
+
+def test_entry_identifies_damping_and_plans_with_it():
+    """A short acrobot episode on a plant with b1 = 0.06 (nominal 0.001): the estimate moves to it,
+    and the MPC and the velocity observer adopt it; the next episode starts from the nominal again."""
+    f = replace(load_preset("identify", "acrobot"), identify_params=("b1",))
+    c = f()
+    chain = c.estimator
+    assert isinstance(chain, EstimatorChain)
+    kinds = [type(p) for p in chain.parts]
+    assert PeriodModelEstimator in kinds and kinds[-1] is VelocityObserver  # the observer still runs, last
+    plant = replace(leaderboard_params("acrobot"), b1=0.06)
+    ep = run_episode(c, plant, t_final=1.0, robot="acrobot")
+    assert ep.error is None
+    ekf = next(p for p in chain.parts if isinstance(p, PeriodModelEstimator)).ekf
+    b1 = float(ekf.theta[0])
+    assert abs(b1 - 0.06) < 0.25 * abs(0.001 - 0.06), b1
+    assert ekf.updates  # adopted during the episode
+    assert c.rhc.problem.params["b1"] == pytest.approx(ekf.updates[-1][1][0])
+    obs = chain.parts[-1]
+    assert obs.params["b1"] == pytest.approx(ekf.updates[-1][1][0])
+    c.reset()
+    assert c.rhc.problem.params["b1"] == pytest.approx(0.001) and obs.params["b1"] == pytest.approx(0.001)
+
+
+def test_identify_filter_replaces_the_observer():
+    f = replace(load_preset("identify", "pendubot"), identify_filter=True)
+    kinds = [type(p) for p in f().estimator.parts]
+    assert VelocityObserver not in kinds and kinds[-1] is PeriodModelEstimator
+
+
+@pytest.mark.parametrize("kw, needle", [
+    ({"identify_params": ("cf1",)}, "identify_params: unknown or fixed parameter 'cf1'; identifiable: g, m1"),
+    ({"identify_params": ("b1", "b1")}, "identify_params must be a list of distinct parameter names"),
+    ({"identify_params": ("b1",), "identify_update_every": 0}, "identify_update_every must be an integer >= 1"),
+    ({"identify_params": ("b1",), "identify_meas_std": (1.0, 2.0)}, "identify_meas_std must be a number >= 0 or 4"),
+])
+def test_bad_identification_keys_are_one_line_value_errors(kw, needle):
+    with pytest.raises(ValueError) as e:
+        validate_factory(DDPFactory(robot="acrobot", **kw))
+    assert needle in str(e.value) and "\n" not in str(e.value)
+
+
+def test_bad_identification_key_in_a_preset_file(tmp_path):
+    p = tmp_path / "p.toml"
+    p.write_text('[x.acrobot]\nidentify_params = ["zz"]\n')
+    with pytest.raises(PresetError) as e:
+        load_preset("x", "acrobot", path=p)
+    assert str(e.value).startswith("p.toml: preset x.acrobot: identify_params: unknown or fixed parameter 'zz'") \
+        or "identify_params: unknown or fixed parameter 'zz'" in str(e.value)
+    assert "\n" not in str(e.value)
+
+
+@pytest.mark.parametrize("robot", ("pendubot", "acrobot"))
+def test_identify_preset_is_tuned_plus_identification(robot):
+    t, i = load_preset("tuned", robot), load_preset("identify", robot)
+    assert i.identify_params and not i.identify_filter and i.identify_bound > 0
+    off = {k: getattr(DDPFactory(), k) for k in ("identify_params", "identify_meas_std", "identify_bound")}
+    assert replace(i, **off) == t  # everything else as tuned
