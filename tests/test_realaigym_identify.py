@@ -16,8 +16,14 @@ from ddp_runtime.realaigym.presets import PresetError, load_preset
 from ddp_runtime.realaigym.simulate import run_episode
 
 
+def _b1(params) -> float:
+    """b1 of the model's Params (identified) or of the nominal PhysicalParams."""
+    from ddp_runtime.types import Params
+    return params["b1"] if isinstance(params, Params) else params.b1
+
+
 def test_entry_identifies_damping_and_plans_with_it():
-    """A short acrobot episode on a plant with b1 = 0.06 (nominal 0.001): the estimate moves to it,
+    """A short acrobot episode on a plant with b1 = 0.06 (the entry's model: 0): the estimate moves to it,
     and the MPC and the velocity observer adopt it; the next episode starts from the nominal again."""
     f = replace(load_preset("identify", "acrobot"), identify_params=("b1",))
     c = f()
@@ -30,13 +36,13 @@ def test_entry_identifies_damping_and_plans_with_it():
     assert ep.error is None
     ekf = next(p for p in chain.parts if isinstance(p, PeriodModelEstimator)).ekf
     b1 = float(ekf.theta[0])
-    assert abs(b1 - 0.06) < 0.25 * abs(0.001 - 0.06), b1
+    assert abs(b1 - 0.06) < 0.25 * 0.06, b1
     assert ekf.updates  # adopted during the episode
     assert c.rhc.problem.params["b1"] == pytest.approx(ekf.updates[-1][1][0])
     obs = chain.parts[-1]
     assert obs.params["b1"] == pytest.approx(ekf.updates[-1][1][0])
     c.reset()
-    assert c.rhc.problem.params["b1"] == pytest.approx(0.001) and obs.params["b1"] == pytest.approx(0.001)
+    assert _b1(c.rhc.problem.params) == 0.0 and _b1(obs.params) == 0.0
 
 
 def test_identify_filter_replaces_the_observer():
