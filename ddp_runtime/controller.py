@@ -335,8 +335,7 @@ class Controller:
                  interpolation: PlanInterpolation | str = PlanInterpolation.MODEL, record: bool = True,
                  latency=0, planner: Planner | str = Planner.SYNC, ff_interp: bool = False,
                  between: Between | str = Between.POLICY, cold_gap: float | None = None,
-                 wrap_on_start: bool = False, rewrap: float | None = None, clock: Clock | str = Clock.PERIODS,
-                 cold_lead: float = 0.0):
+                 wrap_on_start: bool = False, rewrap: float | None = None, clock: Clock | str = Clock.PERIODS):
         if not isinstance(mpc, RecedingHorizonController):
             raise TypeError(f"mpc must be a RecedingHorizonController, got {type(mpc).__name__}")
         p = mpc.problem
@@ -380,13 +379,6 @@ class Controller:
         except ValueError:
             raise ValueError(f"unknown clock {clock!r}; choose from periods, calls") from None
         self._angles = np.asarray(p.model.angles, dtype=bool)
-        if isinstance(cold_lead, bool) or not isinstance(cold_lead, (int, float, np.floating)) \
-                or not math.isfinite(cold_lead) or cold_lead < 0:
-            raise ValueError(f"cold_lead must be a number of seconds >= 0, got {cold_lead!r}")
-        self.cold_lead = float(cold_lead)
-        if self.cold_lead and (self.clock is not Clock.CALLS or self.latency.zero or self.cold_gap is None):
-            raise ValueError("cold_lead plans a charged cold start ahead: it needs clock 'calls', a latency and "
-                             "cold_gap")
         if self.n > 1 and mpc.options.compensate_delay:
             raise ValueError("a compensated actuation delay needs control_dt = dt (one control period per knot)")
         #: the charged path: plans may take effect after the period they were planned from
@@ -411,7 +403,6 @@ class Controller:
         lib = p.model.library
         # the policy side's own step function (own buffers: never the solver's, nor the model's cache)
         self._step_fn = lib.function("step")
-        self._lead_step = p.model.stepper(p.params, self.control_dt) if self.cold_lead else None
         self._worker_step_fn = lib.function("step") if self.planner is Planner.THREAD else self._step_fn
         self._executor = None
         self._future = None
@@ -890,20 +881,14 @@ class Controller:
             kind = "first" if first else ("cold" if mpc.plan is None else "replan")
             knots = None if mpc.plan is None else max(1, int(round((t - self._t_plan) / self.dt)))
             x0 = mpc.prepare(x)
-            lead = self._lead(x0) if kind == "cold" and self.cold_lead else None
             w0 = time.perf_counter()
-            u_raw, plan_out, fallback = mpc.solve_from(x0 if lead is None else lead[0], knots)
+            u_raw, plan_out, fallback = mpc.solve_from(x0, knots)
             wall = time.perf_counter() - w0
             x_pol = mpc.estimate
             b = self.problem.bounds
             u0 = safe_control(u_raw, b.u_min, b.u_max)
             self._started, self._cold, replan = True, False, True
             d = 0 if first else self.latency.periods(wall, self.control_dt)
-            if lead is not None:  # planned from t + lead: in effect then, or when it is ready if later
-                t_origin = t + lead[1] * self.control_dt
-                self._pending_calls = (plan_out, t_origin, u0)
-                self._t_ready = max(t + d * self.control_dt, t_origin)
-                return self._between_calls(x_pol, t, replan, plan_out, t0, fallback, swapped), kind
             if d == 0:  # in effect at once: its first control, as without a latency
                 self._plan_full, self._t_plan, self._u_hold = plan_out, t, u0
                 self.calls.add_latency(0)
@@ -928,17 +913,6 @@ class Controller:
         finite = bool(np.isfinite(u_raw).all())
         u = u_raw if finite else neutral
         return (u, replan, plan_out, time.perf_counter() - t0, fallback, not finite, swapped)
-
-    def _lead(self, x0: np.ndarray) -> tuple[np.ndarray, int] | None:
-        """A charged cold start's state cold_lead s ahead (whole control periods m): x0 stepped by
-        the controller's model under the control applied while the plan is computed (the neutral
-        one: no plan is in effect); (x, m), or None when the prediction is not finite."""
-        m = max(1, int(math.ceil(self.cold_lead / self.control_dt - 1e-9)))
-        u = self.problem.bounds.neutral() if self._u_hold is None else self._u_hold
-        x = np.asarray(x0, dtype=float)
-        for _ in range(m):
-            x = self._lead_step.step(x, u)
-        return (x, m) if np.isfinite(x).all() else None
 
     def _feed_estimator_charged(self) -> None:
         """At a knot: tell the estimator the mean control held over the knot that ended (any n;

@@ -129,7 +129,6 @@ class SwingupConfig:
     between: str = default("between")
     cold_gap: float | None = default("cold_gap")
     restart_multistart: bool = default("restart_multistart")  # a restart after a gap runs the multistart too (mpc.MPCOptions)
-    cold_lead: float = default("cold_lead")  # s: a charged cold start planned this far ahead (controller.Controller)
     # estimators fed every control period (ddp_runtime/estimators.py, ddp_runtime/delay.py; [run] keys
     # of the same names; --vel-filter-tau, --observer-gain, --delay-max-steps), in place of the arm's online
     # estimation, with control_dt < dt: first-order velocity filter (time constant, s; 0: off) or the

@@ -120,12 +120,11 @@ def rate_controller(config, parts: ControllerParts, record: bool = False) -> Con
     """The rate controller of ``config`` around already built ``parts`` (build_controller):
     control period config.control_dt (None: config.dt, s), config.replan_every (knots),
     config.plan_interpolation, config.latency, config.planner, config.ff_interp, config.between,
-    config.cold_gap (s), config.cold_lead (s), config.wrap_on_start, config.rewrap (rad); record: keep
-    the log of plans."""
+    config.cold_gap (s), config.wrap_on_start, config.rewrap (rad); record: keep the log of plans."""
     return Controller(parts.mpc, config.control_dt, config.replan_every, config.plan_interpolation, record=record,
                       latency=config.latency, planner=config.planner, ff_interp=config.ff_interp,
                       between=config.between, cold_gap=config.cold_gap, wrap_on_start=config.wrap_on_start,
-                      rewrap=config.rewrap, cold_lead=config.cold_lead)
+                      rewrap=config.rewrap)
 
 
 def make_controller(config, generated_dir=None, record: bool = False) -> Controller:

@@ -232,7 +232,7 @@ class PeriodModelEstimator:
         self.state = state
         # bound > 0: each parameter kept within nominal +- bound prior stds (noisy measurements
         # otherwise drive the estimate to models the plans cannot swing up with)
-        theta0, sd = self.ekf.theta.copy(), np.sqrt(np.diag(self.ekf._P_theta0))
+        theta0, sd = self.ekf.theta.copy(), self.ekf.std()  # the prior's: no update yet
         self._lo, self._hi = (theta0 - bound * sd, theta0 + bound * sd) if bound > 0 else (None, None)
 
     def reset(self) -> None:

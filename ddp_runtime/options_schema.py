@@ -351,10 +351,6 @@ OPTIONS: tuple[Option, ...] = (
     _o("restart_multistart", "run", B, True, "", "a cold start after a gap in the calls (cold_gap) runs the "
        "first plan's multistart too (false: DDP from zero controls only, about a tenth of the time)",
        flag="--no-restart-multistart", flag_value=False, preset=True),
-    _o("cold_lead", "run", F, 0.0, "s", "a charged cold start after a gap (clock calls, a latency, cold_gap) plans "
-       "from the state predicted this far ahead under the control applied meanwhile, and its plan takes effect "
-       "then, or when it is ready if later (0: from the state measured, in effect when ready)", lo=0,
-       preset=True),
     _o("vel_filter_tau", "run", F, 0.0, "s", "first-order filter of the measured velocities every control "
        "period, its time constant (0: off; needs control_dt < dt and no arm estimation)", lo=0,
        old_flags=("--vel-filter",), preset=True, metavar="TAU"),

@@ -335,36 +335,6 @@ def test_rewrap_shifts_the_plans_with_the_turns(latency):
         make_config("pendubot", "boxqp", rewrap=-1.0)
 
 
-def test_cold_lead_plans_a_charged_cold_start_from_the_predicted_state():
-    """clock "calls", a latency, a gap: the cold plan starts from the state cold_lead s ahead under
-    the neutral control (the controller's model at the control period) and takes effect then."""
-    from ddp_runtime.types import Bounds
-    _, parts = _parts()
-    model, prob = parts.mpc.problem.model, parts.mpc.problem
-    c = Controller(parts.mpc, 0.002, replan_every=1, cold_gap=0.05, latency=0.002, cold_lead=0.01,
-                   interpolation="linear", clock="calls", record=False)
-    c.control(X0, 0.0)
-    x_new = np.array([0.5, -0.2, 1.0, 0.0])
-    assert np.all(c.control(x_new, 0.5) == 0.0) and c.restarts == 1 and c.last_call == "cold"
-    plan, t_origin, _ = c.pending
-    x_pred = x_new
-    for _ in range(5):  # 0.01 s = 5 periods under the neutral control (zero: the box contains it)
-        x_pred = model.step(x_pred, np.zeros(1), prob.params, 0.002)
-    np.testing.assert_array_equal(plan.X[0], x_pred)
-    assert t_origin == pytest.approx(0.51, abs=1e-12)
-    for k in range(1, 5):  # waiting: the neutral control, although the solve took one period
-        assert np.all(c.control(x_new, 0.5 + 0.002 * k) == 0.0) and c.pending is not None
-    c.control(x_new, 0.51)
-    assert c.pending is None and c.plan is plan and c.t_plan == pytest.approx(0.51, abs=1e-12)
-    for kw, msg in [(dict(clock="calls", interpolation="linear", record=False, cold_gap=0.05), "needs clock 'calls', a latency"),
-                    (dict(latency=0.002, cold_gap=0.05), "needs clock 'calls'"),
-                    (dict(clock="calls", interpolation="linear", record=False, latency=0.002), "and cold_gap"),
-                    (dict(cold_lead=-1.0), "cold_lead must be a number of seconds >= 0")]:
-        kw.setdefault("cold_lead", 0.01)
-        with pytest.raises(ValueError, match=msg):
-            Controller(parts.mpc, 0.002, **kw)
-
-
 def test_restart_multistart_off_restarts_by_ddp_from_zero_controls(monkeypatch):
     """MPCOptions.restart_multistart = False: a cold solve after restart() is DDP from zeros alone
     (its plan, one solve); reset() (a new run) keeps the multistart (its three solves)."""

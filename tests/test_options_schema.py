@@ -140,7 +140,7 @@ RENAMED_FIELDS = {"delay_compensation_steps": "compensate_delay"}
 ADDED_FIELDS = {"model_estimation": None, "constraints_on": None, "qd_max": None, "unconstrained_start": False,
                 "restart_seeds": 6, "constraint_margin": 0.0, "margin": 0.0,
                 "ilqr_replans": False, "second_order": True, "time_budget": None,
-                "warm_start_choice": True, "filter_plan": True, "cold_lead": 0.0,
+                "warm_start_choice": True, "filter_plan": True,
                 "restart_multistart": True,
                 # the entry's online identification (issue 22, item 3), off unless identify_params
                 "identify_params": None, "identify_filter": False, "identify_meas_std": 1e-3,

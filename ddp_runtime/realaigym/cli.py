@@ -68,7 +68,7 @@ def add_realaigym_parser(subparsers) -> argparse.ArgumentParser:
 OVERRIDES = ("between", "vel_filter_tau", "filter_plan", "observer_gain", "dt", "replan_every", "ff_interp",
              "cold_multistart", "wrap_on_start", "rewrap", "cold_gap", "delay_max_steps", "latency", "qd_max",
              "margin", "step_iterations", "second_order", "ilqr_replans", "warm_start_choice", "time_budget",
-             "cold_lead", "restart_multistart")
+             "restart_multistart")
 
 
 def _tests(text: str) -> tuple:

@@ -118,7 +118,6 @@ class DDPFactory:
     time_budget: float | None = E("time_budget")
     cold_gap: float = E("cold_gap")  # s
     restart_multistart: bool = E("restart_multistart")  # a restart after a gap runs the multistart too
-    cold_lead: float = E("cold_lead")  # s: a charged cold start after a gap planned this far ahead (0: off)
     wrap_on_start: bool = E("wrap_on_start")  # at a (cold) start, shift the angles by multiples of 2 pi (see below)
     dt: float = E("dt")  # s between the plan's knots (a multiple of the benchmark's 2 ms; SwingupConfig.dt)
     replan_every: int = E("replan_every")  # knots between replans (the policy of the plan in between)
@@ -198,7 +197,6 @@ def validate_factory(f: DDPFactory) -> None:
     num("observer_gain", 0.0, hi=1.0)
     num("observer_q_gain", 0.0)
     num("cold_gap", 0.0, True)
-    num("cold_lead", 0.0)
     num("dt", 0.0, True)
     steps = f.dt / 0.002
     if abs(steps - round(steps)) > 1e-9 * steps:
@@ -324,11 +322,10 @@ class DDPController:
                                           min_knots=f.identify_min_calls, nonnegative=False)
             parts.append(PeriodModelEstimator(model, self.problem.params, CALL_DT, opts,
                                               state="ekf" if f.identify_filter else "pass", bound=f.identify_bound))
-        if f.identify_params is not None and f.identify_filter:
-            pass  # the EKF's state estimate replaces the observer and the filter
-        elif f.observer_gain > 0.0:  # its estimate feeds the plans and the feedback (a filter would be unused)
+        ekf_state = f.identify_params is not None and f.identify_filter  # the EKF's estimate replaces these
+        if f.observer_gain > 0.0 and not ekf_state:  # its estimate feeds the plans and the feedback
             parts.append(VelocityObserver(model, self.problem.params, f.observer_gain, f.observer_q_gain))
-        elif f.vel_filter_tau > 0.0:
+        elif f.vel_filter_tau > 0.0 and not ekf_state:  # (a filter beside the observer would be unused)
             parts.append(VelocityLowPass(f.vel_filter_tau, 2, filter_plan=f.filter_plan))
         self.estimator = EstimatorChain(*parts) if parts else None
         self.reset()
@@ -344,8 +341,7 @@ class DDPController:
         self.controller = Controller(rhc, CALL_DT, f.replan_every, "linear", record=False, latency=f.latency,
                                      ff_interp=f.ff_interp, between=f.between, cold_gap=f.cold_gap,
                                      wrap_on_start=f.wrap_on_start,
-                                     rewrap=f.rewrap if f.wrap_on_start else None, clock="calls",
-                                     cold_lead=f.cold_lead if not f.latency.zero else 0.0)
+                                     rewrap=f.rewrap if f.wrap_on_start else None, clock="calls")
 
     def control(self, t: float, x: np.ndarray) -> np.ndarray:
         """The benchmark's call: the torques (2,) for the state x measured at t s, the controller's
