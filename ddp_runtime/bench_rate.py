@@ -15,7 +15,6 @@ nothing.
 from __future__ import annotations
 
 import argparse
-from dataclasses import replace
 import time
 
 import numpy as np
@@ -31,7 +30,7 @@ def policy_cost(robot: str, control_dt: float, calls: int = 20000) -> dict:
     One plan serves every call (replan_every = the horizon): the calls of a run's control periods
     that are not replans, timed through the public API (``Controller.step``)."""
     cfg = make_config(robot, "boxqp", control_dt=control_dt, estimation_enabled=False)
-    cfg = replace(cfg, replan_every=cfg.horizon)
+    cfg = cfg.with_options(replan_every=cfg.horizon)
     ctrl = make_controller(cfg)
     x0 = np.zeros(4)
     first = ctrl.step(x0, 0)  # the first plan
@@ -69,7 +68,7 @@ def swingup(robot: str, control_dt: float, interpolation: str, faults: bool, dur
     if faults:
         from .arm.faults import FaultConfig
         real = FaultConfig(mismatch=0.1, q_noise=1e-3, qd_noise=1e-2, impulse=0.5).realize(
-            seed, robot, cfg.period, cfg.control_steps, cfg.plant_params)
+            seed, robot, cfg.period, cfg.control_steps, cfg.plant.params)
     res = run_swingup(cfg, faults=real)
     s = res.summary.to_json()  # the summary's JSON dict, with two figures of this benchmark added
     U = res.run.U[:, 0]

@@ -251,13 +251,13 @@ def run_swingup_case(case: Case, control_dt: float, backend: Backend, duration: 
     from .stats import run_seeds
     config = _swingup_config(case, control_dt, backend, duration)
     parts = build_controller(config)
-    ctrl = _timed_controller_class()(parts.mpc, config.control_dt, config.replan_every, config.plan_interpolation,
+    ctrl = _timed_controller_class()(parts.mpc, config.rate.control_dt, config.rate.replan_every, config.rate.plan_interpolation,
                                      record=False)
     ctrl.bench_calls = _Calls()
     fc = _faults(case)
-    plant_params, hooks, faults_desc = config.plant_params, {}, None
+    plant_params, hooks, faults_desc = config.plant.params, {}, None
     if fc is not None:  # the campaign's first run of seed 0 (robustness.run_one)
-        real = fc.realize(run_seeds(0, 1)[0], config.robot, config.period, config.control_steps, config.plant_params)
+        real = fc.realize(run_seeds(0, 1)[0], config.robot, config.period, config.control_steps, config.plant.params)
         plant_params = real.plant_params
         hooks = dict(measure=real.measure, disturbance=real.disturbance, delay_steps=real.delay_steps)
         faults_desc = asdict(fc)
@@ -271,7 +271,7 @@ def run_swingup_case(case: Case, control_dt: float, backend: Backend, duration: 
     outcome = {"success": bool(s.success) and error is None, "t_upright": s.t_upright,
                "final_error": float(np.linalg.norm(s.final_error)),
                "fallbacks": s.fallbacks, "warm_start_rescues": int(parts.mpc.rescues), "error": error,
-               "horizon": config.horizon, "knot_dt": config.dt, "replan_every": config.replan_every,
+               "horizon": config.horizon, "knot_dt": config.dt, "replan_every": config.rate.replan_every,
                "faults": faults_desc}
     return ctrl.bench_calls, outcome
 

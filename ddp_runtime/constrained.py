@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .ddp import DDPSolver, SolveResult
+from .options_schema import default
 
 
 #: the penalty of the unconstrained start (ALOptions.unconstrained_start): the constraints' terms
@@ -46,7 +47,7 @@ class ALOptions:
     solve (None: the caller's max_iterations); time_budget_s of the whole loop (None: none);
     unconstrained_start (see the field)."""
 
-    tol: float = 1e-3
+    tol: float = default("constraints.tol")
     rho_init: float = 10.0
     rho_factor: float = 10.0
     rho_max: float = 1e8
@@ -58,7 +59,7 @@ class ALOptions:
     # (rho = START_RHO: the constraints' terms ~ 0) and starts the loop from that plan: a start far
     # outside a constraint (the quadrotor's free fall against its arrival speed: 6 m^2/s^2) otherwise
     # makes the first penalty dominate and the loop converge to a poor plan (the vehicle flipped)
-    unconstrained_start: bool = False
+    unconstrained_start: bool = default("constraints.unconstrained_start")
     # the penalty's cap in a warm-started solve (multipliers given: the receding horizon's replans,
     # a few inner iterations each): such a solve starts from min(rho, warm_rho_max) and grows it at
     # most to there. Within a truncated replan the violation seldom falls fourfold per outer

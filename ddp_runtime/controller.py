@@ -93,6 +93,7 @@ import numpy as np
 
 from .latency import CallTimes, Latency, PendingPlan, Planner, next_slot
 from .mpc import RecedingHorizonController, safe_control
+from .options_schema import coerce, default, option, to_enum
 from .types import InputMode, PlanInterpolation  # noqa: F401  (PlanInterpolation: re-exported)
 
 
@@ -279,6 +280,10 @@ class _Plan:
         self.u0 = u0  # the plan's first control within the bounds (between = hold); None: no plan
 
 
+#: Controller's arguments named otherwise than their option of the schema
+_SCHEMA_ARGS = {"interpolation": "plan_interpolation"}
+
+
 class Controller:
     """The receding-horizon controller at the control rate (see the module docstring).
 
@@ -331,49 +336,33 @@ class Controller:
     and the time of the former's measurement; ``replans`` the solves of the run (started, with the
     thread planner), ``last_call`` what the last call did (first, cold, replan or policy)."""
 
-    def __init__(self, mpc: RecedingHorizonController, control_dt: float | None = None, replan_every: int = 1,
-                 interpolation: PlanInterpolation | str = PlanInterpolation.MODEL, record: bool = True,
-                 latency=0, planner: Planner | str = Planner.SYNC, ff_interp: bool = False,
-                 between: Between | str = Between.POLICY, cold_gap: float | None = None,
-                 wrap_on_start: bool = False, rewrap: float | None = None, clock: Clock | str = Clock.PERIODS):
+    def __init__(self, mpc: RecedingHorizonController, control_dt: float | None = None,
+                 replan_every: int = default("replan_every"),
+                 interpolation: PlanInterpolation | str = default("plan_interpolation"), record: bool = True,
+                 latency=default("latency"), planner: Planner | str = default("planner"),
+                 ff_interp: bool = default("ff_interp"), between: Between | str = default("between"),
+                 cold_gap: float | None = default("cold_gap"), wrap_on_start: bool = default("wrap_on_start"),
+                 rewrap: float | None = default("rewrap"), clock: Clock | str = Clock.PERIODS):
         if not isinstance(mpc, RecedingHorizonController):
             raise TypeError(f"mpc must be a RecedingHorizonController, got {type(mpc).__name__}")
         p = mpc.problem
         self.dt = float(p.dt)
         self.n = control_ratio(self.dt, control_dt)
         self.control_dt = self.dt if control_dt is None else float(control_dt)
-        if isinstance(replan_every, bool) or not isinstance(replan_every, (int, np.integer)) or replan_every < 1:
-            raise ValueError(f"replan_every must be an integer >= 1 (knots), got {replan_every!r}")
-        if replan_every > p.N:
+        # each argument that is an option of the schema: its type, range and choices (options_schema,
+        # the one validator; ENUM arguments become their Enum), the message naming the argument
+        given = dict(replan_every=replan_every, interpolation=interpolation, latency=latency, planner=planner,
+                     ff_interp=ff_interp, between=between, cold_gap=cold_gap, wrap_on_start=wrap_on_start,
+                     rewrap=rewrap)
+        for name, value in given.items():
+            o = option(_SCHEMA_ARGS.get(name, name))
+            v = to_enum(o, value, name=name) if o.enum else coerce(o, value, name=name)
+            setattr(self, name, v)
+        if self.replan_every > p.N:
             raise ValueError(f"replan_every ({replan_every} knots) must not exceed the horizon ({p.N} knots)")
-        self.replan_every = int(replan_every)
-        try:
-            self.interpolation = PlanInterpolation(interpolation)
-        except ValueError:
-            raise ValueError(f"unknown plan interpolation {interpolation!r}; choose from model, linear") from None
-        self.latency = Latency.parse(latency)
-        self.planner = Planner.parse(planner)
-        if not isinstance(ff_interp, (bool, np.bool_)):
-            raise ValueError(f"ff_interp must be true or false, got {ff_interp!r}")
-        self.ff_interp = bool(ff_interp)
-        try:
-            self.between = Between(between)
-        except ValueError:
-            raise ValueError(f"unknown between {between!r}; choose from policy, hold") from None
-        if cold_gap is not None and (isinstance(cold_gap, bool) or not isinstance(cold_gap, (int, float, np.floating))
-                                     or not math.isfinite(cold_gap) or cold_gap <= 0):
-            raise ValueError(f"cold_gap must be a positive number of seconds (or None: never), got {cold_gap!r}")
-        self.cold_gap = None if cold_gap is None else float(cold_gap)
-        if not isinstance(wrap_on_start, (bool, np.bool_)):
-            raise ValueError(f"wrap_on_start must be true or false, got {wrap_on_start!r}")
-        self.wrap_on_start = bool(wrap_on_start)
-        if rewrap is not None and (isinstance(rewrap, bool) or not isinstance(rewrap, (int, float, np.floating))
-                                   or not math.isfinite(rewrap) or rewrap <= 0):
-            raise ValueError(f"rewrap must be a positive angle in rad (or None: never), got {rewrap!r}")
         if rewrap is not None and self.planner is Planner.THREAD:
             raise ValueError("rewrap shifts the plans in effect: not with the thread planner (a running solve "
                              "would return a plan in the old turns)")
-        self.rewrap = None if rewrap is None else float(rewrap)
         try:
             self.clock = Clock(clock)
         except ValueError:

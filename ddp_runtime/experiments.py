@@ -13,7 +13,7 @@ Defaults come from the model's task (manifest) < ddp_runtime/defaults.toml < --c
 from __future__ import annotations
 
 import tomllib
-from dataclasses import InitVar, dataclass, fields
+from dataclasses import InitVar, dataclass, field, fields, replace
 from enum import Enum
 from pathlib import Path
 
@@ -28,9 +28,10 @@ from .model import Model, check_dt, load_model
 from .closed_loop import ClosedLoopRun, NonFiniteStateError, run_closed_loop
 from .factory import (RENAMED, ControllerParts, build_controller, make_controller, rate_controller,  # noqa: F401
                       renamed_error, rescue_gain)  # (re-exported: the factory's names where users had them)
-from .mpc import MPCOptions
+from .run_options import (GROUPS, ConstraintsGroup, EstimatorsGroup, MPCGroup, PlantGroup,  # noqa: F401
+                          RateGroup, SolverGroup, build_groups, route, where)
 from .options_schema import (FILE_TABLES, OPTIONS, TASK, ConfigError, PlantSim, Setting,  # noqa: F401
-                             coerce, default, option, table_options, to_enum)
+                             check_table, coerce, default, option, table_options, to_enum)
 from .arm.kit import robot_description  # noqa: F401  (re-exported: where users had it)
 from .kits import check_experiment, kit_for, registered_models
 from .plant import PlantKind
@@ -55,11 +56,18 @@ def _per_control(name: str, value, nu: int) -> np.ndarray:
 
 @dataclass(frozen=True)
 class SwingupConfig:
-    """One closed-loop run: the model (a generated model's name), the input mode, weights (with the
-    task's control reference, if any), the control box [u_min, u_max] (N m or N; each a number or
-    one per control; u_min None: -u_max, the symmetric box) and the rest of the run.
-    controller_params / plant_params: the model's parameter type (the arm's PhysicalParams,
-    otherwise Params); None: the model's defaults."""
+    """One closed-loop run: the task (the model, a generated model's name; the input mode; weights
+    with the task's control reference, if any; the control box [u_min, u_max] in N m or N, each a
+    number or one per control, u_min None: -u_max; the start x0 (nx,), None: the task's; horizon
+    (knots), knot spacing dt (s), duration (s)) and the groups of ddp_runtime.run_options: solver,
+    mpc, rate, estimators, plant, constraints (each from the options schema; ``SwingupConfig.of``
+    takes their fields as flat keywords, as make_config does). controller_params: the model's
+    parameter type (the arm's PhysicalParams, otherwise Params; None: the model's defaults);
+    estimation: the arm's online estimation (an EstimationOptions; None: none); model_estimation:
+    the state filter and identification of any model (a ModelEstimationOptions; None: none);
+    seed_model: a model of the same dynamics with another cost whose DDP plan from zeros also starts
+    the cold solve (mpc seed_problem; e.g. pendubot for pendubot_periodic); friction_step: the arm's
+    friction model's step (arm.params.FrictionStep)."""
 
     model: str
     method: InputMode
@@ -67,128 +75,83 @@ class SwingupConfig:
     u_max: object
     setting: Setting = Setting(default("setting"))
     u_min: object = None  # None: -u_max
-    # state bounds held by the DDP (constrained.py; [constraints] in a config, --x-min / --x-max / --qd-max):
-    # (nx,) each in the states' units, +-inf: none; None: no bounds
-    x_min: tuple | None = None
-    x_max: tuple | None = None
-    constraint_tol: float = default("constraints.tol")  # the augmented-Lagrangian loop's tolerance (states' units)
-    controller_integrator: Integrator | None = None  # None: from the setting
+    x0: tuple | None = None  # start state (nx,); None: the task's
     # horizon, dt, duration: the model's task by default (make_config); these for a SwingupConfig made by hand
     horizon: int = 300
     dt: float = 0.01
     duration: float = 5.0
-    first_iterations: int = default("first_iterations")
-    step_iterations: int = default("step_iterations")
-    second_order: bool = default("second_order")
-    ilqr_replans: bool = default("ilqr_replans")  # the warm-started replans by iLQR (mpc.MPCOptions)
-    warm_start_choice: bool = default("warm_start_choice")  # also the open-loop shift (mpc.MPCOptions)
-    terminal_slide: bool = default("terminal_slide")
-    substeps: int = default("substeps")
+    controller_integrator: Integrator | None = None  # None: from the setting
     controller_params: object = None
-    plant_params: object = None
-    backend: Backend = Backend(default("backend"))
-    estimation: EstimationOptions | None = None  # None: plan from the raw measurement, nominal model
-    time_budget_s: float | None = default("time_budget")  # per-solve (per-step) time budget, s; None: iteration caps only
-    compensate_delay: int = default("compensate_delay")  # actuation delay the controller knows of and compensates (periods)
-    hold_P: tuple | None = None  # hold-mode stage weight diagonal (mpc.MPCOptions); None: no hold mode
-    hold_enter: tuple | None = None  # (nx,) per-state tolerances (mpc.MPCOptions)
-    hold_exit: tuple | None = None
-    x0: tuple | None = None  # start state (nx,); None: the task's
-    plant_sim: PlantSim = PlantSim(default("plant"))  # MUJOCO: the arm in MuJoCo (from plant_params, or mjcf)
-    mjcf: str | None = None  # the user's MJCF file for the MuJoCo plant (joint / actuator names below)
-    mjcf_joints: tuple = default("mjcf_joints")
-    mjcf_actuators: tuple = default("mjcf_actuators")
-    # the control rate apart from the knot spacing (ddp_runtime.controller): control period in s
-    # (None: dt, one period per knot), knots between solves, x_plan between knots (model / linear)
-    control_dt: float | None = None
-    replan_every: int = default("replan_every")
-    plan_interpolation: str = default("plan_interpolation")
-    # the arm's friction model's step (arm.params.FrictionStep): explicit RK4 (*_friction) or the
-    # Coulomb torque linearly implicit (*_friction_implicit; [run] friction_step, --friction-step)
     friction_step: FrictionStep = FrictionStep(default("friction_step"))
-    # warm-start rescue (mpc.MPCOptions.rescue_ratio; [run] warm_start_rescue, rescue_iterations):
-    # a diverged warm start is also re-simulated through the LQR gain at the target (rescue_gain,
-    # computed once from the controller's initial parameters: identified ones do not update it) and
-    # through the plan's gains scaled by each of rescue_scales ([run] rescue_scales)
-    warm_start_rescue: float = default("warm_start_rescue")
-    rescue_iterations: int = default("rescue_iterations")
-    rescue_scales: tuple = default("rescue_scales")
-    # the compute time charged to each replan (ddp_runtime.latency; [run] latency, --latency):
-    # "measured", seconds >= 0 or a Latency; 0: none. planner: "sync" (default) or "thread"
-    latency: Latency | str | float = Latency.parse(default("latency"))
-    planner: Planner | str = Planner(default("planner"))
-    # the cold solve (mpc.MPCOptions; [run] cold_multistart, keep_failed_cold_plan; --cold-multistart,
-    # --keep-failed-cold-plan): also iLQR + DDP from zeros, the cheapest finite plan; keep a cold plan
-    # whose solve stopped at mu_max (its stop reason stays max_regularization)
-    cold_multistart: bool = default("cold_multistart")
-    keep_failed_cold_plan: bool = default("keep_failed_cold_plan")
-    # between the replans (controller.Controller; [run] ff_interp, between, cold_gap; --ff-interp,
-    # --between, --cold-gap): the policy's feedforward linear between the knots; "policy" or "hold"
-    # (the plan's first control held); start over after a gap of more than cold_gap s in the calls
-    ff_interp: bool = default("ff_interp")
-    between: str = default("between")
-    cold_gap: float | None = default("cold_gap")
-    restart_multistart: bool = default("restart_multistart")  # a restart after a gap runs the multistart too (mpc.MPCOptions)
-    # estimators fed every control period (ddp_runtime/estimators.py, ddp_runtime/delay.py; [run] keys
-    # of the same names; --vel-filter-tau, --observer-gain, --delay-max-steps), in place of the arm's online
-    # estimation, with control_dt < dt: first-order velocity filter (time constant, s; 0: off) or the
-    # model-based velocity observer (gain in (0, 1], 0: off; q_gain weighs the position innovation),
-    # after an online estimate of a measurement delay of up to delay_max_steps control periods
-    # (0: off; one control) whose prediction removes it; filter_plan: the plans start from the
-    # filtered velocities too (false: from the measurement, the filter feeds only the policy)
-    vel_filter_tau: float = default("vel_filter_tau")
-    filter_plan: bool = default("filter_plan")
-    observer_gain: float = default("observer_gain")
-    observer_q_gain: float = default("observer_q_gain")
-    delay_max_steps: int = default("delay_max_steps")
-    # whole turns off the measured angles at the start (controller.Controller; [run] wrap_on_start,
-    # --wrap-on-start); seed_model: a model of the same dynamics with another cost whose DDP plan from
-    # zeros also starts the cold solve (mpc seed_problem; e.g. pendubot for pendubot_periodic, whose
-    # cost is stationary at rest hanging; [run] seed_model, --seed-model)
-    wrap_on_start: bool = default("wrap_on_start")
-    rewrap: float | None = default("rewrap")  # rad: re-choose the turns mid-run ([run] rewrap, --rewrap)
     seed_model: str | None = default("seed_model")
-    # the state filter and online identification of any model (ddp_runtime.model_estimation; the
-    # arm's own is ``estimation``): a ModelEstimationOptions, None: none
+    estimation: EstimationOptions | None = None  # None: plan from the raw measurement, nominal model
     model_estimation: ModelEstimationOptions | None = None
-    # the model's own inequalities held (names; codegen.spec Constraint, docs/constraints.md); None:
-    # those the model enables by default
-    constraints_on: tuple | None = None
-    # the plans hold the state bounds tightened by this (states' units; [constraints] margin)
-    constraint_margin: float = default("constraints.margin")
-    # the augmented-Lagrangian loop's cold solves start from the plan of a negligible penalty
-    # (constrained.ALOptions.unconstrained_start; [constraints] unconstrained_start)
-    unconstrained_start: bool = default("constraints.unconstrained_start")
-    # the globalised start (issue 22, item 1; mpc.MPCOptions.restart_seeds, docs/global_swingup.md;
-    # [run] restart_seeds): seeds DDP restarts from when a plan stopped at a stationary point; 0: off
-    restart_seeds: int = default("restart_seeds")
+    solver: SolverGroup = field(default_factory=SolverGroup)
+    mpc: MPCGroup = field(default_factory=MPCGroup)
+    rate: RateGroup = field(default_factory=RateGroup)
+    estimators: EstimatorsGroup = field(default_factory=EstimatorsGroup)
+    plant: PlantGroup = field(default_factory=PlantGroup)
+    constraints: ConstraintsGroup = field(default_factory=ConstraintsGroup)
     # the old name of compensate_delay (issue 20: one name per knob), refused with the new one
     delay_compensation_steps: InitVar[object] = None
+
+    @classmethod
+    def of(cls, model, method, weights, u_max, **flat) -> "SwingupConfig":
+        """A SwingupConfig from flat keywords: the task's fields and every group field by its
+        keyword (the options schema's ``field``: control_dt, first_iterations, plant_params, ...;
+        run_options.FIELD_PATHS); an old name is refused with the new one."""
+        old = sorted(k for k in flat if k in RENAMED)
+        if old:
+            raise ConfigError(renamed_error(old[0]))
+        rest, grouped = route(flat)
+        unknown = sorted(set(rest) - {f.name for f in fields(cls)} - set(GROUPS))
+        if unknown:
+            raise ConfigError(f"unknown option {unknown[0]!r} (the options: docs/configuration.md)")
+        try:
+            groups = build_groups(grouped)
+        except TypeError as exc:  # a group's constructor given a value it does not take
+            raise ConfigError(str(exc)) from None
+        return cls(model, method, weights, u_max, **{**groups, **rest})
+
+    def with_options(self, **flat) -> "SwingupConfig":
+        """This configuration with some fields replaced, given flat as in ``of``."""
+        rest, grouped = route(flat)
+        changes = {g: replace(getattr(self, g), **kv) for g, kv in grouped.items()}
+        return replace(self, **changes, **rest)
+
+    def __getattr__(self, name):
+        # a field that moved into a group (issue 23: the run's options composed): say where it is
+        path = where(name)
+        if path is not None:
+            raise AttributeError(f"SwingupConfig.{name} is config.{path} (ddp_runtime.run_options)")
+        raise AttributeError(f"SwingupConfig has no field {name!r}")
 
     def __post_init__(self, delay_compensation_steps=None):
         if delay_compensation_steps is not None:
             raise ValueError(renamed_error("delay_compensation_steps"))
-        # each field of an option of the schema: its type, range and choices (options_schema.coerce,
-        # the one validator; ENUM fields become their Enum), the message naming the field
+        for name, cls in GROUPS.items():
+            if not isinstance(getattr(self, name), cls):
+                raise ConfigError(f"{name} must be a run_options.{cls.__name__}, got {type(getattr(self, name)).__name__}")
         for o in _FIELD_OPTIONS:
             v = getattr(self, o.field)
             v = to_enum(o, v) if o.enum and v is not None else coerce(o, v, name=o.field)
             object.__setattr__(self, o.field, v)
-        for key in ("x_min", "x_max"):
-            v = getattr(self, key)
-            if v is None:
-                continue
-            try:
-                arr = np.asarray(v, dtype=float)
-            except (TypeError, ValueError):
-                arr = np.array([])
-            if arr.shape != (self.weights.nx,) or np.isnan(arr).any():
-                raise ConfigError(f"{key} must be {self.weights.nx} numbers (one per state, +-inf: none), got {v!r}")
-            object.__setattr__(self, key, tuple(float(a) for a in arr))
+        self.constraints.check_size(self.weights.nx)
         if not isinstance(self.model, str):
             object.__setattr__(self, "model", getattr(self.model, "value", self.model))
         if not isinstance(self.model, str) or not self.model:
             raise ConfigError(f"model must be a generated model's name, got {self.model!r}")
+        self._check_box()
+        try:
+            check_dt(self.dt)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+        self.kit.check_config(self)  # what the model's family lacks (e.g. a MuJoCo plant)
+        self.mpc.check(self.weights.nx)
+        self._check_estimation()
+        self._check_rate()
+
+    def _check_box(self) -> None:
         try:
             um = np.atleast_1d(np.asarray(self.u_max, dtype=float)) if not isinstance(self.u_max, bool) else np.array([])
         except (TypeError, ValueError):
@@ -204,67 +167,43 @@ class SwingupConfig:
                                   f"for every control")
             object.__setattr__(self, "u_min", float(lo[0]) if lo.size == 1 else tuple(float(v) for v in lo))
         object.__setattr__(self, "u_max", float(um[0]) if um.size == 1 else tuple(float(v) for v in um))
-        try:
-            check_dt(self.dt)
-        except ValueError as exc:
-            raise ConfigError(str(exc)) from None
-        self.kit.check_config(self)  # what the model's family lacks (e.g. a MuJoCo plant)
-        if self.mjcf is not None and self.plant_sim is not PlantSim.MUJOCO:
-            raise ConfigError("an MJCF file needs the MuJoCo plant (--plant mujoco)")
-        if self.hold_P is not None and len(self.hold_P) != self.weights.nx:
-            raise ConfigError(f"hold_P must have {self.weights.nx} entries (one per state), got {self.hold_P!r}")
-        try:
-            mopt = MPCOptions(hold_P=self.hold_P, hold_enter=self.hold_enter, hold_exit=self.hold_exit,
-                              terminal_slide=self.terminal_slide, compensate_delay=self.compensate_delay,
-                              rescue_ratio=self.warm_start_rescue, rescue_iterations=self.rescue_iterations,
-                              rescue_gain=((0.0,),) if self.warm_start_rescue else None,
-                              rescue_scales=self.rescue_scales, cold_multistart=self.cold_multistart,
-                              keep_failed_cold_plan=self.keep_failed_cold_plan, restart_seeds=self.restart_seeds)
-        except (TypeError, ValueError) as exc:
-            raise ConfigError(str(exc)) from None
-        object.__setattr__(self, "rescue_scales", mopt.rescue_scales)
+
+    def _check_estimation(self) -> None:
         if self.estimation is not None and not isinstance(self.estimation, EstimationOptions):
             raise ConfigError(f"estimation must be an EstimationOptions or None, got {type(self.estimation).__name__}")
+        arm_active = self.estimation is not None and self.estimation.active
         if self.model_estimation is not None:
             if not isinstance(self.model_estimation, ModelEstimationOptions):
                 raise ConfigError(f"model_estimation must be a ModelEstimationOptions or None, got "
                                   f"{type(self.model_estimation).__name__}")
-            if self.estimation is not None and self.estimation.active:
+            if arm_active:
                 raise ConfigError("model_estimation and the arm's estimation both estimate the state; choose one")
-        from .controller import control_ratio
-        # the enumerations the controller takes by value (a str Enum's value)
-        object.__setattr__(self, "between", self.between.value)
-        object.__setattr__(self, "plan_interpolation", self.plan_interpolation.value)
-        if self.vel_filter_tau > 0 and self.observer_gain > 0:
-            raise ConfigError("vel_filter_tau and observer_gain both estimate the velocities: choose one")
-        if self.estimation is not None and self.estimation.active and self.estimation.filter_every_period and \
-                (self.control_dt is None or self.control_dt >= self.dt * (1 - 1e-9)):
+        one_per_knot = self.rate.control_dt is None or self.rate.control_dt >= self.dt * (1 - 1e-9)
+        if arm_active and self.estimation.filter_every_period and one_per_knot:
             # an option that needs another rate does nothing at one control period per knot: refused
             raise ConfigError("[estimation] filter_every_period filters the measurements between the knots: it "
                               "needs control_dt < dt ([run] control_dt, --control-dt; examples/friction_exact_500hz.toml)")
-        if self.period_estimation:
-            if self.estimation is not None and self.estimation.active:
+        if self.estimators.active:
+            if arm_active:
                 raise ConfigError("the velocity filter / observer / delay estimate replace the arm's online "
                                   "estimation: disable it ([estimation] enabled = false, --no-estimation)")
-            if self.control_dt is None or self.control_dt >= self.dt * (1 - 1e-9):
+            if one_per_knot:
                 raise ConfigError("the velocity filter / observer / delay estimate run every control period: "
                                   "they need control_dt < dt (--control-dt)")
+
+    def _check_rate(self) -> None:
+        from .controller import control_ratio
         try:
-            n = control_ratio(self.dt, self.control_dt)
+            n = control_ratio(self.dt, self.rate.control_dt)
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
-        if self.replan_every > self.horizon:
-            raise ConfigError(f"replan_every ({self.replan_every} knots) must not exceed the horizon ({self.horizon})")
-        if n > 1 and self.compensate_delay:
+        if self.rate.replan_every > self.horizon:
+            raise ConfigError(f"replan_every ({self.rate.replan_every} knots) must not exceed the horizon ({self.horizon})")
+        if n > 1 and self.mpc.compensate_delay:
             raise ConfigError("a compensated actuation delay (--compensate-delay) needs control_dt = dt")
-        if self.compensate_delay and (not self.latency.zero or self.planner is Planner.THREAD):
+        if self.mpc.compensate_delay and (not self.rate.latency.zero or self.rate.planner is Planner.THREAD):
             raise ConfigError("a compensated actuation delay (--compensate-delay) is not combined with a latency "
                               "or the thread planner")
-
-    @property
-    def period_estimation(self) -> bool:
-        """Estimators fed every control period are configured (filter, observer, delay estimate)."""
-        return self.vel_filter_tau > 0 or self.observer_gain > 0 or self.delay_max_steps > 0
 
     @property
     def robot(self) -> str:
@@ -293,41 +232,19 @@ class SwingupConfig:
 
     @property
     def period(self) -> float:
-        """The control period in s (control_dt, or dt when it is None)."""
-        return self.dt if self.control_dt is None else self.control_dt
+        """The control period in s (rate.control_dt, or dt when it is None)."""
+        return self.dt if self.rate.control_dt is None else self.rate.control_dt
 
     @property
     def control_ratio(self) -> int:
         """Control periods per knot (dt / control_dt)."""
         from .controller import control_ratio
-        return control_ratio(self.dt, self.control_dt)
+        return control_ratio(self.dt, self.rate.control_dt)
 
     @property
     def control_steps(self) -> int:
         """Control periods in the run (the closed loop's steps)."""
         return self.steps * self.control_ratio
-
-    def planned_state_bounds(self, nx: int) -> StateBounds | None:
-        """The bounds the plans hold: state_bounds tightened by constraint_margin (None: none)."""
-        sb = self.state_bounds(nx)
-        if sb is None or self.constraint_margin == 0:
-            return sb
-        try:
-            return StateBounds(sb.x_min + self.constraint_margin, sb.x_max - self.constraint_margin)
-        except ValueError:
-            raise ConfigError(f"[constraints] margin {self.constraint_margin:g} leaves no room between some state's "
-                              f"bounds (x_min = {sb.x_min.tolist()}, x_max = {sb.x_max.tolist()})") from None
-
-    def state_bounds(self, nx: int) -> StateBounds | None:
-        """The state bounds of the run (None: none)."""
-        if self.x_min is None and self.x_max is None:
-            return None
-        lo = np.full(nx, -np.inf) if self.x_min is None else np.asarray(self.x_min, dtype=float)
-        hi = np.full(nx, np.inf) if self.x_max is None else np.asarray(self.x_max, dtype=float)
-        try:
-            return StateBounds(lo, hi)
-        except ValueError as exc:
-            raise ConfigError(str(exc)) from None
 
     @property
     def bounds(self) -> Bounds:
@@ -338,9 +255,9 @@ class SwingupConfig:
                       np.broadcast_to(np.asarray(self.u_max, float), (nu,)).copy())
 
 
-#: the schema's options that are a SwingupConfig field of the same meaning (checked by __post_init__)
-_FIELD_OPTIONS = tuple(o for o in OPTIONS if o.field in {f.name for f in fields(SwingupConfig)} and o.kind.value not in ("numbers", "states")
-                       and o.field not in ("model",))
+#: the schema's options that are a SwingupConfig field of its own (the task's; checked by __post_init__)
+_FIELD_OPTIONS = tuple(o for o in OPTIONS if o.field in {f.name for f in fields(SwingupConfig)}
+                       and o.kind.value not in ("numbers", "states") and o.field not in ("model",))
 
 
 # -- configuration files ---------------------------------------------------------------------
@@ -353,33 +270,23 @@ def _read_toml(path) -> dict:
         raise ConfigError(f"malformed TOML in {path}: {exc}") from None
 
 
-def check_table(values: dict, table: str, where: str, sizes: dict | None = None) -> dict:
-    """A config table's values checked against the schema (options_schema: the table's keys, their
-    types and ranges; old names refused with the new one), coerced; ConfigError (one line: ``where``,
-    e.g. "FILE: ", then [table] and the key) otherwise. ``table``: run, plant, constraints,
-    estimation, or a model's name (its keys: the schema's [<model>] table)."""
-    kind = table if table in FILE_TABLES else "model"
-    opts = {o.key: o for o in table_options(kind)}
-    old = {old: o.key for o in opts.values() for old in o.old}
-    out = {}
-    for key in sorted(values, key=lambda k: (k not in old, k)):
-        if key in old:
-            from .options_schema import renamed_error
-            raise ConfigError(where + renamed_error(key, f"[{table}] "))
-    unknown = set(values) - set(opts)
-    if unknown:
-        raise ConfigError(f"{where}unknown key(s) {sorted(unknown)} in [{table}]")
-    for key, v in values.items():
-        out[key] = coerce(opts[key], v, f"{where}[{table}] ", sizes=sizes)
-    return out
+class LoadedConfig(dict):
+    """A loaded configuration {table: {key: value}} (load_config) that knows which keys the user's
+    file set (``user_keys``: {(table, key)}): what a robot file's [controller] tables may fill in
+    below them (``under_user``)."""
+
+    def __init__(self, tables: dict, user_keys=frozenset()):
+        super().__init__(tables)
+        self.user_keys = frozenset(user_keys)
 
 
-def load_config(path: Path | None = None, models=None) -> dict:
+def load_config(path: Path | None = None, models=None) -> LoadedConfig:
     """ddp_runtime/defaults.toml merged with ``path`` (TOML), table by table. Tables: [run],
     [plant], [constraints], [estimation] and one per model name (``models``: the names allowed;
     default the generated models); their keys and values: ddp_runtime.options_schema
     (docs/configuration.md). Raises ConfigError naming the file, the table and the key."""
     cfg = {t: check_table(v, t, f"{DEFAULTS_FILE.name}: ") for t, v in _read_toml(DEFAULTS_FILE).items()}
+    user_keys = set()
     if path is not None:
         user = _read_toml(path)
         if models is None:
@@ -396,7 +303,21 @@ def load_config(path: Path | None = None, models=None) -> dict:
             if not isinstance(values, dict):
                 raise ConfigError(f"{path}: {table} must be a table ([{table}]), got the value {values!r}")
             cfg.setdefault(table, {}).update(check_table(values, table, f"{path}: "))
-    return cfg
+            user_keys.update((table, key) for key in values)
+    return LoadedConfig(cfg, user_keys)
+
+
+def under_user(cfg: dict, tables: dict, where: str = "") -> LoadedConfig:
+    """``cfg`` with the keys of ``tables`` ({table: {key: value}}, e.g. a robot file's [controller]
+    tables, checked by the schema) set where the user did not set them: the keys of the user's file
+    for a LoadedConfig, every key present for a plain dict (the caller's own)."""
+    user = cfg.user_keys if isinstance(cfg, LoadedConfig) else {(t, k) for t, kv in cfg.items() for k in kv}
+    out = LoadedConfig({t: dict(kv) for t, kv in cfg.items()}, user)
+    for table, values in tables.items():
+        for key, v in check_table(values, table, where).items():
+            if (table, key) not in user:
+                out.setdefault(table, {})[key] = v
+    return out
 
 
 def weights_from(table: dict, model: str, nx: int | None = None) -> CostWeights:
@@ -449,6 +370,8 @@ def make_config(robot, method, cfg: dict | None = None, *, generated_dir=None, *
     name = ALIASES.get(name, name)
     check_experiment(name)  # a family's model without a closed-loop experiment
     kit = kit_for(name)
+    # the controller configuration the robot file asks for, under the user's file (and the flags)
+    cfg = under_user(cfg, kit.controller_tables(robot_file), f"{robot_file}: [controller] ")
     from .functions import GeneratedLibraryError
     try:
         model = load_model(name, Integrator.RK4, generated_dir=generated_dir)
@@ -481,7 +404,7 @@ def make_config(robot, method, cfg: dict | None = None, *, generated_dir=None, *
     kw.update(family)
     kw.update(state_bound_fields(model, {**cfg.get("constraints", {}), **(constraint_flags or {})}))
     kw.update({k: v for k, v in overrides.items() if v is not None})
-    return SwingupConfig(**kw)
+    return SwingupConfig.of(**kw)
 
 
 def state_bound_fields(model: Model, table: dict) -> dict:
@@ -591,7 +514,7 @@ class SwingupResult:
 def build_plant(config: SwingupConfig, plant_params=None, generated_dir=None):
     """The simulated robot of a configuration (its model kit's: the model itself by default; the
     arm's fully actuated model, where torque disturbances reach the passive joint, or MuJoCo)."""
-    params = config.plant_params if plant_params is None else plant_params
+    params = config.plant.params if plant_params is None else plant_params
     return config.kit.plant(config, params, generated_dir)
 
 
@@ -603,7 +526,7 @@ def run_swingup(config: SwingupConfig, progress: bool = False, generated_dir=Non
     ctrl = build_controller(config, generated_dir)
     model = ctrl.model
     controller = rate_controller(config, ctrl, record=True)
-    plant_params = config.plant_params if faults is None else faults.plant_params
+    plant_params = config.plant.params if faults is None else faults.plant_params
     plant = build_plant(config, plant_params, generated_dir)
     hooks = {} if faults is None else dict(measure=faults.measure, disturbance=faults.disturbance,
                                            delay_steps=faults.delay_steps)
@@ -660,12 +583,12 @@ def _estimation_summary(config: SwingupConfig, estimator) -> dict:
     ModelEstimator reports under "model_estimation"."""
     if estimator is None or isinstance(estimator, ModelEstimator):
         return {"enabled": False}
-    if config.period_estimation:  # the estimators fed every control period (factory.period_estimator)
+    if config.estimators.active:  # the estimators fed every control period (factory.period_estimator)
         return {"enabled": False, "period_estimators": [type(p).__name__ for p in estimator.parts],
-                "vel_filter_tau": config.vel_filter_tau, "filter_plan": config.filter_plan,
-                "observer_gain": config.observer_gain,
-                "observer_q_gain": config.observer_q_gain, "delay_max_steps": config.delay_max_steps,
-                "delay_estimate": int(estimator.parts[0].d) if config.delay_max_steps > 0 else None}
+                "vel_filter_tau": config.estimators.vel_filter_tau, "filter_plan": config.estimators.filter_plan,
+                "observer_gain": config.estimators.observer_gain,
+                "observer_q_gain": config.estimators.observer_q_gain, "delay_max_steps": config.estimators.delay_max_steps,
+                "delay_estimate": int(estimator.parts[0].d) if config.estimators.delay_max_steps > 0 else None}
     return config.kit.estimation_summary(config, estimator)
 
 
@@ -693,7 +616,7 @@ def model_constraint_summary(problem, run: ClosedLoopRun) -> dict | None:
 def state_bound_summary(config: SwingupConfig, run: ClosedLoopRun, model: Model) -> dict:
     """x_min, x_max (None without bounds) and the largest violation of them by the plant's state over
     the run, max_state_violation (states' units; 0 inside), per bounded state as well."""
-    sb = config.state_bounds(model.nx)
+    sb = config.constraints.state_bounds(model.nx)
     if sb is None:
         return {"x_min": None, "x_max": None, "max_state_violation": None}
     excess = np.maximum(np.maximum(sb.x_min - run.X, run.X - sb.x_max), 0.0)
@@ -725,7 +648,7 @@ def _summary_fields(config: SwingupConfig, run: ClosedLoopRun, model: Model) -> 
     iters = np.array([r.iterations for r in replans[1:]]) if len(replans) > 1 else np.zeros(1)
     out = {"model": config.model, "robot": config.model, "method": config.method.value,
            "setting": config.setting.value, "controller_integrator": config.integrator.value,
-           "plant": "mujoco" if config.plant_sim is PlantSim.MUJOCO else config.plant_kind.value}
+           "plant": "mujoco" if config.plant.sim is PlantSim.MUJOCO else config.plant_kind.value}
     out.update(judge(run.t, run.X, model.task, model.angles))
     out.update({
         "max_abs_u": float(np.abs(run.U).max()) if len(run.U) else 0.0,
@@ -747,19 +670,19 @@ def _summary_fields(config: SwingupConfig, run: ClosedLoopRun, model: Model) -> 
         "weights": {"P": np.diag(config.weights.P).tolist(), "R": np.diag(config.weights.R).tolist(),
                     "P_N": np.diag(config.weights.P_N).tolist()},
         "u_max": config.u_max, "u_min": config.u_min, "horizon": config.horizon, "dt": config.dt, "duration": config.duration,
-        "first_iterations": config.first_iterations, "step_iterations": config.step_iterations,
-        "second_order": config.second_order, "backend": config.backend.value,
-        "control_dt": config.period, "replan_every": config.replan_every,
-        "plan_interpolation": config.plan_interpolation, "replans": len(replans),
+        "first_iterations": config.mpc.first_iterations, "step_iterations": config.mpc.step_iterations,
+        "second_order": config.solver.second_order, "backend": config.solver.backend.value,
+        "control_dt": config.period, "replan_every": config.rate.replan_every,
+        "plan_interpolation": config.rate.plan_interpolation.value, "replans": len(replans),
         "friction_step": config.friction_step.value,
         "policy_us": {k: (None if v is None else v * 1e3) for k, v in percentiles_ms(policy_times).items()},
-        "latency": config.latency.describe(), "planner": config.planner.value,
+        "latency": config.rate.latency.describe(), "planner": config.rate.planner.value,
     })
     if run.calls is not None:
         # each kind of call's wall time (p50, p99, max in ms) and its overruns of the control period;
         # the first plan ("first") is computed before the robot moves and is not among the replans
         out["calls"] = run.calls
-        if config.planner is Planner.THREAD:
+        if config.rate.planner is Planner.THREAD:
             # the replan records are the calls that started a solve: its iterations, fallbacks and
             # times are the worker's (calls.solve)
             out["iterations_per_step"] = run.calls.get("solve_iterations", out["iterations_per_step"])

@@ -16,14 +16,13 @@ import numpy as np
 
 from .kits import kit_for
 from .model_estimation import ModelEstimator
-from .constrained import ALOptions
 from .controller import Controller
 from .delay import DelayEstimator
 from .estimators import EstimatorChain, VelocityLowPass, VelocityObserver
 from .model import Model, load_model
-from .mpc import MPCOptions, RecedingHorizonController
+from .mpc import RecedingHorizonController
 from .problem import Problem
-from .types import Bounds, InputMode, SolverOptions
+from .types import Bounds, InputMode
 
 #: the old names of options (issue 20, item 1; declared in ddp_runtime.options_schema, the
 #: ``old`` of each Option): old -> the one name, refused with ``renamed_error`` (re-exported here)
@@ -50,26 +49,15 @@ def build_controller(config: SwingupConfig, generated_dir=None) -> ControllerPar
     # its summary still counts the steps beyond the robot's limit as bound_violations
     bounds = Bounds.unbounded(model.nu) if config.method is InputMode.NONE else config.bounds
     x0 = model.task.x0 if config.x0 is None else config.x0
-    problem = Problem(model, x0, config.horizon, config.weights, bounds, state_bounds=config.planned_state_bounds(model.nx),
-                      constraints_on=config.constraints_on)
-    sopt = SolverOptions(input_mode=config.method, second_order=config.second_order, backend=config.backend,
-                         time_budget_s=config.time_budget_s)
+    problem = Problem(model, x0, config.horizon, config.weights, bounds,
+                      state_bounds=config.constraints.planned_state_bounds(model.nx), constraints_on=config.constraints.model)
+    sopt = config.solver.options(config.method)
     rescue = None
-    if config.warm_start_rescue > 0:
-        rescue = rescue_gain(model, kit.rigid_params(params), problem, config.hold_P)
-    mopt = MPCOptions(first_iterations=config.first_iterations, step_iterations=config.step_iterations,
-                      terminal_slide=config.terminal_slide, hold_P=config.hold_P, hold_enter=config.hold_enter,
-                      hold_exit=config.hold_exit, compensate_delay=config.compensate_delay,
-                      replan_every=config.replan_every, rescue_ratio=config.warm_start_rescue,
-                      rescue_gain=rescue, rescue_iterations=config.rescue_iterations,
-                      rescue_scales=config.rescue_scales, cold_multistart=config.cold_multistart,
-                      keep_failed_cold_plan=config.keep_failed_cold_plan,
-                      constraints=ALOptions(tol=config.constraint_tol, unconstrained_start=config.unconstrained_start),
-                      restart_seeds=config.restart_seeds, ilqr_replans=config.ilqr_replans,
-                      warm_start_choice=config.warm_start_choice,
-                      restart_multistart=config.restart_multistart)
+    if config.mpc.warm_start_rescue > 0:
+        rescue = rescue_gain(model, kit.rigid_params(params), problem, config.mpc.hold_P)
+    mopt = config.mpc.options(config.rate.replan_every, rescue, config.constraints.al_options())
     estimator = None
-    if config.period_estimation:
+    if config.estimators.active:
         estimator = period_estimator(config, Model(model.library, model.integrator, model.params, model.dt), params)
     elif config.model_estimation is not None:  # any model's filter and identification, its own buffers
         own = Model(model.library, model.integrator, model.params, model.dt)
@@ -101,30 +89,26 @@ def rescue_gain(model: Model, params, problem: Problem, hold_P=None) -> np.ndarr
 
 def period_estimator(config, model: Model, params):
     """The estimators of ``config`` fed every control period (config.period s), in the order the
-    measurement meets them: the delay estimate and its prediction (config.delay_max_steps), then
-    the velocity observer (config.observer_gain, observer_q_gain) or the velocity filter
-    (config.vel_filter_tau; config.filter_plan false: the plans start from its input, the
+    measurement meets them (config.estimators, run_options.EstimatorsGroup): the delay estimate and
+    its prediction (delay_max_steps), then the velocity observer (observer_gain, observer_q_gain)
+    or the velocity filter (vel_filter_tau; filter_plan false: the plans start from its input, the
     measurement with the delay predicted away); one EstimatorChain. model: the estimators' own
     Model (own buffers)."""
-    parts = []
-    if config.delay_max_steps > 0:
-        parts.append(DelayEstimator(model, params, config.period, max_steps=config.delay_max_steps))
-    if config.observer_gain > 0:
-        parts.append(VelocityObserver(model, params, config.observer_gain, config.observer_q_gain))
-    elif config.vel_filter_tau > 0:
-        parts.append(VelocityLowPass(config.vel_filter_tau, model.nx // 2, filter_plan=config.filter_plan))
+    e, parts = config.estimators, []
+    if e.delay_max_steps > 0:
+        parts.append(DelayEstimator(model, params, config.period, max_steps=e.delay_max_steps))
+    if e.observer_gain > 0:
+        parts.append(VelocityObserver(model, params, e.observer_gain, e.observer_q_gain))
+    elif e.vel_filter_tau > 0:
+        parts.append(VelocityLowPass(e.vel_filter_tau, model.nx // 2, filter_plan=e.filter_plan))
     return EstimatorChain(*parts)
 
 
 def rate_controller(config, parts: ControllerParts, record: bool = False) -> Controller:
-    """The rate controller of ``config`` around already built ``parts`` (build_controller):
-    control period config.control_dt (None: config.dt, s), config.replan_every (knots),
-    config.plan_interpolation, config.latency, config.planner, config.ff_interp, config.between,
-    config.cold_gap (s), config.wrap_on_start, config.rewrap (rad); record: keep the log of plans."""
-    return Controller(parts.mpc, config.control_dt, config.replan_every, config.plan_interpolation, record=record,
-                      latency=config.latency, planner=config.planner, ff_interp=config.ff_interp,
-                      between=config.between, cold_gap=config.cold_gap, wrap_on_start=config.wrap_on_start,
-                      rewrap=config.rewrap)
+    """The rate controller of ``config`` around already built ``parts`` (build_controller), by its
+    rate group (run_options.RateGroup: control period, replans, latency, planner, ...); record:
+    keep the log of plans."""
+    return Controller(parts.mpc, record=record, **config.rate.controller_kwargs())
 
 
 def make_controller(config, generated_dir=None, record: bool = False) -> Controller:

@@ -51,6 +51,10 @@ class ModelKit(Protocol):
     def default_params(self, name: str):
         """The controller's and the plant's parameters by default (None: the manifest's Params)."""
 
+    def controller_tables(self, robot_file) -> dict:
+        """The config-file tables {table: {key: value}} a robot file asks of the controller (the
+        arm's [controller] tables; applied under the user's config and flags); {} if none."""
+
     def configure(self, name: str, cfg: dict, *, realistic: bool, estimation_enabled: bool | None,
                   robot_file=None, plant_robot_file=None) -> dict:
         """SwingupConfig fields the family sets from the loaded config (make_config; below the
@@ -98,6 +102,9 @@ class GenericKit:
     def default_params(self, name: str):
         return None
 
+    def controller_tables(self, robot_file) -> dict:
+        return {}  # no robot files (configure refuses one)
+
     def configure(self, name: str, cfg: dict, *, realistic: bool, estimation_enabled: bool | None,
                   robot_file=None, plant_robot_file=None) -> dict:
         if robot_file is not None or plant_robot_file is not None:
@@ -105,7 +112,7 @@ class GenericKit:
         return {}
 
     def check_config(self, config) -> None:
-        if config.plant_sim is PlantSim.MUJOCO or config.mjcf is not None:
+        if config.plant.sim is PlantSim.MUJOCO or config.plant.mjcf is not None:
             raise ConfigError(f"the MuJoCo plant is the {_families_with('MuJoCo', possessive=True)}, not {config.model!r}")
 
     def controller_model(self, config) -> tuple[str, object]:
@@ -115,7 +122,7 @@ class GenericKit:
         return params
 
     def plant(self, config, params, generated_dir=None):
-        pc = PlantConfig(kind=config.plant_kind, substeps=config.substeps, params=params)
+        pc = PlantConfig(kind=config.plant_kind, substeps=config.plant.substeps, params=params)
         return SimulatedPlant(config.model, pc, None, generated_dir)
 
     def estimator(self, config, model, params):

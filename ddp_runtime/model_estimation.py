@@ -35,6 +35,7 @@ import numpy as np
 
 from .model import Model
 from .types import Params
+from .options_schema import default
 
 #: the innovation gate's probability: a normalised innovation square above chi-square(nx)'s quantile
 #: of it is treated as a disturbance the model does not know (the state's covariance inflated)
@@ -57,15 +58,15 @@ class ModelEstimationOptions:
     the identified parameters >= 0."""
 
     identify: tuple = ()
-    meas_std: object = 1e-3
-    process_std: object = 0.05
-    param_rel_std: float = 0.5
-    param_abs_std: float = 0.1
-    param_walk_rel: float = 0.0
-    param_walk_abs: float = 0.0
-    update_every: int = 5
-    min_knots: int = 20
-    nonnegative: bool = True
+    meas_std: object = default("model_estimation.meas_std")
+    process_std: object = default("model_estimation.process_std")
+    param_rel_std: float = default("model_estimation.param_rel_std")
+    param_abs_std: float = default("model_estimation.param_abs_std")
+    param_walk_rel: float = default("model_estimation.param_walk_rel")
+    param_walk_abs: float = default("model_estimation.param_walk_abs")
+    update_every: int = default("model_estimation.update_every")
+    min_knots: int = default("model_estimation.min_knots")
+    nonnegative: bool = default("model_estimation.nonnegative")
 
     def __post_init__(self):
         ident = self.identify

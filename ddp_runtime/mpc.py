@@ -35,6 +35,7 @@ from .ddp import DDPSolver, NonFiniteRolloutError, SolveResult
 from .functions import CallError
 from .global_start import StationaryRestart, as_decision, seed_controls, stationary, u_fraction
 from .problem import Problem
+from .options_schema import coerce, default, option
 from .types import SolverOptions, StopReason, wrap_angles
 
 
@@ -61,12 +62,12 @@ class Estimator(Protocol):
 
 @dataclass(frozen=True)
 class MPCOptions:
-    first_iterations: int = 200
-    step_iterations: int = 5
+    first_iterations: int = default("first_iterations")
+    step_iterations: int = default("step_iterations")
     carry_regularization: bool = True  # resetting mu every step made a C++ reference fail
-    terminal_slide: bool = False  # time-varying stage weights (remark under 4.3.2), see below
+    terminal_slide: bool = default("terminal_slide")  # time-varying stage weights (remark under 4.3.2), see below
     slide_weight: float = 1.0 / 30.0  # stage weight = slide_weight * P_N on knots past the task horizon
-    warm_start_choice: bool = True  # also try the open-loop shift, keep the cheaper warm start
+    warm_start_choice: bool = default("warm_start_choice")  # also try the open-loop shift, keep the cheaper warm start
     # hold mode (a terminal stabiliser): near the target the stage weight becomes diag(hold_P)
     hold_P: tuple | None = None  # diagonal (nx,) of the holding stage weight; None: no hold mode
     # (nx,) per-state tolerances, or two numbers (configuration, velocity) for a state [q, qd];
@@ -75,20 +76,20 @@ class MPCOptions:
     hold_exit: tuple | None = None  # leave when some |x - x*| > hold_exit
     # actuation delay the controller knows of, in control periods: it plans from the state predicted
     # that many periods ahead under the controls already sent (and tells the estimator what was applied)
-    compensate_delay: int = 0
+    compensate_delay: int = default("compensate_delay")
     # knots between solves (the warm start shifts the previous plan by that many knots); the rate
     # controller (ddp_runtime.controller) follows the plan's local policy in between
-    replan_every: int = 1
+    replan_every: int = default("replan_every")
     # warm-start rescue (docs/friction.md): when the re-simulated warm start costs more than
     # rescue_ratio x the previous plan's cost + 1 (its closed loop diverged from the new state), also
     # re-simulate the shifted plan through the time-invariant gain rescue_gain (nu, nx) (u = u_k +
     # rescue_gain (x - x_k)) and through the plan's own gains scaled by each of rescue_scales
     # (u = u_k + s K_k (x - x_k)), keep the cheapest, and give that solve rescue_iterations
     # iterations if it is still above the limit. rescue_ratio 0: off.
-    rescue_ratio: float = 0.0
+    rescue_ratio: float = default("warm_start_rescue")
     rescue_gain: tuple | None = None
-    rescue_iterations: int = 50
-    rescue_scales: tuple = (0.5, 0.25, 0.1)
+    rescue_iterations: int = default("rescue_iterations")
+    rescue_scales: tuple = default("rescue_scales")
     # the cold solve (the first plan, and every solve while no plan exists; issue 20, item 1). DDP
     # from zero controls; with cold_multistart also iLQR (Gauss-Newton, convex) from zeros followed
     # by DDP from its plan, and with a seed problem (RecedingHorizonController's seed_problem: the
@@ -97,8 +98,8 @@ class MPCOptions:
     # from fresh regularization (mu_init). keep_failed_cold_plan: a cold plan whose solve stopped at
     # mu_max is kept, with its true stop reason (max_regularization), instead of being discarded (then
     # the neutral control is applied and the next replan solves cold again). Off: as before.
-    cold_multistart: bool = False
-    keep_failed_cold_plan: bool = False
+    cold_multistart: bool = default("cold_multistart")
+    keep_failed_cold_plan: bool = default("keep_failed_cold_plan")
     # the problem's state bounds (Problem.state_bounds), held by the augmented-Lagrangian loop of
     # constrained.py at every solve (its multipliers warm-started by the plan's shift); no effect
     # without finite bounds. Its inner solves get the iteration caps above.
@@ -109,17 +110,17 @@ class MPCOptions:
     # from restart_seeds seeded control sequences (energy pumping, bang-bang, random), each with
     # first_iterations; the cheapest finite plan that is not stationary is kept (else the cheapest).
     # A warm-started plan is checked too, restarted at most once per quarter horizon. 0: off.
-    restart_seeds: int = 6
+    restart_seeds: int = default("restart_seeds")
     still_fraction: float = 0.05
     # the warm-started replans by iLQR (no knot_hess: about half a full-DDP iteration), the cold
     # plans by the solver options' method (full DDP by default): a cold plan needs the full model
     # (the benchmark's acrobot scores 0.587 with iLQR cold plans, 0.695 with full-DDP ones), a
     # warm start near the previous optimum converges by either. False: every solve as the options say.
-    ilqr_replans: bool = False
+    ilqr_replans: bool = default("ilqr_replans")
     # a cold solve after restart() (a gap in a controller's calls: the benchmark's v3 resets) also
     # runs the multistart's other starts; false: DDP from zero controls only (a tenth of the time:
     # the acrobot's v3 restarts 18-33 ms against 90-370 ms, which a latency charges to the robot)
-    restart_multistart: bool = True
+    restart_multistart: bool = default("restart_multistart")
     # the old name of compensate_delay (issue 20: one name per knob), refused with the new one
     delay_steps: InitVar[object] = None
 
@@ -128,23 +129,14 @@ class MPCOptions:
             raise ValueError("delay_steps is the old name of compensate_delay: write compensate_delay instead")
         if not isinstance(self.constraints, ALOptions):
             raise ValueError(f"constraints must be an ALOptions, got {type(self.constraints).__name__}")
-        if isinstance(self.restart_seeds, bool) or not isinstance(self.restart_seeds, (int, np.integer)) \
-                or self.restart_seeds < 0:
-            raise ValueError(f"restart_seeds must be an integer >= 0 (0: no restarts), got {self.restart_seeds!r}")
+        # each field that is an option of the schema: its type and range (options_schema.coerce, the
+        # one validator; the message names the field)
+        for name, key in _SCHEMA_FIELDS.items():
+            object.__setattr__(self, name, coerce(option(key), getattr(self, name), name=name))
         if isinstance(self.still_fraction, bool) or not isinstance(self.still_fraction, (int, float)) \
                 or not 0 < self.still_fraction < 1:
             raise ValueError(f"still_fraction must be a number in (0, 1) (of the box's half-width), "
                              f"got {self.still_fraction!r}")
-        for name in ("cold_multistart", "keep_failed_cold_plan", "ilqr_replans", "restart_multistart"):
-            if not isinstance(getattr(self, name), (bool, np.bool_)):
-                raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
-        for name in ("first_iterations", "step_iterations", "replan_every", "rescue_iterations"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or v < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
-        if isinstance(self.compensate_delay, bool) or not isinstance(self.compensate_delay, (int, np.integer)) \
-                or self.compensate_delay < 0:
-            raise ValueError(f"compensate_delay must be an integer >= 0 (control periods), got {self.compensate_delay!r}")
         if self.hold_P is not None and self.terminal_slide:
             raise ValueError("hold mode and terminal_slide both set the stage weights; choose one")
         if self.hold_P is not None:
@@ -152,9 +144,9 @@ class MPCOptions:
             if hp.ndim != 1 or not np.isfinite(hp).all() or (hp < 0).any():
                 raise ValueError(f"hold_P must be finite numbers >= 0 (a diagonal, one per state), got {self.hold_P!r}")
             object.__setattr__(self, "hold_P", tuple(float(v) for v in hp))
-            for name, default in (("hold_enter", (0.2, 1.0)), ("hold_exit", (0.4, 2.0))):
+            for name, fallback in (("hold_enter", (0.2, 1.0)), ("hold_exit", (0.4, 2.0))):
                 raw = getattr(self, name)
-                raw = default if raw is None else raw
+                raw = fallback if raw is None else raw
                 v = np.asarray(raw, dtype=float)
                 if v.shape == (2,) and hp.size % 2 == 0 and hp.size != 2:
                     # (configuration, velocity) tolerances of a mechanical state [q, qd]
@@ -167,9 +159,6 @@ class MPCOptions:
                 raise ValueError(f"hold_exit {self.hold_exit} must not be tighter than hold_enter {self.hold_enter}")
         if not (self.slide_weight >= 0 and np.isfinite(self.slide_weight)):
             raise ValueError("slide_weight must be finite and >= 0")
-        if isinstance(self.rescue_ratio, bool) or not isinstance(self.rescue_ratio, (int, float)) \
-                or not (math.isfinite(self.rescue_ratio) and self.rescue_ratio >= 0):
-            raise ValueError(f"rescue_ratio must be a finite number >= 0 (0: no rescue), got {self.rescue_ratio!r}")
         if self.rescue_ratio > 0:
             if self.rescue_gain is None:
                 raise ValueError("rescue_ratio > 0 needs a rescue_gain (nu, nx)")
@@ -183,6 +172,16 @@ class MPCOptions:
                 for v in scales):
             raise ValueError(f"rescue_scales must be a list of finite numbers >= 0 (gain factors), got {scales!r}")
         object.__setattr__(self, "rescue_scales", tuple(float(v) for v in scales))
+
+
+#: MPCOptions' fields that are options of the schema -> the option (its key, or table.key)
+_SCHEMA_FIELDS = {"first_iterations": "first_iterations", "step_iterations": "step_iterations",
+                  "terminal_slide": "terminal_slide", "warm_start_choice": "warm_start_choice",
+                  "compensate_delay": "compensate_delay", "replan_every": "replan_every",
+                  "rescue_ratio": "warm_start_rescue", "rescue_iterations": "rescue_iterations",
+                  "cold_multistart": "cold_multistart", "keep_failed_cold_plan": "keep_failed_cold_plan",
+                  "restart_seeds": "restart_seeds", "ilqr_replans": "ilqr_replans",
+                  "restart_multistart": "restart_multistart"}
 
 
 #: Solver failures after which a step falls back to the shifted previous plan.

@@ -214,6 +214,8 @@ def coerce(option: Option, value, where: str = "", name: str | None = None, size
         return None
     if k is Kind.BOOL:
         if not isinstance(value, bool):
+            if type(value).__module__ == "numpy" and type(value).__name__ in ("bool", "bool_"):  # numpy's bool
+                return bool(value)
             raise bad()
         return value
     if k is Kind.INT:
@@ -263,12 +265,13 @@ def coerce(option: Option, value, where: str = "", name: str | None = None, size
     # NUMBERS
     vals = value if isinstance(value, (list, tuple)) else [value]
     n = (sizes or {}).get(option.size) if option.size else None
+    each = f" (each{_range_text(option)})" if _range_text(option) else ""
     if not vals or not all(_is_number(v) and math.isfinite(v) and _in_range(option, v) for v in vals):
         if n is not None and isinstance(value, (list, tuple)):
-            raise bad(f"{name} must be a list of {n} numbers, got {value!r}")
+            raise bad(f"{name} must be a list of {n} numbers{each}, got {value!r}")
         raise bad()
     if n is not None and len(vals) != n and not (len(vals) == 1 and not isinstance(value, (list, tuple))):
-        raise bad(f"{name} must be a list of {n} numbers, got {value!r}")
+        raise bad(f"{name} must be a list of {n} numbers{each}, got {value!r}")
     if not isinstance(value, (list, tuple)):
         return float(value)
     return tuple(float(v) for v in vals)
@@ -479,18 +482,18 @@ OPTIONS: tuple[Option, ...] = (
     _o("u_ref", "model", N, TASK, "N m or N", "the control reference of the cost (e.g. the hover thrust)",
        field="weights", size="nu", flag=""),
     _o("P", "model", N, TASK, "cost / state unit^2", "diagonal of the stage weight P", field="weights",
-       size="nx", flag="--P", custom_flag=True, preset=True, entry_default=None),
+       size="nx", lo=0, flag="--P", custom_flag=True, preset=True, entry_default=None),
     _o("R", "model", N, TASK, "cost / control unit^2", "diagonal of the control weight R", field="weights",
-       size="nu", flag="--R", custom_flag=True, preset=True, entry_default=None),
+       size="nu", lo=0, lo_open=True, flag="--R", custom_flag=True, preset=True, entry_default=None),
     _o("P_N", "model", N, TASK, "cost / state unit^2", "diagonal of the terminal weight P_N", field="weights",
-       size="nx", flag="--PN", custom_flag=True, preset=True, entry_default=None),
+       size="nx", lo=0, flag="--PN", custom_flag=True, preset=True, entry_default=None),
     _o("hold_P", "model", N, TASK, "cost / state unit^2", "hold mode: the stage weight's diagonal near the "
-       "target (the realistic setting; --no-hold: none)", field="hold_P", size="nx", flag="", preset=True,
+       "target (the realistic setting; --no-hold: none)", field="hold_P", size="nx", lo=0, flag="", preset=True,
        entry_default=None),
     _o("hold_enter", "model", N, TASK, "the states' units", "hold mode: entered when every |x - x*| is below "
-       "these", field="hold_enter", size="nx", flag="", preset=True, entry_default=None),
+       "these", field="hold_enter", size="nx", lo=0, lo_open=True, flag="", preset=True, entry_default=None),
     _o("hold_exit", "model", N, TASK, "the states' units", "hold mode: left when any |x - x*| exceeds these (not "
-       "tighter than hold_enter)", field="hold_exit", size="nx", flag="", preset=True, entry_default=None),
+       "tighter than hold_enter)", field="hold_exit", size="nx", lo=0, lo_open=True, flag="", preset=True, entry_default=None),
     _o("x0", "model", N, TASK, "the states' units", "the start state", field="x0", size="nx", flag=""),
     # command line / keywords only
     _o("model", "cli", S, "pendubot", "", "the system: a generated model's name or its Python file (swingup; "
@@ -614,6 +617,26 @@ def renamed_error(old: str, where: str = "") -> str:
 
 def renamed_flag_error(old: str) -> str:
     return f"{old} is the old name of {RENAMED_FLAGS[old]}: write {RENAMED_FLAGS[old]} instead"
+
+
+def check_table(values: dict, table: str, where: str, sizes: dict | None = None) -> dict:
+    """A config table's values checked against the schema (options_schema: the table's keys, their
+    types and ranges; old names refused with the new one), coerced; ConfigError (one line: ``where``,
+    e.g. "FILE: ", then [table] and the key) otherwise. ``table``: run, plant, constraints,
+    estimation, or a model's name (its keys: the schema's [<model>] table)."""
+    kind = table if table in FILE_TABLES else "model"
+    opts = {o.key: o for o in table_options(kind)}
+    old = {old: o.key for o in opts.values() for old in o.old}
+    out = {}
+    for key in sorted(values, key=lambda k: (k not in old, k)):
+        if key in old:
+            raise ConfigError(where + renamed_error(key, f"[{table}] "))
+    unknown = set(values) - set(opts)
+    if unknown:
+        raise ConfigError(f"{where}unknown key(s) {sorted(unknown)} in [{table}]")
+    for key, v in values.items():
+        out[key] = coerce(opts[key], v, f"{where}[{table}] ", sizes=sizes)
+    return out
 
 
 # -- command-line flags ----------------------------------------------------------------------
@@ -815,7 +838,15 @@ def configuration_md() -> str:
            "(`FILE: [run] horizon must be an integer >= 1 (knots), got 0`). A benchmark preset "
            "(`[NAME.ROBOT]` in `ddp_runtime/realaigym/presets.toml` or `--preset-file`) is a table of the "
            "keys marked *preset*, checked by the same validator; its defaults are the entry's where they "
-           "differ (column *entry default*).", ""]
+           "differ (column *entry default*).", "",
+           "In Python a `SwingupConfig` (ddp_runtime/experiments.py) holds the task (model, method, weights, "
+           "box, start, horizon, dt, duration) and one group per part, each a frozen dataclass of "
+           "`ddp_runtime/run_options.py` whose defaults and validation come from this schema: `solver`, `mpc`, "
+           "`rate`, `estimators`, `plant`, `constraints`. The column *field* gives the `make_config` keyword "
+           "and, after the arrow, the place in `SwingupConfig` (`cfg.mpc.first_iterations`). `make_config`, "
+           "`SwingupConfig.of` and `cfg.with_options` take the keywords flat (`cfg.with_options(control_dt="
+           "0.002)`); reading a moved field flat (`cfg.control_dt`) is an AttributeError naming its place.", ""]
+    from .run_options import where
     for table in TABLES:
         opts = table_options(table)
         title = {"model": "`[<model>]`", "cli": "Command line only", "entry": "Benchmark preset only"}.get(
@@ -832,6 +863,8 @@ def configuration_md() -> str:
             if o.preset:
                 preset = "yes" if o.entry_default == o.default else f"yes ({_md_default_value(o.entry_default)})"
             field = f"`{o.field}`" if o.field else ""
+            if o.field and where(o.field):
+                field += f" -> `{where(o.field)}`"
             out.append(f"| {key} | {o.unit} | {_md_default(o)} | {o.requirement().replace('|', '/')} | {flag} | "
                        f"{field} | {preset} | {o.help.replace('|', '/')} |")
         out.append("")

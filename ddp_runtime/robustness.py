@@ -80,7 +80,7 @@ def run_one(args) -> CampaignRun:
     spec = args if isinstance(args, RunSpec) else RunSpec(**args)
     config = _config(spec)
     # faults are drawn on the control grid (one measurement / disturbance row per control period)
-    real = spec.faults.realize(spec.seed, config.robot, config.period, config.control_steps, config.plant_params)
+    real = spec.faults.realize(spec.seed, config.robot, config.period, config.control_steps, config.plant.params)
     try:
         res = run_swingup(config, progress=False, generated_dir=spec.generated_dir, faults=real)
     except Exception as exc:  # noqa: BLE001 -- one crashed run is a campaign result, not its end
@@ -241,12 +241,12 @@ def campaign(robot, method, runs: int, faults: FaultConfig | None = None, seed: 
 
 def _config_dict(config) -> dict:
     return {"u_max": config.u_max, "horizon": config.horizon, "dt": config.dt, "duration": config.duration,
-            "steps": config.steps, "first_iterations": config.first_iterations,
-            "step_iterations": config.step_iterations, "second_order": config.second_order,
-            "terminal_slide": config.terminal_slide, "substeps": config.substeps,
+            "steps": config.steps, "first_iterations": config.mpc.first_iterations,
+            "step_iterations": config.mpc.step_iterations, "second_order": config.solver.second_order,
+            "terminal_slide": config.mpc.terminal_slide, "substeps": config.plant.substeps,
             "controller_model": config.integrator.value, "plant": config.plant_kind.value,
             "friction_step": config.friction_step.value, "control_dt": config.period,
-            "latency": config.latency.describe(), "planner": config.planner.value}
+            "latency": config.rate.latency.describe(), "planner": config.rate.planner.value}
 
 
 def deterministic_view(report) -> dict:

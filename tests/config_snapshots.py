@@ -93,6 +93,17 @@ def plain(v):
     return v
 
 
+def flat(cfg) -> dict:
+    """plain(cfg) of a SwingupConfig with its groups (ddp_runtime.run_options) spread back into the
+    flat keywords the snapshots were frozen with (FIELD_PATHS: keyword -> (group, attribute))."""
+    from ddp_runtime.run_options import FIELD_PATHS, GROUPS
+    out = plain(cfg)
+    groups = {g: out.pop(g) for g in GROUPS}
+    for keyword, (g, a) in FIELD_PATHS.items():
+        out[keyword] = groups[g][a]
+    return out
+
+
 def snapshot(tmp_dir: Path) -> dict:
     from ddp_runtime.experiments import load_config, make_config
     from ddp_runtime.realaigym.presets import load_preset, preset_names
@@ -106,7 +117,7 @@ def snapshot(tmp_dir: Path) -> dict:
         else:
             path = None
         cfg = make_config(model, method, load_config(path), **kw)
-        out[f"config: {name}"] = plain(cfg)
+        out[f"config: {name}"] = flat(cfg)
     for preset in preset_names():
         for robot in ("pendubot", "acrobot"):
             out[f"preset: {preset}.{robot}"] = plain(load_preset(preset, robot))

@@ -38,6 +38,10 @@ W = CostWeights.diagonal(P4, [1e-3], PN4)
 NAN = float("nan")
 
 
+#: the schema's refusal of a control weight that is not positive (options_schema: [<model>] R, each > 0)
+R_SCHEMA = r"R must be a number or one per control \(each > 0\)"
+
+
 def _print_table(title: str, rows: list[tuple[str, str]]) -> None:
     width = min(60, max(len(c) for c, _ in rows))
     print(f"\n### {title} ({len(rows)} cases)\n")
@@ -125,8 +129,8 @@ def _cli_cases(f: dict[str, Path]) -> list[tuple[str, list[str], str]]:
         ("swingup: negative --duration", sw + ["--duration", "-1"], "expected a positive finite number"),
         ("swingup: zero --substeps", sw + ["--substeps", "0"], "expected a positive integer"),
         ("swingup: zero --step-iterations", sw + ["--step-iterations", "0"], "expected a positive integer"),
-        ("swingup: non-PD --R -1", sw + ["--R", "-1"], "R must be positive definite"),
-        ("swingup: singular --R 0", sw + ["--R", "0"], "R must be positive definite"),
+        ("swingup: non-PD --R -1", sw + ["--R", "-1"], R_SCHEMA),
+        ("swingup: singular --R 0", sw + ["--R", "0"], R_SCHEMA),
         ("swingup: non-PD --PN", sw + ["--PN", "1,1,1,0"], "P_N must be positive definite"),
         ("swingup: indefinite --P=-1,0,0,0", sw + ["--P=-1,0,0,0"], "P must be positive semidefinite"),
         # argparse reads "-1,0,0,0" after a space as an option, not as a value (so does "-1e-3")
@@ -200,7 +204,7 @@ def _cli_cases(f: dict[str, Path]) -> list[tuple[str, list[str], str]]:
         ("config: dt < 0", sw + ["--config", str(f["dt_neg"])], "[run] dt must be a positive number of seconds, got -0.01"),
         ("config: u_max a string", sw + ["--config", str(f["umax_str"])],
          "[pendubot] u_max must be a number or one per control (N m or N), got 'five'"),
-        ("config: R = [-1]", sw + ["--config", str(f["R_neg"])], "R must be positive definite"),
+        ("config: R = [-1]", sw + ["--config", str(f["R_neg"])], R_SCHEMA),
         ("config: [estimation] window = 0", sw + ["--config", str(f["est_window0"])],
          "[estimation] window must be an integer >= 1 (knots), got 0"),
         ("config: [estimation] q_std < 0", sw + ["--config", str(f["est_qstd_neg"])],
@@ -255,7 +259,7 @@ def _cli_cases(f: dict[str, Path]) -> list[tuple[str, list[str], str]]:
         ("robustness: fractional --delay-steps", rb + ["--delay-steps", "1.5"], "expected an integer"),
         ("robustness: zero --horizon", rb + ["--horizon", "0"], "expected a positive integer"),
         ("robustness: negative --dt", rb + ["--dt", "-0.01"], "expected a positive finite number"),
-        ("robustness: non-PD R in config", rb + ["--config", str(f["R_neg"])], "R must be positive definite"),
+        ("robustness: non-PD R in config", rb + ["--config", str(f["R_neg"])], R_SCHEMA),
         ("robustness: malformed TOML", rb + ["--config", str(f["malformed"])], "malformed TOML"),
         ("robustness: unknown key", rb + ["--config", str(f["unknown_key"])], "unknown key"),
         ("robustness: unwritable --out", rb + ["--out", "/proc/forbidden/x"], "cannot create output directory"),
@@ -331,7 +335,7 @@ def test_robustness_parser_in_process(files, capsys):
         rows.append((f"parser: {name}", err.strip().splitlines()[-1]))
     for name, extra, exc_type, msg in [
         ("malformed TOML", ["--config", str(files["malformed"])], ConfigError, "malformed TOML"),
-        ("R = [-1] in config", ["--config", str(files["R_neg"])], ConfigError, "R must be positive definite"),
+        ("R = [-1] in config", ["--config", str(files["R_neg"])], ConfigError, R_SCHEMA),
         ("unwritable --out", ["--out", "/proc/forbidden/x"], OutputDirError, "cannot create output directory"),
     ]:
         args = ap.parse_args(base + extra)

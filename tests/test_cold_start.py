@@ -82,7 +82,7 @@ def test_the_options_reach_the_controller_from_a_config_file_and_flags(tmp_path)
     cfg_file = tmp_path / "c.toml"
     cfg_file.write_text("[run]\ncold_multistart = true\nkeep_failed_cold_plan = true\n")
     c = make_config("pendubot", "boxqp", load_config(cfg_file), duration=0.02)
-    assert c.cold_multistart and c.keep_failed_cold_plan
+    assert c.mpc.cold_multistart and c.mpc.keep_failed_cold_plan
     o = build_controller(c).mpc.options
     assert o.cold_multistart and o.keep_failed_cold_plan
     assert not build_controller(make_config("pendubot", "boxqp", duration=0.02)).mpc.options.cold_multistart

@@ -243,14 +243,14 @@ def test_constraints_table_of_a_config_file(tmp_path):
     f = tmp_path / "c.toml"
     f.write_text("[constraints]\nqd_max = 16\nx_max = { q1 = 4.0 }\ntol = 1e-4\n")
     cfg = make_config("acrobot", "boxqp", load_config(f))
-    assert cfg.x_min == (-np.inf, -np.inf, -16.0, -16.0) and cfg.x_max == (4.0, np.inf, 16.0, 16.0)
-    assert cfg.constraint_tol == 1e-4
+    assert cfg.constraints.x_min == (-np.inf, -np.inf, -16.0, -16.0) and cfg.constraints.x_max == (4.0, np.inf, 16.0, 16.0)
+    assert cfg.constraints.tol == 1e-4
     for text, msg in (("x_max = { qq = 1.0 }", "unknown state 'qq' of acrobot"),
                       ("x_max = 3.0", "x_max must be a table"), ("qd_max = -1", "qd_max must be a positive number"),
                       ("x_min = { q1 = 2.0 }\nx_max = { q1 = 1.0 }", "x_min must be below x_max")):
         f.write_text("[constraints]\n" + text + "\n")
         with pytest.raises(ConfigError, match=msg):
-            make_config("acrobot", "boxqp", load_config(f)).state_bounds(4)
+            make_config("acrobot", "boxqp", load_config(f)).constraints.state_bounds(4)
 
 
 def test_a_margin_tightens_the_planned_bounds_only(tmp_path):
@@ -260,7 +260,7 @@ def test_a_margin_tightens_the_planned_bounds_only(tmp_path):
     f = tmp_path / "m.toml"
     f.write_text("[constraints]\nx_min = { p = -0.2 }\nx_max = { p = 0.2 }\nmargin = 0.01\n")
     cfg = make_config("cartpole", "boxqp", load_config(f))
-    assert cfg.constraint_margin == 0.01 and cfg.state_bounds(4).x_max[0] == 0.2
+    assert cfg.constraints.margin == 0.01 and cfg.constraints.state_bounds(4).x_max[0] == 0.2
     sb = build_controller(cfg).problem.state_bounds
     assert sb.x_max[0] == pytest.approx(0.19) and sb.x_min[0] == pytest.approx(-0.19) and sb.x_max[1] == np.inf
     f.write_text("[constraints]\nx_min = { p = -0.2 }\nx_max = { p = 0.2 }\nmargin = 0.3\n")

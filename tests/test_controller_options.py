@@ -325,7 +325,7 @@ def test_rewrap_shifts_the_plans_with_the_turns(latency):
     assert np.abs(ua).max() < 100.0 and abs(b.control(far - [2 * np.pi, 0, 0, 0], 0.008)[0] - ub[0]) > 1e-3
     assert np.allclose(pa.mpc.plan.X, pb.mpc.plan.X - np.array([2 * np.pi, 0, 0, 0]), rtol=0, atol=1e-12)
     assert b.rewraps == 0 and b.offset is None
-    with pytest.raises(ValueError, match="rewrap must be a positive angle"):
+    with pytest.raises(ValueError, match="rewrap must be a positive number \\(rad\\)"):
         Controller(pa.mpc, 0.002, rewrap=0.0)
     with pytest.raises(ValueError, match="not with the thread planner"):
         Controller(pa.mpc, 0.002, rewrap=0.5, planner="thread")

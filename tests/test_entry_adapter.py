@@ -228,9 +228,9 @@ def test_filter_plan_from_a_config_file(tmp_path):
     f = tmp_path / "c.toml"
     f.write_text("[run]\ncontrol_dt = 0.002\nvel_filter_tau = 0.01\nfilter_plan = false\n[estimation]\nenabled = false\n")
     cfg = make_config("pendubot", "boxqp", load_config(f), duration=0.02)
-    assert cfg.filter_plan is False and build_controller(cfg).estimator.parts[0].filter_plan is False
+    assert cfg.estimators.filter_plan is False and build_controller(cfg).estimator.parts[0].filter_plan is False
     on = make_config("pendubot", "boxqp", duration=0.02, control_dt=0.002, estimation_enabled=False, vel_filter_tau=0.01)
-    assert on.filter_plan is True and build_controller(on).estimator.parts[0].filter_plan is True
+    assert on.estimators.filter_plan is True and build_controller(on).estimator.parts[0].filter_plan is True
     f.write_text('[run]\nfilter_plan = "no"\n')
     with pytest.raises(ConfigError, match=r"\[run\] filter_plan must be true or false"):
         make_config("pendubot", "boxqp", load_config(f))

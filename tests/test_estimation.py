@@ -286,11 +286,11 @@ def test_configuration_switches_estimation_and_hold(tmp_path):
     real = make_config("acrobot", "boxqp")
     assert real.estimation == EstimationOptions(**{k: v for k, v in load_config()["estimation"].items()
                                                    if k != "enabled"})
-    assert real.hold_P == (1.0, 1.0, 0.3, 0.3)
+    assert real.mpc.hold_P == (1.0, 1.0, 0.3, 0.3)
     paper = make_config("acrobot", "boxqp", setting="paper")  # the paper's controller: neither
-    assert paper.estimation is None and paper.hold_P is None
+    assert paper.estimation is None and paper.mpc.hold_P is None
     off = make_config("acrobot", "boxqp", estimation_enabled=False, hold=False)
-    assert off.estimation is None and off.hold_P is None
+    assert off.estimation is None and off.mpc.hold_P is None
     f = tmp_path / "c.toml"
     f.write_text("[estimation]\nwindow = 0\n")
     with pytest.raises(ConfigError, match="window"):

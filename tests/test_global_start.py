@@ -98,7 +98,7 @@ def test_the_summary_records_the_restart():
 
 
 @pytest.mark.parametrize("options, message", [
-    (dict(restart_seeds=-1), r"restart_seeds must be an integer >= 0 \(0: no restarts\), got -1"),
+    (dict(restart_seeds=-1), r"restart_seeds must be an integer >= 0 \(seeds\), got -1"),
     (dict(restart_seeds=True), "restart_seeds must be an integer >= 0"),
     (dict(still_fraction=0.0), r"still_fraction must be a number in \(0, 1\)"),
     (dict(still_fraction="0.1"), r"still_fraction must be a number in \(0, 1\)"),

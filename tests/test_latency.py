@@ -80,7 +80,7 @@ def test_latency_zero_given_explicitly_is_bit_identical_to_the_default():
     full = load_config()
     full["run"].update(cfg["run"])
     keyed = make_config("acrobot", "boxqp", full, control_dt=0.002, duration=0.6)
-    assert zero.latency.zero and keyed.latency.zero and keyed.planner is Planner.SYNC
+    assert zero.rate.latency.zero and keyed.rate.latency.zero and keyed.rate.planner is Planner.SYNC
     runs = [run_swingup(c) for c in (base, zero, keyed)]
     for r in runs[1:]:
         assert np.array_equal(r.run.X, runs[0].run.X) and np.array_equal(r.run.U, runs[0].run.U)
@@ -120,8 +120,8 @@ def recompute(d, lo=-5.0, hi=5.0):
 def _charged_run(robot, latency, control_dt=0.002, duration=0.6, **kw):
     cfg = make_config(robot, "boxqp", control_dt=control_dt, duration=duration, latency=latency, **kw)
     parts = build_controller(cfg)
-    ctrl = Controller(parts.mpc, cfg.control_dt, cfg.replan_every, cfg.plan_interpolation, record=True,
-                      latency=cfg.latency)
+    ctrl = Controller(parts.mpc, cfg.rate.control_dt, cfg.rate.replan_every, cfg.rate.plan_interpolation, record=True,
+                      latency=cfg.rate.latency)
     run = run_closed_loop(ctrl, build_plant(cfg), parts.problem.x0, cfg.control_steps, cfg.period)
     return cfg, parts, ctrl, run
 
@@ -149,7 +149,7 @@ def test_fixed_latency_of_one_period_runs_the_previous_policy_then_the_new_one_a
     model = parts.model
     r, j = 7, 3
     x = model.step(d["plan_X"][r, 0], d["plan_U"][r, 0], Params(model.param_names, d["plan_params"][r]),
-                   j * cfg.control_dt)
+                   j * cfg.rate.control_dt)
     assert np.abs(x - d["plan_xref"][r, j]).max() <= 1e-12
     assert run.calls["latency_periods"]["counts"] == {"0": 1, "1": S // 5 - 1}
 
@@ -167,7 +167,7 @@ def test_the_next_replan_waits_for_the_previous_plan():
         knots.append(k)
         return orig(x, k)
     parts.mpc.solve_from = solve_from
-    ctrl = Controller(parts.mpc, cfg.control_dt, latency=cfg.latency)
+    ctrl = Controller(parts.mpc, cfg.rate.control_dt, latency=cfg.rate.latency)
     run = run_closed_loop(ctrl, build_plant(cfg), parts.problem.x0, cfg.control_steps, cfg.period)
     d = run.plans
     assert list(d["replan_steps"][:4]) == [0, 5, 15, 25] and list(d["swap_steps"][:4]) == [0, 11, 21, 31]
@@ -190,11 +190,11 @@ def test_measured_latency_is_the_wall_time_rounded_up():
             time.sleep(0.0025)
         return orig(x, k)
     parts.mpc.solve_from = slow
-    ctrl = Controller(parts.mpc, cfg.control_dt, latency=cfg.latency)
+    ctrl = Controller(parts.mpc, cfg.rate.control_dt, latency=cfg.rate.latency)
     run = run_closed_loop(ctrl, build_plant(cfg), parts.problem.x0, cfg.control_steps, cfg.period)
     d = run.plans
     took = d["swap_steps"] - d["replan_steps"]
-    charged = np.ceil(d["plan_wall_s"] / cfg.control_dt).astype(int)
+    charged = np.ceil(d["plan_wall_s"] / cfg.rate.control_dt).astype(int)
     done = d["swap_steps"] >= 0
     assert took[0] == 0 and np.array_equal(took[1:][done[1:]], charged[1:][done[1:]])
     assert (took[1:][done[1:]] >= 2).all() and done.sum() >= 4
@@ -242,15 +242,15 @@ def test_thread_planner_swaps_plans_in_from_their_origin():
     log; the control thread never waits for a solve (calls between are policy calls)."""
     cfg = make_config("pendubot", "boxqp", control_dt=0.002, duration=0.4, planner="thread")
     parts = build_controller(cfg)
-    ctrl = Controller(parts.mpc, cfg.control_dt, record=True, planner="thread")
+    ctrl = Controller(parts.mpc, cfg.rate.control_dt, record=True, planner="thread")
     assert ctrl.charged and ctrl._worker_step_fn is not ctrl._step_fn
     x = parts.problem.x0.copy()
     plant = build_plant(cfg)
     plant.reset(x)
     with ctrl:
         for k in range(cfg.control_steps):
-            u = ctrl.control(plant.state(), k * cfg.control_dt)
-            plant.step(u, cfg.control_dt, None)
+            u = ctrl.control(plant.state(), k * cfg.rate.control_dt)
+            plant.step(u, cfg.rate.control_dt, None)
             time.sleep(0.0005)  # give the worker time to finish some plans
         d = ctrl.log_arrays()
         t = ctrl.timing()

@@ -339,7 +339,9 @@ def test_friction_models_against_the_benchmark_form_reference():
     with pytest.raises(ValueError, match="built for Ir = 0"):
         load_model("acrobot", "rk4").step(np.zeros(4), [0.0], params=PhysicalParams(Ir=1e-5))
     from ddp_runtime.experiments import build_controller, build_plant, make_config
-    cfg = make_config("pendubot", "boxqp", robot_file="realaigym_c1", duration=0.05)
+    cfg = make_config("pendubot", "boxqp", robot_file="realaigym_c1", duration=0.05)  # its [controller]: implicit
+    assert build_controller(cfg).model.name == "pendubot_friction_implicit"
+    cfg = make_config("pendubot", "boxqp", robot_file="realaigym_c1", duration=0.05, friction_step="explicit")
     assert build_controller(cfg).model.name == "pendubot_friction"
     rigid = make_config("pendubot", "boxqp", robot_file="realaigym_c1_rigid", duration=0.05)
     assert build_controller(rigid).model.name == "pendubot"

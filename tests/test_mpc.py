@@ -77,7 +77,7 @@ def test_boxqp_swingup_succeeds_from_defaults(robot, setting, tmp_path):
     # saved trajectory re-simulates exactly through the plant
     save_run(res, tmp_path, figures=False)
     data = np.load(tmp_path / "trajectory.npz")
-    plant = Plant(PlantConfig(kind=config.plant_kind, substeps=config.substeps))
+    plant = Plant(PlantConfig(kind=config.plant_kind, substeps=config.plant.substeps))
     x = data["X"][0]
     np.testing.assert_array_equal(x, X_HANGING)
     for i in range(len(data["t"]) - 1):
@@ -135,7 +135,7 @@ def test_cli_help_and_bad_arguments(tmp_path):
         (["swingup", "--umax", "abc", "--out", str(tmp_path)], "expected comma-separated numbers"),
         (["swingup", "--dt", "0", "--out", str(tmp_path)], "positive"),
         (["swingup", "--horizon", "0", "--out", str(tmp_path)], "positive integer"),
-        (["swingup", "--R", "-1", "--out", str(tmp_path), "--no-progress"], "R must be positive definite"),
+        (["swingup", "--R", "-1", "--out", str(tmp_path), "--no-progress"], r"R must be a number or one per control \(each > 0\)"),
         (["swingup", "--out", "/proc/forbidden/x", "--no-progress"], "cannot create output directory"),
     ]
     bad_toml = tmp_path / "bad.toml"
@@ -171,7 +171,7 @@ def _rescue_controller(**options):
     from ddp_runtime.experiments import build_controller, make_config, rescue_gain
     cfg = make_config("acrobot", "boxqp", estimation_enabled=False)
     ctrl = build_controller(cfg)
-    K = rescue_gain(ctrl.model, cfg.controller_params, ctrl.problem, cfg.hold_P)
+    K = rescue_gain(ctrl.model, cfg.controller_params, ctrl.problem, cfg.mpc.hold_P)
     opts = replace(ctrl.mpc.options, rescue_gain=K, **options)
     return RecedingHorizonController(ctrl.problem, ctrl.mpc.solver_options, opts), K
 
@@ -243,7 +243,7 @@ def test_rescue_options_are_validated():
             MPCOptions(rescue_scales=bad)
     with pytest.raises(ConfigError, match="rescue_scales must be a list"):
         make_config("acrobot", "boxqp", rescue_scales=[0.5, -1.0])
-    assert make_config("acrobot", "boxqp", rescue_scales=[0.5, 0]).rescue_scales == (0.5, 0.0)
+    assert make_config("acrobot", "boxqp", rescue_scales=[0.5, 0]).mpc.rescue_scales == (0.5, 0.0)
 
 
 def test_ilqr_replans_plan_cold_by_full_ddp_and_replan_by_ilqr():

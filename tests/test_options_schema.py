@@ -67,20 +67,28 @@ def test_every_option_once_and_every_field_covered():
     assert len(names) == len(set(names))
     flags = [o.flag for o in S.OPTIONS if o.flag]
     assert len(flags) == len(set(flags)), "two options with one flag"
-    # every SwingupConfig field is set by exactly one option, or by the options it is made of
+    # every SwingupConfig field and every field of its groups (run_options: composed, not copied)
+    # is set by exactly one option, or by the options it is made of
+    from ddp_runtime import run_options as RO
     made_of = {"weights": {"model.P", "model.R", "model.P_N", "model.u_ref"},
-               "controller_params": {"cli.robot_file"}, "plant_params": {"cli.plant_robot_file"},
+               "controller_params": {"cli.robot_file"}, "plant.params": {"cli.plant_robot_file"},
                "estimation": {o.name for o in S.table_options("estimation")},
                "model_estimation": {o.name for o in S.table_options("model_estimation")},
-               "x_min": {"constraints.x_min", "constraints.qd_max"}, "x_max": {"constraints.x_max", "constraints.qd_max"}}
-    by_field = {}
+               "constraints.x_min": {"constraints.x_min", "constraints.qd_max"},
+               "constraints.x_max": {"constraints.x_max", "constraints.qd_max"}}
+    by_place = {}
     for o in S.OPTIONS:
         if o.field:
-            by_field.setdefault(o.field, []).append(o.name)
-    for f in fields(SwingupConfig):
-        if f.name in made_of:
+            by_place.setdefault(RO.where(o.field) or o.field, []).append(o.name)
+    places = [f.name for f in fields(SwingupConfig) if f.name not in RO.GROUPS]
+    places += [f"{g}.{f.name}" for g, cls in RO.GROUPS.items() for f in fields(cls)]
+    for place in places:
+        if place in made_of:
             continue
-        assert len(by_field.get(f.name, [])) == 1, f"SwingupConfig.{f.name}: options {by_field.get(f.name)}"
+        assert len(by_place.get(place, [])) == 1, f"SwingupConfig.{place}: options {by_place.get(place)}"
+    # and every option's field has a place (a field, a group's field or a make_config switch)
+    switches = {"estimation_enabled", "hold", "robot_file", "plant_robot_file"}
+    assert set(by_place) - set(places) <= switches, set(by_place) - set(places) - switches
     # every config-file key the loader takes is an option (the defaults file has no other key)
     for table, values in tomllib.loads(S.defaults_toml()).items():
         for key in values:
@@ -91,9 +99,12 @@ def test_the_dataclasses_take_their_defaults_from_the_schema():
     for f in fields(EstimationOptions):
         assert f.default == S.default(f"estimation.{f.name}"), f.name
     cfg = SwingupConfig(model="pendubot", method="boxqp", weights=make_config("pendubot", "boxqp").weights, u_max=5.0)
+    from ddp_runtime import run_options as RO
     for o in S.OPTIONS:
-        if o.field in {f.name for f in fields(SwingupConfig)} and o.default not in (S.TASK,) and o.table != "model":
-            v = getattr(cfg, o.field)
+        place = RO.FIELD_PATHS.get(o.field)
+        own = o.field in {f.name for f in fields(SwingupConfig)}
+        if (place or own) and o.default not in (S.TASK,) and o.table != "model":
+            v = getattr(getattr(cfg, place[0]), place[1]) if place else getattr(cfg, o.field)
             d = o.default
             if o.enum and d is not None:
                 d = o.enum_class()(d)

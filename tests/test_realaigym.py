@@ -444,7 +444,7 @@ def test_ddp_entry_wraps_whole_turns_at_start():
 def test_ddp_entry_speed_bound_is_validated():
     from ddp_runtime.realaigym.ddp_controller import DDPFactory
     for bad in (0.0, -1.0, float("inf"), True):
-        with pytest.raises(ValueError, match="qd_max must be a finite number > 0"):
+        with pytest.raises(ValueError, match="qd_max must be a positive number"):
             DDPFactory(robot="pendubot", qd_max=bad)()
     with pytest.raises(ValueError, match=r"margin \(16\) must be below qd_max \(16\)"):
         DDPFactory(robot="pendubot", qd_max=16.0, margin=16.0)()

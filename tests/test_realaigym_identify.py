@@ -55,7 +55,7 @@ def test_identify_filter_replaces_the_observer():
     ({"identify_params": ("cf1",)}, "identify_params: unknown or fixed parameter 'cf1'; identifiable: g, m1"),
     ({"identify_params": ("b1", "b1")}, "identify_params must be a list of distinct parameter names"),
     ({"identify_params": ("b1",), "identify_update_every": 0}, "identify_update_every must be an integer >= 1"),
-    ({"identify_params": ("b1",), "identify_meas_std": (1.0, 2.0)}, "identify_meas_std must be a number >= 0 or 4"),
+    ({"identify_params": ("b1",), "identify_meas_std": (1.0, 2.0)}, "identify_meas_std must be a list of 4 numbers"),
 ])
 def test_bad_identification_keys_are_one_line_value_errors(kw, needle):
     with pytest.raises(ValueError) as e:

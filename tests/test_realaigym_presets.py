@@ -35,10 +35,10 @@ def _write(tmp_path, text):
 
 
 @pytest.mark.parametrize("text, needle", [
-    ("[x.pendubot]\nR = [-1.0]\n", "R must be 1 finite numbers > 0"),
+    ("[x.pendubot]\nR = [-1.0]\n", "R must be a list of 1 numbers (each > 0)"),
     ("[x.pendubot]\nP = [1.0, 2.0]\n", "P must be a list of 4 numbers"),
-    ("[x.pendubot]\nP = [1.0, 2.0, 3.0, -4.0]\n", "P must be 4 finite numbers >= 0"),
-    ("[x.pendubot]\nhorizon = 1\n", "horizon must be an integer >= 2"),
+    ("[x.pendubot]\nP = [1.0, 2.0, 3.0, -4.0]\n", "P must be a list of 4 numbers (each >= 0)"),
+    ("[x.pendubot]\nhorizon = 1\n", "replan_every must be below the horizon"),
     ("[x.pendubot]\nhorizon = 2.5\n", "horizon must be an integer"),
     ("[x.pendubot]\ndt = 0.005\n", "dt must be a multiple of the benchmark's 2 ms"),
     ("[x.pendubot]\nknot_dt = 0.004\n", "knot_dt is the old name of dt: write dt instead"),

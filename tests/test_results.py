@@ -43,7 +43,7 @@ def arm_run():
     the thread planner's and an early stop's."""
     cfg = make_config("pendubot", "boxqp", control_dt=0.005, constraints={"qd_max": 8.0}, **SHORT)
     faults = FaultConfig(mismatch=0.1, q_noise=1e-3, qd_noise=1e-2).realize(7, "pendubot", cfg.period,
-                                                                            cfg.control_steps, cfg.plant_params)
+                                                                            cfg.control_steps, cfg.plant.params)
     return run_swingup(cfg, faults=faults)
 
 

@@ -253,3 +253,59 @@ def test_bad_robot_file_flag_is_a_one_line_cli_error(tmp_path):
         assert proc.returncode == 2, (args, proc.stderr)
         assert msg in proc.stderr and "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, \
             (args, proc.stderr)
+
+
+# ---- a robot file's [controller] tables (issue 22, item 2: the robot's friction out of the box) ----------
+
+def test_realaigym_c1_states_the_controller_its_friction_needs(tmp_path):
+    """realaigym_c1's [controller] tables (examples/friction_benchmark.toml's values, at 500 Hz) reach
+    the configuration over defaults.toml and under the user's file and flags; they round-trip."""
+    from ddp_runtime.arm.params import FrictionStep
+    from ddp_runtime.experiments import load_config, make_config
+    d = preset("realaigym_c1")
+    assert d.controller_tables["run"] == {"control_dt": 0.002, "friction_step": "implicit", "second_order": False}
+    assert loads_robot(d.to_toml()).controller == d.controller
+    assert preset("realaigym_c1_rigid").controller == () and preset("paper_arm").controller == ()
+    cfg = make_config("acrobot", "boxqp", robot_file="realaigym_c1", duration=0.02)
+    assert cfg.rate.control_dt == 0.002 and cfg.friction_step is FrictionStep.IMPLICIT
+    assert not cfg.solver.second_order
+    e = cfg.estimation
+    assert (e.friction, e.friction_slope, e.identification_slope, e.identify_base, e.rotor) == (True, 20.0, 100.0, False, True)
+    # the user's file wins over the robot file, a flag over both
+    f = tmp_path / "mine.toml"
+    f.write_text("[run]\nsecond_order = true\n[estimation]\nfriction_slope = 30.0\n")
+    mine = make_config("acrobot", "boxqp", load_config(f), robot_file="realaigym_c1", duration=0.02)
+    assert mine.solver.second_order and mine.estimation.friction_slope == 30.0 and mine.rate.control_dt == 0.002
+    flag = make_config("acrobot", "boxqp", load_config(f), robot_file="realaigym_c1", duration=0.02, control_dt=0.005)
+    assert flag.rate.control_dt == 0.005
+    # without the robot file nothing changes
+    plain = make_config("acrobot", "boxqp", duration=0.02)
+    assert plain.rate.control_dt is None and plain.solver.second_order
+
+
+@pytest.mark.parametrize("text, needle", [
+    ("[controller.run]\nsecond_order = 1\n", "key 'controller.run': [run] second_order must be true or false, got 1"),
+    ("[controller.run]\nnonsense = 1\n", "key 'controller.run': unknown key(s) ['nonsense'] in [run]"),
+    ("[controller.pendubot]\nR = [1.0]\n", "key 'controller.pendubot': unknown table (known: run, estimation"),
+    ("[controller]\nrun = 3\n", "key 'controller.run': must be a table [controller.run], got the value 3"),
+])
+def test_bad_controller_tables_are_one_line_errors(tmp_path, text, needle):
+    f = tmp_path / "arm.toml"
+    f.write_text(GOOD + "\n" + text)
+    with pytest.raises(RobotFileError) as e:
+        load_robot_file(f)
+    assert str(e.value).startswith(str(f)) and needle in str(e.value) and "\n" not in str(e.value)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("robot", ["pendubot", "acrobot"])
+def test_realaigym_c1_swings_up_with_the_default_configuration(robot):
+    """Issue 22: `swingup --robot R --robot-file realaigym_c1 --umax 6` with nothing else (its
+    [controller] tables: 500 Hz, the implicit friction model by iLQR, friction and rotor identified)
+    swings both robots up by the benchmark's height rule (measured over 10 s: t_swingup 1.006 s
+    pendubot, 2.024 s acrobot; here 3 s, the rule's line held from then to the end)."""
+    from ddp_runtime.experiments import make_config, run_swingup
+    res = run_swingup(make_config(robot, "boxqp", robot_file="realaigym_c1", u_max=6.0, duration=3.0))
+    hr = res.summary.height_rule
+    assert hr.success and hr.t_swingup < 2.5, hr
+    assert res.summary.max_abs_u > 0.3  # it moves (the default before this: max |u| 0.023 N m)

@@ -166,7 +166,7 @@ def test_delay_applies_the_control_computed_one_period_earlier(monkeypatch):
     config = make_config("pendubot", "boxqp", duration=0.15, first_iterations=5, step_iterations=1)
     for k in (1, 2):
         computed.clear()
-        real = FaultConfig(delay_steps=k).realize(0, config.robot, config.dt, config.steps, config.plant_params)
+        real = FaultConfig(delay_steps=k).realize(0, config.robot, config.dt, config.steps, config.plant.params)
         res = run_swingup(config, faults=real)
         U = res.run.U[:, 0]
         C = np.clip(np.array(computed)[:, 0], -config.u_max, config.u_max)
@@ -178,7 +178,7 @@ def test_delay_applies_the_control_computed_one_period_earlier(monkeypatch):
 
 def test_nonfinite_measurement_ends_the_run_and_the_trajectory_is_saved(tmp_path):
     config = make_config("pendubot", "boxqp", **SHORT)
-    real = FaultConfig().realize(0, config.robot, config.dt, config.steps, config.plant_params)
+    real = FaultConfig().realize(0, config.robot, config.dt, config.steps, config.plant.params)
 
     def measure(x, s):
         return np.full(4, np.nan) if s == 3 else x

@@ -267,7 +267,7 @@ def test_time_budget_from_a_config_file_reaches_the_solver_and_the_flag_wins(tmp
     f.write_text("[run]\ntime_budget = 0.004\n")
     cfg = load_config(f)
     config = make_config("acrobot", "boxqp", cfg)
-    assert config.time_budget_s == 0.004
+    assert config.solver.time_budget_s == 0.004
     assert build_controller(config).mpc.solver_options.time_budget_s == 0.004
-    assert make_config("acrobot", "boxqp", cfg, time_budget_s=0.5).time_budget_s == 0.5
-    assert make_config("acrobot", "boxqp", load_config()).time_budget_s is None
+    assert make_config("acrobot", "boxqp", cfg, time_budget_s=0.5).solver.time_budget_s == 0.5
+    assert make_config("acrobot", "boxqp", load_config()).solver.time_budget_s is None

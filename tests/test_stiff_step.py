@@ -170,12 +170,12 @@ def test_benchmark_friction_config_identifies_friction_and_rotor_in_the_first_se
     cfg = load_config(Path(__file__).resolve().parent.parent / "examples" / "friction_benchmark.toml")
     c = make_config("acrobot", "boxqp", cfg, robot_file="realaigym_c1_rigid", plant_robot_file="realaigym_c1",
                     control_dt=0.002, duration=1.0)
-    assert not c.second_order and c.friction_step is FrictionStep.IMPLICIT
+    assert not c.solver.second_order and c.friction_step is FrictionStep.IMPLICIT
     ctrl = build_controller(c)
     assert ctrl.model.name == "acrobot_friction_implicit" and ctrl.problem.params.kf == 20.0
     assert ctrl.estimator.identifier.names[-3:] == ("cf1", "cf2", "Ir")
     res = run_swingup(c)
     cf1, cf2, Ir = res.run.plans["plan_params"][-1][[11, 12, 13]]
-    truth = c.plant_params
+    truth = c.plant.params
     for got, want in ((cf1, truth.cf1), (cf2, truth.cf2), (Ir, truth.Ir)):
         assert abs(got - want) <= 0.15 * want, (cf1, cf2, Ir)

@@ -81,6 +81,11 @@ class ArmKit:
         out.update(controller_params=ctrl_params, plant_params=plant_params)
         return out
 
+    def controller_tables(self, robot_file) -> dict:
+        """The robot file's [controller] tables (e.g. realaigym_c1's friction model and its
+        identification); {} without a robot file."""
+        return {} if robot_file is None else robot_description(robot_file).controller_tables
+
     def check_config(self, config) -> None:
         """The arm has a MuJoCo plant: nothing to refuse."""
 
@@ -108,17 +113,17 @@ class ArmKit:
         rotor terms when ``params`` have them), or the arm in MuJoCo (from ``params`` or the
         user's MJCF file)."""
         actuation = Robot(config.model).actuation
-        if config.plant_sim is PlantSim.MUJOCO:
+        if config.plant.sim is PlantSim.MUJOCO:
             from .mujoco_plant import MujocoArmPlant, MujocoPlant
             from .robot_file import RobotDescription
-            if config.mjcf is not None:
-                mj = MujocoPlant.from_file(config.mjcf, joints=config.mjcf_joints, actuators=config.mjcf_actuators)
+            if config.plant.mjcf is not None:
+                mj = MujocoPlant.from_file(config.plant.mjcf, joints=config.plant.mjcf_joints, actuators=config.plant.mjcf_actuators)
             else:
                 # the plant applies what it is given (the controller keeps the limits): no motor limit here
                 mj = MujocoPlant(RobotDescription.from_params(params, (1e3, 1e3), name="plant"))
             return MujocoArmPlant(mj, actuation)
         from ..plant import PlantConfig, SimulatedPlant
-        pc = PlantConfig(kind=config.plant_kind, substeps=config.substeps, params=params)
+        pc = PlantConfig(kind=config.plant_kind, substeps=config.plant.substeps, params=params)
         return SimulatedPlant(arm_model_name(Robot.FULL.value, params), pc, actuation, generated_dir)
 
     def estimator(self, config, model, params):

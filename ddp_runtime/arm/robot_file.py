@@ -68,7 +68,10 @@ class Actuated(str, Enum):
 
 _JOINT_OF_ROBOT = {Robot.PENDUBOT: (0,), Robot.ACROBOT: (1,), Robot.FULL: (0, 1)}
 
-_TOP_KEYS = {"name", "description", "actuated", "gravity_m_per_s2", "link1", "link2", "joint1", "joint2", "motor"}
+_TOP_KEYS = {"name", "description", "actuated", "gravity_m_per_s2", "link1", "link2", "joint1", "joint2", "motor",
+             "controller"}
+#: the config-file tables a robot file's [controller] may hold (docs/configuration.md)
+CONTROLLER_TABLES = ("run", "estimation", "plant", "constraints")
 _LINK_KEYS = {"mass_kg", "length_m", "com_distance_m", "inertia_com_kg_m2", "inertia_joint_kg_m2"}
 _JOINT_KEYS = {"damping_Nms_per_rad", "coulomb_friction_Nm", "torque_limit_Nm"}
 _MOTOR_KEYS = {"rotor_inertia_kg_m2", "gear_ratio"}
@@ -169,6 +172,11 @@ class RobotDescription:
     name: str = "robot"
     description: str = ""
     source: Path | None = field(default=None, compare=False)  # the file it was read from
+    # the controller configuration this robot needs ([controller.run], [controller.estimation], ...:
+    # config-file tables of docs/configuration.md, applied over defaults.toml and under the user's
+    # --config and flags; e.g. the friction model and its identification for a robot with Coulomb
+    # friction): ((table, ((key, value), ...)), ...), the values as the file gives them (lists as tuples)
+    controller: tuple = ()
 
     def __post_init__(self):
         try:
@@ -204,6 +212,11 @@ class RobotDescription:
             raise _KeyError("name", f"must be a non-empty string, got {self.name!r}")
         if not isinstance(self.description, str):
             raise _KeyError("description", f"must be a string, got {self.description!r}")
+
+    @property
+    def controller_tables(self) -> dict:
+        """{table: {key: value}} of the [controller] tables (validated: options_schema.check_table)."""
+        return {t: {k: (list(v) if isinstance(v, tuple) else v) for k, v in kv} for t, kv in self.controller}
 
     @classmethod
     def from_params(cls, params: PhysicalParams, torque_limits=(0.0, 0.0), actuated="both",
@@ -262,6 +275,9 @@ class RobotDescription:
             out += ["", f"[joint{i + 1}]", f"damping_Nms_per_rad = {j.damping!r}",
                     f"coulomb_friction_Nm = {j.coulomb_friction!r}", f"torque_limit_Nm = {j.torque_limit!r}"]
         out += ["", "[motor]", f"rotor_inertia_kg_m2 = {self.rotor_inertia!r}", f"gear_ratio = {self.gear_ratio!r}"]
+        from ..options_schema import format_value
+        for table, kv in self.controller:
+            out += ["", f"[controller.{table}]", *(f"{k} = {format_value(v)}" for k, v in kv)]
         return "\n".join(out) + "\n"
 
 
@@ -333,11 +349,28 @@ def _parse(doc: dict, stem: str) -> dict:
     description = doc.get("description", "")
     if not isinstance(description, str):
         raise _KeyError("description", f"must be a string, got {description!r}")
-    return dict(links=tuple(links), joints=tuple(joints), actuated=Actuated(actuated),
+    return dict(links=tuple(links), joints=tuple(joints), actuated=Actuated(actuated), controller=_controller(doc),
                 g=_number("gravity_m_per_s2", _get(doc, "", "gravity_m_per_s2")),
                 rotor_inertia=_number("motor.rotor_inertia_kg_m2", motor.get("rotor_inertia_kg_m2", 0.0)),
                 gear_ratio=_number("motor.gear_ratio", motor.get("gear_ratio", 1.0)),
                 name=name, description=description)
+
+
+def _controller(doc: dict) -> tuple:
+    """The [controller] tables, each checked as a config file's table of that name."""
+    from ..options_schema import ConfigError, check_table
+    out = []
+    for table, values in sorted(_table(doc, "controller", required=False).items()):
+        if table not in CONTROLLER_TABLES:
+            raise _KeyError(f"controller.{table}", f"unknown table (known: {', '.join(CONTROLLER_TABLES)})")
+        if not isinstance(values, dict):
+            raise _KeyError(f"controller.{table}", f"must be a table [controller.{table}], got the value {values!r}")
+        try:
+            check_table(values, table, "")
+        except ConfigError as exc:
+            raise _KeyError(f"controller.{table}", str(exc)) from None
+        out.append((table, tuple((k, tuple(v) if isinstance(v, list) else v) for k, v in sorted(values.items()))))
+    return tuple(out)
 
 
 def loads_robot(text: str, source: str = "<string>") -> RobotDescription:

@@ -59,13 +59,13 @@ The controller is never told which test runs.
 """
 from __future__ import annotations
 
-import math
-from dataclasses import InitVar, dataclass
+from dataclasses import InitVar, dataclass, fields
 
 import numpy as np
 
 from ddp_runtime.controller import Between  # what the entry does at the 2 ms calls between its replans
 
+from ddp_runtime.options_schema import coerce, preset_options
 from ddp_runtime.options_schema import entry_default as E
 
 from .params import PendulumParams, leaderboard_params
@@ -170,92 +170,39 @@ class DDPFactory:
         return DDPController(self)
 
 
-def _vec(name, v, n, positive=False):
-    try:
-        a = np.asarray(v, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be {n} numbers, got {v!r}") from None
-    if a.shape != (n,) or not np.isfinite(a).all() or (a < 0).any() or (positive and (a <= 0).any()):
-        raise ValueError(f"{name} must be {n} finite numbers {'> 0' if positive else '>= 0'}, got {v!r}")
-
-
 def validate_factory(f: DDPFactory) -> None:
-    """Raise ValueError (one line) for a configuration the controller cannot run."""
-    def num(name, lo=None, lo_open=False, hi=None):
-        v = getattr(f, name)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or \
-                (lo is not None and (v <= lo if lo_open else v < lo)) or (hi is not None and v > hi):
-            rng = (f"> {lo}" if lo_open else f">= {lo}") if lo is not None else ""
-            rng += f" and <= {hi}" if hi is not None else ""
-            raise ValueError(f"{name} must be a finite number {rng}, got {v!r}")
+    """Raise ValueError (one line) for a configuration the controller cannot run: each field by its
+    option of the schema (options_schema.coerce, the one validator of config files, flags and
+    presets: type, range, choices, the 4 states' and 1 control's sizes; None where the entry
+    defaults to defaults.toml), then what no single option says: the robot, the benchmark's 2 ms
+    grid, replans within the horizon, the speed bound's margin, the identifiable parameters."""
     if f.robot not in ("pendubot", "acrobot"):
         raise ValueError(f"robot must be 'pendubot' or 'acrobot', got {f.robot!r}")
-    if not isinstance(f.between, Between):
-        raise ValueError(f"between must be 'policy' or 'hold', got {f.between!r}")
-    num("u_max", 0.0, True)
-    num("vel_filter_tau", 0.0)
-    num("observer_gain", 0.0, hi=1.0)
-    num("observer_q_gain", 0.0)
-    num("cold_gap", 0.0, True)
-    num("dt", 0.0, True)
+    options = preset_options()
+    for fld in fields(f):
+        if fld.name == "robot":
+            continue
+        v = getattr(f, fld.name)
+        if v is None and options[fld.name].entry_default is None:
+            continue  # the model's task or defaults.toml
+        coerce(options[fld.name], v, name=fld.name, sizes={"nx": 4, "nu": 1})
+    if isinstance(f.u_max, (list, tuple)) or f.u_max <= 0:
+        raise ValueError(f"u_max must be a positive number (N m, the box |u| <= u_max), got {f.u_max!r}")
     steps = f.dt / 0.002
     if abs(steps - round(steps)) > 1e-9 * steps:
         raise ValueError(f"dt must be a multiple of the benchmark's 2 ms, got {f.dt!r}")
-    if isinstance(f.delay_max_steps, bool) or not isinstance(f.delay_max_steps, int) or f.delay_max_steps < 0:
-        raise ValueError(f"delay_max_steps must be an integer >= 0, got {f.delay_max_steps!r}")
-    for name in ("horizon", "first_iterations", "step_iterations", "replan_every"):
-        v = getattr(f, name)
-        if v is None and name != "horizon":
-            continue
-        if isinstance(v, bool) or not isinstance(v, int) or v < (2 if name == "horizon" else 1):
-            raise ValueError(f"{name} must be an integer >= {2 if name == 'horizon' else 1}, got {v!r}")
     if f.replan_every >= f.horizon:
         raise ValueError(f"replan_every must be below the horizon ({f.horizon} knots), got {f.replan_every!r}")
-    for name in ("P", "P_N", "hold_P"):
-        if getattr(f, name) is not None:
-            _vec(name, getattr(f, name), 4)
-    if f.R is not None:
-        _vec("R", f.R, 1, positive=True)
-    for name in ("hold_enter", "hold_exit"):
-        if getattr(f, name) is not None:
-            _vec(name, getattr(f, name), 4, positive=True)
-    if f.rewrap is not None:
-        num("rewrap", 0.0, True)
-    if f.time_budget is not None:
-        num("time_budget", 0.0, True)
-    num("margin", 0.0)
-    if f.qd_max is not None:
-        num("qd_max", 0.0, True)
-        if f.margin >= f.qd_max:
-            raise ValueError(f"margin ({f.margin:g}) must be below qd_max ({f.qd_max:g})")
+    if f.qd_max is not None and f.margin >= f.qd_max:
+        raise ValueError(f"margin ({f.margin:g}) must be below qd_max ({f.qd_max:g})")
     if f.identify_params is not None:
         names = f.identify_params
-        if isinstance(names, str) or not isinstance(names, (tuple, list)) or not names \
-                or not all(isinstance(n, str) for n in names) or len(set(names)) != len(names):
+        if len(set(names)) != len(names):
             raise ValueError(f"identify_params must be a list of distinct parameter names, got {names!r}")
         bad = [n for n in names if n not in IDENTIFIABLE]
         if bad:
             raise ValueError(f"identify_params: unknown or fixed parameter {', '.join(map(repr, bad))}; "
                              f"identifiable: {', '.join(IDENTIFIABLE)}")
-        for name in ("identify_rel_std", "identify_abs_std", "identify_bound"):
-            num(name, 0.0)
-        for name in ("identify_update_every", "identify_min_calls"):
-            v = getattr(f, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"{name} must be an integer >= 1 (calls), got {v!r}")
-        for name in ("identify_meas_std", "identify_process_std"):
-            v = getattr(f, name)
-            a = np.atleast_1d(np.asarray(v, dtype=float)) if not isinstance(v, bool) else np.array([])
-            if a.ndim != 1 or a.size not in (1, 4) or not np.isfinite(a).all() or (a < 0).any():
-                raise ValueError(f"{name} must be a number >= 0 or 4 numbers, got {v!r}")
-    from ddp_runtime.latency import Latency
-    if not isinstance(f.latency, Latency):
-        raise ValueError(f"latency must be 'measured' or a number of seconds >= 0, got {f.latency!r}")
-    for name in ("filter_plan", "hold_mode", "wrap_on_start", "ff_interp", "cold_multistart", "periodic_cost",
-                 "second_order", "ilqr_replans", "warm_start_choice",
-                 "restart_multistart", "identify_filter"):
-        if not isinstance(getattr(f, name), bool):
-            raise ValueError(f"{name} must be true or false, got {getattr(f, name)!r}")
 
 
 class DDPController:
