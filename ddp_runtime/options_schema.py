@@ -601,6 +601,37 @@ def preset_options() -> dict[str, Option]:
     return {o.key: o for o in OPTIONS if o.preset}
 
 
+#: where each make_config keyword (an option's ``field``) lives in a SwingupConfig: keyword ->
+#: (group, attribute) of ddp_runtime/run_options.py's groups (the run's options composed of solver,
+#: mpc, rate, estimators, plant and constraints options); the others are SwingupConfig fields of
+#: their own (the task) or make_config switches
+PLACES = {
+    **{k: ("solver", k) for k in ("second_order", "backend", "time_budget_s")},
+    **{k: ("mpc", k) for k in ("first_iterations", "step_iterations", "ilqr_replans", "warm_start_choice",
+                               "terminal_slide", "compensate_delay", "hold_P", "hold_enter", "hold_exit",
+                               "warm_start_rescue", "rescue_iterations", "rescue_scales", "cold_multistart",
+                               "keep_failed_cold_plan", "restart_multistart", "restart_seeds")},
+    **{k: ("rate", k) for k in ("control_dt", "replan_every", "plan_interpolation", "latency", "planner",
+                                "ff_interp", "between", "cold_gap", "wrap_on_start", "rewrap")},
+    **{k: ("estimators", k) for k in ("vel_filter_tau", "filter_plan", "observer_gain", "observer_q_gain",
+                                      "delay_max_steps")},
+    "plant_params": ("plant", "params"), "plant_sim": ("plant", "sim"), "substeps": ("plant", "substeps"),
+    **{k: ("plant", k) for k in ("mjcf", "mjcf_joints", "mjcf_actuators")},
+    "x_min": ("constraints", "x_min"), "x_max": ("constraints", "x_max"), "constraint_tol": ("constraints", "tol"),
+    "constraint_margin": ("constraints", "margin"), "unconstrained_start": ("constraints", "unconstrained_start"),
+    "constraints_on": ("constraints", "model"),
+}
+#: what SwingupConfig had before its groups, other than the keywords: old name -> its place now
+MOVED = {"period_estimation": "estimators.active", "state_bounds": "constraints.state_bounds",
+         "planned_state_bounds": "constraints.planned_state_bounds"}
+
+
+def where(keyword: str) -> str | None:
+    """'group.attribute' of a make_config keyword or a moved name in a SwingupConfig (None: neither)."""
+    p = PLACES.get(keyword)
+    return MOVED.get(keyword) if p is None else f"{p[0]}.{p[1]}"
+
+
 _BY_NAME = {o.name: o for o in OPTIONS}
 assert len(_BY_NAME) == len(OPTIONS), "options schema: a table.key declared twice"
 
@@ -846,7 +877,6 @@ def configuration_md() -> str:
            "and, after the arrow, the place in `SwingupConfig` (`cfg.mpc.first_iterations`). `make_config`, "
            "`SwingupConfig.of` and `cfg.with_options` take the keywords flat (`cfg.with_options(control_dt="
            "0.002)`); reading a moved field flat (`cfg.control_dt`) is an AttributeError naming its place.", ""]
-    from .run_options import where
     for table in TABLES:
         opts = table_options(table)
         title = {"model": "`[<model>]`", "cli": "Command line only", "entry": "Benchmark preset only"}.get(

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-from .options_schema import OPTIONS, ConfigError, PlantSim, coerce, default, option, to_enum
+from .options_schema import OPTIONS, PLACES, ConfigError, PlantSim, coerce, default, option, to_enum, where  # noqa: F401
 from .types import Backend, SolverOptions, StateBounds
 
 
@@ -253,21 +253,11 @@ class ConstraintsGroup:
 
 GROUPS = {g.GROUP: g for g in (SolverGroup, MPCGroup, RateGroup, EstimatorsGroup, PlantGroup, ConstraintsGroup)}
 
-#: make_config keyword (the schema's ``field``) -> (group, attribute); a keyword not here is a
-#: SwingupConfig field of its own (the task) or a make_config switch
-FIELD_PATHS = {
-    **{k: ("solver", k) for k in ("second_order", "backend")}, "time_budget_s": ("solver", "time_budget_s"),
-    **{f.name: ("mpc", f.name) for f in fields(MPCGroup)},
-    **{f.name: ("rate", f.name) for f in fields(RateGroup)},
-    **{f.name: ("estimators", f.name) for f in fields(EstimatorsGroup)},
-    "plant_params": ("plant", "params"), "plant_sim": ("plant", "sim"), "substeps": ("plant", "substeps"),
-    **{k: ("plant", k) for k in ("mjcf", "mjcf_joints", "mjcf_actuators")},
-    "x_min": ("constraints", "x_min"), "x_max": ("constraints", "x_max"), "constraint_tol": ("constraints", "tol"),
-    "constraint_margin": ("constraints", "margin"), "unconstrained_start": ("constraints", "unconstrained_start"),
-    "constraints_on": ("constraints", "model"),
-}
+#: make_config keyword (the schema's ``field``) -> (group, attribute), declared by the schema
+#: (options_schema.PLACES); a keyword not here is a SwingupConfig field of its own (the task) or a
+#: make_config switch. tests/test_run_options.py checks it against the groups' fields.
+FIELD_PATHS = PLACES
 
-#: (group, attribute) -> the schema option declaring it
 #: (numbers and state tables are checked where their sizes are known: MPCOptions, check_size)
 _OPTION_OF = {FIELD_PATHS[o.field]: o for o in OPTIONS
               if o.field in FIELD_PATHS and o.kind.value not in ("numbers", "states")}
@@ -289,17 +279,6 @@ def route(flat: dict) -> tuple[dict, dict]:
 def build_groups(grouped: dict) -> dict:
     """{group: its dataclass} from route's {group: {attribute: value}} (absent: the defaults)."""
     return {name: cls(**grouped.get(name, {})) for name, cls in GROUPS.items()}
-
-
-#: what SwingupConfig had before its groups, other than the keywords: old name -> its place now
-MOVED = {"period_estimation": "estimators.active", "state_bounds": "constraints.state_bounds",
-         "planned_state_bounds": "constraints.planned_state_bounds"}
-
-
-def where(keyword: str) -> str | None:
-    """'group.attribute' of a flat keyword or a moved name (None: neither)."""
-    p = FIELD_PATHS.get(keyword)
-    return MOVED.get(keyword) if p is None else f"{p[0]}.{p[1]}"
 
 
 #: the schema's options whose field is a group's (tested: each group attribute is one option or
