@@ -68,13 +68,13 @@ def cmd_config_reference(args) -> int:
 
 
 def cmd_swingup(args) -> int:
-    from .experiments import load_config, make_config, run_swingup, save_run
+    from .experiments import check_table, load_config, make_config, run_swingup, save_run
     name = resolve_model(args.model, args.robot)
     cfg = load_config(args.config)
     table = cfg.setdefault(name, {})
-    for key, flag in (("P", args.P), ("R", args.R), ("P_N", args.PN)):
-        if flag is not None:
-            table[key] = flag
+    for key, flag, value in (("P", "--P", args.P), ("R", "--R", args.R), ("P_N", "--PN", args.PN)):
+        if value is not None:  # checked as the config file's key is (options_schema, the one validator)
+            table.update(check_table({key: list(value)}, name, f"{flag}: "))
     if args.umax is not None:
         if args.umin is None and not all(v > 0 and math.isfinite(v) for v in args.umax):
             raise ValueError(f"--umax: expected a positive finite number (or one per control) without --umin, "

@@ -8,6 +8,8 @@ Run with ``-s`` to print the table (case -> message).
 """
 from __future__ import annotations
 
+import re
+
 import argparse
 import math
 import shutil
@@ -39,7 +41,7 @@ NAN = float("nan")
 
 
 #: the schema's refusal of a control weight that is not positive (options_schema: [<model>] R, each > 0)
-R_SCHEMA = r"R must be a number or one per control \(each > 0\)"
+R_SCHEMA = "R must be a number or one per control (each > 0)"
 
 
 def _print_table(title: str, rows: list[tuple[str, str]]) -> None:
@@ -132,7 +134,7 @@ def _cli_cases(f: dict[str, Path]) -> list[tuple[str, list[str], str]]:
         ("swingup: non-PD --R -1", sw + ["--R", "-1"], R_SCHEMA),
         ("swingup: singular --R 0", sw + ["--R", "0"], R_SCHEMA),
         ("swingup: non-PD --PN", sw + ["--PN", "1,1,1,0"], "P_N must be positive definite"),
-        ("swingup: indefinite --P=-1,0,0,0", sw + ["--P=-1,0,0,0"], "P must be positive semidefinite"),
+        ("swingup: indefinite --P=-1,0,0,0", sw + ["--P=-1,0,0,0"], "--P: [pendubot] P must be a number or one per state (each >= 0)"),
         # argparse reads "-1,0,0,0" after a space as an option, not as a value (so does "-1e-3")
         ("swingup: --P -1,0,0,0 (space)", sw + ["--P", "-1,0,0,0"], "argument --P: expected one argument"),
         ("swingup: --P of 3 numbers", sw + ["--P", "1,2,3"], "P must have shape (4, 4)"),
@@ -335,7 +337,7 @@ def test_robustness_parser_in_process(files, capsys):
         rows.append((f"parser: {name}", err.strip().splitlines()[-1]))
     for name, extra, exc_type, msg in [
         ("malformed TOML", ["--config", str(files["malformed"])], ConfigError, "malformed TOML"),
-        ("R = [-1] in config", ["--config", str(files["R_neg"])], ConfigError, R_SCHEMA),
+        ("R = [-1] in config", ["--config", str(files["R_neg"])], ConfigError, re.escape(R_SCHEMA)),
         ("unwritable --out", ["--out", "/proc/forbidden/x"], OutputDirError, "cannot create output directory"),
     ]:
         args = ap.parse_args(base + extra)

@@ -135,7 +135,7 @@ def test_cli_help_and_bad_arguments(tmp_path):
         (["swingup", "--umax", "abc", "--out", str(tmp_path)], "expected comma-separated numbers"),
         (["swingup", "--dt", "0", "--out", str(tmp_path)], "positive"),
         (["swingup", "--horizon", "0", "--out", str(tmp_path)], "positive integer"),
-        (["swingup", "--R", "-1", "--out", str(tmp_path), "--no-progress"], r"R must be a number or one per control \(each > 0\)"),
+        (["swingup", "--R", "-1", "--out", str(tmp_path), "--no-progress"], "--R: [pendubot] R must be a number or one per control (each > 0)"),
         (["swingup", "--out", "/proc/forbidden/x", "--no-progress"], "cannot create output directory"),
     ]
     bad_toml = tmp_path / "bad.toml"
