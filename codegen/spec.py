@@ -154,6 +154,34 @@ class StiffForce:
         return {"scheme": StiffScheme(self.scheme).value}
 
 
+#: a variant's feature names and values: identifiers of letters, digits and _ (values may start with a digit)
+_FEATURE = re.compile(r"^[A-Za-z0-9_]+$")
+#: names a Variant feature cannot take (the runtime lookup's own keyword, ddp_runtime.variants.variant)
+RESERVED_FEATURES = ("generated_dir",)
+
+
+@dataclass(frozen=True)
+class Variant:
+    """What a model is a variant of, as data for the manifest: ``of`` names the base model (the root
+    of its family, itself no variant: same states and controls) and ``features`` the (name, value)
+    strings that tell this model from the base and from the base's other variants, e.g.
+    ``Variant("pendubot", {"friction": "implicit"})``. The runtime picks a variant by them from the
+    manifest (ddp_runtime.variants: ``variant("pendubot", friction="implicit")``, ``base_of``),
+    never by its name. Names and values are labels of the family (the arm's: friction = explicit |
+    implicit, cost = periodic); a dict is stored as its items sorted by name."""
+
+    of: str
+    features: tuple = ()
+
+    def __post_init__(self):
+        f = self.features
+        if isinstance(f, dict) and all(isinstance(k, str) for k in f):
+            object.__setattr__(self, "features", tuple(sorted(f.items())))
+
+    def manifest(self) -> dict:
+        return {"of": self.of, "features": dict(self.features)}
+
+
 @dataclass(frozen=True)
 class ModelSpec:
     """A system for the toolchain. ``dynamics(x, u, p)`` returns xdot as CasADi SX; optional
@@ -175,6 +203,7 @@ class ModelSpec:
     substeps: int = 1  # integrator steps of dt / substeps per model step (for stiff dynamics)
     cost_form: CostForm = CostForm.QUADRATIC  # PERIODIC: angle errors as chords (codegen.cost)
     stiff: StiffForce | None = None  # a stiff generalised force treated linearly implicitly (StiffForce)
+    variant: Variant | None = None  # the base model this one is a variant of, and its features (Variant)
     # inequalities held by the DDP (ddp_runtime/constrained.py, augmented Lagrangian): path_g(x, u, p)
     # -> SX (ng,) <= 0 at every knot 0..N-1 (u: the control applied), one Constraint (name, unit) per
     # entry in path_constraints; terminal_h(x, p) -> SX (nh,) <= 0 at knot N, terminal_constraints.
@@ -229,6 +258,7 @@ class ModelSpec:
             "substeps": self.substeps,
             "cost_form": self.cost_form.value,
             "stiff": self.stiff.manifest() if self.stiff is not None else None,
+            "variant": self.variant.manifest() if self.variant is not None else None,
             "path_constraints": [{"name": c.name, "unit": c.unit, "enabled": bool(c.enabled)}
                                  for c in self.path_constraints],
             "terminal_constraints": [{"name": c.name, "unit": c.unit, "enabled": bool(c.enabled)}
@@ -361,6 +391,7 @@ def validate(spec: ModelSpec) -> ModelSpec:
             _fail(name, f"dynamics are not finite at the {label} state with default parameters and u = 0")
     if spec.stiff is not None:
         _validate_stiff(spec, fn, x, u, p)
+    _validate_variant(spec)
     _validate_constraints(spec, x, u, p)
     return spec
 
@@ -402,6 +433,29 @@ def _validate_constraints(spec: ModelSpec, x, u, p) -> None:
             bad = [names[i] for i, v in enumerate(val) if v > 0]
             if bad:
                 _fail(name, f"the {label} state violates {what}: {', '.join(bad)} > 0 there (with u = {u0})")
+
+
+def _validate_variant(spec: ModelSpec) -> None:
+    """ModelSpec.variant: a Variant of another model's name with at least one feature, each a
+    distinct identifier with an identifier string value (the manifest's lookup compares them)."""
+    v, name = spec.variant, spec.name
+    if v is None:
+        return
+    if not isinstance(v, Variant):
+        _fail(name, f"variant must be a codegen.spec.Variant or None, got {type(v).__name__}")
+    if not isinstance(v.of, str) or not _NAME.match(v.of) or v.of == name:
+        _fail(name, f"variant.of must name another model (an identifier), got {v.of!r}")
+    f = v.features
+    if not isinstance(f, tuple) or not f or not all(isinstance(kv, tuple) and len(kv) == 2 for kv in f):
+        _fail(name, f"variant.features must be a non-empty dict of name -> value strings, got {f!r}")
+    keys = [k for k, _ in f]
+    for k, val in f:
+        if not isinstance(k, str) or not _FEATURE.match(k) or k in RESERVED_FEATURES:
+            _fail(name, f"variant feature name {k!r} must be an identifier other than {', '.join(RESERVED_FEATURES)}")
+        if not isinstance(val, str) or not _FEATURE.match(val):
+            _fail(name, f"variant feature {k!r} must have a string value of letters, digits and _, got {val!r}")
+    if len(set(keys)) != len(keys):
+        _fail(name, f"variant features repeat a name: {keys}")
 
 
 #: relative agreement of ModelSpec.dynamics with rest - [0; M^-1 F] that validate() demands: the
