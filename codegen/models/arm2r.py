@@ -7,7 +7,9 @@ each rigid with viscous damping; ``pendubot_friction``, ``acrobot_friction``,
 (codegen.cost, CostForm.PERIODIC; RK4), for recoveries from any state (the RealAIGym v3 board);
 and ``pendubot_friction_implicit``, ``acrobot_friction_implicit``: the friction models' dynamics,
 whose discrete step treats the Coulomb torque linearly implicitly (codegen.spec.StiffForce; stable
-at the benchmark's slope kf = 100 with h = 10 ms, where one explicit RK4 step is not).
+at the benchmark's slope kf = 100 with h = 10 ms, where one explicit RK4 step is not). Each of
+these declares its base and features (codegen.spec.Variant, in the manifest): friction =
+"explicit" | "implicit", cost = "periodic"; the runtime selects them by those (ddp_runtime.variants).
 
     M(q) qdd + B qd + F_c(qd) + c(q, qd) + e(q) = S u
 
@@ -21,7 +23,7 @@ both motors, reflected into the mass matrix as M11 += gr^2 Ir + Ir, M12 = M21 -=
 M22 += gr^2 Ir (the benchmark's model). The rigid models take the same parameter vector but omit
 those terms (and kf) from their expressions (about 40 % fewer operations in the Hessian contractions,
 measured): they refuse cf1, cf2, Ir other than 0 (codegen.spec.Param fixed), and the
-experiments pick the *_friction model when the parameters have friction or a rotor.
+experiments pick the friction variant when the parameters have friction or a rotor.
 
 Erratum applied: the first row of the Coriolis vector is ``-a2 s2 qd2 (qd2 + 2 qd1)`` (the paper
 prints it without the minus sign; with that sign the energy of the unforced, undamped arm is not
@@ -33,7 +35,7 @@ import math
 
 import casadi as ca
 
-from ..spec import Control, CostForm, ModelSpec, Param, State, StiffForce, StiffScheme, Task
+from ..spec import Control, CostForm, ModelSpec, Param, State, StiffForce, StiffScheme, Task, Variant
 
 #: Order of the physical parameter vector p (SI units).
 PARAMS = (
@@ -47,11 +49,13 @@ PARAMS = (
 #: the rigid models' parameters: cf1, cf2, Ir fixed at 0 (their expressions omit them)
 RIGID_PARAMS = tuple(Param(p.name, p.default, p.unit, fixed=p.name in ("cf1", "cf2", "Ir")) for p in PARAMS)
 PARAM_NAMES = tuple(p.name for p in PARAMS)
-#: suffix of the models with Coulomb friction and rotor inertia
+#: the variants' names (names only: each declares what it is a variant of, codegen.spec.Variant,
+#: and the runtime picks it by those manifest fields, ddp_runtime.variants): with Coulomb friction
+#: and rotor inertia, explicit in the step ("friction": "explicit")
 FRICTION_SUFFIX = "_friction"
-#: suffix of the rigid models whose cost is periodic in the angles (codegen.cost, CostForm.PERIODIC)
+#: the rigid models whose cost is periodic in the angles ("cost": "periodic"; codegen.cost)
 PERIODIC_SUFFIX = "_periodic"
-#: suffix of those models whose discrete step treats the Coulomb friction linearly implicitly
+#: the friction models whose step treats the Coulomb friction linearly implicitly ("friction": "implicit")
 IMPLICIT_SUFFIX = "_friction_implicit"
 NP = len(PARAMS)
 NQ = 2
@@ -168,6 +172,9 @@ def mass_matrix(x, p):
 
 def _spec(name, S, task, description, dynamics=rigid_dynamics, friction=False, periodic=False, implicit=False):
     Sm = ca.DM(S)
+    features = {**({"friction": "implicit" if implicit else "explicit"} if friction or implicit else {}),
+                **({"cost": "periodic"} if periodic else {})}
+    variant = Variant(name, features) if features else None
     controls = tuple(Control(f"u{j + 1}" if len(S[0]) > 1 else "u", "N m") for j in range(len(S[0])))
     stiff = None
     if implicit:  # the Coulomb torque in a linearly implicit step (codegen.bundle), the rest RK4
@@ -183,6 +190,8 @@ def _spec(name, S, task, description, dynamics=rigid_dynamics, friction=False, p
         name, description = name + PERIODIC_SUFFIX, description + ", cost periodic in the angles"
     friction = friction or implicit
     kw = {} if stiff is None else {"stiff": stiff}
+    if variant is not None:
+        kw["variant"] = variant
     return ModelSpec(name=name, states=STATES, controls=controls, params=PARAMS if friction else RIGID_PARAMS,
                      dynamics=lambda x, u, p: dynamics(x, Sm @ u, p), task=task,
                      energy=lambda x, p: energy(x, p, friction), kinematics=kinematics,
