@@ -126,6 +126,55 @@ def _check_no_name_clash(spec: ModelSpec, libs: dict, force: bool) -> None:
                             f"the same name: rename one of them (or pass --force to replace the built one)")
 
 
+def _variant_key(model: dict):
+    v = model.get("variant")
+    return None if v is None else (v["of"], tuple(sorted(v["features"].items())))
+
+
+def _check_variants(specs, libs: dict, force: bool, out_dir: Path, log=print) -> None:
+    """The variants of the models being built and of those already in the manifest: each (base,
+    features) names one model, and a base among them is no variant itself and has the variant's
+    states and controls. SpecError (one line) otherwise. A built model that is the same variant as
+    one being built from the same file (a renamed model), or from another file with ``force``, is
+    dropped from the manifest (its libraries deleted)."""
+    new = {s.name: s for s in specs}
+    built = {e["model"]["name"]: (e["model"], e["spec_source"]["path"]) for e in libs.values()
+             if e["model"]["name"] not in new}
+    models = {**{n: m for n, (m, _) in built.items()}, **{n: s.manifest() for n, s in new.items()}}
+    for spec in specs:
+        key = _variant_key(models[spec.name])
+        if key is None:
+            continue
+        shown = ", ".join(f"{k}={v!r}" for k, v in key[1])
+        for other in new.values():
+            if other.name != spec.name and _variant_key(models[other.name]) == key:
+                raise SpecError(f"models {spec.name!r} and {other.name!r} are both the variant of {key[0]!r} with "
+                                f"{shown}: give one of them other features")
+        for name, (model, path) in built.items():
+            if _variant_key(model) != key:
+                continue
+            own = fingerprint.spec_source_record(spec.source)["path"]
+            if path != own and not force:
+                raise SpecError(f"model {spec.name!r} is the variant of {key[0]!r} with {shown}, which {name!r} (built "
+                                f"from {path}) already is: give one of them other features (or pass --force to "
+                                f"replace the built one)")
+            for k in [k for k, e in libs.items() if e["model"]["name"] == name]:
+                for stale in out_dir.glob(f"libddp_{k}_*.so"):
+                    stale.unlink()
+                del libs[k]
+            log(f"  {name}: dropped (the same variant of {key[0]!r} as {spec.name!r})")
+        base = models.get(key[0])
+        if base is not None:
+            if base.get("variant") is not None:
+                raise SpecError(f"model {spec.name!r}: variant.of {key[0]!r} is itself a variant (of "
+                                f"{base['variant']['of']!r}); declare it a variant of that model with all its features")
+            mine = models[spec.name]
+            for part in ("states", "controls"):
+                if [x["name"] for x in base[part]] != [x["name"] for x in mine[part]]:
+                    raise SpecError(f"model {spec.name!r}: its {part} differ from those of {key[0]!r}, the model it is "
+                                    f"a variant of")
+
+
 def generate(specs, out_dir: Path, horizons: tuple[int, ...] = fingerprint.DEFAULT_HORIZONS,
              force: bool = False, log=print) -> dict:
     """Build the libraries of ``specs`` (each of its integrators; horizon-wide functions for
@@ -139,6 +188,7 @@ def generate(specs, out_dir: Path, horizons: tuple[int, ...] = fingerprint.DEFAU
     libs = {k: v for k, v in read_manifest(out_dir)["libraries"].items() if "model" in v}  # drop old layouts
     for spec in specs:
         _check_no_name_clash(spec, libs, force)
+    _check_variants(specs, libs, force, out_dir, log)
     with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
         for spec in specs:
             for dropped in set(Integrator) - {Integrator(i) for i in spec.integrators}:  # no longer generated
