@@ -112,4 +112,5 @@ def arm_plant(config: PlantConfig = PlantConfig(), generated_dir=None) -> Simula
     """The arm's simulated robot: the fully actuated arm, input = joint torques (2,) (with Coulomb
     friction and rotor terms when its parameters have them)."""
     from .arm.params import arm_model_name
-    return SimulatedPlant(arm_model_name("arm_full", config.params), config, None, generated_dir)
+    return SimulatedPlant(arm_model_name("arm_full", config.params, generated_dir=generated_dir), config, None,
+                          generated_dir)

@@ -546,7 +546,7 @@ class OnlineEstimator:
             raise TypeError(f"options must be an EstimationOptions, got {type(options).__name__}")
         self._init_args = (model, params, dt, options)
         self.options = options
-        self.actuation = robot_of_model(model.name).actuation
+        self.actuation = robot_of_model(model.name, model.library.directory).actuation
         if options.friction:
             params = replace(params, kf=options.friction_slope)
         joints = np.flatnonzero(np.abs(self.actuation).sum(axis=1))

@@ -1,8 +1,9 @@
 """The arm's model kit (issue 23, item 3): what the 2R arm's family (pendubot, acrobot) brings to
 the experiments, the hooks of ddp_runtime.kits.ModelKit. Its PhysicalParams by default (Table
 4.1) or from a robot file (arm.robot_file); its online estimation (arm.estimation) in the
-realistic setting; the controller's variant (the rigid model, *_friction or *_friction_implicit:
-from the parameters, the friction step and the identification); the fully actuated arm (or
+realistic setting; the controller's variant (the rigid model or its friction variant, explicit or
+implicit: from the parameters, the friction step and the identification; found by the manifest's
+variant fields, ddp_runtime.variants); the fully actuated arm (or
 MuJoCo) as the plant; the rigid-body part of the parameters for the rescue gain; the
 benchmark's height rule; its own drawings (arm.plotting).
 
@@ -85,8 +86,9 @@ class ArmKit:
         """The arm has a MuJoCo plant: nothing to refuse."""
 
     def controller_model(self, config) -> tuple[str, object]:
-        """The rigid model unless the parameters have Coulomb friction or a rotor (then *_friction,
-        or with friction_step implicit *_friction_implicit); identifying friction or the rotor
+        """The rigid model unless the parameters have Coulomb friction or a rotor (then its variant
+        with friction = config.friction_step, explicit or implicit: arm.params.arm_model_name, from
+        the default generated directory's manifest); identifying friction or the rotor
         plans with the friction model from the start (friction: with the law's slope kf =
         estimation.friction_slope)."""
         params = config.controller_params
@@ -119,7 +121,8 @@ class ArmKit:
             return MujocoArmPlant(mj, actuation)
         from ..plant import PlantConfig, SimulatedPlant
         pc = PlantConfig(kind=config.plant_kind, substeps=config.substeps, params=params)
-        return SimulatedPlant(arm_model_name(Robot.FULL.value, params), pc, actuation, generated_dir)
+        return SimulatedPlant(arm_model_name(Robot.FULL.value, params, generated_dir=generated_dir), pc, actuation,
+                              generated_dir)
 
     def estimator(self, config, model, params):
         """The online estimation (arm.estimation.OnlineEstimator) when config.estimation is active,

@@ -13,44 +13,39 @@ X_UPRIGHT = np.array([math.pi, 0.0, 0.0, 0.0])
 X_HANGING = np.zeros(4)
 
 
-#: suffix of the generated arm models with Coulomb friction and rotor inertia (codegen/models/arm2r.py)
-FRICTION_SUFFIX = "_friction"
-#: suffix of the pendubot's and acrobot's friction models whose step treats the Coulomb torque
-#: linearly implicitly (codegen.spec.StiffForce)
-IMPLICIT_SUFFIX = "_friction_implicit"
-
-
 class FrictionStep(str, Enum):
     """The discrete step of the controller's friction model (docs/friction.md): one explicit RK4
-    step per knot (EXPLICIT, the *_friction models: unstable for a steep law cf atan(kf qd) with
-    cf kf h / M beyond ~2.8), or RK4 of the rest with the Coulomb torque's impulse linearly implicit
-    (IMPLICIT, the *_friction_implicit models: stable for any slope)."""
+    step per knot (EXPLICIT, the variants with friction = "explicit", *_friction: unstable for a
+    steep law cf atan(kf qd) with cf kf h / M beyond ~2.8), or RK4 of the rest with the Coulomb
+    torque's impulse linearly implicit (IMPLICIT, friction = "implicit", *_friction_implicit:
+    stable for any slope). The value is the variant's friction feature (codegen/models/arm2r.py)."""
 
     EXPLICIT = "explicit"
     IMPLICIT = "implicit"
 
 
-def arm_model_name(base: str, params=None, step: FrictionStep = FrictionStep.EXPLICIT) -> str:
+def arm_model_name(base: str, params=None, step: FrictionStep = FrictionStep.EXPLICIT, generated_dir=None) -> str:
     """The generated model for an arm (pendubot, acrobot, arm_full) with these PhysicalParams: the
-    rigid model unless the parameters have Coulomb friction or a rotor (then the *_friction one,
-    or with ``step`` IMPLICIT the *_friction_implicit one: pendubot and acrobot only)."""
+    rigid model unless the parameters have Coulomb friction or a rotor (then its friction variant
+    with ``step``, friction_model_name)."""
     if params is not None and (params.cf1 != 0 or params.cf2 != 0 or params.Ir != 0):
-        return friction_model_name(base, step)
+        return friction_model_name(base, step, generated_dir)
     return base
 
 
-def friction_model_name(base: str, step: FrictionStep = FrictionStep.EXPLICIT) -> str:
-    """The friction model of an arm (its rigid model's name or a friction model's) with ``step``."""
-    base = robot_of_model(base).value
-    return base + (IMPLICIT_SUFFIX if FrictionStep(step) is FrictionStep.IMPLICIT else FRICTION_SUFFIX)
+def friction_model_name(base: str, step: FrictionStep = FrictionStep.EXPLICIT, generated_dir=None) -> str:
+    """The friction model of an arm (its rigid model's name or a friction model's) with ``step``:
+    the manifest's variant of its base with friction = step (ddp_runtime.variants; a VariantError
+    names the variants there are when none is, e.g. arm_full has no implicit one)."""
+    from ..variants import variant
+    return variant(base, generated_dir, friction=FrictionStep(step).value)
 
 
-def robot_of_model(name: str) -> "Robot":
-    """The Robot (actuation) of a generated arm model name (with or without a friction suffix)."""
-    for suffix in (IMPLICIT_SUFFIX, FRICTION_SUFFIX):
-        if name.endswith(suffix):
-            return Robot(name[: -len(suffix)])
-    return Robot(name)
+def robot_of_model(name: str, generated_dir=None) -> "Robot":
+    """The Robot (actuation) of a generated arm model: its own, or its base's for a variant (from
+    the manifest: ddp_runtime.variants.base_of)."""
+    from ..variants import base_of
+    return Robot(base_of(name, generated_dir))
 
 
 class Robot(str, Enum):

@@ -270,6 +270,7 @@ class DDPController:
         from ddp_runtime.mpc import MPCOptions
         from ddp_runtime.problem import Problem
         from ddp_runtime.arm.params import X_HANGING
+        from ddp_runtime.variants import variant
         from ddp_runtime.types import Backend, Bounds, CostWeights, InputMode, SolverOptions, StateBounds
         self.f = f
         run = _defaults()["run"]
@@ -279,7 +280,7 @@ class DDPController:
                 _CACHE[key] = load_model(name, "rk4", project_params(leaderboard_params(f.robot)), f.dt)
             return _CACHE[key]
 
-        model = model_of(f.robot + ("_periodic" if f.periodic_cost else ""))
+        model = model_of(variant(f.robot, cost="periodic") if f.periodic_cost else f.robot)
         t = model.task  # the paper's weights and hold mode (codegen/models/arm2r.py)
         w = CostWeights.diagonal(f.P or t.P, f.R or t.R, f.P_N or t.P_N)
         bounds = Bounds.symmetric(f.u_max, 1)
