@@ -24,7 +24,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .artifacts import MODEL_MANIFEST, generated_dir as _resolve
+from .artifacts import HINT, MODEL_MANIFEST, generated_dir as _resolve
 from .functions import available_models
 
 
@@ -118,6 +118,9 @@ def variant(model: str, /, generated_dir: Path | None = None, **features) -> str
     if found:
         raise VariantError(f"models {', '.join(found)} are all the variant of {root!r} with {_show(want)}: the "
                            f"generated directory is ambiguous; rebuild it (`make codegen`)")
+    if not any("variant" in m for m in models.values()):  # built before the manifest had variant fields
+        raise VariantError(f"the generated directory's manifest records no variants (built by an older codegen), so "
+                           f"the variant of {root!r} with {_show(want)} cannot be found; {HINT}")
     have = variants_of(root, generated_dir)
     listed = "; ".join(f"{n} ({_show(f)})" for n, f in have.items()) or "none"
     raise VariantError(f"no generated variant of {root!r} with {_show(want)} (its variants: {listed}); declare it "

@@ -17,6 +17,7 @@ from codegen.models import SHIPPED
 from codegen.spec import SpecError, Variant, validate
 from ddp_runtime.arm.params import FrictionStep, PhysicalParams, Robot, arm_model_name, friction_model_name, \
     robot_of_model
+from ddp_runtime.artifacts import default_generated_dir
 from ddp_runtime.functions import available_models
 from ddp_runtime.model import load_model
 from ddp_runtime.variants import VariantError, base_of, features_of, variant, variants_of
@@ -81,6 +82,18 @@ def test_a_missing_variant_is_a_one_line_error_naming_base_features_and_variants
         call()
     msg = str(exc.value)
     assert "\n" not in msg and all(p in msg for p in pieces), msg
+
+
+def test_a_manifest_without_variant_fields_asks_for_a_rebuild(tmp_path):
+    manifest = json.loads((default_generated_dir() / "manifest.json").read_text())
+    for entry in manifest["libraries"].values():
+        del entry["model"]["variant"]
+    (tmp_path / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(VariantError) as exc:
+        variant("pendubot", generated_dir=tmp_path, friction="explicit")
+    msg = str(exc.value)
+    assert "\n" not in msg and "records no variants" in msg and "make codegen" in msg, msg
+    assert variant("pendubot", generated_dir=tmp_path) == "pendubot"
 
 
 def test_the_arms_name_functions_delegate_to_the_manifest():
