@@ -91,7 +91,7 @@ from enum import Enum
 
 import numpy as np
 
-from .latency import CallTimes, Latency, PendingPlan, Planner, next_slot
+from .latency import CallTimes, PendingPlan, Planner, next_slot
 from .mpc import RecedingHorizonController, safe_control
 from .options_schema import coerce, default, option, to_enum
 from .types import InputMode, PlanInterpolation  # noqa: F401  (PlanInterpolation: re-exported)

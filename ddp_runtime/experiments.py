@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import tomllib
 from dataclasses import InitVar, dataclass, field, fields, replace
-from enum import Enum
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +22,7 @@ from .arm.estimation import EstimationOptions
 from .model_estimation import ModelEstimationOptions, ModelEstimator
 from .arm.params import FrictionStep
 from .io import ensure_dir, write_csv, write_json, write_npz
-from .latency import Latency, Planner
+from .latency import Planner
 from .model import Model, check_dt, load_model
 from .closed_loop import ClosedLoopRun, NonFiniteStateError, run_closed_loop
 from .factory import (RENAMED, ControllerParts, build_controller, make_controller, rate_controller,  # noqa: F401

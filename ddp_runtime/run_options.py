@@ -14,17 +14,17 @@ knots, duration) and one frozen group per part of the controller and the plant:
 Each group field is an option of ddp_runtime.options_schema (its ``field``, the make_config
 keyword and the flag's destination), declared there once: its default and its validation (the
 schema's ``coerce``, the one validator, one-line ConfigError naming the field) come from the schema.
-``FIELD_PATHS`` maps each keyword to its place, (group, attribute); ``route`` splits flat keywords
+``FIELD_PATHS`` (the schema's PLACES) maps each keyword to its place, (group, attribute); ``route`` splits flat keywords
 (a config file's keys, flags, make_config's overrides) into the groups. The schema's options that
 are not in a group are SwingupConfig fields of their own (the task) or make_config switches.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 
 import numpy as np
 
-from .options_schema import OPTIONS, PLACES, ConfigError, PlantSim, coerce, default, option, to_enum, where  # noqa: F401
+from .options_schema import OPTIONS, PLACES, ConfigError, PlantSim, coerce, default, to_enum, where  # noqa: F401  (where: re-exported)
 from .types import Backend, SolverOptions, StateBounds
 
 
@@ -280,8 +280,3 @@ def build_groups(grouped: dict) -> dict:
     """{group: its dataclass} from route's {group: {attribute: value}} (absent: the defaults)."""
     return {name: cls(**grouped.get(name, {})) for name, cls in GROUPS.items()}
 
-
-#: the schema's options whose field is a group's (tested: each group attribute is one option or
-#: a documented non-option: hold_* come from the model's task, plant params from the family)
-GROUPED_OPTIONS = tuple(o for o in OPTIONS if o.field in FIELD_PATHS)
-assert all(option(o.name) is o for o in GROUPED_OPTIONS)
