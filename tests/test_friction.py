@@ -562,3 +562,23 @@ def test_a_filter_fed_every_period_stops_the_acrobots_kicks_at_0_05_N_m():
     assert every.success and max(every.final_q_error) < 0.01, every.final_q_error
     assert max(every.final_qd_error) < 0.2, every.final_qd_error
     assert not knots.success, knots.final_q_error
+
+
+def test_identify_damping_learns_b_with_the_rigid_body_held():
+    """identify_damping (with identify_base = false): on noise-free data of a plant with the nominal
+    rigid-body parameters, viscous damping b 0.05 / 0.05 N m s/rad and cf 0.05 N m on both joints,
+    a1..a5 stay nominal (to 1e-6 relative) and b1, b2 come out within 0.005 N m s/rad (10 %) with
+    cf; without it b stays at the nominal 0. With identify_base it is refused (one line)."""
+    truth = replace(NOMINAL, b1=0.05, b2=0.05, cf1=0.05, cf2=0.05)
+    dt = 0.005
+    X, tau = _excited_run(truth, dt, 6.0, seed=4)
+    common = dict(friction=True, friction_slope=100.0, friction_prior_std=10.0, identify_base=False)
+    damp = _identify(X, tau, dt, identify_damping=True, damping_prior_std=1.0, **common)
+    held = _identify(X, tau, dt, **common)
+    theta = base_parameters(NOMINAL)
+    assert np.abs(damp.theta()[:5] - theta[:5]).max() <= 1e-6 * np.abs(theta[:5]).max()
+    assert np.abs(damp.theta()[5:7] - 0.05).max() < 0.005, damp.theta()[5:9]
+    assert np.abs(held.theta()[5:7]).max() < 1e-6
+    with pytest.raises(ValueError, match="identify_damping applies with identify_base = false") as e:
+        EstimationOptions(identify_damping=True)
+    assert "\n" not in str(e.value)

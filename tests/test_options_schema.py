@@ -139,9 +139,17 @@ def test_shipped_and_tested_config_files_load_as_before(tmp_path):
             frozen[key] = {RENAMED_FIELDS.get(f, f): v for f, v in frozen[key].items()}
         # fields added after the snapshot must sit at their defaults (ADDED_FIELDS) in every frozen
         # configuration: they change nothing
-        added = {f: v for f, v in now[key].items() if f not in frozen[key]} if isinstance(now[key], dict) else {}
-        assert all(f in ADDED_FIELDS and v == ADDED_FIELDS[f] for f, v in added.items()), (key, added)
-        assert {f: v for f, v in now[key].items() if f not in added} == frozen[key], key
+        assert _without_added(now[key], frozen[key], key) == frozen[key], key
+
+
+def _without_added(now, frozen, key):
+    """``now`` without the fields added after the snapshot (ADDED_FIELDS; checked at their defaults),
+    at every level of nested dataclasses (e.g. the [estimation] options' identify_damping)."""
+    if not (isinstance(now, dict) and isinstance(frozen, dict)):
+        return now
+    added = {f: v for f, v in now.items() if f not in frozen}
+    assert all(f in ADDED_FIELDS and v == ADDED_FIELDS[f] for f, v in added.items()), (key, added)
+    return {f: _without_added(v, frozen[f], key) for f, v in now.items() if f not in added}
 
 
 #: SwingupConfig fields renamed after the configurations were frozen: old -> new (issue 20: one name per knob)
@@ -156,7 +164,9 @@ ADDED_FIELDS = {"model_estimation": None, "constraints_on": None, "qd_max": None
                 # the entry's online identification (issue 22, item 3), off unless identify_params
                 "identify_params": None, "identify_filter": False, "identify_meas_std": 1e-3,
                 "identify_process_std": 0.05, "identify_rel_std": 0.5, "identify_abs_std": 0.1, "identify_bound": 0.0,
-                "identify_update_every": 5, "identify_min_calls": 50}
+                "identify_update_every": 5, "identify_min_calls": 50,
+                # EstimationOptions: the damping identified with the rigid body held (issue 22, item 2)
+                "identify_damping": False}
 
 
 @pytest.mark.parametrize("table, old, new", [("run", "knot_dt", "dt"), ("run", "replan_knots", "replan_every")])

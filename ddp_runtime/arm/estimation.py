@@ -162,6 +162,9 @@ class EstimationOptions:
         BASE_FROZEN_REL_STD relative, i.e. only friction / bias are identified: the controller was
         given its rigid-body parameters), and the filter keeps its own trust in the model
         (prior_rel_std) instead of taking the identification's;
+    identify_damping: with identify_base false, identify b1, b2 all the same (prior std
+        damping_prior_std about their nominal values; a1..a5 held): a robot whose rigid-body
+        parameters are known but whose joints' viscous damping is not;
     friction_rate [N m/s] >= 0: the most the model's cf1, cf2 may change per second of the run (each
         update moves them toward the estimate by at most friction_rate times the time since the
         previous one); 0: no limit, the model takes the estimate;
@@ -199,6 +202,7 @@ class EstimationOptions:
     rotor: bool = _default("estimation.rotor")
     rotor_prior_std: float = _default("estimation.rotor_prior_std")
     identify_base: bool = _default("estimation.identify_base")
+    identify_damping: bool = _default("estimation.identify_damping")
     friction_rate: float = _default("estimation.friction_rate")
     freeze_after: float = _default("estimation.freeze_after")
     bias: bool = _default("estimation.bias")
@@ -224,6 +228,10 @@ class EstimationOptions:
                 raise ValueError(f"estimation {name} must be > 0, got {getattr(self, name)!r}")
         if self.filter_friction and not (self.identify and self.friction and self.filter):
             raise ValueError("estimation filter_friction needs identify, friction and filter to be true")
+        if self.identify_damping and self.identify_base:
+            # an option without effect is refused: identify_base identifies b1, b2 already
+            raise ValueError("estimation identify_damping applies with identify_base = false (identify_base "
+                             "identifies b1, b2 already)")
         if self.filter_every_period and not self.filter:
             raise ValueError("estimation filter_every_period needs filter to be true")
         if self.filter_friction and self.q_std == 0 and self.qd_std == 0:
@@ -301,7 +309,8 @@ class ParameterEstimator:
         if options.identify_base:
             std = [options.prior_rel_std * np.abs(theta0[0][:5]), [options.damping_prior_std] * 2]
         else:
-            std = [BASE_FROZEN_REL_STD * np.abs(theta0[0][:5]), [BASE_FROZEN_REL_STD] * 2]
+            damping = options.damping_prior_std if options.identify_damping else BASE_FROZEN_REL_STD
+            std = [BASE_FROZEN_REL_STD * np.abs(theta0[0][:5]), [damping] * 2]
         if self.friction:
             theta0.append([prior.cf1, prior.cf2])
             std.append([options.friction_prior_std] * 2)
