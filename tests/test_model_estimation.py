@@ -108,3 +108,27 @@ def test_mismatched_cartpole_swings_up_with_identification_only():
     runs = run_study("cartpole", plant, tuple(MEAS_STD), ("mp", "bc"), 2, arms=("nominal", "identify"))
     by = {a: [r.success for r in runs if r.arm == a] for a in ("nominal", "identify")}
     assert by["identify"] == [True, True] and by["nominal"] == [False, False]
+
+
+def test_the_robustness_command_takes_the_generic_estimator_for_the_arm():
+    """docs/estimation.md "Measured on the arm": the robustness command runs the arm with the
+    generic estimator from examples/arm_model_estimation.toml, the same as with the flags
+    --no-estimation --identify ... --meas-std ...; the default keeps the arm's own."""
+    from pathlib import Path
+
+    from ddp_runtime.cli import build_parser
+    from ddp_runtime.experiments import load_config, make_config
+    from ddp_runtime.runflags import overrides
+    example = Path(__file__).resolve().parents[1] / "examples" / "arm_model_estimation.toml"
+    flags = ["--no-estimation", "--identify", "m1,m2,l1,d1,d2,I1,I2,b1,b2", "--meas-std", "1e-3,1e-3,1e-2,1e-2"]
+    configs = []
+    for argv, cfg in ((["--config", str(example)], example), (flags, None), ([], None)):
+        args = build_parser().parse_args(["robustness", "--robot", "both", "--out", "x", *argv])
+        o = {k: v for k, v in overrides(args).items() if k != "setting"}
+        configs.append(make_config("acrobot", "boxqp", load_config(cfg), setting=args.setting, **o))
+    from_file, from_flags, default = configs
+    assert from_file.estimation is None and from_flags.estimation is None
+    assert from_file.model_estimation == from_flags.model_estimation
+    assert from_file.model_estimation.identify == ("m1", "m2", "l1", "d1", "d2", "I1", "I2", "b1", "b2")
+    assert from_file.model_estimation.meas_std == (1e-3, 1e-3, 1e-2, 1e-2)
+    assert default.model_estimation is None and default.estimation.active
