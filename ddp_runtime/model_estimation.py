@@ -23,8 +23,9 @@ estimate every ``update_every`` knots after ``min_knots`` knots (RecedingHorizon
 params_update after every observe).
 
 The arm keeps its own estimator (ddp_runtime.arm.estimation: least squares on the base parameters
-of eq. 4.1, the friction filter, the torque bias), which measured better on the arm's campaigns;
-this one serves every other model and a user's.
+of eq. 4.1, the friction filter, the torque bias), which measured better on the arm's target
+campaigns (docs/estimation.md, "Measured on the arm": 95 / 100 against 40 / 100 pendubot runs,
+96 / 100 against 20 / 100 acrobot runs); this one serves every other model and a user's.
 """
 from __future__ import annotations
 
