@@ -111,16 +111,14 @@ def test_bad_options_are_one_line_errors(options, message):
 
 @pytest.mark.slow
 def test_a_random_moving_state_swings_up_by_the_height_rule():
-    """One run of the random-state campaign (docs/global_swingup.md) with examples/global_swingup.toml:
-    the benchmark's rigid robot, 6 N m, 500 Hz, state 0 of seed 0's pendubot sequence (q uniform,
-    |qd| <= 5; with the default 3 s horizon it is not up by 4 s)."""
-    from pathlib import Path
+    """One run of the random-state campaign (docs/global_swingup.md) with the default configuration:
+    the benchmark's rigid robot, whose robot file's [controller.run] is examples/global_swingup.toml's
+    (2 s horizon, whole turns off the start, 500 Hz), 6 N m, state 0 of seed 0's pendubot sequence
+    (q uniform, |qd| <= 5; with the task's 3 s horizon it is not up by 4 s)."""
     from ddp_runtime.experiments import load_config
     from ddp_runtime.random_starts import random_states, run_one
     x0 = random_states("pendubot", 1, 0, math.pi, 5.0)[0]
     assert np.abs(x0[2:]).max() > 1.0  # moving
-    cfg = load_config(Path(__file__).resolve().parent.parent / "examples" / "global_swingup.toml")
-    assert cfg["run"]["horizon"] == 200 and cfg["run"]["wrap_on_start"] is True
-    r = run_one("pendubot", 0, x0, 3.0, cfg, dict(robot_file="realaigym_c1_rigid", u_max=6.0, control_dt=0.002,
-                                                  duration=4.0))
+    r = run_one("pendubot", 0, x0, 3.0, load_config(), dict(robot_file="realaigym_c1_rigid", u_max=6.0,
+                                                            duration=4.0))
     assert r.swung_up and not r.never_moved and r.t_swingup <= 3.0, r

@@ -265,7 +265,7 @@ def test_realaigym_c1_states_the_controller_its_friction_needs(tmp_path):
     d = preset("realaigym_c1")
     assert d.controller_tables["run"] == {"control_dt": 0.002, "friction_step": "implicit", "second_order": False}
     assert loads_robot(d.to_toml()).controller == d.controller
-    assert preset("realaigym_c1_rigid").controller == () and preset("paper_arm").controller == ()
+    assert preset("paper_arm").controller == ()  # (realaigym_c1_rigid: its global swing-up, below)
     cfg = make_config("acrobot", "boxqp", robot_file="realaigym_c1", duration=0.02)
     assert cfg.rate.control_dt == 0.002 and cfg.friction_step is FrictionStep.IMPLICIT
     assert not cfg.solver.second_order
@@ -309,3 +309,20 @@ def test_realaigym_c1_swings_up_with_the_default_configuration(robot):
     hr = res.summary.height_rule
     assert hr.success and hr.t_swingup < 2.5, hr
     assert res.summary.max_abs_u > 0.3  # it moves (the default before this: max |u| 0.023 N m)
+
+
+def test_the_benchmarks_rigid_robot_states_its_global_swing_up():
+    """realaigym_c1_rigid's [controller.run]: 500 Hz, the 2 s horizon and the whole turns taken off
+    the start (examples/global_swingup.toml's values: from any state within 3 s, docs/global_swingup.md);
+    examples/friction_benchmark.toml states the 3 s horizon it was measured with over them."""
+    from pathlib import Path
+    from ddp_runtime.experiments import load_config, make_config
+    rigid = make_config("pendubot", "boxqp", robot_file="realaigym_c1_rigid", duration=0.02)
+    assert (rigid.horizon, rigid.rate.wrap_on_start, rigid.rate.control_dt) == (200, True, 0.002)
+    root = Path(__file__).resolve().parent.parent
+    glob = make_config("pendubot", "boxqp", load_config(root / "examples" / "global_swingup.toml"), duration=0.02,
+                       control_dt=0.002)
+    assert (glob.horizon, glob.rate.wrap_on_start) == (rigid.horizon, rigid.rate.wrap_on_start)
+    fb = make_config("pendubot", "boxqp", load_config(root / "examples" / "friction_benchmark.toml"),
+                     robot_file="realaigym_c1_rigid", plant_robot_file="realaigym_c1", duration=0.02)
+    assert (fb.horizon, fb.rate.wrap_on_start, fb.rate.control_dt) == (300, False, 0.002)

@@ -144,3 +144,13 @@ def test_controller_and_mpc_options_refuse_by_the_schema():
         MPCOptions(cold_multistart="yes")
     import numpy as np
     assert MPCOptions(cold_multistart=np.bool_(True)).cold_multistart is True
+
+
+def test_the_solver_cores_own_defaults_agree_with_the_schema():
+    """types.SolverOptions sits below the schema (options_schema imports types): its defaults for
+    the options of the schema are checked equal here; its backend default is the solver API's own
+    (the Python oracle), not the run's (the compiled solve, the schema's)."""
+    from ddp_runtime.types import Backend, SolverOptions
+    o = SolverOptions()
+    assert o.second_order == S.default("second_order") and o.time_budget_s == S.default("time_budget")
+    assert o.backend is Backend.PYTHON and RO.SolverGroup().backend is Backend(S.default("backend"))
