@@ -28,6 +28,13 @@ the six (robustness_v2/create_leaderboard.py).
 
 Global v3 (simulation_v3/calculate_leaderboard_score.py, leaderboard.py get_uptime): uptime =
 sum of DT[k] over rows above the line, DT = diff(T, prepend 0); score = uptime / 60.
+
+ICRA 2025 hardware (experiments/icra_2025/leaderboard_score_run.py: leaderboard_scores with
+score_version "v3", weights {uptime: 1}, normalize {uptime: t_final = 60}): the same uptime, but
+on the saved hardware trajectory, i.e. its row times and its MEASURED states (X_meas), and over
+however many rows the run saved (a safety stop ends it early: the rest counts as down);
+score = uptime / 60. The number of swing-ups (get_number_of_swingups, method "height"): rows
+entering "above the line" more than 1 s (deadtime) after the last counted one.
 """
 from __future__ import annotations
 
@@ -114,3 +121,22 @@ def uptime(T, X, p: PendulumParams) -> float:
     T = np.asarray(T, dtype=float)
     DT = np.diff(T, prepend=0.0)
     return float(np.sum(DT[above_line(X, p)]))
+
+
+def number_of_swingups(T, X, p: PendulumParams, deadtime: float = 1.0) -> int:
+    """Rising edges of "above the line", each more than ``deadtime`` s after the last counted one."""
+    T = np.asarray(T, dtype=float)
+    up = above_line(X, p) if len(T) else np.zeros(0, dtype=bool)
+    last_t, last_up, n = -deadtime, False, 0
+    for i in range(len(T)):
+        if up[i] and not last_up and T[i] - last_t > deadtime:
+            n += 1
+            last_t = T[i]
+        last_up = bool(up[i])
+    return n
+
+
+def hardware_score(T, Y, p: PendulumParams, t_final: float = 60.0) -> dict:
+    """The ICRA 2025 hardware score of a saved run (row times T, measured states Y)."""
+    up = uptime(T, Y, p) if len(T) else 0.0
+    return {"uptime": up, "score": up / t_final, "n_swingups": number_of_swingups(T, Y, p)}
