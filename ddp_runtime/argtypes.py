@@ -75,6 +75,26 @@ def nonnegative_int(text: str) -> int:
     return v
 
 
+def seeds(text: str) -> tuple[int, ...]:
+    """Seeds as a range A-B (inclusive) and/or a comma-separated list: 0-4, 3, 0,2,7."""
+    out: list[int] = []
+    for part in (p.strip() for p in text.split(",")):
+        if not part:
+            continue
+        lo, sep, hi = part.partition("-")
+        try:
+            a = int(lo)
+            b = int(hi) if sep else a
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected seeds as A-B or A,B,..., got {text!r}") from None
+        if a < 0 or b < a:
+            raise argparse.ArgumentTypeError(f"expected non-negative seeds with A <= B, got {text!r}")
+        out.extend(range(a, b + 1))
+    if not out or len(set(out)) != len(out):
+        raise argparse.ArgumentTypeError(f"expected distinct seeds as A-B or A,B,..., got {text!r}")
+    return tuple(out)
+
+
 def window(text: str) -> tuple[float, float]:
     """Two non-negative numbers T_LO,T_HI with T_LO <= T_HI."""
     parts = text.replace(",", " ").split()

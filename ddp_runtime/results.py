@@ -7,6 +7,7 @@ schema version, ``to_json()`` (a JSON-ready dict, the keys of the files) and ``f
   PerformanceScore  RealAIGym performance v2: per-criterion values, their terms and the score (scores.json)
   GlobalScore       RealAIGym global v3: uptime and score (scores.json)
   RobustnessScore   RealAIGym robustness v2: per-test scores and the overall one (scores.json)
+  HardwareScore     the simulated ICRA 2025 hardware stage: best / mean uptime score over seeds (scores.json)
   load_score(d)     the benchmark score type of a scores.json dict (by its "benchmark")
 
 Every top-level type has ``SCHEMA_VERSION`` (an int); ``to_json()`` gives {"schema_version": N, ...the
@@ -50,6 +51,7 @@ class Benchmark(str, Enum):
     PERFORMANCE = "performance"
     ROBUSTNESS = "robustness"
     GLOBAL = "global"
+    HARDWARE = "hardware"
 
 
 # -- the codec ---------------------------------------------------------------------------------
@@ -566,11 +568,27 @@ class RobustnessScore(_BenchmarkScore):
     calls: dict
 
 
+@dataclass(frozen=True, kw_only=True)
+class HardwareScore(_BenchmarkScore):
+    """The simulated ICRA 2025 hardware stage (realaigym/hardware.py; scores.json): per seed the
+    score uptime / 60 s on the measured states, the uptime, swing-ups, forced resets and the safety
+    stop (None: none); ``score`` the best over the seeds (the board's "Best RealAI Score"),
+    ``mean_score`` their mean ("Average"); ``seed`` is the first seed, ``seeds`` all of them;
+    ``options`` the simulated sensing (hardware.HardwareOptions); ``calls`` the merged call times."""
+
+    score: float
+    mean_score: float
+    seeds: tuple[int, ...]
+    per_seed: tuple[dict, ...]
+    options: dict
+    calls: dict | None
+
+
 SCORE_TYPES = {Benchmark.PERFORMANCE: PerformanceScore, Benchmark.GLOBAL: GlobalScore,
-               Benchmark.ROBUSTNESS: RobustnessScore}
+               Benchmark.ROBUSTNESS: RobustnessScore, Benchmark.HARDWARE: HardwareScore}
 
 
-def load_score(d) -> PerformanceScore | GlobalScore | RobustnessScore:
+def load_score(d) -> PerformanceScore | GlobalScore | RobustnessScore | HardwareScore:
     """The score type of a scores.json dict, chosen by its "benchmark"; one-line ValueError otherwise."""
     if not isinstance(d, dict) or "benchmark" not in d:
         raise ValueError("scores: missing key 'benchmark'")

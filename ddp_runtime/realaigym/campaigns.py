@@ -16,8 +16,9 @@ Robustness v2 (leaderboard/{robot}/robustness_v2/benchmark_controller.py, analys
   722 runs per robot.
 
 Seeds: every random stream is numpy's default_rng(SeedSequence([seed, test, level, rep])) with
-test = 2 (vel_noise), 3 (torque_noise), 6 (perturbation profiles), 7 (v3 resets); seed = 0 unless
---seed is given (a held-out draw).
+test = 2 (vel_noise), 3 (torque_noise), 6 (perturbation profiles), 7 (v3 resets), 8 (the simulated
+ICRA 2025 hardware stage: [seed, 8, 0] its resets, [seed, 8, 1] its velocity noise); seed = 0
+unless --seed is given (a held-out draw).
 """
 from __future__ import annotations
 
@@ -36,7 +37,7 @@ REPETITIONS = 10
 N_PERTURBATIONS = 50
 TESTS = ("model", "vel_noise", "torque_noise", "response", "delay", "perturbation")
 MODEL_VARS = ("Ir", "m1r1", "I1", "b1", "cf1", "m2r2", "m2", "I2", "b2", "cf2")
-TEST_CODE = {"vel_noise": 2, "torque_noise": 3, "perturbation": 6, "global": 7}
+TEST_CODE = {"vel_noise": 2, "torque_noise": 3, "perturbation": 6, "global": 7, "hardware": 8}
 
 
 def _par_list(x0: float, lo: float, hi: float, n: int) -> np.ndarray:
@@ -84,6 +85,7 @@ class RunSpec:
     faults: Faults = Faults()
     t_final: float = T_FINAL
     global_seed: tuple | None = None
+    hardware: object = None  # test "hardware": its hardware.HardwareOptions (the seed is the level)
 
     @property
     def key(self) -> str:
@@ -142,9 +144,59 @@ def global_specs(robot: str, seed: int = 0) -> list[RunSpec]:
     return [RunSpec(robot, "global", params=p, t_final=60.0, global_seed=(seed, TEST_CODE["global"]))]
 
 
+def hardware_specs(robot: str, seeds, options=None) -> list[RunSpec]:
+    """One simulated ICRA 2025 hardware run per seed (hardware.py); level = the seed."""
+    from .hardware import HardwareOptions, hardware_params
+    o = options if options is not None else HardwareOptions()
+    return [RunSpec(robot, "hardware", int(s), float(s), params=hardware_params(), t_final=o.t_final, hardware=o)
+            for s in seeds]
+
+
+def run_hardware_job(job: Job) -> dict:
+    """One simulated hardware run: the score of its saved trajectory (scoring.hardware_score)."""
+    from .hardware import hardware_params, run_hardware_episode
+    spec = job.spec
+    w0 = time.perf_counter()
+    ep = run_hardware_episode(job.factory(), spec.robot, spec.level, spec.hardware)
+    sc = scoring.hardware_score(ep.T, ep.Y, hardware_params(), spec.t_final)
+    out = {"key": spec.key, "robot": spec.robot, "test": "hardware", "param": "", "level": spec.level,
+           "value": spec.value, "rep": 0, "seed": spec.level, "error": ep.error, "steps": len(ep.T),
+           "score": sc["score"], "uptime": sc["uptime"], "n_swingups": sc["n_swingups"],
+           "success": ep.error is None and ep.safety_stop is None,
+           "resets": ep.resets, "forced_resets": ep.forced_resets, "safety_stop": ep.safety_stop,
+           "t_end": float(ep.T[-1]) if len(ep.T) else 0.0,
+           "max_abs_qd": float(np.abs(ep.X[:, 2:]).max()) if len(ep.X) else None,
+           "max_abs_qd_measured": float(np.abs(ep.Y[:, 2:]).max()) if len(ep.Y) else None,
+           "controller_s": ep.controller_s, "plant_s": ep.plant_s, "calls": ep.extra.get("calls"),
+           "wall_s": None}
+    if job.return_trajectory:
+        out["trajectory"] = np.column_stack([ep.T, ep.Y, ep.U, ep.X, ep.in_reset]).tolist()
+    if job.save_dir is not None:
+        from ..io import write_csv
+        write_csv(Path(job.save_dir) / f"trajectory_seed{spec.level}.csv", list(HARDWARE_COLUMNS),
+                  np.column_stack([ep.T, ep.Y, ep.U, ep.X, ep.in_reset]))
+    out["wall_s"] = time.perf_counter() - w0
+    return out
+
+
+#: the simulated hardware trajectory: time, the reading (what the controller and the score saw),
+#: the applied torque, the true state, 1 during a reset
+HARDWARE_COLUMNS = ("time", "pos_meas1", "pos_meas2", "vel_meas1", "vel_meas2", "tau_con1", "tau_con2",
+                    "pos1", "pos2", "vel1", "vel2", "in_reset")
+
+
+def hardware_aggregate(results: list[dict]) -> dict:
+    """Best and mean score over the runs (the board's "Best" / "Average RealAI Score")."""
+    scores = [r["score"] for r in results]
+    return {"best": max(scores) if scores else None, "mean": float(np.mean(scores)) if scores else None,
+            "seeds": [r["seed"] for r in results]}
+
+
 def run_job(job: Job) -> dict:
     """Module-level worker function: one run, its summary (JSON-serialisable)."""
     spec = job.spec
+    if spec.test == "hardware":
+        return run_hardware_job(job)
     w0 = time.perf_counter()
     controller = job.factory()
     wrapper = None

@@ -1,4 +1,4 @@
-"""python -m ddp_runtime realaigym performance|robustness|global --robot R --out D [...]
+"""python -m ddp_runtime realaigym performance|robustness|global|hardware --robot R --out D [...]
 
 Runs the project's DDP entry (ddp_controller.py) through the RealAIGym re-implementation and
 writes, atomically, into D:
@@ -11,6 +11,13 @@ writes, atomically, into D:
                     with a remote Dask cluster, D must be on a filesystem the workers share)
   figure.png        time series (performance, global) or success per level (robustness)
   comparison.md     side by side with the published leaderboard entries (reference.py)
+
+hardware: the ICRA 2025 hardware stage simulated as its code runs it (hardware.py: model 1.0 with
+friction, 10 resets of 1 s by the PID, a forced reset above 20 rad/s or 3.5 pi, the safety stop at
+25 rad/s or 4 pi, measurement noise and delay, score = uptime of the measured state / 60 s);
+--seeds A-B runs several seeds (campaign runner), the score file holds the best and the mean;
+with one seed trajectory.csv holds its rows (the reading, the torque, the true state, in_reset),
+with several trajectories/trajectory_seed{S}.csv.
 """
 from __future__ import annotations
 
@@ -21,7 +28,7 @@ import sys
 import time
 from pathlib import Path
 
-from ..argtypes import nonnegative_int, positive_int
+from ..argtypes import nonnegative_float, nonnegative_int, positive_int
 from . import reference
 
 ROBOTS = ("pendubot", "acrobot")
@@ -37,7 +44,7 @@ def add_realaigym_parser(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser("realaigym", help="the RealAIGym double-pendulum benchmark (v2 performance / "
                                                 "robustness, v3 global) with the DDP controller",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("benchmark", choices=("performance", "robustness", "global"))
+    p.add_argument("benchmark", choices=("performance", "robustness", "global", "hardware"))
     p.add_argument("--robot", choices=ROBOTS, required=True)
     p.add_argument("--out", type=Path, required=True, help="output directory")
     p.add_argument("--workers", type=positive_int, default=1, help="local worker processes (default 1)")
@@ -60,8 +67,30 @@ def add_realaigym_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--tests", type=_tests, default=None, metavar="T1,T2",
                    help="robustness: run only these tests (comma-separated from model, vel_noise, torque_noise, "
                         "response, delay, perturbation); the overall score then stays unset")
+    p.add_argument("--seeds", type=_seeds, default=None, metavar="A-B",
+                   help="hardware: the seeds to run (A-B inclusive or A,B,...; default: --seed)")
+    p.add_argument("--hw-vel-noise", type=nonnegative_float, default=None, metavar="RAD_S",
+                   help="hardware: velocity noise sigma [rad/s] (default: the per-robot estimate, hardware.VEL_NOISE)")
+    p.add_argument("--hw-delay", type=nonnegative_float, default=None, metavar="S",
+                   help="hardware: measurement delay [s] (default 0.006, the estimate)")
+    p.add_argument("--hw-pos-quantum", type=nonnegative_float, default=None, metavar="RAD",
+                   help="hardware: position quantisation [rad] (default 25/65536, the motors'; 0: none)")
+    p.add_argument("--hw-substeps", type=positive_int, default=None, metavar="N",
+                   help="hardware: RK4 steps of the plant per 2 ms call (default 4)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
+
+
+def _seeds(text: str):
+    from ..argtypes import seeds
+    return seeds(text)
+
+
+def _hardware_options(args):
+    from .hardware import HardwareOptions
+    kw = {k: v for k, v in (("vel_noise", args.hw_vel_noise), ("delay_s", args.hw_delay),
+                            ("pos_quantum", args.hw_pos_quantum), ("substeps", args.hw_substeps)) if v is not None}
+    return HardwareOptions(**kw)
 
 
 #: the preset keys the command line overrides (flags of the same names as the swing-up's)
@@ -111,6 +140,13 @@ def _run(args) -> int:
     from ..results import GlobalScore, PerformanceScore, RobustnessScore
     from . import campaigns as C
     factory = _factory(args)  # a bad preset fails before anything is written
+    if args.benchmark == "hardware":
+        return _run_hardware(args, factory)
+    hw_flags = [f for f, v in (("--seeds", args.seeds), ("--hw-vel-noise", args.hw_vel_noise),
+                               ("--hw-delay", args.hw_delay), ("--hw-pos-quantum", args.hw_pos_quantum),
+                               ("--hw-substeps", args.hw_substeps)) if v is not None]
+    if hw_flags:
+        raise ValueError(f"{', '.join(hw_flags)}: only with the hardware benchmark")
     out = ensure_dir(args.out)
     if args.benchmark == "performance":
         specs = C.performance_specs(args.robot)
@@ -177,6 +213,150 @@ def _run(args) -> int:
     calls = f" [{format_calls(agg['calls'], merged=True)}]" if agg["calls"].get("runs") else ""
     print(f"realaigym robustness {args.robot}: overall {ov} ({tests}) wall {wall:.1f} s{calls} -> {out}")
     return 0
+
+
+def _run_hardware(args, factory) -> int:
+    """realaigym hardware: one run per seed through the campaign runner; scores.json (HardwareScore)."""
+    from dataclasses import asdict
+    from ..campaign import run_campaign
+    from ..io import ensure_dir, write_csv, write_json, write_text
+    from ..latency import format_calls, merge_reports
+    from ..results import HardwareScore
+    from . import campaigns as C
+    if args.tests:
+        raise ValueError("--tests: only with the robustness benchmark")
+    options = _hardware_options(args)
+    seeds = args.seeds if args.seeds is not None else (args.seed,)
+    out = ensure_dir(args.out)
+    single = len(seeds) == 1
+    tdir = None if single else str(ensure_dir(out / "trajectories").resolve())
+    jobs = [C.Job(factory, s, tdir, return_trajectory=single) for s in C.hardware_specs(args.robot, seeds, options)]
+    config = asdict(factory) if args.controller == "ddp" else None
+    # the seeds are the runs' keys: the same options and controller resume, whatever seeds were run before
+    fingerprint = hashlib.sha256(json.dumps({"controller": args.controller, "config": config, "hardware": asdict(options)},
+                                            sort_keys=True, default=str).encode()).hexdigest()[:16]
+    t0 = time.perf_counter()
+    results = run_campaign(C.run_job, jobs, key=C.job_key, workers=args.workers, scheduler=args.scheduler,
+                           jsonl=out / "runs.jsonl", progress=not args.no_progress,
+                           desc=f"realaigym hardware {args.robot}", config=fingerprint)
+    wall = time.perf_counter() - t0
+    rows = results[0].pop("trajectory", None) if single else None
+    if rows is not None:
+        write_csv(out / "trajectory.csv", list(C.HARDWARE_COLUMNS), _np(rows))
+    agg = C.hardware_aggregate(results)
+    keys = ("seed", "score", "uptime", "n_swingups", "forced_resets", "safety_stop", "error", "t_end",
+            "max_abs_qd", "max_abs_qd_measured", "wall_s", "resets")
+    per_seed = [{k: r.get(k) for k in keys} for r in results]
+    calls = merge_reports(r.get("calls") for r in results)
+    scores = HardwareScore(robot=args.robot, benchmark="hardware", seed=seeds[0], controller=args.controller,
+                           preset=args.preset if args.controller == "ddp" else None,
+                           preset_file=str(args.preset_file) if args.preset_file else None, controller_config=config,
+                           workers=args.workers, scheduler=args.scheduler, tests_run=None, runs=len(results),
+                           campaign_wall_s=wall, run_wall_s_sum=sum(r["wall_s"] for r in results),
+                           reference_source=reference.HARDWARE_SOURCE, score=agg["best"], mean_score=agg["mean"],
+                           seeds=seeds, per_seed=per_seed, options=asdict(options),
+                           calls=calls if calls.get("runs") else None)
+    write_json(out / "scores.json", scores)
+    if rows is not None:
+        _figure_hardware(out / "figure.png", _np(rows), results[0], args)
+    else:
+        _figure_hardware_seeds(out / "figure.png", results, args)
+    write_text(out / "comparison.md", _comparison_hardware(args, scores, factory))
+    for r in results:
+        stop = f" safety stop at {r['safety_stop']['t']:.2f} s" if r["safety_stop"] else ""
+        err = f" error: {r['error']}" if r["error"] else ""
+        c = f" [{format_calls(r['calls'])}]" if r.get("calls") else ""
+        print(f"realaigym hardware {args.robot} seed {r['seed']}: score {r['score']:.4f} (uptime {r['uptime']:.2f} s, "
+              f"{r['n_swingups']} swing-ups, {len(r['resets'])} resets of which {r['forced_resets']} forced){stop}{err} "
+              f"run wall {r['wall_s']:.1f} s{c}")
+    print(f"realaigym hardware {args.robot}: best {agg['best']:.4f} mean {agg['mean']:.4f} over {len(results)} "
+          f"seed(s) wall {wall:.1f} s -> {out}")
+    return 0
+
+
+def _comparison_hardware(args, scores, factory) -> str:
+    ours = (f"this project's DDP (preset {args.preset}, latency {factory.latency.describe()})"
+            if args.controller == "ddp" else "zero torque (harness check)")
+    lines = [f"# RealAIGym ICRA 2025 hardware stage ({args.robot}): SIMULATED here, published: real robots", "",
+             "| entry | best | average |", "|---|---|---|"]
+    entries = {k + " (real robot)": v for k, v in reference.HARDWARE_ICRA2025[args.robot].items()}
+    entries[ours + f" (simulated, seeds {','.join(map(str, scores.seeds))})"] = (scores.score, scores.mean_score)
+    for name, (b, m) in sorted(entries.items(), key=lambda kv: -kv[1][0]):
+        lines.append(f"| {name} | {b:.3f} | {m:.3f} |")
+    lines += ["", f"Published figures: {reference.HARDWARE_SOURCE}.", ""]
+    return "\n".join(lines)
+
+
+def _figure_hardware(path: Path, rows, result: dict, args) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    from ..io import atomic_write
+    from . import hardware as H
+    from .scoring import height_line
+    p = H.hardware_params()
+    T, Y, U, X, R = rows[:, 0], rows[:, 1:5], rows[:, 5:7], rows[:, 7:11], rows[:, 11] > 0.5
+    fig, ax = plt.subplots(4, 1, figsize=(11, 10), sharex=True)
+    ax[0].plot(T, Y[:, 0], lw=0.7, label="q1 (reading)")
+    ax[0].plot(T, Y[:, 1], lw=0.7, label="q2 (reading)")
+    for v in (H.POS_LIMIT, -H.POS_LIMIT):
+        ax[0].axhline(v, color="tab:orange", ls="--", lw=0.7)
+    ax[0].set_ylabel("rad")
+    ax[1].plot(T, Y[:, 2], lw=0.5, label="qd1 (reading)")
+    ax[1].plot(T, Y[:, 3], lw=0.5, label="qd2 (reading)")
+    for v, c, lab in ((H.VEL_LIMIT, "tab:orange", "forced reset"), (H.SAFETY_VEL, "tab:red", "safety stop")):
+        ax[1].axhline(v, color=c, ls="--", lw=0.7, label=lab)
+        ax[1].axhline(-v, color=c, ls="--", lw=0.7)
+    ax[1].set_ylabel("rad/s")
+    ax[2].plot(T, U[:, 0], lw=0.6, label="u1")
+    ax[2].plot(T, U[:, 1], lw=0.6, label="u2")
+    ax[2].set_ylabel("N m")
+    y = -p.l1 * np.cos(Y[:, 0]) - p.l2 * np.cos(Y[:, 0] + Y[:, 1])
+    ax[3].plot(T, y, lw=0.7, label="end-effector height (reading)")
+    ax[3].axhline(height_line(p), color="k", ls="--", lw=0.8, label="0.9 (l1 + l2)")
+    ax[3].set_ylabel("m")
+    ax[3].set_xlabel("t [s]")
+    for r in result["resets"]:
+        t1 = r.get("t_end", T[-1] if len(T) else r["t_start"])
+        for a in ax:
+            a.axvspan(r["t_start"], t1, color="tab:red" if r["forced"] else "0.6", alpha=0.2, lw=0)
+    for a in ax:
+        a.legend(loc="upper right", fontsize=7)
+        a.grid(alpha=0.3)
+    stop = f", safety stop at {result['safety_stop']['t']:.2f} s" if result["safety_stop"] else ""
+    fig.suptitle(f"Simulated ICRA 2025 hardware stage, {args.robot}, seed {result['seed']}: score "
+                 f"{result['score']:.3f} (resets grey, forced red{stop})")
+    fig.tight_layout()
+
+    def w(tmp):
+        fig.savefig(tmp, format="png", dpi=90)
+    atomic_write(path, w)
+    plt.close(fig)
+
+
+def _figure_hardware_seeds(path: Path, results: list, args) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from ..io import atomic_write
+    fig, ax = plt.subplots(figsize=(8, 4))
+    seeds = [r["seed"] for r in results]
+    ax.bar([str(s) for s in seeds], [r["score"] for r in results], color="tab:blue", label="simulated (this entry)")
+    for name, (best, mean) in reference.HARDWARE_ICRA2025[args.robot].items():
+        ax.axhline(best, lw=0.8, ls="--", color="k" if name == "AcadosMPC" else "0.6")
+        ax.text(len(seeds) - 0.5, best, f"{name} best {best:.3f} (real)", fontsize=7, va="bottom", ha="right")
+    ax.set_xlabel("seed")
+    ax.set_ylabel("score (uptime / 60 s)")
+    ax.set_ylim(0, 1)
+    ax.legend(loc="upper left", fontsize=8)
+    fig.suptitle(f"Simulated ICRA 2025 hardware stage, {args.robot}")
+    fig.tight_layout()
+
+    def w(tmp):
+        fig.savefig(tmp, format="png", dpi=90)
+    atomic_write(path, w)
+    plt.close(fig)
 
 
 def _np(rows):

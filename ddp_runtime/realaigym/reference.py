@@ -28,3 +28,15 @@ GLOBAL_V3 = {
     "pendubot": {"VIMPPI": 0.7988},
     "acrobot": {"AR-EAPO": 0.6581},
 }
+
+#: the ICRA 2025 real-system results (leaderboards/icra2025/ICRA_2025_{robot}_real_system_results.csv:
+#: best and average RealAI score over three hardware runs; data/{robot}/real_system_icra2025/*/
+#: experiment0*/scores_v3.csv hold each run's)
+HARDWARE_ICRA2025 = {
+    "pendubot": {"AcadosMPC": (0.721, 0.716), "AR-EAPO": (0.714, 0.696), "MC-PILCO": (0.559, 0.542),
+                 "VIMPPI": (0.401, 0.363)},
+    "acrobot": {"AcadosMPC": (0.775, 0.755), "AR-EAPO": (0.655, 0.616), "MC-PILCO": (0.585, 0.566),
+                "VIMPPI": (0.408, 0.364)},
+}
+HARDWARE_SOURCE = ("github.com/dfki-ric-underactuated-lab/real_ai_gym_leaderboard "
+                   "leaderboards/icra2025/ICRA_2025_*_real_system_results.csv (real robots, three runs each)")
