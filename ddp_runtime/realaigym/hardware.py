@@ -9,8 +9,8 @@ experiments/hardware_control_loop_tmotors.py run_experiment) and written here in
   robot      design C.1 model 1.0 WITH its friction (b 0.001, Coulomb 0.16 / 0.12 N m smoothed by
              atan(100 qd)) and rotor inertia (Ir, gear 6); both motors take torque (limits 6, 6);
              the plant is params.py's, integrated by RK4 in ``substeps`` steps per call;
-  loop       60 s; the controller called every ``dt`` (2 ms, the entry's rate) with the reading of
-             the previous period; its torque clipped to +-6 N m per joint; outside the resets the
+  loop       60 s; the controller called every ``dt`` (2 ms, the entry's rate; t = k dt, the
+             hardware's wall clock with the period held) with the newest reading; its torque clipped to +-6 N m per joint; outside the resets the
              passive joint's torque limited to +-0.5 N m (the rule's friction compensation);
   resets     10 at linspace(60/11, 60 - 60/11, 10) + U(-1, 1) s; each drives the arm to a goal
              q ~ U(-pi, pi)^2 (at rest) with a PID on both joints (kp 2, ki 0, kd 0.3; the PID's
@@ -214,9 +214,10 @@ class HardwareEpisode:
 
 
 def run_hardware_episode(controller, robot: str, seed: int = 0, options: HardwareOptions = HardwareOptions(),
-                         x0=(0.0, 0.0, 0.0, 0.0)) -> HardwareEpisode:
+                         x0=(0.0, 0.0, 0.0, 0.0), resets: HardwareResets | None = None) -> HardwareEpisode:
     """One simulated ICRA 2025 hardware run of ``controller`` (the benchmark protocol of
-    simulate.BenchmarkController: reset(), control(t, x) -> (2,) torques)."""
+    simulate.BenchmarkController: reset(), control(t, x) -> (2,) torques). ``resets``: a schedule
+    of one's own (tests), else the seed's draw."""
     if robot not in ROBOTS:
         raise ValueError(f"unknown robot {robot!r}; choose from {', '.join(ROBOTS)}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
@@ -225,7 +226,8 @@ def run_hardware_episode(controller, robot: str, seed: int = 0, options: Hardwar
     p = hardware_params()
     plant = Plant(p)
     passive = 1 if robot == "pendubot" else 0
-    resets = HardwareResets.draw((seed, SEED_CODE, 0), p, o.t_final, o.n_resets)
+    if resets is None:
+        resets = HardwareResets.draw((seed, SEED_CODE, 0), p, o.t_final, o.n_resets)
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), SEED_CODE, 1]))
     sigma = o.noise_for(robot)
     quantum = float(o.pos_quantum)
@@ -270,8 +272,8 @@ def run_hardware_episode(controller, robot: str, seed: int = 0, options: Hardwar
             x = plant.step(x, u, h)
             past.append(x)
         plant_s += time.perf_counter() - c1
-        t += o.dt
         k += 1
+        t = k * o.dt  # the loop holds its period (t is the wall clock there): no accumulated round-off
         if not all(math.isfinite(v) for v in x):
             error = f"non-finite state at t = {t:.3f} s"
             break
