@@ -99,6 +99,16 @@ class SwingupConfig:
         """A SwingupConfig from flat keywords: the task's fields and every group field by its
         keyword (the options schema's ``field``: control_dt, first_iterations, plant_params, ...;
         run_options.FIELD_PATHS); an old name is refused with the new one."""
+        rest, grouped = cls._route(flat)
+        try:
+            groups = build_groups(grouped)
+        except TypeError as exc:  # a group's constructor given a value it does not take
+            raise ConfigError(str(exc)) from None
+        return cls(model, method, weights, u_max, **{**groups, **rest})
+
+    @classmethod
+    def _route(cls, flat: dict) -> tuple[dict, dict]:
+        """route(flat), an old name or an unknown keyword refused (one line)."""
         old = sorted(k for k in flat if k in RENAMED)
         if old:
             raise ConfigError(renamed_error(old[0]))
@@ -106,15 +116,11 @@ class SwingupConfig:
         unknown = sorted(set(rest) - {f.name for f in fields(cls)} - set(GROUPS))
         if unknown:
             raise ConfigError(f"unknown option {unknown[0]!r} (the options: docs/configuration.md)")
-        try:
-            groups = build_groups(grouped)
-        except TypeError as exc:  # a group's constructor given a value it does not take
-            raise ConfigError(str(exc)) from None
-        return cls(model, method, weights, u_max, **{**groups, **rest})
+        return rest, grouped
 
     def with_options(self, **flat) -> "SwingupConfig":
         """This configuration with some fields replaced, given flat as in ``of``."""
-        rest, grouped = route(flat)
+        rest, grouped = self._route(flat)
         changes = {g: replace(getattr(self, g), **kv) for g, kv in grouped.items()}
         return replace(self, **changes, **rest)
 

@@ -154,3 +154,11 @@ def test_the_solver_cores_own_defaults_agree_with_the_schema():
     o = SolverOptions()
     assert o.second_order == S.default("second_order") and o.time_budget_s == S.default("time_budget")
     assert o.backend is Backend.PYTHON and RO.SolverGroup().backend is Backend(S.default("backend"))
+
+
+def test_with_options_refuses_old_and_unknown_names():
+    cfg = make_config("pendubot", "boxqp", duration=0.1)
+    with pytest.raises(ConfigError, match="replan_knots is the old name of replan_every"):
+        cfg.with_options(replan_knots=2)
+    with pytest.raises(ConfigError, match="unknown option 'nonsense'"):
+        cfg.with_options(nonsense=2)
