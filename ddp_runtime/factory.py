@@ -43,7 +43,7 @@ class ControllerParts:
 def build_controller(config: SwingupConfig, generated_dir=None) -> ControllerParts:
     """The whole controller of a configuration: model, problem, solver and MPC options, estimator."""
     kit = kit_for(config.model)  # the model's family (ddp_runtime.kits)
-    name, params = kit.controller_model(config)  # the generated variant planned with, its parameters
+    name, params = kit.controller_model(config, generated_dir)  # the generated variant planned with, its parameters
     model = load_model(name, config.integrator, params, config.dt, generated_dir)
     # mode "none" ignores the limit entirely (the paper's unconstrained case): unbounded problem;
     # its summary still counts the steps beyond the robot's limit as bound_violations

@@ -63,8 +63,9 @@ class ModelKit(Protocol):
     def check_config(self, config) -> None:
         """ConfigError (one line) for what a configuration asks of the family and it lacks."""
 
-    def controller_model(self, config) -> tuple[str, object]:
-        """The generated model the controller plans with (the variant) and its parameters."""
+    def controller_model(self, config, generated_dir=None) -> tuple[str, object]:
+        """The generated model the controller plans with (the variant, from the manifest of
+        ``generated_dir``; None: the default directory) and its parameters."""
 
     def rigid_params(self, params):
         """The parameters the warm-start rescue's LQR gain linearises with (factory.rescue_gain)."""
@@ -115,7 +116,7 @@ class GenericKit:
         if config.plant.sim is PlantSim.MUJOCO or config.plant.mjcf is not None:
             raise ConfigError(f"the MuJoCo plant is the {_families_with('MuJoCo', possessive=True)}, not {config.model!r}")
 
-    def controller_model(self, config) -> tuple[str, object]:
+    def controller_model(self, config, generated_dir=None) -> tuple[str, object]:
         return config.model, config.controller_params
 
     def rigid_params(self, params):

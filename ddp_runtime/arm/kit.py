@@ -90,19 +90,19 @@ class ArmKit:
     def check_config(self, config) -> None:
         """The arm has a MuJoCo plant: nothing to refuse."""
 
-    def controller_model(self, config) -> tuple[str, object]:
+    def controller_model(self, config, generated_dir=None) -> tuple[str, object]:
         """The rigid model unless the parameters have Coulomb friction or a rotor (then its variant
         with friction = config.friction_step, explicit or implicit: arm.params.arm_model_name, from
-        the default generated directory's manifest); identifying friction or the rotor
-        plans with the friction model from the start (friction: with the law's slope kf =
-        estimation.friction_slope)."""
+        the manifest of ``generated_dir``, None: the default directory); identifying friction or
+        the rotor plans with the friction model from the start (friction: with the law's slope
+        kf = estimation.friction_slope)."""
         params = config.controller_params
-        name = arm_model_name(config.model, params, config.friction_step)
+        name = arm_model_name(config.model, params, config.friction_step, generated_dir=generated_dir)
         est = config.estimation
         if est is not None and est.identify and (est.friction or est.rotor):
             if est.friction:
                 params = replace(params, kf=est.friction_slope)
-            name = friction_model_name(name, config.friction_step)
+            name = friction_model_name(name, config.friction_step, generated_dir=generated_dir)
         return name, params
 
     def rigid_params(self, params):
