@@ -292,11 +292,11 @@ def _figure_hardware(path: Path, rows, result: dict, args) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
-    from ..io import atomic_write
+    from ..plots import save_png
     from . import hardware as H
     from .scoring import height_line
     p = H.hardware_params()
-    T, Y, U, X, R = rows[:, 0], rows[:, 1:5], rows[:, 5:7], rows[:, 7:11], rows[:, 11] > 0.5
+    T, Y, U = rows[:, 0], rows[:, 1:5], rows[:, 5:7]
     fig, ax = plt.subplots(4, 1, figsize=(11, 10), sharex=True)
     ax[0].plot(T, Y[:, 0], lw=0.7, label="q1 (reading)")
     ax[0].plot(T, Y[:, 1], lw=0.7, label="q2 (reading)")
@@ -329,9 +329,7 @@ def _figure_hardware(path: Path, rows, result: dict, args) -> None:
                  f"{result['score']:.3f} (resets grey, forced red{stop})")
     fig.tight_layout()
 
-    def w(tmp):
-        fig.savefig(tmp, format="png", dpi=90)
-    atomic_write(path, w)
+    save_png(fig, path, dpi=90)
     plt.close(fig)
 
 
@@ -339,7 +337,7 @@ def _figure_hardware_seeds(path: Path, results: list, args) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from ..io import atomic_write
+    from ..plots import save_png
     fig, ax = plt.subplots(figsize=(8, 4))
     seeds = [r["seed"] for r in results]
     ax.bar([str(s) for s in seeds], [r["score"] for r in results], color="tab:blue", label="simulated (this entry)")
@@ -353,9 +351,7 @@ def _figure_hardware_seeds(path: Path, results: list, args) -> None:
     fig.suptitle(f"Simulated ICRA 2025 hardware stage, {args.robot}")
     fig.tight_layout()
 
-    def w(tmp):
-        fig.savefig(tmp, format="png", dpi=90)
-    atomic_write(path, w)
+    save_png(fig, path, dpi=90)
     plt.close(fig)
 
 
@@ -412,7 +408,7 @@ def _figure_timeseries(path: Path, rows, args) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
-    from ..io import atomic_write
+    from ..plots import save_png
     from .params import leaderboard_params
     from .scoring import height_line
     p = leaderboard_params(args.robot)
@@ -438,9 +434,7 @@ def _figure_timeseries(path: Path, rows, args) -> None:
     fig.suptitle(f"RealAIGym {args.benchmark}, {args.robot}")
     fig.tight_layout()
 
-    def w(tmp):
-        fig.savefig(tmp, format="png", dpi=100)
-    atomic_write(path, w)
+    save_png(fig, path, dpi=100)
     plt.close(fig)
 
 
@@ -448,7 +442,7 @@ def _figure_robustness(path: Path, agg: dict, args) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from ..io import atomic_write
+    from ..plots import save_png
     from .campaigns import MODEL_VARS, TESTS
     fig, axes = plt.subplots(2, 3, figsize=(13, 7))
     for ax, test in zip(axes.flat, TESTS):
@@ -476,9 +470,7 @@ def _figure_robustness(path: Path, agg: dict, args) -> None:
     fig.suptitle(f"RealAIGym robustness v2, {args.robot}: overall {ov:.3f}" if ov is not None else args.robot)
     fig.tight_layout()
 
-    def w(tmp):
-        fig.savefig(tmp, format="png", dpi=90)
-    atomic_write(path, w)
+    save_png(fig, path, dpi=90)
     plt.close(fig)
 
 
