@@ -314,9 +314,16 @@ def load_config(path: Path | None = None, models=None) -> LoadedConfig:
 
 def under_user(cfg: dict, tables: dict, where: str = "") -> LoadedConfig:
     """``cfg`` with the keys of ``tables`` ({table: {key: value}}, e.g. a robot file's [controller]
-    tables, checked by the schema) set where the user did not set them: the keys of the user's file
-    for a LoadedConfig, every key present for a plain dict (the caller's own)."""
-    user = cfg.user_keys if isinstance(cfg, LoadedConfig) else {(t, k) for t, kv in cfg.items() for k in kv}
+    tables, checked by the schema) set where the user did not set them. Set by the user: for a
+    LoadedConfig the keys of the user's file and every key added or value changed from
+    defaults.toml's since (in code); for a plain dict every key present (the caller's own)."""
+    if isinstance(cfg, LoadedConfig):
+        defaults = load_config()
+        changed = {(t, k) for t, kv in cfg.items() for k, v in kv.items()
+                   if k not in defaults.get(t, {}) or defaults[t][k] != v}
+        user = cfg.user_keys | changed
+    else:
+        user = {(t, k) for t, kv in cfg.items() for k in kv}
     out = LoadedConfig({t: dict(kv) for t, kv in cfg.items()}, user)
     for table, values in tables.items():
         for key, v in check_table(values, table, where).items():

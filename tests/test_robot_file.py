@@ -326,3 +326,13 @@ def test_the_benchmarks_rigid_robot_states_its_global_swing_up():
     fb = make_config("pendubot", "boxqp", load_config(root / "examples" / "friction_benchmark.toml"),
                      robot_file="realaigym_c1_rigid", plant_robot_file="realaigym_c1", duration=0.02)
     assert (fb.horizon, fb.rate.wrap_on_start, fb.rate.control_dt) == (300, False, 0.002)
+
+
+def test_a_value_changed_in_code_wins_over_the_robot_files_tables():
+    """A LoadedConfig changed in Python (a value other than defaults.toml's) counts as the user's:
+    the robot file's [controller] tables fill in only what nobody set."""
+    from ddp_runtime.experiments import load_config, make_config
+    cfg = load_config()
+    cfg["run"]["horizon"] = 150
+    c = make_config("pendubot", "boxqp", cfg, robot_file="realaigym_c1_rigid", duration=0.02)
+    assert c.horizon == 150 and c.rate.wrap_on_start and c.rate.control_dt == 0.002
