@@ -30,6 +30,7 @@ campaigns (docs/estimation.md, "Measured on the arm": 95 / 100 against 40 / 100 
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -132,6 +133,11 @@ class ModelEstimator:
         self.__init__(*self._init_args)
 
     @property
+    def nominal_params(self) -> Params:
+        """The model's parameters it started from (the identified ones at their prior mean)."""
+        return Params(self.model.param_names, self._p0.copy())
+
+    @property
     def params(self) -> Params:
         """The model's parameters with the current estimate of the identified ones."""
         p = self._p0.copy()
@@ -220,18 +226,28 @@ class PeriodModelEstimator:
     "pass" the measurement it was given (identification only: a velocity observer after it in the
     chain still estimates the state). ``params_update`` is the ModelEstimator's (the chain hands it
     to the MPC, which adopts it, and to the other parts that have ``set_params``). bound > 0: each
-    identified parameter clipped to its nominal value +- bound prior standard deviations."""
+    identified parameter clipped to its nominal value +- bound prior standard deviations.
+    gate in (0, 1]: while more than that fraction of the last ``gate_window`` periods' innovations
+    failed the filter's NIS gate (a consistent filter fails it at 1 - NIS_PROBABILITY of them), the
+    model does not explain the measurements (e.g. unmodelled friction) and ``params_update`` hands
+    out the nominal parameters instead of the estimate (``gated``: how many times); 0: off."""
 
     filters_every_period = True
 
     def __init__(self, model: Model, params, dt: float, options: ModelEstimationOptions, state: str = "pass",
-                 bound: float = 0.0):
+                 bound: float = 0.0, gate: float = 0.0, gate_window: int = 250):
         if state not in ("ekf", "pass"):
             raise ValueError(f"state must be 'ekf' or 'pass', got {state!r}")
         if isinstance(bound, bool) or not isinstance(bound, (int, float)) or not (math.isfinite(bound) and bound >= 0):
             raise ValueError(f"bound must be a finite number >= 0, got {bound!r}")
+        if isinstance(gate, bool) or not isinstance(gate, (int, float)) or not 0 <= gate <= 1:
+            raise ValueError(f"gate must be a fraction in [0, 1] (0: off), got {gate!r}")
+        if isinstance(gate_window, bool) or not isinstance(gate_window, int) or gate_window < 1:
+            raise ValueError(f"gate_window must be an integer >= 1 (periods), got {gate_window!r}")
         self.ekf = ModelEstimator(model, params, dt, options)
         self.state = state
+        self.gate, self._failed = float(gate), deque(maxlen=gate_window)
+        self.gated = 0
         # bound > 0: each parameter kept within nominal +- bound prior stds (noisy measurements
         # otherwise drive the estimate to models the plans cannot swing up with)
         theta0, sd = self.ekf.theta.copy(), self.ekf.std()  # the prior's: no update yet
@@ -239,6 +255,8 @@ class PeriodModelEstimator:
 
     def reset(self) -> None:
         self.ekf.reset()
+        self._failed.clear()
+        self.gated = 0
 
     def period_input(self, u, dt: float) -> None:
         self.ekf.applied(np.atleast_1d(np.asarray(u, dtype=float)))
@@ -247,7 +265,9 @@ class PeriodModelEstimator:
         """The knot's mean control: not used (period_input takes every period's control)."""
 
     def observe(self, x: np.ndarray) -> np.ndarray:
+        before = self.ekf.inflations
         x_hat = self.ekf.observe(x)
+        self._failed.append(self.ekf.inflations > before)
         if self._lo is not None:
             self.ekf.theta = np.clip(self.ekf.theta, self._lo, self._hi)
         return x_hat if self.state == "ekf" else np.asarray(x, dtype=float).copy()
@@ -255,8 +275,20 @@ class PeriodModelEstimator:
     def observe_between(self, x: np.ndarray) -> np.ndarray:
         return self.observe(x)
 
+    @property
+    def failed_fraction(self) -> float:
+        """The fraction of the last gate_window periods' innovations that failed the NIS gate (0
+        before any)."""
+        return sum(self._failed) / len(self._failed) if self._failed else 0.0
+
     def params_update(self):
-        return self.ekf.params_update()
+        p = self.ekf.params_update()
+        if p is None or self.gate == 0 or len(self._failed) < self._failed.maxlen:
+            return p
+        if self.failed_fraction > self.gate:  # inconsistent: the nominal model
+            self.gated += 1
+            return self.ekf.nominal_params
+        return p
 
     def shift(self, d: np.ndarray) -> None:
         if self.ekf.x is not None:
@@ -266,4 +298,4 @@ class PeriodModelEstimator:
         return None
 
     def summary(self) -> dict:
-        return self.ekf.summary()
+        return {**self.ekf.summary(), "gated": self.gated}

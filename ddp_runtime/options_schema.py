@@ -559,6 +559,12 @@ OPTIONS: tuple[Option, ...] = (
        "adoptions of the estimate (taken at the next knot)", lo=1, preset=True, field=""),
     _o("identify_min_calls", "entry", I, 50, "calls", "with identify_params: 2 ms calls before the first "
        "adoption", lo=1, preset=True, field=""),
+    _o("identify_gate", "entry", F, 0.0, "", "with identify_params: the plans take the nominal parameters "
+       "while more than this fraction of the last identify_gate_window calls' innovations failed the filter's "
+       "NIS gate (a model that does not explain the measurements, e.g. unmodelled friction; a consistent filter "
+       "fails it at 1e-3 of the calls); 0: off", lo=0, hi=1, preset=True, field=""),
+    _o("identify_gate_window", "entry", I, 250, "calls", "with identify_gate: the calls it counts over", lo=1,
+       preset=True, field=""),
 )
 
 

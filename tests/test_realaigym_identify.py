@@ -79,3 +79,28 @@ def test_identify_preset_is_tuned_plus_identification(robot):
     assert i.identify_params and not i.identify_filter and i.identify_bound > 0
     off = {k: getattr(DDPFactory(), k) for k in ("identify_params", "identify_meas_std", "identify_bound")}
     assert replace(i, **off) == t  # everything else as tuned
+
+
+@pytest.mark.slow
+def test_the_gate_hands_out_the_nominal_model_while_the_innovations_are_inconsistent():
+    """identify_gate: on a plant the entry's model explains (b1 = 0.06, its rigid model can be that)
+    the estimate is adopted; on one it cannot (Coulomb friction 0.2 N m on the passive joint, which
+    the rigid models fix at 0: its innovations fail the NIS gate) the plans get the nominal model
+    back (the estimator counts it) while the filter keeps estimating."""
+    from ddp_runtime.realaigym.ddp_controller import CALL_DT
+    f = replace(load_preset("identify", "acrobot"), identify_params=("b1",), identify_gate=0.01,
+                identify_gate_window=100)
+    c = f()
+    gate = next(p for p in c.estimator.parts if isinstance(p, PeriodModelEstimator))
+    assert gate.gate == 0.01
+    ep = run_episode(c, replace(leaderboard_params("acrobot"), b1=0.06), t_final=1.0, robot="acrobot")
+    assert ep.error is None and gate.gated == 0 and _b1(c.rhc.problem.params) > 0.03
+    c.reset()
+    assert gate.gated == 0 and gate.failed_fraction == 0.0
+    ep = run_episode(c, replace(leaderboard_params("acrobot"), cf2=0.2), t_final=1.0, robot="acrobot")
+    assert ep.error is None and gate.gated > 0
+    assert gate.failed_fraction > 0.01
+    assert _b1(c.rhc.problem.params) == 0.0  # the nominal model, while the estimate is not
+    assert gate.ekf.theta[0] != 0.0 and CALL_DT == 0.002
+    with pytest.raises(ValueError, match="gate must be a fraction in"):
+        PeriodModelEstimator(gate.ekf.model, gate.ekf.nominal_params, CALL_DT, gate.ekf.options, gate=2.0)

@@ -149,6 +149,10 @@ class DDPFactory:
     identify_bound: float = E("identify_bound")  # > 0: each parameter within nominal +- this many prior stds
     identify_update_every: int = E("identify_update_every")  # calls
     identify_min_calls: int = E("identify_min_calls")  # calls
+    # > 0: the plans take the nominal model while more than this fraction of the last
+    # identify_gate_window calls' innovations failed the filter's NIS gate (model_estimation)
+    identify_gate: float = E("identify_gate")
+    identify_gate_window: int = E("identify_gate_window")  # calls
     # the old names (issue 20, item 1: one name per knob), refused with the new one
     knot_dt: InitVar[object] = None
     replan_knots: InitVar[object] = None
@@ -269,7 +273,8 @@ class DDPController:
                                           param_abs_std=f.identify_abs_std, update_every=f.identify_update_every,
                                           min_knots=f.identify_min_calls, nonnegative=False)
             parts.append(PeriodModelEstimator(model, self.problem.params, CALL_DT, opts,
-                                              state="ekf" if f.identify_filter else "pass", bound=f.identify_bound))
+                                              state="ekf" if f.identify_filter else "pass", bound=f.identify_bound,
+                                              gate=f.identify_gate, gate_window=f.identify_gate_window))
         ekf_state = f.identify_params is not None and f.identify_filter  # the EKF's estimate replaces these
         if f.observer_gain > 0.0 and not ekf_state:  # its estimate feeds the plans and the feedback
             parts.append(VelocityObserver(model, self.problem.params, f.observer_gain, f.observer_q_gain))
