@@ -173,8 +173,10 @@ class EstimatorChain(_PeriodEstimator):
                 raise ValueError(f"{type(p).__name__} does not run every period (filters_every_period, "
                                  "period_input): it cannot be chained")
         self.parts = tuple(parts)
+        self.last: np.ndarray | None = None  # the last estimate (observe's output)
 
     def reset(self) -> None:
+        self.last = None
         for p in self.parts:
             p.reset()
 
@@ -185,6 +187,7 @@ class EstimatorChain(_PeriodEstimator):
     def observe(self, x: np.ndarray) -> np.ndarray:
         for p in self.parts:
             x = p.observe(x)
+        self.last = np.array(x, dtype=float)
         return x
 
     def params_update(self):

@@ -559,6 +559,19 @@ OPTIONS: tuple[Option, ...] = (
        "adoptions of the estimate (taken at the next knot)", lo=1, preset=True, field=""),
     _o("identify_min_calls", "entry", I, 50, "calls", "with identify_params: 2 ms calls before the first "
        "adoption", lo=1, preset=True, field=""),
+    # the robot's friction (the ICRA 2025 hardware stage: design C.1 model 1.0, realaigym/params.py)
+    _o("friction_model", "entry", B, False, "", "plan (and observe, predict the delay) with the *_friction_implicit "
+       "variant and the friction of the benchmark's model 1.0 (viscous b, Coulomb cf, rotor Ir with gear 6), "
+       "less what friction_ff compensates (not with periodic_cost: no periodic friction variant; iLQR advised, "
+       "docs/friction.md)", preset=True, field=""),
+    _o("friction_model_slope", "entry", F, 20.0, "s/rad", "with friction_model: the slope kf of the model's Coulomb law "
+       "cf atan(kf qd) (the plant's: 100; examples/friction_benchmark.toml: 20)", lo=0, lo_open=True, preset=True,
+       field=""),
+    _o("friction_ff", "entry", F, 0.0, "", "feed-forward this fraction of model 1.0's friction torque "
+       "b qd + cf atan(friction_ff_slope qd), at the estimated velocities, on both joints (the passive one's "
+       "within the rules' 0.5 N m; 0: off)", lo=0, hi=1, preset=True, field=""),
+    _o("friction_ff_slope", "entry", F, 100.0, "s/rad", "with friction_ff: the slope of the compensated Coulomb "
+       "law (the plant's: 100)", lo=0, lo_open=True, preset=True, field=""),
 )
 
 

@@ -166,7 +166,10 @@ ADDED_FIELDS = {"model_estimation": None, "constraints_on": None, "qd_max": None
                 "identify_process_std": 0.05, "identify_rel_std": 0.5, "identify_abs_std": 0.1, "identify_bound": 0.0,
                 "identify_update_every": 5, "identify_min_calls": 50,
                 # EstimationOptions: the damping identified with the rigid body held (issue 22, item 2)
-                "identify_damping": False}
+                "identify_damping": False,
+                # the entry's friction options (issue 22, item 4), off unless set
+                "friction_model": False, "friction_model_slope": 20.0, "friction_ff": 0.0,
+                "friction_ff_slope": 100.0}
 
 
 @pytest.mark.parametrize("table, old, new", [("run", "knot_dt", "dt"), ("run", "replan_knots", "replan_every")])

@@ -85,6 +85,26 @@ def project_params(p: PendulumParams):
                           I1=p.I1 - p.m1 * p.r1 ** 2, I2=p.I2 - p.m2 * p.r2 ** 2, b1=p.b1, b2=p.b2)
 
 
+def friction_params(robot: str, slope: float, keep: float = 1.0):
+    """The entry's PhysicalParams with the friction of design C.1 model 1.0 (the hardware stage's
+    robot): its viscous b and Coulomb cf times ``keep`` (the share not compensated by friction_ff),
+    its rotor Ir with gear ratio gr, the law's slope kf = ``slope``; the rest as project_params."""
+    from dataclasses import replace as _replace
+    from .params import DESIGN_C1_MODEL_1_0 as M
+    rigid = project_params(leaderboard_params(robot))
+    return _replace(rigid, b1=keep * M.b1, b2=keep * M.b2, cf1=keep * M.cf1, cf2=keep * M.cf2, Ir=M.Ir, gr=M.gr,
+                    kf=float(slope))
+
+
+def friction_torque(qd, fraction: float, slope: float) -> np.ndarray:
+    """``fraction`` of design C.1 model 1.0's friction torque b qd + cf atan(slope qd) (2,) at the
+    joint velocities qd (2,) (N m): the entry's friction feed-forward."""
+    from .params import DESIGN_C1_MODEL_1_0 as M
+    qd = np.asarray(qd, dtype=float)
+    b, cf = np.array([M.b1, M.b2]), np.array([M.cf1, M.cf2])
+    return fraction * (b * qd + cf * np.arctan(slope * qd))
+
+
 def _defaults() -> dict:
     from ddp_runtime.experiments import load_config
     return load_config()
@@ -149,6 +169,11 @@ class DDPFactory:
     identify_bound: float = E("identify_bound")  # > 0: each parameter within nominal +- this many prior stds
     identify_update_every: int = E("identify_update_every")  # calls
     identify_min_calls: int = E("identify_min_calls")  # calls
+    # the robot's friction (design C.1 model 1.0: the ICRA 2025 hardware stage's robot, params.py)
+    friction_model: bool = E("friction_model")  # plan with the *_friction_implicit variant and model 1.0's friction
+    friction_model_slope: float = E("friction_model_slope")  # s/rad: kf of the model's law cf atan(kf qd)
+    friction_ff: float = E("friction_ff")  # [0, 1]: feed-forward this fraction of model 1.0's friction torque
+    friction_ff_slope: float = E("friction_ff_slope")  # s/rad: the compensated law's slope
     # the old names (issue 20, item 1: one name per knob), refused with the new one
     knot_dt: InitVar[object] = None
     replan_knots: InitVar[object] = None
@@ -195,6 +220,11 @@ def validate_factory(f: DDPFactory) -> None:
         raise ValueError(f"replan_every must be below the horizon ({f.horizon} knots), got {f.replan_every!r}")
     if f.qd_max is not None and f.margin >= f.qd_max:
         raise ValueError(f"margin ({f.margin:g}) must be below qd_max ({f.qd_max:g})")
+    if f.friction_model and f.periodic_cost:
+        raise ValueError("friction_model and periodic_cost: there is no periodic friction variant (use the quadratic "
+                         "cost with wrap_on_start / rewrap)")
+    if f.friction_model and f.identify_params is not None:
+        raise ValueError("friction_model and identify_params: the identification runs on the rigid models only")
     if f.identify_params is not None:
         names = f.identify_params
         if len(set(names)) != len(names):
@@ -221,13 +251,22 @@ class DDPController:
         from ddp_runtime.types import Backend, Bounds, CostWeights, InputMode, SolverOptions, StateBounds
         self.f = f
         run = _defaults()["run"]
+        if f.friction_model:  # model 1.0's friction less the share fed forward (the plant as the plans see it)
+            params = friction_params(f.robot, f.friction_model_slope, keep=1.0 - f.friction_ff)
+        else:
+            params = project_params(leaderboard_params(f.robot))
+
         def model_of(name):
-            key = (name, f.dt)
-            if key not in _CACHE:  # one loaded model per process, model and knot spacing
-                _CACHE[key] = load_model(name, "rk4", project_params(leaderboard_params(f.robot)), f.dt)
+            key = (name, f.dt, params)
+            if key not in _CACHE:  # one loaded model per process, model, knot spacing and parameters
+                _CACHE[key] = load_model(name, "rk4", params, f.dt)
             return _CACHE[key]
 
-        model = model_of(variant(f.robot, cost="periodic") if f.periodic_cost else f.robot)
+        if f.friction_model:
+            name = variant(f.robot, friction="implicit")
+        else:
+            name = variant(f.robot, cost="periodic") if f.periodic_cost else f.robot
+        model = model_of(name)
         t = model.task  # the paper's weights and hold mode (codegen/models/arm2r.py)
         w = CostWeights.diagonal(f.P or t.P, f.R or t.R, f.P_N or t.P_N)
         bounds = Bounds.symmetric(f.u_max, 1)
@@ -296,6 +335,9 @@ class DDPController:
         control on the actuated joint, zero on the other."""
         out = np.zeros(2)
         out[self.j] = self.controller.control(np.asarray(x, dtype=float), t)[0]
+        if self.f.friction_ff > 0.0:  # model 1.0's friction at the estimated velocities, both joints
+            est = self.estimator.last if self.estimator is not None and self.estimator.last is not None else x
+            out += friction_torque(np.asarray(est, dtype=float)[2:4], self.f.friction_ff, self.f.friction_ff_slope)
         return out
 
     def timing(self) -> dict:
