@@ -55,6 +55,14 @@ so that q1 lies in [0, 2 pi) and q2 in [-pi, pi], and subtracts it from every la
 until the next start (the dynamics are 2 pi periodic; the cost's target (pi, 0) is not): the plan
 then heads for the nearest upright instead of unwinding turns. From the hanging start
 (0, 0, 0, 0) the offset is 0 (v2 runs are unchanged).
+With ``friction_ff`` a > 0 (the preset ``hardware``: the ICRA 2025 hardware stage's robot is design
+C.1 model 1.0 with its friction) every call adds a (b qd + cf atan(k qd)) of model 1.0 (b, cf per
+joint, k = ``friction_ff_slope``) at the estimator chain's last velocity estimate (the
+measurement without an estimator) to both joints' torques: the passive joint gets that alone
+(the benchmark clips it to the rules' 0.5 N m), the plans, the observer and the delay estimate see
+the torque they sent. With ``friction_model`` the plans, the observer and the delay estimate use
+the ``*_friction_implicit`` variant (ddp_runtime.variants) with model 1.0's b, cf (times 1 - a),
+its rotor (Ir, gear 6) and the law's slope ``friction_model_slope``; no periodic cost with it.
 The controller is never told which test runs.
 """
 from __future__ import annotations
