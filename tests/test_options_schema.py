@@ -168,7 +168,10 @@ ADDED_FIELDS = {"model_estimation": None, "constraints_on": None, "qd_max": None
                 # EstimationOptions: the damping identified with the rigid body held (issue 22, item 2)
                 "identify_damping": False,
                 # the entry's identification gated on its innovations (issue 22, item 3), off by default
-                "identify_gate": 0.0, "identify_gate_window": 250}
+                "identify_gate": 0.0, "identify_gate_window": 250,
+                # the entry's friction options (issue 22, item 4), off unless set
+                "friction_model": False, "friction_model_slope": 20.0, "friction_ff": 0.0,
+                "friction_ff_slope": 100.0}
 
 
 @pytest.mark.parametrize("table, old, new", [("run", "knot_dt", "dt"), ("run", "replan_knots", "replan_every")])
