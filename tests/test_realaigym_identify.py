@@ -77,7 +77,8 @@ def test_bad_identification_key_in_a_preset_file(tmp_path):
 def test_identify_preset_is_tuned_plus_identification(robot):
     t, i = load_preset("tuned", robot), load_preset("identify", robot)
     assert i.identify_params and not i.identify_filter and i.identify_bound > 0
-    off = {k: getattr(DDPFactory(), k) for k in ("identify_params", "identify_meas_std", "identify_bound")}
+    off = {k: getattr(DDPFactory(), k) for k in ("identify_params", "identify_meas_std", "identify_bound",
+                                                  "identify_gate")}
     assert replace(i, **off) == t  # everything else as tuned
 
 
@@ -88,8 +89,8 @@ def test_the_gate_hands_out_the_nominal_model_while_the_innovations_are_inconsis
     the rigid models fix at 0: its innovations fail the NIS gate) the plans get the nominal model
     back (the estimator counts it) while the filter keeps estimating."""
     from ddp_runtime.realaigym.ddp_controller import CALL_DT
-    f = replace(load_preset("identify", "acrobot"), identify_params=("b1",), identify_gate=0.01,
-                identify_gate_window=100)
+    f = replace(load_preset("identify", "acrobot"), identify_params=("b1",), identify_gate_window=100)
+    assert f.identify_gate == 0.01  # the acrobot's identify preset
     c = f()
     gate = next(p for p in c.estimator.parts if isinstance(p, PeriodModelEstimator))
     assert gate.gate == 0.01
