@@ -164,7 +164,9 @@ class EstimationOptions:
         (prior_rel_std) instead of taking the identification's;
     identify_damping: with identify_base false, identify b1, b2 all the same (prior std
         damping_prior_std about their nominal values; a1..a5 held): a robot whose rigid-body
-        parameters are known but whose joints' viscous damping is not;
+        parameters are known but whose joints' viscous damping is not; with filter_friction b1, b2
+        are estimated in the state filter's state beside cf (not in the window regression, which
+        has no friction columns then);
     friction_rate [N m/s] >= 0: the most the model's cf1, cf2 may change per second of the run (each
         update moves them toward the estimate by at most friction_rate times the time since the
         previous one); 0: no limit, the model takes the estimate;
@@ -254,6 +256,7 @@ BASE_FROZEN_REL_STD = 1e-8
 #: names of the optional features after the base parameters: Coulomb friction (N m) and the
 #: torque bias on the actuated joint (N m)
 FRICTION_NAMES = ("cf1", "cf2")
+DAMPING_NAMES = ("b1", "b2")
 ROTOR_NAME = "Ir"
 BIAS_NAME = "bias"
 
@@ -309,7 +312,9 @@ class ParameterEstimator:
         if options.identify_base:
             std = [options.prior_rel_std * np.abs(theta0[0][:5]), [options.damping_prior_std] * 2]
         else:
-            damping = options.damping_prior_std if options.identify_damping else BASE_FROZEN_REL_STD
+            # identify_damping with filter_friction: b1, b2 in the state filter (StateFilter), held here
+            here = options.identify_damping and not options.filter_friction
+            damping = options.damping_prior_std if here else BASE_FROZEN_REL_STD
             std = [BASE_FROZEN_REL_STD * np.abs(theta0[0][:5]), [damping] * 2]
         if self.friction:
             theta0.append([prior.cf1, prior.cf2])
@@ -437,7 +442,10 @@ class StateFilter:
     filter_friction_walk sqrt(dt) per period): the prediction runs the model with max(cf, 0), its
     sensitivity to cf by forward differences of the model's step (cf enters the continuous
     dynamics linearly), and the NIS gate inflates the state's block only (the friction is not a
-    disturbance)."""
+    disturbance). With options.identify_damping as well, the viscous damping b1, b2 [N m s/rad] are in
+    the state after cf (``b``; prior: the params' b with std damping_prior_std; the same random walk
+    filter_friction_walk, per sqrt(s) in N m s/rad): cf and b are then estimated jointly.
+    ``param_names`` and ``theta_p`` give the parameters in the state and their values."""
 
     def __init__(self, model: Model, params: PhysicalParams, dt: float,
                  options: EstimationOptions = EstimationOptions()):
@@ -455,10 +463,17 @@ class StateFilter:
         self.P = self._R.copy()
         self.inflations = 0  # updates whose innovation failed the NIS gate
         self.estimate_friction = o.filter_friction
-        # the parameters in the filter's state: cf1, cf2 with filter_friction, else none
-        self.cf = np.array([params.cf1, params.cf2] if self.estimate_friction else [], dtype=float)
-        self._P_cf = np.eye(self.cf.size) * o.friction_prior_std ** 2  # cf's covariance before the first prediction
-        self._Q_cf = np.eye(self.cf.size) * o.filter_friction_walk ** 2 * self.dt
+        # with identify_damping as well, b1, b2 beside cf (the identification's window regression has
+        # no friction columns then, and would read the Coulomb torque as damping; cf estimated before
+        # b would read the damping as friction: docs/friction.md, "Coulomb friction and damping")
+        self.estimate_damping = o.filter_friction and o.identify_damping
+        #: the parameters in the filter's state, in order (their values: ``theta_p``)
+        self.param_names = (FRICTION_NAMES if self.estimate_friction else ()) + (
+            DAMPING_NAMES if self.estimate_damping else ())
+        self.theta_p = np.array([getattr(params, k) for k in self.param_names], dtype=float)
+        prior_std = [o.friction_prior_std if k in FRICTION_NAMES else o.damping_prior_std for k in self.param_names]
+        self._P_cf = np.diag(np.square(prior_std)) if prior_std else np.zeros((0, 0))  # before the first prediction
+        self._Q_cf = np.eye(self.theta_p.size) * o.filter_friction_walk ** 2 * self.dt
 
     def update(self, z: np.ndarray, u_prev: np.ndarray | None, dt: float | None = None) -> np.ndarray:
         """dt [s]: the time since the previous measurement, over which u_prev was held (default: the
@@ -471,7 +486,7 @@ class StateFilter:
         if self.x is None or u_prev is None:
             self.x, self.P = z.copy(), self._R.copy()
             return self.x.copy()
-        n = NX + self.cf.size
+        n = NX + self.theta_p.size
         if self.P.shape != (n, n):  # the first prediction: cf's prior beside the state's
             P = np.zeros((n, n))
             P[:NX, :NX], P[NX:, NX:] = self.P, self._P_cf
@@ -494,7 +509,7 @@ class StateFilter:
             S = P_pred[:NX, :NX] + self._R
             self.inflations += 1
         K = np.linalg.solve(S, P_pred[:NX, :]).T  # (n, NX): P_pred H' S^-1, H = [I 0]
-        state = np.concatenate([x_pred, self.cf]) + K @ nu
+        state = np.concatenate([x_pred, self.theta_p]) + K @ nu
         I_KH = np.eye(n)
         I_KH[:, :NX] -= K
         self.P = I_KH @ P_pred @ I_KH.T + K @ self._R @ K.T  # Joseph form
@@ -504,7 +519,7 @@ class StateFilter:
             self.P[:, :NX] = 0.0
             self.P[:NX, :NX] = self._R
             return self.x.copy()
-        self.x, self.cf = state[:NX], state[NX:]
+        self.x, self.theta_p = state[:NX], state[NX:]
         return self.x.copy()
 
     def _transition(self, F_x, p: PhysicalParams, u_prev: np.ndarray, x_pred: np.ndarray, dt: float):
@@ -516,10 +531,11 @@ class StateFilter:
         Gw = G * (self.accel_std + self.model_rel_std * np.abs(qdd))
         if not self.estimate_friction:
             return F_x, Gw @ Gw.T
-        n = NX + 2
-        J = np.empty((NX, 2))
-        h = 1e-6  # N m: cf ~ 0.01-0.2, the step is smooth in cf; round-off ~1e-10 relative
-        for i, name in enumerate(("cf1", "cf2")):
+        m = self.theta_p.size
+        n = NX + m
+        J = np.empty((NX, m))
+        h = 1e-6  # N m (N m s/rad): cf, b ~ 0.01-0.2, the step is smooth in them; round-off ~1e-10 relative
+        for i, name in enumerate(self.param_names):
             p_i = replace(p, **{name: getattr(p, name) + h})
             J[:, i] = (self.model.step(self.x, u_prev, p_i, dt) - x_pred) / h
         F, Q = np.eye(n), np.zeros((n, n))
@@ -527,11 +543,22 @@ class StateFilter:
         Q[:NX, :NX], Q[NX:, NX:] = Gw @ Gw.T, self._Q_cf * (dt / self.dt)
         return F, Q
 
+    @property
+    def cf(self) -> np.ndarray:
+        """(2,) the filter's cf1, cf2 [N m] (filter_friction; (0,) otherwise)."""
+        return self.theta_p[:len(FRICTION_NAMES)] if self.estimate_friction else self.theta_p[:0]
+
+    @property
+    def b(self) -> np.ndarray:
+        """(2,) the filter's b1, b2 [N m s/rad] (filter_friction and identify_damping; (0,) otherwise)."""
+        return self.theta_p[-len(DAMPING_NAMES):] if self.estimate_damping else self.theta_p[:0]
+
     def model_params(self) -> PhysicalParams:
-        """The parameters the prediction uses: ``params``, with the filter's cf (>= 0) if it estimates them."""
-        if not self.estimate_friction:
+        """The parameters the prediction uses: ``params``, with the filter's cf (and b) (>= 0) if it
+        estimates them."""
+        if not self.param_names:
             return self.params
-        return replace(self.params, cf1=max(float(self.cf[0]), 0.0), cf2=max(float(self.cf[1]), 0.0))
+        return replace(self.params, **{k: max(float(v), 0.0) for k, v in zip(self.param_names, self.theta_p)})
 
 
 # -- both, as the controller uses them ------------------------------------------------------
@@ -640,9 +667,9 @@ class OnlineEstimator:
         if idf.bias_joint is not None:
             self._offset = self.actuation[idf.bias_joint] * idf.bias(theta)
         p = idf.params(theta)
-        if p is not None and o.filter_friction:  # cf from the state filter
-            cf = self.filter.model_params()
-            p = replace(p, cf1=cf.cf1, cf2=cf.cf2)
+        if p is not None and o.filter_friction:  # cf (and with identify_damping b) from the state filter
+            f = self.filter.model_params()
+            p = replace(p, **{k: getattr(f, k) for k in self.filter.param_names})
         if p is not None and o.friction and o.friction_rate > 0:
             step = o.friction_rate * (idf.intervals - self._last_update_intervals) * self._dt
             target = np.array([p.cf1, p.cf2])

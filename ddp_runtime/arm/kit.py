@@ -154,6 +154,8 @@ class ArmKit:
             out["filter_inflations"] = estimator.filter.inflations
             if estimator.filter.estimate_friction:  # the filter's cf1, cf2 (N m) at the end
                 out["filter_cf"] = estimator.filter.cf.tolist()
+            if estimator.filter.estimate_damping:  # the filter's b1, b2 (N m s/rad) at the end
+                out["filter_b"] = estimator.filter.b.tolist()
         return out
 
     def extra_summary(self, config, run, plant_params, error: str | None) -> dict:
