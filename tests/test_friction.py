@@ -582,3 +582,39 @@ def test_identify_damping_learns_b_with_the_rigid_body_held():
     with pytest.raises(ValueError, match="identify_damping applies with identify_base = false") as e:
         EstimationOptions(identify_damping=True)
     assert "\n" not in str(e.value)
+
+
+def test_identify_damping_with_filter_friction_estimates_b_beside_cf_in_the_filter():
+    """identify_damping with filter_friction: b1, b2 are in the Kalman filter's state after cf1, cf2
+    (the window regression, without friction columns then, would read the Coulomb torque as
+    damping). On 5 s of the fully actuated arm under random torques with cf 0.032 N m on both
+    joints, b 0.046 / 0.019 N m s/rad and the target noise, from priors of 0: each of the four
+    lies within 4 posterior standard deviations of the truth, b within 0.005 N m s/rad; the
+    model's updates take the filter's b and cf (the regression holds b at the nominal 0)."""
+    from ddp_runtime.arm.estimation import StateFilter
+    cf = 0.05 * 2 / math.pi
+    truth = replace(NOMINAL, cf1=cf, cf2=cf, b1=0.046, b2=0.019)
+    dt = 0.01
+    X, tau = _excited_run(truth, dt, 5.0, seed=1)
+    rng = np.random.default_rng(102)
+    Z = X + rng.normal(size=X.shape) * np.array([1e-3, 1e-3, 1e-2, 1e-2])
+    opts = EstimationOptions(friction=True, friction_slope=100.0, filter_friction=True, identify_base=False,
+                             identify_damping=True, damping_prior_std=0.1, accel_std=1e-3, prior_rel_std=1e-3)
+    model = load_model("arm_full_friction", "rk4")
+    filt = StateFilter(model, replace(NOMINAL, kf=100.0), dt, opts)
+    assert filt.param_names == ("cf1", "cf2", "b1", "b2")
+    est = OnlineEstimator(model, NOMINAL, dt, opts)
+    for s in range(len(tau) + 1):
+        filt.update(Z[s], tau[s - 1] if s > 0 else None)
+        est.observe(Z[s])
+        if s < len(tau):
+            est.applied(tau[s])
+            est.params_update()
+    assert filt.P.shape == (8, 8)
+    sd = np.sqrt(np.diag(filt.P)[4:])
+    err = np.concatenate([filt.cf, filt.b]) - [cf, cf, truth.b1, truth.b2]
+    assert (np.abs(err) < 4 * sd).all() and (np.abs(err[2:]) < 0.005).all(), (err, sd)
+    assert np.abs(est.identifier.theta()[5:7]).max() < 1e-6  # the regression holds b
+    assert est.updates  # the model's last parameters (given to the filter as well): the filter's b and cf
+    last = est.filter.params
+    assert abs(last.b1 - truth.b1) < 0.005 and abs(last.b2 - truth.b2) < 0.005 and abs(last.cf1 - cf) < 0.005

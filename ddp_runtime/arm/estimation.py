@@ -491,7 +491,7 @@ class StateFilter:
             P = np.zeros((n, n))
             P[:NX, :NX], P[NX:, NX:] = self.P, self._P_cf
             self.P = P
-        p = self.model_params()
+        p = self._prediction_params()
         d = self.model.step_jacobians(self.x, u_prev, p, dt)
         x_pred = d.x_next
         F, Q = self._transition(d.F_x, p, u_prev, x_pred, dt)
@@ -553,8 +553,17 @@ class StateFilter:
         """(2,) the filter's b1, b2 [N m s/rad] (filter_friction and identify_damping; (0,) otherwise)."""
         return self.theta_p[-len(DAMPING_NAMES):] if self.estimate_damping else self.theta_p[:0]
 
+    def _prediction_params(self) -> PhysicalParams:
+        """The parameters the prediction uses: model_params, but with identify_damping the filter's
+        cf and b as they are, also below 0 (they enter the dynamics linearly; a clipped state, which
+        the prediction does not see, drifts as cf and b trade against each other: measured with
+        b = 0 in the plant; projecting the state onto >= 0 instead ratchets the other up)."""
+        if not self.estimate_damping:
+            return self.model_params()
+        return replace(self.params, **{k: float(v) for k, v in zip(self.param_names, self.theta_p)})
+
     def model_params(self) -> PhysicalParams:
-        """The parameters the prediction uses: ``params``, with the filter's cf (and b) (>= 0) if it
+        """The parameters for the plan: ``params``, with the filter's cf (and b) (>= 0) if it
         estimates them."""
         if not self.param_names:
             return self.params
