@@ -441,7 +441,8 @@ OPTIONS: tuple[Option, ...] = (
     _o("identify_base", "estimation", B, True, "", "false: hold a1..a5, b1, b2 at their nominal values (only "
        "friction / rotor / bias are identified)"),
     _o("identify_damping", "estimation", B, False, "", "with identify_base = false: identify the viscous damping "
-       "b1, b2 all the same (prior std damping_prior_std), the rigid-body a1..a5 held"),
+       "b1, b2 all the same (prior std damping_prior_std), the rigid-body a1..a5 held; with filter_friction in the "
+       "filter's state beside cf"),
     _o("friction_rate", "estimation", F, 0.0, "N m/s", "the most the model's cf1, cf2 may change per second "
        "(0: no limit)", lo=0),
     _o("freeze_after", "estimation", F, 0.0, "s", "the model takes no new parameters after this much of the run "
