@@ -39,6 +39,8 @@ CASES = [
     ("arm_qd16.toml acrobot", "examples/arm_qd16.toml", "acrobot", "boxqp", {}),
     # (added in issue 23 item 5's comparison on the arm, frozen then)
     ("arm_model_estimation.toml pendubot", "examples/arm_model_estimation.toml", "pendubot", "boxqp", {}),
+    # (added in issue 22 item 2's friction and damping campaign, frozen then)
+    ("friction_damping_500hz.toml acrobot", "examples/friction_damping_500hz.toml", "acrobot", "boxqp", {}),
     ("test_cold_start", "[run]\ncold_multistart = true\nkeep_failed_cold_plan = true\n", "pendubot", "boxqp", {}),
     ("test_constrained", "[constraints]\nqd_max = 16\nx_max = { q1 = 4.0 }\ntol = 1e-4\n", "pendubot", "boxqp",
      {}),
