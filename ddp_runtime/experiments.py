@@ -12,6 +12,7 @@ Defaults come from the model's task (manifest) < ddp_runtime/defaults.toml < --c
 """
 from __future__ import annotations
 
+import functools
 import tomllib
 from dataclasses import InitVar, dataclass, field, fields, replace
 from pathlib import Path
@@ -290,7 +291,7 @@ def load_config(path: Path | None = None, models=None) -> LoadedConfig:
     [plant], [constraints], [estimation] and one per model name (``models``: the names allowed;
     default the generated models); their keys and values: ddp_runtime.options_schema
     (docs/configuration.md). Raises ConfigError naming the file, the table and the key."""
-    cfg = {t: check_table(v, t, f"{DEFAULTS_FILE.name}: ") for t, v in _read_toml(DEFAULTS_FILE).items()}
+    cfg = {t: dict(v) for t, v in _defaults_tables().items()}
     user_keys = set()
     if path is not None:
         user = _read_toml(path)
@@ -312,13 +313,19 @@ def load_config(path: Path | None = None, models=None) -> LoadedConfig:
     return LoadedConfig(cfg, user_keys)
 
 
+@functools.lru_cache(maxsize=1)
+def _defaults_tables() -> dict:
+    """defaults.toml's tables, checked (read once per process; callers must not modify them)."""
+    return {t: check_table(v, t, f"{DEFAULTS_FILE.name}: ") for t, v in _read_toml(DEFAULTS_FILE).items()}
+
+
 def under_user(cfg: dict, tables: dict, where: str = "") -> LoadedConfig:
     """``cfg`` with the keys of ``tables`` ({table: {key: value}}, e.g. a robot file's [controller]
     tables, checked by the schema) set where the user did not set them. Set by the user: for a
     LoadedConfig the keys of the user's file and every key added or value changed from
     defaults.toml's since (in code); for a plain dict every key present (the caller's own)."""
     if isinstance(cfg, LoadedConfig):
-        defaults = load_config()
+        defaults = _defaults_tables()
         changed = {(t, k) for t, kv in cfg.items() for k, v in kv.items()
                    if k not in defaults.get(t, {}) or defaults[t][k] != v}
         user = cfg.user_keys | changed

@@ -247,6 +247,7 @@ class PeriodModelEstimator:
         self.ekf = ModelEstimator(model, params, dt, options)
         self.state = state
         self.gate, self._failed = float(gate), deque(maxlen=gate_window)
+        self._n_failed = 0  # sum(self._failed), kept as the window slides
         self.gated = 0
         # bound > 0: each parameter kept within nominal +- bound prior stds (noisy measurements
         # otherwise drive the estimate to models the plans cannot swing up with)
@@ -256,6 +257,7 @@ class PeriodModelEstimator:
     def reset(self) -> None:
         self.ekf.reset()
         self._failed.clear()
+        self._n_failed = 0
         self.gated = 0
 
     def period_input(self, u, dt: float) -> None:
@@ -267,7 +269,11 @@ class PeriodModelEstimator:
     def observe(self, x: np.ndarray) -> np.ndarray:
         before = self.ekf.inflations
         x_hat = self.ekf.observe(x)
-        self._failed.append(self.ekf.inflations > before)
+        failed = self.ekf.inflations > before
+        if len(self._failed) == self._failed.maxlen:
+            self._n_failed -= self._failed[0]
+        self._failed.append(failed)
+        self._n_failed += failed
         if self._lo is not None:
             self.ekf.theta = np.clip(self.ekf.theta, self._lo, self._hi)
         return x_hat if self.state == "ekf" else np.asarray(x, dtype=float).copy()
@@ -279,7 +285,7 @@ class PeriodModelEstimator:
     def failed_fraction(self) -> float:
         """The fraction of the last gate_window periods' innovations that failed the NIS gate (0
         before any)."""
-        return sum(self._failed) / len(self._failed) if self._failed else 0.0
+        return self._n_failed / len(self._failed) if self._failed else 0.0
 
     def params_update(self):
         p = self.ekf.params_update()
