@@ -3,7 +3,7 @@ control rate (500 Hz, 1 kHz), the process pinned to one core. It measures and re
 nothing.
 
     python -m ddp_runtime bench realtime --out DIR [--cases C ...] [--rates 500 1000]
-        [--backends sweep compiled] [--duration S] [--cpu N]
+        [--backends sweep compiled] [--duration S] [--cpu N] [--paced] [--rt-priority P]
 
 Cases (one per robot each; ``--cases swingup`` names both robots' runs, ``swingup_pendubot`` one):
   swingup             the default swing-up MPC: ``make_config(robot, "boxqp")`` with the default
@@ -34,7 +34,22 @@ the entry's ``control(t, x)``), and classified as
   all     replan and policy together (every call but the first).
 Per run and kind: n, p50, p99, max (ms), the calls over the control period (overruns), over 1 ms
 and over 2 ms; the thread's CPU time per call (time.thread_time, read outside the wall-clock
-pair) as well; os.getloadavg() at the run's start and end.
+pair) as well; os.getloadavg() at the run's start and end; the time the hypervisor took from the
+pinned core during the run (``steal_s``, /proc/stat; a virtual machine's stolen time, which no
+priority inside it prevents).
+
+Paced (``--paced``): as the benchmark's hardware loop runs (one thread; each period the controller
+is called, then the loop waits to the period's end; a call that overruns its period makes the
+robot run late: the next call starts at once and the schedule moves back), each call starts no
+earlier than the previous call's start plus the control period, in wall time. The simulation is
+still synchronous (the plant is stepped once per call, whatever the wall time), so the runs and
+their results are the same as unpaced; what changes is that the controller is called the way a
+robot calls it, after an idle wait, not back to back. ``--rt-priority P`` (with ``--paced``)
+runs every thread of the process under SCHED_FIFO at priority P (1-99), as a robot's control
+loop is run, so that other processes on the pinned core do not preempt the calls; it needs the
+privilege to set it (root or CAP_SYS_NICE). Unpaced, a FIFO process never idles and the kernel
+throttles it (sched_rt_runtime_us: 50 ms stolen each second), so it is refused. The previous
+scheduling policy is restored at the end.
 
 Old and new code in one run: ``--backends sweep compiled`` (the default). ``sweep`` is the code
 of before the whole solve was compiled (ddp.py's Python iterations around the compiled backward
@@ -147,6 +162,60 @@ def pin(cpu: int) -> dict:
     return before
 
 
+def steal_s(cpu: int) -> float | None:
+    """The time (s) the hypervisor has taken from ``cpu`` since boot (/proc/stat's steal column;
+    None where there is none): time a call lost that no scheduling inside the machine can prevent."""
+    try:
+        with open("/proc/stat") as f:
+            for line in f:
+                fields = line.split()
+                if fields[0] == f"cpu{cpu}" and len(fields) > 8:
+                    return int(fields[8]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError):
+        return None
+    return None
+
+
+def check_rt_priority(priority, paced: bool) -> None:
+    """One-line ValueError unless ``priority`` is None or a SCHED_FIFO priority usable here."""
+    if priority is None:
+        return
+    if not paced:
+        raise ValueError("--rt-priority needs --paced: a SCHED_FIFO process that never idles is throttled by the "
+                         "kernel (sched_rt_runtime_us), which would show as 50 ms stalls")
+    if not hasattr(os, "sched_setscheduler"):
+        raise ValueError("--rt-priority needs os.sched_setscheduler (Linux)")
+    top = os.sched_get_priority_max(os.SCHED_FIFO)
+    if isinstance(priority, bool) or not isinstance(priority, int) or not 1 <= priority <= top:
+        raise ValueError(f"--rt-priority must be an integer from 1 to {top}, got {priority!r}")
+
+
+def set_fifo(priority: int) -> dict:
+    """Every thread of this process under SCHED_FIFO at ``priority``; returns the previous policies
+    (for restore_scheduler). ValueError (one line) without the privilege to set it."""
+    before = {}
+    try:
+        for tid in _tasks():
+            try:
+                before[tid] = (os.sched_getscheduler(tid), os.sched_getparam(tid))
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+            except ProcessLookupError:  # a thread that ended meanwhile
+                continue
+    except PermissionError as exc:
+        restore_scheduler(before)
+        raise ValueError(f"--rt-priority {priority}: not permitted to set SCHED_FIFO here ({exc.strerror}; it needs "
+                         "root or CAP_SYS_NICE)") from None
+    return before
+
+
+def restore_scheduler(before: dict) -> None:
+    for tid, (policy, param) in before.items():
+        try:
+            os.sched_setscheduler(tid, policy, param)
+        except ProcessLookupError:
+            continue
+
+
 def unpin(before: dict) -> None:
     for tid, cpus in before.items():
         try:
@@ -173,6 +242,36 @@ class _Calls:
         return np.array(self.wall, dtype=float), np.array(self.cpu, dtype=float), np.array(self.kind, dtype=np.int8)
 
 
+class Pacer:
+    """The hardware loop's timing: ``wait()`` before each call returns no earlier than the previous
+    call's start plus ``period_s`` (wall time); after an overrun at once (the robot runs late).
+    Sleeps until 0.2 ms before the tick, then spins (time.sleep alone overshoots by 50-100 us).
+    ``period_s = None``: no pacing (back-to-back calls). ``late``: the calls that started late."""
+
+    SPIN_S = 2e-4
+
+    def __init__(self, period_s: float | None):
+        self.period_s = period_s
+        self.last_start: float | None = None
+        self.late = 0
+
+    def wait(self) -> None:
+        if self.period_s is None:
+            return
+        now = time.perf_counter()
+        if self.last_start is not None:
+            tick = self.last_start + self.period_s
+            if now > tick:
+                self.late += 1
+            else:
+                if tick - now > self.SPIN_S:
+                    time.sleep(tick - now - self.SPIN_S)
+                while time.perf_counter() < tick:
+                    pass
+                now = tick
+        self.last_start = now
+
+
 def _timed_controller_class():
     from .controller import Controller
 
@@ -180,8 +279,10 @@ def _timed_controller_class():
         """controller.Controller whose step (what the closed loop calls each control period) is timed."""
 
         bench_calls: _Calls  # not `calls`: Controller's own call record (ddp_runtime.latency)
+        bench_pacer: Pacer
 
         def step(self, x, k):
+            self.bench_pacer.wait()
             c0 = time.thread_time()
             t0 = time.perf_counter()
             out = super().step(x, k)
@@ -197,11 +298,13 @@ class _EntryTimer:
     """run_episode's ``wrapper``: times the entry's control(t, x); a call replanned when the entry
     took its plan at this t."""
 
-    def __init__(self):
+    def __init__(self, pacer: Pacer):
         self.calls = _Calls()
+        self.pacer = pacer
 
     def control(self, t, x, inner):
         before = getattr(inner, "replans", None)
+        self.pacer.wait()
         c0 = time.thread_time()
         t0 = time.perf_counter()
         u = inner.control(t, x)
@@ -243,7 +346,8 @@ def _faults(case: Case):
                        friction=0.2 if case.group == "friction_exact" else 0.0)
 
 
-def run_swingup_case(case: Case, control_dt: float, backend: Backend, duration: float) -> tuple[_Calls, dict]:
+def run_swingup_case(case: Case, control_dt: float, backend: Backend, duration: float,
+                     pacer: Pacer | None = None) -> tuple[_Calls, dict]:
     """One closed loop of the swing-up or a friction configuration (closed_loop.run_closed_loop, as
     experiments.run_swingup builds it) with the controller's step timed."""
     from .experiments import build_controller, build_plant, summarize
@@ -254,6 +358,7 @@ def run_swingup_case(case: Case, control_dt: float, backend: Backend, duration: 
     ctrl = _timed_controller_class()(parts.mpc, config.rate.control_dt, config.rate.replan_every, config.rate.plan_interpolation,
                                      record=False)
     ctrl.bench_calls = _Calls()
+    ctrl.bench_pacer = pacer or Pacer(None)
     fc = _faults(case)
     plant_params, hooks, faults_desc = config.plant.params, {}, None
     if fc is not None:  # the campaign's first run of seed 0 (robustness.run_one)
@@ -276,7 +381,8 @@ def run_swingup_case(case: Case, control_dt: float, backend: Backend, duration: 
     return ctrl.bench_calls, outcome
 
 
-def run_entry_case(case: Case, backend: Backend, duration: float, preset: str = "tuned") -> tuple[_Calls, dict]:
+def run_entry_case(case: Case, backend: Backend, duration: float, preset: str = "tuned",
+                   pacer: Pacer | None = None) -> tuple[_Calls, dict]:
     """The entry's v2 performance episode (``preset``, no faults) with its control(t, x) timed."""
     from .realaigym.params import leaderboard_params
     from .realaigym.presets import load_preset
@@ -287,7 +393,7 @@ def run_entry_case(case: Case, backend: Backend, duration: float, preset: str = 
         raise ValueError("the entry has no SolverOptions to choose the backend from (DDPController.sopt)")
     ctrl.sopt = replace(ctrl.sopt, backend=backend)  # the entry's solver options (compiled in the preset)
     ctrl.reset()  # its receding-horizon controller with that backend (run_episode resets it again)
-    timer = _EntryTimer()
+    timer = _EntryTimer(pacer or Pacer(None))
     lb = leaderboard_params(case.robot)
     ep = run_episode(ctrl, lb, Faults(), t_final=duration, dt=ENTRY_DT, robot=case.robot, wrapper=timer)
     outcome = {"error": ep.error, "score": None, "success": None, "horizon": f.horizon, "knot_dt": f.dt,
@@ -365,10 +471,14 @@ def plan_runs(cases: list[Case], rates: list[int]) -> tuple[list[tuple[Case, int
 
 
 def run_realtime(out_dir, cases=None, rates=(500, 1000), backends=("sweep", "compiled"), duration: float | None = None,
-                 cpu: int | None = None, figure: bool = True, progress=print, presets=("tuned",)) -> dict:
+                 cpu: int | None = None, figure: bool = True, progress=print, presets=("tuned",),
+                 paced: bool = False, rt_priority: int | None = None) -> dict:
     """The benchmark (see the module docstring); returns the report written to bench_realtime.json.
     ``presets``: the entry's presets (realaigym/presets.toml), each run as its own case
-    (``entry_ROBOT`` for tuned, ``entry_ROBOT@NAME`` for another)."""
+    (``entry_ROBOT`` for tuned, ``entry_ROBOT@NAME`` for another). ``paced``: each call starts
+    no earlier than a control period after the previous one (wall time, the hardware loop's
+    timing); ``rt_priority``: SCHED_FIFO at that priority while running (needs ``paced``)."""
+    check_rt_priority(rt_priority, paced)
     cases = expand_cases(cases or GROUPS)
     presets = list(dict.fromkeys(presets))
     if not presets:
@@ -404,31 +514,39 @@ def run_realtime(out_dir, cases=None, rates=(500, 1000), backends=("sweep", "com
               "command": [Path(sys.argv[0]).name, *sys.argv[1:]], "machine": machine(), "cpu": cpu,
               "cpus_allowed_before": allowed, "backends": backends, "rates_hz": rates,
               "cases": [c.name for c in cases], "duration_s": duration, "load_start": list(os.getloadavg()),
-              "presets": presets, "runs": [], "skipped": skipped}
+              "presets": presets, "paced": bool(paced), "rt_priority": rt_priority,
+              "scheduler": "SCHED_OTHER" if rt_priority is None else f"SCHED_FIFO {rt_priority}",
+              "runs": [], "skipped": skipped}
     arrays = {}
     before = pin(cpu)
+    sched_before = None
     t_start = time.perf_counter()
     try:
+        if rt_priority is not None:
+            sched_before = set_fifo(rt_priority)
         report["affinity"] = sorted(os.sched_getaffinity(0))
         if progress:
             progress(f"bench realtime: pinned to CPU {cpu} (os.sched_setaffinity, every thread; allowed before: "
-                     f"{allowed}); synchronous; load {_load()}")
+                     f"{allowed}); synchronous{_pacing(report)}; load {_load()}")
         for c, rate, preset in ((c, rate, p) for c, rate in todo for p in (presets if c.group == "entry" else (None,))):
             period = 1.0 / rate
             d = c.duration if duration is None else float(duration)
             name = c.name if preset in (None, "tuned") else f"{c.name}@{preset}"
             for b in backends:
                 load0 = list(os.getloadavg())
+                steal0 = steal_s(cpu)
                 w0 = time.perf_counter()
+                pacer = Pacer(period if paced else None)
                 if c.group == "entry":
-                    calls, outcome = run_entry_case(c, Backend(b), d, preset)
+                    calls, outcome = run_entry_case(c, Backend(b), d, preset, pacer)
                 else:
-                    calls, outcome = run_swingup_case(c, period, Backend(b), d)
+                    calls, outcome = run_swingup_case(c, period, Backend(b), d, pacer)
                 wall_s = time.perf_counter() - w0
                 wall, cpu_t, kind = calls.arrays()
                 r = {"case": name, "group": c.group, "robot": c.robot, "rate_hz": rate, "control_dt": period,
                      "backend": b, "duration_s": d, "wall_s": wall_s, "load_start": load0,
-                     "load_end": list(os.getloadavg()), "outcome": outcome}
+                     "load_end": list(os.getloadavg()), "outcome": outcome,
+                     "started_late": pacer.late if paced else None, "steal_s": _diff(steal_s(cpu), steal0)}
                 r.update(run_stats(wall, cpu_t, kind, period))
                 report["runs"].append(r)
                 key = f"{name}/{rate}/{b}"
@@ -436,6 +554,8 @@ def run_realtime(out_dir, cases=None, rates=(500, 1000), backends=("sweep", "com
                 if progress:
                     progress(_run_line(r))
     finally:
+        if sched_before is not None:
+            restore_scheduler(sched_before)
         unpin(before)
     report["wall_s"] = time.perf_counter() - t_start
     report["load_end"] = list(os.getloadavg())
@@ -448,6 +568,16 @@ def run_realtime(out_dir, cases=None, rates=(500, 1000), backends=("sweep", "com
     if progress:
         progress(format_table(report))
     return report
+
+
+def _diff(after, before):
+    return None if after is None or before is None else after - before
+
+
+def _pacing(rep: dict) -> str:
+    if not rep.get("paced"):
+        return ""
+    return f", paced at the control period ({rep.get('scheduler', 'SCHED_OTHER')})"
 
 
 def _load() -> str:
@@ -464,7 +594,7 @@ def _run_line(r: dict) -> str:
         f"success {o.get('success')}" if o.get("success") is not None else "no score")
     return (f"  {r['case']} {r['rate_hz']} Hz {r['backend']}: {r['calls']} calls, first {_fmt(r['first_ms'], 1)} ms, "
             f"p50 / p99 / max {_fmt(a['p50'], 3)} / {_fmt(a['p99'], 3)} / {_fmt(a['max'], 2)} ms, "
-            f"over period {a['over_period']}, {res}, load {r['load_start'][0]:.2f} -> {r['load_end'][0]:.2f}, "
+            f"over period {a['over_period']}, {res}, steal {_fmt(r.get('steal_s'))} s, load {r['load_start'][0]:.2f} -> {r['load_end'][0]:.2f}, "
             f"wall {r['wall_s']:.1f} s")
 
 
@@ -476,7 +606,7 @@ def format_table(rep: dict) -> str:
     pairs = list(dict.fromkeys((r["case"], r["rate_hz"]) for r in rep["runs"]))
     m = rep["machine"]
     lines = [f"bench realtime: {m['cpu']}, pinned to CPU {rep['cpu']}; synchronous (the simulation waited for "
-             f"the controller); load (1 / 5 / 15 min) {_loads(rep['load_start'])} at the start, "
+             f"the controller){_pacing(rep)}; load (1 / 5 / 15 min) {_loads(rep['load_start'])} at the start, "
              f"{_loads(rep['load_end'])} at the end; {rep['date']}", ""]
     head = "| case | Hz | kind | n |"
     sep = "|---|---|---|---|"
@@ -599,6 +729,12 @@ def add_realtime_parser(sub) -> argparse.ArgumentParser:
                         "(entry_ROBOT@NAME; default: tuned)")
     p.add_argument("--cpu", type=nonnegative_int, default=None, metavar="N",
                    help="the core to pin to (default: the last one this process may use)")
+    p.add_argument("--paced", action="store_true",
+                   help="call the controller as the hardware loop does: each call no earlier than a control period "
+                        "after the previous one's start (wall time; an overrun makes the robot run late)")
+    p.add_argument("--rt-priority", type=positive_int, default=None, metavar="P",
+                   help="with --paced: run under SCHED_FIFO at priority P (1-99; needs root or CAP_SYS_NICE), as a "
+                        "robot's control loop is run")
     p.add_argument("--no-figure", action="store_true", help="skip the histogram figure")
     return p
 
@@ -610,5 +746,6 @@ def cmd_realtime(args) -> int:
     if args.duration is not None and args.duration < 2 * KNOT_DT:
         raise ValueError(f"--duration must be at least 0.02 s (two knots), got {args.duration:g}")
     run_realtime(args.out, cases=args.cases, rates=args.rates, backends=args.backends, duration=args.duration,
-                 cpu=args.cpu, figure=not args.no_figure, presets=args.presets)
+                 cpu=args.cpu, figure=not args.no_figure, presets=args.presets, paced=args.paced,
+                 rt_priority=args.rt_priority)
     return 0

@@ -97,3 +97,59 @@ def test_plain_bench_still_parses():
     b = build_parser().parse_args(["bench", "realtime", "--out", "y", "--cases", "entry", "--cpu", "0"])
     assert b.bench_command == "realtime" and str(b.out) == "y" and b.cases == ["entry"] and b.cpu == 0
     assert b.rates == [500, 1000] and b.backends == ["sweep", "compiled"] and b.duration is None
+
+
+def test_pacer_keeps_the_period_and_counts_late_starts():
+    """Each call starts no earlier than the previous start + period (the ticks are exact); after an
+    overrun at once, and the schedule moves back."""
+    import time
+    p = br.Pacer(0.002)
+    ticks, seen = [], []
+    for i in range(6):
+        p.wait()
+        seen.append(time.perf_counter())
+        ticks.append(p.last_start)
+        if i == 3:
+            time.sleep(0.005)  # an overrun of the 2 ms period
+    assert all(s >= t for s, t in zip(seen, ticks))  # never before its tick
+    gaps = np.diff(ticks)
+    assert gaps[:3] == pytest.approx([0.002] * 3, abs=1e-12)
+    assert gaps[3] >= 0.005 and gaps[4] == pytest.approx(0.002, abs=1e-12) and p.late == 1
+    assert br.Pacer(None).late == 0
+
+
+def test_rt_priority_needs_paced_and_a_valid_priority(tmp_path):
+    with pytest.raises(ValueError, match="--rt-priority needs --paced"):
+        br.run_realtime(tmp_path / "a", cases=["swingup_pendubot"], rates=[500], duration=0.02, rt_priority=10)
+    with pytest.raises(ValueError, match="--rt-priority must be an integer from 1 to"):
+        br.check_rt_priority(1000, True)
+    assert not (tmp_path / "a").exists()
+
+
+def test_paced_run_with_fifo_restores_the_scheduler(tmp_path, capsys):
+    """0.1 s paced at 500 Hz (50 calls, at least 98 ms of wall time) under SCHED_FIFO 1 where this
+    process may set it; the report says so, and the policy is SCHED_OTHER again afterwards."""
+    try:
+        before = br.set_fifo(1)
+    except ValueError as exc:
+        assert "not permitted to set SCHED_FIFO" in str(exc)
+        pytest.skip("SCHED_FIFO not permitted here: the refusal is checked above")
+    br.restore_scheduler(before)
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER
+    out = tmp_path / "rt"
+    assert main(["bench", "realtime", "--out", str(out), "--cases", "swingup_pendubot", "--rates", "500",
+                 "--backends", "compiled", "--duration", "0.1", "--paced", "--rt-priority", "1", "--no-figure"]) == 0
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER
+    assert "paced at the control period (SCHED_FIFO 1)" in capsys.readouterr().out
+    rep = json.loads((out / br.JSON_NAME).read_text())
+    assert rep["paced"] is True and rep["scheduler"] == "SCHED_FIFO 1"
+    (r,) = rep["runs"]
+    assert r["calls"] == 50 and r["wall_s"] >= 49 * 0.002 and 0 <= r["started_late"] <= 49
+    assert r["steal_s"] is None or r["steal_s"] >= 0.0
+    _check_run(r, ["compiled"])
+
+
+def test_steal_is_read_for_an_existing_cpu_and_none_for_another():
+    s = br.steal_s(min(os.sched_getaffinity(0)))
+    assert s is None or s >= 0.0
+    assert br.steal_s(10 ** 6) is None
