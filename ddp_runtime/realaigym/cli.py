@@ -135,7 +135,6 @@ def cmd_realaigym(args) -> int:
 
 def _run(args) -> int:
     from ..latency import format_calls
-    from ..campaign import run_campaign
     from ..io import ensure_dir, write_csv, write_json, write_text
     from ..results import GlobalScore, PerformanceScore, RobustnessScore
     from . import campaigns as C
@@ -164,13 +163,8 @@ def _run(args) -> int:
     from dataclasses import asdict
     config = asdict(factory) if args.controller == "ddp" else None
     # what a stored run's result depends on beyond its key: a changed one is not resumed
-    fingerprint = hashlib.sha256(json.dumps({"controller": args.controller, "config": config, "seed": args.seed},
-                                            sort_keys=True, default=str).encode()).hexdigest()[:16]
-    t0 = time.perf_counter()
-    results = run_campaign(C.run_job, jobs, key=C.job_key, workers=args.workers, scheduler=args.scheduler,
-                           jsonl=out / "runs.jsonl", progress=not args.no_progress,
-                           desc=f"realaigym {args.benchmark} {args.robot}", config=fingerprint)
-    wall = time.perf_counter() - t0
+    results, wall = _campaign(args, jobs, out, f"realaigym {args.benchmark} {args.robot}",
+                              _fingerprint(args, config, seed=args.seed))
     meta = {"robot": args.robot, "benchmark": args.benchmark, "seed": args.seed, "controller": args.controller,
             "preset": args.preset if args.controller == "ddp" else None,
             "preset_file": str(args.preset_file) if args.preset_file else None, "controller_config": config,
@@ -215,10 +209,26 @@ def _run(args) -> int:
     return 0
 
 
+def _fingerprint(args, config, **more) -> str:
+    """What a campaign's stored runs depend on beyond their keys (the controller, its configuration
+    and ``more``): runs.jsonl rows of another fingerprint are not resumed."""
+    what = {"controller": args.controller, "config": config, **more}
+    return hashlib.sha256(json.dumps(what, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def _campaign(args, jobs, out, desc: str, fingerprint: str) -> tuple[list, float]:
+    """The jobs through the campaign runner (resuming out/runs.jsonl); their results and the wall time (s)."""
+    from ..campaign import run_campaign
+    from . import campaigns as C
+    t0 = time.perf_counter()
+    results = run_campaign(C.run_job, jobs, key=C.job_key, workers=args.workers, scheduler=args.scheduler,
+                           jsonl=out / "runs.jsonl", progress=not args.no_progress, desc=desc, config=fingerprint)
+    return results, time.perf_counter() - t0
+
+
 def _run_hardware(args, factory) -> int:
     """realaigym hardware: one run per seed through the campaign runner; scores.json (HardwareScore)."""
     from dataclasses import asdict
-    from ..campaign import run_campaign
     from ..io import ensure_dir, write_csv, write_json, write_text
     from ..latency import format_calls, merge_reports
     from ..results import HardwareScore
@@ -233,13 +243,8 @@ def _run_hardware(args, factory) -> int:
     jobs = [C.Job(factory, s, tdir, return_trajectory=single) for s in C.hardware_specs(args.robot, seeds, options)]
     config = asdict(factory) if args.controller == "ddp" else None
     # the seeds are the runs' keys: the same options and controller resume, whatever seeds were run before
-    fingerprint = hashlib.sha256(json.dumps({"controller": args.controller, "config": config, "hardware": asdict(options)},
-                                            sort_keys=True, default=str).encode()).hexdigest()[:16]
-    t0 = time.perf_counter()
-    results = run_campaign(C.run_job, jobs, key=C.job_key, workers=args.workers, scheduler=args.scheduler,
-                           jsonl=out / "runs.jsonl", progress=not args.no_progress,
-                           desc=f"realaigym hardware {args.robot}", config=fingerprint)
-    wall = time.perf_counter() - t0
+    results, wall = _campaign(args, jobs, out, f"realaigym hardware {args.robot}",
+                              _fingerprint(args, config, hardware=asdict(options)))
     rows = results[0].pop("trajectory", None) if single else None
     if rows is not None:
         write_csv(out / "trajectory.csv", list(C.HARDWARE_COLUMNS), _np(rows))
