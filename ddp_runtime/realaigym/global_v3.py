@@ -18,6 +18,7 @@ import numpy as np
 
 from .params import PendulumParams
 from .plant import Plant
+from .reset_pid import PIDGains, ResetPID
 
 KP, KI, KD = 10.0, 0.1, 1.0
 PID_DT = 0.001
@@ -46,21 +47,10 @@ class GlobalResets:
         self.reset_mode = False
         self.reset_timer = 0.0
         self.last_t = 0.0
-        self.e1: list = []
-        self.e2: list = []
-        self.tl = (self.params.tl1, self.params.tl2)
+        self._reset_pid = ResetPID(PIDGains(KP, KI, KD, PID_DT), (self.params.tl1, self.params.tl2))
 
     def _pid(self, x) -> np.ndarray:
-        g = self.goal
-        e1, e2 = g[0] - x[0], g[1] - x[1]
-        self.e1.append(e1)
-        self.e2.append(e2)
-        u = []
-        for e, es, tl in ((e1, self.e1, self.tl[0]), (e2, self.e2, self.tl[1])):
-            P = KP * e
-            I = KI * sum(es) * PID_DT
-            D = KD * (es[-1] - es[-2]) / PID_DT if len(es) > 2 else 0.0
-            u.append(min(max(P + I + D, -tl), tl))
+        u = self._reset_pid.torques(self.goal, x)
         G = self._plant.gravity(float(x[0]), float(x[1]))
         B = self._plant.B
         return np.array([u[0] - B[0] * G[0], u[1] - B[1] * G[1]])

@@ -47,6 +47,7 @@ import numpy as np
 
 from .params import DESIGN_C1_MODEL_1_0, ROBOTS, PendulumParams
 from .plant import Plant
+from .reset_pid import PIDGains, ResetPID
 
 T_FINAL = 60.0  # s
 N_RESETS = 10
@@ -144,23 +145,14 @@ class HardwareResets:
         self.reset_mode = False
         self.reset_timer = 0.0
         self.last_t = 0.0
-        self.e1: list = []
-        self.e2: list = []
+        self._reset_pid = ResetPID(PIDGains(KP, KI, KD, PID_DT, P_LIMIT), (TAU_LIMIT, TAU_LIMIT))
         self.violations: deque = deque(maxlen=VIOLATION_WINDOW)
         self.forced = 0
         self.goal = (0.0, 0.0)
 
     def pid(self, y) -> tuple[float, float]:
         """PID towards the goal (errors unwrapped, never cleared) plus gravity compensation."""
-        e1, e2 = self.goal[0] - y[0], self.goal[1] - y[1]
-        self.e1.append(e1)
-        self.e2.append(e2)
-        u = []
-        for e, es in ((e1, self.e1), (e2, self.e2)):
-            P = min(max(KP * e, -P_LIMIT), P_LIMIT)
-            I = KI * sum(es) * PID_DT if KI else 0.0
-            D = KD * (es[-1] - es[-2]) / PID_DT if len(es) > 2 else 0.0
-            u.append(min(max(P + I + D, -TAU_LIMIT), TAU_LIMIT))
+        u = self._reset_pid.torques(self.goal, y)
         G = self._plant.gravity(float(y[0]), float(y[1]))
         return u[0] - G[0], u[1] - G[1]
 

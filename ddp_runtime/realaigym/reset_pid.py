@@ -1,0 +1,38 @@
+"""The benchmark's reset PID (double_pendulum's GlobalPolicyTestingController), joint by joint:
+P = kp e clipped to +-p_limit, I = ki dt sum(e), D = kd (e_k - e_{k-1}) / dt from the third call
+on, the sum clipped to the joint's torque limit (N m); e = goal - q (rad), unwrapped, and the
+errors are never cleared. The v3 board (global_v3.py) and the ICRA 2025 hardware stage
+(hardware.py) run it with their own gains and limits and add their own gravity compensation."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True)
+class PIDGains:
+    kp: float
+    ki: float
+    kd: float
+    dt: float  # s: the PID's own dt (not the call period)
+    p_limit: float = math.inf  # N m: the position term's limit
+
+
+@dataclass
+class ResetPID:
+    """``torques(goal, q)`` -> [u1, u2] (N m) before gravity compensation; it keeps the errors."""
+
+    gains: PIDGains
+    tau_limits: tuple  # (2,) N m
+    errors: tuple = field(default_factory=lambda: ([], []))
+
+    def torques(self, goal, q) -> list[float]:
+        g = self.gains
+        u = []
+        for j, (es, tl) in enumerate(zip(self.errors, self.tau_limits)):
+            es.append(goal[j] - q[j])
+            P = min(max(g.kp * es[-1], -g.p_limit), g.p_limit)
+            I = g.ki * sum(es) * g.dt if g.ki else 0.0
+            D = g.kd * (es[-1] - es[-2]) / g.dt if len(es) > 2 else 0.0
+            u.append(min(max(P + I + D, -tl), tl))
+        return u
