@@ -420,6 +420,8 @@ def make_config(robot, method, cfg: dict | None = None, *, generated_dir=None, *
         kw["model_estimation"] = model_estimation_options(model, me)
     if (hold is None or hold) and realistic and rt.get("hold_P"):
         kw.update(hold_P=tuple(rt["hold_P"]), hold_enter=tuple(rt["hold_enter"]), hold_exit=tuple(rt["hold_exit"]))
+    if rt.get("restart_P") is not None:
+        kw["restart_P"] = tuple(rt["restart_P"])
     kw.update(family)
     kw.update(state_bound_fields(model, {**cfg.get("constraints", {}), **(constraint_flags or {})}))
     kw.update({k: v for k, v in overrides.items() if v is not None})

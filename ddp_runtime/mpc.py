@@ -74,6 +74,11 @@ class MPCOptions:
     # None: (0.2, 1.0) to enter and (0.4, 2.0) to leave
     hold_enter: tuple | None = None  # enter when every |x - x*| < hold_enter (in the states' units)
     hold_exit: tuple | None = None  # leave when some |x - x*| > hold_exit
+    # the stage weight's diagonal (nx,) of the plans after restart() (a gap in the calls: another
+    # controller had the robot) until the hold mode is entered (then hold_P, and P once it is left)
+    # or, without a hold mode, the next reset(); None: the problem's. A large angle weight makes a
+    # recovery's plans arrive early instead of at the horizon's end (the v3 resets)
+    restart_P: tuple | None = None
     # actuation delay the controller knows of, in control periods: it plans from the state predicted
     # that many periods ahead under the controls already sent (and tells the estimator what was applied)
     compensate_delay: int = default("compensate_delay")
@@ -157,6 +162,14 @@ class MPCOptions:
                 object.__setattr__(self, name, tuple(float(a) for a in v))
             if any(x < e for x, e in zip(self.hold_exit, self.hold_enter)):
                 raise ValueError(f"hold_exit {self.hold_exit} must not be tighter than hold_enter {self.hold_enter}")
+        if self.restart_P is not None:
+            rp = np.asarray(self.restart_P, dtype=float)
+            if rp.ndim != 1 or not np.isfinite(rp).all() or (rp < 0).any():
+                raise ValueError(f"restart_P must be finite numbers >= 0 (a diagonal, one per state), got "
+                                 f"{self.restart_P!r}")
+            if self.terminal_slide:
+                raise ValueError("restart_P and terminal_slide both set the stage weights; choose one")
+            object.__setattr__(self, "restart_P", tuple(float(v) for v in rp))
         if not (self.slide_weight >= 0 and np.isfinite(self.slide_weight)):
             raise ValueError("slide_weight must be finite and >= 0")
         if self.rescue_ratio > 0:
@@ -217,8 +230,10 @@ class RecedingHorizonController:
                  estimator: Estimator | None = None, generated_dir=None, seed_problem: Problem | None = None):
         if estimator is not None and not isinstance(estimator, Estimator):
             raise TypeError(f"estimator must implement observe / applied / params_update, got {type(estimator).__name__}")
-        if options.hold_P is not None and len(options.hold_P) != problem.nx:
-            raise ValueError(f"hold_P has {len(options.hold_P)} entries but the model has nx = {problem.nx}")
+        for name in ("hold_P", "restart_P"):
+            w = getattr(options, name)
+            if w is not None and len(w) != problem.nx:
+                raise ValueError(f"{name} has {len(w)} entries but the model has nx = {problem.nx}")
         if options.rescue_ratio > 0 and np.shape(options.rescue_gain) != (problem.nu, problem.nx):
             raise ValueError(f"rescue_gain has shape {np.shape(options.rescue_gain)}, the model needs "
                              f"(nu, nx) = ({problem.nu}, {problem.nx})")
@@ -550,9 +565,16 @@ class RecedingHorizonController:
         return res.plan
 
     def restart(self) -> None:
-        """reset(), the next cold solve a restart (after a gap in the calls: MPCOptions.restart_multistart)."""
+        """reset(), the next cold solve a restart (after a gap in the calls: MPCOptions.restart_multistart);
+        with MPCOptions.restart_P the plans from here weigh the states by it (until the hold mode is
+        entered, or the next reset())."""
         self.reset()
         self._restarting = True
+        rp = self.options.restart_P
+        if rp is not None:
+            nx = self.problem.nx
+            self.solver.set_stage_weights(np.broadcast_to(np.diag(rp), (self.problem.N, nx, nx)).copy())
+            self.problem = self.solver.problem
 
     def _cold_solve(self, x: np.ndarray) -> SolveResult:
         """The solve without a previous plan (MPCOptions, "the cold solve"): DDP from zeros, and

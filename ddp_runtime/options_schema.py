@@ -493,6 +493,11 @@ OPTIONS: tuple[Option, ...] = (
     _o("hold_P", "model", N, TASK, "cost / state unit^2", "hold mode: the stage weight's diagonal near the "
        "target (the realistic setting; --no-hold: none)", field="hold_P", size="nx", lo=0, flag="", preset=True,
        entry_default=None),
+    _o("restart_P", "model", N, None, "cost / state unit^2", "the stage weight's diagonal of the plans after a "
+       "restart (a cold start after a gap in the calls, cold_gap: e.g. a reset) until the hold mode is entered "
+       "(without one: the run's end; none: P); a large angle weight makes the plans arrive early rather than at "
+       "the horizon's end",
+       field="restart_P", size="nx", lo=0, flag="", optional=True, preset=True, entry_default=None),
     _o("hold_enter", "model", N, TASK, "the states' units", "hold mode: entered when every |x - x*| is below "
        "these", field="hold_enter", size="nx", lo=0, lo_open=True, flag="", preset=True, entry_default=None),
     _o("hold_exit", "model", N, TASK, "the states' units", "hold mode: left when any |x - x*| exceeds these (not "
@@ -630,7 +635,7 @@ def preset_options() -> dict[str, Option]:
 PLACES = {
     **{k: ("solver", k) for k in ("second_order", "backend", "time_budget_s")},
     **{k: ("mpc", k) for k in ("first_iterations", "step_iterations", "ilqr_replans", "warm_start_choice",
-                               "terminal_slide", "compensate_delay", "hold_P", "hold_enter", "hold_exit",
+                               "terminal_slide", "compensate_delay", "hold_P", "hold_enter", "hold_exit", "restart_P",
                                "warm_start_rescue", "rescue_iterations", "rescue_scales", "cold_multistart",
                                "keep_failed_cold_plan", "restart_multistart", "restart_seeds")},
     **{k: ("rate", k) for k in ("control_dt", "replan_every", "plan_interpolation", "latency", "planner",

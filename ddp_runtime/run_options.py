@@ -76,6 +76,7 @@ class MPCGroup:
     hold_P: tuple | None = None
     hold_enter: tuple | None = None
     hold_exit: tuple | None = None
+    restart_P: tuple | None = None
     warm_start_rescue: float = default("warm_start_rescue")
     rescue_iterations: int = default("rescue_iterations")
     rescue_scales: tuple = default("rescue_scales")
@@ -90,8 +91,10 @@ class MPCGroup:
     def check(self, nx: int) -> None:
         """The hold mode's sizes (nx states) and MPCOptions' own cross-checks (hold mode against
         terminal_slide, tolerances per state, the rescue's scales); ConfigError (one line)."""
-        if self.hold_P is not None and len(self.hold_P) != nx:
-            raise ConfigError(f"hold_P must have {nx} entries (one per state), got {self.hold_P!r}")
+        for name in ("hold_P", "restart_P"):
+            w = getattr(self, name)
+            if w is not None and len(w) != nx:
+                raise ConfigError(f"{name} must have {nx} entries (one per state), got {w!r}")
         try:
             o = self.options(replan_every=1, rescue_gain=((0.0,),) if self.warm_start_rescue else None)
         except (TypeError, ValueError) as exc:
@@ -106,7 +109,7 @@ class MPCGroup:
         from .mpc import MPCOptions
         return MPCOptions(first_iterations=self.first_iterations, step_iterations=self.step_iterations,
                           terminal_slide=self.terminal_slide, hold_P=self.hold_P, hold_enter=self.hold_enter,
-                          hold_exit=self.hold_exit, compensate_delay=self.compensate_delay,
+                          hold_exit=self.hold_exit, restart_P=self.restart_P, compensate_delay=self.compensate_delay,
                           replan_every=replan_every, rescue_ratio=self.warm_start_rescue, rescue_gain=rescue_gain,
                           rescue_iterations=self.rescue_iterations, rescue_scales=self.rescue_scales,
                           cold_multistart=self.cold_multistart, keep_failed_cold_plan=self.keep_failed_cold_plan,

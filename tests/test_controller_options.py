@@ -362,3 +362,52 @@ def test_restart_multistart_off_restarts_by_ddp_from_zero_controls(monkeypatch):
     m.options = replace(m.options, restart_multistart=True)
     m.control(x)
     assert len(solves) == 3
+
+
+def test_restart_P_weighs_the_plans_after_a_restart_until_the_hold_or_the_next_run(tmp_path):
+    """MPCOptions.restart_P: after restart() the solver's stage weights are diag(restart_P) at every
+    knot and the plan is the solve of that problem; reset() (a new run) restores the problem's P;
+    with a hold mode, entering the hold switches to hold_P and leaving it to P. From a config file's
+    model table (`[pendubot] restart_P`) to the MPC; bad values are one-line errors."""
+    from dataclasses import replace
+    from ddp_runtime.ddp import DDPSolver
+    from ddp_runtime.mpc import MPCOptions
+    rp = (30.0, 30.0, 8e-3, 8e-3)
+    f = tmp_path / "c.toml"
+    f.write_text(f"[pendubot]\nrestart_P = {list(rp)}\n")
+    cfg = make_config("pendubot", "boxqp", load_config(f), duration=0.1, estimation_enabled=False, hold=False,
+                      first_iterations=20, step_iterations=2)
+    assert cfg.mpc.restart_P == rp
+    m = build_controller(cfg).mpc
+    assert m.options.restart_P == rp
+    base = m.problem.stage_weights().copy()
+    x = np.array([0.5, -0.2, 1.0, 0.0])
+    m.control(x)
+    np.testing.assert_array_equal(m.problem.stage_weights(), base)  # the first run: P
+    m.restart()
+    np.testing.assert_array_equal(m.problem.stage_weights(), np.broadcast_to(np.diag(rp), base.shape))
+    plan = m.control(x)[1]
+    weighted = replace(m.problem, P_seq=np.broadcast_to(np.diag(rp), base.shape).copy())
+    ref = DDPSolver(weighted, m.solver_options).solve(None, x0=x, max_iterations=m.options.first_iterations,
+                                                      budget=False)
+    np.testing.assert_array_equal(plan.U, ref.U)  # the cold plan of the re-weighted problem
+    unweighted = DDPSolver(replace(m.problem, P_seq=None), m.solver_options).solve(
+        None, x0=x, max_iterations=m.options.first_iterations, budget=False)
+    assert np.abs(plan.U - unweighted.U).max() > 0.1  # and not the plan of P
+    m.reset()
+    np.testing.assert_array_equal(m.problem.stage_weights(), base)
+    # with a hold mode: restart_P until the hold is entered, hold_P in it, P after leaving it
+    hold = (1.0, 1.0, 0.3, 0.3)
+    m.options = replace(m.options, hold_P=hold, hold_enter=(0.2, 0.2, 1.0, 1.0), hold_exit=(0.4, 0.4, 2.0, 2.0))
+    m.restart()
+    m._update_hold(np.array([np.pi, 0.0, 0.0, 0.0]))
+    np.testing.assert_array_equal(m.problem.stage_weights(), np.broadcast_to(np.diag(hold), base.shape))
+    m._update_hold(np.array([0.0, 0.0, 0.0, 0.0]))
+    np.testing.assert_array_equal(m.problem.stage_weights(), base)
+    with pytest.raises(ValueError, match="restart_P must be finite numbers >= 0"):
+        MPCOptions(restart_P=(1.0, -1.0, 0.0, 0.0))
+    with pytest.raises(ValueError, match="restart_P and terminal_slide"):
+        MPCOptions(restart_P=rp, terminal_slide=True)
+    f.write_text("[pendubot]\nrestart_P = [1.0, 2.0]\n")
+    with pytest.raises(ConfigError, match="restart_P"):
+        make_config("pendubot", "boxqp", load_config(f))

@@ -171,7 +171,9 @@ ADDED_FIELDS = {"model_estimation": None, "constraints_on": None, "qd_max": None
                 "identify_gate": 0.0, "identify_gate_window": 250,
                 # the entry's friction options (issue 22, item 4), off unless set
                 "friction_model": False, "friction_model_slope": 20.0, "friction_ff": 0.0,
-                "friction_ff_slope": 100.0}
+                "friction_ff_slope": 100.0,
+                # the plans' stage weight after a restart (issue 22, item 1: the v3 recoveries), off by default
+                "restart_P": None}
 
 
 @pytest.mark.parametrize("table, old, new", [("run", "knot_dt", "dt"), ("run", "replan_knots", "replan_every")])

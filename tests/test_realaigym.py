@@ -475,3 +475,16 @@ def test_ddp_entry_holds_a_speed_bound_over_the_performance_run():
     # with the plans holding 8 - 0.005 (a margin of about the measured excess), the plant stays within 8
     kept = C.run_job(C.Job(replace(tuned, qd_max=8.0, margin=0.005), spec))
     assert kept["success"] and kept["max_abs_qd"] <= 8.0 and abs(kept["score"] - free["score"]) < 0.01
+
+
+def test_entry_restart_P_reaches_the_mpc_and_is_checked():
+    """The preset key restart_P (the plans' stage weight after a restart: the v3 / hardware resets)
+    reaches the entry's MPCOptions; a wrong size or a negative weight is a one-line error."""
+    from ddp_runtime.realaigym.ddp_controller import DDPFactory, validate_factory
+    f = DDPFactory(robot="acrobot", restart_P=[30.0, 30.0, 0.0, 1e-3])
+    validate_factory(f)
+    assert f().mopt.restart_P == (30.0, 30.0, 0.0, 1e-3)
+    assert DDPFactory(robot="acrobot")().mopt.restart_P is None
+    for bad in ([1.0, 2.0], [1.0, -1.0, 0.0, 0.0]):
+        with pytest.raises(ValueError, match=r"^restart_P must be a list of 4 numbers \(each >= 0\)"):
+            validate_factory(DDPFactory(robot="acrobot", restart_P=bad))

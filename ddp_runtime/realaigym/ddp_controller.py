@@ -153,6 +153,9 @@ class DDPFactory:
     hold_P: tuple | None = E("hold_P")  # hold-mode stage weight (None: the model task's)
     hold_enter: tuple | None = E("hold_enter")
     hold_exit: tuple | None = E("hold_exit")
+    # the stage weight's diagonal of the plans after a restart (a gap in the calls: the v3 and hardware
+    # resets) until the hold mode is entered; None: P (mpc.MPCOptions.restart_P)
+    restart_P: tuple | None = E("restart_P")
     rewrap: float | None = E("rewrap")  # h > 0 [rad]: re-choose the whole-turn offset when the arm is more than pi + h from its target (None: only at a start)
     cold_multistart: bool = E("cold_multistart")  # a cold start also tries iLQR (+ DDP polish) and keeps the cheaper finite plan
     periodic_cost: bool = E("periodic_cost")  # plan with the cost periodic in the angles (models *_periodic, codegen/cost.py)
@@ -304,7 +307,8 @@ class DDPController:
                                # shipped scores stay as they were (its cold starts have their own seeds)
                                restart_seeds=0, ilqr_replans=f.ilqr_replans,
                                warm_start_choice=f.warm_start_choice,
-                               restart_multistart=f.restart_multistart)
+                               restart_multistart=f.restart_multistart,
+                               restart_P=None if f.restart_P is None else tuple(f.restart_P))
         self.j = 0 if f.robot == "pendubot" else 1
         # the estimators (Estimator protocol, fed every call: ddp_runtime/estimators.py), in the order
         # the measurement meets them: the delay predictor, then the observer or (without it) the filter
