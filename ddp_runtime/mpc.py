@@ -75,9 +75,9 @@ class MPCOptions:
     hold_enter: tuple | None = None  # enter when every |x - x*| < hold_enter (in the states' units)
     hold_exit: tuple | None = None  # leave when some |x - x*| > hold_exit
     # the stage weight's diagonal (nx,) of the plans after restart() (a gap in the calls: another
-    # controller had the robot) until the hold mode is entered (then hold_P, and P once it is left)
-    # or, without a hold mode, the next reset(); None: the problem's. A large angle weight makes a
-    # recovery's plans arrive early instead of at the horizon's end (the v3 resets)
+    # controller had the robot) until the next reset() (a new run), in place of the problem's P (the
+    # hold mode switches between hold_P and it); None: P. A large angle weight makes a recovery's
+    # plans arrive early instead of at the horizon's end (the v3 resets)
     restart_P: tuple | None = None
     # actuation delay the controller knows of, in control periods: it plans from the state predicted
     # that many periods ahead under the controls already sent (and tells the estimator what was applied)
@@ -280,6 +280,7 @@ class RecedingHorizonController:
         self._mu = self.solver_options.mu_init
         self._dmu = 1.0
         self.holding = False
+        self._P_seq_out = None  # the stage weights outside the hold mode (None: the problem's P; restart_P)
         self.rescues = 0  # warm starts above the rescue limit (MPCOptions.rescue_ratio)
         self._rescue = False  # the current solve starts from a rescued warm start
         self._shift = None  # knots since the previous solve when not replan_every (solve_from)
@@ -325,7 +326,8 @@ class RecedingHorizonController:
         if change:
             self.holding = not self.holding
             nx = self.problem.nx
-            P_seq = np.broadcast_to(np.diag(o.hold_P), (self.problem.N, nx, nx)).copy() if self.holding else None
+            P_seq = np.broadcast_to(np.diag(o.hold_P), (self.problem.N, nx, nx)).copy() if self.holding \
+                else self._P_seq_out
             self.solver.set_stage_weights(P_seq)
             self.problem = self.solver.problem
 
@@ -566,14 +568,14 @@ class RecedingHorizonController:
 
     def restart(self) -> None:
         """reset(), the next cold solve a restart (after a gap in the calls: MPCOptions.restart_multistart);
-        with MPCOptions.restart_P the plans from here weigh the states by it (until the hold mode is
-        entered, or the next reset())."""
+        with MPCOptions.restart_P the plans weigh the states by it from here to the next reset()."""
         self.reset()
         self._restarting = True
         rp = self.options.restart_P
         if rp is not None:
             nx = self.problem.nx
-            self.solver.set_stage_weights(np.broadcast_to(np.diag(rp), (self.problem.N, nx, nx)).copy())
+            self._P_seq_out = np.broadcast_to(np.diag(rp), (self.problem.N, nx, nx)).copy()
+            self.solver.set_stage_weights(self._P_seq_out)
             self.problem = self.solver.problem
 
     def _cold_solve(self, x: np.ndarray) -> SolveResult:

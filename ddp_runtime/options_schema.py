@@ -494,9 +494,9 @@ OPTIONS: tuple[Option, ...] = (
        "target (the realistic setting; --no-hold: none)", field="hold_P", size="nx", lo=0, flag="", preset=True,
        entry_default=None),
     _o("restart_P", "model", N, None, "cost / state unit^2", "the stage weight's diagonal of the plans after a "
-       "restart (a cold start after a gap in the calls, cold_gap: e.g. a reset) until the hold mode is entered "
-       "(without one: the run's end; none: P); a large angle weight makes the plans arrive early rather than at "
-       "the horizon's end",
+       "restart (a cold start after a gap in the calls, cold_gap: e.g. a reset) to the run's end, in place of P "
+       "(the hold mode switches between hold_P and it; none: P); a large angle weight makes the plans arrive "
+       "early rather than at the horizon's end",
        field="restart_P", size="nx", lo=0, flag="", optional=True, preset=True, entry_default=None),
     _o("hold_enter", "model", N, TASK, "the states' units", "hold mode: entered when every |x - x*| is below "
        "these", field="hold_enter", size="nx", lo=0, lo_open=True, flag="", preset=True, entry_default=None),

@@ -367,7 +367,7 @@ def test_restart_multistart_off_restarts_by_ddp_from_zero_controls(monkeypatch):
 def test_restart_P_weighs_the_plans_after_a_restart_until_the_hold_or_the_next_run(tmp_path):
     """MPCOptions.restart_P: after restart() the solver's stage weights are diag(restart_P) at every
     knot and the plan is the solve of that problem; reset() (a new run) restores the problem's P;
-    with a hold mode, entering the hold switches to hold_P and leaving it to P. From a config file's
+    with a hold mode, entering the hold switches to hold_P and leaving it back to restart_P. From a config file's
     model table (`[pendubot] restart_P`) to the MPC; bad values are one-line errors."""
     from dataclasses import replace
     from ddp_runtime.ddp import DDPSolver
@@ -396,14 +396,18 @@ def test_restart_P_weighs_the_plans_after_a_restart_until_the_hold_or_the_next_r
     assert np.abs(plan.U - unweighted.U).max() > 0.1  # and not the plan of P
     m.reset()
     np.testing.assert_array_equal(m.problem.stage_weights(), base)
-    # with a hold mode: restart_P until the hold is entered, hold_P in it, P after leaving it
+    # with a hold mode: restart_P until the hold is entered, hold_P in it, restart_P after leaving it
     hold = (1.0, 1.0, 0.3, 0.3)
     m.options = replace(m.options, hold_P=hold, hold_enter=(0.2, 0.2, 1.0, 1.0), hold_exit=(0.4, 0.4, 2.0, 2.0))
     m.restart()
     m._update_hold(np.array([np.pi, 0.0, 0.0, 0.0]))
     np.testing.assert_array_equal(m.problem.stage_weights(), np.broadcast_to(np.diag(hold), base.shape))
     m._update_hold(np.array([0.0, 0.0, 0.0, 0.0]))
-    np.testing.assert_array_equal(m.problem.stage_weights(), base)
+    np.testing.assert_array_equal(m.problem.stage_weights(), np.broadcast_to(np.diag(rp), base.shape))
+    m.reset()
+    m._update_hold(np.array([np.pi, 0.0, 0.0, 0.0]))
+    m._update_hold(np.array([0.0, 0.0, 0.0, 0.0]))
+    np.testing.assert_array_equal(m.problem.stage_weights(), base)  # a new run: P outside the hold
     with pytest.raises(ValueError, match="restart_P must be finite numbers >= 0"):
         MPCOptions(restart_P=(1.0, -1.0, 0.0, 0.0))
     with pytest.raises(ValueError, match="restart_P and terminal_slide"):

@@ -154,7 +154,7 @@ class DDPFactory:
     hold_enter: tuple | None = E("hold_enter")
     hold_exit: tuple | None = E("hold_exit")
     # the stage weight's diagonal of the plans after a restart (a gap in the calls: the v3 and hardware
-    # resets) until the hold mode is entered; None: P (mpc.MPCOptions.restart_P)
+    # resets) to the episode's end, in place of P; None: P (mpc.MPCOptions.restart_P)
     restart_P: tuple | None = E("restart_P")
     rewrap: float | None = E("rewrap")  # h > 0 [rad]: re-choose the whole-turn offset when the arm is more than pi + h from its target (None: only at a start)
     cold_multistart: bool = E("cold_multistart")  # a cold start also tries iLQR (+ DDP polish) and keeps the cheaper finite plan
