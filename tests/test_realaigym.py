@@ -488,3 +488,25 @@ def test_entry_restart_P_reaches_the_mpc_and_is_checked():
     for bad in ([1.0, 2.0], [1.0, -1.0, 0.0, 0.0]):
         with pytest.raises(ValueError, match=r"^restart_P must be a list of 4 numbers \(each >= 0\)"):
             validate_factory(DDPFactory(robot="acrobot", restart_P=bad))
+
+
+@pytest.mark.parametrize("robot", ["pendubot", "acrobot"])
+def test_realtime_preset_plans_with_restart_P_after_a_reset_only(robot):
+    """The realtime preset's restart_P: from hanging (the v2 start) the plans weigh the states by P;
+    after a v3 reset (a gap in the entry's calls) by diag(restart_P); v2 episodes have no gap, so
+    their plans never take it (restarts 0)."""
+    from ddp_runtime.realaigym.presets import load_preset
+    f = load_preset("realtime", robot)
+    assert f.restart_P is not None
+    p = leaderboard_params(robot).with_(tl1=6.0, tl2=6.0)
+    ctrl = f()
+    run_episode(ctrl, p, Faults(), t_final=0.3, robot=robot)
+    mpc = ctrl.controller.mpc
+    assert ctrl.controller.restarts == 0
+    np.testing.assert_array_equal(mpc.problem.stage_weights()[0], np.diag(f.P))
+    g = GlobalResets([0.1, math.inf], [(1.0, -0.5)], p)
+    run_episode(ctrl, p, Faults(), t_final=0.5, robot=robot, wrapper=g)
+    assert ctrl.controller.restarts == 1
+    Ps = ctrl.controller.mpc.problem.stage_weights()  # (reset() builds the entry's controller anew)
+    assert Ps.shape[0] == f.horizon
+    np.testing.assert_array_equal(Ps[0], np.diag(f.restart_P))
