@@ -54,10 +54,12 @@ FULL_V3 = {"pendubot": "a94436a54be0aba20a943d2182637a030666409841d072fae53e49f5
 def _factory(preset, robot, overrides):
     from ddp_runtime.latency import Latency
     from ddp_runtime.realaigym.presets import load_preset, with_overrides
+    from dataclasses import replace
     kw = dict(overrides)
     if "latency" in kw:
         kw["latency"] = Latency.parse(kw["latency"])
-    return with_overrides(load_preset(preset, robot), **kw)
+    # the old loop's configuration: restart_P (the recoveries' weights after a gap) came after it
+    return with_overrides(replace(load_preset(preset, robot), restart_P=None), **kw)
 
 
 def _scripted(c) -> np.ndarray:
