@@ -493,6 +493,11 @@ OPTIONS: tuple[Option, ...] = (
     _o("hold_P", "model", N, TASK, "cost / state unit^2", "hold mode: the stage weight's diagonal near the "
        "target (the realistic setting; --no-hold: none)", field="hold_P", size="nx", lo=0, flag="", preset=True,
        entry_default=None),
+    _o("restart_P", "model", N, None, "cost / state unit^2", "the stage weight's diagonal of the plans after a "
+       "restart (a cold start after a gap in the calls, cold_gap: e.g. a reset) to the run's end, in place of P "
+       "(the hold mode switches between hold_P and it; none: P); a large angle weight makes the plans arrive "
+       "early rather than at the horizon's end",
+       field="restart_P", size="nx", lo=0, flag="", optional=True, preset=True, entry_default=None),
     _o("hold_enter", "model", N, TASK, "the states' units", "hold mode: entered when every |x - x*| is below "
        "these", field="hold_enter", size="nx", lo=0, lo_open=True, flag="", preset=True, entry_default=None),
     _o("hold_exit", "model", N, TASK, "the states' units", "hold mode: left when any |x - x*| exceeds these (not "
@@ -630,7 +635,7 @@ def preset_options() -> dict[str, Option]:
 PLACES = {
     **{k: ("solver", k) for k in ("second_order", "backend", "time_budget_s")},
     **{k: ("mpc", k) for k in ("first_iterations", "step_iterations", "ilqr_replans", "warm_start_choice",
-                               "terminal_slide", "compensate_delay", "hold_P", "hold_enter", "hold_exit",
+                               "terminal_slide", "compensate_delay", "hold_P", "hold_enter", "hold_exit", "restart_P",
                                "warm_start_rescue", "rescue_iterations", "rescue_scales", "cold_multistart",
                                "keep_failed_cold_plan", "restart_multistart", "restart_seeds")},
     **{k: ("rate", k) for k in ("control_dt", "replan_every", "plan_interpolation", "latency", "planner",
@@ -806,7 +811,7 @@ _EXAMPLES = {"control_dt": 0.002, "time_budget": 0.006, "cold_gap": 0.05, "seed_
              "rewrap": 0.5, "x_min": "{ z = 0.0 }", "x_max": "{ p = 0.2 }", "qd_max": 16.0, "horizon": 300,
              "dt": 0.01, "duration": 5.0, "u_max": 5.0, "u_min": -5.0, "u_ref": [0.0],
              "P": [0.01, 0.01, 0.0, 0.0], "R": [0.03], "P_N": [100.0, 100.0, 10.0, 10.0],
-             "hold_P": [1.0, 1.0, 0.3, 0.3], "hold_enter": [0.2, 0.2, 1.0, 1.0], "hold_exit": [0.4, 0.4, 2.0, 2.0],
+             "hold_P": [1.0, 1.0, 0.3, 0.3], "restart_P": [30.0, 30.0, 8e-3, 8e-3], "hold_enter": [0.2, 0.2, 1.0, 1.0], "hold_exit": [0.4, 0.4, 2.0, 2.0],
              "x0": [0.0, 0.0, 0.0, 0.0]}
 
 
