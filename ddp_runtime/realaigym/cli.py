@@ -296,9 +296,9 @@ def _figure_hardware(path: Path, rows, result: dict, args) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
     from ..plots import save_png
     from . import hardware as H
+    from ..arm.height_rule import end_effector_height
     from .scoring import height_line
     p = H.hardware_params()
     T, Y, U = rows[:, 0], rows[:, 1:5], rows[:, 5:7]
@@ -317,7 +317,7 @@ def _figure_hardware(path: Path, rows, result: dict, args) -> None:
     ax[2].plot(T, U[:, 0], lw=0.6, label="u1")
     ax[2].plot(T, U[:, 1], lw=0.6, label="u2")
     ax[2].set_ylabel("N m")
-    y = -p.l1 * np.cos(Y[:, 0]) - p.l2 * np.cos(Y[:, 0] + Y[:, 1])
+    y = end_effector_height(Y, p.l1, p.l2)
     ax[3].plot(T, y, lw=0.7, label="end-effector height (reading)")
     ax[3].axhline(height_line(p), color="k", ls="--", lw=0.8, label="0.9 (l1 + l2)")
     ax[3].set_ylabel("m")
@@ -412,9 +412,9 @@ def _figure_timeseries(path: Path, rows, args) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
     from ..plots import save_png
     from .params import leaderboard_params
+    from ..arm.height_rule import end_effector_height
     from .scoring import height_line
     p = leaderboard_params(args.robot)
     T, X, U = rows[:, 0], rows[:, 1:5], rows[:, 5:7]
@@ -428,7 +428,7 @@ def _figure_timeseries(path: Path, rows, args) -> None:
     ax[2].plot(T, U[:, 0], label="u1")
     ax[2].plot(T, U[:, 1], label="u2")
     ax[2].set_ylabel("N m")
-    y = -p.l1 * np.cos(X[:, 0]) - p.l2 * np.cos(X[:, 0] + X[:, 1])
+    y = end_effector_height(X, p.l1, p.l2)
     ax[3].plot(T, y, label="end-effector height")
     ax[3].axhline(height_line(p), color="k", ls="--", lw=0.8, label="0.9 (l1 + l2)")
     ax[3].set_ylabel("m")

@@ -18,7 +18,7 @@ import numpy as np
 
 from .params import PendulumParams
 from .plant import Plant
-from .reset_pid import PIDGains, ResetPID
+from .reset_pid import PIDGains, ResetPID, reset_times
 
 KP, KI, KD = 10.0, 0.1, 1.0
 PID_DT = 0.001
@@ -36,10 +36,9 @@ class GlobalResets:
     @classmethod
     def draw(cls, seed, params: PendulumParams, t_max: float = 60.0, n: int = N_RESETS) -> "GlobalResets":
         rng = np.random.default_rng(np.random.SeedSequence(list(seed) if seed is not None else None))
-        avg = t_max / float(n + 1)
-        times = np.linspace(avg, t_max - avg, n) + 2.0 * (rng.random(n) - 0.5)
+        times = reset_times(rng, t_max, n)  # (before the goals: the benchmark's order of draws)
         goals = rng.uniform(-math.pi, math.pi, (n, 2))
-        return cls([float(t) for t in times] + [math.inf], [(float(a), float(b)) for a, b in goals], params)
+        return cls(times, [(float(a), float(b)) for a, b in goals], params)
 
     def __post_init__(self):
         self._plant = Plant(self.params)

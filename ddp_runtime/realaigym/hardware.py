@@ -47,7 +47,7 @@ import numpy as np
 
 from .params import DESIGN_C1_MODEL_1_0, ROBOTS, PendulumParams
 from .plant import Plant
-from .reset_pid import PIDGains, ResetPID
+from .reset_pid import PIDGains, ResetPID, reset_times
 
 T_FINAL = 60.0  # s
 N_RESETS = 10
@@ -135,9 +135,8 @@ class HardwareResets:
     def draw(cls, seed, params: PendulumParams, t_max: float = T_FINAL, n: int = N_RESETS) -> "HardwareResets":
         rng = np.random.default_rng(np.random.SeedSequence([int(s) for s in seed]))
         goals = rng.uniform(-math.pi, math.pi, (10 * n + 1, 2))
-        avg = t_max / float(n + 1)
-        times = np.linspace(avg, t_max - avg, n) + 2.0 * (rng.random(n) - 0.5) if n else np.zeros(0)
-        return cls([float(t) for t in times] + [math.inf], [(float(a), float(b)) for a, b in goals], params)
+        times = reset_times(rng, t_max, n)  # (after the goals: the ICRA 2025 code's order of draws)
+        return cls(times, [(float(a), float(b)) for a, b in goals], params)
 
     def __post_init__(self):
         self._plant = Plant(self.params)

@@ -1,4 +1,5 @@
-"""The benchmark's reset PID (double_pendulum's GlobalPolicyTestingController), joint by joint:
+"""The benchmark's resets (double_pendulum's GlobalPolicyTestingController): their schedule
+(``reset_times``) and the PID that drives the arm to each reset's goal, joint by joint:
 P = kp e clipped to +-p_limit, I = ki dt sum(e), D = kd (e_k - e_{k-1}) / dt from the third call
 on, the sum clipped to the joint's torque limit (N m); e = goal - q (rad), unwrapped, and the
 errors are never cleared. The v3 board (global_v3.py) and the ICRA 2025 hardware stage
@@ -7,6 +8,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+
+import numpy as np
+
+
+def reset_times(rng: np.random.Generator, t_max: float, n: int) -> list[float]:
+    """The n scheduled reset starts (s): evenly spaced t_max / (n + 1) apart, each moved by
+    U(-1, 1) s (n draws of ``rng``), then inf (no further reset)."""
+    avg = t_max / float(n + 1)
+    times = np.linspace(avg, t_max - avg, n) + 2.0 * (rng.random(n) - 0.5)
+    return [float(t) for t in times] + [math.inf]
 
 
 @dataclass(frozen=True)
