@@ -43,6 +43,13 @@ from .options_schema import default
 #: of it is treated as a disturbance the model does not know (the state's covariance inflated)
 NIS_PROBABILITY = 0.999
 
+#: PeriodModelEstimator(restore=True): a snapshot of the identified parameters every this many periods
+RESTORE_EVERY = 25
+#: PeriodModelEstimator(restore=True): the snapshot restored was taken at least this many periods
+#: before the first failed innovation of the window that started the gated stretch (a disturbance
+#: moves the estimate a little before its innovations fail the NIS gate)
+RESTORE_MARGIN = 50
+
 
 def _per_state(name: str, value, nx: int) -> np.ndarray:
     v = np.atleast_1d(np.asarray(value, dtype=float)) if not isinstance(value, bool) else np.array([])
@@ -230,12 +237,21 @@ class PeriodModelEstimator:
     gate in (0, 1]: while more than that fraction of the last ``gate_window`` periods' innovations
     failed the filter's NIS gate (a consistent filter fails it at 1 - NIS_PROBABILITY of them), the
     model does not explain the measurements (e.g. unmodelled friction) and ``params_update`` hands
-    out the nominal parameters instead of the estimate (``gated``: how many times); 0: off."""
+    out the nominal parameters instead of the estimate (``gated``: how many times); 0: off.
+    restore (with gate > 0): such a gated stretch (the window's failed fraction above gate) means the
+    filter has been explaining a disturbance with the parameters, so when it ends the identified
+    parameters and their covariance go back to a snapshot from before the failures began (their
+    cross-covariance with the state zeroed: the snapshot's information about the state is not kept;
+    ``restored``: how many times). A snapshot (theta, P_theta) is taken every RESTORE_EVERY periods
+    outside the gated stretches (the last 2 gate_window periods' worth kept); at a stretch's start the
+    one restored is the latest taken RESTORE_MARGIN periods or more before the window's first failed
+    innovation (the prior when there is none). During the stretch the filter estimates on (the plans
+    have the nominal parameters); what it learns there is dropped at the end."""
 
     filters_every_period = True
 
     def __init__(self, model: Model, params, dt: float, options: ModelEstimationOptions, state: str = "pass",
-                 bound: float = 0.0, gate: float = 0.0, gate_window: int = 250):
+                 bound: float = 0.0, gate: float = 0.0, gate_window: int = 250, restore: bool = False):
         if state not in ("ekf", "pass"):
             raise ValueError(f"state must be 'ekf' or 'pass', got {state!r}")
         if isinstance(bound, bool) or not isinstance(bound, (int, float)) or not (math.isfinite(bound) and bound >= 0):
@@ -244,14 +260,23 @@ class PeriodModelEstimator:
             raise ValueError(f"gate must be a fraction in [0, 1] (0: off), got {gate!r}")
         if isinstance(gate_window, bool) or not isinstance(gate_window, int) or gate_window < 1:
             raise ValueError(f"gate_window must be an integer >= 1 (periods), got {gate_window!r}")
+        if not isinstance(restore, bool) or (restore and gate == 0):
+            raise ValueError(f"restore must be true or false, and true only with gate > 0, got {restore!r} "
+                             f"(gate {gate!r})")
         self.ekf = ModelEstimator(model, params, dt, options)
+        self.restore = restore
+        self._snaps = deque(maxlen=2 * gate_window // RESTORE_EVERY + 2)  # (period, theta, P_theta)
+        self._back_to = None  # in a gated stretch (restore): the snapshot it ends with
         self.state = state
         self.gate, self._failed = float(gate), deque(maxlen=gate_window)
         self._n_failed = 0  # sum(self._failed), kept as the window slides
         self.gated = 0
+        self.restored = 0
+        self._calls = 0  # periods observed
         # bound > 0: each parameter kept within nominal +- bound prior stds (noisy measurements
         # otherwise drive the estimate to models the plans cannot swing up with)
         theta0, sd = self.ekf.theta.copy(), self.ekf.std()  # the prior's: no update yet
+        self._theta0 = theta0
         self._lo, self._hi = (theta0 - bound * sd, theta0 + bound * sd) if bound > 0 else (None, None)
 
     def reset(self) -> None:
@@ -259,6 +284,10 @@ class PeriodModelEstimator:
         self._failed.clear()
         self._n_failed = 0
         self.gated = 0
+        self.restored = 0
+        self._calls = 0
+        self._snaps.clear()
+        self._back_to = None
 
     def period_input(self, u, dt: float) -> None:
         self.ekf.applied(np.atleast_1d(np.asarray(u, dtype=float)))
@@ -276,6 +305,9 @@ class PeriodModelEstimator:
         self._n_failed += failed
         if self._lo is not None:
             self.ekf.theta = np.clip(self.ekf.theta, self._lo, self._hi)
+        self._calls += 1
+        if self.restore:
+            self._restore_step()
         return x_hat if self.state == "ekf" else np.asarray(x, dtype=float).copy()
 
     def observe_between(self, x: np.ndarray) -> np.ndarray:
@@ -287,14 +319,50 @@ class PeriodModelEstimator:
         before any)."""
         return self._n_failed / len(self._failed) if self._failed else 0.0
 
+    @property
+    def inconsistent(self) -> bool:
+        """Gated: the window is full and more than gate of its innovations failed the NIS gate."""
+        return self.gate > 0 and len(self._failed) == self._failed.maxlen and self.failed_fraction > self.gate
+
+    def _restore_step(self) -> None:
+        """After each period's update (restore): a gated stretch starting picks its snapshot, one
+        ending puts it back; outside the stretches a snapshot every RESTORE_EVERY periods."""
+        if self.inconsistent and self._back_to is None:
+            self._back_to = self._snapshot_before(self._first_failed_period() - RESTORE_MARGIN)
+        elif not self.inconsistent and self._back_to is not None:
+            self._put_back(*self._back_to)
+            self._back_to = None
+            self.restored += 1
+        if self._back_to is None and self._calls % RESTORE_EVERY == 0:
+            nx = self.ekf.model.nx
+            self._snaps.append((self._calls, self.ekf.theta.copy(), self.ekf.P[nx:, nx:].copy()))
+
+    def _first_failed_period(self) -> int:
+        """The period (1-based, as _calls) of the window's first failed innovation."""
+        first = next(i for i, failed in enumerate(self._failed) if failed)
+        return self._calls - len(self._failed) + 1 + first
+
+    def _snapshot_before(self, period: int) -> tuple[np.ndarray, np.ndarray]:
+        """(theta, P_theta) of the latest snapshot taken at or before ``period``; the prior if none."""
+        for k, theta, P_theta in reversed(self._snaps):
+            if k <= period:
+                return theta, P_theta
+        return self._theta0.copy(), self.ekf._P_theta0.copy()
+
+    def _put_back(self, theta: np.ndarray, P_theta: np.ndarray) -> None:
+        """The identified parameters and their covariance set to a snapshot, uncorrelated with the state."""
+        nx = self.ekf.model.nx
+        self.ekf.theta = theta.copy()
+        self.ekf.P[nx:, nx:] = P_theta
+        self.ekf.P[:nx, nx:] = 0.0
+        self.ekf.P[nx:, :nx] = 0.0
+
     def params_update(self):
         p = self.ekf.params_update()
-        if p is None or self.gate == 0 or len(self._failed) < self._failed.maxlen:
+        if p is None or not self.inconsistent:
             return p
-        if self.failed_fraction > self.gate:  # inconsistent: the nominal model
-            self.gated += 1
-            return self.ekf.nominal_params
-        return p
+        self.gated += 1  # inconsistent: the nominal model
+        return self.ekf.nominal_params
 
     def shift(self, d: np.ndarray) -> None:
         if self.ekf.x is not None:
@@ -304,4 +372,4 @@ class PeriodModelEstimator:
         return None
 
     def summary(self) -> dict:
-        return {**self.ekf.summary(), "gated": self.gated}
+        return {**self.ekf.summary(), "gated": self.gated, "restored": self.restored}

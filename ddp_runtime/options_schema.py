@@ -571,6 +571,10 @@ OPTIONS: tuple[Option, ...] = (
        "fails it at 1e-3 of the calls); 0: off", lo=0, hi=1, preset=True, field=""),
     _o("identify_gate_window", "entry", I, 250, "calls", "with identify_gate: the calls it counts over", lo=1,
        preset=True, field=""),
+    _o("identify_gate_restore", "entry", B, False, "", "with identify_gate > 0: when a gated stretch ends, the "
+       "identified parameters and their covariance go back to a snapshot from before its innovations began to "
+       "fail (a disturbance the filter explained with the parameters is forgotten; "
+       "model_estimation.PeriodModelEstimator)", preset=True, field=""),
     # the robot's friction (the ICRA 2025 hardware stage: design C.1 model 1.0, realaigym/params.py)
     _o("friction_model", "entry", B, False, "", "plan (and observe, predict the delay) with the *_friction_implicit "
        "variant and the friction of the benchmark's model 1.0 (viscous b, Coulomb cf, rotor Ir with gear 6), "

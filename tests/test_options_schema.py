@@ -169,6 +169,8 @@ ADDED_FIELDS = {"model_estimation": None, "constraints_on": None, "qd_max": None
                 "identify_damping": False,
                 # the entry's identification gated on its innovations (issue 22, item 3), off by default
                 "identify_gate": 0.0, "identify_gate_window": 250,
+                # the gated stretch's end restoring the estimate from before it (issue 22, item 3), off by default
+                "identify_gate_restore": False,
                 # the entry's friction options (issue 22, item 4), off unless set
                 "friction_model": False, "friction_model_slope": 20.0, "friction_ff": 0.0,
                 "friction_ff_slope": 100.0,

@@ -184,6 +184,8 @@ class DDPFactory:
     # identify_gate_window calls' innovations failed the filter's NIS gate (model_estimation)
     identify_gate: float = E("identify_gate")
     identify_gate_window: int = E("identify_gate_window")  # calls
+    # with identify_gate: a gated stretch's end restores the estimate from before its failures
+    identify_gate_restore: bool = E("identify_gate_restore")
     # the robot's friction (design C.1 model 1.0: the ICRA 2025 hardware stage's robot, params.py)
     friction_model: bool = E("friction_model")  # plan with the *_friction_implicit variant and model 1.0's friction
     friction_model_slope: float = E("friction_model_slope")  # s/rad: kf of the model's law cf atan(kf qd)
@@ -240,6 +242,9 @@ def validate_factory(f: DDPFactory) -> None:
                          "cost with wrap_on_start / rewrap)")
     if f.friction_model and f.identify_params is not None:
         raise ValueError("friction_model and identify_params: the identification runs on the rigid models only")
+    if f.identify_gate_restore and f.identify_gate == 0:
+        raise ValueError("identify_gate_restore needs identify_gate > 0 (it acts when a gated stretch ends), "
+                         "got identify_gate = 0")
     if f.identify_params is not None:
         names = f.identify_params
         if len(set(names)) != len(names):
@@ -325,7 +330,8 @@ class DDPController:
                                           min_knots=f.identify_min_calls, nonnegative=False)
             parts.append(PeriodModelEstimator(model, self.problem.params, CALL_DT, opts,
                                               state="ekf" if f.identify_filter else "pass", bound=f.identify_bound,
-                                              gate=f.identify_gate, gate_window=f.identify_gate_window))
+                                              gate=f.identify_gate, gate_window=f.identify_gate_window,
+                                              restore=f.identify_gate_restore))
         ekf_state = f.identify_params is not None and f.identify_filter  # the EKF's estimate replaces these
         if f.observer_gain > 0.0 and not ekf_state:  # its estimate feeds the plans and the feedback
             parts.append(VelocityObserver(model, self.problem.params, f.observer_gain, f.observer_q_gain))
