@@ -132,3 +132,100 @@ def test_the_robustness_command_takes_the_generic_estimator_for_the_arm():
     assert from_file.model_estimation.identify == ("m1", "m2", "l1", "d1", "d2", "I1", "I2", "b1", "b2")
     assert from_file.model_estimation.meas_std == (1e-3, 1e-3, 1e-2, 1e-2)
     assert default.model_estimation is None and default.estimation.active
+
+
+def _pushed_cartpole(n=900, push=(400, 450), force=-30.0, seed=0):
+    """A cart-pole under a seeded random force (N) with an unmodelled push of ``force`` N over the
+    knots ``push``: the measurements (n+1, nx) and the forces the estimator is told (n, nu)."""
+    model = load_model("cartpole", "rk4")
+    rng = np.random.default_rng(seed)
+    U = rng.uniform(-5.0, 5.0, (n, model.nu))
+    X = [np.zeros(model.nx)]
+    for k, u in enumerate(U):
+        X.append(model.step(X[-1], u + (force if push[0] <= k < push[1] else 0.0), model.default_params()))
+    return np.array(X) + MEAS_STD * rng.standard_normal((n + 1, model.nx)), U
+
+
+def _run_period(Z, U, **kw):
+    """A PeriodModelEstimator (mp, bc; gate 0.01 over 100 periods unless kw) fed Z, U: per period
+    theta, P, the inflation count, whether it was gated, and what params_update handed out."""
+    from ddp_runtime.model_estimation import PeriodModelEstimator
+    model = load_model("cartpole", "rk4")
+    opts = ModelEstimationOptions(identify=("mp", "bc"), meas_std=MEAS_STD, process_std=1e-3)
+    e = PeriodModelEstimator(model, model.default_params(), model.dt, opts, **{"gate": 0.01, "gate_window": 100, **kw})
+    rec = []
+    for k, z in enumerate(Z):
+        e.observe(z)
+        p = e.params_update()
+        rec.append((e.ekf.theta.copy(), e.ekf.P.copy(), e.ekf.inflations, e.inconsistent, p))
+        if k < len(U):
+            e.period_input(U[k], model.dt)
+    return e, rec
+
+
+def test_the_gated_stretch_ends_with_the_estimate_from_before_its_failures():
+    """restore: a push the model does not know fails the NIS gate and drags the estimate (mp) off;
+    when the gated stretch ends, theta and its covariance are the snapshot taken RESTORE_EVERY-wise
+    at least RESTORE_MARGIN periods before the window's first failure (bit for bit: a copy), the
+    cross-covariance with the state is 0, and up to then everything is as without restore."""
+    from ddp_runtime.model_estimation import RESTORE_EVERY, RESTORE_MARGIN
+    Z, U = _pushed_cartpole()
+    off, r_off = _run_period(Z, U)
+    on, r_on = _run_period(Z, U, restore=True)
+    gated = np.array([r[3] for r in r_off])
+    start = int(np.argmax(gated))  # index k: period k + 1
+    end = start + int(np.argmin(gated[start:]))  # the first period after the stretch
+    assert gated[start] and not gated[end] and gated[start:end].all() and not gated[end:].any()
+    fails = np.flatnonzero(np.diff([0] + [r[2] for r in r_off])) + 1  # periods (1-based) that failed
+    first = fails[fails > start + 1 - 100].min()  # the window's first failure when the stretch began
+    snap = (first - RESTORE_MARGIN) // RESTORE_EVERY * RESTORE_EVERY  # the period of the snapshot
+    theta_s, P_s = r_off[snap - 1][0], r_off[snap - 1][1][4:, 4:]
+    for a, b in zip(r_off[:end], r_on[:end]):
+        np.testing.assert_array_equal(a[0], b[0])
+        np.testing.assert_array_equal(a[1], b[1])
+    # the drift it forgets: mp at the stretch's end without restore, in the snapshot's own stds (4.3)
+    assert abs(r_off[end][0][0] - theta_s[0]) > 3 * np.sqrt(P_s[0, 0])
+    np.testing.assert_array_equal(r_on[end][0], theta_s)
+    np.testing.assert_array_equal(r_on[end][1][4:, 4:], P_s)
+    assert not r_on[end][1][:4, 4:].any() and not r_on[end][1][4:, :4].any()
+    assert on.restored == 1 and on.summary()["restored"] == 1 and off.summary()["restored"] == 0
+    assert on.gated == off.gated > 0
+    on.reset()
+    assert on.restored == 0 and not on._snaps
+
+
+def test_without_restore_the_gate_only_chooses_what_the_plans_get():
+    """restore off: theta every period as the bare ModelEstimator's (bit for bit), and params_update
+    hands out the nominal parameters exactly while the full window's failed fraction is above the
+    gate, the estimate otherwise (the behaviour before the restore existed)."""
+    Z, U = _pushed_cartpole()
+    e, rec = _run_period(Z, U)
+    model = load_model("cartpole", "rk4")
+    bare = ModelEstimator(model, model.default_params(), model.dt,
+                          ModelEstimationOptions(identify=("mp", "bc"), meas_std=MEAS_STD, process_std=1e-3))
+    fails = np.diff([0] + [r[2] for r in rec]) > 0
+    n_gated = 0
+    for k, z in enumerate(Z):
+        bare.observe(z)
+        p = bare.params_update()
+        np.testing.assert_array_equal(bare.theta, rec[k][0])
+        window = fails[max(0, k - 99):k + 1]
+        if p is not None and window.size == 100 and window.mean() > 0.01:
+            p, n_gated = bare.nominal_params, n_gated + 1
+        assert (p is None) == (rec[k][4] is None) and (p is None or np.array_equal(p.vector(), rec[k][4].vector()))
+        if k < len(U):
+            bare.applied(U[k])
+    assert e.gated == n_gated > 0 and e.restored == 0
+
+
+@pytest.mark.parametrize("kw, needle", [
+    (dict(restore="yes", gate=0.01), "restore must be true or false"),
+    (dict(restore=True), "true only with gate > 0"),
+    (dict(restore=1, gate=0.01), "restore must be true or false"),
+])
+def test_bad_restore_is_a_one_line_error(kw, needle):
+    from ddp_runtime.model_estimation import PeriodModelEstimator
+    model = load_model("cartpole", "rk4")
+    with pytest.raises(ValueError, match=needle) as exc:
+        PeriodModelEstimator(model, model.default_params(), model.dt, ModelEstimationOptions(identify=("mp",)), **kw)
+    assert "\n" not in str(exc.value)

@@ -56,6 +56,8 @@ def test_identify_filter_replaces_the_observer():
     ({"identify_params": ("b1", "b1")}, "identify_params must be a list of distinct parameter names"),
     ({"identify_params": ("b1",), "identify_update_every": 0}, "identify_update_every must be an integer >= 1"),
     ({"identify_params": ("b1",), "identify_meas_std": (1.0, 2.0)}, "identify_meas_std must be a list of 4 numbers"),
+    ({"identify_params": ("b1",), "identify_gate_restore": True}, "identify_gate_restore needs identify_gate > 0"),
+    ({"identify_gate": 0.01, "identify_gate_restore": "yes"}, "identify_gate_restore must be true or false"),
 ])
 def test_bad_identification_keys_are_one_line_value_errors(kw, needle):
     with pytest.raises(ValueError) as e:
