@@ -80,7 +80,7 @@ def test_identify_preset_is_tuned_plus_identification(robot):
     t, i = load_preset("tuned", robot), load_preset("identify", robot)
     assert i.identify_params and not i.identify_filter and i.identify_bound > 0
     off = {k: getattr(DDPFactory(), k) for k in ("identify_params", "identify_meas_std", "identify_bound",
-                                                  "identify_gate")}
+                                                  "identify_gate", "identify_gate_restore")}
     assert replace(i, **off) == t  # everything else as tuned
 
 
