@@ -372,10 +372,8 @@ class Controller:
             raise ValueError("a compensated actuation delay needs control_dt = dt (one control period per knot)")
         #: the charged path: plans may take effect after the period they were planned from
         self.charged = not self.latency.zero or self.planner is Planner.THREAD
-        if self.clock is Clock.CALLS and (self.planner is Planner.THREAD
-                                          or self.interpolation is not PlanInterpolation.LINEAR):
-            raise ValueError("clock 'calls' is the synchronous loop with linear interpolation: no "
-                             "thread planner, interpolation 'linear'")
+        if self.clock is Clock.CALLS and self.interpolation is not PlanInterpolation.LINEAR:
+            raise ValueError("clock 'calls' interpolates the plan linearly: interpolation 'linear'")
         if self.clock is Clock.CALLS and self.charged and record:
             raise ValueError("clock 'calls' with a latency keeps no log of plans: pass record=False")
         if self.charged and mpc.options.compensate_delay:
@@ -853,9 +851,12 @@ class Controller:
         t0 = time.perf_counter()
         mpc, eps = self.mpc, 1e-9
         interval = self.replan_every * self.dt
+        thread = self.planner is Planner.THREAD
         swapped = False
         pend = self._pending_calls
-        if pend is not None and t >= self._t_ready - eps:  # the waiting plan takes effect
+        if pend is not None and isinstance(pend[0], Future):  # the thread planner's running replan
+            pend = self._collect_calls(pend)
+        if pend is not None and not isinstance(pend[0], Future) and t >= self._t_ready - eps:  # takes effect
             plan, t_origin, u0 = pend
             self._plan_full, self._t_plan, self._u_hold = plan, t_origin, u0
             self._pending_calls = None
@@ -869,7 +870,14 @@ class Controller:
             first = not (self._started or self._cold)  # the run's first plan: computed before the start
             kind = "first" if first else ("cold" if mpc.plan is None else "replan")
             knots = None if mpc.plan is None else max(1, int(round((t - self._t_plan) / self.dt)))
+            if self._deferred_params is not None:  # identified while the planner ran (thread planner)
+                mpc.set_params(self._deferred_params)
+                self._deferred_params = None
             x0 = mpc.prepare(x)
+            if thread and not first:  # on the worker; this call returns the plan in effect's control
+                self._submit_calls(x0, t, knots)
+                self._started, self._cold = True, False
+                return self._between_calls(mpc.estimate, t, True, None, t0, False, swapped), kind
             w0 = time.perf_counter()
             u_raw, plan_out, fallback = mpc.solve_from(x0, knots)
             wall = time.perf_counter() - w0
@@ -888,8 +896,48 @@ class Controller:
             self._t_ready = t + d * self.control_dt
         else:
             kind = "policy"
-            x_pol = mpc.observe(x)
+            if thread and mpc.estimator is not None:  # the solver may be busy: adopt parameters at the next replan
+                x_pol = mpc.estimator.observe(x)
+                params = mpc.estimator.params_update()
+                if params is not None:
+                    self._deferred_params = params
+            else:
+                x_pol = mpc.observe(x)
         return self._between_calls(x_pol, t, replan, plan_out, t0, fallback, swapped), kind
+
+    def _submit_calls(self, x0: np.ndarray, t: float, knots: int | None) -> None:
+        """Clock "calls", thread planner: start the replan from the prepared state x0 (measured at
+        t s) on the worker; it may take effect once finished and (a fixed latency) not before t + d."""
+        if self._executor is None:
+            self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ddp-planner")
+        self._future = self._executor.submit(self._job_calls, np.array(x0), knots)
+        self._pending_calls = (self._future, t, None)
+        d = 0 if self.latency.measured else self.latency.periods(0.0, self.control_dt)
+        self._t_ready = t + d * self.control_dt
+
+    def _job_calls(self, x0: np.ndarray, knots: int | None):
+        """On the worker: the solve, its first control within the bounds, and its wall time."""
+        w0 = time.perf_counter()
+        u_raw, plan, fallback = self.mpc.solve_from(x0, knots)
+        b = self.problem.bounds
+        return plan, safe_control(u_raw, b.u_min, b.u_max), fallback, time.perf_counter() - w0
+
+    def _collect_calls(self, pend: tuple) -> tuple | None:
+        """The running replan of ``pend`` (future, t of its measurement, None): once finished, the
+        pending plan (plan, t, its first control), ready at the later of its fixed latency and (a
+        measured latency) its wall time rounded up to control periods; before that ``pend``."""
+        fut, t_origin, _ = pend
+        if not fut.done():
+            return pend
+        plan, u0, fallback, wall = fut.result()  # a worker exception propagates here, as in the sync planner
+        self._future = None
+        self.calls.add("solve", wall)
+        self._solve_iterations.append(int(plan.iterations) if plan is not None else 0)
+        self._solve_fallbacks += int(fallback)
+        if self.latency.measured:
+            self._t_ready = max(self._t_ready, t_origin + self.latency.periods(wall, self.control_dt) * self.control_dt)
+        self._pending_calls = (plan, t_origin, u0)
+        return self._pending_calls
 
     def _between_calls(self, x_pol, t, replan, plan_out, t0, fallback, swapped) -> tuple:
         """The control of the plan in effect at t (its policy, or its held first control; the

@@ -340,7 +340,7 @@ OPTIONS: tuple[Option, ...] = (
        preset=True, metavar="measured|SECONDS"),
     _o("planner", "run", E, "sync", "", "sync: replan inside the control call (reproducible); thread: replan on "
        "a worker thread beside the control calls, the simulation paced in real time (not reproducible)",
-       choices=("sync", "thread"), enum="ddp_runtime.latency:Planner"),
+       choices=("sync", "thread"), enum="ddp_runtime.latency:Planner", preset=True),
     _o("cold_multistart", "run", B, False, "", "the cold solve also runs iLQR from zero controls followed by "
        "DDP from its plan, and keeps the cheapest finite plan", preset=True),
     _o("keep_failed_cold_plan", "run", B, False, "", "keep a cold plan whose solve stopped at mu_max (stop "

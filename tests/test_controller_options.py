@@ -95,9 +95,9 @@ def test_bad_options_are_one_line_errors():
                     (dict(cold_gap=True), "cold_gap must be a positive number of seconds"),
                     (dict(ff_interp="yes"), "ff_interp must be true or false"),
                     (dict(clock="wall"), "unknown clock 'wall'; choose from periods, calls"),
-                    (dict(clock="calls"), "clock 'calls' is the synchronous loop with linear interpolation"),
+                    (dict(clock="calls"), "clock 'calls' interpolates the plan linearly: interpolation 'linear'"),
                     (dict(clock="calls", interpolation="linear", latency=0.002), "keeps no log of plans"),
-                    (dict(clock="calls", interpolation="linear", planner="thread"), "no thread planner")]:
+                    (dict(clock="calls", interpolation="linear", planner="thread"), "keeps no log of plans")]:
         with pytest.raises(ValueError, match=msg):
             Controller(parts.mpc, 0.002, **kw)
 

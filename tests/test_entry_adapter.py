@@ -172,7 +172,7 @@ def test_the_adapter_reads_the_controller():
     c.control(0.012, x)
     assert c.pending is None and c.t_plan == 0.008 and c.replans == 2
     t = c.timing()
-    assert "planner" not in t and t["latency_periods"]["counts"] == {"0": 1, "2": 1} and t["latency"] == "0.004"
+    assert t["planner"] == "sync" and t["latency_periods"]["counts"] == {"0": 1, "2": 1} and t["latency"] == "0.004"
 
 
 def _parts(**kw):

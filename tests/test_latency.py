@@ -362,3 +362,112 @@ def test_benchmark_preset_latency_key(tmp_path):
     for name in ("b", "n"):
         with pytest.raises(PresetError, match=f"preset {name}.pendubot: latency must be 'measured' or a number"):
             load_preset(name, "pendubot", f)
+
+
+# -- the benchmark entry with its planner beside the loop (issue 20, item 3) -----------------------
+def _thread_entry(latency=0, robot="pendubot"):
+    from ddp_runtime.realaigym.presets import load_preset, with_overrides
+    return with_overrides(load_preset("realtime", robot), latency=Latency.parse(latency), planner="thread")()
+
+
+def _wait_for_worker(c, timeout=5.0):
+    fut = c.controller._future
+    if fut is not None:
+        fut.result(timeout=timeout)
+
+
+def test_benchmark_entry_thread_planner_answers_from_the_plan_in_effect():
+    """The entry's calls with the thread planner: the first plan in effect at once; a replan call
+    hands the solve to the worker and answers from the plan in effect (which stays); the finished
+    plan takes effect at the next call, indexed from the time of the call that measured it."""
+    from ddp_runtime.realaigym.simulate import Plant, leaderboard_params
+    c = _thread_entry()
+    assert c.paced
+    c.reset()
+    plant = Plant(leaderboard_params("pendubot"))
+    x = (0.0, 0.0, 0.0, 0.0)
+    t, dt = 0.0, 0.002
+    origins = []
+    try:
+        for i in range(40):
+            before = c.plan
+            u = c.control(t, np.array(x))
+            assert np.isfinite(u).all() and abs(u[0]) <= 6.0 and u[1] == 0.0
+            if i == 0:
+                assert c.last_call == "first" and c.plan is not None and c.t_plan == 0.0
+            elif c.last_call == "replan":
+                assert c.plan is before and c.pending is not None  # the worker has it; the call did not wait
+                origins.append(t)
+                _wait_for_worker(c)
+            elif before is not None and c.plan is not before:
+                assert c.t_plan == origins[-1] and c.pending is None  # swapped in, from its measurement's time
+            x = plant.step(x, (float(u[0]), 0.0), dt)
+            t += dt
+        rep = c.timing()
+    finally:
+        c.close()
+    assert len(origins) >= 9 and rep["planner"] == "thread"
+    assert rep["solve"]["n"] == len(origins) and rep["replan"]["n"] == len(origins)
+    # every plan waited for finished before the next call: each took effect one call after its measurement
+    assert rep["latency_periods"]["counts"] == {"0": 1, "1": len(origins) - (c.pending is not None)}
+
+
+def test_benchmark_entry_thread_planner_with_a_fixed_latency_waits_for_it():
+    """A fixed latency with the thread planner: a finished plan still takes effect only at its
+    measurement's time plus the latency (10 ms: 5 calls)."""
+    c = _thread_entry(0.010)
+    c.reset()
+    x0 = np.zeros(4)
+    try:
+        c.control(0.0, x0)
+        first = c.plan
+        t, n_replan = 0.002, None
+        while n_replan is None:
+            c.control(t, x0)
+            if c.last_call == "replan":
+                n_replan = t
+                _wait_for_worker(c)
+            t += 0.002
+        while t < n_replan + 0.010 - 1e-9:
+            c.control(t, x0)
+            assert c.plan is first, t  # finished, not yet in effect
+            t += 0.002
+        c.control(t, x0)
+        assert c.plan is not first and abs(c.t_plan - n_replan) < 1e-12
+    finally:
+        c.close()
+
+
+class _SlowController:
+    """A paced controller whose every 10th call takes 4.5 ms (against the 2 ms period)."""
+    paced = True
+
+    def __init__(self):
+        self.calls = []
+
+    def reset(self):
+        self.calls.clear()
+
+    def control(self, t, x):
+        self.calls.append(t)
+        if len(self.calls) % 10 == 0:
+            time.sleep(0.0045)
+        return np.array([0.5 * len(self.calls), 0.0])
+
+
+def test_a_paced_episode_runs_in_real_time_and_a_slow_call_makes_the_robot_run_late():
+    """run_episode with a paced controller: wall time at least the simulated time; each period a call
+    overran gets no call, the torque sent last held (the hardware loop's rule), every row recorded."""
+    from ddp_runtime.realaigym.simulate import run_episode
+    ctrl = _SlowController()
+    w0 = time.perf_counter()
+    ep = run_episode(ctrl, t_final=0.2)
+    wall = time.perf_counter() - w0
+    assert wall >= 0.2 - 0.002
+    assert len(ep.U) == 100 and ep.error is None
+    missed = ep.extra["missed_periods"]
+    assert missed >= 9 and len(ctrl.calls) + missed == 100  # each slow call (9 of them at least) overran a period
+    called = np.isin(np.round(ep.T[:-1], 9), np.round(ctrl.calls, 9))
+    assert called.sum() == len(ctrl.calls)
+    for i in np.flatnonzero(~called):  # a period without a call: the previous period's torque and command
+        assert np.array_equal(ep.U[i], ep.U[i - 1]) and np.array_equal(ep.U_cmd[i], ep.U_cmd[i - 1])

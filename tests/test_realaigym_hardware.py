@@ -271,3 +271,35 @@ def test_ddp_entry_short_hardware_episode():
     sc = scoring.hardware_score(ep.T, ep.Y, H.hardware_params(), 4.0)
     assert 0.0 <= sc["score"] <= 1.0
     assert wall < 120.0
+
+
+class _SlowPaced:
+    """A paced controller (as the entry with the thread planner) whose every 10th call takes 4.5 ms."""
+    paced = True
+
+    def __init__(self):
+        self.calls = []
+
+    def reset(self):
+        self.calls.clear()
+
+    def control(self, t, x):
+        self.calls.append(t)
+        if len(self.calls) % 10 == 0:
+            time.sleep(0.0045)
+        return np.array([0.01 * (len(self.calls) % 7), 0.0])
+
+
+def test_a_paced_hardware_run_skips_the_periods_a_call_overran():
+    """The hardware loop in real time: a call that overruns its 2 ms period makes the periods it
+    overran pass without a call (no row: the run's T has a gap there, which the uptime's DT counts),
+    the torque sent last held; no reset in these 0.2 s."""
+    ctl = _SlowPaced()
+    w0 = time.perf_counter()
+    ep = H.run_hardware_episode(ctl, "pendubot", 0, H.HardwareOptions(t_final=0.2, n_resets=0))
+    assert time.perf_counter() - w0 >= 0.2 - 0.002 and ep.error is None
+    missed = ep.extra["missed_periods"]
+    assert missed >= 9 and len(ep.T) == len(ctl.calls) and len(ep.T) + missed == 100
+    gaps = np.round(np.diff(ep.T) / 0.002).astype(int)
+    assert gaps.min() >= 1 and (gaps - 1).sum() == missed - (100 - round(ep.T[-1] / 0.002) - 1)
+    assert np.allclose(ep.T, np.round(np.array(ctl.calls), 12))

@@ -169,6 +169,8 @@ def run_hardware_job(job: Job) -> dict:
            "max_abs_qd_measured": float(np.abs(ep.Y[:, 2:]).max()) if len(ep.Y) else None,
            "controller_s": ep.controller_s, "plant_s": ep.plant_s, "calls": ep.extra.get("calls"),
            "wall_s": None}
+    if "missed_periods" in ep.extra:  # a paced run (the thread planner): periods its calls overran
+        out["missed_periods"] = ep.extra["missed_periods"]
     if job.return_trajectory:
         out["trajectory"] = np.column_stack([ep.T, ep.Y, ep.U, ep.X, ep.in_reset]).tolist()
     if job.save_dir is not None:
@@ -209,6 +211,8 @@ def run_job(job: Job) -> dict:
            "value": spec.value, "rep": spec.rep, "error": ep.error, "steps": len(ep.U),
            "x_final": [float(v) for v in x_final], "wall_s": None,
            "controller_s": ep.controller_s, "plant_s": ep.plant_s, "calls": ep.extra.get("calls")}
+    if "missed_periods" in ep.extra:  # a paced run (the thread planner): periods its calls overran
+        out["missed_periods"] = ep.extra["missed_periods"]
     finished = ep.error is None
     T, X, U = ep.saved_rows()
     lb = leaderboard_params(spec.robot)

@@ -95,7 +95,7 @@ def _hardware_options(args):
 
 #: the preset keys the command line overrides (flags of the same names as the swing-up's)
 OVERRIDES = ("between", "vel_filter_tau", "filter_plan", "observer_gain", "dt", "replan_every", "ff_interp",
-             "cold_multistart", "wrap_on_start", "rewrap", "cold_gap", "delay_max_steps", "latency", "qd_max",
+             "cold_multistart", "wrap_on_start", "rewrap", "cold_gap", "delay_max_steps", "latency", "planner", "qd_max",
              "margin", "step_iterations", "second_order", "ilqr_replans", "warm_start_choice", "time_budget",
              "restart_multistart")
 
@@ -195,7 +195,7 @@ def _run(args) -> int:
         calls = f" [{format_calls(r['calls'])}]" if r.get("calls") else ""
         qd = f" max|qd| {r['max_abs_qd']:.2f} rad/s" if r.get("max_abs_qd") is not None else ""
         print(f"realaigym {args.benchmark} {args.robot}: score {r['score']:.4f} "
-              f"(success {r['success']}){qd} wall {wall:.1f} s{calls} -> {out}")
+              f"(success {r['success']}){qd}{_missed(r)} wall {wall:.1f} s{calls} -> {out}")
         return 0
     agg = C.robustness_scores(results)
     scores = RobustnessScore(**meta, **agg)
@@ -207,6 +207,11 @@ def _run(args) -> int:
     calls = f" [{format_calls(agg['calls'], merged=True)}]" if agg["calls"].get("runs") else ""
     print(f"realaigym robustness {args.robot}: overall {ov} ({tests}) wall {wall:.1f} s{calls} -> {out}")
     return 0
+
+
+def _missed(r: dict) -> str:
+    """A paced run's (the thread planner's) periods without a call: its calls overran them."""
+    return f" missed periods {r['missed_periods']}" if r.get("missed_periods") is not None else ""
 
 
 def _fingerprint(args, config, **more) -> str:
@@ -273,7 +278,7 @@ def _run_hardware(args, factory) -> int:
         c = f" [{format_calls(r['calls'])}]" if r.get("calls") else ""
         print(f"realaigym hardware {args.robot} seed {r['seed']}: score {r['score']:.4f} (uptime {r['uptime']:.2f} s, "
               f"{r['n_swingups']} swing-ups, {len(r['resets'])} resets of which {r['forced_resets']} forced){stop}{err} "
-              f"run wall {r['wall_s']:.1f} s{c}")
+              f"{_missed(r)} run wall {r['wall_s']:.1f} s{c}")
     print(f"realaigym hardware {args.robot}: best {agg['best']:.4f} mean {agg['mean']:.4f} over {len(results)} "
           f"seed(s) wall {wall:.1f} s -> {out}")
     return 0

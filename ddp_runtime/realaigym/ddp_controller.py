@@ -164,6 +164,9 @@ class DDPFactory:
     # Latency; 0: none. A plan takes effect that many 2 ms calls after its measurement, the previous
     # plan's policy (or held control) running until then; the episode's first plan (t = 0) is exempt
     latency: object = E("latency")
+    # sync: replan inside the call (reproducible); thread: replan on a worker thread beside the
+    # calls, each call answered from the plan in effect (a robot's loop; simulations pace themselves)
+    planner: str = E("planner")
     # |qd_i| <= qd_max rad/s on both joints, held by the DDP (the augmented-Lagrangian loop of
     # ddp_runtime/constrained.py, multipliers warm-started by the plan's shift; docs/constraints.md);
     # None: no state bound (the benchmark's hardware rules reset above 20 rad/s and stop at 25)
@@ -203,8 +206,9 @@ class DDPFactory:
                 object.__setattr__(self, "between", Between(self.between))
             except ValueError:
                 raise ValueError(f"between must be 'policy' or 'hold', got {self.between!r}") from None
-        from ddp_runtime.latency import Latency
+        from ddp_runtime.latency import Latency, Planner
         object.__setattr__(self, "latency", Latency.parse(self.latency))
+        object.__setattr__(self, "planner", Planner.parse(self.planner).value)
 
     def __call__(self) -> "DDPController":
         return DDPController(self)
@@ -314,6 +318,9 @@ class DDPController:
         # the measurement meets them: the delay predictor, then the observer or (without it) the filter
         from ddp_runtime.estimators import EstimatorChain, VelocityLowPass, VelocityObserver
         parts = []
+        if f.planner == "thread":  # the estimators' own function buffers: the worker's solve uses the model's
+            from ddp_runtime.model import load_model as _load
+            model = _load(name, "rk4", params, f.dt)
         if f.delay_max_steps > 0:
             from ddp_runtime.delay import DelayEstimator
             parts.append(DelayEstimator(model, self.problem.params, CALL_DT, max_steps=f.delay_max_steps))
@@ -343,6 +350,7 @@ class DDPController:
         rhc = RecedingHorizonController(self.problem, self.sopt, self.mopt, estimator=self.estimator,
                                         seed_problem=self.seed_problem)
         self.controller = Controller(rhc, CALL_DT, f.replan_every, "linear", record=False, latency=f.latency,
+                                     planner=f.planner,
                                      ff_interp=f.ff_interp, between=f.between, cold_gap=f.cold_gap,
                                      wrap_on_start=f.wrap_on_start,
                                      rewrap=f.rewrap if f.wrap_on_start else None, clock="calls")
@@ -357,14 +365,22 @@ class DDPController:
             out += friction_torque(np.asarray(est, dtype=float)[2:4], self.f.friction_ff, self.f.friction_ff_slope)
         return out
 
+    @property
+    def paced(self) -> bool:
+        """True with the thread planner: a simulation runs this controller in real time
+        (simulate.run_episode), since its plans take effect when the worker has finished them."""
+        return self.f.planner == "thread"
+
+    def close(self) -> None:
+        """Stop the thread planner's worker (a later call starts it again)."""
+        self.controller.close()
+
     def timing(self) -> dict:
         """The episode's call times by kind (ddp_runtime.latency.CallTimes.report at 2 ms): first
         (the episode's first plan, t = 0: computed before the start, not a replan), cold (a cold
         start after a gap in the calls), replan, policy (the calls between replans); the latency
         charged, in calls (latency_periods), and the latency setting."""
-        out = self.controller.timing()
-        out.pop("planner")  # always the synchronous one here
-        return out
+        return self.controller.timing()
 
     # what the controller did, read from it (tests and reports)
     rhc = property(lambda self: self.controller.mpc, doc="the receding-horizon controller")

@@ -47,6 +47,7 @@ import numpy as np
 
 from .params import DESIGN_C1_MODEL_1_0, ROBOTS, PendulumParams
 from .plant import Plant
+from .simulate import wait_until
 from .reset_pid import PIDGains, ResetPID, reset_times
 
 T_FINAL = 60.0  # s
@@ -232,7 +233,24 @@ def run_hardware_episode(controller, robot: str, seed: int = 0, options: Hardwar
     safety = error = None
     ctrl_s = plant_s = 0.0
     controller.reset()
+    # a paced controller (the entry's thread planner) runs in real time, as simulate.run_episode runs
+    # it: the periods a call overran get no call (no row), the torque sent last held
+    paced, clock0, u = bool(getattr(controller, "paced", False)), None, [0.0, 0.0]
     while t < o.t_final:
+        if clock0 is not None:
+            late = int((time.perf_counter() - (clock0 + k * o.dt)) / o.dt)
+            for _ in range(max(0, late)):
+                for _ in range(o.substeps):
+                    x = plant.step(x, u, h)
+                    past.append(x)
+                k += 1
+            t = k * o.dt
+            if not all(math.isfinite(v) for v in x):
+                error = f"non-finite state at t = {t:.3f} s"
+                break
+            if t >= o.t_final:
+                break
+            wait_until(clock0 + k * o.dt)
         xm = past[0]
         q1, q2 = xm[0], xm[1]
         if quantum > 0.0:
@@ -251,6 +269,8 @@ def run_hardware_episode(controller, robot: str, seed: int = 0, options: Hardwar
             break
         c1 = time.perf_counter()
         ctrl_s += c1 - c0
+        if paced and clock0 is None:  # the clock starts once the first plan exists
+            clock0 = c1
         u = [min(max(float(u[0]), -TAU_LIMIT), TAU_LIMIT), min(max(float(u[1]), -TAU_LIMIT), TAU_LIMIT)]
         if not in_reset:
             u[passive] = min(max(u[passive], -PASSIVE_LIMIT), PASSIVE_LIMIT)
@@ -268,7 +288,9 @@ def run_hardware_episode(controller, robot: str, seed: int = 0, options: Hardwar
         if not all(math.isfinite(v) for v in x):
             error = f"non-finite state at t = {t:.3f} s"
             break
-    extra = {}
+    extra = {"missed_periods": k - len(T)} if paced else {}
+    if callable(getattr(controller, "close", None)):  # (the thread planner's worker)
+        controller.close()
     if callable(getattr(controller, "timing", None)):
         extra["calls"] = controller.timing()
     return HardwareEpisode(np.array(T), np.array(Y).reshape(-1, 4), np.array(U).reshape(-1, 2),

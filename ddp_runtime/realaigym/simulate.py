@@ -190,7 +190,47 @@ def run_episode(controller: BenchmarkController, params: PendulumParams | None =
     ctrl_s = plant_s = 0.0
     error = None
     controller.reset()
+    # a controller with ``paced`` true (the entry's thread planner) runs in real time, as the
+    # hardware loop runs it: call i no earlier than i dt after the first call returned; a call that
+    # overruns makes the robot run late: the periods it overran see no call, the last torque held
+    paced = bool(getattr(controller, "paced", False))
+    clock0, calls, missed = None, 0, 0
+    uc, u_sent = np.zeros(2), (0.0, 0.0)
+
+    def plant_step(u):
+        nonlocal x, t, plant_s, u_last
+        c1 = time.perf_counter()
+        if pert is not None:
+            i = int(t / dt)
+            if i < npert:
+                u = (u[0] + pert[0, i], u[1] + pert[1, i])
+        x = plant.step(x, u, dt)
+        t += dt
+        plant_s += time.perf_counter() - c1
+        history.append(x)
+        Ts.append(t)
+        Us.append(u)
+        Uc.append((float(uc[0]), float(uc[1])))
+        u_last = u
+        return all(math.isfinite(v) for v in x)
+
     while t < t_final:
+        if clock0 is not None:
+            late = int((time.perf_counter() - (clock0 + calls * dt)) / dt)
+            finite = True
+            for _ in range(max(0, late)):  # periods without a call: the torque sent last held
+                if t >= t_final or not finite:
+                    break
+                Xm.append(Xm[-1])
+                finite = plant_step(u_sent)
+                calls += 1
+                missed += 1
+            if not finite:
+                error = f"non-finite state at t = {t:.3f} s"
+                break
+            if t >= t_final:
+                break
+            wait_until(clock0 + calls * dt)
         xm = delayed_measurement(history, faults.delay_steps)
         if vsig > 0.0:
             nz = rng.normal(0.0, vsig, 2)
@@ -208,32 +248,36 @@ def run_episode(controller: BenchmarkController, params: PendulumParams | None =
             break
         c1 = time.perf_counter()
         ctrl_s += c1 - c0
+        if paced and clock0 is None:  # the clock starts once the first plan exists
+            clock0 = c1
+        calls += 1
         u = torque_response((float(uc[0]), float(uc[1])), u_last, k)
         if usig > 0.0:
             nz = rng.normal(0.0, usig, 2)
             u = (u[0] + (nz[0] if act[0] else 0.0), u[1] + (nz[1] if act[1] else 0.0))
         u = (min(max(u[0], -tl1), tl1), min(max(u[1], -tl2), tl2))
-        if pert is not None:
-            i = int(t / dt)
-            if i < npert:
-                u = (u[0] + pert[0, i], u[1] + pert[1, i])
-        x = plant.step(x, u, dt)
-        t += dt
-        plant_s += time.perf_counter() - c1
-        history.append(x)
-        Ts.append(t)
-        Us.append(u)
+        u_sent = u
         Xm.append(xm)
-        Uc.append((float(uc[0]), float(uc[1])))
-        u_last = u
-        if not all(math.isfinite(v) for v in x):
+        if not plant_step(u):
             error = f"non-finite state at t = {t:.3f} s"
             break
-    extra = {}
+    extra = {"missed_periods": missed} if paced else {}
+    if callable(getattr(controller, "close", None)):  # (the thread planner's worker)
+        controller.close()
     if callable(getattr(controller, "timing", None)):  # the controller's own call times by kind (the DDP entry's)
         extra["calls"] = controller.timing()
     return Episode(np.array(Ts), np.array(history), np.array(Us).reshape(-1, 2), np.array(Xm).reshape(-1, 4),
                    np.array(Uc).reshape(-1, 2), ctrl_s, plant_s, error, extra)
+
+
+def wait_until(target: float) -> None:
+    """Until perf_counter() reaches target (s): a sleep to 0.2 ms before it, then a spin (time.sleep
+    alone overshoots by 50-100 us); the spin releases the interpreter lock to the planner thread."""
+    now = time.perf_counter()
+    if target - now > 2e-4:
+        time.sleep(target - now - 2e-4)
+    while time.perf_counter() < target:
+        time.sleep(0)
 
 
 @dataclass(frozen=True)
