@@ -213,6 +213,7 @@ def run_job(job: Job) -> dict:
            "controller_s": ep.controller_s, "plant_s": ep.plant_s, "calls": ep.extra.get("calls")}
     if "missed_periods" in ep.extra:  # a paced run (the thread planner): periods its calls overran
         out["missed_periods"] = ep.extra["missed_periods"]
+        out["missed_bursts"] = [[float(t), int(n)] for t, n in ep.extra["missed_bursts"]]  # (t [s], periods)
     finished = ep.error is None
     T, X, U = ep.saved_rows()
     lb = leaderboard_params(spec.robot)

@@ -47,6 +47,13 @@ Its state estimate is passed on only with ``identify_filter`` (then it replaces 
 otherwise the observer after it estimates the velocities from the measurement as before.
 With a ``latency`` a plan takes effect that many 2 ms calls (rounded up) after its measurement,
 the previous plan running until then; the episode's first plan (t = 0) is exempt.
+With ``planner = "thread"`` the replans run on a worker thread beside the calls (controller.py,
+"Latency and the thread planner"): a replan call hands the prepared state to the worker and
+answers at once from the plan in effect; a finished plan takes effect at the next call (with a
+fixed latency not before its measurement's time plus it), indexed from its measurement's time; the
+estimators get their own model (own function buffers). Such a controller is ``paced``: the
+benchmark's simulations (simulate.run_episode, hardware.run_hardware_episode) then run it in real
+time, and a call that overruns its 2 ms period makes the periods it overran pass without a call.
 After a gap of more than ``cold_gap`` s between calls (the v3 resets: the benchmark's reset PID
 took over) the controller starts over with a cold first solve from the state it sees (charged with
 a latency).

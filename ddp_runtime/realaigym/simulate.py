@@ -194,7 +194,7 @@ def run_episode(controller: BenchmarkController, params: PendulumParams | None =
     # hardware loop runs it: call i no earlier than i dt after the first call returned; a call that
     # overruns makes the robot run late: the periods it overran see no call, the last torque held
     paced = bool(getattr(controller, "paced", False))
-    clock0, calls, missed = None, 0, 0
+    clock0, calls, missed, bursts = None, 0, 0, []
     uc, u_sent = np.zeros(2), (0.0, 0.0)
 
     def plant_step(u):
@@ -218,6 +218,8 @@ def run_episode(controller: BenchmarkController, params: PendulumParams | None =
         if clock0 is not None:
             late = int((time.perf_counter() - (clock0 + calls * dt)) / dt)
             finite = True
+            if late > 0:
+                bursts.append((t, late))
             for _ in range(max(0, late)):  # periods without a call: the torque sent last held
                 if t >= t_final or not finite:
                     break
@@ -261,7 +263,7 @@ def run_episode(controller: BenchmarkController, params: PendulumParams | None =
         if not plant_step(u):
             error = f"non-finite state at t = {t:.3f} s"
             break
-    extra = {"missed_periods": missed} if paced else {}
+    extra = {"missed_periods": missed, "missed_bursts": bursts} if paced else {}
     if callable(getattr(controller, "close", None)):  # (the thread planner's worker)
         controller.close()
     if callable(getattr(controller, "timing", None)):  # the controller's own call times by kind (the DDP entry's)
