@@ -110,7 +110,7 @@ def run_closed_loop(controller, plant: Plant, x0: np.ndarray, steps: int,
     clock0, late = None, 0
     for s in range(steps):
         if paced and clock0 is not None:
-            late += _wait_until(clock0 + s * dt)
+            late += wait_until(clock0 + s * dt)
         x_seen = X[s] if measure is None else measure(X[s], s)
         if not (np.isfinite(X[s]).all() and np.isfinite(x_seen).all()):
             partial = ClosedLoopRun(np.arange(s + 1) * dt, X[:s + 1].copy(), U[:s].copy(), tuple(records), first,
@@ -145,7 +145,7 @@ def run_closed_loop(controller, plant: Plant, x0: np.ndarray, steps: int,
                          controller.log_arrays() if controller.record else None, controller.timing(), late)
 
 
-def _wait_until(target: float) -> int:
+def wait_until(target: float) -> int:
     """Sleep until perf_counter() reaches target (s): 1 if it was already past (late), else 0."""
     now = time.perf_counter()
     if now >= target:

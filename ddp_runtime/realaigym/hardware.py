@@ -45,9 +45,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..closed_loop import wait_until
+
 from .params import DESIGN_C1_MODEL_1_0, ROBOTS, PendulumParams
 from .plant import Plant
-from .simulate import wait_until
 from .reset_pid import PIDGains, ResetPID, reset_times
 
 T_FINAL = 60.0  # s

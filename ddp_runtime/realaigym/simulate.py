@@ -37,6 +37,8 @@ from typing import Callable, Protocol, runtime_checkable
 
 import numpy as np
 
+from ..closed_loop import wait_until
+
 from .params import PendulumParams, leaderboard_params
 from .plant import Plant
 
@@ -270,16 +272,6 @@ def run_episode(controller: BenchmarkController, params: PendulumParams | None =
         extra["calls"] = controller.timing()
     return Episode(np.array(Ts), np.array(history), np.array(Us).reshape(-1, 2), np.array(Xm).reshape(-1, 4),
                    np.array(Uc).reshape(-1, 2), ctrl_s, plant_s, error, extra)
-
-
-def wait_until(target: float) -> None:
-    """Until perf_counter() reaches target (s): a sleep to 0.2 ms before it, then a spin (time.sleep
-    alone overshoots by 50-100 us); the spin releases the interpreter lock to the planner thread."""
-    now = time.perf_counter()
-    if target - now > 2e-4:
-        time.sleep(target - now - 2e-4)
-    while time.perf_counter() < target:
-        time.sleep(0)
 
 
 @dataclass(frozen=True)
