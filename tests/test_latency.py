@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from paced_controllers import SlowPaced
 
 from ddp_runtime.controller import Controller
 from ddp_runtime.experiments import ConfigError, build_controller, build_plant, make_config, run_swingup
@@ -438,28 +439,11 @@ def test_benchmark_entry_thread_planner_with_a_fixed_latency_waits_for_it():
         c.close()
 
 
-class _SlowController:
-    """A paced controller whose every 10th call takes 4.5 ms (against the 2 ms period)."""
-    paced = True
-
-    def __init__(self):
-        self.calls = []
-
-    def reset(self):
-        self.calls.clear()
-
-    def control(self, t, x):
-        self.calls.append(t)
-        if len(self.calls) % 10 == 0:
-            time.sleep(0.0045)
-        return np.array([0.5 * len(self.calls), 0.0])
-
-
 def test_a_paced_episode_runs_in_real_time_and_a_slow_call_makes_the_robot_run_late():
     """run_episode with a paced controller: wall time at least the simulated time; each period a call
     overran gets no call, the torque sent last held (the hardware loop's rule), every row recorded."""
     from ddp_runtime.realaigym.simulate import run_episode
-    ctrl = _SlowController()
+    ctrl = SlowPaced()
     w0 = time.perf_counter()
     ep = run_episode(ctrl, t_final=0.2)
     wall = time.perf_counter() - w0

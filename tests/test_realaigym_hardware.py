@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from paced_controllers import SlowPaced
 
 from ddp_runtime.realaigym import hardware as H
 from ddp_runtime.realaigym import scoring
@@ -273,28 +274,11 @@ def test_ddp_entry_short_hardware_episode():
     assert wall < 120.0
 
 
-class _SlowPaced:
-    """A paced controller (as the entry with the thread planner) whose every 10th call takes 4.5 ms."""
-    paced = True
-
-    def __init__(self):
-        self.calls = []
-
-    def reset(self):
-        self.calls.clear()
-
-    def control(self, t, x):
-        self.calls.append(t)
-        if len(self.calls) % 10 == 0:
-            time.sleep(0.0045)
-        return np.array([0.01 * (len(self.calls) % 7), 0.0])
-
-
 def test_a_paced_hardware_run_skips_the_periods_a_call_overran():
     """The hardware loop in real time: a call that overruns its 2 ms period makes the periods it
     overran pass without a call (no row: the run's T has a gap there, which the uptime's DT counts),
     the torque sent last held; no reset in these 0.2 s."""
-    ctl = _SlowPaced()
+    ctl = SlowPaced()
     w0 = time.perf_counter()
     ep = H.run_hardware_episode(ctl, "pendubot", 0, H.HardwareOptions(t_final=0.2, n_resets=0))
     assert time.perf_counter() - w0 >= 0.2 - 0.002 and ep.error is None
