@@ -145,6 +145,13 @@ def run_closed_loop(controller, plant: Plant, x0: np.ndarray, steps: int,
                          controller.log_arrays() if controller.record else None, controller.timing(), late)
 
 
+def periods_overrun(clock0: float, k: int, dt: float) -> int:
+    """Whole control periods (dt s) by which the paced loop whose clock started at clock0
+    (perf_counter, s) is late for its call k (due at clock0 + k dt): the periods that pass
+    without a call, the torque sent last held (0 when on time)."""
+    return max(0, int((time.perf_counter() - (clock0 + k * dt)) / dt))
+
+
 def wait_until(target: float) -> int:
     """Sleep until perf_counter() reaches target (s): 1 if it was already past (late), else 0."""
     now = time.perf_counter()

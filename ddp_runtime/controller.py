@@ -796,9 +796,7 @@ class Controller:
             self._cold = False
         elif k >= self._next_replan and self._pending is None:
             kind, replan = "replan", True
-            if self._deferred_params is not None:  # identified while the planner ran (thread planner)
-                mpc.set_params(self._deferred_params)
-                self._deferred_params = None
+            self._adopt_deferred()
             x0 = mpc.prepare(x)
             x_pol = mpc.estimate if every else x
             self._next_replan = math.inf  # set when this plan takes effect
@@ -820,11 +818,8 @@ class Controller:
         else:
             kind, replan, plan_out, fb = "policy", False, None, False
             if knot and est is not None:
-                if self.planner is Planner.THREAD:  # the solver may be busy: adopt parameters at the next replan
-                    x_est = est.observe(x)
-                    params = est.params_update()
-                    if params is not None:
-                        self._deferred_params = params
+                if self.planner is Planner.THREAD:
+                    x_est = self._observe_deferring(x)
                 else:
                     x_est = mpc.observe(x)
                 x_pol = x_est if every else x
@@ -870,9 +865,7 @@ class Controller:
             first = not (self._started or self._cold)  # the run's first plan: computed before the start
             kind = "first" if first else ("cold" if mpc.plan is None else "replan")
             knots = None if mpc.plan is None else max(1, int(round((t - self._t_plan) / self.dt)))
-            if self._deferred_params is not None:  # identified while the planner ran (thread planner)
-                mpc.set_params(self._deferred_params)
-                self._deferred_params = None
+            self._adopt_deferred()
             x0 = mpc.prepare(x)
             if thread and not first:  # on the worker; this call returns the plan in effect's control
                 self._submit_calls(x0, t, knots)
@@ -896,14 +889,26 @@ class Controller:
             self._t_ready = t + d * self.control_dt
         else:
             kind = "policy"
-            if thread and mpc.estimator is not None:  # the solver may be busy: adopt parameters at the next replan
-                x_pol = mpc.estimator.observe(x)
-                params = mpc.estimator.params_update()
-                if params is not None:
-                    self._deferred_params = params
+            if thread and mpc.estimator is not None:
+                x_pol = self._observe_deferring(x)
             else:
                 x_pol = mpc.observe(x)
         return self._between_calls(x_pol, t, replan, plan_out, t0, fallback, swapped), kind
+
+    def _observe_deferring(self, x: np.ndarray) -> np.ndarray:
+        """The thread planner's estimate of x (nx,): the solver may be busy, so parameters the
+        estimator identifies now are kept for the next replan (``_adopt_deferred``)."""
+        x_est = self.mpc.estimator.observe(x)
+        params = self.mpc.estimator.params_update()
+        if params is not None:
+            self._deferred_params = params
+        return x_est
+
+    def _adopt_deferred(self) -> None:
+        """Before a replan: the parameters identified while the planner ran (thread planner)."""
+        if self._deferred_params is not None:
+            self.mpc.set_params(self._deferred_params)
+            self._deferred_params = None
 
     def _submit_calls(self, x0: np.ndarray, t: float, knots: int | None) -> None:
         """Clock "calls", thread planner: start the replan from the prepared state x0 (measured at

@@ -263,6 +263,78 @@ def test_thread_planner_swaps_plans_in_from_their_origin():
     assert t["planner"] == "thread" and t["solve"]["n"] >= 5 and t["solve_iterations"]["max"] >= 1
 
 
+class _IdentifyWhileSolving:
+    """An estimator (the Estimator protocol) passing the measurement through; it identifies
+    ``params`` (the model's parameter type) once, at the first observation made while the
+    controller's worker runs a solve (``emitted_at``: that observation's number)."""
+
+    filters_every_period = False
+
+    def __init__(self, params, solving):
+        self.params, self.solving = params, solving
+        self.n, self.emitted_at, self._due = 0, None, False
+
+    def reset(self) -> None:
+        self.n = 0
+
+    def observe(self, x):
+        self.n += 1
+        if self.emitted_at is None and self.solving():
+            self.emitted_at, self._due = self.n, True
+        return np.asarray(x, dtype=float)
+
+    def observe_between(self, x):
+        return np.asarray(x, dtype=float)
+
+    def applied(self, u) -> None:
+        pass
+
+    def period_input(self, u, dt: float) -> None:
+        pass
+
+    def params_update(self):
+        due, self._due = self._due, False
+        return self.params if due else None
+
+
+def _adoptions(mpc, controller) -> list:
+    """Wrap mpc.set_params: each call's (params, whether no solve ran, the estimator's count)."""
+    adopted, set_params = [], mpc.set_params
+
+    def recorded(params):
+        fut = controller._future
+        adopted.append((params, fut is None or fut.done(), mpc.estimator.n))
+        set_params(params)
+
+    mpc.set_params = recorded
+    return adopted
+
+
+def _solving(controller):
+    return lambda: controller._future is not None and not controller._future.done()
+
+
+def test_thread_planner_adopts_identified_parameters_only_between_solves():
+    """Parameters an estimator identifies while the worker solves are kept until the next replan
+    (the solver the worker uses is never changed under it), then planned with (periods clock)."""
+    import dataclasses
+    cfg = make_config("pendubot", "boxqp", control_dt=0.002, duration=2.0, planner="thread")
+    parts = build_controller(cfg)
+    new = dataclasses.replace(parts.problem.params, m2=2.1)
+    ctrl = Controller(parts.mpc, cfg.rate.control_dt, planner="thread")
+    est = parts.mpc.estimator = _IdentifyWhileSolving(new, _solving(ctrl))
+    adopted = _adoptions(parts.mpc, ctrl)
+    x = parts.problem.x0.copy()
+    with ctrl:  # called back to back: the worker is still solving at some calls
+        for k in range(cfg.control_steps):
+            ctrl.control(x, k * cfg.rate.control_dt)
+            if adopted:
+                break
+    assert est.emitted_at is not None  # identified at a call while a solve ran ...
+    assert len(adopted) == 1 and adopted[0][:2] == (new, True)  # ... adopted when none ran,
+    assert adopted[0][2] > est.emitted_at and parts.mpc.problem.params == new  # at a later call
+
+
 def test_thread_planner_in_real_time_swings_up_and_answers_fast():
     """A robot's loop (examples/drive_controller.py --planner thread): 5 s of a pendubot swing-up at
     500 Hz in real time (time.sleep to each 2 ms tick, a hand-written NumPy simulation, 10 % heavier
@@ -413,6 +485,28 @@ def test_benchmark_entry_thread_planner_answers_from_the_plan_in_effect():
     assert rep["latency_periods"]["counts"] == {"0": 1, "1": len(origins) - (c.pending is not None)}
 
 
+def test_benchmark_entry_thread_planner_adopts_identified_parameters_at_the_next_replan():
+    """The entry's calls clock with the thread planner: parameters identified while the worker
+    solves wait for the next replan call, when no solve runs."""
+    import dataclasses
+    c = _thread_entry()
+    c.reset()
+    mpc = c.controller.mpc
+    new = dataclasses.replace(mpc.problem.params, m2=mpc.problem.params.m2 * 1.05)
+    est = mpc.estimator = _IdentifyWhileSolving(new, _solving(c.controller))
+    adopted = _adoptions(mpc, c.controller)
+    x0 = np.zeros(4)
+    try:
+        t = 0.0
+        while not adopted and t < 2.0:  # called back to back
+            c.control(t, x0)
+            t += 0.002
+    finally:
+        c.close()
+    assert est.emitted_at is not None and len(adopted) == 1 and adopted[0][:2] == (new, True)
+    assert adopted[0][2] > est.emitted_at and mpc.problem.params == new
+
+
 def test_benchmark_entry_thread_planner_with_a_fixed_latency_waits_for_it():
     """A fixed latency with the thread planner: a finished plan still takes effect only at its
     measurement's time plus the latency (10 ms: 5 calls)."""
@@ -437,6 +531,15 @@ def test_benchmark_entry_thread_planner_with_a_fixed_latency_waits_for_it():
         assert c.plan is not first and abs(c.t_plan - n_replan) < 1e-12
     finally:
         c.close()
+
+
+def test_periods_overrun_counts_whole_periods_past_the_call_time():
+    from ddp_runtime.closed_loop import periods_overrun
+    now = time.perf_counter()
+    assert periods_overrun(now + 1.0, 0, 0.002) == 0  # early: none
+    assert periods_overrun(now - 1.0, 500, 0.002) == 0  # due now (less than a period late)
+    assert periods_overrun(now - 0.0101, 0, 0.002) >= 5  # 10.1 ms late: at least 5 whole periods
+    assert periods_overrun(now - 0.0101, 3, 0.002) in (2, 3)  # due 6 ms after the clock started
 
 
 def test_a_paced_episode_runs_in_real_time_and_a_slow_call_makes_the_robot_run_late():

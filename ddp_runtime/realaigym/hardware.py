@@ -45,7 +45,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..closed_loop import wait_until
+from ..closed_loop import periods_overrun, wait_until
 
 from .params import DESIGN_C1_MODEL_1_0, ROBOTS, PendulumParams
 from .plant import Plant
@@ -239,8 +239,8 @@ def run_hardware_episode(controller, robot: str, seed: int = 0, options: Hardwar
     paced, clock0, u = bool(getattr(controller, "paced", False)), None, [0.0, 0.0]
     while t < o.t_final:
         if clock0 is not None:
-            late = int((time.perf_counter() - (clock0 + k * o.dt)) / o.dt)
-            for _ in range(max(0, late)):
+            late = periods_overrun(clock0, k, o.dt)
+            for _ in range(late):
                 for _ in range(o.substeps):
                     x = plant.step(x, u, h)
                     past.append(x)

@@ -37,7 +37,7 @@ from typing import Callable, Protocol, runtime_checkable
 
 import numpy as np
 
-from ..closed_loop import wait_until
+from ..closed_loop import periods_overrun, wait_until
 
 from .params import PendulumParams, leaderboard_params
 from .plant import Plant
@@ -218,11 +218,11 @@ def run_episode(controller: BenchmarkController, params: PendulumParams | None =
 
     while t < t_final:
         if clock0 is not None:
-            late = int((time.perf_counter() - (clock0 + calls * dt)) / dt)
+            late = periods_overrun(clock0, calls, dt)
             finite = True
             if late > 0:
                 bursts.append((t, late))
-            for _ in range(max(0, late)):  # periods without a call: the torque sent last held
+            for _ in range(late):  # periods without a call: the torque sent last held
                 if t >= t_final or not finite:
                     break
                 Xm.append(Xm[-1])
