@@ -534,12 +534,19 @@ def test_benchmark_entry_thread_planner_with_a_fixed_latency_waits_for_it():
 
 
 def test_periods_overrun_counts_whole_periods_past_the_call_time():
+    """The whole periods between call k's due time (clock0 + k dt) and now; bounds from the clock
+    read before and after the call (a stalled machine moves the count, never outside them)."""
     from ddp_runtime.closed_loop import periods_overrun
-    now = time.perf_counter()
-    assert periods_overrun(now + 1.0, 0, 0.002) == 0  # early: none
-    assert periods_overrun(now - 1.0, 500, 0.002) == 0  # due now (less than a period late)
-    assert periods_overrun(now - 0.0101, 0, 0.002) >= 5  # 10.1 ms late: at least 5 whole periods
-    assert periods_overrun(now - 0.0101, 3, 0.002) in (2, 3)  # due 6 ms after the clock started
+    dt = 0.002
+    for ago, k in ((-1.0, 0), (0.0101, 0), (0.0101, 3), (0.5, 100), (0.5, 300)):
+        before = time.perf_counter()
+        clock0 = before - ago
+        n = periods_overrun(clock0, k, dt)
+        after = time.perf_counter()
+        lo = max(0, int((before - clock0 - k * dt) / dt))
+        hi = max(0, int((after - clock0 - k * dt) / dt))
+        assert lo <= n <= hi, (ago, k, n, lo, hi)
+    assert periods_overrun(time.perf_counter() + 1.0, 0, dt) == 0  # early: none
 
 
 def test_a_paced_episode_runs_in_real_time_and_a_slow_call_makes_the_robot_run_late():
