@@ -101,6 +101,7 @@ def cmd_swingup(args) -> int:
           f"max|u|={s.max_abs_u:.3f} violations={s.bound_violations} step p50={_fmt(s.step_ms.p50)} ms "
           f"p99={_fmt(s.step_ms.p99)} ms wall={s.wall_s:.1f} s latency={s.latency} "
           f"planner={s.planner.value} [{format_calls(s.calls)}]"
+          + (f" energy pump: {s.pumped_replans} replans" if s.pumped_replans else "")
           + ("" if s.max_state_violation is None else
              f" state bounds: max violation {s.max_state_violation:.2e} (plans {s.max_plan_violation:.2e}, "
              f"{s.infeasible_solves} solves above tol)") + f" -> {args.out}")

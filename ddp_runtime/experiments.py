@@ -583,6 +583,7 @@ def run_swingup(config: SwingupConfig, progress: bool = False, generated_dir=Non
     # the globalised start (mpc.MPCOptions.restart_seeds): stationary plans restarted from seeds
     summary["stationary_restarts"] = int(ctrl.mpc.stationary_restarts)
     summary["stationary"] = [r.as_dict() for r in ctrl.mpc.stationary_log]
+    summary["pumped_replans"] = int(ctrl.mpc.pumped_replans)
     summary["estimation"] = _estimation_summary(config, ctrl.estimator)
     if isinstance(ctrl.estimator, ModelEstimator):
         summary["model_estimation"] = ctrl.estimator.summary()

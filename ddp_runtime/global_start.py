@@ -18,6 +18,12 @@ restart DDP from (mpc.RecedingHorizonController does the restart and keeps the r
   bang+ / bang-   bang-bang at the box, switched every quarter of the horizon;
   random i        piecewise-constant levels uniform in the box over tenths of the horizon, from
                   numpy's default_rng(SeedSequence([restart, i])).
+
+A plan can also move and still not get there: a swing-up that needs more pumps than the horizon
+spans (a small box) plans to hang at an offset with the controls at the box. ``falls_short(X,
+problem)`` recognises it by energy (the plan ends outside the goal set with less mechanical energy
+than the goal's, by more than the goal set's own margin); the controller then applies the pump+
+rollout itself (mpc.MPCOptions.energy_pump) until a plan reaches.
 """
 from __future__ import annotations
 
@@ -132,6 +138,31 @@ def pump_rollout(problem: Problem, x0: np.ndarray, direction: float) -> np.ndarr
         if not np.isfinite(x).all():
             return None
     return U
+
+
+def energy_margin(problem: Problem) -> float | None:
+    """The energy (J) the goal set allows below the goal's: |E(x_ref) - E(x_ref + the configuration
+    tolerances of the task, at rest)|; None without an energy function or a state [q, qd]."""
+    m = problem.model
+    if _actuation(problem) is None or not m.library.has("energy"):
+        return None
+    nq = m.nx // 2
+    x = np.asarray(problem.weights.x_ref, dtype=float).copy()
+    x[:nq] += np.asarray(m.task.success_tol, dtype=float)[:nq]
+    x[nq:] = 0.0
+    p = problem.params
+    return abs(m.energy(problem.weights.x_ref, p) - m.energy(x, p))
+
+
+def falls_short(X: np.ndarray, problem: Problem) -> bool:
+    """The plan X (N+1, nx) ends outside the goal set with less mechanical energy than the goal's by
+    more than ``energy_margin``: within its horizon it does not get there (a swing-up that needs
+    more pumping than the horizon spans). False without an energy function."""
+    margin = energy_margin(problem)
+    if margin is None or in_goal(X[-1], problem):
+        return False
+    m, p = problem.model, problem.params
+    return m.energy(X[-1], p) < m.energy(problem.weights.x_ref, p) - margin
 
 
 def seed_controls(problem: Problem, x0: np.ndarray, restart: int, count: int) -> list[Seed]:

@@ -33,7 +33,8 @@ from .boxqp import BoxQPError
 from .constrained import ALOptions, solve_constrained
 from .ddp import DDPSolver, NonFiniteRolloutError, SolveResult
 from .functions import CallError
-from .global_start import StationaryRestart, as_decision, seed_controls, stationary, u_fraction
+from .global_start import (StationaryRestart, as_decision, energy_margin, falls_short, pump_rollout,
+                           seed_controls, stationary, u_fraction)
 from .problem import Problem
 from .options_schema import coerce, default, option
 from .types import SolverOptions, StopReason, wrap_angles
@@ -117,6 +118,17 @@ class MPCOptions:
     # A warm-started plan is checked too, restarted at most once per quarter horizon. 0: off.
     restart_seeds: int = default("restart_seeds")
     still_fraction: float = 0.05
+    # a swing-up longer than the horizon (global_start.falls_short): once the plans have ended outside
+    # the goal set with less mechanical energy than the goal's for a whole horizon (N knots) without a
+    # break and the robot's energy did not grow meanwhile, each plan that does is replaced by the
+    # model's energy-pumping rollout
+    # (global_start.pump_rollout: the box's side along the actuated joints' velocities, then coasting at
+    # the goal's energy), applied without feedback; the next replan warm-starts DDP from it and keeps
+    # its plan once that plan no longer falls short. Counted in pumped_replans. Needs an energy function,
+    # a finite box and no state bounds (else off). Off here by default: whether the pump suits a model
+    # is its kit's knowledge (kits.ModelKit.pumps_energy); the experiments' option (default on) sets it
+    # through the factory for the kits that pump.
+    energy_pump: bool = False
     # the warm-started replans by iLQR (no knot_hess: about half a full-DDP iteration), the cold
     # plans by the solver options' method (full DDP by default): a cold plan needs the full model
     # (the benchmark's acrobot scores 0.587 with iLQR cold plans, 0.695 with full-DDP ones), a
@@ -194,7 +206,7 @@ _SCHEMA_FIELDS = {"first_iterations": "first_iterations", "step_iterations": "st
                   "rescue_ratio": "warm_start_rescue", "rescue_iterations": "rescue_iterations",
                   "cold_multistart": "cold_multistart", "keep_failed_cold_plan": "keep_failed_cold_plan",
                   "restart_seeds": "restart_seeds", "ilqr_replans": "ilqr_replans",
-                  "restart_multistart": "restart_multistart"}
+                  "restart_multistart": "restart_multistart", "energy_pump": "energy_pump"}
 
 
 #: Solver failures after which a step falls back to the shifted previous plan.
@@ -294,6 +306,9 @@ class RecedingHorizonController:
         # stationary plans restarted from seeds (MPCOptions.restart_seeds): one StationaryRestart each
         self.stationary_log: list[StationaryRestart] = []
         self._last_restart = None  # step_index of the last restart
+        self.pumped_replans = 0  # plans replaced by the energy pump (MPCOptions.energy_pump)
+        self._short = None  # (step_index, the state's energy) at the first of the unbroken plans that fell short
+        self._pumping = False  # the pump is on (until a plan does not fall short)
         # controls sent but not yet applied (a known actuation delay), oldest first
         self._pending = [np.zeros(self.problem.nu) for _ in range(self.options.compensate_delay)]
 
@@ -432,6 +447,9 @@ class RecedingHorizonController:
         if not failed and self._restart_due(plan, cold):
             plan = self._restart_stationary(x, plan, cold)
             u, stopped, restarted = plan.U[0].copy(), plan.stop_reason in FAILED_STOPS, True
+        if not failed and self._pump_due(x, plan):
+            plan = self._pump_plan(x, plan)
+            u = plan.U[0].copy()
         if not failed:
             self.plan = plan
             if restarted or (cold and (stopped or self.multistart)):
@@ -470,6 +488,47 @@ class RecedingHorizonController:
                 self.step_index - self._last_restart < max(self.problem.N // 4, 1):
             return False
         return stationary(plan.U, plan.X, self.problem, o.still_fraction)
+
+    def _pump_due(self, x: np.ndarray, plan: SolveResult) -> bool:
+        """The energy pump applies (MPCOptions.energy_pump, a finite box, no state bounds) and the
+        robot is stuck below the goal's energy: the plans have fallen short of it (global_start.
+        falls_short) for a whole horizon (N knots) without a break while the energy of the state x
+        they start from did not grow by more than the goal set's margin. Then every plan that falls
+        short is pumped until one does not (a swing-up the plans find, or bring energy into, within
+        their horizon, as the paper's, never pumps)."""
+        p = self.problem
+        if not self.options.energy_pump or not p.bounds.finite or p.state_bounds.active:
+            return False
+        if not falls_short(plan.X, p):
+            self._short, self._pumping = None, False
+            return False
+        if self._pumping:
+            return True
+        E = p.model.energy(x, p.params)
+        if self._short is None:
+            self._short = (self.step_index, E)
+        since, E0 = self._short
+        self._pumping = self.step_index - since >= p.N and E <= E0 + energy_margin(p)
+        if self.step_index - since >= p.N and not self._pumping:
+            self._short = (self.step_index, E)  # the energy grew: a new horizon from here
+        return self._pumping
+
+    def _pump_plan(self, x: np.ndarray, plan: SolveResult) -> SolveResult:
+        """The energy-pumping rollout from x (global_start.pump_rollout, pump+) as the plan, without
+        feedback (K = 0), the solve's mu and stop reason kept; ``plan`` itself if the model has none."""
+        p = self.problem
+        U = pump_rollout(p, x, 1.0)
+        if U is None:
+            return plan
+        N, nu, nx = p.N, p.nu, p.nx
+        zeros_k, zeros_K = np.zeros((N, nu)), np.zeros((N, nu, nx))
+        roll = self.solver.rollout(x, np.zeros((N + 1, nx)), as_decision(U, p, self.solver.squash), zeros_k,
+                                   zeros_K, 1.0)
+        if not (np.isfinite(roll.X).all() and np.isfinite(roll.J)):
+            return plan
+        self.pumped_replans += 1
+        return replace(plan, X=roll.X, U=roll.U, V=roll.V, cost=roll.J, gains=Gains(zeros_k, zeros_K),
+                       iterations=0, history=())
 
     def _restart_stationary(self, x: np.ndarray, plan: SolveResult, cold: bool) -> SolveResult:
         """DDP from each seed (global_start.seed_controls) from x, with first_iterations and no time

@@ -381,6 +381,10 @@ OPTIONS: tuple[Option, ...] = (
        "outside the goal set stopped at a stationary point: DDP is restarted from this many seeded control "
        "sequences (energy pumping, bang-bang, random), the cheapest moving plan kept (docs/global_swingup.md); "
        "0: off", lo=0),
+    _o("energy_pump", "run", B, True, "", "a plan that ends outside the goal set with less mechanical energy "
+       "than the goal's falls short (a swing-up longer than the horizon): the model's energy-pumping rollout "
+       "is applied instead until a plan reaches (docs/global_swingup.md); on the models of a kit that "
+       "pumps (the arm's), with a finite box and no state bounds", flag="--no-energy-pump", flag_value=False),
     # [plant]
     _o("substeps", "plant", I, 10, "substeps", "RK4 substeps per control period of the true-physics plant", lo=1),
     # [constraints]
@@ -641,7 +645,8 @@ PLACES = {
     **{k: ("mpc", k) for k in ("first_iterations", "step_iterations", "ilqr_replans", "warm_start_choice",
                                "terminal_slide", "compensate_delay", "hold_P", "hold_enter", "hold_exit", "restart_P",
                                "warm_start_rescue", "rescue_iterations", "rescue_scales", "cold_multistart",
-                               "keep_failed_cold_plan", "restart_multistart", "restart_seeds")},
+                               "keep_failed_cold_plan", "restart_multistart", "restart_seeds",
+                               "energy_pump")},
     **{k: ("rate", k) for k in ("control_dt", "replan_every", "plan_interpolation", "latency", "planner",
                                 "ff_interp", "between", "cold_gap", "wrap_on_start", "rewrap")},
     **{k: ("estimators", k) for k in ("vel_filter_tau", "filter_plan", "observer_gain", "observer_q_gain",

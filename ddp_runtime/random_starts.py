@@ -47,6 +47,7 @@ class StartRun:
     fallbacks: int
     stationary_restarts: int
     wall_s: float
+    pumped_replans: int = 0  # plans replaced by the energy pump (mpc.MPCOptions.energy_pump)
 
 
 def random_states(robot: str, runs: int, seed: int, q_range: float, qd_max: float) -> np.ndarray:
@@ -69,7 +70,8 @@ def run_one(robot: str, index: int, x0: np.ndarray, within: float, cfg: dict, ov
     half = float(np.min(config.bounds.u_max - config.bounds.u_min)) / 2
     return StartRun(robot, index, tuple(float(v) for v in x0), ok, hr["t_swingup"], s["max_abs_u"],
                     s["max_abs_u"] < STILL_FRACTION * half, s["first_solve_stop"], s["first_solve_iterations"],
-                    s["fallbacks"], int(s.get("stationary_restarts", 0)), time.perf_counter() - t0)
+                    s["fallbacks"], int(s.get("stationary_restarts", 0)), time.perf_counter() - t0,
+                    int(s.get("pumped_replans") or 0))
 
 
 def campaign(robots, runs: int, seed: int, q_range: float, qd_max: float, within: float, cfg: dict,
@@ -84,6 +86,7 @@ def campaign(robots, runs: int, seed: int, q_range: float, qd_max: float, within
             if log is not None:
                 print(f"{robot} {i:3d} x0 {np.round(x0, 2).tolist()} up={r.swung_up} t={r.t_swingup} "
                       f"max|u|={r.max_abs_u:.2f} stop={r.first_solve_stop} restarts={r.stationary_restarts} "
+                      f"pumped={r.pumped_replans} "
                       f"wall={r.wall_s:.1f}s", file=log, flush=True)
     return out
 
@@ -97,6 +100,7 @@ def tally(results: list[StartRun]) -> dict:
         out[robot] = {"runs": len(rs), "swung_up": len(ts), "percent": 100.0 * len(ts) / len(rs),
                       "never_moved": sum(r.never_moved for r in rs),
                       "stationary_restarts": sum(r.stationary_restarts for r in rs),
+                      "pumped_runs": [r.index for r in rs if r.pumped_replans],
                       "failed": [r.index for r in rs if not r.swung_up],
                       "t_swingup_p50": float(np.median(ts)) if ts else None, "t_swingup_max": max(ts) if ts else None}
     return out
@@ -133,6 +137,7 @@ def main(argv=None) -> int:
     for robot, t in summary.items():
         print(f"{robot}: {t['swung_up']}/{t['runs']} swing-ups ({t['percent']:.1f} %) within {a.within:g} s, "
               f"never moved {t['never_moved']}, stationary restarts {t['stationary_restarts']}, "
+              f"energy pump in runs {t['pumped_runs']}, "
               f"t_swingup p50 {t['t_swingup_p50']} max {t['t_swingup_max']}, failed {t['failed']}")
     if a.out is not None:
         from .io import write_json  # atomic

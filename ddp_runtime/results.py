@@ -413,6 +413,8 @@ class RunSummary(_Versioned):
     # restarted from seeds, and one record of each (mpc.StationaryRestart.as_dict())
     stationary_restarts: int | None = None
     stationary: tuple[dict, ...] | None = None
+    # plans that fell short of the goal's energy, replaced by the energy pump (MPCOptions.energy_pump)
+    pumped_replans: int | None = None
     # a user family's own results (its model kit's extra_summary, ddp_runtime.kits; the arm's height
     # rule has its field above): {rule: value}; None: the family adds none
     family: dict | None = None

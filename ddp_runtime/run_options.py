@@ -84,6 +84,7 @@ class MPCGroup:
     keep_failed_cold_plan: bool = default("keep_failed_cold_plan")
     restart_multistart: bool = default("restart_multistart")
     restart_seeds: int = default("restart_seeds")
+    energy_pump: bool = default("energy_pump")
 
     def __post_init__(self):
         _validate(self)
@@ -115,7 +116,8 @@ class MPCGroup:
                           cold_multistart=self.cold_multistart, keep_failed_cold_plan=self.keep_failed_cold_plan,
                           constraints=ALOptions() if constraints is None else constraints,
                           restart_seeds=self.restart_seeds, ilqr_replans=self.ilqr_replans,
-                          warm_start_choice=self.warm_start_choice, restart_multistart=self.restart_multistart)
+                          warm_start_choice=self.warm_start_choice, restart_multistart=self.restart_multistart,
+                          energy_pump=self.energy_pump)
 
 
 @dataclass(frozen=True)

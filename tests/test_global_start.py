@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from ddp_runtime import load_model
-from ddp_runtime.global_start import in_goal, seed_controls, stationary, u_fraction
+from ddp_runtime.global_start import energy_margin, falls_short, in_goal, seed_controls, stationary, u_fraction
 from ddp_runtime.mpc import MPCOptions, RecedingHorizonController
 from ddp_runtime.problem import Problem
 from ddp_runtime.types import Backend, Bounds, InputMode, SolverOptions
@@ -97,16 +97,92 @@ def test_the_summary_records_the_restart():
     assert s.stationary_restarts == 1 and s.stationary[0]["cold"] and s.max_abs_u > 1.0
 
 
+def _small_box(**overrides):
+    """The benchmark's rigid pendubot with a 0.5 N m box at 100 Hz: from hanging at rest a swing-up
+    needs many more pumps than the 2 s horizon of its robot file spans."""
+    from ddp_runtime.experiments import build_controller, make_config
+    return build_controller(make_config("pendubot", "boxqp", robot_file="realaigym_c1_rigid", u_max=0.5,
+                                        control_dt=0.01, **overrides)).mpc
+
+
+def test_falls_short_by_the_goals_energy():
+    mpc = _small_box()
+    p = mpc.problem
+    m, E = p.model, (lambda x: p.model.energy(x, p.params))
+    margin = energy_margin(p)
+    x_ref = np.asarray(p.weights.x_ref, dtype=float)
+    assert margin > 0 and margin < 0.1 * (E(x_ref) - E(np.zeros(4)))  # the goal set's own, small
+    hang = np.zeros((p.N + 1, 4))
+    assert falls_short(hang, p)  # hanging at rest: far below the goal's energy
+    assert not falls_short(np.tile(x_ref, (p.N + 1, 1)), p)  # at the goal
+    fast = hang.copy()
+    fast[-1, 2:] = (30.0, -30.0)  # outside the goal set with more energy than the goal's
+    assert E(fast[-1]) > E(x_ref) and not falls_short(fast, p)
+    # a model of a kit that does not pump: its plans are never replaced (a cart's energy grows with its speed)
+    from ddp_runtime.experiments import build_controller, make_config
+    cart = build_controller(make_config("cartpole", "boxqp")).mpc
+    assert cart.options.energy_pump is False and mpc.options.energy_pump is True
+
+
+def test_plans_stuck_short_for_a_horizon_are_replaced_by_the_energy_pump():
+    """Driven along its own plans (the model as the plant): the plans hang at an offset with their
+    controls at the box; once they have done so for a whole horizon with the energy not growing,
+    the energy pump's plan replaces them."""
+    on = _small_box()
+    p = on.problem
+    E = lambda x: p.model.energy(x, p.params)
+    x = p.x0.copy()
+    E_seen = []
+    for k in range(3 * p.N):
+        E_seen.append(E(x))
+        u, plan, _, fallback = on.control(x)
+        if on.pumped_replans:
+            break
+        # the fact (issue 22, item 1): moving, at the box, short of the goal's energy
+        assert not fallback and falls_short(plan.X, p) and not stationary(plan.U, plan.X, p), k
+        x = plan.X[1]
+        u_ddp, plan_ddp = u, plan
+    assert on.pumped_replans == 1 and k >= p.N, k  # not before a horizon of short plans
+    # the energy did not grow over the last horizon (by more than the goal set's margin)
+    assert E_seen[-1] <= E_seen[-1 - p.N] + energy_margin(p)
+    assert np.abs(plan_ddp.U).max() == pytest.approx(0.5)
+    assert not fallback and on.plan is plan
+    assert abs(u[0]) == 0.5 and np.array_equal(plan.U[0], u)  # at the box's side
+    assert np.all(plan.gains.K == 0.0) and np.all(plan.gains.k == 0.0)  # applied without feedback
+    assert set(np.abs(plan.U[:, 0]).round(12)) <= {0.5, 0.0}  # the box's sides, then coasting
+    assert E(plan.X[-1]) > E(plan_ddp.X[-1]) + 10 * energy_margin(p)  # more energy than the solve's plan
+    # without the pump the same plans go on hanging at the offset
+    off = _small_box(energy_pump=False)
+    x = p.x0.copy()
+    for _ in range(k + 1):
+        u_off, plan_off, _, _ = off.control(x)
+        x = plan_off.X[1]
+    assert off.pumped_replans == 0 and falls_short(plan_off.X, p)
+
+
 @pytest.mark.parametrize("options, message", [
     (dict(restart_seeds=-1), r"restart_seeds must be an integer >= 0 \(seeds\), got -1"),
     (dict(restart_seeds=True), "restart_seeds must be an integer >= 0"),
     (dict(still_fraction=0.0), r"still_fraction must be a number in \(0, 1\)"),
     (dict(still_fraction="0.1"), r"still_fraction must be a number in \(0, 1\)"),
+    (dict(energy_pump=1), "energy_pump must be true or false"),
 ])
 def test_bad_options_are_one_line_errors(options, message):
     with pytest.raises(ValueError, match=message) as exc:
         MPCOptions(**options)
     assert "\n" not in str(exc.value)
+
+
+@pytest.mark.slow
+def test_a_swing_up_longer_than_the_horizon_by_the_energy_pump():
+    """The benchmark's rigid pendubot at 0.5 N m from hanging at rest, 100 Hz, 20 s (docs/
+    global_swingup.md): without the pump its plans hang at an offset for the whole run (measured:
+    never up); with it (the default) the energy is pumped and a plan then reaches the top."""
+    from ddp_runtime.experiments import make_config, run_swingup
+    cfg = make_config("pendubot", "boxqp", robot_file="realaigym_c1_rigid", u_max=0.5, control_dt=0.01,
+                      duration=20.0)
+    s = run_swingup(cfg).summary
+    assert s.pumped_replans > 0 and s.height_rule.success and s.max_abs_u <= 0.5 + 1e-12, s.height_rule
 
 
 @pytest.mark.slow

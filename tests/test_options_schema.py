@@ -161,6 +161,9 @@ ADDED_FIELDS = {"model_estimation": None, "constraints_on": None, "qd_max": None
                 "ilqr_replans": False, "second_order": True, "time_budget": None,
                 "warm_start_choice": True, "filter_plan": True,
                 "restart_multistart": True, "planner": "sync",
+                # the energy pump (issue 22, item 1): on, acting only where a plan falls short of the
+                # goal's energy (the reproduce results are bit-identical with it, docs/global_swingup.md)
+                "energy_pump": True,
                 # the entry's online identification (issue 22, item 3), off unless identify_params
                 "identify_params": None, "identify_filter": False, "identify_meas_std": 1e-3,
                 "identify_process_std": 0.05, "identify_rel_std": 0.5, "identify_abs_std": 0.1, "identify_bound": 0.0,

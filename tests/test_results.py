@@ -81,7 +81,7 @@ def test_run_summary_round_trips_and_the_file_is_its_json(which, request, tmp_pa
 
 #: keys added to summary.json after the keys above were frozen (docs/result_files.md lists them):
 #: the globalised start's record (always), any model's estimation and inequalities (when used)
-ADDED_KEYS = ("stationary_restarts", "stationary", "model_estimation", "model_constraints")
+ADDED_KEYS = ("stationary_restarts", "stationary", "model_estimation", "model_constraints", "pumped_replans")
 
 
 def test_summary_keys_are_todays_plus_the_schema_version(arm_run, cart_run):
