@@ -10,7 +10,7 @@ brings, its variant, rigid part, estimator, comes from its kit: factory -> kits 
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -56,8 +56,6 @@ def build_controller(config: SwingupConfig, generated_dir=None) -> ControllerPar
     if config.mpc.warm_start_rescue > 0:
         rescue = rescue_gain(model, kit.rigid_params(params), problem, config.mpc.hold_P)
     mopt = config.mpc.options(config.rate.replan_every, rescue, config.constraints.al_options())
-    if mopt.energy_pump and not kit.pumps_energy:  # (a cart or a free body: energy grows with speed alone)
-        mopt = replace(mopt, energy_pump=False)
     estimator = None
     if config.estimators.active:
         estimator = period_estimator(config, Model(model.library, model.integrator, model.params, model.dt), params)

@@ -140,6 +140,17 @@ def pump_rollout(problem: Problem, x0: np.ndarray, direction: float) -> np.ndarr
     return U
 
 
+def pump_suits(model) -> bool:
+    """The energy pump (mpc.MPCOptions.energy_pump) suits the model: a state [q, qd] whose
+    configuration q is all joint angles (the manifest's states), with an energy function (a
+    linkage of revolute joints: pendulums, the arm; not a cart or a free body, whose energy grows
+    with speed alone)."""
+    states = model.info.get("states") or ()
+    nq = model.nx // 2
+    return (model.nx % 2 == 0 and len(states) == model.nx and model.library.has("energy")
+            and all(bool(st.get("angle")) for st in states[:nq]))
+
+
 def energy_margin(problem: Problem) -> float | None:
     """The energy (J) the goal set allows below the goal's: |E(x_ref) - E(x_ref + the configuration
     tolerances of the task, at rest)|; None without an energy function or a state [q, qd]."""

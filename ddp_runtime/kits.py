@@ -44,10 +44,6 @@ class ModelKit(Protocol):
     family: str  # the family's name (e.g. "arm", "cart")
     models: tuple  # the generated models' names the kit serves
     brings: tuple  # what it brings that others lack, named in messages ("robot files", "MuJoCo")
-    # the energy pump (mpc.MPCOptions.energy_pump) suits the family: its configuration is joint
-    # angles whose swing the actuated joints pump (not a cart or a free body, whose energy grows
-    # with speed alone)
-    pumps_energy: bool
 
     def experiment_error(self, name: str) -> str | None:
         """Why the family's model ``name`` has no closed-loop experiment (None: no objection)."""
@@ -100,7 +96,6 @@ class GenericKit:
     family: str = "generic"
     models: tuple = ()
     brings: tuple = ()
-    pumps_energy: bool = False
 
     def experiment_error(self, name: str) -> str | None:
         return None

@@ -34,7 +34,7 @@ from .constrained import ALOptions, solve_constrained
 from .ddp import DDPSolver, NonFiniteRolloutError, SolveResult
 from .functions import CallError
 from .global_start import (StationaryRestart, as_decision, energy_margin, falls_short, pump_rollout,
-                           seed_controls, stationary, u_fraction)
+                           pump_suits, seed_controls, stationary, u_fraction)
 from .problem import Problem
 from .options_schema import coerce, default, option
 from .types import SolverOptions, StopReason, wrap_angles
@@ -125,10 +125,9 @@ class MPCOptions:
     # (global_start.pump_rollout: the box's side along the actuated joints' velocities, then coasting at
     # the goal's energy), applied without feedback; the next replan warm-starts DDP from it and keeps
     # its plan once that plan no longer falls short. Counted in pumped_replans. Needs an energy function,
-    # a finite box and no state bounds (else off). Off here by default: whether the pump suits a model
-    # is its kit's knowledge (kits.ModelKit.pumps_energy); the experiments' option (default on) sets it
-    # through the factory for the kits that pump.
-    energy_pump: bool = False
+    # a finite box, no state bounds and a model the pump suits (global_start.pump_suits: its
+    # configuration all joint angles, by the manifest); else off.
+    energy_pump: bool = default("energy_pump")
     # the warm-started replans by iLQR (no knot_hess: about half a full-DDP iteration), the cold
     # plans by the solver options' method (full DDP by default): a cold plan needs the full model
     # (the benchmark's acrobot scores 0.587 with iLQR cold plans, 0.695 with full-DDP ones), a
@@ -497,7 +496,7 @@ class RecedingHorizonController:
         short is pumped until one does not (a swing-up the plans find, or bring energy into, within
         their horizon, as the paper's, never pumps)."""
         p = self.problem
-        if not self.options.energy_pump or not p.bounds.finite or p.state_bounds.active:
+        if not self.options.energy_pump or not p.bounds.finite or p.state_bounds.active or not pump_suits(p.model):
             return False
         if not falls_short(plan.X, p):
             self._short, self._pumping = None, False

@@ -383,8 +383,8 @@ OPTIONS: tuple[Option, ...] = (
        "0: off", lo=0),
     _o("energy_pump", "run", B, True, "", "a plan that ends outside the goal set with less mechanical energy "
        "than the goal's falls short (a swing-up longer than the horizon): the model's energy-pumping rollout "
-       "is applied instead until a plan reaches (docs/global_swingup.md); on the models of a kit that "
-       "pumps (the arm's), with a finite box and no state bounds", flag="--no-energy-pump", flag_value=False),
+       "is applied instead until a plan reaches (docs/global_swingup.md); for a model whose configuration is "
+       "joint angles, with a finite box and no state bounds", flag="--no-energy-pump", flag_value=False),
     # [plant]
     _o("substeps", "plant", I, 10, "substeps", "RK4 substeps per control period of the true-physics plant", lo=1),
     # [constraints]

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from ddp_runtime import load_model
-from ddp_runtime.global_start import energy_margin, falls_short, in_goal, seed_controls, stationary, u_fraction
+from ddp_runtime.global_start import (energy_margin, falls_short, in_goal, pump_suits, seed_controls, stationary,
+                                      u_fraction)
 from ddp_runtime.mpc import MPCOptions, RecedingHorizonController
 from ddp_runtime.problem import Problem
 from ddp_runtime.types import Backend, Bounds, InputMode, SolverOptions
@@ -118,10 +119,10 @@ def test_falls_short_by_the_goals_energy():
     fast = hang.copy()
     fast[-1, 2:] = (30.0, -30.0)  # outside the goal set with more energy than the goal's
     assert E(fast[-1]) > E(x_ref) and not falls_short(fast, p)
-    # a model of a kit that does not pump: its plans are never replaced (a cart's energy grows with its speed)
-    from ddp_runtime.experiments import build_controller, make_config
-    cart = build_controller(make_config("cartpole", "boxqp")).mpc
-    assert cart.options.energy_pump is False and mpc.options.energy_pump is True
+    # the pump suits a linkage of joint angles, not a cart or a free body (energy grows with speed alone)
+    assert pump_suits(m) and pump_suits(load_model("pendubot_periodic", "rk4"))
+    assert not pump_suits(load_model("cartpole", "rk4")) and not pump_suits(load_model("planar_quadrotor", "rk4"))
+    assert mpc.options.energy_pump is True and MPCOptions().energy_pump is True
 
 
 def test_plans_stuck_short_for_a_horizon_are_replaced_by_the_energy_pump():

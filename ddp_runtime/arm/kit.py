@@ -41,7 +41,6 @@ class ArmKit:
     family: str = "arm"
     models: tuple = ARM_MODELS
     brings: tuple = ("robot files", "MuJoCo")
-    pumps_energy: bool = True  # two joint angles, one actuated (the energy pump swings them up)
 
     def experiment_error(self, name: str) -> str | None:
         """The arm's two test models (arm_full, arm_linear) have no swing-up experiment."""
