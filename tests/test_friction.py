@@ -395,6 +395,43 @@ def test_rotor_identification_recovers_the_reflected_inertia():
         EstimationOptions(rotor_prior_std=0.0)
 
 
+def test_known_rotor_and_friction_are_not_absorbed_by_the_base_parameters():
+    """A rotor (Ir 1e-3 kg m^2, gr 6) and Coulomb friction (0.05 / 0.08 N m) the controller knows
+    (its prior's) but does not identify: the regression takes their torques off (known_torque), so
+    on noise-free data a1..a5, b1, b2 come out as the rigid arm's and params() keeps the prior's Ir
+    and cf once. Told nothing of them, the same regression bends the base parameters to fit them
+    (what made the paper's arm with a known rotor fall, docs/friction.md)."""
+    truth = replace(NOMINAL, cf1=0.05, cf2=0.08, Ir=1e-3, gr=6.0)
+    dt = 0.005
+    X, tau = _excited_run(truth, dt, 6.0, seed=4)
+    opts = EstimationOptions(prior_rel_std=1e3, damping_prior_std=1e3, qd_std=0.0, torque_std=1e-3, window=1)
+    known = ParameterEstimator(truth, dt, opts)
+    blind = ParameterEstimator(replace(NOMINAL, gr=6.0), dt, opts)
+    for s in range(len(tau)):
+        known.add(X[s], tau[s], X[s + 1])
+        blind.add(X[s], tau[s], X[s + 1])
+    theta = base_parameters(truth)
+    err_known = np.abs(known.theta() - theta)[:5].max() / np.abs(theta[:5]).max()
+    err_blind = np.abs(blind.theta() - theta)[:5].max() / np.abs(theta[:5]).max()
+    assert err_known < 1e-3 and err_blind > 10 * err_known, (err_known, err_blind)
+    p = known.params()
+    assert (p.Ir, p.gr, p.cf1, p.cf2) == (truth.Ir, truth.gr, truth.cf1, truth.cf2)
+    assert ParameterEstimator(NOMINAL, dt, opts).known_torque(X[0], X[1]) is None  # nothing known: unchanged
+
+
+@pytest.mark.slow
+def test_a_known_rotor_swings_up_with_the_default_identification():
+    """The paper's arm with the geared rotor of examples/paper_arm_rotor.toml, told to the
+    controller: with the default online identification the acrobot swings up (it fell before the
+    known rotor was taken off the regression; docs/friction.md, "A rotor inertia")."""
+    from pathlib import Path
+
+    from ddp_runtime.experiments import make_config, run_swingup
+    rotor = Path(__file__).resolve().parent.parent / "examples" / "paper_arm_rotor.toml"
+    s = run_swingup(make_config("acrobot", "boxqp", robot_file=str(rotor), duration=6.0)).summary
+    assert s.success and s.t_upright < 4.0 and max(s.final_q_error) < 0.01, (s.t_upright, s.final_q_error)
+
+
 def _config_swingup(robot, config_file, faults: FaultConfig, seed: int, overrides=None, **estimation):
     """One swing-up with a --config file, SwingupConfig ``overrides`` and EstimationOptions fields
     over its [estimation]."""

@@ -350,10 +350,26 @@ class ParameterEstimator:
             cols.append(bias_column(self.bias_joint))
         return np.hstack(cols) if len(cols) > 1 else Y
 
+    def known_torque(self, x0: np.ndarray, x1: np.ndarray) -> np.ndarray | None:
+        """(2,) joint torques of the prior's terms that the regression has no columns for over the
+        interval x0 -> x1: the rotor's reflected inertia (prior Ir > 0 not identified) and Coulomb
+        friction (prior cf > 0 without friction in the estimate). Y theta = tau minus these, so the
+        base parameters do not absorb them (params() keeps them from the prior: counted once).
+        None when there are none."""
+        p, o = self.prior, self.options
+        out = None
+        if p.Ir != 0.0 and not o.rotor:
+            out = rotor_column((x1[2:] - x0[2:]) / self.dt, p.gr)[:, 0] * p.Ir
+        if (p.cf1 != 0.0 or p.cf2 != 0.0) and not o.friction:
+            f = friction_columns(0.5 * (x0[2:] + x1[2:]), p.kf) @ np.array([p.cf1, p.cf2])
+            out = f if out is None else out + f
+        return out
+
     def add(self, x0: np.ndarray, tau: np.ndarray, x1: np.ndarray) -> None:
         """One interval: measured states x0, x1 (nx,) and the joint torques tau (2,) held between."""
         self._Yw += self.row(x0, x1)
-        self._tw += tau
+        known = self.known_torque(x0, x1)
+        self._tw += tau if known is None else tau - known
         self._q2w += 0.5 * (x0[1] + x1[1])
         self._nw += 1
         self.intervals += 1
