@@ -121,12 +121,11 @@ class MPCOptions:
     # a swing-up longer than the horizon (global_start.falls_short): once the plans have ended outside
     # the goal set with less mechanical energy than the goal's for a whole horizon (N knots) without a
     # break and the robot's energy did not grow meanwhile, each plan that does is replaced by the
-    # model's energy-pumping rollout
-    # (global_start.pump_rollout: the box's side along the actuated joints' velocities, then coasting at
-    # the goal's energy), applied without feedback; the next replan warm-starts DDP from it and keeps
-    # its plan once that plan no longer falls short. Counted in pumped_replans. Needs an energy function,
-    # a finite box, no state bounds and a model the pump suits (global_start.pump_suits: its
-    # configuration all joint angles, by the manifest); else off.
+    # model's energy-pumping rollout (global_start.pump_rollout: the box's side along the actuated
+    # joints' velocities, then coasting at the goal's energy), applied without feedback; the next
+    # replan warm-starts DDP from it and keeps its plan once that plan no longer falls short. Counted
+    # in pumped_replans. Needs a finite box, no state bounds and a model the pump suits
+    # (global_start.pump_suits: an energy function, its configuration all joint angles); else off.
     energy_pump: bool = default("energy_pump")
     # the warm-started replans by iLQR (no knot_hess: about half a full-DDP iteration), the cold
     # plans by the solver options' method (full DDP by default): a cold plan needs the full model
@@ -496,7 +495,7 @@ class RecedingHorizonController:
         short is pumped until one does not (a swing-up the plans find, or bring energy into, within
         their horizon, as the paper's, never pumps)."""
         p = self.problem
-        if not self.options.energy_pump or not p.bounds.finite or p.state_bounds.active or not pump_suits(p.model):
+        if not (self.options.energy_pump and p.bounds.finite and pump_suits(p.model)) or p.state_bounds.active:
             return False
         if not falls_short(plan.X, p):
             self._short, self._pumping = None, False

@@ -319,8 +319,9 @@ class DDPController:
                                # the multistart keeps its cheapest cold plan even when its solve stopped at mu_max
                                cold_multistart=f.cold_multistart,
                                keep_failed_cold_plan=f.cold_multistart or f.periodic_cost,
-                               # the globalised start and the energy pump (docs/global_swingup.md) are off here: the entry's
-                               # shipped scores stay as they were (its cold starts have their own seeds)
+                               # the globalised start and the energy pump (docs/global_swingup.md) are off
+                               # here: the entry's shipped scores stay as they were (its cold starts have
+                               # their own seeds)
                                restart_seeds=0, energy_pump=False, ilqr_replans=f.ilqr_replans,
                                warm_start_choice=f.warm_start_choice,
                                restart_multistart=f.restart_multistart,
