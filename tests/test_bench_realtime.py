@@ -113,8 +113,11 @@ def test_pacer_keeps_the_period_and_counts_late_starts():
             time.sleep(0.005)  # an overrun of the 2 ms period
     assert all(s >= t for s, t in zip(seen, ticks))  # never before its tick
     gaps = np.diff(ticks)
-    assert gaps[:3] == pytest.approx([0.002] * 3, abs=1e-12)
-    assert gaps[3] >= 0.005 and gaps[4] == pytest.approx(0.002, abs=1e-12) and p.late == 1
+    # a tick is the previous one + 0.002 in floating point: a difference of two ticks is 0.002 to a
+    # few ulps of the tick's magnitude (perf_counter counts from boot: 2e-11 s after 18 h up)
+    tol = 4 * float(np.spacing(max(ticks)))
+    assert gaps[:3] == pytest.approx([0.002] * 3, abs=tol)
+    assert gaps[3] >= 0.005 and gaps[4] == pytest.approx(0.002, abs=tol) and p.late == 1
     assert br.Pacer(None).late == 0
 
 
