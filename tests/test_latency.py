@@ -318,18 +318,20 @@ def test_thread_planner_adopts_identified_parameters_only_between_solves():
     """Parameters an estimator identifies while the worker solves are kept until the next replan
     (the solver the worker uses is never changed under it), then planned with (periods clock)."""
     import dataclasses
-    cfg = make_config("pendubot", "boxqp", control_dt=0.002, duration=2.0, planner="thread")
+    cfg = make_config("pendubot", "boxqp", control_dt=0.002, duration=0.2, planner="thread")
     parts = build_controller(cfg)
     new = dataclasses.replace(parts.problem.params, m2=2.1)
     ctrl = Controller(parts.mpc, cfg.rate.control_dt, planner="thread")
     est = parts.mpc.estimator = _IdentifyWhileSolving(new, _solving(ctrl))
     adopted = _adoptions(parts.mpc, ctrl)
     x = parts.problem.x0.copy()
-    with ctrl:  # called back to back: the worker is still solving at some calls
-        for k in range(cfg.control_steps):
+    deadline = time.perf_counter() + 30.0  # (wall time: a loaded machine's worker is slow)
+    with ctrl:  # called nearly back to back: the worker is still solving at some calls
+        k = 0
+        while not adopted and time.perf_counter() < deadline:
             ctrl.control(x, k * cfg.rate.control_dt)
-            if adopted:
-                break
+            k += 1
+            time.sleep(1e-4)
     assert est.emitted_at is not None  # identified at a call while a solve ran ...
     assert len(adopted) == 1 and adopted[0][:2] == (new, True)  # ... adopted when none ran,
     assert adopted[0][2] > est.emitted_at and parts.mpc.problem.params == new  # at a later call
@@ -496,11 +498,13 @@ def test_benchmark_entry_thread_planner_adopts_identified_parameters_at_the_next
     est = mpc.estimator = _IdentifyWhileSolving(new, _solving(c.controller))
     adopted = _adoptions(mpc, c.controller)
     x0 = np.zeros(4)
+    deadline = time.perf_counter() + 30.0  # (wall time: a loaded machine's worker is slow)
     try:
         t = 0.0
-        while not adopted and t < 2.0:  # called back to back
+        while not adopted and time.perf_counter() < deadline:  # called nearly back to back
             c.control(t, x0)
             t += 0.002
+            time.sleep(1e-4)
     finally:
         c.close()
     assert est.emitted_at is not None and len(adopted) == 1 and adopted[0][:2] == (new, True)
