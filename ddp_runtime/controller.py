@@ -913,9 +913,7 @@ class Controller:
     def _submit_calls(self, x0: np.ndarray, t: float, knots: int | None) -> None:
         """Clock "calls", thread planner: start the replan from the prepared state x0 (measured at
         t s) on the worker; it may take effect once finished and (a fixed latency) not before t + d."""
-        if self._executor is None:
-            self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ddp-planner")
-        self._future = self._executor.submit(self._job_calls, np.array(x0), knots)
+        self._future = self._worker().submit(self._job_calls, np.array(x0), knots)
         self._pending_calls = (self._future, t, None)
         d = 0 if self.latency.measured else self.latency.periods(0.0, self.control_dt)
         self._t_ready = t + d * self.control_dt
@@ -936,9 +934,7 @@ class Controller:
             return pend
         plan, u0, fallback, wall = fut.result()  # a worker exception propagates here, as in the sync planner
         self._future = None
-        self.calls.add("solve", wall)
-        self._solve_iterations.append(int(plan.iterations) if plan is not None else 0)
-        self._solve_fallbacks += int(fallback)
+        self._count_solve(wall, plan, fallback)
         if self.latency.measured:
             self._t_ready = max(self._t_ready, t_origin + self.latency.periods(wall, self.control_dt) * self.control_dt)
         self._pending_calls = (plan, t_origin, u0)
@@ -1000,9 +996,7 @@ class Controller:
             if isinstance(pend.payload, Future):  # finished: its latency from its wall time
                 entry, wall = fut.result()  # a worker exception propagates here, as in the sync planner
                 entry.wall_s = wall
-                self.calls.add("solve", wall)
-                self._solve_iterations.append(int(entry.plan.iterations) if entry.plan is not None else 0)
-                self._solve_fallbacks += int(entry.fallback)
+                self._count_solve(wall, entry.plan, entry.fallback)
                 self._log_plan(entry)
                 ready = max(pend.ready, pend.origin + self.latency.periods(wall, self.control_dt))
                 pend = self._pending = PendingPlan(entry, pend.origin, ready)
@@ -1018,14 +1012,24 @@ class Controller:
 
     def _submit(self, x0: np.ndarray, k: int, knots: int) -> None:
         """Start a replan from the prepared state x0 (measured at period k) on the worker thread."""
+        fut = self._worker().submit(self._job, np.array(x0), k, knots)
+        self._future = fut
+        d = self.latency.periods(0.0, self.control_dt) if not self.latency.measured else 0
+        self._pending = PendingPlan(fut, k, k + d)
+
+    def _worker(self) -> ThreadPoolExecutor:
+        """The thread planner's worker (one thread), started at its first solve."""
         if self._executor is None:
             # (the interpreter's switch interval stays at its default: shortened to control_dt / 20 it
             # did not make the control calls faster, measured; the worker releases the lock in its C calls)
             self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ddp-planner")
-        fut = self._executor.submit(self._job, np.array(x0), k, knots)
-        self._future = fut
-        d = self.latency.periods(0.0, self.control_dt) if not self.latency.measured else 0
-        self._pending = PendingPlan(fut, k, k + d)
+        return self._executor
+
+    def _count_solve(self, wall: float, plan, fallback: bool) -> None:
+        """A finished worker solve in the call timing: its wall time (s), iterations, fallback."""
+        self.calls.add("solve", wall)
+        self._solve_iterations.append(int(plan.iterations) if plan is not None else 0)
+        self._solve_fallbacks += int(fallback)
 
     def _job(self, x0: np.ndarray, k: int, knots: int):
         """On the worker: the solve and the plan's policy (its own step function's buffers)."""

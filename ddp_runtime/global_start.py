@@ -121,12 +121,13 @@ def pump_rollout(problem: Problem, x0: np.ndarray, direction: float) -> np.ndarr
     b, p = problem.bounds, problem.params
     _, centre = _half_and_centre(problem)
     nq = m.nx // 2
-    E_goal = m.energy(problem.weights.x_ref, p)
+    energy, stepper = m.energy_meter(p), m.stepper(p, problem.dt)  # (validated once: a loop of N knots)
+    E_goal = energy(np.asarray(problem.weights.x_ref, dtype=float))
     x = np.asarray(x0, dtype=float).copy()
     U = np.empty((problem.N, m.nu))
     pumping = True
     for i in range(problem.N):
-        if pumping and m.energy(x, p) >= PUMP_ENERGY * E_goal:
+        if pumping and energy(x) >= PUMP_ENERGY * E_goal:
             pumping = False
         if pumping:
             v = S.T @ x[nq:]
@@ -134,7 +135,7 @@ def pump_rollout(problem: Problem, x0: np.ndarray, direction: float) -> np.ndarr
             U[i] = np.where(side > 0, b.u_max, b.u_min)
         else:
             U[i] = centre
-        x = m.step(x, U[i], p, problem.dt)
+        x = stepper.step(x, U[i])
         if not np.isfinite(x).all():
             return None
     return U
@@ -151,29 +152,41 @@ def pump_suits(model) -> bool:
             and all(bool(st.get("angle")) for st in states[:nq]))
 
 
-def energy_margin(problem: Problem) -> float | None:
-    """The energy (J) the goal set allows below the goal's: |E(x_ref) - E(x_ref + the configuration
-    tolerances of the task, at rest)|; None without an energy function or a state [q, qd]."""
+@dataclass(frozen=True)
+class EnergyGoal:
+    """The goal's mechanical energy E (J) and the margin (J) the goal set allows below it:
+    |E - E(x_ref + the task's configuration tolerances, at rest)|; ``meter`` E(x) of the problem's
+    model and parameters (model.EnergyMeter)."""
+
+    energy: float
+    margin: float
+    meter: object
+
+
+def energy_goal(problem: Problem) -> EnergyGoal | None:
+    """The problem's EnergyGoal; None without an energy function or a state [q, qd]."""
     m = problem.model
     if _actuation(problem) is None or not m.library.has("energy"):
         return None
     nq = m.nx // 2
-    x = np.asarray(problem.weights.x_ref, dtype=float).copy()
+    meter = m.energy_meter(problem.params)
+    x_ref = np.asarray(problem.weights.x_ref, dtype=float)
+    x = x_ref.copy()
     x[:nq] += np.asarray(m.task.success_tol, dtype=float)[:nq]
     x[nq:] = 0.0
-    p = problem.params
-    return abs(m.energy(problem.weights.x_ref, p) - m.energy(x, p))
+    E = meter(x_ref)
+    return EnergyGoal(E, abs(E - meter(x)), meter)
 
 
-def falls_short(X: np.ndarray, problem: Problem) -> bool:
+def falls_short(X: np.ndarray, problem: Problem, goal: EnergyGoal | None = None) -> bool:
     """The plan X (N+1, nx) ends outside the goal set with less mechanical energy than the goal's by
-    more than ``energy_margin``: within its horizon it does not get there (a swing-up that needs
-    more pumping than the horizon spans). False without an energy function."""
-    margin = energy_margin(problem)
-    if margin is None or in_goal(X[-1], problem):
+    more than its margin: within its horizon it does not get there (a swing-up that needs more
+    pumping than the horizon spans). ``goal``: energy_goal(problem), passed to reuse it. False
+    without an energy function."""
+    if in_goal(X[-1], problem):
         return False
-    m, p = problem.model, problem.params
-    return m.energy(X[-1], p) < m.energy(problem.weights.x_ref, p) - margin
+    goal = energy_goal(problem) if goal is None else goal
+    return goal is not None and goal.meter(np.asarray(X[-1], dtype=float)) < goal.energy - goal.margin
 
 
 def seed_controls(problem: Problem, x0: np.ndarray, restart: int, count: int) -> list[Seed]:

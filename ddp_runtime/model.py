@@ -63,6 +63,26 @@ class Stepper:
         return self._out.copy()
 
 
+class EnergyMeter:
+    """E(x) (J) of the generated ``energy`` with the parameters fixed at construction
+    (Model.energy_meter), on buffers of its own: for loops over a plan's knots, where
+    Model.energy's per-call validation costs more than the function. x (nx,), checked by shape."""
+
+    def __init__(self, fn, p: np.ndarray, nx: int):
+        self._fn, self.nx = fn, nx
+        self._x = fn.inp["x"]
+        fn.inp["p"][:] = p
+        self._out = fn.out["E"]
+
+    def __call__(self, x) -> float:
+        x = np.asarray(x, dtype=float)
+        if x.shape != (self.nx,):
+            raise ValueError(f"energy: x must have shape ({self.nx},), got {x.shape}")
+        self._x[:] = x
+        self._fn.run()
+        return float(self._out[0])
+
+
 @dataclass(frozen=True)
 class KnotDerivatives:
     """First-order dynamics and second-order cost expansion at one knot.
@@ -277,6 +297,12 @@ class Model:
         if not self.library.has("energy"):
             raise ValueError(f"model {self.name!r} has no energy function")
         return float(self.fn("energy")(self._x(x), self._p(params))[0][0, 0])
+
+    def energy_meter(self, params=None) -> EnergyMeter:
+        """Model.energy bound to ``params`` (validated once), on buffers of its own."""
+        if not self.library.has("energy"):
+            raise ValueError(f"model {self.name!r} has no energy function")
+        return EnergyMeter(self.library.function("energy"), self._p(params), self.nx)
 
     def points(self, x, params=None) -> np.ndarray:
         """(k, 2) planar points of the specification's kinematics (for drawing)."""

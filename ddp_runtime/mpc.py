@@ -33,7 +33,7 @@ from .boxqp import BoxQPError
 from .constrained import ALOptions, solve_constrained
 from .ddp import DDPSolver, NonFiniteRolloutError, SolveResult
 from .functions import CallError
-from .global_start import (StationaryRestart, as_decision, energy_margin, falls_short, pump_rollout,
+from .global_start import (StationaryRestart, as_decision, energy_goal, falls_short, pump_rollout,
                            pump_suits, seed_controls, stationary, u_fraction)
 from .problem import Problem
 from .options_schema import coerce, default, option
@@ -307,6 +307,7 @@ class RecedingHorizonController:
         self.pumped_replans = 0  # plans replaced by the energy pump (MPCOptions.energy_pump)
         self._short = None  # (step_index, the state's energy) at the first of the unbroken plans that fell short
         self._pumping = False  # the pump is on (until a plan does not fall short)
+        self._goal = None  # (the problem, its global_start.EnergyGoal), computed once per problem
         # controls sent but not yet applied (a known actuation delay), oldest first
         self._pending = [np.zeros(self.problem.nu) for _ in range(self.options.compensate_delay)]
 
@@ -497,16 +498,19 @@ class RecedingHorizonController:
         p = self.problem
         if not (self.options.energy_pump and p.bounds.finite and pump_suits(p.model)) or p.state_bounds.active:
             return False
-        if not falls_short(plan.X, p):
+        if self._goal is None or self._goal[0] is not p:  # (a new problem: new parameters or weights)
+            self._goal = (p, energy_goal(p))
+        goal = self._goal[1]
+        if not falls_short(plan.X, p, goal):
             self._short, self._pumping = None, False
             return False
         if self._pumping:
             return True
-        E = p.model.energy(x, p.params)
+        E = goal.meter(np.asarray(x, dtype=float))
         if self._short is None:
             self._short = (self.step_index, E)
         since, E0 = self._short
-        self._pumping = self.step_index - since >= p.N and E <= E0 + energy_margin(p)
+        self._pumping = self.step_index - since >= p.N and E <= E0 + goal.margin
         if self.step_index - since >= p.N and not self._pumping:
             self._short = (self.step_index, E)  # the energy grew: a new horizon from here
         return self._pumping

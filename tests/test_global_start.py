@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from ddp_runtime import load_model
-from ddp_runtime.global_start import (energy_margin, falls_short, in_goal, pump_suits, seed_controls, stationary,
+from ddp_runtime.global_start import (energy_goal, falls_short, in_goal, pump_suits, seed_controls, stationary,
                                       u_fraction)
 from ddp_runtime.mpc import MPCOptions, RecedingHorizonController
 from ddp_runtime.problem import Problem
@@ -110,7 +110,10 @@ def test_falls_short_by_the_goals_energy():
     mpc = _small_box()
     p = mpc.problem
     m, E = p.model, (lambda x: p.model.energy(x, p.params))
-    margin = energy_margin(p)
+    goal = energy_goal(p)
+    margin = goal.margin
+    for x in (np.zeros(4), np.array([0.3, -1.2, 2.0, -4.0])):  # the bound meter: Model.energy's numbers
+        assert goal.meter(x) == E(x)
     x_ref = np.asarray(p.weights.x_ref, dtype=float)
     assert margin > 0 and margin < 0.1 * (E(x_ref) - E(np.zeros(4)))  # the goal set's own, small
     hang = np.zeros((p.N + 1, 4))
@@ -145,13 +148,13 @@ def test_plans_stuck_short_for_a_horizon_are_replaced_by_the_energy_pump():
         u_ddp, plan_ddp = u, plan
     assert on.pumped_replans == 1 and k >= p.N, k  # not before a horizon of short plans
     # the energy did not grow over the last horizon (by more than the goal set's margin)
-    assert E_seen[-1] <= E_seen[-1 - p.N] + energy_margin(p)
+    assert E_seen[-1] <= E_seen[-1 - p.N] + energy_goal(p).margin
     assert np.abs(plan_ddp.U).max() == pytest.approx(0.5)
     assert not fallback and on.plan is plan
     assert abs(u[0]) == 0.5 and np.array_equal(plan.U[0], u)  # at the box's side
     assert np.all(plan.gains.K == 0.0) and np.all(plan.gains.k == 0.0)  # applied without feedback
     assert set(np.abs(plan.U[:, 0]).round(12)) <= {0.5, 0.0}  # the box's sides, then coasting
-    assert E(plan.X[-1]) > E(plan_ddp.X[-1]) + 10 * energy_margin(p)  # more energy than the solve's plan
+    assert E(plan.X[-1]) > E(plan_ddp.X[-1]) + 10 * energy_goal(p).margin  # more energy than the solve's plan
     # without the pump the same plans go on hanging at the offset
     off = _small_box(energy_pump=False)
     x = p.x0.copy()

@@ -326,12 +326,11 @@ def test_thread_planner_adopts_identified_parameters_only_between_solves():
     adopted = _adoptions(parts.mpc, ctrl)
     x = parts.problem.x0.copy()
     deadline = time.perf_counter() + 30.0  # (wall time: a loaded machine's worker is slow)
-    with ctrl:  # called nearly back to back: the worker is still solving at some calls
+    with ctrl:  # called back to back: the worker is still solving at some knots' calls
         k = 0
         while not adopted and time.perf_counter() < deadline:
             ctrl.control(x, k * cfg.rate.control_dt)
             k += 1
-            time.sleep(1e-4)
     assert est.emitted_at is not None  # identified at a call while a solve ran ...
     assert len(adopted) == 1 and adopted[0][:2] == (new, True)  # ... adopted when none ran,
     assert adopted[0][2] > est.emitted_at and parts.mpc.problem.params == new  # at a later call
@@ -501,10 +500,9 @@ def test_benchmark_entry_thread_planner_adopts_identified_parameters_at_the_next
     deadline = time.perf_counter() + 30.0  # (wall time: a loaded machine's worker is slow)
     try:
         t = 0.0
-        while not adopted and time.perf_counter() < deadline:  # called nearly back to back
+        while not adopted and time.perf_counter() < deadline:  # called back to back
             c.control(t, x0)
             t += 0.002
-            time.sleep(1e-4)
     finally:
         c.close()
     assert est.emitted_at is not None and len(adopted) == 1 and adopted[0][:2] == (new, True)

@@ -331,9 +331,8 @@ class DDPController:
         # the measurement meets them: the delay predictor, then the observer or (without it) the filter
         from ddp_runtime.estimators import EstimatorChain, VelocityLowPass, VelocityObserver
         parts = []
-        if f.planner == "thread":  # the estimators' own function buffers: the worker's solve uses the model's
-            from ddp_runtime.model import load_model as _load
-            model = _load(name, "rk4", params, f.dt)
+        if self.paced:  # the estimators' own function buffers: the worker's solve uses the model's
+            model = load_model(name, "rk4", params, f.dt)
         if f.delay_max_steps > 0:
             from ddp_runtime.delay import DelayEstimator
             parts.append(DelayEstimator(model, self.problem.params, CALL_DT, max_steps=f.delay_max_steps))
@@ -383,7 +382,8 @@ class DDPController:
     def paced(self) -> bool:
         """True with the thread planner: a simulation runs this controller in real time
         (simulate.run_episode), since its plans take effect when the worker has finished them."""
-        return self.f.planner == "thread"
+        from ddp_runtime.latency import Planner
+        return Planner(self.f.planner) is Planner.THREAD
 
     def close(self) -> None:
         """Stop the thread planner's worker (a later call starts it again)."""
