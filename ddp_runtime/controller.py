@@ -440,6 +440,9 @@ class Controller:
         self._pending: PendingPlan | None = None
         self._active: _Plan | None = None
         self._plans: list[_Plan] = []
+        self._busy_until = -math.inf  # sync planner: a restart's candidate charged to the planner until then (s)
+        self._cand_future = None  # thread planner: the restart's candidate being solved
+        self._x0_running = None  # thread planner: the state the running replan started from
         self._deferred_params = None
         self._u_sum = np.zeros(self.problem.nu)
         self._n_sum = 0
@@ -527,6 +530,7 @@ class Controller:
         self._pending = None
         self._active = None
         self._deferred_params = None
+        self._busy_until = -math.inf
         self._u_sum[:] = 0.0
         self._n_sum = 0
         self.restarts += 1
@@ -782,6 +786,7 @@ class Controller:
             kind, replan, plan_out, fb = "first", True, plan, fallback
             if self._cold and self.planner is Planner.SYNC:
                 # a cold start after a gap in the calls: charged as a replan (the neutral control until then)
+                self._charge_candidate(x0, k * self.control_dt, entry.wall_s)
                 kind = "cold"
                 self._next_replan = math.inf
                 d = self.latency.periods(entry.wall_s, self.control_dt)
@@ -794,7 +799,7 @@ class Controller:
                 self._activate(entry, k)
                 self.calls.add_latency(0)
             self._cold = False
-        elif k >= self._next_replan and self._pending is None:
+        elif k >= self._next_replan and self._pending is None and not self._candidate_running(k * self.control_dt):
             kind, replan = "replan", True
             self._adopt_deferred()
             x0 = mpc.prepare(x)
@@ -810,6 +815,7 @@ class Controller:
                 entry = self._build(plan, fallback, k, x0, self._step_fn)
                 entry.wall_s = time.perf_counter() - t0
                 self._log_plan(entry)
+                self._charge_candidate(x0, k * self.control_dt, entry.wall_s)
                 d = self.latency.periods(entry.wall_s, self.control_dt)
                 self._pending = PendingPlan(entry, k, k + d)
                 plan_out, fb = plan, fallback
@@ -861,7 +867,8 @@ class Controller:
             self._t_next = t_origin + i * interval
             swapped = True
         fallback, plan_out, replan = False, None, False
-        if self._pending_calls is None and (self._plan_full is None or t >= self._t_next - eps):
+        if not self._candidate_running(t) and self._pending_calls is None \
+                and (self._plan_full is None or t >= self._t_next - eps):
             first = not (self._started or self._cold)  # the run's first plan: computed before the start
             kind = "first" if first else ("cold" if mpc.plan is None else "replan")
             knots = None if mpc.plan is None else max(1, int(round((t - self._t_plan) / self.dt)))
@@ -874,6 +881,7 @@ class Controller:
             w0 = time.perf_counter()
             u_raw, plan_out, fallback = mpc.solve_from(x0, knots)
             wall = time.perf_counter() - w0
+            self._charge_candidate(x0, t, wall)
             x_pol = mpc.estimate
             b = self.problem.bounds
             u0 = safe_control(u_raw, b.u_min, b.u_max)
@@ -910,10 +918,41 @@ class Controller:
             self.mpc.set_params(self._deferred_params)
             self._deferred_params = None
 
+    def _candidate_running(self, t: float) -> bool:
+        """The planner still solves a restart's candidate (mpc.MPCOptions.restart_candidates) at the
+        time t (s): no replan starts before it is done. Sync planner: charged until its wall time
+        (rounded up to control periods) after the replan it followed; thread planner: its job."""
+        if self.planner is Planner.THREAD:
+            fut = self._cand_future
+            if fut is None:
+                return False
+            if not fut.done():
+                return True
+            self._cand_future = None
+            fut.result()  # a worker exception propagates here
+            return False
+        return t < self._busy_until - 1e-9
+
+    def _charge_candidate(self, x0: np.ndarray, t: float, wall: float) -> None:
+        """Sync planner, after a replan measured at t (s) that took wall s: a restart's candidate due
+        is solved now from its state x0 and keeps the planner busy after the replan's own latency for
+        its own (both rounded up to control periods: a fixed latency charges each of them that)."""
+        extra = self.mpc.solve_candidate(x0)
+        if extra > 0:
+            d = self.latency.periods(wall, self.control_dt) + self.latency.periods(extra, self.control_dt)
+            self._busy_until = t + d * self.control_dt
+
+    def _submit_candidate(self) -> None:
+        """Thread planner, a replan just collected: the restart's next candidate on the worker, from
+        the state that replan started from."""
+        if self.mpc.candidate_due:
+            self._cand_future = self._worker().submit(self.mpc.solve_candidate, self._x0_running)
+
     def _submit_calls(self, x0: np.ndarray, t: float, knots: int | None) -> None:
         """Clock "calls", thread planner: start the replan from the prepared state x0 (measured at
         t s) on the worker; it may take effect once finished and (a fixed latency) not before t + d."""
-        self._future = self._worker().submit(self._job_calls, np.array(x0), knots)
+        self._x0_running = np.array(x0)
+        self._future = self._worker().submit(self._job_calls, self._x0_running, knots)
         self._pending_calls = (self._future, t, None)
         d = 0 if self.latency.measured else self.latency.periods(0.0, self.control_dt)
         self._t_ready = t + d * self.control_dt
@@ -935,6 +974,7 @@ class Controller:
         plan, u0, fallback, wall = fut.result()  # a worker exception propagates here, as in the sync planner
         self._future = None
         self._count_solve(wall, plan, fallback)
+        self._submit_candidate()
         if self.latency.measured:
             self._t_ready = max(self._t_ready, t_origin + self.latency.periods(wall, self.control_dt) * self.control_dt)
         self._pending_calls = (plan, t_origin, u0)
@@ -998,6 +1038,7 @@ class Controller:
                 entry.wall_s = wall
                 self._count_solve(wall, entry.plan, entry.fallback)
                 self._log_plan(entry)
+                self._submit_candidate()
                 ready = max(pend.ready, pend.origin + self.latency.periods(wall, self.control_dt))
                 pend = self._pending = PendingPlan(entry, pend.origin, ready)
             if k < pend.ready:
@@ -1012,7 +1053,8 @@ class Controller:
 
     def _submit(self, x0: np.ndarray, k: int, knots: int) -> None:
         """Start a replan from the prepared state x0 (measured at period k) on the worker thread."""
-        fut = self._worker().submit(self._job, np.array(x0), k, knots)
+        self._x0_running = np.array(x0)
+        fut = self._worker().submit(self._job, self._x0_running, k, knots)
         self._future = fut
         d = self.latency.periods(0.0, self.control_dt) if not self.latency.measured else 0
         self._pending = PendingPlan(fut, k, k + d)
@@ -1039,10 +1081,11 @@ class Controller:
         return entry, time.perf_counter() - t0
 
     def _drop_running(self) -> None:
-        fut = getattr(self, "_future", None)
-        if fut is not None:
-            fut.exception()  # waits for it; its result (or exception) is dropped with the run
-            self._future = None
+        for name in ("_future", "_cand_future"):
+            fut = getattr(self, name, None)
+            if fut is not None:
+                fut.exception()  # waits for it; its result (or exception) is dropped with the run
+                setattr(self, name, None)
 
     def _log_plan(self, entry: _Plan) -> None:
         if self.record:  # (the plan's arrays, sliced when the log is read)

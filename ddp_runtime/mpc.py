@@ -136,6 +136,16 @@ class MPCOptions:
     # runs the multistart's other starts; false: DDP from zero controls only (a tenth of the time:
     # the acrobot's v3 restarts 18-33 ms against 90-370 ms, which a latency charges to the robot)
     restart_multistart: bool = default("restart_multistart")
+    # the restart's other starts deferred (issue 20: a latency charges the robot the whole cold solve):
+    # after restart() the cold solve is DDP from zero controls alone, and each of the next
+    # restart_candidates replans also solves DDP (first_iterations, no budget) from one more start
+    # from the state it started from (solve_candidate): the multistart's other starts (with
+    # restart_multistart: iLQR then DDP, the seeded start), then global_start.seed_controls (energy
+    # pumping, bang-bang, random). The candidate's plan is a second warm start of the next replan,
+    # which keeps the cheaper of the two rollouts from its own state (restart_candidate_wins). A
+    # latency charges each replan its own solve only; the candidate keeps the planner busy (the plan
+    # in effect flies meanwhile). 0: off
+    restart_candidates: int = default("restart_candidates")
     # the old name of compensate_delay (issue 20: one name per knob), refused with the new one
     delay_steps: InitVar[object] = None
 
@@ -204,7 +214,8 @@ _SCHEMA_FIELDS = {"first_iterations": "first_iterations", "step_iterations": "st
                   "rescue_ratio": "warm_start_rescue", "rescue_iterations": "rescue_iterations",
                   "cold_multistart": "cold_multistart", "keep_failed_cold_plan": "keep_failed_cold_plan",
                   "restart_seeds": "restart_seeds", "ilqr_replans": "ilqr_replans",
-                  "restart_multistart": "restart_multistart", "energy_pump": "energy_pump"}
+                  "restart_multistart": "restart_multistart", "energy_pump": "energy_pump",
+                  "restart_candidates": "restart_candidates"}
 
 
 #: Solver failures after which a step falls back to the shifted previous plan.
@@ -285,12 +296,19 @@ class RecedingHorizonController:
             self.estimator.reset()
         self.plan: SolveResult | None = None
         self._restarting = False  # the next cold solve follows restart() (MPCOptions.restart_multistart)
+        self._seed_index = 0
+        self._candidates: list = []  # the restart's deferred starts still to try (MPCOptions.restart_candidates)
+        self._candidate_win = False  # the last solve started from a deferred start's plan
+        self._candidate_plan = None  # (plan, multipliers, violation) of the last solve_candidate, waiting
+        self.restart_candidate_wins = 0  # replans that kept a deferred start's plan (this run)
+        self.restart_candidates_tried = 0
         self.estimate: np.ndarray | None = None  # the estimator's estimate at the last prepare
         self.step_index = 0
         self._mu = self.solver_options.mu_init
         self._dmu = 1.0
         self.holding = False
         self._P_seq_out = None  # the stage weights outside the hold mode (None: the problem's P; restart_P)
+        self._restart_count = 0  # restart() calls since reset() (seeds the deferred random starts)
         self.rescues = 0  # warm starts above the rescue limit (MPCOptions.rescue_ratio)
         self._rescue = False  # the current solve starts from a rescued warm start
         self._shift = None  # knots since the previous solve when not replan_every (solve_from)
@@ -419,6 +437,7 @@ class RecedingHorizonController:
         x = self.prepare(x)
         p = self.problem
         u, plan, fallback = self._control(x)
+        self.solve_candidate(x)
         if self.holding and est is not None and hasattr(est, "input_offset"):
             # a torque bias the estimator knows of, cancelled at the input near the target only
             # (docs/friction.md; the previous attempt measured cancelling it throughout: the swing-ups failed)
@@ -435,6 +454,7 @@ class RecedingHorizonController:
 
     def _control(self, x: np.ndarray) -> tuple[np.ndarray, SolveResult | None, bool]:
         cold = self.plan is None
+        self._candidate_win = False
         try:
             u, plan = self._solve(x)
             stopped = plan.stop_reason in FAILED_STOPS
@@ -451,7 +471,7 @@ class RecedingHorizonController:
             u = plan.U[0].copy()
         if not failed:
             self.plan = plan
-            if restarted or (cold and (stopped or self.multistart)):
+            if restarted or self._candidate_win or (cold and (stopped or self.multistart)):
                 # a kept plan that stopped at mu_max, or the winner of several starts: the warm-started
                 # solves start from fresh regularization (the plan keeps its own mu and stop reason)
                 self._mu, self._dmu = self.solver_options.mu_init, 1.0
@@ -595,7 +615,7 @@ class RecedingHorizonController:
         if self.plan is None:
             plan = self._cold_solve(x)
         else:
-            warm = self.warm_start(x)
+            warm = self._candidate_warm_start(x, self.warm_start(x))
             mu = self._mu if o.carry_regularization else None
             dmu = self._dmu if o.carry_regularization else 1.0
             iterations = o.rescue_iterations if self._rescue else o.step_iterations
@@ -630,7 +650,10 @@ class RecedingHorizonController:
     def restart(self) -> None:
         """reset(), the next cold solve a restart (after a gap in the calls: MPCOptions.restart_multistart);
         with MPCOptions.restart_P the plans weigh the states by it from here to the next reset()."""
+        wins, tried, count = self.restart_candidate_wins, self.restart_candidates_tried, self._restart_count
         self.reset()
+        self.restart_candidate_wins, self.restart_candidates_tried = wins, tried
+        self._restart_count = count + 1
         self._restarting = True
         rp = self.options.restart_P
         if rp is not None:
@@ -639,6 +662,81 @@ class RecedingHorizonController:
             self.solver.set_stage_weights(self._P_seq_out)
             self.problem = self.solver.problem
 
+    def _start(self, run: str, x: np.ndarray, gn=None) -> list:
+        """The plans of one start of the multistart from x: "ddp" (from zeros), "ilqr" (iLQR from
+        zeros, and DDP from its plan), "seeded" (DDP from the seed problem's plan) or "seed" (DDP
+        from the next of global_start.seed_controls); each (plan, multipliers, violation); none if
+        the solve failed."""
+        its, out = self.options.first_iterations, []
+        self._last_Y = None, 0.0
+        try:
+            if run == "ddp":
+                plan = self._plan(self.solver, None, x, None, 1.0, its, False, warm=False)
+            elif run == "ilqr":
+                gn = gn or DDPSolver(self.solver.problem, replace(self.solver_options, second_order=False),
+                                     self._generated_dir)
+                pre = self._plan(gn, None, x, None, 1.0, its, False, warm=False)
+                out.append((pre, *self._last_Y))
+                plan = self._plan(self.solver, pre.controls, x, None, 1.0, its, False, warm=False)
+            elif run == "seeded":
+                pre = self.seed_solver.solve(None, x0=x, max_iterations=its, budget=False)
+                plan = self._plan(self.solver, pre.controls, x, None, 1.0, its, False, warm=False)
+            else:
+                p = self.problem
+                self._seed_index += 1
+                seed = seed_controls(p, x, self._restart_count, self._seed_index)[-1]
+                plan = self._plan(self.solver, as_decision(seed.U, p, self.solver.squash), x, None, 1.0, its, False,
+                                  warm=False)
+        except SOLVE_FAILURES:
+            return out
+        return out + [(plan, *self._last_Y)]
+
+    @property
+    def candidate_plan(self) -> SolveResult | None:
+        """The restart candidate's plan waiting for the next solve (``solve_candidate``), or None."""
+        return None if self._candidate_plan is None else self._candidate_plan[0]
+
+    @property
+    def candidate_due(self) -> bool:
+        """A restart's deferred start is waiting to be solved (MPCOptions.restart_candidates): call
+        ``solve_candidate`` from the state the last solve started from."""
+        return bool(self._candidates) and self.plan is not None
+
+    def solve_candidate(self, x: np.ndarray) -> float:
+        """The next deferred start of a restart (MPCOptions.restart_candidates) solved from x (nx,),
+        the state the last solve started from; its plan (if finite and not stopped at mu_max) waits
+        as a second warm start for the next solve, which keeps the cheaper of the two rollouts from
+        its own state. Returns the wall time (s); 0 if none was due."""
+        if not self.candidate_due:
+            return 0.0
+        t0 = time.perf_counter()
+        run = self._candidates.pop(0)
+        Y, violation = self._Y, self.plan_violation  # (the plan in effect keeps its multipliers)
+        cands = [c for c in self._start(run, np.asarray(x, dtype=float))
+                 if np.isfinite(c[0].U).all() and np.isfinite(c[0].cost) and c[0].stop_reason not in FAILED_STOPS]
+        self._Y, self.plan_violation = Y, violation
+        self.restart_candidates_tried += 1
+        self._candidate_plan = min(cands, key=lambda c: c[0].cost) if cands else None
+        return time.perf_counter() - t0
+
+    def _candidate_warm_start(self, x: np.ndarray, warm):
+        """The waiting candidate's plan (solve_candidate) shifted like the plan and re-simulated from
+        x through its gains, if cheaper than the warm start ``warm`` (then ``restart_candidate_wins``
+        counts it and its multipliers are taken); else ``warm``."""
+        cand, self._candidate_plan = self._candidate_plan, None
+        if cand is None:
+            return warm
+        plan, Y, _ = cand
+        Xs, Cs, Ks = shift_plan(plan, self._knots())
+        roll = self.solver.rollout(x, Xs, Cs, np.zeros_like(Cs), Ks, 0.0)
+        if not (roll.finite and roll.J < warm.J):
+            return warm
+        if self.problem.constrained and Y is not None:
+            self._Y = Y
+        self._candidate_win = True
+        self.restart_candidate_wins += 1
+        return roll
+
     def _cold_solve(self, x: np.ndarray) -> SolveResult:
         """The solve without a previous plan (MPCOptions, "the cold solve"): DDP from zeros, and
         with the multistart the other starts; the cheapest finite plan (FloatingPointError: none).
@@ -646,26 +744,19 @@ class RecedingHorizonController:
         o = self.options
         its = o.first_iterations
         restart, self._restarting = self._restarting, False
+        others = (("ilqr",) if o.cold_multistart else ()) + (("seeded",) if self.seed_solver is not None else ())
+        if restart and o.restart_candidates > 0:
+            self._candidates = list(others if o.restart_multistart else ()) + ["seed"] * o.restart_candidates
+            self._candidates = self._candidates[:o.restart_candidates]
+            self._seed_index = 0  # the restart's deferred seeds taken so far
+            return self._plan(self.solver, None, x, None, 1.0, its, False, warm=False)
         if not self.multistart or (restart and not o.restart_multistart):
             return self._plan(self.solver, None, x, None, 1.0, its, False, warm=False)
-        runs = (("ddp", "ilqr") if o.cold_multistart else ("ddp",)) + (("seeded",) if self.seed_solver is not None else ())
+        runs = ("ddp",) + others
         gn = DDPSolver(self.solver.problem, replace(self.solver_options, second_order=False), self._generated_dir)
         cands = []  # (plan, its multipliers and penalty, its violation): the kept plan keeps its own
         for run in runs:
-            self._last_Y = None, 0.0
-            try:
-                if run == "ddp":
-                    plan = self._plan(self.solver, None, x, None, 1.0, its, False, warm=False)
-                elif run == "ilqr":
-                    pre = self._plan(gn, None, x, None, 1.0, its, False, warm=False)
-                    cands.append((pre, *self._last_Y))
-                    plan = self._plan(self.solver, pre.controls, x, None, 1.0, its, False, warm=False)
-                else:
-                    pre = self.seed_solver.solve(None, x0=x, max_iterations=its, budget=False)
-                    plan = self._plan(self.solver, pre.controls, x, None, 1.0, its, False, warm=False)
-            except SOLVE_FAILURES:
-                continue
-            cands.append((plan, *self._last_Y))
+            cands += self._start(run, x, gn)
         cands = [c for c in cands if np.isfinite(c[0].U).all() and np.isfinite(c[0].cost)]
         if not cands:
             raise FloatingPointError("no finite cold plan")

@@ -354,6 +354,10 @@ OPTIONS: tuple[Option, ...] = (
     _o("restart_multistart", "run", B, True, "", "a cold start after a gap in the calls (cold_gap) runs the "
        "first plan's multistart too (false: DDP from zero controls only, about a tenth of the time)",
        flag="--no-restart-multistart", flag_value=False, preset=True),
+    _o("restart_candidates", "run", I, 0, "starts", "after a cold start after a gap in the calls, the cold solve "
+       "is DDP from zero controls alone and each of the next this many replans also solves DDP from one more "
+       "start (the multistart's other starts, then energy pumping, bang-bang, random), the cheaper plan kept: "
+       "the robot waits only for the fast first plan (0: off)", lo=0, preset=True, metavar="N"),
     _o("vel_filter_tau", "run", F, 0.0, "s", "first-order filter of the measured velocities every control "
        "period, its time constant (0: off; needs control_dt < dt and no arm estimation)", lo=0,
        old_flags=("--vel-filter",), preset=True, metavar="TAU"),
@@ -645,7 +649,7 @@ PLACES = {
     **{k: ("mpc", k) for k in ("first_iterations", "step_iterations", "ilqr_replans", "warm_start_choice",
                                "terminal_slide", "compensate_delay", "hold_P", "hold_enter", "hold_exit", "restart_P",
                                "warm_start_rescue", "rescue_iterations", "rescue_scales", "cold_multistart",
-                               "keep_failed_cold_plan", "restart_multistart", "restart_seeds",
+                               "keep_failed_cold_plan", "restart_multistart", "restart_candidates", "restart_seeds",
                                "energy_pump")},
     **{k: ("rate", k) for k in ("control_dt", "replan_every", "plan_interpolation", "latency", "planner",
                                 "ff_interp", "between", "cold_gap", "wrap_on_start", "rewrap")},

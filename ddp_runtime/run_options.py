@@ -83,6 +83,7 @@ class MPCGroup:
     cold_multistart: bool = default("cold_multistart")
     keep_failed_cold_plan: bool = default("keep_failed_cold_plan")
     restart_multistart: bool = default("restart_multistart")
+    restart_candidates: int = default("restart_candidates")
     restart_seeds: int = default("restart_seeds")
     energy_pump: bool = default("energy_pump")
 
@@ -117,6 +118,7 @@ class MPCGroup:
                           constraints=ALOptions() if constraints is None else constraints,
                           restart_seeds=self.restart_seeds, ilqr_replans=self.ilqr_replans,
                           warm_start_choice=self.warm_start_choice, restart_multistart=self.restart_multistart,
+                          restart_candidates=self.restart_candidates,
                           energy_pump=self.energy_pump)
 
 

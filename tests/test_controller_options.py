@@ -7,6 +7,8 @@ tests/test_latency.py); the entry through the one Controller, bit for bit agains
 tests/test_entry_adapter.py."""
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -415,3 +417,80 @@ def test_restart_P_weighs_the_plans_after_a_restart_until_the_hold_or_the_next_r
     f.write_text("[pendubot]\nrestart_P = [1.0, 2.0]\n")
     with pytest.raises(ConfigError, match="restart_P"):
         make_config("pendubot", "boxqp", load_config(f))
+
+
+def test_restart_candidates_defer_the_restart_multistart_one_start_per_replan(monkeypatch):
+    """MPCOptions.restart_candidates = 2: after restart() the cold solve is DDP from zeros alone (the
+    plain solve's plan), and the next two replans each solve one more start from the state they
+    start from (the multistart's iLQR start, then the first of global_start.seed_controls); the
+    candidate's plan waits as a second warm start: the next replan starts from the candidate's
+    rollout exactly when that rollout from its state is cheaper than the shifted plan's
+    (restart_candidate_wins). reset() (a new run) keeps the multistart at once."""
+    from dataclasses import replace
+    from ddp_runtime.ddp import DDPSolver
+    from ddp_runtime.mpc import shift_plan
+    _, parts = _parts(cold_multistart=True)
+    m = parts.mpc
+    m.options = replace(m.options, restart_candidates=2)
+    x = np.array([0.5, -0.2, 1.0, 0.0])
+    plain = DDPSolver(m.problem, m.solver_options).solve(None, x0=x, max_iterations=m.options.first_iterations,
+                                                         budget=False)
+    solves = []
+    real = DDPSolver.solve
+    monkeypatch.setattr(DDPSolver, "solve", lambda self, *a, **k: solves.append(1) or real(self, *a, **k))
+    m.reset()
+    m.control(x)
+    assert len(solves) == 3 and not m.candidate_due  # a new run: the multistart at once, no candidates
+    m.restart()
+    solves.clear()
+    m.solve_from(m.prepare(x))
+    assert len(solves) == 1 and m.candidate_due
+    np.testing.assert_array_equal(m.plan.U, plain.U)
+    assert m.solve_candidate(x) > 0 and len(solves) == 3  # iLQR from zeros, DDP from its plan
+    assert m.candidate_plan is not None and m.restart_candidates_tried == 1
+    wins = []
+    for step in range(2):
+        cand = m.candidate_plan
+        x_next = m.plan.X[m.options.replan_every] + np.array([0.02, -0.01, 0.0, 0.05])
+        shifted = m.warm_start(x_next).J
+        Xs, Cs, Ks = shift_plan(cand, m.options.replan_every)
+        cand_J = m.solver.rollout(x_next, Xs, Cs, np.zeros_like(Cs), Ks, 0.0).J
+        before = m.restart_candidate_wins
+        m.control(x_next)  # the synchronous step: the replan, then the next candidate if one is due
+        wins.append(m.restart_candidate_wins - before)
+        assert wins[-1] == int(cand_J < shifted), (step, cand_J, shifted)
+        if step == 0:
+            assert m.restart_candidates_tried == 2 and m.candidate_plan is not None and not m.candidate_due
+    assert m.candidate_plan is None and m.restart_candidates_tried == 2
+    with pytest.raises(ConfigError, match="restart_candidates"):
+        make_config("pendubot", "boxqp", restart_candidates=-1)
+
+
+@pytest.mark.parametrize("planner", ["sync", "thread"])
+def test_a_restart_candidate_keeps_the_planner_busy_not_the_plan(planner, monkeypatch):
+    """With a measured latency a replan takes effect after its own solve, and a restart's candidate
+    (solve_candidate, claimed here to take 50 ms) keeps the planner busy: no replan starts until it
+    is done (sync: its time charged; thread: its job on the worker), then the replans go on."""
+    from dataclasses import replace
+    _, parts = _parts(cold_multistart=True)
+    m = parts.mpc
+    m.options = replace(m.options, restart_candidates=1)
+    real = m.solve_candidate
+    monkeypatch.setattr(m, "solve_candidate", lambda x: (real(x), 0.05)[1] if m.candidate_due else 0.0)
+    with Controller(m, 0.002, replan_every=2, latency="measured", cold_gap=0.05, planner=planner) as c:
+        x = np.array([0.3, 0.0, 0.0, 0.0])
+        for k in range(5):
+            c.control(x, 0.002 * k)
+        k0 = 100  # a gap of 190 ms: a restart
+        kinds = []
+        for k in range(k0, k0 + 120):
+            c.control(x, 0.002 * k)
+            kinds.append(c.last_call)
+            if planner == "thread":
+                time.sleep(0.001)  # (the worker's 50 ms are not claimed there: it gets real time)
+        assert kinds[0] == "cold" and m.restart_candidates_tried == 1
+        replans = [i for i, kd in enumerate(kinds) if kd == "replan"]
+        assert replans, kinds
+        if planner == "sync":
+            assert replans[0] >= 0.05 / 0.002, replans[:3]  # the cold plan's candidate: 25 periods at least
+        assert len(replans) >= 2
