@@ -25,11 +25,12 @@ def test_hardware_preset_is_tuned_with_the_friction_feed_forward(robot):
     hw, tuned = load_preset("hardware", robot), load_preset("tuned", robot)
     validate_factory(hw)
     assert hw.friction_ff == 1.0 and hw.friction_ff_slope == 20.0 and not hw.friction_model
-    assert hw.qd_max == 16.0
+    assert hw.qd_max == 16.0 and hw.restart_candidates == 14
     # everything else is the tuned preset's (whose v2 scores are unchanged: the new keys default off),
     # but for tuned's restart_P (the v3 recoveries' weights: worse on the hardware stage)
-    assert hw.restart_P is None and tuned.restart_P is not None
-    assert replace(hw, friction_ff=0.0, friction_ff_slope=100.0, qd_max=None, restart_P=tuned.restart_P) == tuned
+    assert hw.restart_P is None and tuned.restart_P is not None and tuned.restart_candidates == 0
+    assert replace(hw, friction_ff=0.0, friction_ff_slope=100.0, qd_max=None, restart_P=tuned.restart_P,
+                   restart_candidates=0) == tuned
     assert tuned.friction_ff == 0.0 and not tuned.friction_model
 
 
