@@ -660,10 +660,15 @@ class Controller:
         first (the first plan, computed before the robot moves: not a replan), replan, policy and,
         with the thread planner, solve (the worker's solves) with solve_iterations and
         solve_fallbacks; latency_periods: the periods between each plan's measurement and the
-        period it took effect; latency and planner as set."""
+        period it took effect; latency and planner as set; with restart_candidates
+        (mpc.MPCOptions) restart_candidates: the deferred starts solved and the replans that started
+        from one (tried, wins)."""
         out = self.calls.report(self.control_dt)
         out["latency"] = self.latency.describe()
         out["planner"] = self.planner.value
+        if self.mpc.options.restart_candidates:
+            out["restart_candidates"] = {"tried": int(self.mpc.restart_candidates_tried),
+                                         "wins": int(self.mpc.restart_candidate_wins)}
         if self.planner is Planner.THREAD:
             it = np.asarray(self._solve_iterations, dtype=float)
             out["solve_iterations"] = {"mean": float(it.mean()) if it.size else None,

@@ -494,3 +494,5 @@ def test_a_restart_candidate_keeps_the_planner_busy_not_the_plan(planner, monkey
         if planner == "sync":
             assert replans[0] >= 0.05 / 0.002, replans[:3]  # the cold plan's candidate: 25 periods at least
         assert len(replans) >= 2
+        rc = c.timing()["restart_candidates"]
+        assert rc["tried"] == 1 and rc["wins"] == m.restart_candidate_wins
