@@ -161,3 +161,16 @@ def wait_until(target: float) -> int:
         time.sleep(target - now)  # (no busy wait: it would take the interpreter lock from the planner)
         now = time.perf_counter()
     return 0
+
+
+def timed_call(fn: Callable[[], object]) -> tuple[object, str | None, float, float]:
+    """fn() (a benchmark loop's call of its controller) with the perf_counter times (s) before and
+    after it: (result, None, c0, c1); a controller's exception becomes the run's error message
+    "controller raised <type>: <message>" (result None): a failing entry fails its run, not the
+    campaign."""
+    c0 = time.perf_counter()
+    try:
+        out = fn()
+    except Exception as exc:  # noqa: BLE001 - a failing entry fails its run, not the campaign
+        return None, f"controller raised {type(exc).__name__}: {exc}", c0, time.perf_counter()
+    return out, None, c0, time.perf_counter()

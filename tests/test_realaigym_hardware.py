@@ -287,3 +287,35 @@ def test_a_paced_hardware_run_skips_the_periods_a_call_overran():
     gaps = np.round(np.diff(ep.T) / 0.002).astype(int)
     assert gaps.min() >= 1 and (gaps - 1).sum() == missed - (100 - round(ep.T[-1] / 0.002) - 1)
     assert np.allclose(ep.T, np.round(np.array(ctl.calls), 12))
+
+
+class _Failing:
+    """An entry that raises at its call at t >= t_fail, or answers with three torques (wrong size)."""
+
+    def __init__(self, t_fail: float, wrong_size: bool = False):
+        self.t_fail, self.wrong_size = t_fail, wrong_size
+
+    def reset(self) -> None:
+        pass
+
+    def control(self, t, x):
+        if t >= self.t_fail - 1e-12:
+            if self.wrong_size:
+                return np.zeros(3)
+            raise RuntimeError("boom")
+        return np.zeros(2)
+
+
+@pytest.mark.parametrize("wrong_size", [False, True])
+def test_a_failing_entry_ends_its_run_with_the_error_not_the_campaign(wrong_size):
+    """simulate.run_episode and hardware.run_hardware_episode (closed_loop.timed_call): an entry that
+    raises, or answers with a control of another size, ends its episode early with the error
+    "controller raised <type>: ..."; the rows before it are kept."""
+    from ddp_runtime.realaigym.simulate import run_episode
+    ep = run_episode(_Failing(0.1, wrong_size), t_final=0.5)
+    kind = "ValueError" if wrong_size else "RuntimeError: boom"
+    assert ep.error is not None and ep.error.startswith(f"controller raised {kind}"), ep.error
+    assert 0 < len(ep.U) < 250
+    hw = H.run_hardware_episode(_Failing(0.0, wrong_size), "pendubot", 0, H.HardwareOptions(t_final=1.5, n_resets=1))
+    assert hw.error is not None and hw.error.startswith(f"controller raised {kind}"), hw.error
+    assert len(hw.T) < 750 and hw.safety_stop is None  # (ended early)

@@ -17,8 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .params import PendulumParams
-from .plant import Plant
-from .reset_pid import PIDGains, ResetPID, reset_times
+from .reset_pid import PIDGains, ResetState, reset_times
 
 KP, KI, KD = 10.0, 0.1, 1.0
 PID_DT = 0.001
@@ -27,7 +26,7 @@ N_RESETS = 15
 
 
 @dataclass
-class GlobalResets:
+class GlobalResets(ResetState):
     reset_times: list
     goals: list
     params: PendulumParams
@@ -41,12 +40,7 @@ class GlobalResets:
         return cls(times, [(float(a), float(b)) for a, b in goals], params)
 
     def __post_init__(self):
-        self._plant = Plant(self.params)
-        self.counter = 0
-        self.reset_mode = False
-        self.reset_timer = 0.0
-        self.last_t = 0.0
-        self._reset_pid = ResetPID(PIDGains(KP, KI, KD, PID_DT), (self.params.tl1, self.params.tl2))
+        self._start(PIDGains(KP, KI, KD, PID_DT), (self.params.tl1, self.params.tl2))
 
     def _pid(self, x) -> np.ndarray:
         u = self._reset_pid.torques(self.goal, x)

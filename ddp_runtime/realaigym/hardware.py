@@ -45,11 +45,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..closed_loop import periods_overrun, wait_until
+from ..closed_loop import periods_overrun, timed_call, wait_until
 
 from .params import DESIGN_C1_MODEL_1_0, ROBOTS, PendulumParams
 from .plant import Plant
-from .reset_pid import PIDGains, ResetPID, reset_times
+from .reset_pid import PIDGains, ResetState, reset_times
 
 T_FINAL = 60.0  # s
 N_RESETS = 10
@@ -122,7 +122,7 @@ def _violates(y, pos_limit: float, vel_limit: float) -> bool:
 
 
 @dataclass
-class HardwareResets:
+class HardwareResets(ResetState):
     """The reset schedule and its PID (GlobalPolicyTestingControllerV2 with the ICRA 2025 settings).
     ``control(t, y, inner)`` returns (u, in_reset): the PID plus gravity compensation during a
     reset, else the inner controller's ``control(t, y)``."""
@@ -141,12 +141,7 @@ class HardwareResets:
         return cls(times, [(float(a), float(b)) for a, b in goals], params)
 
     def __post_init__(self):
-        self._plant = Plant(self.params)
-        self.counter = 0
-        self.reset_mode = False
-        self.reset_timer = 0.0
-        self.last_t = 0.0
-        self._reset_pid = ResetPID(PIDGains(KP, KI, KD, PID_DT, P_LIMIT), (TAU_LIMIT, TAU_LIMIT))
+        self._start(PIDGains(KP, KI, KD, PID_DT, P_LIMIT), (TAU_LIMIT, TAU_LIMIT))
         self.violations: deque = deque(maxlen=VIOLATION_WINDOW)
         self.forced = 0
         self.goal = (0.0, 0.0)
@@ -206,6 +201,11 @@ class HardwareEpisode:
     extra: dict = field(default_factory=dict)
 
 
+def _two_torques(u, in_reset: bool) -> tuple[np.ndarray, bool]:
+    """The wrapper's (u, in_reset) with u as two torques (N m); a control of another size raises."""
+    return np.asarray(u, dtype=float).reshape(2), in_reset
+
+
 def run_hardware_episode(controller, robot: str, seed: int = 0, options: HardwareOptions = HardwareOptions(),
                          x0=(0.0, 0.0, 0.0, 0.0), resets: HardwareResets | None = None) -> HardwareEpisode:
     """One simulated ICRA 2025 hardware run of ``controller`` (the benchmark protocol of
@@ -261,14 +261,10 @@ def run_hardware_episode(controller, robot: str, seed: int = 0, options: Hardwar
         if k > 0 and _violates(y, SAFETY_POS, SAFETY_VEL):
             safety = {"t": t, "reading": list(y), "true_state": list(x)}
             break
-        c0 = time.perf_counter()
-        try:
-            u, in_reset = resets.control(t, y, controller)
-            u = np.asarray(u, dtype=float).reshape(2)
-        except Exception as exc:  # noqa: BLE001 - a failing entry ends its run, not the campaign
-            error = f"controller raised {type(exc).__name__}: {exc}"
+        out, error, c0, c1 = timed_call(lambda: _two_torques(*resets.control(t, y, controller)))
+        if error is not None:
             break
-        c1 = time.perf_counter()
+        u, in_reset = out
         ctrl_s += c1 - c0
         if paced and clock0 is None:  # the clock starts once the first plan exists
             clock0 = c1

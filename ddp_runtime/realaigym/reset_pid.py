@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .plant import Plant
+
 
 def reset_times(rng: np.random.Generator, t_max: float, n: int) -> list[float]:
     """The n scheduled reset starts (s): evenly spaced t_max / (n + 1) apart, each moved by
@@ -47,3 +49,19 @@ class ResetPID:
             D = g.kd * (es[-1] - es[-2]) / g.dt if len(es) > 2 else 0.0
             u.append(min(max(P + I + D, -tl), tl))
         return u
+
+
+class ResetState:
+    """What the benchmark's reset wrappers (global_v3.GlobalResets, hardware.HardwareResets: each a
+    dataclass with ``params``) keep between calls: the plant for the gravity compensation, the
+    index of the next scheduled reset, whether a reset runs and since when (s), the last call's
+    time (s) and the PID with its errors. ``_start(gains, tau_limits)`` sets them up (their
+    ``__post_init__``)."""
+
+    def _start(self, gains: PIDGains, tau_limits: tuple) -> None:
+        self._plant = Plant(self.params)
+        self.counter = 0
+        self.reset_mode = False
+        self.reset_timer = 0.0
+        self.last_t = 0.0
+        self._reset_pid = ResetPID(gains, tau_limits)

@@ -37,7 +37,7 @@ from typing import Callable, Protocol, runtime_checkable
 
 import numpy as np
 
-from ..closed_loop import periods_overrun, wait_until
+from ..closed_loop import periods_overrun, timed_call, wait_until
 
 from .params import PendulumParams, leaderboard_params
 from .plant import Plant
@@ -240,17 +240,13 @@ def run_episode(controller: BenchmarkController, params: PendulumParams | None =
             nz = rng.normal(0.0, vsig, 2)
             xm = (xm[0], xm[1], xm[2] + nz[0], xm[3] + nz[1])
         xm_arr = np.array(xm)
-        c0 = time.perf_counter()
-        try:
-            if wrapper is None:
-                uc = controller.control(t, xm_arr.copy())
-            else:
-                uc = wrapper.control(t, xm_arr.copy(), controller)
-            uc = np.asarray(uc, dtype=float).reshape(2)
-        except Exception as exc:  # noqa: BLE001 - a failing entry fails its run, not the campaign
-            error = f"controller raised {type(exc).__name__}: {exc}"
+        if wrapper is None:
+            call = lambda: controller.control(t, xm_arr.copy())  # noqa: E731
+        else:
+            call = lambda: wrapper.control(t, xm_arr.copy(), controller)  # noqa: E731
+        uc, error, c0, c1 = timed_call(lambda: np.asarray(call(), dtype=float).reshape(2))
+        if error is not None:
             break
-        c1 = time.perf_counter()
         ctrl_s += c1 - c0
         if paced and clock0 is None:  # the clock starts once the first plan exists
             clock0 = c1
