@@ -356,8 +356,8 @@ OPTIONS: tuple[Option, ...] = (
        flag="--no-restart-multistart", flag_value=False, preset=True),
     _o("restart_candidates", "run", I, 0, "starts", "after a cold start after a gap in the calls, the cold solve "
        "is DDP from zero controls alone and each of the next this many replans also solves DDP from one more "
-       "start (the multistart's other starts, then energy pumping, bang-bang, random), the cheaper plan kept: "
-       "the robot waits only for the fast first plan (0: off)", lo=0, preset=True, metavar="N"),
+       "start (the multistart's other starts, then energy pumping, bang-bang, random), the next replan "
+       "starting from it where its rollout is cheaper: the robot waits only for the fast first plan (0: off)", lo=0, preset=True, metavar="N"),
     _o("vel_filter_tau", "run", F, 0.0, "s", "first-order filter of the measured velocities every control "
        "period, its time constant (0: off; needs control_dt < dt and no arm estimation)", lo=0,
        old_flags=("--vel-filter",), preset=True, metavar="TAU"),
