@@ -189,27 +189,47 @@ def falls_short(X: np.ndarray, problem: Problem, goal: EnergyGoal | None = None)
     return goal is not None and goal.meter(np.asarray(X[-1], dtype=float)) < goal.energy - goal.margin
 
 
+def seed_names():
+    """The seeds' names in the list's order (module docstring), without end: pump+, pump-, bang+,
+    bang-, random 0, random 1, ..."""
+    yield from ("pump+", "pump-", "bang+", "bang-")
+    i = 0
+    while True:
+        yield f"random {i}"
+        i += 1
+
+
+def named_seed(problem: Problem, x0: np.ndarray, restart: int, name: str) -> Seed | None:
+    """The seed ``name`` (``seed_names``) from x0 alone; None for a pump the model has not (no
+    energy function or state [q, qd]) or whose rollout is not finite. ``restart`` seeds the random
+    ones."""
+    b, N, nu = problem.bounds, problem.N, problem.nu
+    if name in ("pump+", "pump-"):
+        U = pump_rollout(problem, x0, 1.0 if name == "pump+" else -1.0)
+        return None if U is None else Seed(name, U)
+    if name in ("bang+", "bang-"):
+        quarter = max(N // 4, 1)
+        sign = np.where((np.arange(N) // quarter) % 2 == 0, 1.0, -1.0)[:, None]
+        d = 1.0 if name == "bang+" else -1.0
+        return Seed(name, np.where(d * sign > 0, b.u_max, b.u_min) * np.ones((N, nu)))
+    i = int(name.split()[1])
+    tenth = max(N // 10, 1)
+    rng = np.random.default_rng(np.random.SeedSequence([restart, i]))
+    levels = rng.uniform(b.u_min, b.u_max, (-(-N // tenth), nu))
+    return Seed(name, np.repeat(levels, tenth, axis=0)[:N])
+
+
 def seed_controls(problem: Problem, x0: np.ndarray, restart: int, count: int) -> list[Seed]:
     """The first ``count`` seeds of the deterministic list (module docstring) from x0; ``restart``
     numbers the restart (it seeds the random ones)."""
-    b, N, nu = problem.bounds, problem.N, problem.nu
     seeds: list[Seed] = []
-    for d, name in ((1.0, "pump+"), (-1.0, "pump-")):
-        U = pump_rollout(problem, x0, d)
-        if U is not None:
-            seeds.append(Seed(name, U))
-    quarter = max(N // 4, 1)
-    sign = np.where((np.arange(N) // quarter) % 2 == 0, 1.0, -1.0)[:, None]
-    for d, name in ((1.0, "bang+"), (-1.0, "bang-")):
-        seeds.append(Seed(name, np.where(d * sign > 0, b.u_max, b.u_min) * np.ones((N, nu))))
-    tenth = max(N // 10, 1)
-    i = 0
-    while len(seeds) < count:
-        rng = np.random.default_rng(np.random.SeedSequence([restart, i]))
-        levels = rng.uniform(b.u_min, b.u_max, (-(-N // tenth), nu))
-        seeds.append(Seed(f"random {i}", np.repeat(levels, tenth, axis=0)[:N]))
-        i += 1
-    return seeds[:count]
+    for name in seed_names():
+        if len(seeds) >= count:
+            break
+        seed = named_seed(problem, x0, restart, name)
+        if seed is not None:
+            seeds.append(seed)
+    return seeds
 
 
 def as_decision(U: np.ndarray, problem: Problem, squash: bool) -> np.ndarray:

@@ -34,7 +34,7 @@ from .constrained import ALOptions, solve_constrained
 from .ddp import DDPSolver, NonFiniteRolloutError, SolveResult
 from .functions import CallError
 from .global_start import (StationaryRestart, as_decision, energy_goal, falls_short, pump_rollout,
-                           pump_suits, seed_controls, stationary, u_fraction)
+                           named_seed, pump_suits, seed_controls, seed_names, stationary, u_fraction)
 from .problem import Problem
 from .options_schema import coerce, default, option
 from .types import SolverOptions, StopReason, wrap_angles
@@ -296,7 +296,7 @@ class RecedingHorizonController:
             self.estimator.reset()
         self.plan: SolveResult | None = None
         self._restarting = False  # the next cold solve follows restart() (MPCOptions.restart_multistart)
-        self._seed_index = 0
+        self._seed_names = seed_names()
         self._candidates: list = []  # the restart's deferred starts still to try (MPCOptions.restart_candidates)
         self._candidate_win = False  # the last solve started from a deferred start's plan
         self._candidate_plan = None  # (plan, multipliers, violation) of the last solve_candidate, waiting
@@ -683,8 +683,9 @@ class RecedingHorizonController:
                 plan = self._plan(self.solver, pre.controls, x, None, 1.0, its, False, warm=False)
             else:
                 p = self.problem
-                self._seed_index += 1
-                seed = seed_controls(p, x, self._restart_count, self._seed_index)[-1]
+                seed = None
+                while seed is None:  # the next seed of the list the model has (seed_controls' order)
+                    seed = named_seed(p, x, self._restart_count, next(self._seed_names))
                 plan = self._plan(self.solver, as_decision(seed.U, p, self.solver.squash), x, None, 1.0, its, False,
                                   warm=False)
         except SOLVE_FAILURES:
@@ -748,7 +749,7 @@ class RecedingHorizonController:
         if restart and o.restart_candidates > 0:
             self._candidates = list(others if o.restart_multistart else ()) + ["seed"] * o.restart_candidates
             self._candidates = self._candidates[:o.restart_candidates]
-            self._seed_index = 0  # the restart's deferred seeds taken so far
+            self._seed_names = seed_names()  # the restart's deferred seeds still to take, in order
             return self._plan(self.solver, None, x, None, 1.0, its, False, warm=False)
         if not self.multistart or (restart and not o.restart_multistart):
             return self._plan(self.solver, None, x, None, 1.0, its, False, warm=False)

@@ -89,6 +89,14 @@ def test_the_seeds_are_deterministic_and_in_the_box():
     assert not np.array_equal(seed_controls(problem, np.zeros(4), 1, 6)[4].U, a[4].U)  # another restart
     pump = a[0].U
     assert pump[0, 0] == 5.0 and (np.abs(pump) > 0).any()  # from rest the first side is +
+    # one seed alone by its name (the deferred restart candidates build only the one they take)
+    from itertools import islice
+    from ddp_runtime.global_start import named_seed, seed_names
+    x = np.array([1.0, -0.5, 2.0, 1.0])
+    listed = seed_controls(problem, x, 3, 12)
+    alone = [named_seed(problem, x, 3, n) for n in islice(seed_names(), 12)]
+    assert [s.name for s in alone] == [s.name for s in listed]
+    assert all(np.array_equal(s.U, t.U) for s, t in zip(alone, listed))
 
 
 def test_the_summary_records_the_restart():
