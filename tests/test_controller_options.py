@@ -337,20 +337,28 @@ def test_rewrap_shifts_the_plans_with_the_turns(latency):
         make_config("pendubot", "boxqp", rewrap=-1.0)
 
 
-def test_restart_multistart_off_restarts_by_ddp_from_zero_controls(monkeypatch):
-    """MPCOptions.restart_multistart = False: a cold solve after restart() is DDP from zeros alone
-    (its plan, one solve); reset() (a new run) keeps the multistart (its three solves)."""
+def _counting_mpc(monkeypatch, **options):
+    """A cold-multistart MPC with ``options`` replaced, a state x, DDP's plain plan from zeros at x
+    (first_iterations, no budget) and the list every DDPSolver.solve from here on appends to."""
     from dataclasses import replace
     from ddp_runtime.ddp import DDPSolver
     _, parts = _parts(cold_multistart=True)
     m = parts.mpc
-    m.options = replace(m.options, restart_multistart=False)
+    m.options = replace(m.options, **options)
     x = np.array([0.5, -0.2, 1.0, 0.0])
     plain = DDPSolver(m.problem, m.solver_options).solve(None, x0=x, max_iterations=m.options.first_iterations,
                                                          budget=False)
     solves = []
     real = DDPSolver.solve
     monkeypatch.setattr(DDPSolver, "solve", lambda self, *a, **k: solves.append(1) or real(self, *a, **k))
+    return m, x, plain, solves
+
+
+def test_restart_multistart_off_restarts_by_ddp_from_zero_controls(monkeypatch):
+    """MPCOptions.restart_multistart = False: a cold solve after restart() is DDP from zeros alone
+    (its plan, one solve); reset() (a new run) keeps the multistart (its three solves)."""
+    from dataclasses import replace
+    m, x, plain, solves = _counting_mpc(monkeypatch, restart_multistart=False)
     m.reset()
     m.control(x)
     assert len(solves) == 3  # DDP, iLQR, DDP from iLQR's plan
@@ -426,18 +434,8 @@ def test_restart_candidates_defer_the_restart_multistart_one_start_per_replan(mo
     candidate's plan waits as a second warm start: the next replan starts from the candidate's
     rollout exactly when that rollout from its state is cheaper than the shifted plan's
     (restart_candidate_wins). reset() (a new run) keeps the multistart at once."""
-    from dataclasses import replace
-    from ddp_runtime.ddp import DDPSolver
     from ddp_runtime.mpc import shift_plan
-    _, parts = _parts(cold_multistart=True)
-    m = parts.mpc
-    m.options = replace(m.options, restart_candidates=2)
-    x = np.array([0.5, -0.2, 1.0, 0.0])
-    plain = DDPSolver(m.problem, m.solver_options).solve(None, x0=x, max_iterations=m.options.first_iterations,
-                                                         budget=False)
-    solves = []
-    real = DDPSolver.solve
-    monkeypatch.setattr(DDPSolver, "solve", lambda self, *a, **k: solves.append(1) or real(self, *a, **k))
+    m, x, plain, solves = _counting_mpc(monkeypatch, restart_candidates=2)
     m.reset()
     m.control(x)
     assert len(solves) == 3 and not m.candidate_due  # a new run: the multistart at once, no candidates
