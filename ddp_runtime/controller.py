@@ -392,6 +392,7 @@ class Controller:
         self._step_fn = lib.function("step")
         self._worker_step_fn = lib.function("step") if self.planner is Planner.THREAD else self._step_fn
         self._executor = None
+        self._cand_executor = None
         self._future = None
         self.reset(_fresh=True)
 
@@ -442,6 +443,7 @@ class Controller:
         self._plans: list[_Plan] = []
         self._busy_until = -math.inf  # sync planner: a restart's candidate charged to the planner until then (s)
         self._cand_future = None  # thread planner: the restart's candidate being solved
+        self._held_cand = None  # sync planner, candidates beside: (candidate, the time it is offered from)
         self._x0_running = None  # thread planner: the state the running replan started from
         self._deferred_params = None
         self._u_sum = np.zeros(self.problem.nu)
@@ -531,6 +533,7 @@ class Controller:
         self._active = None
         self._deferred_params = None
         self._busy_until = -math.inf
+        self._held_cand = None
         self._u_sum[:] = 0.0
         self._n_sum = 0
         self.restarts += 1
@@ -538,9 +541,11 @@ class Controller:
     def close(self) -> None:
         """Stop the thread planner's worker (waits for a running replan); a later call starts it again."""
         self._drop_running()
-        if self._executor is not None:
-            self._executor.shutdown(wait=True)
-            self._executor = None
+        for name in ("_executor", "_cand_executor"):
+            ex = getattr(self, name)
+            if ex is not None:
+                ex.shutdown(wait=True)
+                setattr(self, name, None)
 
     def __enter__(self):
         return self
@@ -807,6 +812,7 @@ class Controller:
         elif k >= self._next_replan and self._pending is None and not self._candidate_running(k * self.control_dt):
             kind, replan = "replan", True
             self._adopt_deferred()
+            self._offer_ready_candidate(k * self.control_dt)
             x0 = mpc.prepare(x)
             x_pol = mpc.estimate if every else x
             self._next_replan = math.inf  # set when this plan takes effect
@@ -878,6 +884,7 @@ class Controller:
             kind = "first" if first else ("cold" if mpc.plan is None else "replan")
             knots = None if mpc.plan is None else max(1, int(round((t - self._t_plan) / self.dt)))
             self._adopt_deferred()
+            self._offer_ready_candidate(t)
             x0 = mpc.prepare(x)
             if thread and not first:  # on the worker; this call returns the plan in effect's control
                 self._submit_calls(x0, t, knots)
@@ -923,10 +930,18 @@ class Controller:
             self.mpc.set_params(self._deferred_params)
             self._deferred_params = None
 
+    @property
+    def _beside(self) -> bool:
+        """The restart's candidates run beside the replans (mpc.MPCOptions.restart_candidates_beside)."""
+        return self.mpc.options.restart_candidates_beside
+
     def _candidate_running(self, t: float) -> bool:
         """The planner still solves a restart's candidate (mpc.MPCOptions.restart_candidates) at the
         time t (s): no replan starts before it is done. Sync planner: charged until its wall time
-        (rounded up to control periods) after the replan it followed; thread planner: its job."""
+        (rounded up to control periods) after the replan it followed; thread planner: its job.
+        Never with the candidates beside the replans (restart_candidates_beside)."""
+        if self._beside:
+            return False
         if self.planner is Planner.THREAD:
             fut = self._cand_future
             if fut is None:
@@ -941,17 +956,61 @@ class Controller:
     def _charge_candidate(self, x0: np.ndarray, t: float, wall: float) -> None:
         """Sync planner, after a replan measured at t (s) that took wall s: a restart's candidate due
         is solved now from its state x0 and keeps the planner busy after the replan's own latency for
-        its own (both rounded up to control periods: a fixed latency charges each of them that)."""
+        its own (both rounded up to control periods: a fixed latency charges each of them that).
+        Beside the replans (restart_candidates_beside): it keeps no replan waiting; its plan waits
+        for that time instead (``_offer_ready_candidate``), and the next candidate starts after it."""
+        if self._beside:
+            if self._held_cand is not None:
+                return
+            cand, extra = self.mpc.compute_candidate(x0)
+            if extra > 0:
+                self.calls.add("candidate", extra)
+                d = self.latency.periods(wall, self.control_dt) + self.latency.periods(extra, self.control_dt)
+                self._held_cand = (cand, t + d * self.control_dt)
+            return
         extra = self.mpc.solve_candidate(x0)
         if extra > 0:
+            self.calls.add("candidate", extra)
             d = self.latency.periods(wall, self.control_dt) + self.latency.periods(extra, self.control_dt)
             self._busy_until = t + d * self.control_dt
 
+    def _offer_ready_candidate(self, t: float) -> None:
+        """Beside the replans (restart_candidates_beside), before a warm replan measured at t (s) starts:
+        a candidate that is done (thread planner: its job finished; sync: its charged time come)
+        offered to that replan (mpc.offer_candidate, shifted there by the knots since its state)."""
+        if not self._beside or self.mpc.plan is None:
+            return
+        if self.planner is Planner.THREAD:
+            fut = self._cand_future
+            if fut is None or not fut.done():
+                return
+            self._cand_future = None
+            cand, wall = fut.result()  # a worker exception propagates here
+            self.calls.add("candidate", wall)
+        else:
+            if self._held_cand is None or t < self._held_cand[1] - 1e-9:
+                return
+            cand, self._held_cand = self._held_cand[0], None
+        if cand is not None:
+            self.mpc.offer_candidate(cand)
+
     def _submit_candidate(self) -> None:
-        """Thread planner, a replan just collected: the restart's next candidate on the worker, from
-        the state that replan started from."""
-        if self.mpc.candidate_due:
-            self._cand_future = self._worker().submit(self.mpc.solve_candidate, self._x0_running)
+        """Thread planner, a replan just collected: the restart's next candidate from the state that
+        replan started from, on the worker (the next replan waits for it) or, beside the replans
+        (restart_candidates_beside), on a second worker of its own when none is running there."""
+        if not self.mpc.candidate_due:
+            return
+        if not self._beside:
+            self._cand_future = self._worker().submit(self._timed_candidate, self._x0_running)
+        elif self._cand_future is None:
+            self._cand_future = self._candidate_worker().submit(self.mpc.compute_candidate, self._x0_running,
+                                                                self.mpc.step_index)
+
+    def _timed_candidate(self, x0: np.ndarray) -> None:
+        """On the worker: a restart's candidate solved and offered (its wall time recorded)."""
+        wall = self.mpc.solve_candidate(x0)
+        if wall > 0:
+            self.calls.add("candidate", wall)
 
     def _submit_calls(self, x0: np.ndarray, t: float, knots: int | None) -> None:
         """Clock "calls", thread planner: start the replan from the prepared state x0 (measured at
@@ -1063,6 +1122,13 @@ class Controller:
         self._future = fut
         d = self.latency.periods(0.0, self.control_dt) if not self.latency.measured else 0
         self._pending = PendingPlan(fut, k, k + d)
+
+    def _candidate_worker(self) -> ThreadPoolExecutor:
+        """The thread planner's second worker (one thread) for the restart candidates beside the
+        replans (restart_candidates_beside), started at its first candidate."""
+        if self._cand_executor is None:
+            self._cand_executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ddp-candidates")
+        return self._cand_executor
 
     def _worker(self) -> ThreadPoolExecutor:
         """The thread planner's worker (one thread), started at its first solve."""

@@ -143,7 +143,7 @@ def next_slot(first: int, every: int, earliest: int) -> int:
     return first + every * (-(-(earliest - first) // every))
 
 
-KINDS = ("first", "cold", "replan", "policy", "solve")
+KINDS = ("first", "cold", "replan", "policy", "solve", "candidate")
 
 
 def call_stats(times_s, period_s: float) -> dict:

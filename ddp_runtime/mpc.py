@@ -146,6 +146,12 @@ class MPCOptions:
     # latency charges each replan its own solve only; the candidate keeps the planner busy (the plan
     # in effect flies meanwhile). 0: off
     restart_candidates: int = default("restart_candidates")
+    # with a charged planner (ddp_runtime.controller.Controller with a latency or the thread planner):
+    # the candidates beside the replans, on a second worker thread (thread planner) or charged as if
+    # there (sync planner: the candidate's plan offered to the first replan at or after the replan's and
+    # its own wall times, rounded up to control periods); no replan waits for one. The MPC itself
+    # (control) solves each at once either way
+    restart_candidates_beside: bool = default("restart_candidates_beside")
     # the old name of compensate_delay (issue 20: one name per knob), refused with the new one
     delay_steps: InitVar[object] = None
 
@@ -215,7 +221,8 @@ _SCHEMA_FIELDS = {"first_iterations": "first_iterations", "step_iterations": "st
                   "cold_multistart": "cold_multistart", "keep_failed_cold_plan": "keep_failed_cold_plan",
                   "restart_seeds": "restart_seeds", "ilqr_replans": "ilqr_replans",
                   "restart_multistart": "restart_multistart", "energy_pump": "energy_pump",
-                  "restart_candidates": "restart_candidates"}
+                  "restart_candidates": "restart_candidates",
+                  "restart_candidates_beside": "restart_candidates_beside"}
 
 
 #: Solver failures after which a step falls back to the shifted previous plan.
@@ -239,6 +246,18 @@ def shift_plan(plan: SolveResult, knots: int = 1) -> tuple[np.ndarray, np.ndarra
     C = np.vstack([plan.controls[r:]] + [plan.controls[-1:]] * r)
     K = np.concatenate([plan.gains.K[r:]] + [plan.gains.K[-1:]] * r)
     return X, C, K
+
+
+@dataclass(frozen=True)
+class RestartCandidate:
+    """A restart's deferred start solved (RecedingHorizonController.compute_candidate): its plan, the
+    plan's multipliers and penalty (state bounds; else None) and violation, and ``origin``, the MPC's
+    knot counter (step_index) of the state it was solved from."""
+
+    plan: SolveResult
+    multipliers: tuple | None
+    violation: float
+    origin: int
 
 
 class RecedingHorizonController:
@@ -276,6 +295,7 @@ class RecedingHorizonController:
         self._generated_dir = generated_dir
         self.solver = DDPSolver(problem, solver_options, generated_dir)
         self.seed_solver = DDPSolver(seed_problem, solver_options, generated_dir) if seed_problem is not None else None
+        self._cand_solver: DDPSolver | None = None  # the restart candidates' own (compute_candidate), made at the first
         self.reset()
 
     @property
@@ -299,7 +319,7 @@ class RecedingHorizonController:
         self._seed_names = seed_names()
         self._candidates: list = []  # the restart's deferred starts still to try (MPCOptions.restart_candidates)
         self._candidate_win = False  # the last solve started from a deferred start's plan
-        self._candidate_plan = None  # (plan, multipliers, violation) of the last solve_candidate, waiting
+        self._candidate_plan: RestartCandidate | None = None  # the candidate offered to the next solve
         self.restart_candidate_wins = 0  # replans that kept a deferred start's plan (this run)
         self.restart_candidates_tried = 0
         self.estimate: np.ndarray | None = None  # the estimator's estimate at the last prepare
@@ -315,7 +335,6 @@ class RecedingHorizonController:
         # state bounds (constrained.py): the last solve's multipliers (N+1, nx) and penalty, its largest
         # violation of the bounds over the plan (states' units), and the solves that ended above tol
         self._Y: tuple | None = None
-        self._last_Y: tuple = (None, 0.0)  # the last _plan's multipliers and violation, whichever solver
         self.plan_violation = 0.0
         self.max_plan_violation = 0.0
         self.infeasible_solves = 0
@@ -625,27 +644,31 @@ class RecedingHorizonController:
 
     def _plan(self, solver: DDPSolver, U, x, mu, mu_factor, max_iterations, budget, warm: bool = True,
               second_order: bool | None = None) -> SolveResult:
+        """One solve of ``solver`` (``_plan_y``), its plan."""
+        return self._plan_y(solver, U, x, mu, mu_factor, max_iterations, budget, warm, second_order)[0]
+
+    def _plan_y(self, solver: DDPSolver, U, x, mu, mu_factor, max_iterations, budget, warm: bool = True,
+                second_order: bool | None = None) -> tuple[SolveResult, tuple | None, float]:
         """One solve of ``solver``: without state bounds the plain solve; with them the augmented-
         Lagrangian loop (constrained.py) from the previous solve's multipliers shifted like the plan
-        (warm), or from zero (a cold solve), and a record of its violation."""
+        (warm), or from zero (a cold solve), and a record of its violation. Returns (plan, its
+        multipliers and penalty or None, its violation); the MPC's own solver's are kept as the MPC's."""
         if not solver.problem.constrained:
             return solver.solve(U, x0=x, mu=mu, mu_factor=mu_factor, max_iterations=max_iterations, budget=budget,
-                                second_order=second_order)
+                                second_order=second_order), None, 0.0
         Y_lo = Y_hi = rho = Y_g = y_h = None
         if warm and self._Y is not None:
-            r = self._knots()
-            Y_lo, Y_hi, Y_g = (np.vstack([Y[r:]] + [Y[-1:]] * r) for Y in (self._Y[0], self._Y[1], self._Y[3]))
-            rho, y_h = self._Y[2], self._Y[4]
+            Y_lo, Y_hi, rho, Y_g, y_h = _shift_multipliers(self._Y, self._knots())
         res = solve_constrained(solver, U, x0=x, Y_lo=Y_lo, Y_hi=Y_hi, rho=rho, mu=mu, mu_factor=mu_factor,
                                 max_iterations=max_iterations, budget=budget, options=self.options.constraints,
                                 Y_g=Y_g, y_h=y_h, second_order=second_order)
-        self._last_Y = (res.Y_lo, res.Y_hi, res.rho, res.Y_g, res.y_h), res.max_violation
+        Y = (res.Y_lo, res.Y_hi, res.rho, res.Y_g, res.y_h)
         if solver is self.solver:
-            self._Y = self._last_Y[0]
+            self._Y = Y
             self.plan_violation = res.max_violation
             self.max_plan_violation = max(self.max_plan_violation, res.max_violation)
             self.infeasible_solves += not res.feasible
-        return res.plan
+        return res.plan, Y, res.max_violation
 
     def restart(self) -> None:
         """reset(), the next cold solve a restart (after a gap in the calls: MPCOptions.restart_multistart);
@@ -662,78 +685,110 @@ class RecedingHorizonController:
             self.solver.set_stage_weights(self._P_seq_out)
             self.problem = self.solver.problem
 
-    def _start(self, run: str, x: np.ndarray, gn=None) -> list:
+    def _start(self, run: str, x: np.ndarray, gn=None, solver: DDPSolver | None = None) -> list:
         """The plans of one start of the multistart from x: "ddp" (from zeros), "ilqr" (iLQR from
         zeros, and DDP from its plan), "seeded" (DDP from the seed problem's plan) or "seed" (DDP
         from the next of global_start.seed_controls); each (plan, multipliers, violation); none if
-        the solve failed."""
+        the solve failed. solver: the DDP solver (default the MPC's; a restart candidate's own)."""
         its, out = self.options.first_iterations, []
-        self._last_Y = None, 0.0
+        s = self.solver if solver is None else solver
         try:
             if run == "ddp":
-                plan = self._plan(self.solver, None, x, None, 1.0, its, False, warm=False)
+                res = self._plan_y(s, None, x, None, 1.0, its, False, warm=False)
             elif run == "ilqr":
-                gn = gn or DDPSolver(self.solver.problem, replace(self.solver_options, second_order=False),
-                                     self._generated_dir)
-                pre = self._plan(gn, None, x, None, 1.0, its, False, warm=False)
-                out.append((pre, *self._last_Y))
-                plan = self._plan(self.solver, pre.controls, x, None, 1.0, its, False, warm=False)
+                gn = gn or DDPSolver(s.problem, replace(self.solver_options, second_order=False), self._generated_dir)
+                pre = self._plan_y(gn, None, x, None, 1.0, its, False, warm=False)
+                out.append(pre)
+                res = self._plan_y(s, pre[0].controls, x, None, 1.0, its, False, warm=False)
             elif run == "seeded":
                 pre = self.seed_solver.solve(None, x0=x, max_iterations=its, budget=False)
-                plan = self._plan(self.solver, pre.controls, x, None, 1.0, its, False, warm=False)
+                res = self._plan_y(s, pre.controls, x, None, 1.0, its, False, warm=False)
             else:
-                p = self.problem
+                p = s.problem
                 seed = None
                 while seed is None:  # the next seed of the list the model has (seed_controls' order)
                     seed = named_seed(p, x, self._restart_count, next(self._seed_names))
-                plan = self._plan(self.solver, as_decision(seed.U, p, self.solver.squash), x, None, 1.0, its, False,
-                                  warm=False)
+                res = self._plan_y(s, as_decision(seed.U, p, s.squash), x, None, 1.0, its, False, warm=False)
         except SOLVE_FAILURES:
             return out
-        return out + [(plan, *self._last_Y)]
+        return out + [res]
 
     @property
     def candidate_plan(self) -> SolveResult | None:
-        """The restart candidate's plan waiting for the next solve (``solve_candidate``), or None."""
-        return None if self._candidate_plan is None else self._candidate_plan[0]
+        """The restart candidate's plan waiting for the next solve (``offer_candidate``), or None."""
+        return None if self._candidate_plan is None else self._candidate_plan.plan
 
     @property
     def candidate_due(self) -> bool:
         """A restart's deferred start is waiting to be solved (MPCOptions.restart_candidates): call
-        ``solve_candidate`` from the state the last solve started from."""
+        ``solve_candidate`` (or ``compute_candidate``) from the state the last solve started from."""
         return bool(self._candidates) and self.plan is not None
 
     def solve_candidate(self, x: np.ndarray) -> float:
+        """``compute_candidate`` from x (nx,), the state the last solve started from, its plan offered
+        to the next solve at once (``offer_candidate``). Returns the wall time (s); 0 if none was due."""
+        cand, wall = self.compute_candidate(x)
+        if cand is not None:
+            self.offer_candidate(cand)
+        return wall
+
+    def compute_candidate(self, x: np.ndarray, origin: int | None = None) -> tuple[RestartCandidate | None, float]:
         """The next deferred start of a restart (MPCOptions.restart_candidates) solved from x (nx,),
-        the state the last solve started from; its plan (if finite and not stopped at mu_max) waits
-        as a second warm start for the next solve, which keeps the cheaper of the two rollouts from
-        its own state. Returns the wall time (s); 0 if none was due."""
+        the state of the solve at the knot counter ``origin`` (default: the last solve's,
+        ``step_index``), on a solver of its own (the MPC's problem, parameters and stage weights as
+        now), so it may run on another thread beside the replans (nothing of the plan in effect, its
+        multipliers or the estimator is touched). Returns (the candidate or None if no plan was
+        finite and short of mu_max, the wall time in s); (None, 0.0) if none was due."""
         if not self.candidate_due:
-            return 0.0
+            return None, 0.0
         t0 = time.perf_counter()
+        origin = self.step_index if origin is None else int(origin)
         run = self._candidates.pop(0)
-        Y, violation = self._Y, self.plan_violation  # (the plan in effect keeps its multipliers)
-        cands = [c for c in self._start(run, np.asarray(x, dtype=float))
+        cands = [c for c in self._start(run, np.asarray(x, dtype=float), solver=self._candidate_solver())
                  if np.isfinite(c[0].U).all() and np.isfinite(c[0].cost) and c[0].stop_reason not in FAILED_STOPS]
-        self._Y, self.plan_violation = Y, violation
         self.restart_candidates_tried += 1
-        self._candidate_plan = min(cands, key=lambda c: c[0].cost) if cands else None
-        return time.perf_counter() - t0
+        best = min(cands, key=lambda c: c[0].cost) if cands else None
+        wall = time.perf_counter() - t0
+        return (None if best is None else RestartCandidate(best[0], best[1], best[2], origin)), wall
+
+    def offer_candidate(self, candidate: RestartCandidate) -> None:
+        """``candidate`` (compute_candidate) as the second warm start of the next solve, which rolls its
+        plan out from its own state, shifted by the knots since the candidate's origin, and starts
+        from it when that is cheaper than the shifted plan (``restart_candidate_wins``)."""
+        if not isinstance(candidate, RestartCandidate):
+            raise TypeError(f"candidate must be a RestartCandidate, got {type(candidate).__name__}")
+        self._candidate_plan = candidate
+
+    def _candidate_solver(self) -> DDPSolver:
+        """The restart candidates' own DDPSolver (own buffers), set to the MPC's parameters and stage
+        weights as they are now."""
+        prob = self.solver.problem
+        cs = self._cand_solver
+        if cs is None:
+            cs = self._cand_solver = DDPSolver(prob, self.solver_options, self._generated_dir)
+        if cs.problem.params is not prob.params:
+            cs.set_params(prob.params)
+        if cs.problem.P_seq is not prob.P_seq:
+            cs.set_stage_weights(prob.P_seq)
+        return cs
 
     def _candidate_warm_start(self, x: np.ndarray, warm):
-        """The waiting candidate's plan (solve_candidate) shifted like the plan and re-simulated from
-        x through its gains, if cheaper than the warm start ``warm`` (then ``restart_candidate_wins``
-        counts it and its multipliers are taken); else ``warm``."""
+        """The waiting candidate's plan (offer_candidate) shifted by the knots since its origin and
+        re-simulated from x through its gains, if cheaper than the warm start ``warm`` (then
+        ``restart_candidate_wins`` counts it and its multipliers are taken); else ``warm``."""
         cand, self._candidate_plan = self._candidate_plan, None
         if cand is None:
             return warm
-        plan, Y, _ = cand
-        Xs, Cs, Ks = shift_plan(plan, self._knots())
+        knots = self.step_index + self._knots() - cand.origin
+        if not 1 <= knots <= self.problem.N:  # (past its horizon)
+            return warm
+        Xs, Cs, Ks = shift_plan(cand.plan, knots)
         roll = self.solver.rollout(x, Xs, Cs, np.zeros_like(Cs), Ks, 0.0)
         if not (roll.finite and roll.J < warm.J):
             return warm
-        if self.problem.constrained and Y is not None:
-            self._Y = Y
+        if self.problem.constrained and cand.multipliers is not None:
+            # the solve shifts them by this solve's knots (_plan_y): the rest of the knots since its origin now
+            self._Y = _shift_multipliers(cand.multipliers, knots - self._knots())
         self._candidate_win = True
         self.restart_candidate_wins += 1
         return roll
@@ -765,6 +820,15 @@ class RecedingHorizonController:
         if self.problem.constrained:
             self._Y, self.plan_violation = Y, violation
         return plan
+
+
+def _shift_multipliers(Y: tuple, knots: int) -> tuple:
+    """A solve's state-bound multipliers and penalty (Y_lo, Y_hi, rho, Y_g, y_h) shifted by ``knots``
+    knots like its plan (shift_plan: the last knot's repeated)."""
+    if knots == 0:
+        return Y
+    Y_lo, Y_hi, Y_g = (np.vstack([a[knots:]] + [a[-1:]] * knots) for a in (Y[0], Y[1], Y[3]))
+    return Y_lo, Y_hi, Y[2], Y_g, Y[4]
 
 
 def _as_plan(prev: SolveResult, roll, K: np.ndarray) -> SolveResult:

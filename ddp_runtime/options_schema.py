@@ -358,6 +358,10 @@ OPTIONS: tuple[Option, ...] = (
        "is DDP from zero controls alone and each of the next this many replans also solves DDP from one more "
        "start (the multistart's other starts, then energy pumping, bang-bang, random), the next replan "
        "starting from it where its rollout is cheaper: the robot waits only for the fast first plan (0: off)", lo=0, preset=True, metavar="N"),
+    _o("restart_candidates_beside", "run", B, False, "", "with restart_candidates and a charged planner (a latency "
+       "or the thread planner): the candidates run beside the replans, on a second worker thread (thread planner) "
+       "or charged as if there (sync planner), each offered to the first replan after it is done; false: the "
+       "planner solves each after the replan it follows and the next replan waits for it", preset=True),
     _o("vel_filter_tau", "run", F, 0.0, "s", "first-order filter of the measured velocities every control "
        "period, its time constant (0: off; needs control_dt < dt and no arm estimation)", lo=0,
        old_flags=("--vel-filter",), preset=True, metavar="TAU"),
@@ -649,7 +653,8 @@ PLACES = {
     **{k: ("mpc", k) for k in ("first_iterations", "step_iterations", "ilqr_replans", "warm_start_choice",
                                "terminal_slide", "compensate_delay", "hold_P", "hold_enter", "hold_exit", "restart_P",
                                "warm_start_rescue", "rescue_iterations", "rescue_scales", "cold_multistart",
-                               "keep_failed_cold_plan", "restart_multistart", "restart_candidates", "restart_seeds",
+                               "keep_failed_cold_plan", "restart_multistart", "restart_candidates",
+                               "restart_candidates_beside", "restart_seeds",
                                "energy_pump")},
     **{k: ("rate", k) for k in ("control_dt", "replan_every", "plan_interpolation", "latency", "planner",
                                 "ff_interp", "between", "cold_gap", "wrap_on_start", "rewrap")},

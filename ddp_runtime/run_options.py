@@ -84,6 +84,7 @@ class MPCGroup:
     keep_failed_cold_plan: bool = default("keep_failed_cold_plan")
     restart_multistart: bool = default("restart_multistart")
     restart_candidates: int = default("restart_candidates")
+    restart_candidates_beside: bool = default("restart_candidates_beside")
     restart_seeds: int = default("restart_seeds")
     energy_pump: bool = default("energy_pump")
 
@@ -119,6 +120,7 @@ class MPCGroup:
                           restart_seeds=self.restart_seeds, ilqr_replans=self.ilqr_replans,
                           warm_start_choice=self.warm_start_choice, restart_multistart=self.restart_multistart,
                           restart_candidates=self.restart_candidates,
+                          restart_candidates_beside=self.restart_candidates_beside,
                           energy_pump=self.energy_pump)
 
 

@@ -494,3 +494,151 @@ def test_a_restart_candidate_keeps_the_planner_busy_not_the_plan(planner, monkey
         assert len(replans) >= 2
         rc = c.timing()["restart_candidates"]
         assert rc["tried"] == 1 and rc["wins"] == m.restart_candidate_wins
+
+
+def test_a_candidate_computed_knots_ago_is_shifted_by_the_knots_since_its_state(monkeypatch):
+    """compute_candidate solves the next deferred start on the candidates' own solver without
+    touching the plan in effect; offered two replans later (offer_candidate), the replan rolls it
+    out shifted by the knots since the candidate's state (its origin), and starts from it exactly
+    when that rollout is cheaper than the shifted plan's."""
+    from ddp_runtime.mpc import RestartCandidate, shift_plan
+    m, x, plain, solves = _counting_mpc(monkeypatch, restart_candidates=1)
+    m.restart()
+    m.solve_from(m.prepare(x))
+    plan_before, origin = m.plan, m.step_index
+    cand, wall = m.compute_candidate(x)
+    assert isinstance(cand, RestartCandidate) and wall > 0 and cand.origin == origin
+    assert m.plan is plan_before and m.candidate_plan is None and not m.candidate_due
+    assert m.compute_candidate(x) == (None, 0.0)  # none due any more
+    r = m.options.replan_every
+    x1 = m.plan.X[r] + np.array([0.01, 0.0, 0.0, 0.02])
+    m.solve_from(x1)  # a replan without the candidate
+    x2 = m.plan.X[r] + np.array([0.02, -0.01, 0.0, 0.05])
+    shifted = m.warm_start(x2).J
+    Xs, Cs, Ks = shift_plan(cand.plan, 2 * r)  # its state was two replans (2 r knots) before x2's
+    cand_J = m.solver.rollout(x2, Xs, Cs, np.zeros_like(Cs), Ks, 0.0).J
+    m.offer_candidate(cand)
+    assert m.candidate_plan is cand.plan
+    before = m.restart_candidate_wins
+    m.solve_from(x2)
+    assert m.restart_candidate_wins - before == int(cand_J < shifted) and m.candidate_plan is None
+    with pytest.raises(TypeError, match="RestartCandidate"):
+        m.offer_candidate(cand.plan)
+
+
+def test_restart_candidates_beside_delay_no_replan_sync_charged(monkeypatch):
+    """restart_candidates_beside with the sync planner and a measured latency: a candidate claimed to
+    take 50 ms keeps no replan waiting (they go on at their slots), and its plan is offered to the
+    first replan at or after the replan's and its own time (rounded up to periods), not before."""
+    from dataclasses import replace
+    _, parts = _parts(cold_multistart=True)
+    m = parts.mpc
+    m.options = replace(m.options, restart_candidates=1, restart_candidates_beside=True)
+    real = m.compute_candidate
+    computed, offered = [], []
+    monkeypatch.setattr(m, "compute_candidate",
+                        lambda x, origin=None: (real(x, origin)[0], 0.05) if m.candidate_due else (None, 0.0))
+    real_offer = m.offer_candidate
+    monkeypatch.setattr(m, "offer_candidate", lambda c: offered.append(k) or real_offer(c))
+    with Controller(m, 0.002, replan_every=2, latency="measured", cold_gap=0.05) as c:
+        x = np.array([0.3, 0.0, 0.0, 0.0])
+        for k in range(5):
+            c.control(x, 0.002 * k)
+        k0 = 100  # a gap of 190 ms: a restart
+        kinds, in_effect = [], []
+        for k in range(k0, k0 + 80):
+            c.control(x, 0.002 * k)
+            kinds.append(c.last_call)
+            if m.restart_candidates_tried and not computed:
+                computed.append(k)
+            if c.plan is not None and not in_effect:
+                in_effect.append(k)  # the cold plan takes effect (its own wall time charged)
+        assert kinds[0] == "cold" and m.restart_candidates_tried == 1
+        replans = [k0 + i for i, kd in enumerate(kinds) if kd == "replan"]
+        assert replans and replans[0] < computed[0] + 25, (replans[:3], computed)  # no replan waited 50 ms
+        assert computed[0] == k0  # the candidate follows the cold plan, solved in the cold call
+        ready = in_effect[0] + 25  # the cold plan's own charged periods, then the candidate's 25
+        assert len(offered) == 1 and offered[0] in replans and offered[0] >= ready
+        assert all(k < ready for k in replans if k < offered[0])  # the first replan after it
+        assert c.timing()["candidate"]["n"] == 1
+
+
+def test_restart_candidates_beside_run_on_a_second_worker_thread(monkeypatch):
+    """restart_candidates_beside with the thread planner: the candidate runs on a thread of its own
+    ("ddp-candidates") while the replans go on on the planner's worker; once it is done its plan is
+    offered to the next replan; close() stops both workers."""
+    import threading
+    from dataclasses import replace
+    _, parts = _parts(cold_multistart=True)
+    m = parts.mpc
+    m.options = replace(m.options, restart_candidates=1, restart_candidates_beside=True)
+    real = m.compute_candidate
+    ran = {}
+
+    def slow(x, origin=None):
+        ran["thread"] = threading.current_thread().name
+        ran["t0"] = time.perf_counter()
+        out = real(x, origin)
+        time.sleep(0.08)  # a long candidate
+        ran["t1"] = time.perf_counter()
+        return out
+
+    monkeypatch.setattr(m, "compute_candidate", slow)
+    offered = []
+    real_offer = m.offer_candidate
+    monkeypatch.setattr(m, "offer_candidate", lambda cand: offered.append(time.perf_counter()) or real_offer(cand))
+    replan_times = []
+    c = Controller(m, 0.002, replan_every=2, latency="measured", cold_gap=0.05, planner="thread")
+    try:
+        x = np.array([0.3, 0.0, 0.0, 0.0])
+        for k in range(5):
+            c.control(x, 0.002 * k)
+        for k in range(100, 100 + 150):
+            c.control(x, 0.002 * k)
+            if c.last_call == "replan":
+                replan_times.append(time.perf_counter())
+            time.sleep(0.002)
+        assert ran["thread"].startswith("ddp-candidates")
+        during = [t for t in replan_times if ran["t0"] < t < ran["t1"]]
+        assert len(during) >= 2, (len(replan_times), ran)  # the replans went on beside it
+        assert len(offered) == 1 and offered[0] >= ran["t1"]
+        assert c.timing()["candidate"]["n"] == 1 and m.restart_candidates_tried == 1
+    finally:
+        c.close()
+    assert c._executor is None and c._cand_executor is None
+
+
+def test_a_late_candidate_brings_its_multipliers_shifted_like_its_plan(tmp_path, monkeypatch):
+    """With state bounds a winning candidate's multipliers (its augmented-Lagrangian Y) replace the
+    plan's, shifted by the knots since the candidate's state, as its plan is: the solve that
+    starts from a candidate computed two replans (2 r knots) before gets its Y shifted by 2 r."""
+    from dataclasses import replace
+    import ddp_runtime.mpc as mpc_module
+    f = tmp_path / "c.toml"
+    f.write_text("[constraints]\nqd_max = 6\n")
+    cfg = make_config("pendubot", "boxqp", load_config(f), duration=0.1, estimation_enabled=False, hold=False,
+                      first_iterations=20, step_iterations=2, cold_multistart=True)
+    m = build_controller(cfg).mpc
+    assert m.problem.constrained
+    m.options = replace(m.options, restart_candidates=1)
+    x = np.array([0.5, -0.2, 1.0, 0.0])
+    m.restart()
+    m.solve_from(m.prepare(x))
+    cand, _ = m.compute_candidate(x)
+    assert cand is not None and cand.multipliers is not None
+    r = m.options.replan_every
+    m.solve_from(m.plan.X[r])
+    m.offer_candidate(cand)
+    seen = []
+    real = mpc_module.solve_constrained
+    monkeypatch.setattr(mpc_module, "solve_constrained", lambda *a, **k: seen.append(k) or real(*a, **k))
+    monkeypatch.setattr(m, "warm_start", lambda x: replace(m.solver.rollout(x, *mpc_module.shift_plan(m.plan, r)[:2],
+                                                                            np.zeros_like(m.plan.controls),
+                                                                            np.zeros_like(m.plan.gains.K), 0.0),
+                                                           J=np.inf))  # the shifted plan loses: the candidate wins
+    before = m.restart_candidate_wins
+    m.solve_from(m.plan.X[r])
+    assert m.restart_candidate_wins == before + 1
+    Y_lo = cand.multipliers[0]
+    expect = np.vstack([Y_lo[2 * r:]] + [Y_lo[-1:]] * (2 * r))
+    np.testing.assert_array_equal(seen[0]["Y_lo"], expect)

@@ -154,6 +154,7 @@ class DDPFactory:
     cold_gap: float = E("cold_gap")  # s
     restart_multistart: bool = E("restart_multistart")  # a restart after a gap runs the multistart too
     restart_candidates: int = E("restart_candidates")  # a restart's other starts, one per replan after it
+    restart_candidates_beside: bool = E("restart_candidates_beside")  # ... beside the replans (a charged planner)
     wrap_on_start: bool = E("wrap_on_start")  # at a (cold) start, shift the angles by multiples of 2 pi (see below)
     dt: float = E("dt")  # s between the plan's knots (a multiple of the benchmark's 2 ms; SwingupConfig.dt)
     replan_every: int = E("replan_every")  # knots between replans (the policy of the plan in between)
@@ -326,6 +327,7 @@ class DDPController:
                                restart_seeds=0, energy_pump=False, ilqr_replans=f.ilqr_replans,
                                warm_start_choice=f.warm_start_choice,
                                restart_multistart=f.restart_multistart, restart_candidates=f.restart_candidates,
+                               restart_candidates_beside=f.restart_candidates_beside,
                                restart_P=None if f.restart_P is None else tuple(f.restart_P))
         self.j = 0 if f.robot == "pendubot" else 1
         # the estimators (Estimator protocol, fed every call: ddp_runtime/estimators.py), in the order
