@@ -90,9 +90,15 @@ def u_fraction(U: np.ndarray, problem: Problem) -> float:
 
 def in_goal(x: np.ndarray, problem: Problem) -> bool:
     """x within the task's success tolerances of the cost's target (angles wrapped where the cost is periodic)."""
+    return bool(in_goal_rows(np.asarray(x, dtype=float)[None, :], problem)[0])
+
+
+def in_goal_rows(X: np.ndarray, problem: Problem) -> np.ndarray:
+    """(n,) booleans: each state of X (n, nx) within the task's success tolerances of the cost's
+    target (angles wrapped where the cost is periodic): the problem's goal set."""
     m = problem.model
-    e = np.abs(wrap_angles(np.asarray(x, dtype=float) - problem.weights.x_ref, m.periodic))
-    return bool((e < m.task.success_tol).all())
+    e = np.abs(wrap_angles(np.asarray(X, dtype=float) - problem.weights.x_ref, m.periodic))
+    return (e < np.asarray(m.task.success_tol, dtype=float)).all(axis=-1)
 
 
 def stationary(U: np.ndarray, X: np.ndarray, problem: Problem, fraction: float = STILL_FRACTION) -> bool:

@@ -24,7 +24,8 @@ import math
 import numbers
 import time
 from dataclasses import InitVar, dataclass, replace
-from typing import Protocol, runtime_checkable
+from enum import Enum
+from typing import Callable, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -33,10 +34,10 @@ from .boxqp import BoxQPError
 from .constrained import ALOptions, solve_constrained
 from .ddp import DDPSolver, NonFiniteRolloutError, SolveResult
 from .functions import CallError
-from .global_start import (StationaryRestart, as_decision, energy_goal, falls_short, pump_rollout,
+from .global_start import (StationaryRestart, as_decision, energy_goal, falls_short, in_goal_rows, pump_rollout,
                            named_seed, pump_suits, seed_controls, seed_names, stationary, u_fraction)
 from .problem import Problem
-from .options_schema import coerce, default, option
+from .options_schema import coerce, default, option, to_enum
 from .types import SolverOptions, StopReason, wrap_angles
 
 
@@ -152,6 +153,12 @@ class MPCOptions:
     # its own wall times, rounded up to control periods); no replan waits for one. The MPC itself
     # (control) solves each at once either way
     restart_candidates_beside: bool = default("restart_candidates_beside")
+    # how the next replan weighs a restart candidate's rollout against the shifted plan's (both from
+    # its own state): COST the cheaper; GOAL_TIME the one with more knots in the goal set
+    # (RecedingHorizonController.goal_set: the task's success tolerances, or a rule of the caller's,
+    # e.g. the benchmark entry's height rule), ties by cost. The cost does not rank arrivals (docs/
+    # realaigym.md): a plan that gets there sooner may cost more
+    restart_candidate_rank: "CandidateRank" = default("restart_candidate_rank")
     # the old name of compensate_delay (issue 20: one name per knob), refused with the new one
     delay_steps: InitVar[object] = None
 
@@ -164,6 +171,9 @@ class MPCOptions:
         # one validator; the message names the field)
         for name, key in _SCHEMA_FIELDS.items():
             object.__setattr__(self, name, coerce(option(key), getattr(self, name), name=name))
+        object.__setattr__(self, "restart_candidate_rank",
+                           to_enum(option("restart_candidate_rank"), self.restart_candidate_rank,
+                                   name="restart_candidate_rank"))
         if isinstance(self.still_fraction, bool) or not isinstance(self.still_fraction, (int, float)) \
                 or not 0 < self.still_fraction < 1:
             raise ValueError(f"still_fraction must be a number in (0, 1) (of the box's half-width), "
@@ -248,6 +258,17 @@ def shift_plan(plan: SolveResult, knots: int = 1) -> tuple[np.ndarray, np.ndarra
     return X, C, K
 
 
+class CandidateRank(str, Enum):
+    """MPCOptions.restart_candidate_rank: how a restart candidate is weighed against the shifted plan."""
+
+    COST = "cost"
+    GOAL_TIME = "goal_time"
+
+
+#: RecedingHorizonController.goal_set: states X (n, nx) -> (n,) booleans, those in the goal set
+GoalSet = Callable[[np.ndarray], np.ndarray]
+
+
 @dataclass(frozen=True)
 class RestartCandidate:
     """A restart's deferred start solved (RecedingHorizonController.compute_candidate): its plan, the
@@ -264,10 +285,17 @@ class RecedingHorizonController:
     """Algorithm 4 around one DDPSolver. ``control(x)`` returns the control (nu,) to apply.
 
     seed_problem: a Problem of the same model, horizon and knot spacing with another cost, whose
-    DDP plan from zero controls also starts a cold solve (MPCOptions, "the cold solve"); None: none."""
+    DDP plan from zero controls also starts a cold solve (MPCOptions, "the cold solve"); None: none.
+    goal_set: states X (n, nx) -> (n,) booleans, those in the task's goal set (MPCOptions.
+    restart_candidate_rank = GOAL_TIME counts them along the rollouts); None: the problem's success
+    tolerances about its target (global_start.in_goal_rows)."""
 
     def __init__(self, problem: Problem, solver_options: SolverOptions, options: MPCOptions = MPCOptions(),
-                 estimator: Estimator | None = None, generated_dir=None, seed_problem: Problem | None = None):
+                 estimator: Estimator | None = None, generated_dir=None, seed_problem: Problem | None = None,
+                 goal_set: GoalSet | None = None):
+        if goal_set is not None and not callable(goal_set):
+            raise TypeError(f"goal_set must be a callable X (n, nx) -> (n,) booleans, got {type(goal_set).__name__}")
+        self.goal_set: GoalSet = goal_set if goal_set is not None else (lambda X: in_goal_rows(X, self.problem))
         if estimator is not None and not isinstance(estimator, Estimator):
             raise TypeError(f"estimator must implement observe / applied / params_update, got {type(estimator).__name__}")
         for name in ("hold_P", "restart_P"):
@@ -784,7 +812,7 @@ class RecedingHorizonController:
             return warm
         Xs, Cs, Ks = shift_plan(cand.plan, knots)
         roll = self.solver.rollout(x, Xs, Cs, np.zeros_like(Cs), Ks, 0.0)
-        if not (roll.finite and roll.J < warm.J):
+        if not (roll.finite and self._candidate_better(roll, warm)):
             return warm
         if self.problem.constrained and cand.multipliers is not None:
             # the solve shifts them by this solve's knots (_plan_y): the rest of the knots since its origin now
@@ -792,6 +820,16 @@ class RecedingHorizonController:
         self._candidate_win = True
         self.restart_candidate_wins += 1
         return roll
+
+    def _candidate_better(self, roll, warm) -> bool:
+        """The candidate's rollout ``roll`` beats the warm start ``warm`` (MPCOptions.restart_candidate_rank):
+        more knots in the goal set (GOAL_TIME), else (and on a tie) the lower cost."""
+        if self.options.restart_candidate_rank is CandidateRank.GOAL_TIME:
+            in_c = int(np.count_nonzero(self.goal_set(roll.X)))
+            in_w = int(np.count_nonzero(self.goal_set(warm.X)))
+            if in_c != in_w:
+                return in_c > in_w
+        return bool(roll.J < warm.J)
 
     def _cold_solve(self, x: np.ndarray) -> SolveResult:
         """The solve without a previous plan (MPCOptions, "the cold solve"): DDP from zeros, and

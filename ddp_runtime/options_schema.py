@@ -362,6 +362,10 @@ OPTIONS: tuple[Option, ...] = (
        "or the thread planner): the candidates run beside the replans, on a second worker thread (thread planner) "
        "or charged as if there (sync planner), each offered to the first replan after it is done; false: the "
        "planner solves each after the replan it follows and the next replan waits for it", preset=True),
+    _o("restart_candidate_rank", "run", E, "cost", "", "how the next replan weighs a restart candidate against the "
+       "shifted plan, both rolled out from its state: cost (the cheaper) or goal_time (more knots in the goal set: "
+       "the task's success tolerances, the benchmark entry's height rule; ties by cost)", choices=("cost", "goal_time"),
+       enum="ddp_runtime.mpc:CandidateRank", preset=True),
     _o("vel_filter_tau", "run", F, 0.0, "s", "first-order filter of the measured velocities every control "
        "period, its time constant (0: off; needs control_dt < dt and no arm estimation)", lo=0,
        old_flags=("--vel-filter",), preset=True, metavar="TAU"),
@@ -654,7 +658,7 @@ PLACES = {
                                "terminal_slide", "compensate_delay", "hold_P", "hold_enter", "hold_exit", "restart_P",
                                "warm_start_rescue", "rescue_iterations", "rescue_scales", "cold_multistart",
                                "keep_failed_cold_plan", "restart_multistart", "restart_candidates",
-                               "restart_candidates_beside", "restart_seeds",
+                               "restart_candidates_beside", "restart_candidate_rank", "restart_seeds",
                                "energy_pump")},
     **{k: ("rate", k) for k in ("control_dt", "replan_every", "plan_interpolation", "latency", "planner",
                                 "ff_interp", "between", "cold_gap", "wrap_on_start", "rewrap")},

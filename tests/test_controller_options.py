@@ -642,3 +642,54 @@ def test_a_late_candidate_brings_its_multipliers_shifted_like_its_plan(tmp_path,
     Y_lo = cand.multipliers[0]
     expect = np.vstack([Y_lo[2 * r:]] + [Y_lo[-1:]] * (2 * r))
     np.testing.assert_array_equal(seen[0]["Y_lo"], expect)
+
+
+@pytest.mark.parametrize("favoured", ["candidate", "shifted plan"])
+def test_goal_time_rank_takes_the_rollout_with_more_knots_in_the_goal_set(favoured, monkeypatch):
+    """restart_candidate_rank = goal_time: the next replan starts from the candidate exactly when its
+    rollout has more knots in the goal set (goal_set) than the shifted plan's, whatever the costs
+    (here a goal set made of one rollout's states, either way: one of the two goes against the
+    cost's order); with the goal set silent (a tie) the cost decides, as with rank cost."""
+    from ddp_runtime.mpc import CandidateRank, shift_plan
+    m, x, plain, solves = _counting_mpc(monkeypatch, restart_candidates=1, restart_candidate_rank="goal_time")
+    assert m.options.restart_candidate_rank is CandidateRank.GOAL_TIME
+    m.restart()
+    m.solve_from(m.prepare(x))
+    cand, _ = m.compute_candidate(x)
+    r = m.options.replan_every
+    x1 = m.plan.X[r] + np.array([0.02, -0.01, 0.0, 0.05])
+    warm = m.warm_start(x1)
+    Xs, Cs, Ks = shift_plan(cand.plan, r)
+    roll = m.solver.rollout(x1, Xs, Cs, np.zeros_like(Cs), Ks, 0.0)
+    chosen = roll.X.copy() if favoured == "candidate" else warm.X.copy()
+    m.goal_set = lambda X: (np.asarray(X) == chosen).all(axis=1)  # the favoured rollout's states
+    m.offer_candidate(cand)
+    m.solve_from(x1)
+    assert m.restart_candidate_wins == int(favoured == "candidate"), (roll.J, warm.J)
+    # a silent goal set: the cost decides
+    m.restart()
+    m.solve_from(m.prepare(x))
+    cand, _ = m.compute_candidate(x)
+    warm = m.warm_start(x1)
+    Xs, Cs, Ks = shift_plan(cand.plan, r)
+    roll_J = m.solver.rollout(x1, Xs, Cs, np.zeros_like(Cs), Ks, 0.0).J
+    m.goal_set = lambda X: np.zeros(len(X), dtype=bool)
+    before = m.restart_candidate_wins
+    m.offer_candidate(cand)
+    m.solve_from(x1)
+    assert m.restart_candidate_wins - before == int(roll_J < warm.J)
+    with pytest.raises(ConfigError, match="restart_candidate_rank"):
+        make_config("pendubot", "boxqp", restart_candidate_rank="soonest")
+
+
+def test_the_default_goal_set_is_the_tasks_success_tolerances():
+    from ddp_runtime.global_start import in_goal, in_goal_rows
+    _, parts = _parts()
+    m = parts.mpc
+    x_ref = np.asarray(m.problem.weights.x_ref, dtype=float)
+    tol = np.asarray(m.problem.model.task.success_tol, dtype=float)
+    X = np.array([x_ref, x_ref + 0.5 * tol, x_ref + 1.5 * tol, x_ref - np.r_[0, 0, 0, 2 * tol[3]]])
+    np.testing.assert_array_equal(m.goal_set(X), [True, True, False, False])
+    assert [in_goal(x, m.problem) for x in X] == list(in_goal_rows(X, m.problem))
+    with pytest.raises(TypeError, match="goal_set must be a callable"):
+        RecedingHorizonController(m.problem, m.solver_options, m.options, goal_set=3)

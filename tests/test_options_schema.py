@@ -163,6 +163,7 @@ ADDED_FIELDS = {"model_estimation": None, "constraints_on": None, "qd_max": None
                 "restart_multistart": True, "planner": "sync",
                 # a restart's other starts deferred, one per replan (issue 20), off by default
                 "restart_candidates": 0, "restart_candidates_beside": False,
+                "restart_candidate_rank": "cost",
                 # the energy pump (issue 22, item 1): on, acting only where a plan falls short of the
                 # goal's energy (the reproduce results are bit-identical with it, docs/global_swingup.md)
                 "energy_pump": True,

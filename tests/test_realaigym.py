@@ -510,3 +510,17 @@ def test_realtime_preset_plans_with_restart_P_after_a_reset_only(robot):
     Ps = ctrl.controller.mpc.problem.stage_weights()  # (reset() builds the entry's controller anew)
     assert Ps.shape[0] == f.horizon
     np.testing.assert_array_equal(Ps[0], np.diag(f.restart_P))
+
+
+@pytest.mark.parametrize("robot", ["pendubot", "acrobot"])
+def test_the_entrys_goal_set_is_the_benchmarks_height_rule(robot):
+    """The entry's MPC counts a rollout's knots in the goal by the benchmark's own rule
+    (scoring.above_line: the v3 uptime), for restart_candidate_rank = goal_time."""
+    from ddp_runtime.realaigym.presets import load_preset
+    ctrl = load_preset("realtime", robot)()
+    rng = np.random.default_rng(0)
+    X = np.column_stack([rng.uniform(-2 * np.pi, 2 * np.pi, (400, 2)), rng.uniform(-5, 5, (400, 2))])
+    X[0] = (np.pi, 0, 0, 0)
+    inside = ctrl.controller.mpc.goal_set(X)
+    np.testing.assert_array_equal(inside, scoring.above_line(X, leaderboard_params(robot)))
+    assert inside[0] and 0 < inside.sum() < len(X)

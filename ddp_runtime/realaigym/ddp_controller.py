@@ -120,6 +120,19 @@ def friction_torque(qd, fraction: float, slope: float) -> np.ndarray:
     return fraction * (b * qd + cf * np.arctan(slope * qd))
 
 
+class HeightRule:
+    """The benchmark's goal set as a goal_set of the MPC (mpc.RecedingHorizonController): the states
+    X (n, 4) whose end effector is above the line (scoring.above_line: the v3 and hardware uptime,
+    the v2 swing-up time), with the robot's leaderboard link lengths."""
+
+    def __init__(self, robot: str):
+        self.params = leaderboard_params(robot)
+
+    def __call__(self, X: np.ndarray) -> np.ndarray:
+        from .scoring import above_line
+        return above_line(np.asarray(X, dtype=float), self.params)
+
+
 def _defaults() -> dict:
     from ddp_runtime.experiments import load_config
     return load_config()
@@ -155,6 +168,7 @@ class DDPFactory:
     restart_multistart: bool = E("restart_multistart")  # a restart after a gap runs the multistart too
     restart_candidates: int = E("restart_candidates")  # a restart's other starts, one per replan after it
     restart_candidates_beside: bool = E("restart_candidates_beside")  # ... beside the replans (a charged planner)
+    restart_candidate_rank: str = E("restart_candidate_rank")  # cost | goal_time (here: the benchmark's height rule)
     wrap_on_start: bool = E("wrap_on_start")  # at a (cold) start, shift the angles by multiples of 2 pi (see below)
     dt: float = E("dt")  # s between the plan's knots (a multiple of the benchmark's 2 ms; SwingupConfig.dt)
     replan_every: int = E("replan_every")  # knots between replans (the policy of the plan in between)
@@ -328,6 +342,7 @@ class DDPController:
                                warm_start_choice=f.warm_start_choice,
                                restart_multistart=f.restart_multistart, restart_candidates=f.restart_candidates,
                                restart_candidates_beside=f.restart_candidates_beside,
+                               restart_candidate_rank=f.restart_candidate_rank,
                                restart_P=None if f.restart_P is None else tuple(f.restart_P))
         self.j = 0 if f.robot == "pendubot" else 1
         # the estimators (Estimator protocol, fed every call: ddp_runtime/estimators.py), in the order
@@ -364,7 +379,7 @@ class DDPController:
         from ddp_runtime.mpc import RecedingHorizonController
         f = self.f
         rhc = RecedingHorizonController(self.problem, self.sopt, self.mopt, estimator=self.estimator,
-                                        seed_problem=self.seed_problem)
+                                        seed_problem=self.seed_problem, goal_set=HeightRule(f.robot))
         self.controller = Controller(rhc, CALL_DT, f.replan_every, "linear", record=False, latency=f.latency,
                                      planner=f.planner,
                                      ff_interp=f.ff_interp, between=f.between, cold_gap=f.cold_gap,
