@@ -959,20 +959,19 @@ class Controller:
         its own (both rounded up to control periods: a fixed latency charges each of them that).
         Beside the replans (restart_candidates_beside): it keeps no replan waiting; its plan waits
         for that time instead (``_offer_ready_candidate``), and the next candidate starts after it."""
-        if self._beside:
-            if self._held_cand is not None:
-                return
-            cand, extra = self.mpc.compute_candidate(x0)
-            if extra > 0:
-                self.calls.add("candidate", extra)
-                d = self.latency.periods(wall, self.control_dt) + self.latency.periods(extra, self.control_dt)
-                self._held_cand = (cand, t + d * self.control_dt)
+        if self._beside and self._held_cand is not None:
             return
-        extra = self.mpc.solve_candidate(x0)
-        if extra > 0:
-            self.calls.add("candidate", extra)
-            d = self.latency.periods(wall, self.control_dt) + self.latency.periods(extra, self.control_dt)
-            self._busy_until = t + d * self.control_dt
+        cand, extra = self.mpc.compute_candidate(x0)
+        if extra == 0:
+            return
+        self.calls.add("candidate", extra)
+        d = self.latency.periods(wall, self.control_dt) + self.latency.periods(extra, self.control_dt)
+        if self._beside:
+            self._held_cand = (cand, t + d * self.control_dt)
+            return
+        if cand is not None:
+            self.mpc.offer_candidate(cand)
+        self._busy_until = t + d * self.control_dt
 
     def _offer_ready_candidate(self, t: float) -> None:
         """Beside the replans (restart_candidates_beside), before a warm replan measured at t (s) starts:

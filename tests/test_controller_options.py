@@ -467,14 +467,15 @@ def test_restart_candidates_defer_the_restart_multistart_one_start_per_replan(mo
 @pytest.mark.parametrize("planner", ["sync", "thread"])
 def test_a_restart_candidate_keeps_the_planner_busy_not_the_plan(planner, monkeypatch):
     """With a measured latency a replan takes effect after its own solve, and a restart's candidate
-    (solve_candidate, claimed here to take 50 ms) keeps the planner busy: no replan starts until it
+    (compute_candidate, claimed here to take 50 ms) keeps the planner busy: no replan starts until it
     is done (sync: its time charged; thread: its job on the worker), then the replans go on."""
     from dataclasses import replace
     _, parts = _parts(cold_multistart=True)
     m = parts.mpc
     m.options = replace(m.options, restart_candidates=1)
-    real = m.solve_candidate
-    monkeypatch.setattr(m, "solve_candidate", lambda x: (real(x), 0.05)[1] if m.candidate_due else 0.0)
+    real = m.compute_candidate
+    monkeypatch.setattr(m, "compute_candidate",
+                        lambda x, origin=None: (real(x, origin)[0], 0.05) if m.candidate_due else (None, 0.0))
     with Controller(m, 0.002, replan_every=2, latency="measured", cold_gap=0.05, planner=planner) as c:
         x = np.array([0.3, 0.0, 0.0, 0.0])
         for k in range(5):

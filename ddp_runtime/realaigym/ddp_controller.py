@@ -84,6 +84,7 @@ from ddp_runtime.options_schema import coerce, preset_options
 from ddp_runtime.options_schema import entry_default as E
 
 from .params import PendulumParams, leaderboard_params
+from .scoring import above_line
 
 KNOT_DT = E("dt")  # s: the entry's knot spacing (the schema's entry default of dt)
 CALL_DT = 0.002  # s: the benchmark asks for a control every 2 ms
@@ -129,7 +130,6 @@ class HeightRule:
         self.params = leaderboard_params(robot)
 
     def __call__(self, X: np.ndarray) -> np.ndarray:
-        from .scoring import above_line
         return above_line(np.asarray(X, dtype=float), self.params)
 
 
