@@ -25,6 +25,7 @@ import numbers
 import time
 from dataclasses import InitVar, dataclass, replace
 from enum import Enum
+from functools import cmp_to_key
 from typing import Callable, Protocol, runtime_checkable
 
 import numpy as np
@@ -38,6 +39,7 @@ from .global_start import (StationaryRestart, as_decision, energy_goal, falls_sh
                            named_seed, pump_suits, seed_controls, seed_names, stationary, u_fraction)
 from .problem import Problem
 from .options_schema import coerce, default, option, to_enum
+from .plan_library import PlanLibrary, library_file, lookup_for
 from .types import SolverOptions, StopReason, wrap_angles
 
 
@@ -159,6 +161,10 @@ class MPCOptions:
     # e.g. the benchmark entry's height rule), ties by cost. The cost does not rank arrivals (docs/
     # realaigym.md): a plan that gets there sooner may cost more
     restart_candidate_rank: "CandidateRank" = default("restart_candidate_rank")
+    # a plan library file (plan_library.py, built for the problem after restart()): the cold solve after
+    # a restart takes the best of its nearest entries' plans rolled out from the state, and the
+    # restart's first candidates are DDP from each of those rollouts, then from zeros; None: off
+    plan_library: str | None = default("plan_library")
     # the old name of compensate_delay (issue 20: one name per knob), refused with the new one
     delay_steps: InitVar[object] = None
 
@@ -288,11 +294,17 @@ class RecedingHorizonController:
     DDP plan from zero controls also starts a cold solve (MPCOptions, "the cold solve"); None: none.
     goal_set: states X (n, nx) -> (n,) booleans, those in the task's goal set (MPCOptions.
     restart_candidate_rank = GOAL_TIME counts them along the rollouts); None: the problem's success
-    tolerances about its target (global_start.in_goal_rows)."""
+    tolerances about its target (global_start.in_goal_rows).
+    library: a plan library (plan_library.PlanLibrary; or a file: MPCOptions.plan_library) built for
+    this problem after ``restart()`` (its stage weights restart_P): the cold solve after a restart
+    takes the best of its nearest entries' plans rolled out from the state (``library_plans``
+    counts them) instead of DDP from zeros, and the restart's first candidates are DDP from each
+    of those rollouts ("library j"), then from zeros; made ready here (one backward sweep per
+    entry, once per process); plan_library.LibraryError if it was built for another problem."""
 
     def __init__(self, problem: Problem, solver_options: SolverOptions, options: MPCOptions = MPCOptions(),
                  estimator: Estimator | None = None, generated_dir=None, seed_problem: Problem | None = None,
-                 goal_set: GoalSet | None = None):
+                 goal_set: GoalSet | None = None, library: PlanLibrary | None = None):
         if goal_set is not None and not callable(goal_set):
             raise TypeError(f"goal_set must be a callable X (n, nx) -> (n,) booleans, got {type(goal_set).__name__}")
         self.goal_set: GoalSet = goal_set if goal_set is not None else (lambda X: in_goal_rows(X, self.problem))
@@ -324,6 +336,16 @@ class RecedingHorizonController:
         self.solver = DDPSolver(problem, solver_options, generated_dir)
         self.seed_solver = DDPSolver(seed_problem, solver_options, generated_dir) if seed_problem is not None else None
         self._cand_solver: DDPSolver | None = None  # the restart candidates' own (compute_candidate), made at the first
+        self._library = None
+        if library is not None:
+            if not isinstance(library, PlanLibrary):
+                raise TypeError(f"library must be a PlanLibrary, got {type(library).__name__}")
+            if options.plan_library is not None:
+                raise ValueError("give a plan library either as library= or as MPCOptions.plan_library, not both")
+        elif options.plan_library is not None:
+            library = library_file(options.plan_library)
+        if library is not None:
+            self._library = lookup_for(library, self._restart_problem(), self._library_solver)
         self.reset()
 
     @property
@@ -350,6 +372,7 @@ class RecedingHorizonController:
         self._candidate_plan: RestartCandidate | None = None  # the candidate offered to the next solve
         self.restart_candidate_wins = 0  # replans that kept a deferred start's plan (this run)
         self.restart_candidates_tried = 0
+        self.library_plans = 0  # restarts whose first plan came from the plan library (this run)
         self.estimate: np.ndarray | None = None  # the estimator's estimate at the last prepare
         self.step_index = 0
         self._mu = self.solver_options.mu_init
@@ -702,21 +725,70 @@ class RecedingHorizonController:
         """reset(), the next cold solve a restart (after a gap in the calls: MPCOptions.restart_multistart);
         with MPCOptions.restart_P the plans weigh the states by it from here to the next reset()."""
         wins, tried, count = self.restart_candidate_wins, self.restart_candidates_tried, self._restart_count
+        lib = self.library_plans
         self.reset()
-        self.restart_candidate_wins, self.restart_candidates_tried = wins, tried
+        self.restart_candidate_wins, self.restart_candidates_tried, self.library_plans = wins, tried, lib
         self._restart_count = count + 1
         self._restarting = True
-        rp = self.options.restart_P
-        if rp is not None:
-            nx = self.problem.nx
-            self._P_seq_out = np.broadcast_to(np.diag(rp), (self.problem.N, nx, nx)).copy()
+        P_seq = self._restart_P_seq()
+        if P_seq is not None:
+            self._P_seq_out = P_seq
             self.solver.set_stage_weights(self._P_seq_out)
             self.problem = self.solver.problem
 
+    def _restart_P_seq(self) -> np.ndarray | None:
+        """The stage weights (N, nx, nx) after restart() (MPCOptions.restart_P); None: the problem's."""
+        rp, p = self.options.restart_P, self.problem
+        return None if rp is None else np.broadcast_to(np.diag(rp), (p.N, p.nx, p.nx)).copy()
+
+    def _restart_problem(self) -> Problem:
+        """The problem the plans solve after restart() (its stage weights restart_P)."""
+        P_seq = self._restart_P_seq()
+        return self.problem if P_seq is None else replace(self.problem, P_seq=P_seq)
+
+    def _library_solver(self) -> DDPSolver:
+        """A solver of the problem after restart() (plan_library.lookup_for makes the lookup with it)."""
+        return DDPSolver(self._restart_problem(), self.solver_options, self._generated_dir)
+
+    @property
+    def library(self) -> PlanLibrary | None:
+        """The plan library of the restarts (None: none)."""
+        return None if self._library is None else self._library.library
+
+    def _library_rollouts(self, x: np.ndarray, solver: DDPSolver) -> list:
+        """The library's nearest entries' plans (shifted to x's whole turns) rolled out from x (nx,)
+        through their gains on ``solver``, the finite ones best first by the candidate rank
+        (``_candidate_better``): each (its RolloutResult, the entry's gains K (N, nu, nx))."""
+        rolls = []
+        for i, X, C, K in self._library.candidates(x):
+            roll = solver.rollout(x, X, C, np.zeros_like(C), K, 0.0)
+            if roll.finite:
+                rolls.append((roll, K))
+
+        def ahead(a, b) -> int:
+            return -1 if self._candidate_better(a[0], b[0]) else (1 if self._candidate_better(b[0], a[0]) else 0)
+        return sorted(rolls, key=cmp_to_key(ahead))
+
+    def _library_plan(self, x: np.ndarray) -> SolveResult | None:
+        """The restart's first plan from x (nx,) out of the library: the best of ``_library_rollouts``, or None.
+        Its gains are the entry's, its feedforward zero, its iteration count 0 (no DDP iteration ran)."""
+        t0 = time.perf_counter()
+        rolls = self._library_rollouts(x, self.solver)
+        if not rolls:
+            return None
+        roll, K = rolls[0]
+        self.library_plans += 1
+        wall = time.perf_counter() - t0
+        return SolveResult(X=roll.X, U=roll.U, V=roll.V, gains=Gains(np.zeros_like(roll.U), K.copy()), cost=roll.J,
+                           initial_cost=roll.J, iterations=0, stop_reason=StopReason.MAX_ITERATIONS,
+                           mu=self.solver_options.mu_init, mu_factor=1.0, history=(), total_s=wall,
+                           backward_s=0.0, forward_s=wall)
+
     def _start(self, run: str, x: np.ndarray, gn=None, solver: DDPSolver | None = None) -> list:
         """The plans of one start of the multistart from x: "ddp" (from zeros), "ilqr" (iLQR from
-        zeros, and DDP from its plan), "seeded" (DDP from the seed problem's plan) or "seed" (DDP
-        from the next of global_start.seed_controls); each (plan, multipliers, violation); none if
+        zeros, and DDP from its plan), "seeded" (DDP from the seed problem's plan), "library j" (DDP
+        from the plan library's j-th rollout from x, best first) or "seed" (DDP from the next of
+        global_start.seed_controls); each (plan, multipliers, violation); none if
         the solve failed. solver: the DDP solver (default the MPC's; a restart candidate's own)."""
         its, out = self.options.first_iterations, []
         s = self.solver if solver is None else solver
@@ -728,6 +800,12 @@ class RecedingHorizonController:
                 pre = self._plan_y(gn, None, x, None, 1.0, its, False, warm=False)
                 out.append(pre)
                 res = self._plan_y(s, pre[0].controls, x, None, 1.0, its, False, warm=False)
+            elif run.startswith("library"):  # "library j": DDP from the library's j-th rollout from x (its
+                rolls = self._library_rollouts(x, s)  # controls replay it), best first
+                j = int(run.split()[1])
+                if j >= len(rolls):
+                    return out
+                res = self._plan_y(s, rolls[j][0].controls, x, None, 1.0, its, False, warm=False)
             elif run == "seeded":
                 pre = self.seed_solver.solve(None, x0=x, max_iterations=its, budget=False)
                 res = self._plan_y(s, pre.controls, x, None, 1.0, its, False, warm=False)
@@ -822,14 +900,42 @@ class RecedingHorizonController:
         return roll
 
     def _candidate_better(self, roll, warm) -> bool:
-        """The candidate's rollout ``roll`` beats the warm start ``warm`` (MPCOptions.restart_candidate_rank):
+        """The candidate's rollout ``roll`` beats the warm start ``warm`` (``_ranks_above``)."""
+        return self._ranks_above(roll.X, roll.J, warm.X, warm.J)
+
+    def _ranks_above(self, X_a: np.ndarray, J_a: float, X_b: np.ndarray, J_b: float) -> bool:
+        """Trajectory a (states (N+1, nx), cost) ranks above b (MPCOptions.restart_candidate_rank):
         more knots in the goal set (GOAL_TIME), else (and on a tie) the lower cost."""
         if self.options.restart_candidate_rank is CandidateRank.GOAL_TIME:
-            in_c = int(np.count_nonzero(self.goal_set(roll.X)))
-            in_w = int(np.count_nonzero(self.goal_set(warm.X)))
-            if in_c != in_w:
-                return in_c > in_w
-        return bool(roll.J < warm.J)
+            in_a = int(np.count_nonzero(self.goal_set(X_a)))
+            in_b = int(np.count_nonzero(self.goal_set(X_b)))
+            if in_a != in_b:
+                return in_a > in_b
+        return bool(J_a < J_b)
+
+    def best_start(self, x: np.ndarray, seeds: int | None = None) -> SolveResult:
+        """Every start a restart tries from x (nx,), each solved to first_iterations without a time
+        budget: DDP from zeros, the multistart's (MPCOptions.cold_multistart: iLQR; a seed problem:
+        its plan), then ``seeds`` (default restart_candidates) of global_start's seeds; the best plan
+        that is finite and short of mu_max by the candidate rank (``_ranks_above``): what a plan
+        library stores (plan_library; call restart() first for the restart's stage weights).
+        Nothing of the plan in effect is touched. FloatingPointError if no plan qualifies."""
+        o = self.options
+        n = o.restart_candidates if seeds is None else int(seeds)
+        others = (["ilqr"] if o.cold_multistart else []) + (["seeded"] if self.seed_solver is not None else [])
+        kept, self._seed_names = self._seed_names, seed_names()  # (the restart's own seeds kept)
+        s, best = self._candidate_solver(), None
+        try:
+            for run in ["ddp"] + others + ["seed"] * n:
+                for plan, _, _ in self._start(run, np.asarray(x, dtype=float), solver=s):
+                    ok = np.isfinite(plan.U).all() and np.isfinite(plan.cost) and plan.stop_reason not in FAILED_STOPS
+                    if ok and (best is None or self._ranks_above(plan.X, plan.cost, best.X, best.cost)):
+                        best = plan
+        finally:
+            self._seed_names = kept
+        if best is None:
+            raise FloatingPointError("no start gave a finite plan short of mu_max")
+        return best
 
     def _cold_solve(self, x: np.ndarray) -> SolveResult:
         """The solve without a previous plan (MPCOptions, "the cold solve"): DDP from zeros, and
@@ -839,6 +945,13 @@ class RecedingHorizonController:
         its = o.first_iterations
         restart, self._restarting = self._restarting, False
         others = (("ilqr",) if o.cold_multistart else ()) + (("seeded",) if self.seed_solver is not None else ())
+        plan = self._library_plan(x) if restart and self._library is not None else None
+        if plan is not None:  # DDP from each near entry's rollout the first candidates, then DDP from zeros
+            near = [f"library {j}" for j in range(self._library.library.neighbours)]
+            self._candidates = (near + ["ddp"] + list(others if o.restart_multistart else ())
+                                + ["seed"] * o.restart_candidates)[:o.restart_candidates]
+            self._seed_names = seed_names()
+            return plan
         if restart and o.restart_candidates > 0:
             self._candidates = list(others if o.restart_multistart else ()) + ["seed"] * o.restart_candidates
             self._candidates = self._candidates[:o.restart_candidates]

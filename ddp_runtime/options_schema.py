@@ -366,6 +366,12 @@ OPTIONS: tuple[Option, ...] = (
        "shifted plan, both rolled out from its state: cost (the cheaper) or goal_time (more knots in the goal set: "
        "the task's success tolerances, the benchmark entry's height rule; ties by cost)", choices=("cost", "goal_time"),
        enum="ddp_runtime.mpc:CandidateRank", preset=True),
+    _o("plan_library", "run", S, None, "", "a plan library file (.npz, ddp_runtime/plan_library.py, built for the "
+       "plans after a restart: their restart_P): a cold start after a gap in the calls takes the best of its "
+       "nearest entries' plans rolled out from the state (no cold solve), and the restart's first candidates are "
+       "DDP from each of those rollouts, then from zero controls (none: off; the entry also looks a relative path "
+       "up in ddp_runtime/realaigym/, where its shipped libraries/ are)", optional=True, preset=True,
+       metavar="FILE"),
     _o("vel_filter_tau", "run", F, 0.0, "s", "first-order filter of the measured velocities every control "
        "period, its time constant (0: off; needs control_dt < dt and no arm estimation)", lo=0,
        old_flags=("--vel-filter",), preset=True, metavar="TAU"),
@@ -658,7 +664,7 @@ PLACES = {
                                "terminal_slide", "compensate_delay", "hold_P", "hold_enter", "hold_exit", "restart_P",
                                "warm_start_rescue", "rescue_iterations", "rescue_scales", "cold_multistart",
                                "keep_failed_cold_plan", "restart_multistart", "restart_candidates",
-                               "restart_candidates_beside", "restart_candidate_rank", "restart_seeds",
+                               "restart_candidates_beside", "restart_candidate_rank", "plan_library", "restart_seeds",
                                "energy_pump")},
     **{k: ("rate", k) for k in ("control_dt", "replan_every", "plan_interpolation", "latency", "planner",
                                 "ff_interp", "between", "cold_gap", "wrap_on_start", "rewrap")},

@@ -86,6 +86,7 @@ class MPCGroup:
     restart_candidates: int = default("restart_candidates")
     restart_candidates_beside: bool = default("restart_candidates_beside")
     restart_candidate_rank: str = default("restart_candidate_rank")
+    plan_library: str | None = default("plan_library")
     restart_seeds: int = default("restart_seeds")
     energy_pump: bool = default("energy_pump")
 
@@ -123,7 +124,7 @@ class MPCGroup:
                           restart_candidates=self.restart_candidates,
                           restart_candidates_beside=self.restart_candidates_beside,
                           restart_candidate_rank=self.restart_candidate_rank,
-                          energy_pump=self.energy_pump)
+                          plan_library=self.plan_library, energy_pump=self.energy_pump)
 
 
 @dataclass(frozen=True)

@@ -18,6 +18,10 @@ friction, 10 resets of 1 s by the PID, a forced reset above 20 rad/s or 3.5 pi, 
 --seeds A-B runs several seeds (campaign runner), the score file holds the best and the mean;
 with one seed trajectory.csv holds its rows (the reading, the torque, the true state, in_reset),
 with several trajectories/trajectory_seed{S}.csv.
+
+library: a plan library of the preset's restarts (ddp_runtime/plan_library.py, library.py): --states N
+start states where the v3 reset hands the arm back (seeded by --seed), each one's best start; written
+to D/{preset}_{robot}.npz (the preset key plan_library takes it).
 """
 from __future__ import annotations
 
@@ -44,7 +48,7 @@ def add_realaigym_parser(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser("realaigym", help="the RealAIGym double-pendulum benchmark (v2 performance / "
                                                 "robustness, v3 global) with the DDP controller",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("benchmark", choices=("performance", "robustness", "global", "hardware"))
+    p.add_argument("benchmark", choices=("performance", "robustness", "global", "hardware", "library"))
     p.add_argument("--robot", choices=ROBOTS, required=True)
     p.add_argument("--out", type=Path, required=True, help="output directory")
     p.add_argument("--workers", type=positive_int, default=1, help="local worker processes (default 1)")
@@ -77,6 +81,8 @@ def add_realaigym_parser(subparsers) -> argparse.ArgumentParser:
                    help="hardware: position quantisation [rad] (default 25/65536, the motors'; 0: none)")
     p.add_argument("--hw-substeps", type=positive_int, default=None, metavar="N",
                    help="hardware: RK4 steps of the plant per 2 ms call (default 4)")
+    p.add_argument("--states", type=positive_int, default=None, metavar="N",
+                   help="library: the number of start states (default 1200)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -98,7 +104,7 @@ OVERRIDES = ("between", "vel_filter_tau", "filter_plan", "observer_gain", "dt", 
              "cold_multistart", "wrap_on_start", "rewrap", "cold_gap", "delay_max_steps", "latency", "planner", "qd_max",
              "margin", "step_iterations", "second_order", "ilqr_replans", "warm_start_choice", "time_budget",
              "restart_multistart", "restart_candidates", "restart_candidates_beside",
-             "restart_candidate_rank")
+             "restart_candidate_rank", "plan_library")
 
 
 def _tests(text: str) -> tuple:
@@ -140,6 +146,13 @@ def _run(args) -> int:
     from ..results import GlobalScore, PerformanceScore, RobustnessScore
     from . import campaigns as C
     factory = _factory(args)  # a bad preset fails before anything is written
+    if args.states is not None and args.benchmark != "library":
+        raise ValueError("--states: only with library")
+    if args.benchmark == "library":  # (the preset's own library is not needed to build one)
+        return _run_library(args, factory)
+    if args.controller == "ddp":
+        from .ddp_controller import check_library
+        check_library(factory)
     if args.benchmark == "hardware":
         return _run_hardware(args, factory)
     hw_flags = [f for f, v in (("--seeds", args.seeds), ("--hw-vel-noise", args.hw_vel_noise),
@@ -230,6 +243,35 @@ def _campaign(args, jobs, out, desc: str, fingerprint: str) -> tuple[list, float
     results = run_campaign(C.run_job, jobs, key=C.job_key, workers=args.workers, scheduler=args.scheduler,
                            jsonl=out / "runs.jsonl", progress=not args.no_progress, desc=desc, config=fingerprint)
     return results, time.perf_counter() - t0
+
+
+def _run_library(args, factory) -> int:
+    """realaigym library: the preset's plan library from --states start states (library.py), through
+    the campaign runner (resuming D/entries_{preset}_{robot}.jsonl); D/{preset}_{robot}.npz."""
+    from dataclasses import asdict
+    from ..campaign import run_campaign
+    from ..io import ensure_dir
+    from ..plan_library import save_library
+    from . import library as L
+    if args.controller != "ddp":
+        raise ValueError("library: only for the DDP entry (--controller ddp)")
+    n = args.states if args.states is not None else 1200
+    out = ensure_dir(args.out)
+    states = L.reset_states(args.robot, n, args.seed)
+    config = asdict(L.builder_factory(factory))
+    fp = _fingerprint(args, config, seed=args.seed, states=n)
+    t0 = time.perf_counter()
+
+    def run(fn, specs):
+        return run_campaign(fn, specs, key=lambda s: s.key, workers=args.workers, scheduler=args.scheduler,
+                            jsonl=out / f"entries_{args.preset}_{args.robot}.jsonl", progress=not args.no_progress,
+                            desc=f"realaigym library {args.robot}", config=fp)
+    meta = {"robot": args.robot, "preset": args.preset, "states": n, "seed": args.seed,
+            "sampler": "v3 reset hand-backs (ddp_runtime/realaigym/library.py)"}
+    lib = L.build_library(factory, states, run, meta)
+    path = save_library(out / f"{args.preset}_{args.robot}.npz", lib)
+    print(f"realaigym library {args.robot}: {lib.n} entries, wall {time.perf_counter() - t0:.1f} s -> {path}")
+    return 0
 
 
 def _run_hardware(args, factory) -> int:

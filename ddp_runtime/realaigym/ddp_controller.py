@@ -75,6 +75,7 @@ The controller is never told which test runs.
 from __future__ import annotations
 
 from dataclasses import InitVar, dataclass, fields
+from pathlib import Path
 
 import numpy as np
 
@@ -133,6 +134,15 @@ class HeightRule:
         return above_line(np.asarray(X, dtype=float), self.params)
 
 
+def library_path(name: str) -> Path:
+    """A plan_library value as a file: the path itself if it exists (relative: to the current
+    directory), else relative to this package (its shipped libraries/)."""
+    p = Path(name).expanduser()
+    if p.exists() or p.is_absolute():
+        return p
+    return Path(__file__).parent / p
+
+
 def _defaults() -> dict:
     from ddp_runtime.experiments import load_config
     return load_config()
@@ -169,6 +179,7 @@ class DDPFactory:
     restart_candidates: int = E("restart_candidates")  # a restart's other starts, one per replan after it
     restart_candidates_beside: bool = E("restart_candidates_beside")  # ... beside the replans (a charged planner)
     restart_candidate_rank: str = E("restart_candidate_rank")  # cost | goal_time (here: the benchmark's height rule)
+    plan_library: str | None = E("plan_library")  # a plan library file for the restarts (ddp_runtime/plan_library.py)
     wrap_on_start: bool = E("wrap_on_start")  # at a (cold) start, shift the angles by multiples of 2 pi (see below)
     dt: float = E("dt")  # s between the plan's knots (a multiple of the benchmark's 2 ms; SwingupConfig.dt)
     replan_every: int = E("replan_every")  # knots between replans (the policy of the plan in between)
@@ -244,7 +255,8 @@ def validate_factory(f: DDPFactory) -> None:
     option of the schema (options_schema.coerce, the one validator of config files, flags and
     presets: type, range, choices, the 4 states' and 1 control's sizes; None where the entry
     defaults to defaults.toml), then what no single option says: the robot, the benchmark's 2 ms
-    grid, replans within the horizon, the speed bound's margin, the identifiable parameters."""
+    grid, replans within the horizon, the speed bound's margin, the identifiable parameters.
+    Whether its plan library loads: ``check_library``."""
     if f.robot not in ("pendubot", "acrobot"):
         raise ValueError(f"robot must be 'pendubot' or 'acrobot', got {f.robot!r}")
     options = preset_options()
@@ -280,6 +292,14 @@ def validate_factory(f: DDPFactory) -> None:
         if bad:
             raise ValueError(f"identify_params: unknown or fixed parameter {', '.join(map(repr, bad))}; "
                              f"identifiable: {', '.join(IDENTIFIABLE)}")
+
+
+def check_library(f: DDPFactory) -> None:
+    """plan_library.LibraryError (one line) unless f's plan library (if any) loads; one of another
+    problem is refused when the controller is built."""
+    if f.plan_library is not None:
+        from ddp_runtime.plan_library import library_file
+        library_file(library_path(f.plan_library))
 
 
 class DDPController:
@@ -343,6 +363,7 @@ class DDPController:
                                restart_multistart=f.restart_multistart, restart_candidates=f.restart_candidates,
                                restart_candidates_beside=f.restart_candidates_beside,
                                restart_candidate_rank=f.restart_candidate_rank,
+                               plan_library=None if f.plan_library is None else str(library_path(f.plan_library)),
                                restart_P=None if f.restart_P is None else tuple(f.restart_P))
         self.j = 0 if f.robot == "pendubot" else 1
         # the estimators (Estimator protocol, fed every call: ddp_runtime/estimators.py), in the order
