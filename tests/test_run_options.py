@@ -100,7 +100,7 @@ def test_validate_factory_checks_every_field_by_its_schema_option(name):
     """validate_factory is derived from the schema: a value of the wrong type in any field is a
     one-line ValueError naming the field (the schema's wording)."""
     o = S.preset_options()[name]
-    bad = 1.5 if o.kind in (S.Kind.BOOL, S.Kind.INT, S.Kind.NAMES, S.Kind.ENUM) else "bad"
+    bad = 1.5 if o.kind in (S.Kind.BOOL, S.Kind.INT, S.Kind.NAMES, S.Kind.ENUM, S.Kind.STR) else "bad"
     if o.kind is S.Kind.LATENCY:
         bad = "soon"
     with pytest.raises(ValueError) as e:
