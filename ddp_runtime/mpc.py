@@ -25,7 +25,6 @@ import numbers
 import time
 from dataclasses import InitVar, dataclass, replace
 from enum import Enum
-from functools import cmp_to_key
 from typing import Callable, Protocol, runtime_checkable
 
 import numpy as np
@@ -758,16 +757,13 @@ class RecedingHorizonController:
     def _library_rollouts(self, x: np.ndarray, solver: DDPSolver) -> list:
         """The library's nearest entries' plans (shifted to x's whole turns) rolled out from x (nx,)
         through their gains on ``solver``, the finite ones best first by the candidate rank
-        (``_candidate_better``): each (its RolloutResult, the entry's gains K (N, nu, nx))."""
+        (``_rank``): each (its RolloutResult, the entry's gains K (N, nu, nx))."""
         rolls = []
         for i, X, C, K in self._library.candidates(x):
             roll = solver.rollout(x, X, C, np.zeros_like(C), K, 0.0)
             if roll.finite:
                 rolls.append((roll, K))
-
-        def ahead(a, b) -> int:
-            return -1 if self._candidate_better(a[0], b[0]) else (1 if self._candidate_better(b[0], a[0]) else 0)
-        return sorted(rolls, key=cmp_to_key(ahead))
+        return sorted(rolls, key=lambda r: self._rank(r[0].X, r[0].J), reverse=True)
 
     def _library_plan(self, x: np.ndarray) -> SolveResult | None:
         """The restart's first plan from x (nx,) out of the library: the best of ``_library_rollouts``, or None.
@@ -900,24 +896,20 @@ class RecedingHorizonController:
         return roll
 
     def _candidate_better(self, roll, warm) -> bool:
-        """The candidate's rollout ``roll`` beats the warm start ``warm`` (``_ranks_above``)."""
-        return self._ranks_above(roll.X, roll.J, warm.X, warm.J)
+        """The candidate's rollout ``roll`` beats the warm start ``warm`` (``_rank``)."""
+        return self._rank(roll.X, roll.J) > self._rank(warm.X, warm.J)
 
-    def _ranks_above(self, X_a: np.ndarray, J_a: float, X_b: np.ndarray, J_b: float) -> bool:
-        """Trajectory a (states (N+1, nx), cost) ranks above b (MPCOptions.restart_candidate_rank):
-        more knots in the goal set (GOAL_TIME), else (and on a tie) the lower cost."""
-        if self.options.restart_candidate_rank is CandidateRank.GOAL_TIME:
-            in_a = int(np.count_nonzero(self.goal_set(X_a)))
-            in_b = int(np.count_nonzero(self.goal_set(X_b)))
-            if in_a != in_b:
-                return in_a > in_b
-        return bool(J_a < J_b)
+    def _rank(self, X: np.ndarray, J: float) -> tuple[int, float]:
+        """A trajectory's place by MPCOptions.restart_candidate_rank (states (N+1, nx), cost; higher is
+        better): its knots in the goal set (GOAL_TIME; 0 by cost), then the lower cost."""
+        goal = self.options.restart_candidate_rank is CandidateRank.GOAL_TIME
+        return (int(np.count_nonzero(self.goal_set(X))) if goal else 0, -float(J))
 
     def best_start(self, x: np.ndarray, seeds: int | None = None) -> SolveResult:
         """Every start a restart tries from x (nx,), each solved to first_iterations without a time
         budget: DDP from zeros, the multistart's (MPCOptions.cold_multistart: iLQR; a seed problem:
         its plan), then ``seeds`` (default restart_candidates) of global_start's seeds; the best plan
-        that is finite and short of mu_max by the candidate rank (``_ranks_above``): what a plan
+        that is finite and short of mu_max by the candidate rank (``_rank``): what a plan
         library stores (plan_library; call restart() first for the restart's stage weights).
         Nothing of the plan in effect is touched. FloatingPointError if no plan qualifies."""
         o = self.options
@@ -929,7 +921,7 @@ class RecedingHorizonController:
             for run in ["ddp"] + others + ["seed"] * n:
                 for plan, _, _ in self._start(run, np.asarray(x, dtype=float), solver=s):
                     ok = np.isfinite(plan.U).all() and np.isfinite(plan.cost) and plan.stop_reason not in FAILED_STOPS
-                    if ok and (best is None or self._ranks_above(plan.X, plan.cost, best.X, best.cost)):
+                    if ok and (best is None or self._rank(plan.X, plan.cost) > self._rank(best.X, best.cost)):
                         best = plan
         finally:
             self._seed_names = kept

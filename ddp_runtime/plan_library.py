@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from .backward import Gains
+from .global_start import as_decision
 from .io import atomic_write
 from .options_schema import ConfigError
 from .problem import Problem
@@ -177,7 +178,7 @@ class LibraryLookup:
         self.K = np.empty((n, N, p.nu, p.nx))
         zeros = Gains(np.zeros((N, p.nu)), np.zeros((N, p.nu, p.nx)))
         for i in range(n):
-            cur = solver.initial_rollout(_decision(library.controls[i], p, solver.squash), library.states[i])
+            cur = solver.initial_rollout(as_decision(library.controls[i], p, solver.squash), library.states[i])
             if not cur.finite:
                 raise LibraryError(f"plan library entry {i}: its plan is not finite on this problem")
             self.X[i], self.C[i] = cur.X, cur.controls
@@ -188,11 +189,6 @@ class LibraryLookup:
         idx, offsets = self.library.nearest(x, self.angles)
         for i, off in zip(idx, offsets):
             yield int(i), self.X[i] + off[None, :], self.C[i], self.K[i]
-
-
-def _decision(U: np.ndarray, problem: Problem, squash: bool) -> np.ndarray:
-    from .global_start import as_decision
-    return as_decision(U, problem, squash)
 
 
 _LOOKUPS: dict = {}
@@ -215,8 +211,8 @@ def library_file(path) -> PlanLibrary:
 def lookup_for(library: PlanLibrary, problem: Problem, make_solver) -> LibraryLookup:
     """The LibraryLookup of ``library`` for ``problem``, made with ``make_solver()`` (a DDPSolver of
     that problem) once per process (its gains cost one backward sweep per entry) and kept for later
-    controllers of the same problem. LibraryError if the library was built for another problem."""
-    library.check(problem)
+    controllers of the same problem. LibraryError if the library was built for another problem
+    (LibraryLookup checks it)."""
     key = (id(library), fingerprint(problem)["digest"])
     lk = _LOOKUPS.get(key)
     if lk is None or lk.library is not library:

@@ -556,7 +556,9 @@ def test_restart_candidates_beside_delay_no_replan_sync_charged(monkeypatch):
                 in_effect.append(k)  # the cold plan takes effect (its own wall time charged)
         assert kinds[0] == "cold" and m.restart_candidates_tried == 1
         replans = [k0 + i for i, kd in enumerate(kinds) if kd == "replan"]
-        assert replans and replans[0] < computed[0] + 25, (replans[:3], computed)  # no replan waited 50 ms
+        # no replan waited 50 ms for the candidate: the first comes within 25 periods of the cold plan
+        # taking effect (that plan's own measured time, which a loaded machine stretches, not counted)
+        assert replans and replans[0] < in_effect[0] + 25, (replans[:3], in_effect, computed)
         assert computed[0] == k0  # the candidate follows the cold plan, solved in the cold call
         ready = in_effect[0] + 25  # the cold plan's own charged periods, then the candidate's 25
         assert len(offered) == 1 and offered[0] in replans and offered[0] >= ready

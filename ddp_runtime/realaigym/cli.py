@@ -255,7 +255,7 @@ def _run_library(args, factory) -> int:
     from . import library as L
     if args.controller != "ddp":
         raise ValueError("library: only for the DDP entry (--controller ddp)")
-    n = args.states if args.states is not None else 1200
+    n = args.states if args.states is not None else L.DEFAULT_STATES
     out = ensure_dir(args.out)
     states = L.reset_states(args.robot, n, args.seed)
     config = asdict(L.builder_factory(factory))

@@ -34,6 +34,8 @@ CALL_DT = 0.002
 #: the lookup: entries tried per restart, and the distance's scale per state (rad per rad; s: 10 rad/s
 #: count as 1 rad)
 NEIGHBOURS = 4
+#: start states of a library unless told (realaigym library --states)
+DEFAULT_STATES = 1200
 SCALE = (1.0, 1.0, 0.1, 0.1)
 
 
