@@ -16,14 +16,18 @@ $(STAMP): pyproject.toml
 codegen: venv
 	$(VPY) -m codegen
 
+# pytest on two workers (pytest-xdist; JOBS=1: one process)
+JOBS    ?= 2
+PYTEST  := $(VPY) -m pytest -q -rs --durations=15 $(if $(filter 1,$(JOBS)),,-n $(JOBS) --dist worksteal)
+
 test: codegen
 	$(VPY) -m codegen check
-	$(VPY) -m pytest -q -rs --durations=15
+	$(PYTEST)
 
 # the suite without the tests marked slow (closed loops, campaigns, packaging): under 3 minutes
 test-fast: codegen
 	$(VPY) -m codegen check
-	$(VPY) -m pytest -q -rs --durations=15 -m "not slow"
+	$(PYTEST) -m "not slow"
 
 swingup: codegen
 	$(VPY) -m ddp_runtime swingup --robot pendubot --method boxqp --out results/pendubot_boxqp

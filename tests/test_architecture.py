@@ -5,6 +5,7 @@ model-family module; every module path named in the code and the docs exists."""
 from __future__ import annotations
 
 import ast
+import functools
 import re
 from pathlib import Path
 
@@ -63,6 +64,13 @@ def imports_of(name: str, path: Path, known: set[str]) -> set[str]:
 
 
 def graph(root: Path = ROOT) -> dict[str, set[str]]:
+    """Each module's imports of the packages' own modules (read once per root and process: the
+    tests only read it)."""
+    return _graph(Path(root).resolve())
+
+
+@functools.lru_cache(maxsize=None)
+def _graph(root: Path) -> dict[str, set[str]]:
     mods = modules(root)
     known = set(mods)
     # importing a.b.c runs a/__init__ and a/b/__init__: only the module itself counts as the edge

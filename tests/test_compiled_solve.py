@@ -30,6 +30,17 @@ def _libraries():
     return sorted({(e["model"]["name"], e["integrator"]) for e in libs.values() if "model" in e})
 
 
+#: the libraries the fast subset (-m "not slow") solves on both backends: the paper's robots, friction,
+#: the implicit step and the quadrotor; `make test` solves every library
+FAST_LIBRARIES = {("pendubot", "euler"), ("pendubot", "rk4"), ("acrobot", "rk4"), ("arm_full_friction", "rk4"),
+                  ("acrobot_friction_implicit", "rk4"), ("planar_quadrotor", "rk4")}
+
+
+def _library_params():
+    """_libraries() as pytest parameters, those outside FAST_LIBRARIES marked slow."""
+    return [pytest.param(n, i, marks=() if (n, i) in FAST_LIBRARIES else pytest.mark.slow) for n, i in _libraries()]
+
+
 def _problem(name, integrator, N):
     model = load_model(name, integrator)
     t = model.task
@@ -77,9 +88,10 @@ def _compare(prob, options, iterates=ITERATES, **solve_kw):
 def test_every_shipped_library_is_covered():
     names = {n for n, _ in _libraries()}
     assert names == set(available_models()) and len(names) >= 10
+    assert FAST_LIBRARIES <= set(_libraries())
 
 
-@pytest.mark.parametrize("name,integrator", _libraries())
+@pytest.mark.parametrize("name,integrator", _library_params())
 @pytest.mark.parametrize("mode", list(InputMode))
 def test_every_iterate_equals_python_every_model(name, integrator, mode):
     prob = _problem(name, integrator, N_SHORT)

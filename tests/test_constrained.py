@@ -220,6 +220,7 @@ def _run(model, tmp_path, tag, *flags):
     return json.loads((out / "summary.json").read_text()), np.load(out / "trajectory.npz")["X"], proc.stdout
 
 
+@pytest.mark.slow  # two closed-loop runs through the CLI (4-5 s)
 def test_cartpole_keeps_the_cart_on_its_rail(tmp_path):
     free, Xf, _ = _run("cartpole", tmp_path, "free")
     held, Xh, line = _run("cartpole", tmp_path, "held", "--x-min", "p=-0.2", "--x-max", "p=0.2")

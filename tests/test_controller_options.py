@@ -284,6 +284,7 @@ def test_a_seed_model_starts_the_cold_solve_of_a_periodic_cost():
         build_controller(make_config("pendubot", "boxqp", duration=0.02, seed_model="cartpole"))
 
 
+@pytest.mark.slow  # CLI episodes (5-8 s)
 def test_the_benchmark_flags_override_the_preset(tmp_path):
     """realaigym's flags for the entry's knobs, with the names of the swing-up's (--dt,
     --replan-every, --ff-interp, --cold-multistart, --wrap-on-start, --cold-gap,

@@ -101,7 +101,9 @@ def test_the_adapter_gives_the_old_loop_s_torques(name):
         (name, int(np.argmax(np.any(new != old, axis=1))) if new.shape == old.shape else new.shape)
 
 
-@pytest.mark.parametrize("robot, latency", list(FULL_V2))
+@pytest.mark.parametrize("robot, latency", [  # one robot and latency each in the fast subset
+    pytest.param(r, lat, marks=() if (r, lat) in {("pendubot", 0), ("acrobot", 0.002)} else pytest.mark.slow)
+    for r, lat in FULL_V2])
 def test_the_full_v2_episode_is_the_old_loop_s(robot, latency):
     """The tuned preset's 10 s v2 performance episode: U and X hash to the old loop's."""
     from ddp_runtime.realaigym.simulate import run_episode

@@ -136,6 +136,7 @@ def test_falls_short_by_the_goals_energy():
     assert mpc.options.energy_pump is True and MPCOptions().energy_pump is True
 
 
+@pytest.mark.slow  # the MPC driven along its own plans for seconds (5-8 s)
 def test_plans_stuck_short_for_a_horizon_are_replaced_by_the_energy_pump():
     """Driven along its own plans (the model as the plant): the plans hang at an offset with their
     controls at the box; once they have done so for a whole horizon with the energy not growing,

@@ -411,6 +411,7 @@ def test_benchmark_entry_charges_a_cold_start_after_a_gap_not_the_first_plan():
     assert rep["cold"]["n"] == 1 and rep["first"]["n"] == 1 and rep["latency"] == "0.01"
 
 
+@pytest.mark.slow  # a full v2 episode through the CLI (5-8 s)
 def test_benchmark_cli_with_a_fixed_latency_holds_its_v2_performance(tmp_path):
     """The README's command: realaigym performance of the acrobot with every plan one 2 ms call late
     (measured: 0.6953, against 0.6954 without); scores.json has each kind of call's timing."""

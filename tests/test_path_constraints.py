@@ -140,6 +140,7 @@ def test_compiled_constrained_solve_equals_python(mode):
     assert a.outer_iterations == b.outer_iterations
 
 
+@pytest.mark.slow  # two long constrained solves (5-8 s)
 def test_the_quadrotor_flies_around_its_obstacle():
     """Open loop, the whole task: without the obstacle the plan flies through the disc (g up to
     r_obs^2 = 0.09 m^2); with it the plan keeps out to the tolerance, and arrives slowly."""

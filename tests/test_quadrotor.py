@@ -120,6 +120,7 @@ def test_the_solve_holds_a_box_without_zero_inside(mode):
     assert np.abs(res.X[-1] - t.target).max() < 0.05 and res.cost < 0.5 * res.initial_cost
 
 
+@pytest.mark.slow  # closed-loop flights through the CLI (4-5 s)
 def test_closed_loop_flight_holds_the_thrust_box(tmp_path):
     """The command line as a user runs it: the task's box 0 <= T <= 5 N and hover reference come
     from the manifest; --umin / --umax override the box per control."""

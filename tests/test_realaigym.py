@@ -414,6 +414,7 @@ def test_cli_performance_outputs(tmp_path):
     assert "History SAC | 0.6824" in md
 
 
+@pytest.mark.slow  # three CLI episodes (5-8 s)
 def test_cli_does_not_resume_runs_of_another_configuration(tmp_path):
     """The same command resumes; another seed (or controller configuration) into the same --out is
     a one-line error, not the old runs' results returned as the new ones."""

@@ -240,6 +240,7 @@ def test_bad_inputs_are_one_line_errors(tmp_path, capsys):
     assert r.returncode == 2 and "Traceback" not in r.stderr and "--seeds" in r.stderr.strip().splitlines()[-1]
 
 
+@pytest.mark.slow  # two hardware episodes on the campaign runner (5 s)
 def test_cli_hardware_seeds_on_the_campaign_runner(tmp_path, capsys):
     from ddp_runtime.results import HardwareScore, load_score
     out = tmp_path / "hw"

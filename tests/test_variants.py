@@ -151,6 +151,7 @@ def _codegen(*args):
                           cwd=ROOT)
 
 
+@pytest.mark.slow  # three builds of a user's model file (about 20 s)
 def test_a_users_model_file_declares_its_variant_the_same_way(tmp_path):
     model_file, gen = tmp_path / "my_pendulum.py", tmp_path / "gen"
     model_file.write_text(USER_MODEL + USER_VARIANT.format(name="pendulum_chord", extra=""))
