@@ -154,6 +154,10 @@ class MPCOptions:
     # its own wall times, rounded up to control periods); no replan waits for one. The MPC itself
     # (control) solves each at once either way
     restart_candidates_beside: bool = default("restart_candidates_beside")
+    # the restart candidates' solves by iLQR (no knot_hess): no failed backward sweeps, about a third
+    # of a full-DDP candidate's time, so a charged candidate arrives sooner (docs/realaigym.md); the cold
+    # plans, the multistart and best_start (a plan library's entries) stay the solver options' method
+    ilqr_candidates: bool = default("ilqr_candidates")
     # how the next replan weighs a restart candidate's rollout against the shifted plan's (both from
     # its own state): COST the cheaper; GOAL_TIME the one with more knots in the goal set
     # (RecedingHorizonController.goal_set: the task's success tolerances, or a rule of the caller's,
@@ -237,7 +241,8 @@ _SCHEMA_FIELDS = {"first_iterations": "first_iterations", "step_iterations": "st
                   "restart_seeds": "restart_seeds", "ilqr_replans": "ilqr_replans",
                   "restart_multistart": "restart_multistart", "energy_pump": "energy_pump",
                   "restart_candidates": "restart_candidates",
-                  "restart_candidates_beside": "restart_candidates_beside"}
+                  "restart_candidates_beside": "restart_candidates_beside",
+                  "ilqr_candidates": "ilqr_candidates"}
 
 
 #: Solver failures after which a step falls back to the shifted previous plan.
@@ -780,37 +785,45 @@ class RecedingHorizonController:
                            mu=self.solver_options.mu_init, mu_factor=1.0, history=(), total_s=wall,
                            backward_s=0.0, forward_s=wall)
 
-    def _start(self, run: str, x: np.ndarray, gn=None, solver: DDPSolver | None = None) -> list:
+    def _start(self, run: str, x: np.ndarray, gn=None, solver: DDPSolver | None = None,
+               second_order: bool | None = None) -> list:
         """The plans of one start of the multistart from x: "ddp" (from zeros), "ilqr" (iLQR from
         zeros, and DDP from its plan), "seeded" (DDP from the seed problem's plan), "library j" (DDP
         from the plan library's j-th rollout from x, best first) or "seed" (DDP from the next of
         global_start.seed_controls); each (plan, multipliers, violation); none if
-        the solve failed. solver: the DDP solver (default the MPC's; a restart candidate's own)."""
-        its, out = self.options.first_iterations, []
+        the solve failed. solver: the DDP solver (default the MPC's; a restart candidate's own);
+        second_order: the method of its solves (None: its options'; False: iLQR, ilqr_candidates)."""
+        its, out, so = self.options.first_iterations, [], second_order
         s = self.solver if solver is None else solver
         try:
             if run == "ddp":
-                res = self._plan_y(s, None, x, None, 1.0, its, False, warm=False)
+                res = self._plan_y(s, None, x, None, 1.0, its, False, warm=False, second_order=so)
             elif run == "ilqr":
-                gn = gn or DDPSolver(s.problem, replace(self.solver_options, second_order=False), self._generated_dir)
-                pre = self._plan_y(gn, None, x, None, 1.0, its, False, warm=False)
+                if so is False:  # (the solver itself by iLQR: no second solver made per candidate)
+                    pre = self._plan_y(s, None, x, None, 1.0, its, False, warm=False, second_order=False)
+                else:
+                    gn = gn or DDPSolver(s.problem, replace(self.solver_options, second_order=False),
+                                         self._generated_dir)
+                    pre = self._plan_y(gn, None, x, None, 1.0, its, False, warm=False)
                 out.append(pre)
-                res = self._plan_y(s, pre[0].controls, x, None, 1.0, its, False, warm=False)
+                res = self._plan_y(s, pre[0].controls, x, None, 1.0, its, False, warm=False, second_order=so)
             elif run.startswith("library"):  # "library j": DDP from the library's j-th rollout from x (its
                 rolls = self._library_rollouts(x, s)  # controls replay it), best first
                 j = int(run.split()[1])
                 if j >= len(rolls):
                     return out
-                res = self._plan_y(s, rolls[j][0].controls, x, None, 1.0, its, False, warm=False)
+                res = self._plan_y(s, rolls[j][0].controls, x, None, 1.0, its, False, warm=False,
+                                  second_order=so)
             elif run == "seeded":
                 pre = self.seed_solver.solve(None, x0=x, max_iterations=its, budget=False)
-                res = self._plan_y(s, pre.controls, x, None, 1.0, its, False, warm=False)
+                res = self._plan_y(s, pre.controls, x, None, 1.0, its, False, warm=False, second_order=so)
             else:
                 p = s.problem
                 seed = None
                 while seed is None:  # the next seed of the list the model has (seed_controls' order)
                     seed = named_seed(p, x, self._restart_count, next(self._seed_names))
-                res = self._plan_y(s, as_decision(seed.U, p, s.squash), x, None, 1.0, its, False, warm=False)
+                res = self._plan_y(s, as_decision(seed.U, p, s.squash), x, None, 1.0, its, False, warm=False,
+                                  second_order=so)
         except SOLVE_FAILURES:
             return out
         return out + [res]
@@ -846,7 +859,8 @@ class RecedingHorizonController:
         t0 = time.perf_counter()
         origin = self.step_index if origin is None else int(origin)
         run = self._candidates.pop(0)
-        cands = [c for c in self._start(run, np.asarray(x, dtype=float), solver=self._candidate_solver())
+        so = False if self.options.ilqr_candidates else None
+        cands = [c for c in self._start(run, np.asarray(x, dtype=float), solver=self._candidate_solver(), second_order=so)
                  if np.isfinite(c[0].U).all() and np.isfinite(c[0].cost) and c[0].stop_reason not in FAILED_STOPS]
         self.restart_candidates_tried += 1
         best = min(cands, key=lambda c: c[0].cost) if cands else None

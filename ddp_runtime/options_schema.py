@@ -362,6 +362,9 @@ OPTIONS: tuple[Option, ...] = (
        "or the thread planner): the candidates run beside the replans, on a second worker thread (thread planner) "
        "or charged as if there (sync planner), each offered to the first replan after it is done; false: the "
        "planner solves each after the replan it follows and the next replan waits for it", preset=True),
+    _o("ilqr_candidates", "run", B, False, "", "with restart_candidates: the candidates' solves by iLQR (no "
+       "knot_hess, no failed backward sweeps: a charged candidate arrives sooner), the cold plans and a plan "
+       "library's entries (best_start) full DDP", preset=True),
     _o("restart_candidate_rank", "run", E, "cost", "", "how the next replan weighs a restart candidate against the "
        "shifted plan, both rolled out from its state: cost (the cheaper) or goal_time (more knots in the goal set: "
        "the task's success tolerances, the benchmark entry's height rule; ties by cost)", choices=("cost", "goal_time"),
@@ -664,7 +667,8 @@ PLACES = {
                                "terminal_slide", "compensate_delay", "hold_P", "hold_enter", "hold_exit", "restart_P",
                                "warm_start_rescue", "rescue_iterations", "rescue_scales", "cold_multistart",
                                "keep_failed_cold_plan", "restart_multistart", "restart_candidates",
-                               "restart_candidates_beside", "restart_candidate_rank", "plan_library", "restart_seeds",
+                               "restart_candidates_beside", "ilqr_candidates", "restart_candidate_rank", "plan_library",
+                               "restart_seeds",
                                "energy_pump")},
     **{k: ("rate", k) for k in ("control_dt", "replan_every", "plan_interpolation", "latency", "planner",
                                 "ff_interp", "between", "cold_gap", "wrap_on_start", "rewrap")},

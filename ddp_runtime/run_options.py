@@ -85,6 +85,7 @@ class MPCGroup:
     restart_multistart: bool = default("restart_multistart")
     restart_candidates: int = default("restart_candidates")
     restart_candidates_beside: bool = default("restart_candidates_beside")
+    ilqr_candidates: bool = default("ilqr_candidates")
     restart_candidate_rank: str = default("restart_candidate_rank")
     plan_library: str | None = default("plan_library")
     restart_seeds: int = default("restart_seeds")
@@ -123,6 +124,7 @@ class MPCGroup:
                           warm_start_choice=self.warm_start_choice, restart_multistart=self.restart_multistart,
                           restart_candidates=self.restart_candidates,
                           restart_candidates_beside=self.restart_candidates_beside,
+                          ilqr_candidates=self.ilqr_candidates,
                           restart_candidate_rank=self.restart_candidate_rank,
                           plan_library=self.plan_library, energy_pump=self.energy_pump)
 

@@ -18,7 +18,7 @@ RUN_FLAGS = ("setting", "integrator", "horizon", "dt", "control_dt", "replan_eve
              "duration", "first_iterations", "step_iterations", "second_order", "ilqr_replans", "warm_start_choice",
              "friction_step", "terminal_slide",
              "backend", "substeps", "time_budget", "latency", "planner", "ff_interp", "between", "cold_gap", "restart_multistart", "restart_candidates",
-             "restart_candidates_beside", "restart_candidate_rank", "plan_library",
+             "restart_candidates_beside", "ilqr_candidates", "restart_candidate_rank", "plan_library",
              "vel_filter_tau", "observer_gain", "observer_q_gain", "delay_max_steps", "wrap_on_start", "rewrap",
              "seed_model", "cold_multistart", "keep_failed_cold_plan", "warm_start_rescue", "rescue_iterations",
              "rescue_scales", "compensate_delay", "estimation.enabled", "hold", "restart_seeds", "energy_pump",

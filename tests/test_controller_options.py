@@ -528,6 +528,34 @@ def test_a_candidate_computed_knots_ago_is_shifted_by_the_knots_since_its_state(
         m.offer_candidate(cand.plan)
 
 
+def test_ilqr_candidates_solve_the_restart_candidates_by_ilqr(monkeypatch):
+    """MPCOptions.ilqr_candidates: a restart's candidate (here the multistart's "ilqr" start: iLQR from
+    zeros, then from its plan) is solved by iLQR throughout, equal to a solver built for iLQR (1e-9);
+    the cold plan stays full DDP; without the option the second solve is full DDP (another plan)."""
+    from dataclasses import replace
+    from ddp_runtime.ddp import DDPSolver
+    m, x, plain, _ = _counting_mpc(monkeypatch, restart_candidates=1, ilqr_candidates=True)
+    its = m.options.first_iterations
+    m.restart()
+    m.solve_from(m.prepare(x))
+    np.testing.assert_array_equal(m.plan.U, plain.U)  # the cold plan: DDP from zeros, full DDP
+    cand, _ = m.compute_candidate(x)
+    gn = DDPSolver(m.problem, replace(m.solver_options, second_order=False))
+    pre = gn.solve(None, x0=x, max_iterations=its, budget=False)
+    post = gn.solve(pre.U, x0=x, max_iterations=its, budget=False)
+    best = min((pre, post), key=lambda r: r.cost)
+    scale = max(1.0, float(np.abs(best.U).max()))
+    assert np.abs(cand.plan.U - best.U).max() <= 1e-9 * scale
+    assert abs(cand.plan.cost - best.cost) <= 1e-9 * max(1.0, abs(best.cost))
+    m.options = replace(m.options, ilqr_candidates=False)
+    m.restart()
+    m.solve_from(m.prepare(x))
+    full, _ = m.compute_candidate(x)
+    ddp = DDPSolver(m.problem, m.solver_options).solve(pre.U, x0=x, max_iterations=its, budget=False)
+    assert np.abs(full.plan.U - min((pre, ddp), key=lambda r: r.cost).U).max() <= 1e-9 * scale
+    assert np.abs(full.plan.U - cand.plan.U).max() > 1e-6  # the two methods are told apart
+
+
 def test_restart_candidates_beside_delay_no_replan_sync_charged(monkeypatch):
     """restart_candidates_beside with the sync planner and a measured latency: a candidate claimed to
     take 50 ms keeps no replan waiting (they go on at their slots), and its plan is offered to the

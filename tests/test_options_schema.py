@@ -163,7 +163,7 @@ ADDED_FIELDS = {"model_estimation": None, "constraints_on": None, "qd_max": None
                 "restart_multistart": True, "planner": "sync",
                 # a restart's other starts deferred, one per replan (issue 20), off by default
                 "restart_candidates": 0, "restart_candidates_beside": False,
-                "restart_candidate_rank": "cost",
+                "restart_candidate_rank": "cost", "ilqr_candidates": False,
                 # a plan library for the restarts (plan_library.py), off by default
                 "plan_library": None,
                 # the energy pump (issue 22, item 1): on, acting only where a plan falls short of the

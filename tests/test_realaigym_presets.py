@@ -30,11 +30,13 @@ def test_shipped_presets_load_and_validate(robot):
 
 @pytest.mark.parametrize("robot", ROBOTS)
 def test_the_realtime_preset_ranks_its_restart_candidates_by_goal_time(robot, tmp_path):
-    """realtime: 14 restart candidates beside the replans, each taken when its rollout spends more
-    knots above the benchmark's line (restart_candidate_rank goal_time); a bad rank is a one-line error."""
+    """realtime: 14 restart candidates beside the replans, solved by iLQR (ilqr_candidates), each taken
+    when its rollout spends more knots above the benchmark's line (restart_candidate_rank goal_time);
+    a bad rank is a one-line error."""
     from ddp_runtime.mpc import CandidateRank
     rt = load_preset("realtime", robot)
-    assert rt.restart_candidates == 14 and rt.restart_candidates_beside
+    assert rt.restart_candidates == 14 and rt.restart_candidates_beside and rt.ilqr_candidates
+    assert rt().controller.mpc.options.ilqr_candidates
     assert CandidateRank(rt.restart_candidate_rank) is CandidateRank.GOAL_TIME
     assert rt().controller.mpc.options.restart_candidate_rank is CandidateRank.GOAL_TIME
     with pytest.raises(PresetError, match="restart_candidate_rank"):

@@ -104,7 +104,7 @@ OVERRIDES = ("between", "vel_filter_tau", "filter_plan", "observer_gain", "dt", 
              "cold_multistart", "wrap_on_start", "rewrap", "cold_gap", "delay_max_steps", "latency", "planner", "qd_max",
              "margin", "step_iterations", "second_order", "ilqr_replans", "warm_start_choice", "time_budget",
              "restart_multistart", "restart_candidates", "restart_candidates_beside",
-             "restart_candidate_rank", "plan_library")
+             "ilqr_candidates", "restart_candidate_rank", "plan_library")
 
 
 def _tests(text: str) -> tuple:

@@ -178,6 +178,7 @@ class DDPFactory:
     restart_multistart: bool = E("restart_multistart")  # a restart after a gap runs the multistart too
     restart_candidates: int = E("restart_candidates")  # a restart's other starts, one per replan after it
     restart_candidates_beside: bool = E("restart_candidates_beside")  # ... beside the replans (a charged planner)
+    ilqr_candidates: bool = E("ilqr_candidates")  # ... solved by iLQR (the cold plans full DDP)
     restart_candidate_rank: str = E("restart_candidate_rank")  # cost | goal_time (here: the benchmark's height rule)
     plan_library: str | None = E("plan_library")  # a plan library file for the restarts (ddp_runtime/plan_library.py)
     wrap_on_start: bool = E("wrap_on_start")  # at a (cold) start, shift the angles by multiples of 2 pi (see below)
@@ -362,6 +363,7 @@ class DDPController:
                                warm_start_choice=f.warm_start_choice,
                                restart_multistart=f.restart_multistart, restart_candidates=f.restart_candidates,
                                restart_candidates_beside=f.restart_candidates_beside,
+                               ilqr_candidates=f.ilqr_candidates,
                                restart_candidate_rank=f.restart_candidate_rank,
                                plan_library=None if f.plan_library is None else str(library_path(f.plan_library)),
                                restart_P=None if f.restart_P is None else tuple(f.restart_P))
