@@ -154,8 +154,8 @@ class MPCOptions:
     # its own wall times, rounded up to control periods); no replan waits for one. The MPC itself
     # (control) solves each at once either way
     restart_candidates_beside: bool = default("restart_candidates_beside")
-    # the restart candidates' solves by iLQR (no knot_hess): no failed backward sweeps, about a third
-    # of a full-DDP candidate's time, so a charged candidate arrives sooner (docs/realaigym.md); the cold
+    # the restart candidates' solves by iLQR (no knot_hess): fewer failed backward sweeps, 0.3-0.45 of
+    # a full-DDP candidate's time, so a charged candidate arrives sooner (docs/realaigym.md); the cold
     # plans, the multistart and best_start (a plan library's entries) stay the solver options' method
     ilqr_candidates: bool = default("ilqr_candidates")
     # how the next replan weighs a restart candidate's rollout against the shifted plan's (both from
@@ -860,7 +860,8 @@ class RecedingHorizonController:
         origin = self.step_index if origin is None else int(origin)
         run = self._candidates.pop(0)
         so = False if self.options.ilqr_candidates else None
-        cands = [c for c in self._start(run, np.asarray(x, dtype=float), solver=self._candidate_solver(), second_order=so)
+        cands = [c for c in self._start(run, np.asarray(x, dtype=float), solver=self._candidate_solver(),
+                                        second_order=so)
                  if np.isfinite(c[0].U).all() and np.isfinite(c[0].cost) and c[0].stop_reason not in FAILED_STOPS]
         self.restart_candidates_tried += 1
         best = min(cands, key=lambda c: c[0].cost) if cands else None

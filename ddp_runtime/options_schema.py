@@ -363,7 +363,7 @@ OPTIONS: tuple[Option, ...] = (
        "or charged as if there (sync planner), each offered to the first replan after it is done; false: the "
        "planner solves each after the replan it follows and the next replan waits for it", preset=True),
     _o("ilqr_candidates", "run", B, False, "", "with restart_candidates: the candidates' solves by iLQR (no "
-       "knot_hess, no failed backward sweeps: a charged candidate arrives sooner), the cold plans and a plan "
+       "knot_hess, fewer failed backward sweeps: a charged candidate arrives sooner), the cold plans and a plan "
        "library's entries (best_start) full DDP", preset=True),
     _o("restart_candidate_rank", "run", E, "cost", "", "how the next replan weighs a restart candidate against the "
        "shifted plan, both rolled out from its state: cost (the cheaper) or goal_time (more knots in the goal set: "
