@@ -862,7 +862,7 @@ class RecedingHorizonController:
         so = False if self.options.ilqr_candidates else None
         cands = [c for c in self._start(run, np.asarray(x, dtype=float), solver=self._candidate_solver(),
                                         second_order=so)
-                 if np.isfinite(c[0].U).all() and np.isfinite(c[0].cost) and c[0].stop_reason not in FAILED_STOPS]
+                 if _usable(c[0])]
         self.restart_candidates_tried += 1
         best = min(cands, key=lambda c: c[0].cost) if cands else None
         wall = time.perf_counter() - t0
@@ -935,8 +935,7 @@ class RecedingHorizonController:
         try:
             for run in ["ddp"] + others + ["seed"] * n:
                 for plan, _, _ in self._start(run, np.asarray(x, dtype=float), solver=s):
-                    ok = np.isfinite(plan.U).all() and np.isfinite(plan.cost) and plan.stop_reason not in FAILED_STOPS
-                    if ok and (best is None or self._rank(plan.X, plan.cost) > self._rank(best.X, best.cost)):
+                    if _usable(plan) and (best is None or self._rank(plan.X, plan.cost) > self._rank(best.X, best.cost)):
                         best = plan
         finally:
             self._seed_names = kept
@@ -955,8 +954,9 @@ class RecedingHorizonController:
         plan = self._library_plan(x) if restart and self._library is not None else None
         if plan is not None:  # DDP from each near entry's rollout the first candidates, then DDP from zeros
             near = [f"library {j}" for j in range(self._library.library.neighbours)]
-            self._candidates = (near + ["ddp"] + list(others if o.restart_multistart else ())
-                                + ["seed"] * o.restart_candidates)[:o.restart_candidates]
+            # (by iLQR, ilqr_candidates, the "ilqr" start would repeat "ddp": iLQR from zeros)
+            deferred = [r for r in (others if o.restart_multistart else ()) if not (o.ilqr_candidates and r == "ilqr")]
+            self._candidates = (near + ["ddp"] + deferred + ["seed"] * o.restart_candidates)[:o.restart_candidates]
             self._seed_names = seed_names()
             return plan
         if restart and o.restart_candidates > 0:
@@ -978,6 +978,11 @@ class RecedingHorizonController:
         if self.problem.constrained:
             self._Y, self.plan_violation = Y, violation
         return plan
+
+
+def _usable(plan: SolveResult) -> bool:
+    """A start's plan that may be offered or stored: finite controls and cost, not stopped at mu_max."""
+    return bool(np.isfinite(plan.U).all() and np.isfinite(plan.cost)) and plan.stop_reason not in FAILED_STOPS
 
 
 def _shift_multipliers(Y: tuple, knots: int) -> tuple:

@@ -111,6 +111,13 @@ def test_restart_takes_the_library_plan_and_refines_it_as_the_first_candidate():
     assert plan.iterations == 0 and m.library_plans == 1
     # control() solved the first candidate (DDP from the library's rollout) and offered it
     assert m._candidates[:1] == ["ddp"] and len(m._candidates) == c.mopt.restart_candidates - 1  # one entry: "library 0"
+    # by iLQR (the preset's ilqr_candidates) the multistart's "ilqr" start would repeat "ddp": left out
+    assert c.mopt.ilqr_candidates and c.mopt.restart_multistart and "ilqr" not in m._candidates
+    full = RecedingHorizonController(c.problem, c.sopt, replace(c.mopt, ilqr_candidates=False),
+                                     seed_problem=c.seed_problem, goal_set=c.rhc.goal_set, library=lib)
+    full.restart()
+    full.control(x)
+    assert full._candidates[:2] == ["ddp", "ilqr"]
     cand = m.candidate_plan
     assert cand is not None and cand.iterations >= 1 and cand.cost <= plan.cost
     m.reset()  # a new run: the first cold solve is the multistart (no library), the count starts over
