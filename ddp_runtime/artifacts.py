@@ -34,7 +34,7 @@ MANIFEST_SCHEMA = 2
 #: the generated model functions' C calling convention the runtime binds (functions.py cdef)
 MODEL_ABI = "casadi-c: int f(const double** arg, double** res, long long* iw, double* w, int mem)"
 #: the compiled solver's ABI (ddp_sweep.h); must equal ABI_VERSION in codegen/sweep/backward_sweep.cpp
-SWEEP_ABI_VERSION = 6
+SWEEP_ABI_VERSION = 7
 
 PACKAGE_ROOT = Path(__file__).resolve().parent.parent  # the checkout, or site-packages
 HINT = "run `make codegen` (or `python -m codegen`) to regenerate it"

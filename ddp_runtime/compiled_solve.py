@@ -135,10 +135,13 @@ class CompiledSolve:
             "x0": np.zeros(NX), "U_init": np.zeros((N, nu)),
             "X": np.zeros((N + 1, NX)), "U": np.zeros((N, nu)), "V": np.zeros((N, nu)),
             "k": np.zeros((N, nu)), "K": np.zeros((N, nu, NX)),
+            "X_init": np.zeros((N + 1, NX)), "U_applied_init": np.zeros((N, nu)),
         }
         self._history_arrays(options.max_iterations)
-        for name, arr in self._arrays.items():
-            setattr(s, name, ffi.from_buffer("double[]", arr))
+        self._views = {name: ffi.from_buffer("double[]", arr) for name, arr in self._arrays.items()}
+        for name, view in self._views.items():
+            setattr(s, name, view)
+        s.X_init = ffi.NULL  # set per call (__call__'s initial)
         g_on, h_on = problem.switches
         self._arrays["g_on"][:ng] = g_on
         self._arrays["h_on"][:nh] = h_on
@@ -199,15 +202,24 @@ class CompiledSolve:
         self._arrays["P_seq"][:] = problem.stage_weights().transpose(0, 2, 1)
 
     def __call__(self, x0: np.ndarray, U_init: np.ndarray, mu: float, mu_factor: float, max_iterations: int,
-                 time_budget_s: float | None, second_order: bool | None = None) -> SolveResult:
+                 time_budget_s: float | None, second_order: bool | None = None,
+                 initial: RolloutResult | None = None) -> SolveResult:
         """One solve from x0 (nx,), U_init (N, nu) (V in squash mode), starting regularization mu and
         factor mu_factor; time_budget_s None: no budget; second_order None: the options' method
-        (True: full DDP, False: iLQR). Raises NonFiniteRolloutError; the sweep's failures raise mu
-        inside (as ddp.py), an aborting one raises as compiled.py does."""
+        (True: full DDP, False: iLQR); initial: the rollout of U_init from x0, already computed
+        (DDPSolver.solve checks it), taken as the initial trajectory instead of rolling out again.
+        Raises NonFiniteRolloutError; the sweep's failures raise mu inside (as ddp.py), an aborting
+        one raises as compiled.py does."""
         a, s = self._arrays, self._s
         s.second_order = int(self.options.second_order if second_order is None else bool(second_order))
         a["x0"][:] = x0
         a["U_init"][:] = U_init
+        if initial is None:
+            s.X_init = self._ffi.NULL
+        else:
+            a["X_init"][:] = initial.X
+            a["U_applied_init"][:] = initial.U
+            s.X_init, s.U_applied_init, s.J_init = self._views["X_init"], self._views["U_applied_init"], initial.J
         if max_iterations > self._h_size:
             self._history_arrays(max_iterations)
         s.max_iterations = int(max_iterations)

@@ -269,30 +269,48 @@ class DDPSolver:
         return gains
 
     def solve(self, U_init=None, *, x0=None, mu: float | None = None, mu_factor: float = 1.0,
-              max_iterations: int | None = None, budget: bool = True, second_order: bool | None = None) -> SolveResult:
+              max_iterations: int | None = None, budget: bool = True, second_order: bool | None = None,
+              initial: RolloutResult | None = None) -> SolveResult:
         """Run DDP from x0 (default: the problem's) and U_init (N, nu) (V in squash mode; default
         zeros). ``mu``/``mu_factor`` carry the regularization over from a previous solve.
         ``budget=False`` ignores options.time_budget_s for this solve (e.g. an MPC's first plan,
         computed before the robot moves). ``second_order`` (None: options.second_order) picks this
         solve's method: full DDP (True) or iLQR (False), e.g. an MPC's iLQR replans after a full-DDP
-        cold plan (MPCOptions.ilqr_replans); the same iterates as a solver built with that option."""
+        cold plan (MPCOptions.ilqr_replans); the same iterates as a solver built with that option.
+        ``initial``: the rollout of U_init from x0 with this solver's problem, already computed (an
+        MPC's warm start, ``rollout`` through the previous plan's gains, whose controls are U_init):
+        the solve starts from it instead of rolling U_init out again, with the same iterates bit for
+        bit; its first state must be x0 and its controls U_init (ValueError otherwise)."""
         if second_order is not None and bool(second_order) != self.options.second_order:
             if self._compiled is not None:
-                return self._solve(U_init, x0, mu, mu_factor, max_iterations, budget, bool(second_order))
+                return self._solve(U_init, x0, mu, mu_factor, max_iterations, budget, bool(second_order), initial)
             before = self.backward.second_order
             self.backward.second_order = bool(second_order)
             try:
-                return self._solve(U_init, x0, mu, mu_factor, max_iterations, budget, None)
+                return self._solve(U_init, x0, mu, mu_factor, max_iterations, budget, None, initial)
             finally:
                 self.backward.second_order = before
-        return self._solve(U_init, x0, mu, mu_factor, max_iterations, budget, None)
+        return self._solve(U_init, x0, mu, mu_factor, max_iterations, budget, None, initial)
 
-    def _solve(self, U_init, x0, mu, mu_factor, max_iterations, budget, second_order) -> SolveResult:
+    def _check_initial(self, initial: RolloutResult, x0: np.ndarray, U_init: np.ndarray) -> None:
+        """solve()'s ``initial`` checked against x0 and U_init (ValueError)."""
+        p = self.problem
+        if not isinstance(initial, RolloutResult):
+            raise ValueError(f"initial must be a RolloutResult (DDPSolver.rollout), got {type(initial).__name__}")
+        if initial.X.shape != (p.N + 1, p.nx) or initial.U.shape != (p.N, p.nu) or \
+                (initial.V is None) == self.squash:
+            raise ValueError("initial is not a rollout of this problem (its shapes or its squash mode differ)")
+        if not np.array_equal(initial.X[0], x0) or not np.array_equal(initial.controls, U_init):
+            raise ValueError("initial must start at x0 with the controls U_init (the rollout of U_init from x0)")
+
+    def _solve(self, U_init, x0, mu, mu_factor, max_iterations, budget, second_order, initial=None) -> SolveResult:
         """solve(); second_order: the compiled solve's method for this call (None: the options')."""
         p, o = self.problem, self.options
         N, nu = p.N, p.nu
         x0 = p.x0 if x0 is None else as_array("x0", x0, (p.nx,))
         U_init = np.zeros((N, nu)) if U_init is None else as_array("U_init", U_init, (N, nu))
+        if initial is not None:
+            self._check_initial(initial, x0, U_init)
         max_it = o.max_iterations if max_iterations is None else int(max_iterations)
         if max_it < 1:
             raise ValueError(f"max_iterations must be >= 1, got {max_it}")
@@ -301,10 +319,15 @@ class DDPSolver:
         mu = o.mu_init if mu is None else float(mu)
         dmu = float(mu_factor)
         if self._compiled is not None:
-            return self._compiled(x0, U_init, mu, dmu, max_it, o.time_budget_s if budget else None, second_order)
+            return self._compiled(x0, U_init, mu, dmu, max_it, o.time_budget_s if budget else None, second_order,
+                                  initial)
         t_start = time.perf_counter()
         t0 = time.perf_counter()
-        cur = self.initial_rollout(U_init, x0)
+        if initial is None:
+            cur = self.initial_rollout(U_init, x0)
+        else:  # (a copy: the solve may return its arrays as the plan's)
+            cur = replace(initial, X=initial.X.copy(), U=initial.U.copy(), J=float(initial.J),
+                          V=None if initial.V is None else initial.V.copy())
         t_fwd = time.perf_counter() - t0
         if not cur.finite:
             raise NonFiniteRolloutError("the initial rollout from x0 with U_init is not finite")

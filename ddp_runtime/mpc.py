@@ -694,23 +694,26 @@ class RecedingHorizonController:
             dmu = self._dmu if o.carry_regularization else 1.0
             iterations = o.rescue_iterations if self._rescue else o.step_iterations
             plan = self._plan(self.solver, warm.controls, x, mu, dmu, iterations, True,
-                              second_order=False if o.ilqr_replans else None)
+                              second_order=False if o.ilqr_replans else None, initial=warm)
         return plan.U[0].copy(), plan
 
     def _plan(self, solver: DDPSolver, U, x, mu, mu_factor, max_iterations, budget, warm: bool = True,
-              second_order: bool | None = None) -> SolveResult:
+              second_order: bool | None = None, initial=None) -> SolveResult:
         """One solve of ``solver`` (``_plan_y``), its plan."""
-        return self._plan_y(solver, U, x, mu, mu_factor, max_iterations, budget, warm, second_order)[0]
+        return self._plan_y(solver, U, x, mu, mu_factor, max_iterations, budget, warm, second_order, initial)[0]
 
     def _plan_y(self, solver: DDPSolver, U, x, mu, mu_factor, max_iterations, budget, warm: bool = True,
-                second_order: bool | None = None) -> tuple[SolveResult, tuple | None, float]:
+                second_order: bool | None = None, initial=None) -> tuple[SolveResult, tuple | None, float]:
         """One solve of ``solver``: without state bounds the plain solve; with them the augmented-
         Lagrangian loop (constrained.py) from the previous solve's multipliers shifted like the plan
         (warm), or from zero (a cold solve), and a record of its violation. Returns (plan, its
-        multipliers and penalty or None, its violation); the MPC's own solver's are kept as the MPC's."""
+        multipliers and penalty or None, its violation); the MPC's own solver's are kept as the MPC's.
+        initial: the rollout of U from x with ``solver`` (the warm start), which the plain solve starts
+        from instead of rolling U out again (DDPSolver.solve); the augmented-Lagrangian loop, whose
+        costs change with its multipliers, rolls out itself."""
         if not solver.problem.constrained:
             return solver.solve(U, x0=x, mu=mu, mu_factor=mu_factor, max_iterations=max_iterations, budget=budget,
-                                second_order=second_order), None, 0.0
+                                second_order=second_order, initial=initial), None, 0.0
         Y_lo = Y_hi = rho = Y_g = y_h = None
         if warm and self._Y is not None:
             Y_lo, Y_hi, rho, Y_g, y_h = _shift_multipliers(self._Y, self._knots())

@@ -239,6 +239,47 @@ def test_compiled_rollout_equals_python(mode):
             _close(r1.V, r2.V, "rollout V")
 
 
+def _bitwise(a, b, tag):
+    """Two SolveResults equal bit for bit (the arrays, costs, mu, stop and history but its timings)."""
+    for f in ("X", "U", "V"):
+        va, vb = getattr(a, f), getattr(b, f)
+        assert (va is None) == (vb is None) and (va is None or np.array_equal(va, vb)), f"{tag}: {f} differs"
+    assert np.array_equal(a.gains.k, b.gains.k) and np.array_equal(a.gains.K, b.gains.K), f"{tag}: gains differ"
+    assert (a.cost, a.initial_cost, a.iterations, a.stop_reason, a.mu, a.mu_factor) == \
+        (b.cost, b.initial_cost, b.iterations, b.stop_reason, b.mu, b.mu_factor), f"{tag}: scalars differ"
+    strip = [(h.iteration, h.cost, h.mu, h.alpha, h.expected, h.actual, h.accepted, h.backward_failures, h.n_clamped)
+             for h in a.history]
+    assert strip == [(h.iteration, h.cost, h.mu, h.alpha, h.expected, h.actual, h.accepted, h.backward_failures,
+                      h.n_clamped) for h in b.history], f"{tag}: history differs"
+
+
+@pytest.mark.parametrize("backend", list(Backend))
+@pytest.mark.parametrize("mode", list(InputMode))
+def test_a_given_initial_rollout_gives_the_solve_bit_for_bit(backend, mode):
+    """solve(initial=...) with the warm start an MPC has (a closed-loop re-simulation of a plan from a
+    new state, whose controls are then U_init) skips the solve's own initial rollout and returns the
+    same solve bit for bit, every iterate count; a rollout that is not of (x0, U_init) is refused."""
+    prob = _problem("pendubot", "rk4", N_SHORT)
+    solver = DDPSolver(prob, SolverOptions(input_mode=mode, backend=backend))
+    plan = solver.solve(max_iterations=4)
+    x = plan.X[1] + np.array([0.02, -0.01, 0.1, -0.05])
+    Xs = np.vstack([plan.X[1:], plan.X[-1:]])
+    Cs = np.vstack([(plan.V if plan.V is not None else plan.U)[1:], (plan.V if plan.V is not None else plan.U)[-1:]])
+    Ks = np.concatenate([plan.gains.K[1:], plan.gains.K[-1:]])
+    warm = solver.rollout(x, Xs, Cs, np.zeros_like(Cs), Ks, 0.0)
+    assert not np.array_equal(warm.controls, Cs)  # the feedback moved the controls: not the open-loop shift
+    for it in (1, 2, 5):
+        _bitwise(solver.solve(warm.controls, x0=x, max_iterations=it, mu=0.1, mu_factor=2.0),
+                 solver.solve(warm.controls, x0=x, max_iterations=it, mu=0.1, mu_factor=2.0, initial=warm),
+                 f"{backend.value} {mode.value} it={it}")
+    with pytest.raises(ValueError, match="start at x0 with the controls U_init"):
+        solver.solve(warm.controls, x0=x + 1e-9, initial=warm)
+    with pytest.raises(ValueError, match="start at x0 with the controls U_init"):
+        solver.solve(warm.controls + 1e-9, x0=x, initial=warm)
+    with pytest.raises(ValueError, match="must be a RolloutResult"):
+        solver.solve(warm.controls, x0=x, initial=(warm.X, warm.U))
+
+
 def test_nonfinite_initial_rollout_is_refused():
     prob = _problem("pendubot", "rk4", N_SHORT)
     cc = DDPSolver(prob, SolverOptions(input_mode=InputMode.NONE, backend=Backend.COMPILED))

@@ -43,6 +43,32 @@ def test_warm_start_is_shifted_and_dynamically_consistent():
     assert np.all(np.abs(warm.U) <= 3.5)
 
 
+def test_a_warm_started_replan_solves_from_its_warm_start_without_rolling_it_out_again():
+    """The replan hands the solve its warm start (DDPSolver.solve's initial): one rollout fewer per
+    replan, the same plan bit for bit as the solve that rolls the warm start's controls out itself."""
+    model = load_model("acrobot", "rk4")
+    prob = Problem(model, X_HANGING, 300, W, Bounds.symmetric(3.5))
+    ctl = RecedingHorizonController(prob, SolverOptions(), MPCOptions(first_iterations=10, step_iterations=2))
+    ctl.control(X_HANGING)
+    seen = []
+    solve = ctl.solver.solve
+
+    def spy(U, **kw):
+        seen.append((U, kw))
+        return solve(U, **kw)
+
+    ctl.solver.solve = spy
+    x_meas = ctl.plan.X[1] + np.array([1e-3, -1e-3, 1e-2, 0.0])
+    warm = ctl.warm_start(x_meas)
+    _, plan, _, fallback = ctl.control(x_meas)
+    assert not fallback and len(seen) == 1
+    U, kw = seen[0]
+    assert kw["initial"] is not None and np.array_equal(kw["initial"].X, warm.X) and kw["initial"].J == warm.J
+    ref = solve(U, **{**kw, "initial": None})  # the same solve, its warm start rolled out again
+    assert ref.iterations >= 1 and np.array_equal(ref.X, plan.X) and np.array_equal(ref.gains.K, plan.gains.K)
+    assert ref.cost == plan.cost and ref.initial_cost == plan.initial_cost
+
+
 def test_judge_success_definition():
     t = np.arange(501) * 0.01
     X = np.tile(X_UPRIGHT, (501, 1))

@@ -59,7 +59,7 @@ constexpr double DUALITY_GAP_ABS_FACTOR = 0.1;   // boxqp.DUALITY_GAP_ABS_FACTOR
 constexpr int POLISH_ATTEMPTS = 3;               // boxqp._POLISH_ATTEMPTS
 constexpr double SYMMETRY_RTOL = 1e-9;           // boxqp.SYMMETRY_RTOL
 constexpr double ACTIVE_TOL = 1e-9;              // BoxQPSolver(active_tol=1e-9)
-constexpr int ABI_VERSION = 6;
+constexpr int ABI_VERSION = 7;
 
 
 // Row-major storage of the numpy arrays (Eigen wants column vectors col-major, row vectors row-major;

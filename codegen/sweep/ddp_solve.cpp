@@ -415,6 +415,22 @@ int fail_with(ddp_solve_args* s, const ddp_sweep_args& a, int rc) {
     return rc;
 }
 
+// The initial trajectory given (s->X_init: the rollout of U_init from x0 the caller already has)
+int initial_given(Solver& S, ddp_solve_args* s) {
+    const int N = s->N, nu = NU_BUILT;
+    if (s->U_applied_init == nullptr) {
+        solve_message(s, "X_init is given without U_applied_init");
+        return DDP_FAIL_INTERNAL;
+    }
+    std::memcpy(S.cur.X.data(), s->X_init, sizeof(double) * S.cur.X.size());
+    std::memcpy(S.cur.U.data(), s->U_applied_init, sizeof(double) * size_t(N) * nu);
+    if (s->mode == DDP_MODE_SQUASH) std::memcpy(S.cur.V.data(), s->U_init, sizeof(double) * size_t(N) * nu);
+    S.cur.J = s->J_init;
+    S.cur.finite = std::isfinite(S.cur.J) && all_finite(S.cur.X.data(), S.cur.X.size()) &&
+                   all_finite(S.cur.U.data(), size_t(N) * nu);
+    return DDP_OK;
+}
+
 // DDPSolver.solve
 int solve(Solver& S, ddp_solve_args* s) {
     const auto t_start = Clock::now();
@@ -425,7 +441,8 @@ int solve(Solver& S, ddp_solve_args* s) {
     S.resize(N);
     double mu = s->mu_init, dmu = s->mu_factor_init;
     auto t0 = Clock::now();
-    int rc = rollout(S, s, s->x0, S.zeros_X.data(), s->U_init, S.zeros_k.data(), S.zeros_K.data(), 0.0, S.cur);
+    int rc = s->X_init ? initial_given(S, s) :
+             rollout(S, s, s->x0, S.zeros_X.data(), s->U_init, S.zeros_k.data(), S.zeros_K.data(), 0.0, S.cur);
     if (rc) return rc;
     double t_fwd = seconds_since(t0);
     if (!S.cur.finite) {

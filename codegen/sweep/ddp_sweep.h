@@ -158,6 +158,12 @@ typedef struct ddp_solve_args {
     /* per call: inputs */
     const double* x0;       /* (nx) */
     const double* U_init;   /* (N, nu) (V in squash mode) */
+    /* the rollout of U_init from x0, already computed (an MPC's warm start): NULL: the solve rolls
+       U_init out itself; else its states (N+1, nx), applied controls (N, nu) and cost J_init, which
+       the solve takes as its initial trajectory instead (the same numbers bit for bit) */
+    const double* X_init;
+    const double* U_applied_init;
+    double J_init;
     /* outputs (arrays of the caller) */
     double* X;              /* (N+1, nx) */
     double* U;              /* (N, nu) applied controls */
