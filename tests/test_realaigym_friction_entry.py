@@ -27,8 +27,11 @@ def test_hardware_preset_is_tuned_with_the_friction_feed_forward(robot):
     assert hw.friction_ff == 1.0 and hw.friction_ff_slope == 20.0 and not hw.friction_model
     assert hw.qd_max == 16.0 and hw.restart_candidates == 14
     # everything else is the tuned preset's (whose v2 scores are unchanged: the new keys default off),
-    # but for tuned's restart_P (the v3 recoveries' weights: worse on the hardware stage)
-    assert hw.restart_P is None and tuned.restart_P is not None and tuned.restart_candidates == 0
+    # but for restart_P: the angles weighed as tuned's, the speeds more (tuned's fell after the hardware
+    # stage's fast arrivals; docs/realaigym.md, "The hardware preset's recovery weights")
+    assert hw.restart_P == {"pendubot": (30.0, 30.0, 1.0, 1.0), "acrobot": (30.0, 30.0, 0.5, 0.5)}[robot]
+    assert hw.restart_P[:2] == tuned.restart_P[:2] and hw.restart_P[2:] > tuned.restart_P[2:]
+    assert tuned.restart_candidates == 0
     assert replace(hw, friction_ff=0.0, friction_ff_slope=100.0, qd_max=None, restart_P=tuned.restart_P,
                    restart_candidates=0) == tuned
     assert tuned.friction_ff == 0.0 and not tuned.friction_model
