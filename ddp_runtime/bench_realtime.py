@@ -246,27 +246,29 @@ class Pacer:
     """The hardware loop's timing: ``wait()`` before each call returns no earlier than the previous
     call's start plus ``period_s`` (wall time); after an overrun at once (the robot runs late).
     Sleeps until 0.2 ms before the tick, then spins (time.sleep alone overshoots by 50-100 us).
-    ``period_s = None``: no pacing (back-to-back calls). ``late``: the calls that started late."""
+    ``period_s = None``: no pacing (back-to-back calls). ``late``: the calls that started late.
+    ``clock`` (s) and ``sleep`` are time.perf_counter and time.sleep unless a test passes its own."""
 
     SPIN_S = 2e-4
 
-    def __init__(self, period_s: float | None):
+    def __init__(self, period_s: float | None, clock=time.perf_counter, sleep=time.sleep):
         self.period_s = period_s
         self.last_start: float | None = None
         self.late = 0
+        self._clock, self._sleep = clock, sleep
 
     def wait(self) -> None:
         if self.period_s is None:
             return
-        now = time.perf_counter()
+        now = self._clock()
         if self.last_start is not None:
             tick = self.last_start + self.period_s
             if now > tick:
                 self.late += 1
             else:
                 if tick - now > self.SPIN_S:
-                    time.sleep(tick - now - self.SPIN_S)
-                while time.perf_counter() < tick:
+                    self._sleep(tick - now - self.SPIN_S)
+                while self._clock() < tick:
                     pass
                 now = tick
         self.last_start = now

@@ -99,26 +99,53 @@ def test_plain_bench_still_parses():
     assert b.rates == [500, 1000] and b.backends == ["sweep", "compiled"] and b.duration is None
 
 
+class _FakeClock:
+    """A clock that moves only when slept on or spun on (1 us per read): the pacer's schedule without
+    the machine's scheduling in it."""
+
+    def __init__(self):
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        self.t += 1e-6
+        return self.t
+
+    def sleep(self, s: float) -> None:
+        self.t += s
+
+
 def test_pacer_keeps_the_period_and_counts_late_starts():
     """Each call starts no earlier than the previous start + period (the ticks are exact); after an
-    overrun at once, and the schedule moves back."""
-    import time
-    p = br.Pacer(0.002)
-    ticks, seen = [], []
+    overrun at once, and the schedule moves back. On a clock of the test's own (a real one would put
+    the machine's scheduling into the gaps: under load a call between two ticks can itself overrun)."""
+    clock = _FakeClock()
+    p = br.Pacer(0.002, clock=clock, sleep=clock.sleep)
+    ticks = []
     for i in range(6):
         p.wait()
-        seen.append(time.perf_counter())
         ticks.append(p.last_start)
+        assert clock.t >= p.last_start  # never before its tick
+        clock.t += 3e-4  # the call
         if i == 3:
-            time.sleep(0.005)  # an overrun of the 2 ms period
-    assert all(s >= t for s, t in zip(seen, ticks))  # never before its tick
+            clock.t += 0.005  # an overrun of the 2 ms period
     gaps = np.diff(ticks)
     # a tick is the previous one + 0.002 in floating point: a difference of two ticks is 0.002 to a
-    # few ulps of the tick's magnitude (perf_counter counts from boot: 2e-11 s after 18 h up)
+    # few ulps of the tick's magnitude
     tol = 4 * float(np.spacing(max(ticks)))
     assert gaps[:3] == pytest.approx([0.002] * 3, abs=tol)
-    assert gaps[3] >= 0.005 and gaps[4] == pytest.approx(0.002, abs=tol) and p.late == 1
+    assert gaps[3] >= 0.0053 and gaps[4] == pytest.approx(0.002, abs=tol) and p.late == 1
     assert br.Pacer(None).late == 0
+
+
+def test_pacer_on_the_real_clock_never_starts_a_call_before_its_tick():
+    import time
+    p = br.Pacer(0.002)
+    for i in range(4):
+        p.wait()
+        assert time.perf_counter() >= p.last_start
+        if i == 1:
+            time.sleep(0.005)  # an overrun: at least this one is late (the machine may add others)
+    assert p.late >= 1
 
 
 def test_rt_priority_needs_paced_and_a_valid_priority(tmp_path):
